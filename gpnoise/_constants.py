@@ -1,0 +1,15 @@
+"""Numerical constants shared across gpnoise, in one place so tests and code agree."""
+
+#: Relative jitter added to the diagonal of dense Gram matrices before a Cholesky
+#: factorisation (times the largest diagonal entry). Smooth kernels such as the RBF have
+#: numerically singular Gram matrices on fine grids; this keeps the factorisation defined.
+DENSE_JITTER = 1e-10
+
+#: Two sample times closer than this (relative to the series' time scale) count as equal.
+TIME_TOLERANCE = 1e-12
+
+#: Relative tolerance within which a time grid counts as regular (used by the AR window).
+REGULAR_GRID_RTOL = 1e-6
+
+#: log(2 pi), used in every Gaussian log density.
+LOG_2PI = 1.8378770664093453

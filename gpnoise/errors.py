@@ -1,0 +1,9 @@
+"""The one error type gpnoise raises for bad input."""
+
+
+class InputError(ValueError):
+    """Bad input: the message is one line that names the argument and what was wrong.
+
+    Subclasses ``ValueError`` so generic handlers still catch it; the command line turns
+    it into a one-line message and exit code 2.
+    """

@@ -1,0 +1,90 @@
+"""The one result type every filter returns, and the smoother's."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def _freeze(array: np.ndarray) -> np.ndarray:
+    array = np.ascontiguousarray(array, dtype=float)
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """Per-step output of a filter over T measurements of an n-state, m-axis system.
+
+    Attributes
+    ----------
+    method : str
+        The filter that produced it ("kalman", "exact", "augmented", "paper", "ar").
+    mean : ndarray, shape (T, n)
+        Filtered mean E[x_t | z_1..t].
+    cov : ndarray, shape (T, n, n)
+        Filtered covariance Cov[x_t | z_1..t] (as the filter believes it).
+    predicted_mean : ndarray, shape (T, n)
+        E[x_t | z_1..t-1]; row 0 is the prior x0.
+    predicted_cov : ndarray, shape (T, n, n)
+        Cov[x_t | z_1..t-1]; row 0 is the prior P0.
+    innovation : ndarray, shape (T, m)
+        z_t - E[z_t | z_1..t-1]; NaN where z_t is missing.
+    innovation_cov : ndarray, shape (T, m, m)
+        Cov[z_t | z_1..t-1] for all axes, observed or not.
+    log_pred : ndarray, shape (T,)
+        log p(z_t | z_1..t-1) over the observed axes of z_t (0 where none is observed).
+        Their sum is the exact log-likelihood when the filter is exact.
+    """
+
+    method: str
+    mean: np.ndarray
+    cov: np.ndarray
+    predicted_mean: np.ndarray
+    predicted_cov: np.ndarray
+    innovation: np.ndarray
+    innovation_cov: np.ndarray
+    log_pred: np.ndarray
+
+    def __post_init__(self) -> None:
+        for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred"):
+            object.__setattr__(self, name, _freeze(getattr(self, name)))
+
+    @property
+    def log_likelihood(self) -> float:
+        """sum_t log p(z_t | z_1..t-1): the log marginal likelihood of z under the filter's model."""
+        return float(np.sum(self.log_pred))
+
+    @property
+    def std(self) -> np.ndarray:
+        """Filtered standard deviations sqrt(diag(cov)), shape (T, n)."""
+        return np.sqrt(np.diagonal(self.cov, axis1=-2, axis2=-1))
+
+    def __len__(self) -> int:
+        return int(self.mean.shape[0])
+
+
+@dataclass(frozen=True)
+class SmootherResult:
+    """Smoothed moments E[x_t | z_1..T] and Cov[x_t | z_1..T].
+
+    Attributes
+    ----------
+    method : str
+    mean : ndarray, shape (T, n)
+    cov : ndarray, shape (T, n, n)
+    """
+
+    method: str
+    mean: np.ndarray
+    cov: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "mean", _freeze(self.mean))
+        object.__setattr__(self, "cov", _freeze(self.cov))
+
+    @property
+    def std(self) -> np.ndarray:
+        """Smoothed standard deviations, shape (T, n)."""
+        return np.sqrt(np.diagonal(self.cov, axis1=-2, axis2=-1))

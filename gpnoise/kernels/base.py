@@ -1,0 +1,182 @@
+"""Kernel base class and kernel algebra (sums, products, scaling by a constant).
+
+All kernels are stationary: k(t, t') = k(tau) with tau = |t - t'|. A kernel is immutable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpnoise.errors import InputError
+from gpnoise.kernels.state_space import StateSpaceForm, block_diagonal, kronecker
+
+
+def check_positive(owner: str, name: str, value: object) -> float:
+    """Return ``value`` as a float, or raise InputError naming the owner and parameter."""
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise InputError(f"{owner}: {name} must be a positive number, got {value!r}") from None
+    if not math.isfinite(number) or number <= 0.0:
+        raise InputError(f"{owner}: {name} must be positive and finite, got {value!r}")
+    return number
+
+
+class Kernel:
+    """A stationary covariance function k(tau).
+
+    Subclasses implement ``_evaluate(tau)`` for tau >= 0 and, when the process is
+    Markovian, ``_state_space()``.
+    """
+
+    def __call__(self, tau: np.ndarray | float) -> np.ndarray:
+        """Covariance at lags ``tau`` (any shape; the sign of tau is ignored)."""
+        return self._evaluate(np.abs(np.asarray(tau, dtype=float)))
+
+    def gram(self, t: np.ndarray, t2: np.ndarray | None = None) -> np.ndarray:
+        """Gram matrix K[i, j] = k(t[i] - t2[j]), shape (len(t), len(t2)); t2 defaults to t."""
+        t = np.asarray(t, dtype=float).ravel()
+        t2 = t if t2 is None else np.asarray(t2, dtype=float).ravel()
+        return self(t[:, None] - t2[None, :])
+
+    @property
+    def variance_at_zero(self) -> float:
+        """k(0), the marginal variance (white part included)."""
+        return float(self(0.0))
+
+    @property
+    def has_state_space(self) -> bool:
+        """Whether the kernel has an exact finite-dimensional state-space form."""
+        try:
+            self._state_space()
+        except NotImplementedError:
+            return False
+        return True
+
+    def state_space(self) -> StateSpaceForm:
+        """The exact state-space form; raises InputError for kernels that have none."""
+        try:
+            return self._state_space()
+        except NotImplementedError:
+            raise InputError(f"{self!r} has no exact state-space form; use method='exact', 'paper' or 'ar'") from None
+
+    def split_white(self) -> tuple[float, Kernel | None]:
+        """Split into (white variance, colored kernel or None): k = w delta + colored."""
+        return 0.0, self
+
+    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def _state_space(self) -> StateSpaceForm:
+        raise NotImplementedError
+
+    # Kernel algebra -----------------------------------------------------------------
+    def __add__(self, other: object) -> Kernel:
+        if isinstance(other, Kernel):
+            return Sum((self, other))
+        if isinstance(other, (int, float)) and other == 0:
+            return self  # lets builtin sum() start from 0
+        return NotImplemented
+
+    __radd__ = __add__
+
+    def __mul__(self, other: object) -> Kernel:
+        if isinstance(other, Kernel):
+            return Product(self, other)
+        if isinstance(other, (int, float, np.floating, np.integer)) and not isinstance(other, bool):
+            return Scaled(float(other), self)
+        return NotImplemented
+
+    __rmul__ = __mul__
+
+
+@dataclass(frozen=True, repr=False)
+class Sum(Kernel):
+    """k(tau) = sum_i k_i(tau); state-space form: the terms' states stacked block-diagonally."""
+
+    terms: tuple[Kernel, ...]
+
+    def __post_init__(self) -> None:
+        flat: list[Kernel] = []
+        for term in self.terms:
+            flat.extend(term.terms if isinstance(term, Sum) else (term,))
+        object.__setattr__(self, "terms", tuple(flat))
+
+    def __repr__(self) -> str:
+        return " + ".join(repr(term) for term in self.terms)
+
+    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
+        return sum(term._evaluate(tau) for term in self.terms)
+
+    def _state_space(self) -> StateSpaceForm:
+        return block_diagonal([term._state_space() for term in self.terms])
+
+    def split_white(self) -> tuple[float, Kernel | None]:
+        parts = [term.split_white() for term in self.terms]
+        colored = [c for _, c in parts if c is not None]
+        white = sum(w for w, _ in parts)
+        if not colored:
+            return white, None
+        return white, colored[0] if len(colored) == 1 else Sum(tuple(colored))
+
+
+@dataclass(frozen=True, repr=False)
+class Scaled(Kernel):
+    """k(tau) = scale * base(tau), scale > 0."""
+
+    scale: float
+    base: Kernel
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scale", check_positive("Scaled", "scale", self.scale))
+
+    def __repr__(self) -> str:
+        base = f"({self.base!r})" if isinstance(self.base, Sum) else repr(self.base)
+        return f"{self.scale!r} * {base}"
+
+    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
+        return self.scale * self.base._evaluate(tau)
+
+    def _state_space(self) -> StateSpaceForm:
+        form = self.base._state_space()
+        return StateSpaceForm(
+            drift=form.drift,
+            diffusion=self.scale * form.diffusion,
+            stationary_cov=self.scale * form.stationary_cov,
+            observation=form.observation,
+            white_variance=self.scale * form.white_variance,
+        )
+
+    def split_white(self) -> tuple[float, Kernel | None]:
+        white, colored = self.base.split_white()
+        return self.scale * white, None if colored is None else Scaled(self.scale, colored)
+
+
+@dataclass(frozen=True, repr=False)
+class Product(Kernel):
+    """k(tau) = left(tau) * right(tau); state-space form through Kronecker products."""
+
+    left: Kernel
+    right: Kernel
+
+    def __repr__(self) -> str:
+        return f"({self.left!r}) * ({self.right!r})"
+
+    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
+        return self.left._evaluate(tau) * self.right._evaluate(tau)
+
+    def _state_space(self) -> StateSpaceForm:
+        return kronecker(self.left._state_space(), self.right._state_space())
+
+    def split_white(self) -> tuple[float, Kernel | None]:
+        # (w1 delta + c1)(w2 delta + c2) = delta (w1 w2 + w1 c2(0) + w2 c1(0)) + c1 c2
+        w1, c1 = self.left.split_white()
+        w2, c2 = self.right.split_white()
+        c1_zero = c1.variance_at_zero if c1 is not None else 0.0
+        c2_zero = c2.variance_at_zero if c2 is not None else 0.0
+        white = w1 * w2 + w1 * c2_zero + w2 * c1_zero
+        colored = None if c1 is None or c2 is None else Product(c1, c2)
+        return white, colored

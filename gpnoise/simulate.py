@@ -1,0 +1,87 @@
+"""Exact simulation of GP noise series and of systems measured through such noise."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from gpnoise.errors import InputError
+from gpnoise.filters.api import check_kernels, check_times
+from gpnoise.filters.exact import cholesky_with_jitter
+from gpnoise.kernels import Kernel
+from gpnoise.system import LinearGaussian
+
+
+def _psd_sqrt(cov: np.ndarray) -> np.ndarray:
+    """A square root S with S S^T = cov for a PSD (possibly singular) matrix, shape (..., d, d)."""
+    values, vectors = np.linalg.eigh(cov)
+    return vectors * np.sqrt(np.clip(values, 0.0, None))[..., None, :]
+
+
+def noise(kernel: Kernel, t: np.ndarray, axes: int = 1, rng: np.random.Generator | int | None = None) -> np.ndarray:
+    """Draw a noise series v with independent axes, each ~ GP(0, kernel), at times t.
+
+    Exact in both branches: the state-space recursion s_{k+1} = A s_k + u_k for Markovian
+    kernels (O(T)), a Cholesky factor of the Gram matrix otherwise (O(T^3)).
+
+    Parameters
+    ----------
+    kernel : Kernel
+    t : array_like, shape (T,), strictly increasing
+    axes : int
+        Number of independent axes m.
+    rng : Generator or seed
+
+    Returns
+    -------
+    ndarray, shape (T, axes)
+    """
+    rng = np.random.default_rng(rng)
+    times = check_times(t, np.size(t))
+    if not isinstance(kernel, Kernel):
+        raise InputError(f"kernel: expected a gpnoise Kernel, got {kernel!r}")
+    num_steps = times.size
+    if not kernel.has_state_space:
+        chol = cholesky_with_jitter(kernel.gram(times))
+        return chol @ rng.standard_normal((num_steps, axes))
+    form = kernel.state_space()
+    transition, process_cov = form.transition(np.diff(times))
+    roots = _psd_sqrt(process_cov)
+    state = _psd_sqrt(form.stationary_cov) @ rng.standard_normal((form.dim, axes))
+    colored = np.empty((num_steps, axes))
+    for k in range(num_steps):
+        if k > 0:
+            state = transition[k - 1] @ state + roots[k - 1] @ rng.standard_normal((form.dim, axes))
+        colored[k] = form.observation @ state
+    return colored + np.sqrt(form.white_variance) * rng.standard_normal((num_steps, axes))
+
+
+class Trajectory(NamedTuple):
+    """A simulated run: times (T,), states (T, n), noise (T, m), measurements z = H x + v (T, m)."""
+
+    t: np.ndarray
+    states: np.ndarray
+    noise: np.ndarray
+    z: np.ndarray
+
+
+def trajectory(
+    system: LinearGaussian,
+    t: np.ndarray,
+    noise_kernel: Kernel | list[Kernel],
+    rng: np.random.Generator | int | None = None,
+) -> Trajectory:
+    """Simulate x_0 ~ N(x0, P0), x_{k+1} = F_k x_k + w_k, z_k = H x_k + v_k with GP noise v."""
+    rng = np.random.default_rng(rng)
+    times = check_times(t, np.size(t))
+    num_steps = times.size
+    kernels = check_kernels(noise_kernel, system.measurement_dim)
+    F, Q = system.transitions(num_steps)
+    roots = _psd_sqrt(Q)
+    states = np.empty((num_steps, system.state_dim))
+    states[0] = system.x0 + _psd_sqrt(system.P0) @ rng.standard_normal(system.state_dim)
+    for k in range(1, num_steps):
+        states[k] = F[k - 1] @ states[k - 1] + roots[k - 1] @ rng.standard_normal(system.state_dim)
+    v = np.column_stack([noise(kernel, times, 1, rng)[:, 0] for kernel in kernels])
+    return Trajectory(times, states, v, states @ system.H.T + v)

@@ -1,0 +1,63 @@
+"""Shared fixtures: seeded random systems, irregular times, missing data, independent oracles."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gpnoise
+from gpnoise.kernels import Exponential, Matern32, Matern52, White
+
+#: Agreement demanded between exact methods (augmented vs dense conditioning).
+EXACT_RTOL = 1e-8
+EXACT_ATOL = 1e-8
+
+
+def random_system(rng: np.random.Generator, n: int, m: int, num_steps: int, per_step: bool = False):
+    """A random stable system with PD process noise; per-step F and Q on request."""
+
+    def one_transition():
+        a = rng.normal(size=(n, n))
+        q, _ = np.linalg.qr(a)
+        return 0.95 * q @ np.diag(rng.uniform(0.5, 1.0, n)) @ q.T + 0.05 * rng.normal(size=(n, n))
+
+    def one_cov(scale):
+        b = rng.normal(size=(n, n))
+        return scale * (b @ b.T / n + 0.1 * np.eye(n))
+
+    if per_step:
+        F = np.stack([one_transition() for _ in range(num_steps - 1)])
+        Q = np.stack([one_cov(0.05) for _ in range(num_steps - 1)])
+    else:
+        F, Q = one_transition(), one_cov(0.05)
+    return gpnoise.LinearGaussian(F=F, H=rng.normal(size=(m, n)), Q=Q, x0=rng.normal(size=n), P0=one_cov(1.0))
+
+
+def irregular_times(rng: np.random.Generator, num_steps: int) -> np.ndarray:
+    return np.cumsum(rng.uniform(0.2, 1.8, num_steps))
+
+
+def with_missing(rng: np.random.Generator, z: np.ndarray, fraction: float = 0.15) -> np.ndarray:
+    z = z.copy()
+    z[rng.uniform(size=z.shape) < fraction] = np.nan
+    z[3] = np.nan  # always one fully missing step
+    return z
+
+
+def random_noise_kernels(rng: np.random.Generator, m: int):
+    """One random Markovian kernel per axis, mixing families, with and without a white part."""
+    choices = [
+        lambda: Exponential(variance=rng.uniform(0.2, 1.0), lengthscale=rng.uniform(1.0, 5.0)),
+        lambda: (
+            Matern32(variance=rng.uniform(0.2, 1.0), lengthscale=rng.uniform(1.0, 5.0))
+            + White(variance=rng.uniform(0.01, 0.1))
+        ),
+        lambda: Matern52(variance=rng.uniform(0.2, 1.0), lengthscale=rng.uniform(1.0, 5.0)),
+        lambda: White(variance=rng.uniform(0.1, 1.0)),
+    ]
+    return [choices[int(rng.integers(len(choices)))]() for _ in range(m)]
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(20261213)

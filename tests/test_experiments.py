@@ -1,0 +1,84 @@
+"""The paper's example (Sec. V): which of its claims hold, in numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.stats
+
+import gpnoise
+from gpnoise import diagnostics
+from gpnoise.experiments import compare_filters, moving_system, paper_system
+from gpnoise.kernels import Matern32
+
+KERNEL = Matern32(variance=1.0, lengthscale=5.0)
+TIMES = np.arange(100, dtype=float)
+
+
+def final_step_nees(method: str, seeds: range, window: int | None = None) -> np.ndarray:
+    system = paper_system()
+    values = []
+    for seed in seeds:
+        run = gpnoise.simulate.trajectory(system, TIMES, KERNEL, rng=seed)
+        result = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method=method, window=window)
+        values.append(diagnostics.nees(result, run.states)[-1])
+    return np.array(values)
+
+
+def test_exact_filter_is_calibrated_at_the_final_step():
+    """Independent seeds: the mean of 300 chi^2(1) values lies in its 99.9% band."""
+    seeds = range(300)
+    mean_nees = final_step_nees("augmented", seeds).mean()
+    low, high = scipy.stats.chi2.ppf([0.0005, 0.9995], df=len(seeds)) / len(seeds)
+    assert low < mean_nees < high
+
+
+def test_white_kalman_filter_is_overconfident():
+    seeds = range(300)
+    high = scipy.stats.chi2.ppf(0.9995, df=len(seeds)) / len(seeds)
+    assert final_step_nees("kalman", seeds).mean() > 3 * high
+
+
+@pytest.fixture(scope="module")
+def table():
+    rows = compare_filters(paper_system(), KERNEL, seeds=range(100))
+    return {row.label: row for row in rows}
+
+
+def test_exact_filter_beats_white_kalman_in_rmse_and_coverage(table):
+    exact, kalman = table["exact (augmented)"], table["kalman (white)"]
+    assert exact.rmse < 0.95 * kalman.rmse
+    assert abs(exact.coverage95 - 0.95) < 0.05
+    assert kalman.coverage95 < 0.7
+
+
+def test_ar_window_five_is_close_to_exact(table):
+    assert table["ar N=5"].rms_from_exact < 0.01 * table["exact (augmented)"].rmse
+
+
+def test_paper_filter_window_five_matches_its_full_history():
+    """The paper's 'virtually indistinguishable' claim holds between its own variants."""
+    system = paper_system()
+    gaps, spreads = [], []
+    for seed in range(50):
+        run = gpnoise.simulate.trajectory(system, TIMES, KERNEL, rng=seed)
+        five = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method="paper", window=5)
+        full = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method="paper")
+        gaps.append(np.abs(five.mean - full.mean).max())
+        spreads.append(np.abs(full.mean - run.states).mean())
+    assert np.mean(gaps) < 0.1 * np.mean(spreads)
+
+
+def test_paper_filter_is_overconfident_and_no_better_than_exact(table):
+    """Measured, not claimed by the paper: its covariance ignores past prediction-error correlation."""
+    exact = table["exact (augmented)"]
+    for label in ("paper N=2", "paper N=5", "paper full"):
+        assert table[label].nees > 10 * exact.nees, label
+        assert table[label].rmse > exact.rmse, label
+
+
+def test_moving_target_exact_filter_is_calibrated():
+    rows = {r.label: r for r in compare_filters(moving_system(), KERNEL, seeds=range(60))}
+    exact = rows["exact (augmented)"]
+    assert 1.5 < exact.nees < 2.6  # n = 2 for a calibrated filter, correlated over time
+    assert rows["kalman (white)"].nees > 2 * exact.nees
