@@ -13,19 +13,38 @@ Data flows one way: data -> noise series -> fit -> kernel -> filter -> diagnosti
 from gpnoise import kernels, simulate
 from gpnoise.errors import InputError
 from gpnoise.filters import METHODS, FilterResult, SmootherResult, filter, smooth
+from gpnoise.fit import log_likelihood
+from gpnoise.fit.ml2 import ML2Result, fit_ml2
 from gpnoise.system import LinearGaussian, constant_velocity
 
 __version__ = "0.1.0"
+
+_LAZY = {"fit_posterior": "gpnoise.fit.posterior", "compare": "gpnoise.comparison"}
+
+
+def __getattr__(name: str):
+    # PyMC, PyTensor and pandas load only when the posterior or comparison layer is used.
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'gpnoise' has no attribute {name!r}")
+
 
 __all__ = [
     "METHODS",
     "FilterResult",
     "InputError",
     "LinearGaussian",
+    "ML2Result",
     "SmootherResult",
+    "compare",
     "constant_velocity",
     "filter",
+    "fit_ml2",
+    "fit_posterior",
     "kernels",
+    "log_likelihood",
     "simulate",
     "smooth",
 ]

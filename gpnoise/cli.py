@@ -16,7 +16,10 @@ from gpnoise.errors import InputError
 DESCRIPTION = """Kalman filtering with Gaussian-process measurement noise.
 
 examples:
-  gpnoise demo --out gpnoise-demo      the paper's example with every filter, as a report
+  gpnoise demo --out gpnoise-demo                      the paper's example with every filter, as a report
+  gpnoise fit noise.csv --kernel matern32+white        ML-II fit of a noise series (CSV: t,x,y,...)
+  gpnoise fit noise.csv --method nuts --out post.nc    full posterior with NUTS, saved for ArviZ
+  gpnoise compare noise.csv --kernels white,matern32   which kernel family predicts the noise best
 """
 
 
@@ -57,6 +60,119 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from gpnoise.data import read_noise_csv
+    from gpnoise.fit.families import family
+
+    series = read_noise_csv(args.file)
+    fam = family(args.kernel)
+    if args.out and args.method != "nuts":
+        raise InputError("--out: saving a posterior needs --method nuts")
+    say = (lambda text: print(text, file=sys.stderr)) if not args.json else (lambda text: None)
+    if args.method == "ml2":
+        from gpnoise.fit.ml2 import fit_ml2
+
+        fit = fit_ml2(series.v, series.t, fam, restarts=args.restarts, progress=True)
+        payload = {
+            "kernel": fam.name,
+            "method": "ml2",
+            "params": dict(fit.params),
+            "log_likelihood": fit.log_likelihood,
+        }
+    else:
+        import arviz as az
+
+        from gpnoise.fit.likelihood import family_log_likelihood
+        from gpnoise.fit.posterior import fit_posterior
+
+        say(f"gpnoise fit: sampling {fam.name}, {args.chains} chains x ({args.tune} tune + {args.draws} draws) ...")
+        start = time.perf_counter()
+        tree = fit_posterior(
+            series.v,
+            series.t,
+            fam,
+            draws=args.draws,
+            tune=args.tune,
+            chains=args.chains,
+            random_seed=args.seed,
+            progressbar=sys.stderr.isatty() and not args.json,
+        )
+        say(f"gpnoise fit: sampled in {time.perf_counter() - start:.1f} s")
+        summary = az.summary(tree, var_names=list(fam.param_names), round_to="none")
+        means = {name: float(tree["posterior"][name].mean()) for name in fam.param_names}
+        at_mean = family_log_likelihood(fam, np.array(list(means.values())), series.t, series.v, with_grad=False)[0]
+        payload = {
+            "kernel": fam.name,
+            "method": "nuts",
+            "params": means,
+            "log_likelihood": at_mean,
+            "diagnostics": {
+                "r_hat": {name: float(summary.loc[name, "r_hat"]) for name in fam.param_names},
+                "ess_bulk": {name: float(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
+            },
+        }
+        if args.out:
+            try:
+                tree.to_netcdf(args.out)
+            except (OSError, ValueError) as error:
+                raise InputError(f"--out: cannot write {args.out}: {str(error).splitlines()[0]}") from None
+            say(f"gpnoise fit: wrote {args.out}")
+    if args.json:
+        print(json.dumps(payload))
+    else:
+        print(f"{payload['kernel']} ({payload['method']}), log-likelihood {payload['log_likelihood']:.3f}")
+        for name, value in payload["params"].items():
+            extra = ""
+            if "diagnostics" in payload:
+                diag = payload["diagnostics"]
+                extra = f"   r_hat {diag['r_hat'][name]:.3f}  ess_bulk {diag['ess_bulk'][name]:.0f}"
+            print(f"  {name:15s} {value:.6g}{extra}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    import json
+
+    from gpnoise.comparison import compare
+    from gpnoise.data import read_noise_csv
+
+    series = read_noise_csv(args.file)
+    names = [name.strip() for name in args.kernels.split(",") if name.strip()]
+    kwargs = {}
+    if args.method == "nuts":
+        kwargs = {"draws": args.draws, "tune": args.tune, "chains": args.chains, "random_seed": args.seed}
+    table = compare(series.v, series.t, names, method=args.method, progress=not args.json, **kwargs)
+    rows = [
+        {
+            "kernel": name,
+            "elpd": float(row["elpd"]),
+            "elpd_diff": float(row["elpd_diff"]),
+            "dse": float(row["dse"]),
+            "weight": float(row["weight"]),
+        }
+        for name, row in table.iterrows()
+    ]
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(f"{'kernel':22s} {'elpd':>12s} {'elpd_diff':>12s} {'dse':>10s} {'weight':>8s}")
+        for row in rows:
+            numbers = f"{row['elpd']:12.2f} {row['elpd_diff']:12.2f} {row['dse']:10.2f} {row['weight']:8.3f}"
+            print(f"{row['kernel']:22s} {numbers}")
+    return 0
+
+
+def _sampler_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--draws", type=_positive_int, default=1000, help="NUTS draws per chain (default 1000)")
+    parser.add_argument("--tune", type=_positive_int, default=1000, help="NUTS tuning steps per chain (default 1000)")
+    parser.add_argument("--chains", type=_positive_int, default=2, help="NUTS chains (default 2)")
+    parser.add_argument("--seed", type=int, default=None, help="random seed for the sampler")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gpnoise", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -73,6 +189,48 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seeds", type=_positive_int, default=100, help="simulated runs per scenario (default: 100)")
     demo.add_argument("--steps", type=_positive_int, default=100, help="steps per run (default: 100, as the paper)")
     demo.set_defaults(run=_demo)
+
+    fit = commands.add_parser(
+        "fit",
+        help="fit a kernel to a noise series (ML-II or NUTS posterior)",
+        description="Fit a GP kernel family to a noise series CSV (header: a time column 't' and one "
+        "column per axis; empty cells are missing). Axes share the hyperparameters.\n\nexamples:\n"
+        "  gpnoise fit noise.csv --kernel matern32+white\n"
+        "  gpnoise fit noise.csv --kernel matern32+white --method nuts --json --out post.nc",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    fit.add_argument("file", help="noise series CSV")
+    fit.add_argument(
+        "--kernel",
+        default="matern32",
+        help="family: white, exponential, matern32, matern52, rbf, "
+        "rationalquadratic, each optionally +white (default matern32)",
+    )
+    fit.add_argument("--method", choices=("ml2", "nuts"), default="ml2", help="ML-II or NUTS posterior (default ml2)")
+    fit.add_argument("--restarts", type=_positive_int, default=3, help="ML-II starting points (default 3)")
+    _sampler_options(fit)
+    fit.add_argument("--json", action="store_true", help="print one JSON object")
+    fit.add_argument("--out", help="save the posterior DataTree as NetCDF (nuts only)")
+    fit.set_defaults(run=_fit)
+
+    comp = commands.add_parser(
+        "compare",
+        help="compare kernel families by one-step predictive accuracy",
+        description="Fit each kernel family and rank them by the expected log predictive density of "
+        "one-step-ahead predictions (see gpnoise.comparison for the leave-future-out caveat).\n\nexample:\n"
+        "  gpnoise compare noise.csv --kernels white,exponential+white,matern32+white --json",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    comp.add_argument("file", help="noise series CSV")
+    comp.add_argument(
+        "--kernels",
+        default="white,exponential+white,matern32+white,matern52+white",
+        help="comma-separated families (default white,exponential+white,matern32+white,matern52+white)",
+    )
+    comp.add_argument("--method", choices=("ml2", "nuts"), default="ml2", help="ML-II plug-in or NUTS (default ml2)")
+    _sampler_options(comp)
+    comp.add_argument("--json", action="store_true", help="print the table as JSON, best first")
+    comp.set_defaults(run=_compare)
     return parser
 
 

@@ -7,3 +7,11 @@ class InputError(ValueError):
     Subclasses ``ValueError`` so generic handlers still catch it; the command line turns
     it into a one-line message and exit code 2.
     """
+
+
+class DenseLikelihoodWarning(UserWarning):
+    """A dense O(T^3) likelihood was used on a long series (no state-space form)."""
+
+
+class LengthscaleWarning(UserWarning):
+    """A fitted lengthscale ran past the data span: the series looks like drift, not noise."""

@@ -50,3 +50,80 @@ def test_help_gives_an_example():
     done = run_cli("demo", "--help")
     assert done.returncode == 0
     assert "gpnoise demo --out" in done.stdout
+
+
+@pytest.fixture(scope="module")
+def noise_csv(tmp_path_factory):
+    import numpy as np
+
+    import gpnoise
+    from gpnoise.data import write_noise_csv
+    from gpnoise.kernels import Matern32, White
+
+    t = 0.1 * np.arange(200)
+    v = gpnoise.simulate.noise(Matern32(1.0, 1.0) + White(0.01), t, 2, rng=1)
+    path = tmp_path_factory.mktemp("cli") / "noise.csv"
+    write_noise_csv(path, t, v, ("x", "y"))
+    return path
+
+
+def test_fit_ml2_json(noise_csv):
+    import json
+
+    done = run_cli("fit", str(noise_csv), "--kernel", "matern32+white", "--json")
+    assert done.returncode == 0, done.stderr
+    payload = json.loads(done.stdout)
+    assert payload["kernel"] == "matern32+white" and payload["method"] == "ml2"
+    assert set(payload["params"]) == {"variance", "lengthscale", "white_variance"}
+    assert payload["log_likelihood"] > 0
+    assert "restart 1/3" in done.stderr  # progress
+
+
+def test_fit_nuts_json_with_diagnostics_and_saved_posterior(noise_csv, tmp_path):
+    import json
+
+    import xarray as xr
+
+    out = tmp_path / "post.nc"
+    args = ("fit", str(noise_csv), "--kernel", "matern32+white", "--method", "nuts", "--json")
+    done = run_cli(*args, "--draws", "150", "--tune", "150", "--seed", "3", "--out", str(out))
+    assert done.returncode == 0, done.stderr
+    payload = json.loads(done.stdout)
+    assert set(payload["diagnostics"]) == {"r_hat", "ess_bulk"}
+    assert set(payload["diagnostics"]["r_hat"]) == {"variance", "lengthscale", "white_variance"}
+    tree = xr.open_datatree(out)
+    assert tree["log_likelihood"]["v"].shape == (2, 150, 200, 2)
+
+
+def test_compare_json_best_first(noise_csv):
+    import json
+
+    done = run_cli("compare", str(noise_csv), "--kernels", "white,exponential+white,matern32+white", "--json")
+    assert done.returncode == 0, done.stderr
+    rows = json.loads(done.stdout)
+    assert rows[0]["kernel"] == "matern32+white"
+    assert set(rows[0]) == {"kernel", "elpd", "elpd_diff", "dse", "weight"}
+    assert rows[0]["elpd"] > rows[-1]["elpd"]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("fit", "{csv}", "--kernel", "matern33"), "unknown kernel family 'matern33'"),
+        (("fit", "{bad}"), "no time column 't'"),
+        (("fit", "{unsorted}"), ":4: times must be strictly increasing"),
+        (("fit", "/no/such/file.csv"), "no such file"),
+        (("fit", "{csv}", "--out", "x.nc"), "--out: saving a posterior needs --method nuts"),
+        (("compare", "{csv}", "--kernels", "white"), "at least two"),
+    ],
+)
+def test_fit_and_compare_errors_are_one_line_exit_2(noise_csv, tmp_path, args, message):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,x\n0,1\n1,2\n")
+    unsorted = tmp_path / "unsorted.csv"
+    unsorted.write_text("t,x\n0,1\n2,2\n1,3\n")
+    filled = [a.format(csv=noise_csv, bad=bad, unsorted=unsorted) for a in args]
+    done = run_cli(*filled)
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert done.stderr.strip().count("\n") == 0, done.stderr

@@ -1,0 +1,99 @@
+"""Kernel families the fitting layer knows: names, parameters, and how to build the kernel.
+
+A family name is a base kernel, optionally with a white nugget: "matern32", "matern32+white",
+"exponential+white", "rbf", "white", ... Parameters are named ``variance``, ``lengthscale``
+(for the base kernel) and ``white_variance`` (the nugget); the "white" family has only
+``variance``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from gpnoise.errors import InputError
+from gpnoise.kernels import (
+    RBF,
+    Exponential,
+    Kernel,
+    Matern32,
+    Matern52,
+    RationalQuadratic,
+    White,
+)
+
+#: Base kernels by name; the Matern order (0, 1, 2) selects the O(T) likelihood.
+BASES: dict[str, tuple[type[Kernel], int | None]] = {
+    "exponential": (Exponential, 0),
+    "matern12": (Exponential, 0),
+    "matern32": (Matern32, 1),
+    "matern52": (Matern52, 2),
+    "rbf": (RBF, None),
+    "rationalquadratic": (RationalQuadratic, None),
+}
+
+
+@dataclass(frozen=True)
+class Family:
+    """A kernel family: base kernel (or pure white noise) plus an optional white nugget.
+
+    Attributes
+    ----------
+    name : str
+        The canonical name, e.g. "matern32+white".
+    base : str or None
+        Base kernel name; None for pure white noise.
+    nugget : bool
+        Whether a White term is added.
+    """
+
+    name: str
+    base: str | None
+    nugget: bool
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Hyperparameter names, in the order the fitting code uses."""
+        if self.base is None:
+            return ("variance",)
+        names = ("variance", "lengthscale")
+        if self.base == "rationalquadratic":
+            names = (*names, "alpha")
+        return (*names, "white_variance") if self.nugget else names
+
+    @property
+    def matern_order(self) -> int | None:
+        """0, 1, 2 for Matern 1/2, 3/2, 5/2 (O(T) likelihood); -1 for white; None for dense."""
+        if self.base is None:
+            return -1
+        return BASES[self.base][1]
+
+    @property
+    def is_state_space(self) -> bool:
+        return self.matern_order is not None
+
+    def kernel(self, params: dict[str, float]) -> Kernel:
+        """The kernel with the given hyperparameters."""
+        missing = [name for name in self.param_names if name not in params]
+        if missing:
+            raise InputError(f"params: family {self.name!r} needs {', '.join(missing)}")
+        if self.base is None:
+            return White(variance=params["variance"])
+        cls = BASES[self.base][0]
+        base_params = {name: params[name] for name in self.param_names if name != "white_variance"}
+        base = cls(**base_params)
+        return base + White(variance=params["white_variance"]) if self.nugget else base
+
+
+def family(name: str | Family) -> Family:
+    """Parse a family name such as "matern32+white"; InputError for an unknown one."""
+    if isinstance(name, Family):
+        return name
+    text = str(name).strip().lower().replace(" ", "")
+    if text == "white":
+        return Family("white", None, False)
+    base, plus, rest = text.partition("+")
+    if base not in BASES or (plus and rest != "white"):
+        known = ", ".join([*sorted(BASES), "white"])
+        raise InputError(f"kernel: unknown kernel family {name!r}; known: {known}, each optionally '+white'")
+    canonical = "exponential" if base == "matern12" else base
+    return Family(canonical + ("+white" if plus else ""), canonical, bool(plus))

@@ -1,0 +1,213 @@
+"""ML-II (type-II maximum likelihood) fits of a kernel family to a noise series.
+
+The paper's method: maximise log p(v | phi) over the hyperparameters phi. Here with the
+O(T) likelihood and its exact gradient for Matern families (dense for RBF and rational
+quadratic), L-BFGS-B on log parameters, data-driven starting points and several restarts.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+import scipy.optimize
+
+from gpnoise.errors import InputError, LengthscaleWarning
+from gpnoise.fit.families import Family, family
+from gpnoise.fit.likelihood import check_series, family_log_likelihood
+from gpnoise.kernels import Kernel
+
+
+@dataclass(frozen=True)
+class ML2Result:
+    """An ML-II fit.
+
+    Attributes
+    ----------
+    family : str
+        The kernel family, e.g. "matern32+white".
+    params : mapping of str to float
+        The maximising hyperparameters (read-only).
+    log_likelihood : float
+        log p(v | params).
+    kernel : Kernel
+        The fitted kernel.
+    converged : bool
+        Whether the best restart's optimiser reported success.
+    message : str
+        The best restart's optimiser message.
+    restarts : int
+        How many starting points were tried.
+    evaluations : int
+        Likelihood evaluations over all restarts.
+    log_pred : ndarray, shape (T, m)
+        The one-step predictive log densities at the optimum.
+    """
+
+    family: str
+    params: MappingProxyType
+    log_likelihood: float
+    kernel: Kernel
+    converged: bool
+    message: str
+    restarts: int
+    evaluations: int
+    log_pred: np.ndarray
+
+
+def _autocorrelation_time(values: np.ndarray, times: np.ndarray) -> float:
+    """Time at which the pooled sample autocorrelation first drops below 1/e (a lengthscale guess)."""
+    spacing = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    centred = values - np.nanmean(values, axis=0)
+    filled = np.nan_to_num(centred)
+    denominator = np.sum(filled**2)
+    if denominator <= 0 or values.shape[0] < 3:
+        return spacing
+    max_lag = min(values.shape[0] - 1, 2000)
+    for lag in range(1, max_lag):
+        acf = np.sum(filled[lag:] * filled[:-lag]) / denominator
+        if acf < math.exp(-1.0):
+            return lag * spacing
+    return max_lag * spacing
+
+
+def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts: int) -> list[np.ndarray]:
+    """Data-driven starts: sample variance, ACF-based lengthscale spread over decades."""
+    variance = float(np.nanvar(values)) or 1.0
+    tau = _autocorrelation_time(values, times)
+    factors = [1.0, 0.2, 5.0, 0.05, 20.0][: max(restarts, 1)]
+    starts = []
+    for factor in factors:
+        point = {"variance": variance, "lengthscale": tau * factor, "alpha": 1.0, "white_variance": 0.1 * variance}
+        if fam.nugget:
+            point["variance"] = 0.9 * variance
+        starts.append(np.array([point[name] for name in fam.param_names]))
+        if fam.base is None:
+            break  # white noise: one parameter, concave in log variance
+    return starts
+
+
+def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[float, float]]:
+    variance = float(np.nanvar(values)) or 1.0
+    span = float(times[-1] - times[0]) or 1.0
+    min_gap = float(np.min(np.diff(times))) if times.size > 1 else 1.0
+    ranges = {
+        "variance": (variance * 1e-8, variance * 1e4),
+        "lengthscale": (min_gap * 1e-2, span * 1e3),
+        "alpha": (1e-3, 1e3),
+        "white_variance": (variance * 1e-12, variance * 1e2),
+    }
+    return [(math.log(ranges[n][0]), math.log(ranges[n][1])) for n in fam.param_names]
+
+
+def fit_ml2(
+    v: object,
+    t: object = None,
+    kernel: str | Family | Kernel = "matern32",
+    restarts: int = 3,
+    progress: Callable[[str], None] | bool = False,
+) -> ML2Result:
+    """Maximise the marginal likelihood of a noise series over a kernel family's hyperparameters.
+
+    The axes of v share the hyperparameters (the paper's isotropic model); fit axes one at
+    a time (``v[:, [a]]``) for per-axis models.
+
+    Parameters
+    ----------
+    v : array_like, shape (T, m) or (T,)
+        Noise series (measurement minus truth), NaN for missing.
+    t : array_like, shape (T,), optional
+        Strictly increasing times; the lengthscale comes out in their units.
+    kernel : str, Family or Kernel
+        A family name ("matern32", "matern32+white", "rbf", ...) or a kernel of such a family
+        (its parameters are used as the first starting point).
+    restarts : int
+        Number of starting points (lengthscale guess times 1, 0.2, 5, 0.05, 20).
+    progress : bool or callable
+        Report each restart (to stderr if True).
+
+    Returns
+    -------
+    ML2Result
+    """
+    values, times = check_series(v, t)
+    fam, first_start = _resolve(kernel)
+    if not isinstance(restarts, int) or restarts < 1:
+        raise InputError(f"restarts: expected an integer >= 1, got {restarts!r}")
+    report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
+    starts = starting_points(fam, values, times, restarts)
+    if first_start is not None:
+        starts = [first_start, *starts[: max(restarts - 1, 0)]]
+    bounds = _bounds(fam, values, times)
+    evaluations = 0
+
+    def objective(log_params: np.ndarray) -> tuple[float, np.ndarray]:
+        nonlocal evaluations
+        evaluations += 1
+        params = np.exp(log_params)
+        total, grad, _ = family_log_likelihood(fam, params, times, values, with_grad=True)
+        if not np.isfinite(total):
+            return 1e300, np.zeros_like(log_params)
+        return -total, -grad * params  # chain rule to log parameters
+
+    best = None
+    for i, start in enumerate(starts):
+        x0 = np.clip(np.log(start), [b[0] for b in bounds], [b[1] for b in bounds])
+        result = scipy.optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds)
+        if report:
+            report(f"ml2 {fam.name}: restart {i + 1}/{len(starts)} log-likelihood {-result.fun:.3f}")
+        if best is None or result.fun < best.fun:
+            best = result
+    params = dict(zip(fam.param_names, (float(p) for p in np.exp(best.x)), strict=True))
+    total, _, log_pred = family_log_likelihood(fam, np.exp(best.x), times, values, with_grad=False)
+    span = float(times[-1] - times[0])
+    if "lengthscale" in params and params["lengthscale"] > span:
+        warnings.warn(
+            f"fit_ml2: {fam.name} lengthscale {params['lengthscale']:.3g} exceeds the data span {span:.3g}: "
+            "the series looks like drift, not noise",
+            LengthscaleWarning,
+            stacklevel=2,
+        )
+    log_pred.flags.writeable = False
+    return ML2Result(
+        family=fam.name,
+        params=MappingProxyType(params),
+        log_likelihood=total,
+        kernel=fam.kernel(params),
+        converged=bool(best.success),
+        message=str(best.message),
+        restarts=len(starts),
+        evaluations=evaluations,
+        log_pred=log_pred,
+    )
+
+
+def _resolve(kernel: str | Family | Kernel) -> tuple[Family, np.ndarray | None]:
+    """The family of ``kernel`` and, for a Kernel instance, its parameters as a starting point."""
+    if not isinstance(kernel, Kernel):
+        return family(kernel), None
+    from gpnoise.kernels import Sum, White
+
+    terms = kernel.terms if isinstance(kernel, Sum) else (kernel,)
+    whites = [term for term in terms if isinstance(term, White)]
+    bases = [term for term in terms if not isinstance(term, White)]
+    name = None
+    if len(bases) == 1 and len(whites) <= 1 and hasattr(bases[0], "params"):
+        name = {"Exponential": "exponential", "Matern32": "matern32", "Matern52": "matern52", "RBF": "rbf"}.get(
+            type(bases[0]).__name__
+        )
+        name = name or ("rationalquadratic" if type(bases[0]).__name__ == "RationalQuadratic" else None)
+    elif not bases and len(whites) == 1:
+        return family("white"), np.array([whites[0].variance])
+    if name is None:
+        raise InputError(f"kernel: fit_ml2 fits a base kernel with an optional White nugget; cannot fit {kernel!r}")
+    fam = family(name + ("+white" if whites else ""))
+    values = dict(bases[0].params)
+    if whites:
+        values["white_variance"] = whites[0].variance
+    return fam, np.array([values[p] for p in fam.param_names])

@@ -1,0 +1,260 @@
+"""Full posteriors over kernel hyperparameters with PyMC (beyond the paper's ML-II).
+
+The likelihood enters PyMC as one PyTensor Op with two outputs, log p(v | theta) and its
+gradient, evaluated by the O(T) compiled filter with forward sensitivities (dense
+Cholesky for RBF / rational quadratic). Its ``grad`` returns the second output, and
+PyTensor merges the two identical applications, so each NUTS step runs the filter once.
+
+The returned DataTree holds ``posterior``, ``sample_stats``, ``observed_data`` and a
+``log_likelihood`` group whose variable ``v`` (dims chain, draw, time, axis) holds the
+one-step predictive densities log p(v_t | v_<t, theta): they sum to the joint
+log-likelihood, and are what ``arviz.loo`` / ``arviz.compare`` read (for a time series
+that is a leave-future-out flavoured score: see :mod:`gpnoise.comparison`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings
+from collections.abc import Callable, Mapping
+
+import numpy as np
+import pymc as pm
+import pytensor.tensor as pt
+import xarray as xr
+from numba import njit
+from pytensor.graph.basic import Apply
+from pytensor.graph.op import Op
+from pytensor.link.numba.dispatch import numba_funcify
+from pytensor.link.numba.dispatch.basic import generate_fallback_impl
+
+from gpnoise.errors import InputError
+from gpnoise.fit.families import Family, family
+from gpnoise.fit.likelihood import check_series, family_log_likelihood
+from gpnoise.fit.sensitivity import matern_loglik
+
+PriorFactory = Callable[[str], object]
+
+
+def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[str, PriorFactory]:
+    """Weakly informative priors on the data's own scales (each a LogNormal).
+
+    - variance: median the sample variance of v, sigma 2 (95% within a factor ~50).
+    - lengthscale (units of t): median sqrt(min gap x span), sigma log(span / min gap) / 4, so
+      95% of the mass lies between the smallest sample gap and the data span: shorter is
+      indistinguishable from white noise, longer is drift.
+    - white_variance: median 1% of the sample variance, sigma 3.
+    - alpha (rational quadratic): median 1, sigma 1.
+    """
+    variance = float(np.nanvar(values)) or 1.0
+    span = float(times[-1] - times[0]) or 1.0
+    min_gap = float(np.min(np.diff(times))) if times.size > 1 else 1.0
+    log_ratio = max(math.log(span / min_gap), 1.0)
+    settings = {
+        "variance": (math.log(variance), 2.0),
+        "lengthscale": (0.5 * (math.log(min_gap) + math.log(span)), log_ratio / 4.0),
+        "white_variance": (math.log(0.01 * variance), 3.0),
+        "alpha": (0.0, 1.0),
+    }
+    return {
+        name: (lambda label, mu=settings[name][0], sigma=settings[name][1]: pm.LogNormal(label, mu=mu, sigma=sigma))
+        for name in fam.param_names
+    }
+
+
+class FamilyLogLikelihood(Op):
+    """params (p,) -> (log p(v | params), d/dparams (p,)) for one kernel family and noise series."""
+
+    __props__ = ()
+
+    def __init__(self, fam: Family, times: np.ndarray, values: np.ndarray):
+        self.family = fam
+        self.times = np.ascontiguousarray(times, dtype=float)
+        self.values = np.ascontiguousarray(values, dtype=float)
+
+    # One series per Op instance: compare by identity, never merge two different series.
+    def __eq__(self, other: object) -> bool:
+        return self is other
+
+    def __hash__(self) -> int:
+        return id(self)
+
+    def make_node(self, params):
+        params = pt.as_tensor_variable(params)
+        return Apply(self, [params], [pt.dscalar(), pt.dvector()])
+
+    def perform(self, node, inputs, outputs):
+        total, grad, _ = family_log_likelihood(self.family, inputs[0], self.times, self.values, with_grad=True)
+        finite = bool(np.isfinite(total) and np.all(np.isfinite(grad)))
+        outputs[0][0] = np.asarray(total if finite else -np.inf)
+        outputs[1][0] = np.asarray(grad if finite else np.zeros_like(grad), dtype=float)
+
+    def pullback(self, inputs, outputs, cotangents):
+        return [cotangents[0] * outputs[1]]
+
+
+@numba_funcify.register(FamilyLogLikelihood)
+def _numba_family_loglik(op, node=None, **kwargs):
+    """A compiled implementation for PyTensor's numba backend (Matern and white families).
+
+    Without it the backend runs ``perform`` in object mode; with it the NUTS log-density
+    and gradient are one compiled function. Dense families (RBF, ...) keep ``perform``.
+    """
+    order = op.family.matern_order
+    if order is None:
+        # Deliberate: the dense likelihood is LAPACK-bound, so object mode costs little.
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
+            return generate_fallback_impl(op, node, **kwargs)
+    nugget = op.family.nugget
+    num_params = len(op.family.param_names)
+    times = op.times
+    values = np.ascontiguousarray(op.values.T)  # (m, T): one contiguous row per axis
+
+    @njit
+    def family_loglik(params):
+        grad = np.zeros(num_params)
+        total = 0.0
+        for axis in range(values.shape[0]):
+            if order < 0:
+                lp, gp = matern_loglik(-1, 1.0, 1.0, params[0], times, values[axis], True)
+            else:
+                white = params[2] if nugget else 0.0
+                lp, gp = matern_loglik(order, params[0], params[1], white, times, values[axis], True)
+            total += lp.sum()
+            summed = gp.sum(axis=0)
+            if order < 0:
+                grad[0] += summed[2]
+            else:
+                for i in range(num_params):
+                    grad[i] += summed[i]
+        if not np.isfinite(total) or not np.all(np.isfinite(grad)):
+            return np.asarray(-np.inf), np.zeros(num_params)
+        return np.asarray(total), grad
+
+    return family_loglik
+
+
+def build_model(
+    v: object,
+    t: object = None,
+    kernel: str | Family = "matern32",
+    priors: Mapping[str, PriorFactory] | None = None,
+):
+    """The PyMC model of a noise series under a kernel family (shared across axes).
+
+    Parameters
+    ----------
+    v : (T, m) noise series; t : (T,) times; kernel : family name
+    priors : mapping from parameter name to a function ``name -> PyMC random variable``,
+        overriding :func:`default_priors` for those parameters.
+
+    Returns
+    -------
+    pymc.Model with one free variable per hyperparameter and a Potential "loglik".
+    """
+    values, times = check_series(v, t)
+    fam = family(kernel)
+    chosen = default_priors(fam, values, times)
+    for name, factory in (priors or {}).items():
+        if name not in fam.param_names:
+            raise InputError(f"priors: {fam.name} has no parameter {name!r} (it has {', '.join(fam.param_names)})")
+        chosen[name] = factory
+    op = FamilyLogLikelihood(fam, times, values)
+    coords = {"time": times, "axis": np.arange(values.shape[1])}
+    with pm.Model(coords=coords) as model:
+        params = [chosen[name](name) for name in fam.param_names]
+        total, _ = op(pt.stack(params))
+        pm.Potential("loglik", total)
+    return model
+
+
+def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray], times, values) -> np.ndarray:
+    """log p(v_t | v_<t, theta) for each draw: shape (*draw_shape, T, m)."""
+    fam = family(fam)
+    stacked = np.stack([np.asarray(draws[name], dtype=float) for name in fam.param_names], axis=-1)
+    flat = stacked.reshape(-1, len(fam.param_names))
+    out = np.empty((flat.shape[0], *values.shape))
+    for i, params in enumerate(flat):
+        out[i] = family_log_likelihood(fam, params, times, values, with_grad=False)[2]
+    return out.reshape(*stacked.shape[:-1], *values.shape)
+
+
+def fit_posterior(
+    v: object,
+    t: object = None,
+    kernel: str | Family = "matern32",
+    draws: int = 1000,
+    tune: int = 1000,
+    chains: int = 2,
+    random_seed: int | None = None,
+    priors: Mapping[str, PriorFactory] | None = None,
+    sampler: str = "pymc",
+    progressbar: bool = False,
+    cores: int | None = None,
+):
+    """Sample the posterior over a kernel family's hyperparameters with NUTS.
+
+    Parameters
+    ----------
+    v : array_like, shape (T, m) or (T,)
+        Noise series, NaN for missing; axes share the hyperparameters.
+    t : array_like, shape (T,), optional
+    kernel : family name ("matern32", "matern32+white", "exponential", "rbf", ...)
+    draws, tune, chains : NUTS settings
+    random_seed : int, optional
+    priors : overrides of :func:`default_priors`, by parameter name
+    sampler : "pymc" (PyMC's NUTS) or "nutpie"
+    progressbar : show the sampler's progress
+    cores : parallel chains (default min(chains, CPU count))
+
+    Returns
+    -------
+    xarray.DataTree
+        Groups posterior (one variable per hyperparameter), sample_stats, observed_data
+        (v with dims time, axis) and log_likelihood (v: chain, draw, time, axis). When v has
+        missing entries both use one ``obs`` dimension over the observed cells instead, with
+        ``time`` and ``axis`` as coordinates (a missing cell has no likelihood term).
+    """
+    for name, value in (("draws", draws), ("tune", tune), ("chains", chains)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "tune" else 1):
+            raise InputError(f"{name}: expected a positive integer, got {value!r}")
+    if sampler not in ("pymc", "nutpie"):
+        raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
+    values, times = check_series(v, t)
+    fam = family(kernel)
+    model = build_model(values, times, fam, priors)
+    with model:
+        tree = pm.sample(
+            draws=draws,
+            tune=tune,
+            chains=chains,
+            cores=cores or min(chains, os.cpu_count() or 1),
+            random_seed=random_seed,
+            progressbar=progressbar,
+            nuts_sampler=sampler,
+            compute_convergence_checks=False,
+        )
+    posterior = tree["posterior"].to_dataset()
+    samples = {name: posterior[name].values for name in fam.param_names}
+    pointwise = pointwise_log_likelihood(fam, samples, times, values)
+    chain_coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values}
+    axis = np.arange(values.shape[1])
+    observed = ~np.isnan(values)
+    if observed.all():
+        coords = {"time": times, "axis": axis}
+        tree["log_likelihood"] = xr.Dataset(
+            {"v": (("chain", "draw", "time", "axis"), pointwise)}, coords={**chain_coords, **coords}
+        )
+        tree["observed_data"] = xr.Dataset({"v": (("time", "axis"), values)}, coords=coords)
+    else:
+        # Missing cells carry no likelihood term; PSIS needs them absent, not zero.
+        rows, cols = np.nonzero(observed)
+        coords = {"time": ("obs", times[rows]), "axis": ("obs", axis[cols])}
+        tree["log_likelihood"] = xr.Dataset(
+            {"v": (("chain", "draw", "obs"), pointwise[..., rows, cols])}, coords={**chain_coords, **coords}
+        )
+        tree["observed_data"] = xr.Dataset({"v": (("obs",), values[rows, cols])}, coords=coords)
+    tree.attrs["gpnoise_family"] = fam.name
+    return tree

@@ -1,0 +1,64 @@
+"""Kernel comparison: the table ArviZ gives, from ML-II plug-in or NUTS posteriors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gpnoise
+from gpnoise import InputError
+from gpnoise.comparison import COLUMNS, lfo_ml2
+from gpnoise.kernels import Matern32, White
+
+
+@pytest.fixture(scope="module")
+def series():
+    times = 0.2 * np.arange(300)
+    return times, gpnoise.simulate.noise(Matern32(1.0, 1.5) + White(0.02), times, 2, rng=11)
+
+
+def test_ml2_table_ranks_the_generating_family_over_white_and_exponential(series):
+    times, values = series
+    table = gpnoise.compare(values, times, ["white", "exponential+white", "matern32+white"], method="ml2")
+    assert list(table.columns) == COLUMNS
+    assert table.index[0] == "matern32+white"
+    assert table.index[-1] == "white"
+    assert table["weight"].sum() == pytest.approx(1.0)
+    assert table.loc["matern32+white", "elpd_diff"] == 0.0
+    fit = gpnoise.fit_ml2(values, times, "matern32+white")
+    assert table.loc["matern32+white", "elpd"] == pytest.approx(fit.log_likelihood, rel=1e-9)
+    assert (table["dse"].iloc[1:] > 0).all()
+
+
+def test_nuts_table_comes_from_arviz_compare(series):
+    times, values = series
+    table = gpnoise.compare(
+        values[:150], times[:150], ["white", "matern32+white"], method="nuts", draws=200, tune=200, random_seed=2
+    )
+    assert list(table.columns) == COLUMNS
+    assert table.index[0] == "matern32+white"
+    assert table.loc["white", "elpd_diff"] < -10 * table.loc["white", "dse"]
+
+
+def test_exact_lfo_for_ml2_prefers_the_correlated_model(series):
+    times, values = series
+    elpd_matern, pointwise = lfo_ml2(values[:120], times[:120], "matern32+white", min_observations=100, refit_every=5)
+    elpd_white, _ = lfo_ml2(values[:120], times[:120], "white", min_observations=100, refit_every=5)
+    assert pointwise.shape == (20, 2)
+    assert elpd_matern == pytest.approx(np.nansum(pointwise))
+    assert elpd_matern > elpd_white
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"kernels": ["matern32"]}, "at least two"),
+        ({"kernels": ["matern32", "matern32"]}, "each family may appear once"),
+        ({"method": "waic"}, "method: expected 'ml2' or 'nuts'"),
+    ],
+)
+def test_compare_rejects_bad_input(series, kwargs, message):
+    times, values = series
+    arguments = {"kernels": ["white", "matern32"], **kwargs}
+    with pytest.raises(InputError, match=message):
+        gpnoise.compare(values, times, **arguments)

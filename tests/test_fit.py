@@ -1,0 +1,196 @@
+"""The fitting layer: O(T) likelihoods against dense and celerite2, gradients, ML-II against scikit-learn."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gpnoise
+from gpnoise import InputError
+from gpnoise.errors import DenseLikelihoodWarning, LengthscaleWarning
+from gpnoise.fit import dense_log_likelihood, family, family_log_likelihood, log_likelihood
+from gpnoise.fit import likelihood as likelihood_module
+from gpnoise.kernels import RBF, Exponential, Matern32, Matern52, White
+
+#: Each family with test parameters (the catalogue every fitting test loops over).
+FAMILY_PARAMS = {
+    "white": [0.5],
+    "exponential": [0.7, 2.0],
+    "exponential+white": [0.7, 2.0, 0.05],
+    "matern32": [1.0, 3.0],
+    "matern32+white": [1.0, 3.0, 0.1],
+    "matern52": [0.8, 2.5],
+    "matern52+white": [0.8, 2.5, 0.05],
+    "rbf+white": [1.0, 2.0, 0.1],
+    "rationalquadratic+white": [1.0, 2.0, 0.7, 0.1],
+}
+
+
+def irregular_series(fam_name: str, seed: int = 0, size: int = 150, axes: int = 2):
+    rng = np.random.default_rng(seed)
+    times = np.cumsum(rng.uniform(0.2, 1.5, size))
+    fam = family(fam_name)
+    kernel = fam.kernel(dict(zip(fam.param_names, FAMILY_PARAMS[fam_name], strict=True)))
+    values = gpnoise.simulate.noise(kernel, times, axes, rng=seed + 1)
+    values[rng.uniform(size=values.shape) < 0.1] = np.nan
+    return fam, kernel, times, values
+
+
+@pytest.mark.parametrize("name", FAMILY_PARAMS)
+def test_family_likelihood_equals_dense(name):
+    fam, kernel, times, values = irregular_series(name)
+    total, _, log_pred = family_log_likelihood(fam, FAMILY_PARAMS[name], times, values)
+    dense = dense_log_likelihood(values, times, kernel)
+    assert total == pytest.approx(dense.total, rel=1e-10, abs=1e-9)
+    np.testing.assert_allclose(log_pred, dense.log_pred, rtol=1e-8, atol=1e-9)
+    assert np.all(log_pred[np.isnan(values)] == 0.0)
+
+
+@pytest.mark.parametrize("name", FAMILY_PARAMS)
+def test_family_gradient_matches_finite_differences(name):
+    fam, _, times, values = irregular_series(name, seed=3)
+    params = np.array(FAMILY_PARAMS[name], dtype=float)
+    _, grad, _ = family_log_likelihood(fam, params, times, values)
+    for i in range(params.size):
+        step = 1e-6 * params[i]
+        up, down = params.copy(), params.copy()
+        up[i] += step
+        down[i] -= step
+        numeric = (
+            family_log_likelihood(fam, up, times, values, False)[0]
+            - family_log_likelihood(fam, down, times, values, False)[0]
+        ) / (2 * step)
+        assert grad[i] == pytest.approx(numeric, rel=1e-5, abs=1e-6), fam.param_names[i]
+
+
+@pytest.mark.parametrize(
+    "kernel",
+    [
+        Matern32(1.0, 2.0) + Exponential(0.3, 5.0) + White(0.05),
+        Matern52(0.5, 1.0) * Exponential(1.0, 8.0),
+        2.0 * Matern32(0.4, 1.5),
+        White(0.3),
+    ],
+)
+def test_generic_state_space_likelihood_equals_dense(kernel):
+    rng = np.random.default_rng(5)
+    times = np.cumsum(rng.uniform(0.2, 1.5, 120))
+    values = gpnoise.simulate.noise(kernel, times, 3, rng=6)
+    values[10:13, 1] = np.nan
+    fast, dense = log_likelihood(values, times, kernel), dense_log_likelihood(values, times, kernel)
+    assert fast.total == pytest.approx(dense.total, rel=1e-10)
+    np.testing.assert_allclose(fast.log_pred, dense.log_pred, rtol=1e-8, atol=1e-9)
+
+
+def test_per_axis_kernels():
+    rng = np.random.default_rng(2)
+    times = np.arange(80.0)
+    kernels = [Matern32(1.0, 3.0), Exponential(0.5, 1.0) + White(0.1)]
+    values = np.column_stack([gpnoise.simulate.noise(k, times, 1, rng=rng)[:, 0] for k in kernels])
+    joint = log_likelihood(values, times, kernels)
+    separate = sum(log_likelihood(values[:, [a]], times, k).total for a, k in enumerate(kernels))
+    assert joint.total == pytest.approx(separate, rel=1e-12)
+
+
+def test_exponential_and_matern32_match_celerite2():
+    celerite2 = pytest.importorskip("celerite2")
+    terms = pytest.importorskip("celerite2.terms")
+    rng = np.random.default_rng(9)
+    times = np.cumsum(rng.uniform(0.1, 1.0, 400))
+    cases = [
+        (Exponential(0.7, 2.0) + White(0.05), terms.RealTerm(a=0.7, c=1 / 2.0), 0.05),
+        (Matern32(1.3, 1.7) + White(0.02), terms.Matern32Term(sigma=np.sqrt(1.3), rho=1.7, eps=1e-12), 0.02),
+    ]
+    for kernel, term, white in cases:
+        y = gpnoise.simulate.noise(kernel, times, 1, rng=10)[:, 0]
+        gp = celerite2.GaussianProcess(term, mean=0.0)
+        gp.compute(times, yerr=np.sqrt(white))
+        assert log_likelihood(y, times, kernel).total == pytest.approx(gp.log_likelihood(y), rel=1e-9)
+
+
+def test_dense_likelihood_warns_on_long_series(monkeypatch):
+    monkeypatch.setattr(likelihood_module, "DENSE_WARN_POINTS", 50)
+    times = np.arange(60.0)
+    with pytest.warns(DenseLikelihoodWarning, match="no state-space form"):
+        log_likelihood(np.zeros(60), times, RBF(1.0, 2.0) + White(0.1))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"v": np.zeros((5, 2)), "t": [0, 1, 1, 2, 3]}, "t: times must be strictly increasing"),
+        ({"v": np.full(5, np.nan)}, "v: every value is missing"),
+        ({"v": np.zeros((0, 2))}, "v: expected shape"),
+        ({"kernel": None}, "kernel: a Kernel is required"),
+    ],
+)
+def test_likelihood_rejects_bad_input(kwargs, message):
+    arguments = {"v": np.zeros(5), "kernel": Matern32(), **kwargs}
+    with pytest.raises(InputError, match=message):
+        log_likelihood(**arguments)
+
+
+# --- ML-II ---------------------------------------------------------------------------
+
+
+def test_ml2_matches_scikit_learn_optimum():
+    gp_module = pytest.importorskip("sklearn.gaussian_process")
+    k = pytest.importorskip("sklearn.gaussian_process.kernels")
+    times = 0.1 * np.arange(300)
+    values = gpnoise.simulate.noise(Matern32(1.0, 1.5) + White(0.05), times, 1, rng=3)
+    ours = gpnoise.fit_ml2(values, times, "matern32+white")
+    kernel = k.ConstantKernel(1.0, (1e-5, 1e5)) * k.Matern(1.0, (1e-3, 1e4), nu=1.5) + k.WhiteKernel(0.1, (1e-8, 1e3))
+    theirs = gp_module.GaussianProcessRegressor(kernel, alpha=0.0, n_restarts_optimizer=2, random_state=0)
+    theirs.fit(times[:, None], values[:, 0])
+    fitted = theirs.kernel_
+    assert ours.params["variance"] == pytest.approx(fitted.k1.k1.constant_value, rel=0.02)
+    assert ours.params["lengthscale"] == pytest.approx(fitted.k1.k2.length_scale, rel=0.02)
+    assert ours.params["white_variance"] == pytest.approx(fitted.k2.noise_level, rel=0.02)
+    assert ours.log_likelihood >= theirs.log_marginal_likelihood_value_ - 1e-6
+    assert ours.converged
+
+
+@pytest.mark.parametrize("name", ["exponential+white", "matern32+white", "matern52"])
+def test_ml2_recovers_the_generating_parameters(name):
+    fam = family(name)
+    truth = dict(zip(fam.param_names, FAMILY_PARAMS[name], strict=True))
+    times = 0.25 * np.arange(4000)
+    values = gpnoise.simulate.noise(fam.kernel(truth), times, 2, rng=4)
+    fit = gpnoise.fit_ml2(values, times, fam)
+    for param, value in truth.items():
+        assert fit.params[param] == pytest.approx(value, rel=0.25), param
+    assert fit.log_pred.shape == values.shape
+    assert fit.log_likelihood == pytest.approx(float(fit.log_pred.sum()))
+    assert isinstance(fit.kernel, gpnoise.kernels.Kernel)
+    with pytest.raises(TypeError):
+        fit.params["variance"] = 1.0  # type: ignore[index]
+
+
+def test_ml2_accepts_a_kernel_as_family_and_start():
+    times = np.arange(200.0)
+    values = gpnoise.simulate.noise(Matern52(1.0, 4.0) + White(0.1), times, 1, rng=8)
+    from_kernel = gpnoise.fit_ml2(values, times, Matern52(2.0, 2.0) + White(0.5))
+    from_name = gpnoise.fit_ml2(values, times, "matern52+white")
+    assert from_kernel.family == "matern52+white"
+    assert from_kernel.log_likelihood == pytest.approx(from_name.log_likelihood, abs=1e-4)
+
+
+def test_ml2_warns_when_the_lengthscale_outruns_the_data():
+    times = np.arange(200.0)
+    walk = np.cumsum(np.random.default_rng(1).normal(size=200)) + 50.0  # drift, not noise
+    with pytest.warns(LengthscaleWarning, match="drift, not noise"):
+        gpnoise.fit_ml2(walk, times, "exponential")  # a random walk is the OU limit l -> inf
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"kernel": "matern33"}, "unknown kernel family 'matern33'"),
+        ({"kernel": "matern32+rbf"}, "unknown kernel family"),
+        ({"kernel": Matern32() * Exponential()}, "cannot fit"),
+        ({"restarts": 0}, "restarts: expected an integer >= 1"),
+    ],
+)
+def test_ml2_rejects_bad_input(kwargs, message):
+    with pytest.raises(InputError, match=message):
+        gpnoise.fit_ml2(np.random.default_rng(0).normal(size=50), None, **kwargs)
