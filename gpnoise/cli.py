@@ -20,7 +20,15 @@ examples:
   gpnoise fit noise.csv --kernel matern32+white        ML-II fit of a noise series (CSV: t,x,y,...)
   gpnoise fit noise.csv --method nuts --out post.nc    full posterior with NUTS, saved for ArviZ
   gpnoise compare noise.csv --kernels white,matern32   which kernel family predicts the noise best
+  gpnoise noise est.txt ref.txt -o noise.csv           position error of an estimate against ground truth
 """
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit code 2); subcommand parsers inherit it."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _positive_int(text: str) -> int:
@@ -166,6 +174,43 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _noise(args: argparse.Namespace) -> int:
+    import warnings
+
+    import numpy as np
+
+    from gpnoise.data import DuplicateTimestampWarning, position_error, read_trajectory, write_noise_csv
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DuplicateTimestampWarning)
+        estimate = read_trajectory(args.estimate, args.format, args.times)
+        reference = read_trajectory(args.reference, args.reference_format or args.format, args.reference_times)
+    for warning in caught:
+        print(f"gpnoise noise: warning: {warning.message}", file=sys.stderr)
+    series = position_error(estimate, reference, max_dt=args.max_dt, align=args.align)
+    try:
+        write_noise_csv(args.output, series.t, series.error, ("x", "y", "z"))
+    except OSError as error:
+        raise InputError(f"-o: cannot write {args.output}: {error.strerror}") from None
+    rmse = float(np.sqrt(np.mean(np.sum(series.error**2, axis=1))))
+    print(
+        f"gpnoise noise: {series.t.size} associated poses of {estimate.t.size}, {args.align} alignment "
+        f"(scale {series.scale:.4f}), position RMSE {rmse:.4g}; wrote {args.output}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _max_dt(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
 def _sampler_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--draws", type=_positive_int, default=1000, help="NUTS draws per chain (default 1000)")
     parser.add_argument("--tune", type=_positive_int, default=1000, help="NUTS tuning steps per chain (default 1000)")
@@ -174,9 +219,7 @@ def _sampler_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="gpnoise", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    parser = _Parser(prog="gpnoise", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     demo = commands.add_parser(
         "demo",
@@ -231,6 +274,27 @@ def build_parser() -> argparse.ArgumentParser:
     _sampler_options(comp)
     comp.add_argument("--json", action="store_true", help="print the table as JSON, best first")
     comp.set_defaults(run=_compare)
+
+    noise = commands.add_parser(
+        "noise",
+        help="extract the position-error series of an estimate against a reference trajectory",
+        description="Associate estimate and reference poses by timestamp, align rigidly (Umeyama) and "
+        "write the position error (estimate minus reference) as a noise series CSV t,x,y,z.\n\n"
+        "formats: tum (t x y z qx qy qz qw), kitti (3x4 poses; times via --times), euroc (ground-truth "
+        "CSV, ns), csv (header t,x,y,z)\n\nexample:\n"
+        "  gpnoise noise rgbdslam.txt groundtruth.txt --format tum -o noise.csv",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    noise.add_argument("estimate", help="estimated trajectory")
+    noise.add_argument("reference", help="reference (ground-truth) trajectory")
+    noise.add_argument("--format", default="tum", choices=("tum", "kitti", "euroc", "csv"), help="estimate format")
+    noise.add_argument("--reference-format", choices=("tum", "kitti", "euroc", "csv"), help="default: --format")
+    noise.add_argument("--times", help="times file for a kitti estimate")
+    noise.add_argument("--reference-times", help="times file for a kitti reference")
+    noise.add_argument("--max-dt", type=_max_dt, default=0.02, help="association tolerance in s (default 0.02)")
+    noise.add_argument("--align", choices=("se3", "sim3", "none"), default="se3", help="alignment (default se3)")
+    noise.add_argument("-o", "--output", required=True, help="output CSV (t,x,y,z)")
+    noise.set_defaults(run=_noise)
     return parser
 
 

@@ -127,3 +127,54 @@ def test_fit_and_compare_errors_are_one_line_exit_2(noise_csv, tmp_path, args, m
     assert done.returncode == 2
     assert message in done.stderr
     assert done.stderr.strip().count("\n") == 0, done.stderr
+
+
+def test_noise_command_writes_the_error_series(tmp_path):
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from gpnoise.data import read_noise_csv
+
+    rng = np.random.default_rng(0)
+    t = np.arange(100) * 0.033
+    truth = np.cumsum(rng.normal(scale=0.01, size=(100, 3)), axis=0)
+    error = rng.normal(scale=0.002, size=(100, 3))
+    rotation = Rotation.from_euler("z", 30, degrees=True)
+    moved = rotation.apply(truth + error) + np.array([1.0, 2.0, 3.0])  # the estimate lives in another frame
+    quat = np.tile([0, 0, 0, 1.0], (100, 1))
+    (tmp_path / "ref.txt").write_text("\n".join(" ".join(map(str, (t[i], *truth[i], *quat[i]))) for i in range(100)))
+    lines = [" ".join(map(str, (t[i] + 0.004, *moved[i], *quat[i]))) for i in range(100)]
+    (tmp_path / "est.txt").write_text("\n".join([*lines[:50], lines[49], *lines[50:]]))  # one repeated stamp
+    out = tmp_path / "noise.csv"
+    done = run_cli("noise", str(tmp_path / "est.txt"), str(tmp_path / "ref.txt"), "-o", str(out))
+    assert done.returncode == 0, done.stderr
+    assert "dropped 1 poses with repeated timestamps" in done.stderr
+    series = read_noise_csv(out)
+    assert series.axes == ("x", "y", "z")
+    centred = error - error.mean(axis=0)
+    # Recovered up to what the rigid fit absorbs of the noise itself (a small rotation).
+    assert np.max(np.abs(series.v - centred)) < 1e-3
+    for axis in range(3):
+        assert np.corrcoef(series.v[:, axis], centred[:, axis])[0, 1] > 0.95
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("noise", "/no/est.txt", "{ref}", "-o", "x.csv"), "/no/est.txt: no such file"),
+        (("noise", "{garbage}", "{ref}", "-o", "x.csv"), "not a text file"),
+        (("noise", "{ref}", "{ref}", "--max-dt", "-1", "-o", "x.csv"), "expected a positive number of seconds"),
+        (("noise", "{ref}", "{far}", "-o", "x.csv"), "only 0 estimate poses lie within max_dt"),
+    ],
+)
+def test_noise_command_errors(tmp_path, args, message):
+    (tmp_path / "ref.txt").write_text("\n".join(f"{i} 0 0 {i} 0 0 0 1" for i in range(20)))
+    (tmp_path / "far.txt").write_text("\n".join(f"{i + 1000} 0 0 {i} 0 0 0 1" for i in range(20)))
+    (tmp_path / "garbage.txt").write_bytes(b"\x89PNG\r\n\x1a\n")
+    filled = [
+        a.format(ref=tmp_path / "ref.txt", far=tmp_path / "far.txt", garbage=tmp_path / "garbage.txt") for a in args
+    ]
+    done = run_cli(*filled)
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert done.stderr.strip().count("\n") == 0, done.stderr

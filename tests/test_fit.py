@@ -194,3 +194,31 @@ def test_ml2_warns_when_the_lengthscale_outruns_the_data():
 def test_ml2_rejects_bad_input(kwargs, message):
     with pytest.raises(InputError, match=message):
         gpnoise.fit_ml2(np.random.default_rng(0).normal(size=50), None, **kwargs)
+
+
+# --- predictive checks ---------------------------------------------------------------
+
+
+def test_acf_matches_statsmodels():
+    tsa = pytest.importorskip("statsmodels.tsa.stattools")
+    v = gpnoise.simulate.noise(Matern32(1.0, 3.0), np.arange(300.0), 2, rng=1)
+    from gpnoise.fit.checks import acf
+
+    ours = acf(v, 20)
+    for axis in range(2):
+        np.testing.assert_allclose(ours[:, axis], tsa.acf(v[:, axis], nlags=20, fft=False), rtol=1e-12)
+
+
+def test_predictive_acf_check_separates_correlated_from_white_models():
+    from gpnoise.fit.checks import acf_check
+
+    times = 0.1 * np.arange(600)
+    v = gpnoise.simulate.noise(Matern32(1.0, 1.0) + White(0.02), times, 2, rng=2)
+    good = acf_check(gpnoise.fit_ml2(v, times, "matern32+white"), v, times, max_lag=25, num_draws=60, rng=3)
+    white = acf_check(gpnoise.fit_ml2(v, times, "white"), v, times, max_lag=25, num_draws=60, rng=3)
+    assert good.simulated.shape == (60, 26, 2)
+    assert np.all(good.outside <= 0.2)
+    assert np.all(white.outside >= 0.5)
+    draws = {"variance": np.full(5, 1.0), "lengthscale": np.full(5, 1.0), "white_variance": np.full(5, 0.02)}
+    explicit = acf_check(draws, v, times, max_lag=5, num_draws=10, kernel="matern32+white", rng=1)
+    assert explicit.data.shape == (6, 2)

@@ -73,6 +73,12 @@ def test_posterior_run_has_arviz_groups_and_recovers_truth(series):
     np.testing.assert_array_equal(tree["observed_data"]["v"].values, values[~np.isnan(values)])
     loo = az.loo(tree)
     assert np.isfinite(loo.elpd)
+    # Posterior predictive ACF check straight from the tree (missing cell mirrored).
+    from gpnoise.fit.checks import acf_check
+
+    check = acf_check(tree, values, times, max_lag=10, num_draws=30, rng=0)
+    assert check.simulated.shape == (30, 11, 2)
+    assert np.all(check.outside <= 0.3)
 
 
 def test_priors_can_be_overridden(series):

@@ -29,7 +29,9 @@ def read_noise_csv(path: str | Path) -> NoiseSeries:
         text = path.read_text()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as error:
+    except UnicodeDecodeError as error:
+        raise InputError(f"{path}: not a text file (undecodable byte at offset {error.start})") from None
+    except OSError as error:
         raise InputError(f"{path}: cannot read: {getattr(error, 'strerror', None) or error}") from None
     rows = [row for row in csv.reader(text.splitlines()) if row and any(cell.strip() for cell in row)]
     if not rows:

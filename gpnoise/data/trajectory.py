@@ -1,0 +1,268 @@
+"""Trajectory files, timestamp association, rigid alignment, and the position-error series.
+
+Formats, named the same everywhere (`format=` here, `--format` on the command line):
+
+- ``tum``: ``t x y z qx qy qz qw`` per line, whitespace separated, ``#`` comments (TUM RGB-D).
+- ``kitti``: 12 numbers per line, the row-major 3x4 pose [R | p]; times from a separate
+  file (one per line, KITTI ``times.txt``) or the line index.
+- ``euroc``: EuRoC ground-truth CSV, nanosecond timestamps first, then p (x, y, z) and
+  q (w, x, y, z), further columns ignored; ``#`` header line.
+- ``csv``: a header naming ``t,x,y,z`` (and optionally ``qx,qy,qz,qw``).
+
+The error series follows the TUM/evo convention: associate each estimate with the nearest
+reference pose in time (within ``max_dt``), align the estimate to the reference rigidly
+(Umeyama 1991, "Least-squares estimation of transformation parameters between two point
+patterns"), and take estimate minus reference positions.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from gpnoise.errors import InputError
+
+FORMATS = ("tum", "kitti", "euroc", "csv")
+ALIGNMENTS = ("se3", "sim3", "none")
+
+
+class DuplicateTimestampWarning(UserWarning):
+    """A trajectory file repeated timestamps; the repeats were dropped."""
+
+
+class Trajectory(NamedTuple):
+    """Poses over time: t (T,) seconds, increasing; position (T, 3); orientation (T, 4) xyzw or None."""
+
+    t: np.ndarray
+    position: np.ndarray
+    orientation: np.ndarray | None
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, not a trajectory file") from None
+    except UnicodeDecodeError as error:
+        raise InputError(f"{path}: not a text file (undecodable byte at offset {error.start})") from None
+    except OSError as error:
+        raise InputError(f"{path}: cannot read: {getattr(error, 'strerror', None) or error}") from None
+
+
+def _numbers(path: Path, line_number: int, fields: list[str], expected: int | None, minimum: int = 0) -> list[float]:
+    if expected is not None and len(fields) != expected:
+        raise InputError(f"{path}:{line_number}: expected {expected} values, got {len(fields)}")
+    if len(fields) < minimum:
+        raise InputError(f"{path}:{line_number}: expected at least {minimum} values, got {len(fields)}")
+    try:
+        values = [float(field) for field in fields]
+    except ValueError:
+        bad = next(f for f in fields if not _is_float(f))
+        raise InputError(f"{path}:{line_number}: not a number: {bad!r}") from None
+    if not all(math.isfinite(v) for v in values):
+        raise InputError(f"{path}:{line_number}: non-finite value")
+    return values
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _finish(path: Path, times: np.ndarray, position: np.ndarray, orientation: np.ndarray | None) -> Trajectory:
+    """Sort checks, duplicate removal (with a warning that counts them), minimum size."""
+    if times.size == 0:
+        raise InputError(f"{path}: no poses found")
+    if np.any(np.diff(times) < 0):
+        i = int(np.flatnonzero(np.diff(times) < 0)[0]) + 1
+        raise InputError(
+            f"{path}: timestamps must not decrease (pose {i + 1} at t = {times[i]!r} after {times[i - 1]!r})"
+        )
+    repeated = np.concatenate([[False], np.diff(times) == 0])
+    if repeated.any():
+        warnings.warn(
+            f"{path}: dropped {int(repeated.sum())} poses with repeated timestamps",
+            DuplicateTimestampWarning,
+            stacklevel=3,
+        )
+        keep = ~repeated
+        times, position = times[keep], position[keep]
+        orientation = orientation[keep] if orientation is not None else None
+    return Trajectory(times, position, orientation)
+
+
+def read_tum(path: str | Path) -> Trajectory:
+    """A TUM trajectory: ``t x y z qx qy qz qw`` per line, comments with ``#``."""
+    path = Path(path)
+    rows = []
+    for line_number, line in enumerate(_read_text(path).splitlines(), start=1):
+        text = line.split("#", 1)[0].strip()
+        if text:
+            rows.append(_numbers(path, line_number, text.replace(",", " ").split(), 8))
+    data = np.array(rows, dtype=float).reshape(-1, 8)
+    return _finish(path, data[:, 0], data[:, 1:4], data[:, 4:8])
+
+
+def _quaternion_from_matrix(rotation: np.ndarray) -> np.ndarray:
+    """xyzw quaternions from rotation matrices (..., 3, 3), via scipy."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(rotation).as_quat()
+
+
+def read_kitti(path: str | Path, times: str | Path | None = None) -> Trajectory:
+    """KITTI poses (3x4 row-major per line) with times from ``times`` (one per line) or the index."""
+    path = Path(path)
+    rows = []
+    for line_number, line in enumerate(_read_text(path).splitlines(), start=1):
+        if line.strip():
+            rows.append(_numbers(path, line_number, line.split(), 12))
+    poses = np.array(rows, dtype=float).reshape(-1, 3, 4)
+    if times is None:
+        stamps = np.arange(poses.shape[0], dtype=float)
+    else:
+        times_path = Path(times)
+        stamps_list = []
+        for line_number, line in enumerate(_read_text(times_path).splitlines(), start=1):
+            if line.strip():
+                stamps_list.append(_numbers(times_path, line_number, line.split(), 1)[0])
+        stamps = np.array(stamps_list)
+        if stamps.size != poses.shape[0]:
+            raise InputError(f"{times_path}: {stamps.size} times for {poses.shape[0]} poses in {path}")
+    orientation = _quaternion_from_matrix(poses[:, :, :3]) if poses.size else None
+    return _finish(path, stamps, poses[:, :, 3], orientation)
+
+
+def read_euroc(path: str | Path) -> Trajectory:
+    """EuRoC ground truth CSV: ``t[ns], px, py, pz, qw, qx, qy, qz, ...``; ``#`` header."""
+    path = Path(path)
+    rows = []
+    for line_number, line in enumerate(_read_text(path).splitlines(), start=1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        rows.append(_numbers(path, line_number, [f.strip() for f in text.split(",")], None, minimum=8)[:8])
+    data = np.array(rows, dtype=float).reshape(-1, 8)
+    orientation = data[:, [5, 6, 7, 4]]  # wxyz -> xyzw
+    return _finish(path, data[:, 0] * 1e-9, data[:, 1:4], orientation)
+
+
+def read_csv_trajectory(path: str | Path) -> Trajectory:
+    """A CSV with a header naming t, x, y, z (and optionally qx, qy, qz, qw)."""
+    path = Path(path)
+    lines = [row for row in csv.reader(_read_text(path).splitlines()) if row and any(c.strip() for c in row)]
+    if not lines:
+        raise InputError(f"{path}: empty file (expected a header 't,x,y,z')")
+    header = [cell.strip().lower() for cell in lines[0]]
+    missing = [name for name in ("t", "x", "y", "z") if name not in header]
+    if missing:
+        raise InputError(f"{path}:1: header lacks column(s) {', '.join(missing)} (expected t,x,y,z)")
+    has_q = all(name in header for name in ("qx", "qy", "qz", "qw"))
+    wanted = ["t", "x", "y", "z", *(["qx", "qy", "qz", "qw"] if has_q else [])]
+    index = [header.index(name) for name in wanted]
+    rows = []
+    for line_number, row in enumerate(lines[1:], start=2):
+        values = _numbers(path, line_number, [c.strip() for c in row], len(header))
+        rows.append([values[i] for i in index])
+    data = np.array(rows, dtype=float).reshape(-1, len(wanted))
+    return _finish(path, data[:, 0], data[:, 1:4], data[:, 4:8] if has_q else None)
+
+
+def read_trajectory(path: str | Path, format: str = "tum", times: str | Path | None = None) -> Trajectory:  # noqa: A002
+    """Read a trajectory in one of :data:`FORMATS`; ``times`` is the KITTI times file."""
+    if format not in FORMATS:
+        raise InputError(f"format: expected one of {', '.join(FORMATS)}, got {format!r}")
+    if times is not None and format != "kitti":
+        raise InputError(f"times: a separate times file is only for the kitti format, not {format!r}")
+    if format == "tum":
+        return read_tum(path)
+    if format == "kitti":
+        return read_kitti(path, times)
+    if format == "euroc":
+        return read_euroc(path)
+    return read_csv_trajectory(path)
+
+
+def associate(estimate_t: np.ndarray, reference_t: np.ndarray, max_dt: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (i, j) matching each estimate time to the nearest reference time within max_dt.
+
+    A reference pose is used at most once (by the estimate closest to it). Returns two
+    increasing integer arrays of equal length.
+    """
+    if not (isinstance(max_dt, (int, float)) and max_dt > 0 and math.isfinite(max_dt)):
+        raise InputError(f"max_dt: expected a positive number of seconds, got {max_dt!r}")
+    right = np.clip(np.searchsorted(reference_t, estimate_t), 1, max(reference_t.size - 1, 1))
+    left = right - 1
+    left_gap = np.abs(estimate_t - reference_t[left])
+    right_gap = np.abs(reference_t[np.minimum(right, reference_t.size - 1)] - estimate_t)
+    nearest = np.where(right_gap < left_gap, np.minimum(right, reference_t.size - 1), left)
+    gaps = np.abs(reference_t[nearest] - estimate_t)
+    candidates = np.flatnonzero(gaps <= max_dt)
+    # One estimate per reference pose: keep the closest.
+    order = candidates[np.argsort(gaps[candidates], kind="stable")]
+    _, first = np.unique(nearest[order], return_index=True)
+    chosen = np.sort(order[first])
+    return chosen, nearest[chosen]
+
+
+def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rotation R, translation p and scale s minimising sum ||target - (s R source + p)||^2.
+
+    source, target : (N, 3). Umeyama (1991), eqs. 40-42; a reflection is excluded.
+    """
+    mean_s, mean_t = source.mean(axis=0), target.mean(axis=0)
+    centred_s, centred_t = source - mean_s, target - mean_t
+    covariance = centred_t.T @ centred_s / source.shape[0]
+    u, singular, vt = np.linalg.svd(covariance)
+    sign = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2, 2] = -1.0
+    rotation = u @ sign @ vt
+    scale = float(np.trace(np.diag(singular) @ sign) / np.mean(np.sum(centred_s**2, axis=1))) if with_scale else 1.0
+    translation = mean_t - scale * rotation @ mean_s
+    return rotation, translation, scale
+
+
+class ErrorSeries(NamedTuple):
+    """The position error of an estimate: t (T,), error (T, 3) = aligned estimate - reference.
+
+    rotation (3, 3), translation (3,), scale: the alignment applied to the estimate;
+    pairs: number of associated poses (= T).
+    """
+
+    t: np.ndarray
+    error: np.ndarray
+    rotation: np.ndarray
+    translation: np.ndarray
+    scale: float
+
+
+def position_error(
+    estimate: Trajectory, reference: Trajectory, max_dt: float = 0.02, align: str = "se3", min_pairs: int = 10
+) -> ErrorSeries:
+    """Associate, align (``se3`` default, ``sim3`` for monocular scale, ``none``) and subtract."""
+    if align not in ALIGNMENTS:
+        raise InputError(f"align: expected one of {', '.join(ALIGNMENTS)}, got {align!r}")
+    i, j = associate(estimate.t, reference.t, max_dt)
+    if i.size < min_pairs:
+        raise InputError(
+            f"only {i.size} estimate poses lie within max_dt = {max_dt} s of a reference pose "
+            f"(need {min_pairs}); check that both files use the same clock"
+        )
+    source, target = estimate.position[i], reference.position[j]
+    if align == "none":
+        rotation, translation, scale = np.eye(3), np.zeros(3), 1.0
+    else:
+        rotation, translation, scale = umeyama(source, target, with_scale=align == "sim3")
+    aligned = scale * source @ rotation.T + translation
+    return ErrorSeries(estimate.t[i], aligned - target, rotation, translation, scale)

@@ -1,0 +1,123 @@
+"""Predictive checks: noise series drawn from a fitted model, their autocorrelation beside the data's.
+
+A model that captures the noise's correlation produces series whose sample ACF brackets
+the data's; the white model's ACF is ~0 beyond lag 0 while perception errors' is not.
+Lags are in samples (for irregular times, the ACF is over sample index).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpnoise import simulate
+from gpnoise.errors import InputError
+from gpnoise.fit.families import Family, family
+from gpnoise.fit.likelihood import check_series
+
+
+def acf(v: np.ndarray, max_lag: int = 30) -> np.ndarray:
+    """Sample autocorrelation per axis, NaN-aware: shape (max_lag + 1, m), row 0 = 1.
+
+    r_k = sum_t x_t x_{t+k} / sum_t x_t^2 over pairs where both values exist, x = v - mean
+    (the standard biased estimator of Box & Jenkins, which keeps the ACF positive definite).
+    """
+    values = np.asarray(v, dtype=float)
+    values = values[:, None] if values.ndim == 1 else values
+    if not isinstance(max_lag, int) or max_lag < 0 or max_lag >= values.shape[0]:
+        raise InputError(f"max_lag: expected an integer in [0, T) = [0, {values.shape[0]}), got {max_lag!r}")
+    centred = np.nan_to_num(values - np.nanmean(values, axis=0))
+    denominator = np.sum(centred**2, axis=0)
+    out = np.empty((max_lag + 1, values.shape[1]))
+    for lag in range(max_lag + 1):
+        out[lag] = np.sum(centred[lag:] * centred[: values.shape[0] - lag], axis=0) / denominator
+    return out
+
+
+def white_noise_band(num_steps: int, level: float = 0.95) -> float:
+    """Half-width of the band in which the ACF of white noise lies at each lag (about 1.96/sqrt(T))."""
+    import scipy.stats
+
+    return float(scipy.stats.norm.ppf(0.5 + level / 2.0) / np.sqrt(num_steps))
+
+
+@dataclass(frozen=True)
+class ACFCheck:
+    """Data ACF against the ACFs of series simulated from the model.
+
+    Attributes
+    ----------
+    lags : ndarray, shape (L + 1,)
+    data : ndarray, shape (L + 1, m)            ACF of the observed series
+    simulated : ndarray, shape (S, L + 1, m)    ACF of each simulated series
+    lower, upper : ndarray, shape (L + 1, m)    central 95% band of the simulated ACFs
+    outside : ndarray, shape (m,)               fraction of lags 1..L where the data leave the band
+    """
+
+    lags: np.ndarray
+    data: np.ndarray
+    simulated: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    outside: np.ndarray
+
+
+def _draws_from(source: object, fam: Family | None, num_draws: int, rng: np.random.Generator):
+    """(family, list of parameter dicts) from a DataTree, an ML2Result or explicit draws."""
+    from gpnoise.fit.ml2 import ML2Result
+
+    if isinstance(source, ML2Result):
+        return family(source.family), [dict(source.params)] * num_draws
+    if hasattr(source, "children") and "posterior" in source.children:  # a fit_posterior DataTree
+        fam = fam or family(source.attrs.get("gpnoise_family", ""))
+        posterior = source["posterior"]
+        stacked = {name: posterior[name].values.ravel() for name in fam.param_names}
+        return _draws_from(stacked, fam, num_draws, rng)
+    if isinstance(source, Mapping):
+        if fam is None:
+            raise InputError("kernel: give the family when passing parameter draws")
+        arrays = {name: np.atleast_1d(np.asarray(source[name], dtype=float)).ravel() for name in fam.param_names}
+        size = next(iter(arrays.values())).size
+        picks = rng.choice(size, size=num_draws, replace=size < num_draws)
+        return fam, [{name: float(arrays[name][i]) for name in fam.param_names} for i in picks]
+    raise InputError("source: expected a fit_posterior DataTree, an ML2Result or a dict of draws")
+
+
+def simulate_from_fit(
+    source: object, t: object, axes: int, num_draws: int = 100, kernel: str | Family | None = None, rng=None
+) -> np.ndarray:
+    """Noise series drawn from a fitted model: shape (S, T, axes), one parameter draw per series.
+
+    ``source`` is a fit_posterior DataTree (posterior predictive), an ML2Result (plug-in),
+    or a dict of parameter draws with ``kernel`` naming the family.
+    """
+    rng = np.random.default_rng(rng)
+    fam, draws = _draws_from(source, family(kernel) if kernel is not None else None, num_draws, rng)
+    times = np.asarray(t, dtype=float)
+    return np.stack([simulate.noise(fam.kernel(params), times, axes, rng) for params in draws])
+
+
+def acf_check(
+    source: object,
+    v: object,
+    t: object = None,
+    max_lag: int = 30,
+    num_draws: int = 100,
+    kernel: str | Family | None = None,
+    rng=None,
+) -> ACFCheck:
+    """Posterior (or plug-in) predictive check of the autocorrelation of a noise series."""
+    values, times = check_series(v, t)
+    simulated = simulate_from_fit(source, times, values.shape[1], num_draws, kernel, rng)
+    simulated[:, np.isnan(values)] = np.nan  # same missingness as the data
+    data_acf = acf(values, max_lag)
+    sim_acf = np.stack([acf(series, max_lag) for series in simulated])
+    lower, upper = np.quantile(sim_acf, [0.025, 0.975], axis=0)
+    outside = (
+        np.mean((data_acf[1:] < lower[1:]) | (data_acf[1:] > upper[1:]), axis=0)
+        if max_lag
+        else np.zeros(values.shape[1])
+    )
+    return ACFCheck(np.arange(max_lag + 1), data_acf, sim_acf, lower, upper, outside)
