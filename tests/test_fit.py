@@ -217,8 +217,9 @@ def test_predictive_acf_check_separates_correlated_from_white_models():
     good = acf_check(gpnoise.fit_ml2(v, times, "matern32+white"), v, times, max_lag=25, num_draws=60, rng=3)
     white = acf_check(gpnoise.fit_ml2(v, times, "white"), v, times, max_lag=25, num_draws=60, rng=3)
     assert good.simulated.shape == (60, 26, 2)
-    assert np.all(good.outside <= 0.2)
-    assert np.all(white.outside >= 0.5)
+    assert np.all(good.p_value > 0.05)
+    assert np.all(white.p_value == 0.0)
+    assert np.all(white.outside > 0.5)
     draws = {"variance": np.full(5, 1.0), "lengthscale": np.full(5, 1.0), "white_variance": np.full(5, 0.02)}
     explicit = acf_check(draws, v, times, max_lag=5, num_draws=10, kernel="matern32+white", rng=1)
     assert explicit.data.shape == (6, 2)

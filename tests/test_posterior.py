@@ -78,7 +78,7 @@ def test_posterior_run_has_arviz_groups_and_recovers_truth(series):
 
     check = acf_check(tree, values, times, max_lag=10, num_draws=30, rng=0)
     assert check.simulated.shape == (30, 11, 2)
-    assert np.all(check.outside <= 0.3)
+    assert np.all(check.p_value > 0.05)
 
 
 def test_priors_can_be_overridden(series):

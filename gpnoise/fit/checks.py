@@ -54,6 +54,12 @@ class ACFCheck:
     simulated : ndarray, shape (S, L + 1, m)    ACF of each simulated series
     lower, upper : ndarray, shape (L + 1, m)    central 95% band of the simulated ACFs
     outside : ndarray, shape (m,)               fraction of lags 1..L where the data leave the band
+                                                (descriptive: one series' ACF errors are correlated
+                                                across lags, so it leaves a pointwise band in runs)
+    p_value : ndarray, shape (m,)               posterior predictive p-value of the discrepancy
+                                                D = sum_k (r_k - mean simulated r_k)^2 over lags
+                                                1..L: the fraction of simulated series with D at
+                                                least the data's (~uniform for a right model)
     """
 
     lags: np.ndarray
@@ -62,6 +68,7 @@ class ACFCheck:
     lower: np.ndarray
     upper: np.ndarray
     outside: np.ndarray
+    p_value: np.ndarray
 
 
 def _draws_from(source: object, fam: Family | None, num_draws: int, rng: np.random.Generator):
@@ -110,14 +117,16 @@ def acf_check(
 ) -> ACFCheck:
     """Posterior (or plug-in) predictive check of the autocorrelation of a noise series."""
     values, times = check_series(v, t)
+    if not isinstance(max_lag, int) or max_lag < 1:
+        raise InputError(f"max_lag: expected an integer >= 1, got {max_lag!r}")
     simulated = simulate_from_fit(source, times, values.shape[1], num_draws, kernel, rng)
     simulated[:, np.isnan(values)] = np.nan  # same missingness as the data
     data_acf = acf(values, max_lag)
     sim_acf = np.stack([acf(series, max_lag) for series in simulated])
     lower, upper = np.quantile(sim_acf, [0.025, 0.975], axis=0)
-    outside = (
-        np.mean((data_acf[1:] < lower[1:]) | (data_acf[1:] > upper[1:]), axis=0)
-        if max_lag
-        else np.zeros(values.shape[1])
-    )
-    return ACFCheck(np.arange(max_lag + 1), data_acf, sim_acf, lower, upper, outside)
+    outside = np.mean((data_acf[1:] < lower[1:]) | (data_acf[1:] > upper[1:]), axis=0)
+    centre = sim_acf.mean(axis=0)
+    discrepancy_data = np.sum((data_acf[1:] - centre[1:]) ** 2, axis=0)
+    discrepancy_sim = np.sum((sim_acf[:, 1:] - centre[1:]) ** 2, axis=1)
+    p_value = np.mean(discrepancy_sim >= discrepancy_data, axis=0)
+    return ACFCheck(np.arange(max_lag + 1), data_acf, sim_acf, lower, upper, outside, p_value)
