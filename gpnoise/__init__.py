@@ -15,6 +15,7 @@ from gpnoise.errors import InputError
 from gpnoise.filters import METHODS, FilterResult, SmootherResult, filter, smooth
 from gpnoise.fit import log_likelihood
 from gpnoise.fit.ml2 import ML2Result, fit_ml2
+from gpnoise.posterior import DrawsResult, filter_draws
 from gpnoise.system import LinearGaussian, constant_velocity
 
 __version__ = "0.1.0"
@@ -33,6 +34,7 @@ def __getattr__(name: str):
 
 __all__ = [
     "METHODS",
+    "DrawsResult",
     "FilterResult",
     "InputError",
     "LinearGaussian",
@@ -40,7 +42,9 @@ __all__ = [
     "SmootherResult",
     "compare",
     "constant_velocity",
+    "diagnostics",
     "filter",
+    "filter_draws",
     "fit_ml2",
     "fit_posterior",
     "kernels",

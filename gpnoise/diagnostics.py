@@ -40,3 +40,95 @@ def coverage(result: FilterResult, truth: np.ndarray, level: float = 0.95) -> np
         raise InputError(f"level: expected a probability in (0, 1), got {level!r}")
     half_width = scipy.stats.norm.ppf(0.5 + level / 2.0) * result.std
     return np.mean(np.abs(_errors(result, truth)) <= half_width, axis=0)
+
+
+def chi2_band(dof: int, count: int, level: float = 0.95) -> tuple[float, float]:
+    """Two-sided band for the average of ``count`` independent chi^2(dof) values.
+
+    For NEES averaged over N Monte Carlo runs at one step (Bar-Shalom et al. 2001, sec. 5.4.2),
+    or NIS averaged over time (innovations of a correct filter are independent).
+    """
+    low, high = scipy.stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], df=dof * count)
+    return float(low / count), float(high / count)
+
+
+def _whitened_innovations(result: FilterResult) -> tuple[np.ndarray, np.ndarray]:
+    """Innovations whitened by the Cholesky factor of their covariance, observed axes only.
+
+    Returns (T, m) whitened values (NaN where missing) and the number observed per step.
+    """
+    innovation, cov = result.innovation, result.innovation_cov
+    out = np.full(innovation.shape, np.nan)
+    counts = np.zeros(innovation.shape[0], dtype=int)
+    for k in range(innovation.shape[0]):
+        idx = np.flatnonzero(~np.isnan(innovation[k]))
+        counts[k] = idx.size
+        if idx.size:
+            chol = np.linalg.cholesky(cov[k][np.ix_(idx, idx)])
+            out[k, idx] = np.linalg.solve(chol, innovation[k, idx])
+    return out, counts
+
+
+def nis(result: FilterResult) -> np.ndarray:
+    """Normalised innovation squared per step, shape (T,): chi^2(observed axes) when calibrated; NaN if none."""
+    whitened, counts = _whitened_innovations(result)
+    values = np.nansum(whitened**2, axis=1)
+    return np.where(counts > 0, values, np.nan)
+
+
+def ljung_box(series: np.ndarray, lags: int = 10) -> tuple[float, float]:
+    """Ljung-Box portmanteau test of whiteness: (Q, p-value) over lags 1..``lags``.
+
+    Q = T (T + 2) sum_k r_k^2 / (T - k) ~ chi^2(lags) for white noise (Ljung & Box 1978).
+    NaN entries are dropped first.
+    """
+    values = np.asarray(series, dtype=float).ravel()
+    values = values[~np.isnan(values)]
+    size = values.size
+    if not isinstance(lags, int) or not 1 <= lags < size:
+        raise InputError(f"lags: expected an integer in [1, {size}), got {lags!r}")
+    centred = values - values.mean()
+    denominator = np.sum(centred**2)
+    acf = np.array([np.sum(centred[k:] * centred[:-k]) / denominator for k in range(1, lags + 1)])
+    q = size * (size + 2) * np.sum(acf**2 / (size - np.arange(1, lags + 1)))
+    return float(q), float(scipy.stats.chi2.sf(q, df=lags))
+
+
+def evaluate(result: FilterResult, truth: np.ndarray, levels: tuple[float, ...] = (0.5, 0.9, 0.95), lags: int = 10):
+    """Accuracy and calibration of a filter result (or a draws mixture) against a truth.
+
+    Rows: RMSE per state; mean NEES with the chi^2 band it would have if errors were
+    independent over time (they are not for a single run: a guide, not a test); mean NIS
+    with its chi^2 band (innovations of a correct filter *are* independent); coverage of the
+    central intervals at ``levels`` per state; and the Ljung-Box test of the whitened
+    innovations (each axis), whose p-value should not be small for a well-modelled filter.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index: metric name. Columns: value, expected, low, high (the band, NaN where none).
+    """
+    import pandas as pd
+
+    truth = np.asarray(truth, dtype=float)
+    truth = truth[:, None] if truth.ndim == 1 else truth
+    num_steps, n = result.mean.shape
+    rows = {}
+    for i, value in enumerate(rmse(result, truth)):
+        rows[f"rmse[{i}]"] = (value, np.nan, np.nan, np.nan)
+    nees_band = chi2_band(n, num_steps)
+    rows["nees"] = (float(np.mean(nees(result, truth))), float(n), *nees_band)
+    nis_values = nis(result)
+    observed = np.isfinite(nis_values)
+    whitened, counts = _whitened_innovations(result)
+    mean_dof = float(np.mean(counts[observed])) if observed.any() else np.nan
+    nis_band = chi2_band(max(round(mean_dof), 1), int(observed.sum()))
+    rows["nis"] = (float(np.nanmean(nis_values)), mean_dof, *nis_band)
+    for level in levels:
+        for i, value in enumerate(coverage(result, truth, level)):
+            rows[f"coverage{level:g}[{i}]"] = (float(value), float(level), np.nan, np.nan)
+    for axis in range(whitened.shape[1]):
+        q, p = ljung_box(whitened[:, axis], lags)
+        rows[f"ljung_box_q[{axis}]"] = (q, float(lags), np.nan, float(scipy.stats.chi2.ppf(0.95, lags)))
+        rows[f"ljung_box_p[{axis}]"] = (p, np.nan, 0.05, 1.0)
+    return pd.DataFrame.from_dict(rows, orient="index", columns=["value", "expected", "low", "high"])

@@ -107,3 +107,106 @@ def format_table(rows: Sequence[ComparisonRow]) -> str:
         f"| {r.label} | {r.rmse:.4f} | {r.rms_from_exact:.4f} | {r.nees:.2f} | {r.coverage95:.3f} |" for r in rows
     ]
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class PluginRow:
+    """Calibration of the ML-II plug-in against the posterior mixture for one training length.
+
+    coverage95 and nees are averaged over seeds and test steps; lengthscale_ratio is the
+    median of ML-II lengthscale / truth (its spread shows how uncertain a short series is).
+    """
+
+    train_steps: int
+    plugin_coverage95: float
+    posterior_coverage95: float
+    plugin_nees: float
+    posterior_nees: float
+    lengthscale_ratio_median: float
+    lengthscale_ratio_iqr: tuple[float, float]
+
+
+def plugin_vs_posterior(
+    train_sizes: Sequence[int] = (100, 300, 1000),
+    seeds: Iterable[int] = range(8),
+    test_steps: int = 200,
+    draws: int = 500,
+    mixture_draws: int = 200,
+) -> list[PluginRow]:
+    """Does propagating the noise posterior calibrate better than the ML-II plug-in?
+
+    Truth: Matern-3/2 + white noise (variance 1, lengthscale 2 s, white 0.05), sampled at
+    10 Hz. For each seed, a training noise series of ``train_steps`` is fitted by ML-II and
+    by NUTS; a separate constant-velocity run of ``test_steps`` measured through the true
+    noise is filtered with the plug-in (one draw) and with the posterior mixture.
+    """
+    from gpnoise.fit.posterior import fit_posterior
+    from gpnoise.posterior import filter_draws
+
+    truth = {"variance": 1.0, "lengthscale": 2.0, "white_variance": 0.05}
+    fam = "matern32+white"
+    from gpnoise.fit.families import family as _family
+
+    kernel = _family(fam).kernel(truth)
+    system = constant_velocity(dt=0.1, accel_var=0.5)
+    test_times = 0.1 * np.arange(test_steps)
+    seeds = list(seeds)
+    rows = []
+    for size in train_sizes:
+        cover = {"plugin": [], "posterior": []}
+        nees_values = {"plugin": [], "posterior": []}
+        ratios = []
+        for seed in seeds:
+            train_times = 0.1 * np.arange(size)
+            v = simulate.noise(kernel, train_times, 1, rng=10_000 + seed)
+            ml2 = _fit_quietly(v, train_times, fam)
+            ratios.append(ml2.params["lengthscale"] / truth["lengthscale"])
+            tree = fit_posterior(v, train_times, fam, draws=draws, tune=draws, chains=2, random_seed=seed)
+            run = simulate.trajectory(system, test_times, kernel, rng=20_000 + seed)
+            plugin = filter_draws(system, run.z, test_times, fam, {k: [val] for k, val in ml2.params.items()})
+            posterior = filter_draws(system, run.z, test_times, fam, tree, num_draws=mixture_draws, random_seed=seed)
+            for label, draws_result in (("plugin", plugin), ("posterior", posterior)):
+                mix = draws_result.mixture()
+                cover[label].append(diagnostics.coverage(mix, run.states, 0.95)[0])
+                nees_values[label].append(float(np.mean(diagnostics.nees(mix, run.states))))
+        q1, q3 = np.quantile(ratios, [0.25, 0.75])
+        rows.append(
+            PluginRow(
+                train_steps=size,
+                plugin_coverage95=float(np.mean(cover["plugin"])),
+                posterior_coverage95=float(np.mean(cover["posterior"])),
+                plugin_nees=float(np.mean(nees_values["plugin"])),
+                posterior_nees=float(np.mean(nees_values["posterior"])),
+                lengthscale_ratio_median=float(np.median(ratios)),
+                lengthscale_ratio_iqr=(float(q1), float(q3)),
+            )
+        )
+    return rows
+
+
+def _fit_quietly(v, t, fam):
+    """ML-II without the drift warning (short series may push the lengthscale out; that is the point)."""
+    import warnings
+
+    from gpnoise.errors import LengthscaleWarning
+    from gpnoise.fit.ml2 import fit_ml2
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LengthscaleWarning)
+        return fit_ml2(v, t, fam)
+
+
+def format_plugin_table(rows: Sequence[PluginRow]) -> str:
+    """A Markdown table of plug-in against posterior calibration."""
+    lines = [
+        "| training steps | 95% coverage, ML-II plug-in | 95% coverage, posterior | NEES plug-in | NEES posterior "
+        "| ML-II l / true l, median (IQR) |",
+        "|---:|---:|---:|---:|---:|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.train_steps} | {r.plugin_coverage95:.3f} | {r.posterior_coverage95:.3f} | {r.plugin_nees:.2f} "
+            f"| {r.posterior_nees:.2f} | {r.lengthscale_ratio_median:.2f} "
+            f"({r.lengthscale_ratio_iqr[0]:.2f}-{r.lengthscale_ratio_iqr[1]:.2f}) |"
+        )
+    return "\n".join(lines)

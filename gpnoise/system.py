@@ -119,21 +119,37 @@ class LinearGaussian:
         return out[0], out[1]
 
 
-def constant_velocity(dt: float = 1.0, accel_var: float = 1.0, dims: int = 1) -> LinearGaussian:
+def constant_velocity(
+    dt: float | np.ndarray = 1.0, accel_var: float = 1.0, dims: int = 1, prior_var: float = 1e2
+) -> LinearGaussian:
     """Constant-velocity model measured in position, the workhorse of tracking.
 
-    State per dimension (position, velocity); white-acceleration process noise with
-    spectral density ``accel_var``: Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]
-    (Bar-Shalom, Li & Kirubarajan 2001, sec. 6.2). Prior: zero mean, covariance 1e2 I.
+    State per dimension (position, velocity), ordered [p_1, v_1, p_2, v_2, ...];
+    white-acceleration process noise with spectral density ``accel_var``:
+    Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]] (Bar-Shalom, Li & Kirubarajan 2001, sec. 6.2).
+    ``dt`` may be an array of T - 1 gaps (irregular sampling): F and Q are then per step.
+    Prior: zero mean, covariance ``prior_var`` I.
     """
-    F1 = np.array([[1.0, dt], [0.0, 1.0]])
-    Q1 = accel_var * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-    H1 = np.array([[1.0, 0.0]])
+    gaps = np.atleast_1d(np.asarray(dt, dtype=float))
+    if not np.all(np.isfinite(gaps)) or np.any(gaps <= 0):
+        raise InputError("dt: time steps must be positive and finite")
+    if not np.isfinite(accel_var) or accel_var < 0:
+        raise InputError(f"accel_var: must be non-negative and finite, got {accel_var!r}")
     eye = np.eye(dims)
+    f1 = np.zeros((gaps.size, 2, 2))
+    f1[:, 0, 0] = f1[:, 1, 1] = 1.0
+    f1[:, 0, 1] = gaps
+    q1 = accel_var * np.stack(
+        [np.stack([gaps**3 / 3.0, gaps**2 / 2.0], -1), np.stack([gaps**2 / 2.0, gaps], -1)], axis=-2
+    )
+    F = np.stack([np.kron(eye, f) for f in f1])
+    Q = np.stack([np.kron(eye, q) for q in q1])
+    if np.ndim(dt) == 0:
+        F, Q = F[0], Q[0]
     return LinearGaussian(
-        F=np.kron(eye, F1),
-        H=np.kron(eye, H1),
-        Q=np.kron(eye, Q1),
+        F=F,
+        H=np.kron(eye, np.array([[1.0, 0.0]])),
+        Q=Q,
         x0=np.zeros(2 * dims),
-        P0=1e2 * np.eye(2 * dims),
+        P0=prior_var * np.eye(2 * dims),
     )

@@ -236,12 +236,14 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) ->
 class ErrorSeries(NamedTuple):
     """The position error of an estimate: t (T,), error (T, 3) = aligned estimate - reference.
 
-    rotation (3, 3), translation (3,), scale: the alignment applied to the estimate;
-    pairs: number of associated poses (= T).
+    reference (T, 3): the associated reference positions (the truth), so that
+    reference + error is the aligned estimate; rotation (3, 3), translation (3,), scale:
+    the alignment applied to the estimate.
     """
 
     t: np.ndarray
     error: np.ndarray
+    reference: np.ndarray
     rotation: np.ndarray
     translation: np.ndarray
     scale: float
@@ -265,4 +267,4 @@ def position_error(
     else:
         rotation, translation, scale = umeyama(source, target, with_scale=align == "sim3")
     aligned = scale * source @ rotation.T + translation
-    return ErrorSeries(estimate.t[i], aligned - target, rotation, translation, scale)
+    return ErrorSeries(estimate.t[i], aligned - target, target, rotation, translation, scale)

@@ -149,30 +149,32 @@ def _dense_unit_gram(fam: Family, params: np.ndarray, tau: np.ndarray):
     return unit, [d_lengthscale, d_alpha]
 
 
-def _dense_family_axis(fam: Family, params: np.ndarray, times: np.ndarray, y: np.ndarray, with_grad: bool):
-    observed = np.flatnonzero(~np.isnan(y))
-    t_obs, y_obs = times[observed], y[observed]
-    tau = np.abs(t_obs[:, None] - t_obs[None, :])
+def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: np.ndarray, with_grad: bool):
+    """Dense log p and gradient for axes that share one observation mask: ys (T_obs, a).
+
+    One Cholesky serves every axis (same times, same kernel):
+    d log p / d theta = 0.5 sum_a alpha_a^T dK alpha_a - (a / 2) tr(K^{-1} dK)
+    (Rasmussen & Williams eq. 5.9).
+    """
+    tau = np.abs(times[:, None] - times[None, :])
     unit, d_units = _dense_unit_gram(fam, params, tau)
     variance = params[0]
     gram = variance * unit
     white = params[-1] if fam.nugget else 0.0
     gram[np.diag_indices_from(gram)] += white
     chol = cholesky_with_jitter(gram)
-    whitened = scipy.linalg.solve_triangular(chol, y_obs, lower=True)
-    log_pred = np.zeros(y.size)
-    log_pred[observed] = -0.5 * whitened**2 - np.log(np.diag(chol)) - 0.5 * LOG_2PI
+    whitened = scipy.linalg.solve_triangular(chol, ys, lower=True)  # (T_obs, a)
+    log_pred = -0.5 * whitened**2 - np.log(np.diag(chol))[:, None] - 0.5 * LOG_2PI
     grad = np.zeros(len(fam.param_names))
     if with_grad:
-        # d log p / d theta = 0.5 tr((alpha alpha^T - K^{-1}) dK/dtheta)  (Rasmussen & Williams eq. 5.9)
-        alpha = scipy.linalg.cho_solve((chol, True), y_obs)
-        inverse = scipy.linalg.cho_solve((chol, True), np.eye(y_obs.size))
-        inner = np.outer(alpha, alpha) - inverse
+        alpha = scipy.linalg.cho_solve((chol, True), ys)  # (T_obs, a)
+        inverse = scipy.linalg.cho_solve((chol, True), np.eye(times.size))
+        count = ys.shape[1]
         derivatives = [unit, *[variance * d for d in d_units]]
-        if fam.nugget:
-            derivatives.append(None)
         for i, dk in enumerate(derivatives):
-            grad[i] = 0.5 * (np.trace(inner) if dk is None else np.sum(inner * dk))
+            grad[i] = 0.5 * np.sum(alpha * (dk @ alpha)) - 0.5 * count * np.sum(inverse * dk)
+        if fam.nugget:
+            grad[-1] = 0.5 * np.sum(alpha**2) - 0.5 * count * np.trace(inverse)
     return log_pred, grad
 
 
@@ -198,11 +200,21 @@ def family_log_likelihood(
     order = fam.matern_order
     log_pred = np.zeros(values.shape)
     grad = np.zeros(params.size)
+    if order is None:
+        # Dense: axes with the same missing pattern share one factorisation.
+        masks = ~np.isnan(values)
+        patterns: dict[bytes, list[int]] = {}
+        for axis in range(values.shape[1]):
+            patterns.setdefault(masks[:, axis].tobytes(), []).append(axis)
+        for axes in patterns.values():
+            rows = np.flatnonzero(masks[:, axes[0]])
+            block, axis_grad = _dense_family_axes(fam, params, times[rows], values[np.ix_(rows, axes)], with_grad)
+            log_pred[np.ix_(rows, axes)] = block
+            grad += axis_grad
+        return float(log_pred.sum()), grad, log_pred
     for axis in range(values.shape[1]):
         y = np.ascontiguousarray(values[:, axis])
-        if order is None:
-            column, axis_grad = _dense_family_axis(fam, params, times, y, with_grad)
-        elif order < 0:
+        if order < 0:
             column, grads = matern_loglik(-1, 1.0, 1.0, params[0], times, y, with_grad)
             axis_grad = grads[:, 2].sum(axis=0, keepdims=True)
         else:

@@ -1,0 +1,69 @@
+"""Filtering S = 500 posterior draws at once against looping filterpy over the same models.
+
+Constant-velocity state (n = 2) measured in position, Matern-3/2 + white noise, T = 1000.
+Each draw's exact augmented model (state 4) is built once for filterpy (not timed); the
+peer then runs predict/update per step per draw. gpnoise runs all draws in one call
+(model construction included in its time). The script checks the results agree.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+sys.path.insert(0, str(Path(__file__).parent))
+import gpnoise
+from gpnoise.filters.augmented import augment, state_space_block
+from gpnoise.fit import family
+from gpnoise.posterior import filter_draws
+
+NUM_DRAWS, NUM_STEPS = 500, 1000
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    system = gpnoise.constant_velocity(dt=0.1, accel_var=0.1)
+    fam = family("matern32+white")
+    params = {
+        "variance": rng.lognormal(np.log(0.5), 0.2, NUM_DRAWS),
+        "lengthscale": rng.lognormal(np.log(2.0), 0.2, NUM_DRAWS),
+        "white_variance": rng.lognormal(np.log(0.01), 0.2, NUM_DRAWS),
+    }
+    times = 0.1 * np.arange(NUM_STEPS)
+    truth_kernel = fam.kernel({"variance": 0.5, "lengthscale": 2.0, "white_variance": 0.01})
+    z = gpnoise.simulate.trajectory(system, times, truth_kernel, rng=1).z
+
+    filter_draws(system, z[:20], times[:20], fam, {k: v[:3] for k, v in params.items()})  # warm-up
+    start = time.perf_counter()
+    ours = filter_draws(system, z, times, fam, params)
+    t_ours = time.perf_counter() - start
+
+    models = []
+    for s in range(NUM_DRAWS):
+        kernel = fam.kernel({name: params[name][s] for name in fam.param_names})
+        models.append(augment(system, [state_space_block(kernel, times)], NUM_STEPS))
+    start = time.perf_counter()
+    peer_means = np.empty((NUM_DRAWS, NUM_STEPS, 2))
+    for s, model in enumerate(models):
+        kf = KalmanFilter(dim_x=model.prior_mean.size, dim_z=1)
+        kf.x, kf.P = model.prior_mean.copy(), model.prior_cov.copy()
+        kf.F, kf.Q, kf.H, kf.R = model.transition[0], model.process_cov[0], model.measurement, model.measurement_cov
+        for k in range(NUM_STEPS):
+            if k:
+                kf.predict()
+            kf.update(z[k])
+            peer_means[s, k] = kf.x[:2]
+    t_peer = time.perf_counter() - start
+    gap = np.max(np.abs(ours.mean - peer_means))
+    print(f"S = {NUM_DRAWS} draws x T = {NUM_STEPS} steps, constant velocity + Matern-3/2 + white (augmented n = 4)")
+    print(f"  gpnoise filter_draws  : {t_ours:7.2f} s  ({1e6 * t_ours / (NUM_DRAWS * NUM_STEPS):.2f} us per draw-step)")
+    print(f"  filterpy, looped      : {t_peer:7.2f} s  ({1e6 * t_peer / (NUM_DRAWS * NUM_STEPS):.2f} us per draw-step)")
+    print(f"  ratio filterpy / gpnoise = {t_peer / t_ours:.1f}x   (max |mean difference| = {gap:.1e})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,279 @@
+"""The paper's SLAM case study, reproduced on TUM fr1_xyz and extended.
+
+Kurtz & Lin fit an exponential-kernel GP (ML-II) to RGBDSLAM's position error on TUM
+freiburg1_room and show its autocorrelation. Here, on the sister sequence freiburg1_xyz:
+
+1. the error series and its ACF per axis against i.i.d. noise of the same variance (Fig. 2);
+2. ML-II and NUTS fits of several kernel families, with the kernel comparison table;
+3. the hyperparameters in physical units beside the paper's figures;
+4. a real-noise filtering experiment: truth = ground-truth positions, measurement = truth +
+   the real error (that is, the aligned SLAM estimate); the noise model is fitted on the first
+   half and every filter runs on the second half with a constant-velocity model.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import scipy.optimize
+
+from gpnoise import simulate
+from gpnoise.data import ErrorSeries, fr1_xyz_error
+from gpnoise.filters.api import filter as run_filter
+from gpnoise.fit.checks import acf, white_noise_band
+from gpnoise.fit.families import family
+from gpnoise.fit.ml2 import ML2Result
+from gpnoise.system import LinearGaussian, constant_velocity
+
+#: The paper's ML-II fit on freiburg1_room (exponential kernel): sigma^2 and l in steps.
+PAPER_VARIANCE = 1.2e-3
+PAPER_LENGTHSCALE_STEPS = 135.0
+
+CASE_FAMILIES = ("white", "exponential", "matern32", "matern52", "rbf")
+
+
+@dataclass(frozen=True)
+class UnitsRow:
+    """A fitted kernel in physical units: variance (m^2), sigma (mm), lengthscale (s and steps)."""
+
+    family: str
+    variance_m2: float
+    sigma_mm: float
+    lengthscale_s: float
+    lengthscale_steps: float
+    white_sigma_mm: float
+
+
+@dataclass(frozen=True)
+class FilterRow:
+    """A filter on the held-out half: position RMSE (mm), position NEES (3 for calibrated), 95% coverage."""
+
+    label: str
+    rmse_mm: float
+    nees: float
+    coverage95: float
+
+
+@dataclass(frozen=True)
+class CaseStudy:
+    """Everything the case study computes (see the module docstring)."""
+
+    error: ErrorSeries
+    acf: np.ndarray
+    iid_acf: np.ndarray
+    acf_band: float
+    ml2: dict[str, ML2Result]
+    comparison_ml2: object
+    units: list[UnitsRow]
+    posteriors: dict = field(default_factory=dict)
+    comparison_nuts: object = None
+    filtering: list[FilterRow] = field(default_factory=list)
+    accel_var: float = math.nan
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def physical_units(fit: ML2Result, median_dt: float) -> UnitsRow:
+    params = fit.params
+    variance = params.get("variance", math.nan) if fit.family != "white" else math.nan
+    lengthscale = params.get("lengthscale", math.nan)
+    white = params.get("white_variance", params["variance"] if fit.family == "white" else 0.0)
+    return UnitsRow(
+        family=fit.family,
+        variance_m2=float(variance),
+        sigma_mm=float(1e3 * math.sqrt(variance)) if math.isfinite(variance) else math.nan,
+        lengthscale_s=float(lengthscale),
+        lengthscale_steps=float(lengthscale / median_dt),
+        white_sigma_mm=float(1e3 * math.sqrt(white)),
+    )
+
+
+def fit_accel_var(times: np.ndarray, z: np.ndarray, noise, start: np.ndarray) -> float:
+    """Process-noise density q of the constant-velocity model by ML on (times, z) with the noise known."""
+
+    def negative_log_likelihood(log_q: float) -> float:
+        system = _system(times, math.exp(log_q), start)
+        return -run_filter(system, z, times, noise=noise, method="augmented").log_likelihood
+
+    best = scipy.optimize.minimize_scalar(negative_log_likelihood, bounds=(-12.0, 6.0), method="bounded")
+    return float(math.exp(best.x))
+
+
+def _system(times: np.ndarray, accel_var: float, start: np.ndarray) -> LinearGaussian:
+    base = constant_velocity(np.diff(times), accel_var, dims=3)
+    x0 = np.zeros(6)
+    x0[0::2] = start
+    p0 = np.diag(np.tile([1e-2, 1.0], 3))  # positions known to ~10 cm, velocities to ~1 m/s
+    return LinearGaussian(F=base.F, H=base.H, Q=base.Q, x0=x0, P0=p0)
+
+
+def position_scores(result, truth: np.ndarray) -> tuple[float, float, float]:
+    """Position RMSE (mm), mean position NEES (dof 3), mean 95% coverage over the 3 axes."""
+    positions = result.mean[:, 0::2]
+    cov = result.cov[:, 0::2][:, :, 0::2]
+    errors = positions - truth
+    nees = np.einsum("ti,ti->t", errors, np.linalg.solve(cov, errors[..., None])[..., 0])
+    half = 1.959963984540054 * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    return (
+        float(1e3 * np.sqrt(np.mean(np.sum(errors**2, axis=1)))),
+        float(np.mean(nees)),
+        float(np.mean(np.abs(errors) <= half)),
+    )
+
+
+def real_noise_filtering(
+    series: ErrorSeries,
+    fam_name: str = "exponential+white",
+    posterior=None,
+    split: float = 0.5,
+    window_sizes: Sequence[int] = (2, 5),
+    report: Callable[[str], None] | None = None,
+) -> tuple[list[FilterRow], float]:
+    """Fit the noise on the first part, filter the rest with every method; position scores."""
+    from gpnoise.fit.ml2 import fit_ml2
+    from gpnoise.posterior import filter_draws
+
+    cut = int(split * series.t.size)
+    train_t, test_t = series.t[:cut], series.t[cut:]
+    fit = fit_ml2(series.error[:cut], train_t, fam_name)
+    kernel = fit.kernel
+    truth_train, truth_test = series.reference[:cut], series.reference[cut:]
+    z_train = truth_train + series.error[:cut]
+    z_test = truth_test + series.error[cut:]
+    accel_var = fit_accel_var(train_t, z_train, kernel, z_train[0])
+    system = _system(test_t, accel_var, z_test[0])
+    regular_t = test_t[0] + np.median(np.diff(test_t)) * np.arange(test_t.size)
+    rows = []
+    runs = [("kalman (white)", "kalman", None, test_t)]
+    runs += [(f"paper N={n}", "paper", n, test_t) for n in window_sizes]
+    runs += [("paper full", "paper", None, test_t), ("ar N=5 (regular-grid approx.)", "ar", 5, regular_t)]
+    runs += [("exact (augmented, ML-II)", "augmented", None, test_t)]
+    for label, method, window, times in runs:
+        result = run_filter(system, z_test, times, noise=kernel, method=method, window=window)
+        rows.append(FilterRow(label, *position_scores(result, truth_test)))
+        if report:
+            report(f"case study: filtered with {label}")
+    if posterior is not None:
+        mixture = filter_draws(system, z_test, test_t, fam_name, posterior, num_draws=200, random_seed=0).mixture()
+        rows.append(FilterRow("exact, posterior mixture", *position_scores(mixture, truth_test)))
+    return rows, accel_var
+
+
+def run_case_study(
+    path: str | Path | None = None,
+    families: Sequence[str] = CASE_FAMILIES,
+    nuts: bool = True,
+    draws: int = 1000,
+    tune: int = 1000,
+    max_lag: int = 60,
+    seed: int = 0,
+    report: Callable[[str], None] | None = None,
+) -> CaseStudy:
+    """The whole case study on fr1_xyz (InputError when the data cannot be found).
+
+    ``families`` are fitted as given and with a white nugget ("+white"); NUTS is run for the
+    state-space families (RBF's dense likelihood would take tens of minutes: ML-II only).
+    """
+    import warnings
+
+    from gpnoise.comparison import _table_from_pointwise
+    from gpnoise.errors import LengthscaleWarning
+    from gpnoise.fit.ml2 import fit_ml2
+
+    say = report or (lambda text: None)
+    timings = {}
+    series = fr1_xyz_error(path)
+    values, times = series.error, series.t
+    median_dt = float(np.median(np.diff(times)))
+    data_acf = acf(values, max_lag)
+    iid = simulate.noise(family("white").kernel({"variance": 1.0}), times, 3, rng=seed) * values.std(axis=0)
+    names = []
+    for name in families:
+        names += [name] if name == "white" else [name, f"{name}+white"]
+    start = time.perf_counter()
+    fits = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LengthscaleWarning)
+        for name in names:
+            fits[name] = fit_ml2(values, times, name)
+            say(f"case study: ML-II {name}: log-likelihood {fits[name].log_likelihood:.1f}")
+    timings["ml2"] = time.perf_counter() - start
+    observed = ~np.isnan(values)
+    table = _table_from_pointwise(
+        {n: f.log_pred[observed] for n, f in fits.items()}, {n: float(len(f.params)) for n, f in fits.items()}
+    )
+    units = [physical_units(fit, median_dt) for fit in fits.values()]
+    posteriors, nuts_table = {}, None
+    if nuts:
+        import arviz as az
+
+        from gpnoise.fit.posterior import fit_posterior
+
+        start = time.perf_counter()
+        for name in names:
+            if not family(name).is_state_space:
+                continue
+            say(f"case study: NUTS {name} ...")
+            posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=2, random_seed=seed)
+        timings["nuts"] = time.perf_counter() - start
+        nuts_table = az.compare(posteriors, round_to="none")
+    best = str(table.index[0])
+    start = time.perf_counter()
+    posterior = None
+    if nuts and family(best).is_state_space:
+        from gpnoise.fit.posterior import fit_posterior
+
+        cut = int(0.5 * times.size)
+        posterior = fit_posterior(values[:cut], times[:cut], best, draws=draws, tune=tune, chains=2, random_seed=seed)
+    filtering, accel_var = real_noise_filtering(series, best, posterior, report=say)
+    timings["filtering"] = time.perf_counter() - start
+    return CaseStudy(
+        error=series,
+        acf=data_acf,
+        iid_acf=acf(iid, max_lag),
+        acf_band=white_noise_band(times.size),
+        ml2=fits,
+        comparison_ml2=table,
+        units=units,
+        posteriors=posteriors,
+        comparison_nuts=nuts_table,
+        filtering=filtering,
+        accel_var=accel_var,
+        timings=timings,
+    )
+
+
+def format_units(rows: Sequence[UnitsRow]) -> str:
+    lines = [
+        "| family | variance (m^2) | sigma (mm) | lengthscale (s) | lengthscale (steps) | white sigma (mm) |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.family} | {r.variance_m2:.3g} | {r.sigma_mm:.2f} | {r.lengthscale_s:.3g} | "
+            f"{r.lengthscale_steps:.3g} | {r.white_sigma_mm:.2f} |"
+        )
+    lines.append(
+        f"| paper, fr1_room, exponential (ML-II) | {PAPER_VARIANCE:.3g} | {1e3 * math.sqrt(PAPER_VARIANCE):.1f} "
+        f"| - | {PAPER_LENGTHSCALE_STEPS:.0f} | - |"
+    )
+    return "\n".join(lines)
+
+
+def format_filtering(rows: Sequence[FilterRow]) -> str:
+    lines = ["| filter | position RMSE (mm) | position NEES (3 if calibrated) | 95% coverage |", "|---|---:|---:|---:|"]
+    lines += [f"| {r.label} | {r.rmse_mm:.2f} | {r.nees:.2f} | {r.coverage95:.3f} |" for r in rows]
+    return "\n".join(lines)
+
+
+def format_comparison(table) -> str:
+    lines = ["| kernel | elpd | elpd_diff | dse | weight |", "|---|---:|---:|---:|---:|"]
+    for name, row in table.iterrows():
+        lines.append(
+            f"| {name} | {row['elpd']:.1f} | {row['elpd_diff']:.1f} | {row['dse']:.1f} | {row['weight']:.3f} |"
+        )
+    return "\n".join(lines)

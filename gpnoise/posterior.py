@@ -1,0 +1,317 @@
+"""Propagating noise-model uncertainty through the filter: many draws, one vectorised run.
+
+Given S draws of the noise hyperparameters (a posterior from :func:`gpnoise.fit_posterior`,
+or a dict of arrays; one draw is the ML-II / MAP plug-in), run the filter for every draw
+with batched linear algebra and combine the draws as a mixture (Bayesian model averaging):
+
+    mean_t = sum_s w_s mean_{s,t},
+    cov_t  = sum_s w_s (cov_{s,t} + (mean_{s,t} - mean_t)(mean_{s,t} - mean_t)^T)
+
+(the law of total covariance). The default weights are equal (the draws already represent
+the noise posterior); ``weights="likelihood"`` reweights them by p(z | theta_s), updating
+the noise posterior with the filtered measurements themselves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.special
+
+from gpnoise.errors import InputError
+from gpnoise.filters.api import check_measurements, check_times, regular_spacing
+from gpnoise.filters.batched import (
+    BatchedRecursion,
+    _colored_autocov,
+    ar_noise_batch,
+    batched_kalman_fast,
+    batched_paper,
+    matern_noise_batch,
+    white_noise_batch,
+)
+from gpnoise.filters.result import FilterResult
+from gpnoise.fit.families import Family, family
+from gpnoise.system import LinearGaussian
+
+DRAW_METHODS = ("augmented", "ar", "paper", "kalman")
+
+#: Draws per chunk are chosen so one chunk's working arrays stay below this many bytes.
+CHUNK_BYTES = 256 * 2**20
+
+
+def _freeze(array: np.ndarray) -> np.ndarray:
+    array = np.ascontiguousarray(array)
+    array.flags.writeable = False
+    return array
+
+
+@dataclass(frozen=True)
+class DrawsResult:
+    """A filter run for each of S noise-parameter draws.
+
+    Attributes
+    ----------
+    method : str
+    family : str
+    params : dict of str to ndarray (S,)
+        The draws' hyperparameters.
+    chain, draw : ndarray (S,)
+        Each draw's chain and draw index (chain 0, draws 0..S-1 for a plain dict).
+    mean : ndarray (S, T, n);  cov : ndarray (S, T, n, n)
+    predicted_mean : ndarray (S, T, n);  predicted_cov : ndarray (S, T, n, n)
+    innovation : ndarray (S, T, m);  innovation_cov : ndarray (S, T, m, m)
+    log_pred : ndarray (S, T)
+    """
+
+    method: str
+    family: str
+    params: dict
+    chain: np.ndarray
+    draw: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    predicted_mean: np.ndarray
+    predicted_cov: np.ndarray
+    innovation: np.ndarray
+    innovation_cov: np.ndarray
+    log_pred: np.ndarray
+    predicted_z: np.ndarray
+
+    def __post_init__(self) -> None:
+        arrays = ("chain", "draw", "mean", "cov", "predicted_mean", "predicted_cov", "innovation")
+        for name in (*arrays, "innovation_cov", "log_pred", "predicted_z"):
+            object.__setattr__(self, name, _freeze(getattr(self, name)))
+        object.__setattr__(self, "params", {k: _freeze(np.asarray(v)) for k, v in self.params.items()})
+
+    @property
+    def num_draws(self) -> int:
+        return int(self.mean.shape[0])
+
+    @property
+    def log_likelihood(self) -> np.ndarray:
+        """log p(z | theta_s) for each draw, shape (S,)."""
+        return self.log_pred.sum(axis=1)
+
+    def draw_result(self, index: int) -> FilterResult:
+        """The FilterResult of one draw."""
+        return FilterResult(
+            method=self.method,
+            mean=self.mean[index],
+            cov=self.cov[index],
+            predicted_mean=self.predicted_mean[index],
+            predicted_cov=self.predicted_cov[index],
+            innovation=self.innovation[index],
+            innovation_cov=self.innovation_cov[index],
+            log_pred=self.log_pred[index],
+        )
+
+    def weights(self, weights: str | np.ndarray | None = None) -> np.ndarray:
+        """Mixture weights (S,): equal, by likelihood p(z | theta_s), or given."""
+        if weights is None:
+            return np.full(self.num_draws, 1.0 / self.num_draws)
+        if isinstance(weights, str):
+            if weights != "likelihood":
+                raise InputError(f"weights: expected None, 'likelihood' or an array, got {weights!r}")
+            return np.exp(self.log_likelihood - scipy.special.logsumexp(self.log_likelihood))
+        values = np.asarray(weights, dtype=float)
+        if values.shape != (self.num_draws,) or np.any(values < 0) or not values.sum() > 0:
+            raise InputError(f"weights: expected {self.num_draws} non-negative weights with a positive sum")
+        return values / values.sum()
+
+    def mixture(self, weights: str | np.ndarray | None = None) -> FilterResult:
+        """The Bayesian-model-average filter output over the draws (law of total covariance).
+
+        Mean and covariance of the state, filtered and predicted, and of the predicted
+        measurement (so NIS and innovation whiteness can be checked on the mixture). Its
+        ``log_pred`` is log sum_s w_s p(z_t | z_<t, theta_s) with the weights held fixed.
+        """
+        w = self.weights(weights)
+
+        def combine(means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            mean = np.einsum("s,st...->t...", w, means)
+            spread = means - mean
+            cov = np.einsum("s,st...->t...", w, covs) + np.einsum("s,sti,stj->tij", w, spread, spread)
+            return mean, cov
+
+        mean, cov = combine(self.mean, self.cov)
+        predicted_mean, predicted_cov = combine(self.predicted_mean, self.predicted_cov)
+        z = self.innovation[0] + self.predicted_z[0]  # the measurements (NaN where missing)
+        zhat, innovation_cov = combine(self.predicted_z, self.innovation_cov)
+        log_pred = scipy.special.logsumexp(self.log_pred, axis=0, b=w[:, None])
+        return FilterResult(
+            method=f"{self.method} mixture",
+            mean=mean,
+            cov=cov,
+            predicted_mean=predicted_mean,
+            predicted_cov=predicted_cov,
+            innovation=z - zhat,
+            innovation_cov=innovation_cov,
+            log_pred=log_pred,
+        )
+
+    def to_dataset(self):
+        """An xarray Dataset with dims (chain, draw, time, state[, state_bis], axis) for ArviZ."""
+        import xarray as xr
+
+        chains = np.unique(self.chain)
+        draws = np.unique(self.draw)
+        full = len(chains) * len(draws) == self.num_draws
+        index = (np.searchsorted(chains, self.chain), np.searchsorted(draws, self.draw))
+
+        def grid(values: np.ndarray) -> np.ndarray:
+            if not full:
+                return values[None]
+            out = np.full((len(chains), len(draws), *values.shape[1:]), np.nan)
+            out[index] = values
+            return out
+
+        chain_coord = chains if full else np.array([0])
+        draw_coord = draws if full else np.arange(self.num_draws)
+        variables = {
+            "mean": (("chain", "draw", "time", "state"), grid(self.mean)),
+            "cov": (("chain", "draw", "time", "state", "state_bis"), grid(self.cov)),
+            "innovation": (("chain", "draw", "time", "axis"), grid(self.innovation)),
+            "log_pred": (("chain", "draw", "time"), grid(self.log_pred)),
+            "log_likelihood": (("chain", "draw"), grid(self.log_likelihood)),
+        }
+        variables.update({name: (("chain", "draw"), grid(values)) for name, values in self.params.items()})
+        return xr.Dataset(variables, coords={"chain": chain_coord, "draw": draw_coord})
+
+
+def _draws_from_params(params: object, fam: Family, num_draws: int | None, rng) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Parameter arrays (S,) plus chain and draw indices, from a DataTree or a dict."""
+    if hasattr(params, "children") and "posterior" in params.children:
+        posterior = params["posterior"]
+        missing = [name for name in fam.param_names if name not in posterior.data_vars]
+        if missing:
+            raise InputError(f"params: the posterior has no {', '.join(missing)} (family {fam.name})")
+        arrays = {name: np.asarray(posterior[name].values, dtype=float) for name in fam.param_names}
+        chain, draw = np.meshgrid(posterior["chain"].values, posterior["draw"].values, indexing="ij")
+        flat = {name: values.reshape(-1) for name, values in arrays.items()}
+        chain, draw = chain.reshape(-1), draw.reshape(-1)
+    elif isinstance(params, Mapping):
+        missing = [name for name in fam.param_names if name not in params]
+        if missing:
+            raise InputError(f"params: family {fam.name} needs {', '.join(missing)}")
+        flat = {name: np.atleast_1d(np.asarray(params[name], dtype=float)).ravel() for name in fam.param_names}
+        sizes = {values.size for values in flat.values()}
+        if len(sizes) != 1:
+            raise InputError(f"params: arrays must have equal lengths, got {sorted(sizes)}")
+        size = sizes.pop()
+        chain, draw = np.zeros(size, dtype=int), np.arange(size)
+    else:
+        raise InputError("params: expected a dict of equal-length arrays or a fit_posterior DataTree")
+    for name, values in flat.items():
+        if not np.all(np.isfinite(values) & (values > 0)):
+            raise InputError(f"params: {name} must be positive and finite in every draw")
+    if num_draws is not None:
+        if not isinstance(num_draws, int) or num_draws < 1:
+            raise InputError(f"num_draws: expected a positive integer, got {num_draws!r}")
+        total = chain.size
+        picks = np.sort(np.random.default_rng(rng).choice(total, size=min(num_draws, total), replace=False))
+        flat = {name: values[picks] for name, values in flat.items()}
+        chain, draw = chain[picks], draw[picks]
+    return flat, chain, draw
+
+
+def _chunk_size(num_steps: int, size: int, m: int) -> int:
+    per_draw = 8 * num_steps * (3 * size * size + 2 * m * m + 2 * size)
+    return max(1, int(CHUNK_BYTES // max(per_draw, 1)))
+
+
+def filter_draws(
+    system: LinearGaussian,
+    z: object,
+    t: object = None,
+    kernel: str | Family = "matern32",
+    params: object = None,
+    method: str = "augmented",
+    window: int | None = None,
+    num_draws: int | None = None,
+    random_seed: int | None = None,
+    chunk_size: int | None = None,
+) -> DrawsResult:
+    """Run a filter once per noise-parameter draw, vectorised over the draws.
+
+    Parameters
+    ----------
+    system : LinearGaussian
+    z : (T, m) or (T,) measurements, NaN for missing;  t : (T,) times
+    kernel : family name of the noise model (the same kernel on every axis)
+    params : dict of equal-length arrays ({"variance": (S,), "lengthscale": (S,), ...}),
+        or the DataTree from :func:`gpnoise.fit_posterior` (all chains and draws)
+    method : "augmented" (exact; Matern families), "ar" (needs window), "paper" (window or
+        None for full history), "kalman" (white noise, R = k(0))
+    num_draws : thin to this many draws, chosen at random (``random_seed``) without replacement
+    chunk_size : draws per batch; by default chosen so a batch's working memory stays below
+        CHUNK_BYTES (256 MiB); the returned arrays hold all S x T results regardless
+
+    Returns
+    -------
+    DrawsResult
+        One filter output per draw; ``.mixture()`` for the model average.
+
+    Notes
+    -----
+    One Python loop over time per chunk; every operation inside it acts on all draws of the
+    chunk at once (batched matmul, Cholesky and solves).
+    """
+    if not isinstance(system, LinearGaussian):
+        raise InputError(f"system: expected a gpnoise.LinearGaussian, got {type(system).__name__}")
+    if method not in DRAW_METHODS:
+        raise InputError(f"method: expected one of {', '.join(DRAW_METHODS)}, got {method!r}")
+    fam = family(kernel)
+    if params is None:
+        raise InputError("params: give a dict of draws or a fit_posterior DataTree")
+    z = check_measurements(z, system.measurement_dim)
+    num_steps, m = z.shape
+    times = check_times(t, num_steps)
+    system.transitions(num_steps)
+    flat, chain, draw = _draws_from_params(params, fam, num_draws, random_seed)
+    if method == "augmented" and not fam.is_state_space:
+        raise InputError(f"kernel: {fam.name} has no exact state-space form; use method='ar' or 'paper'")
+    if method == "ar" and (window is None or window < 1):
+        raise InputError("window: the 'ar' method needs window=N >= 1 (AR order N - 1)")
+    spacing = regular_spacing(times) if method == "ar" else None
+    size = chain.size
+    state = system.state_dim + (fam.matern_order + 1 if fam.is_state_space and fam.matern_order >= 0 else 0) * m
+    step = chunk_size or _chunk_size(num_steps, max(state, system.state_dim + (window or 1) * m), m)
+    pieces: list[BatchedRecursion] = []
+    for start in range(0, size, step):
+        chunk = {name: values[start : start + step] for name, values in flat.items()}
+        pieces.append(_run_chunk(system, z, times, fam, chunk, method, window, spacing))
+    joined = BatchedRecursion(*(np.concatenate(arrays, axis=0) for arrays in zip(*pieces, strict=True)))
+    return DrawsResult(method, fam.name, flat, chain, draw, *joined)
+
+
+def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, spacing) -> BatchedRecursion:
+    m = z.shape[1]
+    size = next(iter(chunk.values())).size
+    if method == "augmented":
+        return batched_kalman_fast(system, z, [matern_noise_batch(fam, chunk, times)] * m)
+    if method == "kalman":
+        return batched_kalman_fast(system, z, [white_noise_batch(_variance_at_zero(fam, chunk), z.shape[0])] * m)
+    if method == "ar":
+        return batched_kalman_fast(system, z, [ar_noise_batch(fam, chunk, spacing, window - 1, z.shape[0])] * m)
+
+    def autocov(lags: np.ndarray) -> np.ndarray:
+        lags = np.asarray(lags, dtype=float)
+        flat_lags = np.abs(lags).ravel()
+        if fam.base is None:
+            colored = np.zeros((size, flat_lags.size))
+        else:
+            base = {n: chunk[n] for n in fam.param_names if n != "white_variance"}
+            colored = _colored_autocov(fam, base, flat_lags)
+        white = chunk["variance"] if fam.base is None else (chunk["white_variance"] if fam.nugget else np.zeros(size))
+        values = colored + white[:, None] * (flat_lags == 0.0)[None, :]
+        return values.reshape(size, *lags.shape)
+
+    return batched_paper(system, z, times, autocov, window, size)
+
+
+def _variance_at_zero(fam: Family, chunk: dict) -> np.ndarray:
+    if fam.base is None:
+        return chunk["variance"]
+    return chunk["variance"] + (chunk["white_variance"] if fam.nugget else 0.0)

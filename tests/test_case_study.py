@@ -1,0 +1,66 @@
+"""The SLAM case study on real data (skipped, saying why, when TUM fr1_xyz is absent)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gpnoise
+from gpnoise.case_study import physical_units, run_case_study
+from gpnoise.data import find_dataset
+
+needs_data = pytest.mark.skipif(
+    find_dataset() is None, reason="TUM fr1_xyz not found (../shared/data/tum_fr1_xyz or GPNOISE_DATA)"
+)
+
+
+@pytest.fixture(scope="module")
+def study():
+    return run_case_study(families=("white", "exponential", "matern32"), nuts=False)
+
+
+@needs_data
+def test_error_is_strongly_autocorrelated_unlike_iid(study):
+    assert study.error.error.shape == (786, 3)
+    assert np.all(study.acf[1:6] > 5 * study.acf_band)  # lags 1-5, every axis
+    assert np.mean(np.abs(study.iid_acf[1:]) < 2 * study.acf_band) > 0.9
+
+
+@needs_data
+def test_correlated_kernels_beat_white_by_far(study):
+    table = study.comparison_ml2
+    assert table.index[0] != "white"
+    assert table.loc["white", "elpd_diff"] < -20 * table.loc["white", "dse"]
+    assert table.index[0].startswith("exponential")  # the paper's choice of kernel wins here too
+
+
+@needs_data
+def test_units_are_consistent_with_the_fits(study):
+    rows = {row.family: row for row in study.units}
+    fit = study.ml2["exponential+white"]
+    assert rows["exponential+white"].sigma_mm == pytest.approx(1e3 * np.sqrt(fit.params["variance"]))
+    median_dt = np.median(np.diff(study.error.t))
+    assert rows["exponential+white"].lengthscale_steps == pytest.approx(fit.params["lengthscale"] / median_dt)
+    assert physical_units(study.ml2["white"], median_dt).white_sigma_mm == pytest.approx(
+        1e3 * np.sqrt(study.ml2["white"].params["variance"])
+    )
+
+
+@needs_data
+def test_real_noise_filtering_exact_is_better_calibrated_than_white_and_paper(study):
+    rows = {row.label: row for row in study.filtering}
+    exact, white = rows["exact (augmented, ML-II)"], rows["kalman (white)"]
+    assert exact.nees < white.nees < rows["paper full"].nees
+    assert exact.coverage95 > white.coverage95
+    assert abs(exact.coverage95 - 0.95) < 0.05
+    assert study.accel_var > 0
+
+
+def test_constant_velocity_with_irregular_gaps():
+    gaps = np.array([0.1, 0.25, 0.05])
+    system = gpnoise.constant_velocity(gaps, accel_var=2.0, dims=2)
+    assert system.F.shape == (3, 4, 4)
+    np.testing.assert_allclose(system.F[1, 0, 1], 0.25)
+    np.testing.assert_allclose(system.Q[2, 2:, 2:], 2.0 * np.array([[0.05**3 / 3, 0.05**2 / 2], [0.05**2 / 2, 0.05]]))
+    with pytest.raises(gpnoise.InputError, match="dt: time steps must be positive"):
+        gpnoise.constant_velocity(np.array([0.1, -0.1]))
