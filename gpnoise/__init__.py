@@ -10,7 +10,7 @@ Data flows one way: data -> noise series -> fit -> kernel -> filter -> diagnosti
 (5, 1)
 """
 
-from gpnoise import kernels, simulate
+from gpnoise import data, diagnostics, errors, kernels, simulate
 from gpnoise.errors import InputError
 from gpnoise.filters import METHODS, FilterResult, SmootherResult, filter, smooth
 from gpnoise.fit import log_likelihood
@@ -42,7 +42,9 @@ __all__ = [
     "SmootherResult",
     "compare",
     "constant_velocity",
+    "data",
     "diagnostics",
+    "errors",
     "filter",
     "filter_draws",
     "fit_ml2",

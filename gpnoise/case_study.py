@@ -172,11 +172,13 @@ def run_case_study(
     max_lag: int = 60,
     seed: int = 0,
     report: Callable[[str], None] | None = None,
+    nuts_families: Sequence[str] | None = None,
 ) -> CaseStudy:
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
     ``families`` are fitted as given and with a white nugget ("+white"); NUTS is run for the
-    state-space families (RBF's dense likelihood would take tens of minutes: ML-II only).
+    state-space families among them, or for ``nuts_families`` when given (RBF's dense
+    likelihood would take tens of minutes under NUTS: ML-II only).
     """
     import warnings
 
@@ -214,7 +216,7 @@ def run_case_study(
         from gpnoise.fit.posterior import fit_posterior
 
         start = time.perf_counter()
-        for name in names:
+        for name in nuts_families or names:
             if not family(name).is_state_space:
                 continue
             say(f"case study: NUTS {name} ...")

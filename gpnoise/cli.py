@@ -42,29 +42,19 @@ def _positive_int(text: str) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from gpnoise.experiments import format_table, paper_example
+    from gpnoise.demo import run_demo
 
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as error:
-        raise InputError(f"--out: cannot create directory {out}: {error.strerror}") from None
-    sections = []
-    for title, moving in (("Constant scalar (the paper's example)", False), ("Constant-velocity target", True)):
-        print(f"gpnoise demo: {title.lower()}, {args.seeds} seeds x {args.steps} steps ...", file=sys.stderr)
-        start = time.perf_counter()
-        rows = paper_example(seeds=range(args.seeds), num_steps=args.steps, moving=moving)
-        table = format_table(rows)
-        print(f"\n{title}\n{table}\n")
-        sections.append(f"## {title}\n\n{table}\n\n({time.perf_counter() - start:.1f} s)\n")
-    report = out / "report.md"
-    report.write_text(
-        "# gpnoise demo\n\nMatern-3/2 noise (variance 1, lengthscale 5 steps), T = "
-        f"{args.steps}, {args.seeds} seeds. NEES is n (1 or 2) for a calibrated filter; 95% coverage "
-        "should be 0.95. The white Kalman filter and the paper's filter (as printed, corrected) are "
-        "overconfident; the exact filter is calibrated; the AR window approaches it.\n\n" + "\n".join(sections)
+    start = time.perf_counter()
+    report = run_demo(
+        args.out,
+        data=args.data,
+        seeds=args.seeds,
+        quick=args.quick,
+        real=not args.no_real,
+        say=lambda text: print(text, file=sys.stderr),
     )
-    print(f"gpnoise demo: wrote {report}", file=sys.stderr)
+    print(f"gpnoise demo: wrote {report} and its figures in {time.perf_counter() - start:.0f} s", file=sys.stderr)
+    print(report.read_text())
     return 0
 
 
@@ -201,6 +191,121 @@ def _noise(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_config(path: str | None) -> dict:
+    """A TOML or JSON filter configuration (sections system, noise, filter)."""
+    if path is None:
+        return {}
+    import json
+    import tomllib
+    from pathlib import Path
+
+    file = Path(path)
+    try:
+        text = file.read_text()
+    except OSError as error:
+        raise InputError(f"{path}: cannot read: {error.strerror}") from None
+    try:
+        config = json.loads(text) if file.suffix.lower() == ".json" else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as error:
+        raise InputError(f"{path}: not valid {'JSON' if file.suffix.lower() == '.json' else 'TOML'}: {error}") from None
+    unknown = set(config) - {"system", "noise", "filter"}
+    if unknown:
+        raise InputError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected system, noise, filter)")
+    return config
+
+
+def _filter_system(settings: dict, times, axes: int, first):
+    import numpy as np
+
+    from gpnoise.system import LinearGaussian, constant_velocity
+
+    model = settings.get("model", "constant_velocity")
+    if model == "constant_velocity":
+        base = constant_velocity(np.diff(times) if times.size > 1 else 1.0, float(settings.get("accel_var", 1.0)), axes)
+        x0 = np.zeros(2 * axes)
+        x0[0::2] = np.nan_to_num(first)
+        p0 = np.diag(
+            np.tile([float(settings.get("position_var", 1.0)), float(settings.get("velocity_var", 1.0))], axes)
+        )
+        names = [n for axis in range(axes) for n in (f"p{axis}", f"v{axis}")]
+        return LinearGaussian(F=base.F, H=base.H, Q=base.Q, x0=x0, P0=p0), names
+    if model == "random_walk":
+        q = float(settings.get("process_var", 0.0))
+        gaps = np.diff(times)
+        eye = np.eye(axes)
+        system = LinearGaussian(
+            F=np.broadcast_to(eye, (gaps.size, axes, axes)),
+            H=eye,
+            Q=q * gaps[:, None, None] * eye,
+            x0=np.nan_to_num(first),
+            P0=float(settings.get("position_var", 1.0)) * eye,
+        )
+        return system, [f"p{axis}" for axis in range(axes)]
+    if model == "matrices":
+        try:
+            system = LinearGaussian(**{key: settings[key] for key in ("F", "H", "Q", "x0", "P0")})
+        except KeyError as error:
+            raise InputError(f"system: the 'matrices' model needs F, H, Q, x0 and P0 (missing {error})") from None
+        return system, [f"x{i}" for i in range(system.state_dim)]
+    raise InputError(f"system: unknown model {model!r} (expected constant_velocity, random_walk or matrices)")
+
+
+def _filter(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from gpnoise.data import read_noise_csv
+    from gpnoise.filters.api import filter as run_filter
+    from gpnoise.fit.families import family
+
+    config = _load_config(args.config)
+    system_settings = dict(config.get("system", {}))
+    noise_settings = dict(config.get("noise", {}))
+    filter_settings = dict(config.get("filter", {}))
+    if args.model:
+        system_settings["model"] = args.model
+    if args.accel_var is not None:
+        system_settings["accel_var"] = args.accel_var
+    if args.kernel:
+        noise_settings["kernel"] = args.kernel
+    for item in args.param or []:
+        name, equals, value = item.partition("=")
+        if not equals:
+            raise InputError(f"--param: expected name=value, got {item!r}")
+        try:
+            noise_settings[name.strip()] = float(value)
+        except ValueError:
+            raise InputError(f"--param: {name.strip()} must be a number, got {value!r}") from None
+    method = args.method or filter_settings.get("method", "augmented")
+    window = args.window if args.window is not None else filter_settings.get("window")
+    series = read_noise_csv(args.file)
+    fam = family(noise_settings.pop("kernel", "matern32+white"))
+    kernel = fam.kernel(noise_settings)
+    # The state starts at the first observed value of each axis (zero for an axis never observed).
+    first = np.array([column[~np.isnan(column)][0] if np.any(~np.isnan(column)) else 0.0 for column in series.v.T])
+    system, names = _filter_system(system_settings, series.t, series.v.shape[1], first)
+    result = run_filter(system, series.v, series.t, noise=kernel, method=method, window=window)
+    header = ["t", *names, *(f"cov[{names[i]},{names[j]}]" for i in range(len(names)) for j in range(i, len(names)))]
+    rows = [",".join(header)]
+    upper = np.triu_indices(len(names))
+    for k, time_value in enumerate(series.t):
+        values = [
+            repr(float(time_value)),
+            *map(repr, result.mean[k].tolist()),
+            *map(repr, result.cov[k][upper].tolist()),
+        ]
+        rows.append(",".join(values))
+    try:
+        Path(args.output).write_text("\n".join(rows) + "\n")
+    except OSError as error:
+        raise InputError(f"-o: cannot write {args.output}: {error.strerror}") from None
+    print(
+        f"gpnoise filter: {method} filter, {fam.name} noise, {series.t.size} steps, "
+        f"log-likelihood {result.log_likelihood:.3f}; wrote {args.output}",
+        file=sys.stderr,
+    )
+    return 0
+
+
 def _max_dt(text: str) -> float:
     try:
         value = float(text)
@@ -223,14 +328,18 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     demo = commands.add_parser(
         "demo",
-        help="run the paper's example with every filter and write a report",
-        description="Simulate the paper's example (and a moving target), run every filter, print and "
-        "write the comparison tables.\n\nexample:\n  gpnoise demo --out gpnoise-demo --seeds 100",
+        help="the whole story: the paper's example and the real SLAM case, as figures and a report",
+        description="Run the paper's simulated example with every filter, then (when the TUM fr1_xyz data is "
+        "found: ../shared/data, GPNOISE_DATA or --data) the real SLAM case study: ACF, noise-model and "
+        "kernel-comparison figures, NUTS posteriors, real-noise filtering. Writes PNG figures and report.md "
+        "into --out.\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n  gpnoise demo --out quick --quick --seeds 20",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     demo.add_argument("--out", default="gpnoise-demo", help="output directory (default: gpnoise-demo)")
     demo.add_argument("--seeds", type=_positive_int, default=100, help="simulated runs per scenario (default: 100)")
-    demo.add_argument("--steps", type=_positive_int, default=100, help="steps per run (default: 100, as the paper)")
+    demo.add_argument("--data", help="directory of the TUM fr1_xyz files (groundtruth.txt, rgbdslam.txt)")
+    demo.add_argument("--quick", action="store_true", help="shorter NUTS runs (300 + 300 draws)")
+    demo.add_argument("--no-real", action="store_true", help="skip the real-data case study")
     demo.set_defaults(run=_demo)
 
     fit = commands.add_parser(
@@ -295,6 +404,31 @@ def build_parser() -> argparse.ArgumentParser:
     noise.add_argument("--align", choices=("se3", "sim3", "none"), default="se3", help="alignment (default se3)")
     noise.add_argument("-o", "--output", required=True, help="output CSV (t,x,y,z)")
     noise.set_defaults(run=_noise)
+
+    filt = commands.add_parser(
+        "filter",
+        help="filter a measurement CSV with a GP noise model, writing estimates and covariances",
+        description="Run a filter on measurements (CSV: a time column 't' and one column per axis; empty cells "
+        "are missing). The system and noise model come from flags or a TOML/JSON file with sections "
+        "[system] (model = constant_velocity | random_walk | matrices, accel_var, position_var, velocity_var, "
+        "process_var, or F/H/Q/x0/P0), [noise] (kernel and its parameters) and [filter] (method, window); "
+        "flags override the file. Writes t, the state means and the upper triangle of each covariance.\n\n"
+        "examples:\n"
+        "  gpnoise filter z.csv --kernel exponential+white --param variance=6e-5 --param lengthscale=0.4 "
+        "--param white_variance=1e-6 --accel-var 0.06 -o estimates.csv\n"
+        "  gpnoise filter z.csv --config model.toml --method paper --window 5 -o estimates.csv",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    filt.add_argument("file", help="measurement CSV (t, one column per axis)")
+    filt.add_argument("--config", help="TOML or JSON file with [system], [noise], [filter]")
+    filt.add_argument("--model", choices=("constant_velocity", "random_walk", "matrices"), help="system model")
+    filt.add_argument("--accel-var", type=float, help="constant-velocity process noise density")
+    filt.add_argument("--kernel", help="noise family, e.g. matern32+white (default matern32+white)")
+    filt.add_argument("--param", action="append", help="noise parameter name=value (repeatable)")
+    filt.add_argument("--method", choices=("augmented", "exact", "kalman", "paper", "ar"), help="filter method")
+    filt.add_argument("--window", type=_positive_int, help="window N for paper / ar")
+    filt.add_argument("-o", "--output", required=True, help="output CSV")
+    filt.set_defaults(run=_filter)
     return parser
 
 

@@ -210,3 +210,25 @@ def format_plugin_table(rows: Sequence[PluginRow]) -> str:
             f"({r.lengthscale_ratio_iqr[0]:.2f}-{r.lengthscale_ratio_iqr[1]:.2f}) |"
         )
     return "\n".join(lines)
+
+
+#: The seed of the stored copy of the paper's example (data/paper_example.csv).
+PAPER_EXAMPLE_SEED = 2020
+
+
+def paper_example_run(seed: int = PAPER_EXAMPLE_SEED, num_steps: int = 100):
+    """One run of the paper's example: (t (T,), truth (T,), z (T,)), Matern-3/2 noise, l = 5."""
+    run = simulate.trajectory(paper_system(), np.arange(num_steps, dtype=float), Matern32(1.0, 5.0), rng=seed)
+    return run.t, run.states[:, 0], run.z[:, 0]
+
+
+def write_paper_example_csv(path, seed: int = PAPER_EXAMPLE_SEED) -> None:
+    """Write one run of the paper's example as CSV: t, truth, z (full precision)."""
+    from pathlib import Path
+
+    t, truth, z = paper_example_run(seed)
+    rows = [
+        "t,truth,z",
+        *(f"{a!r},{b!r},{c!r}" for a, b, c in zip(t.tolist(), truth.tolist(), z.tolist(), strict=True)),
+    ]
+    Path(path).write_text("\n".join(rows) + "\n")

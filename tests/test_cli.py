@@ -10,12 +10,36 @@ import pytest
 from gpnoise.cli import main
 
 
-def test_demo_writes_a_report_with_every_filter(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "3", "--steps", "40"]) == 0
+def test_demo_without_real_data_writes_figures_and_a_report(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "3", "--no-real"]) == 0
     report = (tmp_path / "out" / "report.md").read_text()
     for label in ("kalman (white)", "paper N=2", "paper N=5", "paper full", "ar N=5", "exact (augmented)"):
         assert f"| {label} |" in report
+    for figure in ("acf_simulated.png", "filters_paper_example.png", "nees_paper_example.png"):
+        assert (tmp_path / "out" / figure).stat().st_size > 10_000
+        assert f"]({figure})" in report
     assert "exact (augmented)" in capsys.readouterr().out
+
+
+def test_demo_with_real_data(tmp_path):
+    from gpnoise.data import find_dataset
+
+    if find_dataset() is None:
+        pytest.skip("TUM fr1_xyz not found (../shared/data or GPNOISE_DATA)")
+    assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "2", "--quick"]) == 0
+    report = (tmp_path / "out" / "report.md").read_text()
+    for figure in ("acf_fr1_xyz.png", "noise_model_fr1_xyz.png", "comparison_fr1_xyz.png", "posterior_fr1_xyz.png"):
+        assert (tmp_path / "out" / figure).stat().st_size > 10_000
+        assert f"]({figure})" in report
+    assert "| exponential+white |" in report
+    assert "Real-noise filtering" in report
+
+
+def test_demo_with_a_wrong_data_path_is_a_one_line_error(tmp_path):
+    done = run_cli("demo", "--out", str(tmp_path / "o"), "--data", str(tmp_path), "--seeds", "1")
+    assert done.returncode == 2
+    assert "no tum_fr1_xyz dataset here" in done.stderr
+    assert done.stderr.strip().count("\n") == 0, done.stderr
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
@@ -26,7 +50,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     ("args", "message"),
     [
         (("demo", "--seeds", "0"), "expected a positive integer"),
-        (("demo", "--steps", "x"), "expected a positive integer"),
+        (("fit", "noise.csv", "--draws", "x"), "expected a positive integer"),
         (("nonsense",), "invalid choice"),
     ],
 )
@@ -40,7 +64,7 @@ def test_bad_arguments_exit_2_with_one_line(args, message):
 def test_output_path_that_is_a_file_is_a_one_line_error(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    done = run_cli("demo", "--out", str(blocker / "sub"), "--seeds", "1", "--steps", "5")
+    done = run_cli("demo", "--out", str(blocker / "sub"), "--seeds", "1", "--no-real")
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0
     assert "--out: cannot create directory" in done.stderr
@@ -178,3 +202,99 @@ def test_noise_command_errors(tmp_path, args, message):
     assert done.returncode == 2
     assert message in done.stderr
     assert done.stderr.strip().count("\n") == 0, done.stderr
+
+
+def _measurement_csv(tmp_path):
+    import numpy as np
+
+    import gpnoise
+    from gpnoise.data import write_noise_csv
+    from gpnoise.kernels import Matern32, White
+
+    t = 0.1 * np.arange(120)
+    system = gpnoise.constant_velocity(0.1, accel_var=0.5, dims=2)
+    kernel = Matern32(0.01, 0.5) + White(1e-4)
+    run = gpnoise.simulate.trajectory(system, t, kernel, rng=3)
+    z = run.z.copy()
+    z[10, 0] = np.nan
+    write_noise_csv(tmp_path / "z.csv", t, z, ("x", "y"))
+    return t, z, system, kernel
+
+
+def test_filter_command_matches_the_library(tmp_path):
+    import numpy as np
+
+    import gpnoise
+
+    t, z, system, kernel = _measurement_csv(tmp_path)
+    config = tmp_path / "model.toml"
+    config.write_text(
+        '[system]\nmodel = "constant_velocity"\naccel_var = 0.5\nposition_var = 1.0\nvelocity_var = 1.0\n'
+        '[noise]\nkernel = "matern32+white"\nvariance = 0.01\nlengthscale = 0.5\nwhite_variance = 1e-4\n'
+        '[filter]\nmethod = "augmented"\n'
+    )
+    out = tmp_path / "est.csv"
+    done = run_cli("filter", str(tmp_path / "z.csv"), "--config", str(config), "-o", str(out))
+    assert done.returncode == 0, done.stderr
+    lines = out.read_text().splitlines()
+    assert lines[0].split(",")[:5] == ["t", "p0", "v0", "p1", "v1"]
+    table = np.array([[float(x) for x in line.split(",")] for line in lines[1:]])
+    x0 = np.array([z[0, 0], 0.0, z[0, 1], 0.0])
+    reference_system = gpnoise.LinearGaussian(F=system.F, H=system.H, Q=system.Q, x0=x0, P0=np.eye(4))
+    irregular = gpnoise.constant_velocity(np.diff(t), 0.5, dims=2)
+    reference_system = gpnoise.LinearGaussian(F=irregular.F, H=irregular.H, Q=irregular.Q, x0=x0, P0=np.eye(4))
+    expected = gpnoise.filter(reference_system, z, t, noise=kernel)
+    np.testing.assert_allclose(table[:, 1:5], expected.mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(table[:, 5], expected.cov[:, 0, 0], rtol=1e-9)
+    # Flags override the file.
+    paper = tmp_path / "paper.csv"
+    done = run_cli(
+        "filter",
+        str(tmp_path / "z.csv"),
+        "--config",
+        str(config),
+        "--method",
+        "paper",
+        "--window",
+        "3",
+        "-o",
+        str(paper),
+    )
+    assert done.returncode == 0, done.stderr
+    assert "paper filter" in done.stderr
+
+
+@pytest.mark.parametrize(
+    ("extra", "config_text", "message"),
+    [
+        (["--kernel", "bogus"], None, "unknown kernel family 'bogus'"),
+        (["--kernel", "matern32"], None, "needs variance, lengthscale"),
+        (["--param", "variance"], None, "--param: expected name=value"),
+        (["--param", "variance=abc"], None, "variance must be a number"),
+        ([], "[system\nmodel=1", "not valid TOML"),
+        ([], "[sytem]\nmodel='x'\n", "unknown section(s) sytem"),
+        ([], "[system]\nmodel='spline'\n[noise]\nkernel='white'\nvariance=1.0\n", "unknown model 'spline'"),
+        (
+            ["--method", "kalman", "--window", "3"],
+            "[noise]\nkernel='white'\nvariance=1.0\n",
+            "only the 'paper' and 'ar'",
+        ),
+    ],
+)
+def test_filter_command_errors_are_one_line(tmp_path, extra, config_text, message):
+    _measurement_csv(tmp_path)
+    args = ["filter", str(tmp_path / "z.csv"), "-o", str(tmp_path / "o.csv"), *extra]
+    if config_text is not None:
+        (tmp_path / "c.toml").write_text(config_text)
+        args += ["--config", str(tmp_path / "c.toml")]
+    done = run_cli(*args)
+    assert done.returncode == 2
+    assert message in done.stderr, done.stderr
+    assert done.stderr.strip().count("\n") == 0, done.stderr
+
+
+@pytest.mark.parametrize("command", ["demo", "fit", "compare", "noise", "filter"])
+def test_every_subcommand_help_has_an_example(command):
+    done = run_cli(command, "--help")
+    assert done.returncode == 0
+    assert f"gpnoise {command} " in done.stdout.split("example")[-1]

@@ -82,3 +82,16 @@ def test_moving_target_exact_filter_is_calibrated():
     exact = rows["exact (augmented)"]
     assert 1.5 < exact.nees < 2.6  # n = 2 for a calibrated filter, correlated over time
     assert rows["kalman (white)"].nees > 2 * exact.nees
+
+
+def test_stored_paper_example_regenerates_exactly(tmp_path):
+    from pathlib import Path
+
+    from gpnoise.experiments import write_paper_example_csv
+
+    stored = Path(__file__).resolve().parents[1] / "data" / "paper_example.csv"
+    write_paper_example_csv(tmp_path / "again.csv")
+    assert (tmp_path / "again.csv").read_text() == stored.read_text()
+    rows = np.loadtxt(stored, delimiter=",", skiprows=1)
+    assert rows.shape == (100, 3)
+    assert np.all(rows[:, 1] == rows[0, 1])  # a constant truth

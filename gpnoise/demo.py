@@ -1,0 +1,273 @@
+"""`gpnoise demo`: the whole story end to end, as figures and a Markdown report.
+
+1. The paper's simulated example (needs nothing downloaded): the noise's ACF, every filter
+   on one run (the paper's Fig. 3, with the exact filter beside it), and RMSE / NEES /
+   coverage over many seeds, for the constant and the moving target.
+2. The real fr1_xyz case, when its data is found: the error's ACF (Fig. 2), the actual error
+   beside GP and i.i.d. samples (Fig. 1), the kernel comparison (ML-II and NUTS), a
+   posterior trace, hyperparameters in physical units, and the real-noise filtering table.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from gpnoise import diagnostics, plot, simulate
+from gpnoise.errors import InputError, LengthscaleWarning
+from gpnoise.experiments import PAPER_FILTERS, format_table, paper_example, paper_system
+from gpnoise.filters.api import filter as run_filter
+from gpnoise.kernels import Matern32, White
+
+NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white")
+
+
+def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (7.0, 3.6)):
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(rows, cols, figsize=size, layout="constrained", squeeze=False)
+
+
+def _save(figure, out: Path, name: str) -> str:
+    import matplotlib.pyplot as plt
+
+    figure.savefig(out / name, dpi=110)
+    plt.close(figure)
+    return name
+
+
+def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
+    kernel = Matern32(variance=1.0, lengthscale=5.0)
+    lines = ["## 1. The paper's simulated example", ""]
+    # ACF of the noise model against white noise.
+    long_t = np.arange(2000.0)
+    noise = simulate.noise(kernel, long_t, 1, rng=1)
+    iid = simulate.noise(White(1.0), long_t, 1, rng=2)
+    figure, axes = _figure(1, 2, (9.0, 3.4))
+    plot.plot_acf(noise, 30, ax=axes[0, 0], label="Matern-3/2 l=5")
+    plot.plot_acf(iid, 30, ax=axes[0, 1], label="i.i.d.")
+    axes[0, 0].set_title("GP noise (Matern-3/2, lengthscale 5 steps)")
+    axes[0, 1].set_title("white noise of the same variance")
+    name = _save(figure, out, "acf_simulated.png")
+    lines += [
+        f"![ACF of simulated noise]({name})",
+        "",
+        "GP noise stays correlated for many steps; white noise drops inside the band at lag 1.",
+        "",
+    ]
+    # Every filter on one run (the paper's Fig. 3).
+    system = paper_system()
+    times = np.arange(100.0)
+    run = simulate.trajectory(system, times, kernel, rng=7)
+    figure, axes = _figure(2, 3, (11.0, 5.6))
+    for ax, (label, method, window) in zip(axes.ravel(), PAPER_FILTERS, strict=True):
+        result = run_filter(system, run.z, times, noise=kernel, method=method, window=window)
+        colour = plot.COLORS.get(method.split()[0], plot.COLORS["exact"])
+        plot.plot_filter(result, times, truth=run.states[:, 0], z=run.z, ax=ax, label=label, color=colour)
+        ax.set_title(label)
+        ax.get_legend().remove()
+    axes[0, 0].legend(fontsize="x-small", loc="upper right")
+    name = _save(figure, out, "filters_paper_example.png")
+    lines += [
+        f"![Every filter on one run]({name})",
+        "",
+        "One run of the paper's example: the white Kalman filter and the paper's filter chase the "
+        "correlated measurements with bands that are too narrow; the exact filter's band covers the truth.",
+        "",
+    ]
+    # Many seeds: the tables, and NEES over time.
+    start = time.perf_counter()
+    for title, moving in (("Constant scalar (the paper's example)", False), ("Constant-velocity target", True)):
+        say(f"gpnoise demo: {title.lower()}, {seeds} seeds ...")
+        rows = paper_example(seeds=range(seeds), moving=moving)
+        lines += [f"### {title}, {seeds} seeds", "", format_table(rows), ""]
+    nees = {label: np.zeros(100) for label, _, _ in PAPER_FILTERS}
+    for seed in range(seeds):
+        run = simulate.trajectory(system, times, kernel, rng=seed)
+        for label, method, window in PAPER_FILTERS:
+            result = run_filter(system, run.z, times, noise=kernel, method=method, window=window)
+            nees[label] += diagnostics.nees(result, run.states) / seeds
+    figure, axes = _figure(1, 1, (7.0, 3.8))
+    plot.plot_nees(nees, 1, ax=axes[0, 0], band=diagnostics.chi2_band(1, seeds))
+    axes[0, 0].set_title(f"mean NEES over {seeds} runs (1 when calibrated)")
+    name = _save(figure, out, "nees_paper_example.png")
+    lines += [
+        f"![NEES over time]({name})",
+        "",
+        "Averaged over runs, only the exact filter (and the AR window) stays inside the chi-square band "
+        "of a calibrated filter; the paper's filter grows ever more overconfident.",
+        f"({time.perf_counter() - start:.0f} s)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[[str], None]) -> str:
+    from gpnoise.case_study import (
+        format_comparison,
+        format_filtering,
+        format_units,
+        run_case_study,
+    )
+
+    draws = 300 if quick else 1000
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LengthscaleWarning)
+        study = run_case_study(
+            data,
+            families=("white", "exponential", "matern32", "matern52", "rbf"),
+            nuts=True,
+            draws=draws,
+            tune=draws,
+            nuts_families=NUTS_FAMILIES,
+            report=say,
+        )
+    series = study.error
+    median_dt = float(np.median(np.diff(series.t)))
+    lines = [
+        "## 2. Real noise: RGBDSLAM on TUM fr1_xyz",
+        "",
+        f"{series.t.size} associated poses, SE(3)-aligned; position RMSE "
+        f"{1e3 * np.sqrt(np.mean(np.sum(series.error**2, axis=1))):.2f} mm.",
+        "",
+    ]
+    figure, axes = _figure(1, 2, (10.0, 3.6))
+    plot.plot_acf(series.error, 60, ax=axes[0, 0], dt=median_dt)
+    iid = simulate.noise(White(1.0), series.t, 3, rng=3) * series.error.std(axis=0)
+    plot.plot_acf(iid, 60, ax=axes[0, 1], dt=median_dt)
+    axes[0, 0].set_title("RGBDSLAM position error (paper Fig. 2a)")
+    axes[0, 1].set_title("i.i.d. Gaussian of the same variance (Fig. 2b)")
+    name = _save(figure, out, "acf_fr1_xyz.png")
+    lines += [
+        f"![ACF of the real error]({name})",
+        "",
+        "The real error is strongly autocorrelated for about a second; i.i.d. noise is not.",
+        "",
+    ]
+    best = str(study.comparison_ml2.index[0])
+    gp_fit, white_fit = study.ml2[best], study.ml2["white"]
+    figure, axes = _figure(3, 2, (11.0, 7.0))
+    for axis in range(3):
+        gp = simulate.noise(gp_fit.kernel, series.t, 3, rng=10 + axis).T
+        flat = simulate.noise(white_fit.kernel, series.t, 3, rng=20 + axis).T
+        plot.plot_noise_samples(series.t, series.error[:, axis], gp, ax=axes[axis, 0], label=best, scale=1e3, unit="mm")
+        plot.plot_noise_samples(
+            series.t,
+            series.error[:, axis],
+            flat,
+            ax=axes[axis, 1],
+            label="i.i.d.",
+            color=plot.COLORS["iid"],
+            scale=1e3,
+            unit="mm",
+        )
+        axes[axis, 0].set_title(f"{plot.AXIS_NAMES[axis]}: actual vs ML-II {best} samples (Fig. 1a)")
+        axes[axis, 1].set_title(f"{plot.AXIS_NAMES[axis]}: actual vs i.i.d. samples (Fig. 1b)")
+    name = _save(figure, out, "noise_model_fr1_xyz.png")
+    lines += [
+        f"![Actual error beside model samples]({name})",
+        "",
+        f"Samples from the fitted {best} GP wander like the actual error; i.i.d. samples do not.",
+        "",
+    ]
+    figure, axes = _figure(1, 2 if study.comparison_nuts is not None else 1, (11.0, 3.8))
+    plot.plot_comparison(study.comparison_ml2, ax=axes[0, 0], title="ML-II plug-in, one-step predictive")
+    if study.comparison_nuts is not None:
+        plot.plot_comparison(study.comparison_nuts, ax=axes[0, 1], title="NUTS posteriors, PSIS-LOO")
+    name = _save(figure, out, "comparison_fr1_xyz.png")
+    lines += [
+        f"![Kernel comparison]({name})",
+        "",
+        "Higher is better: correlated kernels beat white noise by thousands of nats; "
+        "the exponential (OU) kernel of the paper ranks first.",
+        "",
+        "### Kernel comparison (ML-II)",
+        "",
+        format_comparison(study.comparison_ml2),
+        "",
+    ]
+    if study.comparison_nuts is not None:
+        lines += [
+            "### Kernel comparison (NUTS, PSIS-LOO over one-step predictive densities)",
+            "",
+            format_comparison(study.comparison_nuts),
+            "",
+        ]
+        top = str(study.comparison_nuts.index[0])
+        figure = plot.plot_posterior(study.posteriors[top], kind="trace")
+        name = _save(figure, out, "posterior_fr1_xyz.png")
+        lines += [
+            f"![Posterior trace]({name})",
+            "",
+            f"The {top} posterior: two chains that agree (r_hat near 1) and narrow marginals.",
+            "",
+        ]
+    lines += [
+        "### Hyperparameters in physical units (ML-II)",
+        "",
+        format_units(study.units),
+        "",
+        "fr1_xyz is a short hand-held sequence in front of one desk, fr1_room a loop through a room where "
+        "RGBDSLAM drifts: its errors are larger and slower, hence the paper's bigger variance and lengthscale.",
+        "",
+        "### Real-noise filtering (fit on the first half, filter the second)",
+        "",
+        format_filtering(study.filtering),
+        "",
+        "No filter removes much error here, but only the GP-aware filters report honest uncertainty.",
+        f"({time.perf_counter() - start:.0f} s)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def run_demo(
+    out: str | Path,
+    data: str | Path | None = None,
+    seeds: int = 100,
+    quick: bool = False,
+    real: bool = True,
+    say: Callable[[str], None] = lambda text: None,
+) -> Path:
+    """Write the figures and ``report.md`` into ``out``; returns the report's path."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only; no display needed
+    from gpnoise.data import find_dataset
+
+    if data is not None and real:
+        find_dataset(path=data)  # a wrong --data path fails now, not after the simulated part
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise InputError(f"--out: cannot create directory {out}: {error.strerror}") from None
+    start = time.perf_counter()
+    sections = [
+        "# gpnoise demo",
+        "",
+        "Kalman filtering with Gaussian-process measurement noise, after Kurtz & Lin. "
+        "NEES is the state dimension for a calibrated filter; 95% coverage should be 0.95.",
+        "",
+    ]
+    sections.append(simulated_section(out, seeds, say))
+    if real:
+        if data is None and find_dataset() is None:
+            sections += [
+                "## 2. Real noise",
+                "",
+                "Skipped: the TUM fr1_xyz data was not found (pass --data PATH or set GPNOISE_DATA).",
+                "",
+            ]
+            say("gpnoise demo: real data not found, skipping the fr1_xyz case")
+        else:
+            sections.append(real_section(out, data, quick, say))
+    sections.append(f"Total: {time.perf_counter() - start:.0f} s.\n")
+    report = out / "report.md"
+    report.write_text("\n".join(sections))
+    return report

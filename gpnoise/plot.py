@@ -1,0 +1,174 @@
+"""Figures with matplotlib: every function takes data or results and an optional Axes, and returns the Axes.
+
+Nothing here changes matplotlib's global style; colours come from one small palette.
+The posterior figure is drawn by ArviZ, which lays out its own grid, so it returns a Figure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from gpnoise.fit.checks import acf as sample_acf
+from gpnoise.fit.checks import white_noise_band
+
+#: One palette for the package's figures (colour-blind safe: Okabe & Ito).
+COLORS = {
+    "data": "#000000",
+    "truth": "#000000",
+    "exact": "#0072B2",
+    "kalman": "#D55E00",
+    "paper": "#009E73",
+    "ar": "#CC79A7",
+    "gp": "#0072B2",
+    "iid": "#E69F00",
+    "band": "#56B4E9",
+}
+AXIS_NAMES = ("x", "y", "z")
+
+
+def _axes(ax):
+    if ax is not None:
+        return ax
+    import matplotlib.pyplot as plt
+
+    _, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
+    return ax
+
+
+def plot_acf(v: np.ndarray, max_lag: int = 40, ax=None, label: str | None = None, color: str | None = None, dt=None):
+    """Sample ACF per axis of v (T, m) with the 95% band of white noise (Box & Jenkins).
+
+    ``dt``: the sampling step, to label lags in seconds as well.
+    """
+    ax = _axes(ax)
+    values = np.asarray(v, dtype=float)
+    values = values[:, None] if values.ndim == 1 else values
+    correlation = sample_acf(values, max_lag)
+    lags = np.arange(max_lag + 1)
+    for axis in range(values.shape[1]):
+        name = AXIS_NAMES[axis] if values.shape[1] <= 3 else str(axis)
+        text = f"{label} {name}" if label else name
+        ax.plot(lags, correlation[:, axis], marker="o", markersize=2.5, linewidth=1.0, label=text, color=color)
+    band = white_noise_band(values.shape[0])
+    ax.axhspan(-band, band, color=COLORS["band"], alpha=0.25, label="95% band of white noise")
+    ax.axhline(0.0, color="0.4", linewidth=0.6)
+    ax.set_xlabel("lag (steps)" if dt is None else f"lag (steps of {1e3 * dt:.1f} ms)")
+    ax.set_ylabel("autocorrelation")
+    ax.set_ylim(min(-0.3, float(np.min(correlation)) - 0.05), 1.05)
+    ax.legend(fontsize="small", ncols=2)
+    return ax
+
+
+def plot_noise_samples(
+    t: np.ndarray,
+    actual: np.ndarray,
+    samples: np.ndarray,
+    ax=None,
+    label: str = "GP model",
+    color: str | None = None,
+    scale: float = 1.0,
+    unit: str = "",
+):
+    """One axis of an actual noise series beside series sampled from a model (the paper's Fig. 1).
+
+    actual : (T,); samples : (k, T). ``scale`` multiplies the values (1e3 for mm).
+    """
+    ax = _axes(ax)
+    colour = color or COLORS["gp"]
+    for i, series in enumerate(np.atleast_2d(samples)):
+        ax.plot(
+            t, scale * series, color=colour, alpha=0.55, linewidth=0.8, label=f"samples, {label}" if i == 0 else None
+        )
+    ax.plot(t, scale * np.asarray(actual), color=COLORS["data"], linewidth=1.1, label="actual")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel(f"noise{f' ({unit})' if unit else ''}")
+    ax.legend(fontsize="small", loc="upper right")
+    return ax
+
+
+def plot_filter(
+    result,
+    t: np.ndarray,
+    truth: np.ndarray | None = None,
+    z: np.ndarray | None = None,
+    state: int = 0,
+    ax=None,
+    level: float = 0.95,
+    label: str | None = None,
+    color: str | None = None,
+):
+    """A filter's estimate of one state coordinate with its central ``level`` band (the paper's Fig. 3)."""
+    import scipy.stats
+
+    ax = _axes(ax)
+    colour = color or COLORS["exact"]
+    mean = result.mean[:, state]
+    half = scipy.stats.norm.ppf(0.5 + level / 2) * np.sqrt(result.cov[:, state, state])
+    if z is not None:
+        zz = np.asarray(z, dtype=float)
+        ax.plot(t, zz if zz.ndim == 1 else zz[:, 0], ".", color="0.55", markersize=3, label="measurements")
+    ax.fill_between(t, mean - half, mean + half, color=colour, alpha=0.2, linewidth=0, label=f"{level:.0%} band")
+    ax.plot(t, mean, color=colour, linewidth=1.4, label=label or result.method)
+    if truth is not None:
+        tr = np.asarray(truth, dtype=float)
+        ax.plot(t, tr if tr.ndim == 1 else tr[:, state], "--", color=COLORS["truth"], linewidth=1.0, label="truth")
+    ax.set_xlabel("time")
+    ax.legend(fontsize="small", loc="upper right")
+    return ax
+
+
+def plot_comparison(table, ax=None, title: str | None = None):
+    """ELPD of each kernel family with its standard error, and the difference to the best (dse)."""
+    ax = _axes(ax)
+    names = list(table.index)
+    positions = np.arange(len(names))[::-1]
+    ax.errorbar(table["elpd"], positions, xerr=table["se"], fmt="o", color=COLORS["exact"], label="elpd +- se")
+    best = float(table["elpd"].iloc[0])
+    ax.errorbar(
+        best + table["elpd_diff"],
+        positions - 0.2,
+        xerr=table["dse"],
+        fmt="^",
+        color=COLORS["kalman"],
+        markersize=4,
+        label="difference to best +- dse",
+    )
+    ax.axvline(best, color="0.5", linestyle=":", linewidth=0.8)
+    ax.set_yticks(positions, names)
+    ax.set_xlabel("expected log predictive density (one step ahead)")
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize="small", loc="best")
+    return ax
+
+
+def plot_nees(nees_by_filter: dict[str, np.ndarray], dof: int, ax=None, band: tuple[float, float] | None = None):
+    """Mean NEES over time per filter, with the chi-square band of a calibrated filter."""
+    ax = _axes(ax)
+    for name, values in nees_by_filter.items():
+        ax.plot(np.asarray(values), label=name, linewidth=1.0)
+    if band is not None:
+        ax.axhspan(*band, color=COLORS["band"], alpha=0.3, label="calibrated (chi-square band)")
+    ax.axhline(dof, color="0.3", linewidth=0.7)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("mean NEES")
+    ax.legend(fontsize="small", ncols=2)
+    return ax
+
+
+def plot_posterior(tree, var_names: Sequence[str] | None = None, kind: str = "trace"):
+    """ArviZ's trace (``kind="trace"``) or pair (``"pair"``) plot of a fit_posterior DataTree; returns the Figure."""
+    import arviz as az
+
+    from gpnoise.errors import InputError
+
+    if kind == "trace":
+        collection = az.plot_trace_dist(tree, var_names=var_names, backend="matplotlib")
+    elif kind == "pair":
+        collection = az.plot_pair(tree, var_names=var_names, backend="matplotlib")
+    else:
+        raise InputError(f"kind: expected 'trace' or 'pair', got {kind!r}")
+    return collection.viz.dataset["figure"].item()
