@@ -26,8 +26,8 @@ from gpnoise import simulate
 from gpnoise.data import ErrorSeries, fr1_xyz_error
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.fit.checks import acf, white_noise_band
-from gpnoise.fit.families import family
 from gpnoise.fit.ml2 import ML2Result
+from gpnoise.kernels.families import family
 from gpnoise.system import LinearGaussian, constant_velocity
 
 #: The paper's ML-II fit on freiburg1_room (exponential kernel): sigma^2 and l in steps.

@@ -64,7 +64,7 @@ def _fit(args: argparse.Namespace) -> int:
     import numpy as np
 
     from gpnoise.data import read_noise_csv
-    from gpnoise.fit.families import family
+    from gpnoise.kernels.families import family
 
     series = read_noise_csv(args.file)
     fam = family(args.kernel)
@@ -255,7 +255,7 @@ def _filter(args: argparse.Namespace) -> int:
 
     from gpnoise.data import read_noise_csv
     from gpnoise.filters.api import filter as run_filter
-    from gpnoise.fit.families import family
+    from gpnoise.kernels.families import family
 
     config = _load_config(args.config)
     system_settings = dict(config.get("system", {}))

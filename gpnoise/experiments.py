@@ -145,7 +145,7 @@ def plugin_vs_posterior(
 
     truth = {"variance": 1.0, "lengthscale": 2.0, "white_variance": 0.05}
     fam = "matern32+white"
-    from gpnoise.fit.families import family as _family
+    from gpnoise.kernels.families import family as _family
 
     kernel = _family(fam).kernel(truth)
     system = constant_velocity(dt=0.1, accel_var=0.5)

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.special
 
+from gpnoise._arrays import read_only
 from gpnoise.errors import InputError
-from gpnoise.filters.api import check_measurements, check_times, regular_spacing
 from gpnoise.filters.batched import (
     BatchedRecursion,
     _colored_autocov,
@@ -32,19 +32,14 @@ from gpnoise.filters.batched import (
     white_noise_batch,
 )
 from gpnoise.filters.result import FilterResult
-from gpnoise.fit.families import Family, family
+from gpnoise.kernels.families import Family, family
 from gpnoise.system import LinearGaussian
+from gpnoise.validation import check_measurements, check_times, regular_spacing
 
 DRAW_METHODS = ("augmented", "ar", "paper", "kalman")
 
 #: Draws per chunk are chosen so one chunk's working arrays stay below this many bytes.
 CHUNK_BYTES = 256 * 2**20
-
-
-def _freeze(array: np.ndarray) -> np.ndarray:
-    array = np.ascontiguousarray(array)
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True)
@@ -82,8 +77,8 @@ class DrawsResult:
     def __post_init__(self) -> None:
         arrays = ("chain", "draw", "mean", "cov", "predicted_mean", "predicted_cov", "innovation")
         for name in (*arrays, "innovation_cov", "log_pred", "predicted_z"):
-            object.__setattr__(self, name, _freeze(getattr(self, name)))
-        object.__setattr__(self, "params", {k: _freeze(np.asarray(v)) for k, v in self.params.items()})
+            object.__setattr__(self, name, read_only(getattr(self, name), dtype=None))
+        object.__setattr__(self, "params", {k: read_only(v, dtype=None) for k, v in self.params.items()})
 
     @property
     def num_draws(self) -> int:

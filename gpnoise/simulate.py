@@ -7,10 +7,10 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise.errors import InputError
-from gpnoise.filters.api import check_kernels, check_times
 from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.kernels import Kernel
 from gpnoise.system import LinearGaussian
+from gpnoise.validation import check_kernels, check_times
 
 
 def _psd_sqrt(cov: np.ndarray) -> np.ndarray:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gpnoise._arrays import read_only
 from gpnoise.errors import InputError
 
 
@@ -29,11 +30,6 @@ def _check_covariance(name: str, cov: np.ndarray) -> None:
         raise InputError(f"{name}: covariance must be symmetric")
     if cov.shape[-1] and np.min(np.linalg.eigvalsh(cov)) < -1e-9 * scale:
         raise InputError(f"{name}: covariance must be positive semi-definite")
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True)
@@ -84,7 +80,7 @@ class LinearGaussian:
             raise InputError(f"P0: expected shape ({n}, {n}), got shape {P0.shape}")
         _check_covariance("P0", P0)
         for name, value in (("F", F), ("H", H), ("Q", Q), ("x0", x0), ("P0", P0)):
-            object.__setattr__(self, name, _frozen(value))
+            object.__setattr__(self, name, read_only(value))
 
     @property
     def state_dim(self) -> int:

@@ -11,6 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gpnoise._arrays import read_text
 from gpnoise.errors import InputError
 
 
@@ -25,14 +26,7 @@ class NoiseSeries(NamedTuple):
 def read_noise_csv(path: str | Path) -> NoiseSeries:
     """Read a noise series CSV (header ``t,<axis>,...``); InputError naming file and line."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except UnicodeDecodeError as error:
-        raise InputError(f"{path}: not a text file (undecodable byte at offset {error.start})") from None
-    except OSError as error:
-        raise InputError(f"{path}: cannot read: {getattr(error, 'strerror', None) or error}") from None
+    text = read_text(path)
     rows = [row for row in csv.reader(text.splitlines()) if row and any(cell.strip() for cell in row)]
     if not rows:
         raise InputError(f"{path}: empty file (expected a header line 't,x,...')")

@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gpnoise._arrays import read_text
 from gpnoise.errors import InputError
 
 FORMATS = ("tum", "kitti", "euroc", "csv")
@@ -41,19 +42,6 @@ class Trajectory(NamedTuple):
     t: np.ndarray
     position: np.ndarray
     orientation: np.ndarray | None
-
-
-def _read_text(path: Path) -> str:
-    try:
-        return path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a trajectory file") from None
-    except UnicodeDecodeError as error:
-        raise InputError(f"{path}: not a text file (undecodable byte at offset {error.start})") from None
-    except OSError as error:
-        raise InputError(f"{path}: cannot read: {getattr(error, 'strerror', None) or error}") from None
 
 
 def _numbers(path: Path, line_number: int, fields: list[str], expected: int | None, minimum: int = 0) -> list[float]:
@@ -105,7 +93,7 @@ def read_tum(path: str | Path) -> Trajectory:
     """A TUM trajectory: ``t x y z qx qy qz qw`` per line, comments with ``#``."""
     path = Path(path)
     rows = []
-    for line_number, line in enumerate(_read_text(path).splitlines(), start=1):
+    for line_number, line in enumerate(read_text(path).splitlines(), start=1):
         text = line.split("#", 1)[0].strip()
         if text:
             rows.append(_numbers(path, line_number, text.replace(",", " ").split(), 8))
@@ -124,7 +112,7 @@ def read_kitti(path: str | Path, times: str | Path | None = None) -> Trajectory:
     """KITTI poses (3x4 row-major per line) with times from ``times`` (one per line) or the index."""
     path = Path(path)
     rows = []
-    for line_number, line in enumerate(_read_text(path).splitlines(), start=1):
+    for line_number, line in enumerate(read_text(path).splitlines(), start=1):
         if line.strip():
             rows.append(_numbers(path, line_number, line.split(), 12))
     poses = np.array(rows, dtype=float).reshape(-1, 3, 4)
@@ -133,7 +121,7 @@ def read_kitti(path: str | Path, times: str | Path | None = None) -> Trajectory:
     else:
         times_path = Path(times)
         stamps_list = []
-        for line_number, line in enumerate(_read_text(times_path).splitlines(), start=1):
+        for line_number, line in enumerate(read_text(times_path).splitlines(), start=1):
             if line.strip():
                 stamps_list.append(_numbers(times_path, line_number, line.split(), 1)[0])
         stamps = np.array(stamps_list)
@@ -147,7 +135,7 @@ def read_euroc(path: str | Path) -> Trajectory:
     """EuRoC ground truth CSV: ``t[ns], px, py, pz, qw, qx, qy, qz, ...``; ``#`` header."""
     path = Path(path)
     rows = []
-    for line_number, line in enumerate(_read_text(path).splitlines(), start=1):
+    for line_number, line in enumerate(read_text(path).splitlines(), start=1):
         text = line.strip()
         if not text or text.startswith("#"):
             continue
@@ -160,7 +148,7 @@ def read_euroc(path: str | Path) -> Trajectory:
 def read_csv_trajectory(path: str | Path) -> Trajectory:
     """A CSV with a header naming t, x, y, z (and optionally qx, qy, qz, qw)."""
     path = Path(path)
-    lines = [row for row in csv.reader(_read_text(path).splitlines()) if row and any(c.strip() for c in row)]
+    lines = [row for row in csv.reader(read_text(path).splitlines()) if row and any(c.strip() for c in row)]
     if not lines:
         raise InputError(f"{path}: empty file (expected a header 't,x,y,z')")
     header = [cell.strip().lower() for cell in lines[0]]

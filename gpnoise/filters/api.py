@@ -9,7 +9,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.filters.augmented import (
     ar_block,
@@ -25,54 +24,9 @@ from gpnoise.filters.paper import paper_filter
 from gpnoise.filters.result import FilterResult, SmootherResult
 from gpnoise.kernels import Kernel
 from gpnoise.system import LinearGaussian
+from gpnoise.validation import check_kernels, check_measurements, check_times, regular_spacing
 
 METHODS = ("kalman", "exact", "augmented", "paper", "ar")
-
-
-def check_measurements(z: object, measurement_dim: int | None = None) -> np.ndarray:
-    """z as a float array of shape (T, m); NaN marks a missing entry, inf is an error."""
-    array = np.array(z, dtype=float)
-    if array.ndim == 1:
-        array = array[:, None]
-    if array.ndim != 2 or array.shape[0] == 0:
-        raise InputError(f"z: expected shape (T, m) or (T,) with T >= 1, got shape {np.shape(z)}")
-    if measurement_dim is not None and array.shape[1] != measurement_dim:
-        raise InputError(f"z: expected {measurement_dim} columns (the rows of H), got shape {array.shape}")
-    if np.any(np.isinf(array)):
-        raise InputError("z: contains infinite entries (use NaN for a missing measurement)")
-    return array
-
-
-def check_times(t: object, num_steps: int) -> np.ndarray:
-    """t as a strictly increasing finite float array of shape (T,); defaults to 0..T-1."""
-    if t is None:
-        return np.arange(num_steps, dtype=float)
-    times = np.array(t, dtype=float).ravel()
-    if times.size != num_steps:
-        raise InputError(f"t: expected {num_steps} times (one per row of z), got {times.size}")
-    if not np.all(np.isfinite(times)):
-        raise InputError("t: contains NaN or infinite times")
-    bad = np.flatnonzero(np.diff(times) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
-        raise InputError(
-            f"t: times must be strictly increasing; t[{i}] = {times[i]!r} follows t[{i - 1}] = {times[i - 1]!r}"
-        )
-    return times
-
-
-def check_kernels(noise: object, measurement_dim: int) -> list[Kernel]:
-    """One kernel per measurement axis: a single kernel is shared (independent draws per axis)."""
-    if isinstance(noise, Kernel):
-        return [noise] * measurement_dim
-    if isinstance(noise, Sequence) and not isinstance(noise, str):
-        kernels = list(noise)
-        if len(kernels) != measurement_dim or not all(isinstance(k, Kernel) for k in kernels):
-            raise InputError(
-                f"noise: expected a Kernel or a list of {measurement_dim} Kernels (one per axis), got {noise!r}"
-            )
-        return kernels
-    raise InputError(f"noise: expected a Kernel or a list of Kernels, got {noise!r}")
 
 
 def _check_window(method: str, window: object) -> int | None:
@@ -85,17 +39,6 @@ def _check_window(method: str, window: object) -> int | None:
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
         raise InputError(f"window: expected an integer N >= 1, got {window!r}")
     return int(window)
-
-
-def regular_spacing(times: np.ndarray) -> float:
-    """The spacing of a regular grid; InputError if the grid is irregular."""
-    if times.size < 2:
-        return 1.0
-    gaps = np.diff(times)
-    spacing = float(np.mean(gaps))
-    if np.max(np.abs(gaps - spacing)) > REGULAR_GRID_RTOL * spacing:
-        raise InputError("t: the 'ar' method needs a regular time grid; use 'augmented' or 'exact' for irregular times")
-    return spacing
 
 
 def filter(  # noqa: A001 - the public name the design asks for

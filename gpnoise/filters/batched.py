@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise.filters.steps import predict, update
-from gpnoise.fit.families import Family
+from gpnoise.kernels.families import Family
 from gpnoise.system import LinearGaussian
 
 

@@ -15,24 +15,7 @@ import numpy as np
 from numba import njit, prange
 
 from gpnoise._constants import LOG_2PI
-
-
-@njit(cache=True)
-def _sandwich(a, m, scratch, out):
-    """out = a @ m @ a.T for square matrices, without allocation."""
-    size = a.shape[0]
-    for i in range(size):
-        for j in range(size):
-            total = 0.0
-            for k in range(size):
-                total += a[i, k] * m[k, j]
-            scratch[i, j] = total
-    for i in range(size):
-        for j in range(size):
-            total = 0.0
-            for k in range(size):
-                total += scratch[i, k] * a[j, k]
-            out[i, j] = total
+from gpnoise._linalg_numba import sandwich_into
 
 
 @njit(cache=True)
@@ -90,7 +73,7 @@ def _kalman_one(
                     total += trans[i, j] * mean[j]
                 new_mean[i] = total
             mean[:] = new_mean
-            _sandwich(trans, cov, scratch, tmp)
+            sandwich_into(trans, cov, trans, scratch, tmp)
             for i in range(size):
                 for j in range(size):
                     cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i]) + 0.5 * (proc[i, j] + proc[j, i])
@@ -169,7 +152,7 @@ def _kalman_one(
                     for q in range(count):
                         total -= gain[i, q] * h[idx[q], j]
                     factor[i, j] = total
-            _sandwich(factor, cov, scratch, tmp)
+            sandwich_into(factor, cov, factor, scratch, tmp)
             for i in range(size):
                 for j in range(size):
                     total = tmp[i, j]

@@ -6,11 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-def _freeze(array: np.ndarray) -> np.ndarray:
-    array = np.ascontiguousarray(array, dtype=float)
-    array.flags.writeable = False
-    return array
+from gpnoise._arrays import read_only
 
 
 @dataclass(frozen=True)
@@ -49,7 +45,7 @@ class FilterResult:
 
     def __post_init__(self) -> None:
         for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred"):
-            object.__setattr__(self, name, _freeze(getattr(self, name)))
+            object.__setattr__(self, name, read_only(getattr(self, name)))
 
     @property
     def log_likelihood(self) -> float:
@@ -81,8 +77,8 @@ class SmootherResult:
     cov: np.ndarray
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "mean", _freeze(self.mean))
-        object.__setattr__(self, "cov", _freeze(self.cov))
+        object.__setattr__(self, "mean", read_only(self.mean))
+        object.__setattr__(self, "cov", read_only(self.cov))
 
     @property
     def std(self) -> np.ndarray:

@@ -14,8 +14,8 @@ import numpy as np
 
 from gpnoise import simulate
 from gpnoise.errors import InputError
-from gpnoise.fit.families import Family, family
 from gpnoise.fit.likelihood import check_series
+from gpnoise.kernels.families import Family, family
 
 
 def acf(v: np.ndarray, max_lag: int = 30) -> np.ndarray:

@@ -13,23 +13,18 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from gpnoise._arrays import read_only
 from gpnoise._constants import LOG_2PI
 from gpnoise.errors import DenseLikelihoodWarning, InputError
-from gpnoise.filters.api import check_kernels, check_measurements, check_times
 from gpnoise.filters.compiled import kalman_loop
 from gpnoise.filters.exact import cholesky_with_jitter
-from gpnoise.fit.families import Family, family
 from gpnoise.fit.sensitivity import matern_loglik
 from gpnoise.kernels import Kernel
+from gpnoise.kernels.families import Family, family
+from gpnoise.validation import check_kernels, check_measurements, check_times
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
 DENSE_WARN_POINTS = 3000
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array = np.ascontiguousarray(array, dtype=float)
-    array.flags.writeable = False
-    return array
 
 
 @dataclass(frozen=True)
@@ -48,7 +43,7 @@ class Likelihood:
     log_pred: np.ndarray
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "log_pred", _frozen(self.log_pred))
+        object.__setattr__(self, "log_pred", read_only(self.log_pred))
 
 
 def check_series(v: object, t: object = None) -> tuple[np.ndarray, np.ndarray]:

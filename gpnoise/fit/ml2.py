@@ -18,9 +18,9 @@ import numpy as np
 import scipy.optimize
 
 from gpnoise.errors import InputError, LengthscaleWarning
-from gpnoise.fit.families import Family, family
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.kernels import Kernel
+from gpnoise.kernels.families import Family, family
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,9 @@ from pytensor.link.numba.dispatch import numba_funcify
 from pytensor.link.numba.dispatch.basic import generate_fallback_impl
 
 from gpnoise.errors import InputError
-from gpnoise.fit.families import Family, family
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.fit.sensitivity import matern_loglik
+from gpnoise.kernels.families import Family, family
 
 PriorFactory = Callable[[str], object]
 

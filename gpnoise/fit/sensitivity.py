@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from gpnoise._constants import LOG_2PI
+from gpnoise._linalg_numba import sandwich_into
 
 #: Matern order index: 0 = nu 1/2 (exponential), 1 = nu 3/2, 2 = nu 5/2; -1 = white only.
 ORDER_WHITE = -1
@@ -109,37 +110,6 @@ def matern_transition(order, lam, dt):
 
 
 @njit(cache=True, error_model="numpy")
-def _mm_into(a, b, out):
-    """out = a @ b (square, no allocation)."""
-    d = a.shape[0]
-    for i in range(d):
-        for j in range(d):
-            total = 0.0
-            for k in range(d):
-                total += a[i, k] * b[k, j]
-            out[i, j] = total
-
-
-@njit(cache=True, error_model="numpy")
-def _mmt_into(a, b, out):
-    """out = a @ b.T (square, no allocation)."""
-    d = a.shape[0]
-    for i in range(d):
-        for j in range(d):
-            total = 0.0
-            for k in range(d):
-                total += a[i, k] * b[j, k]
-            out[i, j] = total
-
-
-@njit(cache=True, error_model="numpy")
-def _sandwich_into(a, m, b, scratch, out):
-    """out = a @ m @ b.T."""
-    _mm_into(a, m, scratch)
-    _mmt_into(scratch, b, out)
-
-
-@njit(cache=True, error_model="numpy")
 def matern_loglik(order, variance, lengthscale, white, times, y, with_grad):
     """log p(y) under Matern-(order+1/2)(variance, lengthscale) + White(white), with gradient.
 
@@ -200,13 +170,13 @@ def matern_loglik(order, variance, lengthscale, white, times, y, with_grad):
                 a_new, da_dlam = matern_transition(order, lam, dt)
                 a[:, :] = a_new
                 da[:, :] = da_dlam * dlam_dl
-                _sandwich_into(a, p_inf, a, scratch, tmp)
+                sandwich_into(a, p_inf, a, scratch, tmp)
                 q[:, :] = p_inf - tmp  # Q = P_inf - A P_inf A^T
                 if with_grad:
-                    _sandwich_into(a, dp0, a, scratch, tmp)
+                    sandwich_into(a, dp0, a, scratch, tmp)
                     dq0[:, :] = dp0 - tmp
-                    _sandwich_into(a, dp1, a, scratch, tmp)
-                    _sandwich_into(da, p_inf, a, scratch, tmp2)
+                    sandwich_into(a, dp1, a, scratch, tmp)
+                    sandwich_into(da, p_inf, a, scratch, tmp2)
                     dq1[:, :] = dp1 - tmp - tmp2 - tmp2.T
                 last_dt = dt
             for i in range(d):
@@ -216,7 +186,7 @@ def matern_loglik(order, variance, lengthscale, white, times, y, with_grad):
                 new_mean[i] = total
             if with_grad:
                 # d(A m) = dA m + A dm ;  d(A P A^T + Q) = dA P A^T + A P dA^T + A dP A^T + dQ
-                _sandwich_into(da, cov, a, scratch, tmp2)
+                sandwich_into(da, cov, a, scratch, tmp2)
                 for g in range(NUM_PARAMS):
                     for i in range(d):
                         total = 0.0
@@ -226,14 +196,14 @@ def matern_loglik(order, variance, lengthscale, white, times, y, with_grad):
                                 total += da[i, j] * mean[j]
                         gain[i] = total  # reuse as scratch vector
                     dmean[g, :] = gain
-                    _sandwich_into(a, dcov[g], a, scratch, tmp)
+                    sandwich_into(a, dcov[g], a, scratch, tmp)
                     if g == 0:
                         dcov[g] = tmp + dq0
                     elif g == 1:
                         dcov[g] = tmp + tmp2 + tmp2.T + dq1
                     else:
                         dcov[g] = tmp
-            _sandwich_into(a, cov, a, scratch, tmp)
+            sandwich_into(a, cov, a, scratch, tmp)
             cov[:, :] = tmp + q
             mean[:] = new_mean
         if math.isnan(y[k]):

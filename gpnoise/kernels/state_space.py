@@ -20,11 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array = np.array(array, dtype=float)
-    array.flags.writeable = False
-    return array
+from gpnoise._arrays import read_only
 
 
 @dataclass(frozen=True)
@@ -53,8 +49,8 @@ class StateSpaceForm:
 
     def __post_init__(self) -> None:
         for name in ("drift", "diffusion", "stationary_cov"):
-            object.__setattr__(self, name, _frozen(np.reshape(getattr(self, name), (self.dim, self.dim))))
-        object.__setattr__(self, "observation", _frozen(self.observation))
+            object.__setattr__(self, name, read_only(np.reshape(getattr(self, name), (self.dim, self.dim))))
+        object.__setattr__(self, "observation", read_only(self.observation))
         object.__setattr__(self, "white_variance", float(self.white_variance))
 
     @property

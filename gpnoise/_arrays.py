@@ -1,0 +1,30 @@
+"""Small shared helpers: read-only arrays for immutable results, text files with one-line errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from gpnoise.errors import InputError
+
+
+def read_only(array: object, dtype: type | None = float) -> np.ndarray:
+    """A C-contiguous array that cannot be written (no copy when ``array`` already is one)."""
+    out = np.ascontiguousarray(array, dtype=dtype)
+    out.flags.writeable = False
+    return out
+
+
+def read_text(path: Path) -> str:
+    """A file's text, or an InputError that names the file and says why in one line."""
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, not a file") from None
+    except UnicodeDecodeError as error:
+        raise InputError(f"{path}: not a text file (undecodable byte at offset {error.start})") from None
+    except OSError as error:
+        raise InputError(f"{path}: cannot read: {error.strerror or error}") from None
