@@ -254,10 +254,14 @@ def format_units(rows: Sequence[UnitsRow]) -> str:
         "| family | variance (m^2) | sigma (mm) | lengthscale (s) | lengthscale (steps) | white sigma (mm) |",
         "|---|---:|---:|---:|---:|---:|",
     ]
+
+    def cell(value: float, spec: str) -> str:
+        return "-" if not math.isfinite(value) else format(value, spec)
+
     for r in rows:
         lines.append(
-            f"| {r.family} | {r.variance_m2:.3g} | {r.sigma_mm:.2f} | {r.lengthscale_s:.3g} | "
-            f"{r.lengthscale_steps:.3g} | {r.white_sigma_mm:.2f} |"
+            f"| {r.family} | {cell(r.variance_m2, '.3g')} | {cell(r.sigma_mm, '.2f')} | "
+            f"{cell(r.lengthscale_s, '.3g')} | {cell(r.lengthscale_steps, '.3g')} | {cell(r.white_sigma_mm, '.2f')} |"
         )
     lines.append(
         f"| paper, fr1_room, exponential (ML-II) | {PAPER_VARIANCE:.3g} | {1e3 * math.sqrt(PAPER_VARIANCE):.1f} "
