@@ -17,6 +17,7 @@ import numpy as np
 from gpnoise import diagnostics, simulate
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.kernels import Kernel, Matern32
+from gpnoise.kernels.families import family
 from gpnoise.system import LinearGaussian, constant_velocity
 
 #: (label, method, window) for the comparison tables.
@@ -145,9 +146,7 @@ def plugin_vs_posterior(
 
     truth = {"variance": 1.0, "lengthscale": 2.0, "white_variance": 0.05}
     fam = "matern32+white"
-    from gpnoise.kernels.families import family as _family
-
-    kernel = _family(fam).kernel(truth)
+    kernel = family(fam).kernel(truth)
     system = constant_velocity(dt=0.1, accel_var=0.5)
     test_times = 0.1 * np.arange(test_steps)
     seeds = list(seeds)

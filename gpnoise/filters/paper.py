@@ -25,16 +25,12 @@ from collections import deque
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from gpnoise.filters.result import FilterResult
 from gpnoise.filters.steps import predict, update
 from gpnoise.kernels import Kernel
 from gpnoise.system import LinearGaussian
-
-try:  # numba ships with PyMC; the pure-numpy loop is the fallback and the test oracle.
-    from numba import njit
-except ImportError:  # pragma: no cover - exercised only without numba
-    njit = None
 
 
 def cholesky_update_python(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
@@ -58,7 +54,8 @@ def cholesky_update_python(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
     return factor
 
 
-cholesky_update = njit(cache=True)(cholesky_update_python) if njit is not None else cholesky_update_python
+# The compiled twin; the Python version stays as the test oracle.
+cholesky_update = njit(cache=True)(cholesky_update_python)
 
 
 def _lower_solve(chol: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -196,12 +196,12 @@ def _resolve(kernel: str | Family | Kernel) -> tuple[Family, np.ndarray | None]:
     terms = kernel.terms if isinstance(kernel, Sum) else (kernel,)
     whites = [term for term in terms if isinstance(term, White)]
     bases = [term for term in terms if not isinstance(term, White)]
+    from gpnoise.kernels.families import BASES
+
+    names_by_class = {cls: base for base, (cls, _) in BASES.items() if base != "matern12"}
     name = None
-    if len(bases) == 1 and len(whites) <= 1 and hasattr(bases[0], "params"):
-        name = {"Exponential": "exponential", "Matern32": "matern32", "Matern52": "matern52", "RBF": "rbf"}.get(
-            type(bases[0]).__name__
-        )
-        name = name or ("rationalquadratic" if type(bases[0]).__name__ == "RationalQuadratic" else None)
+    if len(bases) == 1 and len(whites) <= 1:
+        name = names_by_class.get(type(bases[0]))
     elif not bases and len(whites) == 1:
         return family("white"), np.array([whites[0].variance])
     if name is None:
