@@ -17,27 +17,29 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _timing import median_seconds
 
 import gpnoise
-from gpnoise.filters.augmented import augment, state_space_block
+from gpnoise.filters.model import assemble, kernel_noise, step_classes
 from gpnoise.kernels import Matern32
 
 NUM_STEPS = 5000
 
 
 def main() -> None:
-    system = gpnoise.constant_velocity(dt=0.1, accel_var=0.1)
+    system = gpnoise.constant_velocity(accel_var=0.1)
     kernel = Matern32(variance=0.5, lengthscale=2.0)
     times = 0.1 * np.arange(NUM_STEPS)
     z = gpnoise.simulate.trajectory(system, times, kernel, rng=1).z
-    model = augment(system, [state_space_block(kernel, times)], NUM_STEPS)
+    classes = step_classes(system, times)
+    model = assemble(system, classes, [kernel_noise(kernel, classes)])
 
     def ours():
         return gpnoise.filter(system, z, times, noise=kernel, method="augmented")
 
     def filterpy_loop():
-        kf = KalmanFilter(dim_x=model.prior_mean.size, dim_z=1)
-        kf.x, kf.P = model.prior_mean.copy(), model.prior_cov.copy()
-        kf.F, kf.Q, kf.H, kf.R = model.transition[0], model.process_cov[0], model.measurement, model.measurement_cov
-        means = np.empty((NUM_STEPS, model.prior_mean.size))
+        kf = KalmanFilter(dim_x=model.prior_mean.shape[1], dim_z=1)
+        kf.x, kf.P = model.prior_mean[0].copy(), model.prior_cov[0].copy()
+        kf.F, kf.Q = model.transition[0, 0], model.process_cov[0, 0]
+        kf.H, kf.R = model.measurement[0], model.measurement_cov[0]
+        means = np.empty((NUM_STEPS, model.prior_mean.shape[1]))
         for k in range(NUM_STEPS):
             if k:
                 kf.predict()

@@ -17,7 +17,7 @@ from filterpy.kalman import KalmanFilter
 
 sys.path.insert(0, str(Path(__file__).parent))
 import gpnoise
-from gpnoise.filters.augmented import augment, state_space_block
+from gpnoise.filters.model import assemble, kernel_noise, step_classes
 from gpnoise.fit import family
 from gpnoise.posterior import filter_draws
 
@@ -26,7 +26,7 @@ NUM_DRAWS, NUM_STEPS = 500, 1000
 
 def main() -> None:
     rng = np.random.default_rng(0)
-    system = gpnoise.constant_velocity(dt=0.1, accel_var=0.1)
+    system = gpnoise.constant_velocity(accel_var=0.1)
     fam = family("matern32+white")
     params = {
         "variance": rng.lognormal(np.log(0.5), 0.2, NUM_DRAWS),
@@ -45,13 +45,15 @@ def main() -> None:
     models = []
     for s in range(NUM_DRAWS):
         kernel = fam.kernel({name: params[name][s] for name in fam.param_names})
-        models.append(augment(system, [state_space_block(kernel, times)], NUM_STEPS))
+        classes = step_classes(system, times)
+        models.append(assemble(system, classes, [kernel_noise(kernel, classes)]))
     start = time.perf_counter()
     peer_means = np.empty((NUM_DRAWS, NUM_STEPS, 2))
     for s, model in enumerate(models):
-        kf = KalmanFilter(dim_x=model.prior_mean.size, dim_z=1)
-        kf.x, kf.P = model.prior_mean.copy(), model.prior_cov.copy()
-        kf.F, kf.Q, kf.H, kf.R = model.transition[0], model.process_cov[0], model.measurement, model.measurement_cov
+        kf = KalmanFilter(dim_x=model.prior_mean.shape[1], dim_z=1)
+        kf.x, kf.P = model.prior_mean[0].copy(), model.prior_cov[0].copy()
+        kf.F, kf.Q = model.transition[0, 0], model.process_cov[0, 0]
+        kf.H, kf.R = model.measurement[0], model.measurement_cov[0]
         for k in range(NUM_STEPS):
             if k:
                 kf.predict()

@@ -16,7 +16,13 @@ from gpnoise.filters import METHODS, FilterResult, SmootherResult, filter, smoot
 from gpnoise.fit import log_likelihood
 from gpnoise.fit.ml2 import ML2Result, fit_ml2
 from gpnoise.posterior import DrawsResult, filter_draws
-from gpnoise.system import LinearGaussian, constant_velocity
+from gpnoise.system import (
+    ContinuousLinear,
+    LinearGaussian,
+    constant_acceleration,
+    constant_velocity,
+    random_walk,
+)
 
 __version__ = "0.1.0"
 
@@ -34,6 +40,7 @@ def __getattr__(name: str):
 
 __all__ = [
     "METHODS",
+    "ContinuousLinear",
     "DrawsResult",
     "FilterResult",
     "InputError",
@@ -41,6 +48,7 @@ __all__ = [
     "ML2Result",
     "SmootherResult",
     "compare",
+    "constant_acceleration",
     "constant_velocity",
     "data",
     "diagnostics",
@@ -51,6 +59,7 @@ __all__ = [
     "fit_posterior",
     "kernels",
     "log_likelihood",
+    "random_walk",
     "simulate",
     "smooth",
 ]

@@ -11,5 +11,9 @@ TIME_TOLERANCE = 1e-12
 #: Relative tolerance within which a time grid counts as regular (used by the AR window).
 REGULAR_GRID_RTOL = 1e-6
 
+#: Gaps equal to within this relative tolerance share one exact discretisation (a float grid
+#: such as 0.1 * arange(T) differs only by rounding); otherwise each gap gets its own.
+EXACT_GRID_RTOL = 1e-12
+
 #: log(2 pi), used in every Gaussian log density.
 LOG_2PI = 1.8378770664093453

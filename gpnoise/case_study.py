@@ -25,9 +25,9 @@ import scipy.optimize
 from gpnoise import simulate
 from gpnoise.data import ErrorSeries, fr1_xyz_error
 from gpnoise.filters.api import filter as run_filter
-from gpnoise.fit.checks import acf, white_noise_band
 from gpnoise.fit.ml2 import ML2Result
 from gpnoise.kernels.families import family
+from gpnoise.series import acf, white_noise_band
 from gpnoise.system import LinearGaussian, constant_velocity
 
 #: The paper's ML-II fit on freiburg1_room (exponential kernel): sigma^2 and l in steps.

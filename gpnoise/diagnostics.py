@@ -11,6 +11,7 @@ import scipy.stats
 
 from gpnoise.errors import InputError
 from gpnoise.filters.result import FilterResult
+from gpnoise.series import acf
 
 
 def _errors(result: FilterResult, truth: np.ndarray) -> np.ndarray:
@@ -87,10 +88,8 @@ def ljung_box(series: np.ndarray, lags: int = 10) -> tuple[float, float]:
     size = values.size
     if not isinstance(lags, int) or not 1 <= lags < size:
         raise InputError(f"lags: expected an integer in [1, {size}), got {lags!r}")
-    centred = values - values.mean()
-    denominator = np.sum(centred**2)
-    acf = np.array([np.sum(centred[k:] * centred[:-k]) / denominator for k in range(1, lags + 1)])
-    q = size * (size + 2) * np.sum(acf**2 / (size - np.arange(1, lags + 1)))
+    correlation = acf(values, lags)[1:, 0]
+    q = size * (size + 2) * np.sum(correlation**2 / (size - np.arange(1, lags + 1)))
     return float(q), float(scipy.stats.chi2.sf(q, df=lags))
 
 

@@ -10,8 +10,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from gpnoise.fit.checks import acf as sample_acf
-from gpnoise.fit.checks import white_noise_band
+from gpnoise.series import acf as sample_acf
+from gpnoise.series import white_noise_band
 
 #: One palette for the package's figures (colour-blind safe: Okabe & Ito).
 COLORS = {

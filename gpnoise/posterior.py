@@ -22,18 +22,13 @@ import scipy.special
 
 from gpnoise._arrays import read_only
 from gpnoise.errors import InputError
-from gpnoise.filters.batched import (
-    BatchedRecursion,
-    _colored_autocov,
-    ar_noise_batch,
-    batched_kalman_fast,
-    batched_paper,
-    matern_noise_batch,
-    white_noise_batch,
-)
-from gpnoise.filters.result import FilterResult
+from gpnoise.filters.api import check_window
+from gpnoise.filters.kalman import Moments, kalman
+from gpnoise.filters.model import ar_noise, assemble, family_noise, step_classes, white_noise
+from gpnoise.filters.paper import paper_batch
+from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.kernels.families import Family, family
-from gpnoise.system import LinearGaussian
+from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_measurements, check_times, regular_spacing
 
 DRAW_METHODS = ("augmented", "ar", "paper", "kalman")
@@ -54,10 +49,12 @@ class DrawsResult:
         The draws' hyperparameters.
     chain, draw : ndarray (S,)
         Each draw's chain and draw index (chain 0, draws 0..S-1 for a plain dict).
-    mean : ndarray (S, T, n);  cov : ndarray (S, T, n, n)
-    predicted_mean : ndarray (S, T, n);  predicted_cov : ndarray (S, T, n, n)
-    innovation : ndarray (S, T, m);  innovation_cov : ndarray (S, T, m, m)
-    log_pred : ndarray (S, T)
+    result : FilterResult
+        The runs, batched: mean (S, T, n), cov (S, T, n, n), predicted moments, innovation
+        (S, T, m), innovation_cov (S, T, m, m), log_pred (S, T); each is also an attribute here
+        (``draws.mean`` is ``draws.result.mean``).
+    predicted_z : ndarray (S, T, m)
+        E[z_t | z_<t] for every axis, missing ones included.
     """
 
     method: str
@@ -65,42 +62,31 @@ class DrawsResult:
     params: dict
     chain: np.ndarray
     draw: np.ndarray
-    mean: np.ndarray
-    cov: np.ndarray
-    predicted_mean: np.ndarray
-    predicted_cov: np.ndarray
-    innovation: np.ndarray
-    innovation_cov: np.ndarray
-    log_pred: np.ndarray
+    result: FilterResult
     predicted_z: np.ndarray
 
     def __post_init__(self) -> None:
-        arrays = ("chain", "draw", "mean", "cov", "predicted_mean", "predicted_cov", "innovation")
-        for name in (*arrays, "innovation_cov", "log_pred", "predicted_z"):
+        for name in ("chain", "draw", "predicted_z"):
             object.__setattr__(self, name, read_only(getattr(self, name), dtype=None))
         object.__setattr__(self, "params", {k: read_only(v, dtype=None) for k, v in self.params.items()})
 
+    def __getattr__(self, name: str):
+        if name in FIELDS:
+            return getattr(self.result, name)
+        raise AttributeError(f"'DrawsResult' object has no attribute {name!r}")
+
     @property
     def num_draws(self) -> int:
-        return int(self.mean.shape[0])
+        return int(self.result.mean.shape[0])
 
     @property
     def log_likelihood(self) -> np.ndarray:
         """log p(z | theta_s) for each draw, shape (S,)."""
-        return self.log_pred.sum(axis=1)
+        return self.result.log_pred.sum(axis=1)
 
     def draw_result(self, index: int) -> FilterResult:
         """The FilterResult of one draw."""
-        return FilterResult(
-            method=self.method,
-            mean=self.mean[index],
-            cov=self.cov[index],
-            predicted_mean=self.predicted_mean[index],
-            predicted_cov=self.predicted_cov[index],
-            innovation=self.innovation[index],
-            innovation_cov=self.innovation_cov[index],
-            log_pred=self.log_pred[index],
-        )
+        return self.result.member(index)
 
     def weights(self, weights: str | np.ndarray | None = None) -> np.ndarray:
         """Mixture weights (S,): equal, by likelihood p(z | theta_s), or given."""
@@ -217,7 +203,7 @@ def _chunk_size(num_steps: int, size: int, m: int) -> int:
 
 
 def filter_draws(
-    system: LinearGaussian,
+    system: LinearGaussian | ContinuousLinear,
     z: object,
     t: object = None,
     kernel: str | Family = "matern32",
@@ -232,7 +218,7 @@ def filter_draws(
 
     Parameters
     ----------
-    system : LinearGaussian
+    system : LinearGaussian or ContinuousLinear
     z : (T, m) or (T,) measurements, NaN for missing;  t : (T,) times
     kernel : family name of the noise model (the same kernel on every axis)
     params : dict of equal-length arrays ({"variance": (S,), "lengthscale": (S,), ...}),
@@ -250,11 +236,10 @@ def filter_draws(
 
     Notes
     -----
-    One Python loop over time per chunk; every operation inside it acts on all draws of the
-    chunk at once (batched matmul, Cholesky and solves).
+    "augmented", "ar" and "kalman" run the one compiled Kalman core, draws in parallel
+    threads; "paper" runs its batched NumPy recursion over all draws of a chunk at once.
     """
-    if not isinstance(system, LinearGaussian):
-        raise InputError(f"system: expected a gpnoise.LinearGaussian, got {type(system).__name__}")
+    system = check_system(system)
     if method not in DRAW_METHODS:
         raise InputError(f"method: expected one of {', '.join(DRAW_METHODS)}, got {method!r}")
     fam = family(kernel)
@@ -263,50 +248,41 @@ def filter_draws(
     z = check_measurements(z, system.measurement_dim)
     num_steps, m = z.shape
     times = check_times(t, num_steps)
-    system.transitions(num_steps)
+    window = check_window(method, window)
     flat, chain, draw = _draws_from_params(params, fam, num_draws, random_seed)
     if method == "augmented" and not fam.is_state_space:
         raise InputError(f"kernel: {fam.name} has no exact state-space form; use method='ar' or 'paper'")
-    if method == "ar" and (window is None or window < 1):
-        raise InputError("window: the 'ar' method needs window=N >= 1 (AR order N - 1)")
-    spacing = regular_spacing(times) if method == "ar" else None
     size = chain.size
     state = system.state_dim + (fam.matern_order + 1 if fam.is_state_space and fam.matern_order >= 0 else 0) * m
     step = chunk_size or _chunk_size(num_steps, max(state, system.state_dim + (window or 1) * m), m)
-    pieces: list[BatchedRecursion] = []
-    for start in range(0, size, step):
-        chunk = {name: values[start : start + step] for name, values in flat.items()}
-        pieces.append(_run_chunk(system, z, times, fam, chunk, method, window, spacing))
-    joined = BatchedRecursion(*(np.concatenate(arrays, axis=0) for arrays in zip(*pieces, strict=True)))
-    return DrawsResult(method, fam.name, flat, chain, draw, *joined)
+    chunks = [{name: values[start : start + step] for name, values in flat.items()} for start in range(0, size, step)]
+    pieces = [_run_chunk(system, z, times, fam, chunk, method, window) for chunk in chunks]
+    result = FilterResult(method, *(np.concatenate([getattr(p.result, f) for p in pieces]) for f in FIELDS))
+    predicted_z = np.concatenate([piece.predicted_z for piece in pieces])
+    return DrawsResult(method, fam.name, flat, chain, draw, result, predicted_z)
 
 
-def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, spacing) -> BatchedRecursion:
+def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window) -> Moments:
     m = z.shape[1]
-    size = next(iter(chunk.values())).size
+    size = chunk["variance"].size
+    if method == "paper":
+        return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags), window, size)
+    classes = step_classes(system, times)
     if method == "augmented":
-        return batched_kalman_fast(system, z, [matern_noise_batch(fam, chunk, times)] * m)
-    if method == "kalman":
-        return batched_kalman_fast(system, z, [white_noise_batch(_variance_at_zero(fam, chunk), z.shape[0])] * m)
-    if method == "ar":
-        return batched_kalman_fast(system, z, [ar_noise_batch(fam, chunk, spacing, window - 1, z.shape[0])] * m)
-
-    def autocov(lags: np.ndarray) -> np.ndarray:
-        lags = np.asarray(lags, dtype=float)
-        flat_lags = np.abs(lags).ravel()
-        if fam.base is None:
-            colored = np.zeros((size, flat_lags.size))
+        block = family_noise(fam, chunk, classes)
+    elif method == "kalman":
+        block = white_noise(fam.covariance(chunk, np.zeros(1))[:, 0], classes)
+    else:
+        order = min(window - 1, times.size - 1)
+        white = fam.covariance(chunk, np.zeros(1))[:, 0]
+        if fam.base is None or order == 0:
+            block = white_noise(white, classes)
         else:
-            base = {n: chunk[n] for n in fam.param_names if n != "white_variance"}
-            colored = _colored_autocov(fam, base, flat_lags)
-        white = chunk["variance"] if fam.base is None else (chunk["white_variance"] if fam.nugget else np.zeros(size))
-        values = colored + white[:, None] * (flat_lags == 0.0)[None, :]
-        return values.reshape(size, *lags.shape)
-
-    return batched_paper(system, z, times, autocov, window, size)
-
-
-def _variance_at_zero(fam: Family, chunk: dict) -> np.ndarray:
-    if fam.base is None:
-        return chunk["variance"]
-    return chunk["variance"] + (chunk["white_variance"] if fam.nugget else 0.0)
+            lags = regular_spacing(times) * np.arange(order + 1)
+            colored = fam.covariance(chunk, lags)
+            colored[:, 0] -= chunk["white_variance"] if fam.nugget else 0.0
+            block = ar_noise(colored, white - colored[:, 0], classes)
+    moments = kalman(assemble(system, classes, [block] * m), z[None], keep=system.state_dim, parallel=True)
+    if np.any(moments.failed):
+        raise InputError("params: for some draws the innovation covariance became singular (no white variance left)")
+    return moments

@@ -9,7 +9,7 @@ import numpy as np
 from gpnoise.errors import InputError
 from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.kernels import Kernel
-from gpnoise.system import LinearGaussian
+from gpnoise.system import ContinuousLinear, LinearGaussian, check_system, per_step
 from gpnoise.validation import check_kernels, check_times
 
 
@@ -67,7 +67,7 @@ class Trajectory(NamedTuple):
 
 
 def trajectory(
-    system: LinearGaussian,
+    system: LinearGaussian | ContinuousLinear,
     t: np.ndarray,
     noise_kernel: Kernel | list[Kernel],
     rng: np.random.Generator | int | None = None,
@@ -77,7 +77,7 @@ def trajectory(
     times = check_times(t, np.size(t))
     num_steps = times.size
     kernels = check_kernels(noise_kernel, system.measurement_dim)
-    F, Q = system.transitions(num_steps)
+    F, Q = per_step(check_system(system), times)
     roots = _psd_sqrt(Q)
     states = np.empty((num_steps, system.state_dim))
     states[0] = system.x0 + _psd_sqrt(system.P0) @ rng.standard_normal(system.state_dim)

@@ -7,7 +7,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpnoise._arrays import read_only
+from gpnoise._constants import EXACT_GRID_RTOL, REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
+from gpnoise.kernels.state_space import Block, discretise
 
 
 def _as_matrix_stack(name: str, value: object, rows: int | None, cols: int | None) -> np.ndarray:
@@ -92,60 +94,193 @@ class LinearGaussian:
         """m, the measurement dimension."""
         return int(self.H.shape[0])
 
-    def transitions(self, num_steps: int) -> tuple[np.ndarray, np.ndarray]:
-        """Per-step (F, Q) for a series of ``num_steps`` measurements.
+    @property
+    def _time_invariant(self) -> bool:
+        """F = I and Q = 0: the same model for any gap (a constant state)."""
+        return self.F.ndim == 2 and np.array_equal(self.F, np.eye(self.state_dim)) and not np.any(self.Q)
 
-        Returns
-        -------
-        F : ndarray, shape (num_steps - 1, n, n)
-        Q : ndarray, shape (num_steps - 1, n, n)
+    def discretise(self, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(F, Q) per step class and the class of each gap: F, Q (U, n, n), index (T - 1,).
+
+        A constant F and Q hold for one step length: gaps that differ by more than
+        REGULAR_GRID_RTOL are refused rather than combined with noise discretised on the
+        real gaps (two time bases in one model).
         """
-        steps = max(num_steps - 1, 0)
-        out = []
-        for name, value in (("F", self.F), ("Q", self.Q)):
-            if value.ndim == 3:
-                if value.shape[0] != steps:
+        steps = gaps.size
+        if self.F.ndim == 3 or self.Q.ndim == 3:
+            for name, value in (("F", self.F), ("Q", self.Q)):
+                if value.ndim == 3 and value.shape[0] != steps:
                     raise InputError(
-                        f"{name}: a per-step stack needs T - 1 = {steps} entries for T = {num_steps} "
+                        f"{name}: a per-step stack needs T - 1 = {steps} entries for T = {steps + 1} "
                         f"measurements, got {value.shape[0]}"
                     )
-                out.append(np.asarray(value))
-            else:
-                out.append(np.broadcast_to(value, (steps, *value.shape)))
-        return out[0], out[1]
+            shape = (steps, self.state_dim, self.state_dim)
+            return np.broadcast_to(self.F, shape), np.broadcast_to(self.Q, shape), np.arange(steps)
+        if steps and not self._time_invariant and not is_regular(gaps):
+            low, high = float(gaps.min()), float(gaps.max())
+            raise InputError(
+                f"t: the times are irregular (gaps from {low:.6g} to {high:.6g}) but the system has one constant "
+                "F and Q; give per-step F and Q stacks (T - 1, n, n), or a gpnoise.ContinuousLinear system, "
+                "which is discretised exactly on each gap"
+            )
+        return self.F[None], self.Q[None], np.zeros(steps, dtype=np.int64)
+
+
+def is_regular(gaps: np.ndarray, rtol: float = REGULAR_GRID_RTOL) -> bool:
+    """Whether all gaps equal their mean within ``rtol``."""
+    if gaps.size == 0:
+        return True
+    spacing = float(np.mean(gaps))
+    return bool(np.max(np.abs(gaps - spacing)) <= rtol * spacing)
+
+
+@dataclass(frozen=True)
+class ContinuousLinear:
+    """dx = A x dt + L d beta, Cov(d beta) = Qc dt;  z(t_k) = H x(t_k) + v(t_k);  x(t_0) ~ N(x0, P0).
+
+    Discretised exactly on the actual gaps of the measurement times: F = expm(A dt),
+    Q = int_0^dt e^{A s} L Qc L^T e^{A^T s} ds (closed form when A is nilpotent up to a shift,
+    as for every kinematic model; Van Loan otherwise), by the same code as the noise kernels.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)   drift
+    L : array_like, shape (n, s)   noise input
+    Qc : array_like, shape (s, s)  spectral density of the driving white noise
+    H : array_like, shape (m, n)
+    x0 : array_like, shape (n,)
+    P0 : array_like, shape (n, n)
+    """
+
+    A: np.ndarray
+    L: np.ndarray
+    Qc: np.ndarray
+    H: np.ndarray
+    x0: np.ndarray
+    P0: np.ndarray
+
+    def __post_init__(self) -> None:
+        A = _as_matrix_stack("A", self.A, None, None)
+        n = A.shape[-1]
+        if A.ndim != 2 or A.shape[0] != n:
+            raise InputError(f"A: expected a square matrix, got shape {A.shape}")
+        L = _as_matrix_stack("L", self.L, n, None)
+        Qc = _as_matrix_stack("Qc", self.Qc, L.shape[1], L.shape[1])
+        _check_covariance("Qc", Qc)
+        H = np.array(self.H, dtype=float)
+        H = _as_matrix_stack("H", H.reshape(1, n) if H.ndim == 1 and H.size == n else H, None, n)
+        x0 = np.array(self.x0, dtype=float).reshape(-1)
+        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+            raise InputError(f"x0: expected {n} finite values, got shape {np.shape(self.x0)}")
+        P0 = _as_matrix_stack("P0", self.P0, n, n)
+        _check_covariance("P0", P0)
+        for name, value in (("A", A), ("L", L), ("Qc", Qc), ("H", H), ("x0", x0), ("P0", P0)):
+            object.__setattr__(self, name, read_only(value))
+
+    @property
+    def state_dim(self) -> int:
+        return int(self.A.shape[0])
+
+    @property
+    def measurement_dim(self) -> int:
+        return int(self.H.shape[0])
+
+    def _blocks(self) -> tuple[Block, ...]:
+        n = self.state_dim
+        shift = -float(np.trace(self.A)) / n
+        nil = self.A + shift * np.eye(n)
+        scale = max(float(np.max(np.abs(self.A))), 1.0)
+        if np.max(np.abs(np.linalg.matrix_power(nil, n))) <= 1e-12 * scale**n:
+            return (Block(0, n, shift, n),)
+        return ()
+
+    def discretise(self, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(F, Q) per step class and the class of each gap, as for LinearGaussian."""
+        diffusion = self.L @ self.Qc @ self.L.T
+        if is_regular(gaps, EXACT_GRID_RTOL):
+            unique, index = gaps[:1] if gaps.size else np.ones(1), np.zeros(gaps.size, dtype=np.int64)
+            if gaps.size:
+                unique = np.array([float(np.mean(gaps))])
+        else:
+            unique, index = gaps, np.arange(gaps.size)
+        F, Q = discretise(self.A, diffusion, self._blocks(), unique)
+        return F, Q, index
+
+    def at(self, dt: float | np.ndarray) -> LinearGaussian:
+        """The exact discrete system for one step ``dt`` (or per-step stacks for an array of gaps)."""
+        gaps = np.atleast_1d(np.asarray(dt, dtype=float))
+        if not np.all(np.isfinite(gaps)) or np.any(gaps <= 0):
+            raise InputError("dt: time steps must be positive and finite")
+        F, Q = discretise(self.A, self.L @ self.Qc @ self.L.T, self._blocks(), gaps)
+        if np.ndim(dt) == 0:
+            F, Q = F[0], Q[0]
+        return LinearGaussian(F=F, H=self.H, Q=Q, x0=self.x0, P0=self.P0)
+
+
+def per_step(system: LinearGaussian | ContinuousLinear, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, Q) for every step, shapes (T - 1, n, n), for the filters that need them one by one."""
+    F, Q, index = system.discretise(np.diff(times))
+    return F[index], Q[index]
+
+
+def check_system(system: object) -> LinearGaussian | ContinuousLinear:
+    """The system, or InputError naming what was given instead."""
+    if not isinstance(system, (LinearGaussian, ContinuousLinear)):
+        raise InputError(f"system: expected a gpnoise.LinearGaussian or ContinuousLinear, got {type(system).__name__}")
+    return system
+
+
+def _kinematic(order: int, intensity: float, dims: int, prior_var: float, name: str) -> ContinuousLinear:
+    """Per axis, the state (position, velocity, ...) of ``order`` derivatives driven by white noise."""
+    if not np.isfinite(intensity) or intensity < 0:
+        raise InputError(f"{name}: must be non-negative and finite, got {intensity!r}")
+    single = np.eye(order, k=1)
+    inject = np.zeros((order, 1))
+    inject[-1, 0] = 1.0
+    eye = np.eye(dims)
+    observe = np.zeros((1, order))
+    observe[0, 0] = 1.0
+    return ContinuousLinear(
+        A=np.kron(eye, single),
+        L=np.kron(eye, inject),
+        Qc=intensity * eye,
+        H=np.kron(eye, observe),
+        x0=np.zeros(order * dims),
+        P0=prior_var * np.eye(order * dims),
+    )
+
+
+def _maybe_discrete(system: ContinuousLinear, dt: float | np.ndarray | None):
+    return system if dt is None else system.at(dt)
+
+
+def random_walk(
+    position_var: float = 1.0, dims: int = 1, prior_var: float = 1e2, dt: float | np.ndarray | None = None
+) -> ContinuousLinear | LinearGaussian:
+    """Brownian position: dx = sqrt(position_var) d beta per axis, measured directly.
+
+    Q = position_var dt. With ``dt`` the discrete system for that step (or per-step stacks).
+    """
+    return _maybe_discrete(_kinematic(1, position_var, dims, prior_var, "position_var"), dt)
 
 
 def constant_velocity(
-    dt: float | np.ndarray = 1.0, accel_var: float = 1.0, dims: int = 1, prior_var: float = 1e2
-) -> LinearGaussian:
+    dt: float | np.ndarray | None = None, accel_var: float = 1.0, dims: int = 1, prior_var: float = 1e2
+) -> ContinuousLinear | LinearGaussian:
     """Constant-velocity model measured in position, the workhorse of tracking.
 
     State per dimension (position, velocity), ordered [p_1, v_1, p_2, v_2, ...];
-    white-acceleration process noise with spectral density ``accel_var``:
+    white-acceleration process noise with spectral density ``accel_var``, so over a gap dt
     Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]] (Bar-Shalom, Li & Kirubarajan 2001, sec. 6.2).
-    ``dt`` may be an array of T - 1 gaps (irregular sampling): F and Q are then per step.
-    Prior: zero mean, covariance ``prior_var`` I.
+    Without ``dt`` a ContinuousLinear, discretised on the actual gaps of t; with a step
+    ``dt`` (or an array of T - 1 gaps) the discrete LinearGaussian. Prior: zero mean,
+    covariance ``prior_var`` I.
     """
-    gaps = np.atleast_1d(np.asarray(dt, dtype=float))
-    if not np.all(np.isfinite(gaps)) or np.any(gaps <= 0):
-        raise InputError("dt: time steps must be positive and finite")
-    if not np.isfinite(accel_var) or accel_var < 0:
-        raise InputError(f"accel_var: must be non-negative and finite, got {accel_var!r}")
-    eye = np.eye(dims)
-    f1 = np.zeros((gaps.size, 2, 2))
-    f1[:, 0, 0] = f1[:, 1, 1] = 1.0
-    f1[:, 0, 1] = gaps
-    q1 = accel_var * np.stack(
-        [np.stack([gaps**3 / 3.0, gaps**2 / 2.0], -1), np.stack([gaps**2 / 2.0, gaps], -1)], axis=-2
-    )
-    F = np.stack([np.kron(eye, f) for f in f1])
-    Q = np.stack([np.kron(eye, q) for q in q1])
-    if np.ndim(dt) == 0:
-        F, Q = F[0], Q[0]
-    return LinearGaussian(
-        F=F,
-        H=np.kron(eye, np.array([[1.0, 0.0]])),
-        Q=Q,
-        x0=np.zeros(2 * dims),
-        P0=prior_var * np.eye(2 * dims),
-    )
+    return _maybe_discrete(_kinematic(2, accel_var, dims, prior_var, "accel_var"), dt)
+
+
+def constant_acceleration(
+    dt: float | np.ndarray | None = None, jerk_var: float = 1.0, dims: int = 1, prior_var: float = 1e2
+) -> ContinuousLinear | LinearGaussian:
+    """Constant-acceleration model (position, velocity, acceleration) driven by white jerk."""
+    return _maybe_discrete(_kinematic(3, jerk_var, dims, prior_var, "jerk_var"), dt)

@@ -13,8 +13,13 @@ EXACT_RTOL = 1e-8
 EXACT_ATOL = 1e-8
 
 
-def random_system(rng: np.random.Generator, n: int, m: int, num_steps: int, per_step: bool = False):
-    """A random stable system with PD process noise; per-step F and Q on request."""
+def random_system(rng: np.random.Generator, n: int, m: int, num_steps: int, per_step: bool = False, kind: str = ""):
+    """A random stable system with PD process noise.
+
+    kind "constant": one discrete F and Q (for regular grids); per_step: discrete F and Q
+    stacks; default: a ContinuousLinear with a random stable drift (Van Loan path),
+    discretised on whatever gaps it meets.
+    """
 
     def one_transition():
         a = rng.normal(size=(n, n))
@@ -28,8 +33,14 @@ def random_system(rng: np.random.Generator, n: int, m: int, num_steps: int, per_
     if per_step:
         F = np.stack([one_transition() for _ in range(num_steps - 1)])
         Q = np.stack([one_cov(0.05) for _ in range(num_steps - 1)])
-    else:
+    elif kind == "constant":
         F, Q = one_transition(), one_cov(0.05)
+    else:
+        skew, c = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+        drift = 0.3 * (skew - skew.T) - 0.1 * (c @ c.T / n + 0.5 * np.eye(n))  # stable: Re(eig) < 0
+        return gpnoise.ContinuousLinear(
+            A=drift, L=np.eye(n), Qc=one_cov(0.05), H=rng.normal(size=(m, n)), x0=rng.normal(size=n), P0=one_cov(1.0)
+        )
     return gpnoise.LinearGaussian(F=F, H=rng.normal(size=(m, n)), Q=Q, x0=rng.normal(size=n), P0=one_cov(1.0))
 
 

@@ -84,14 +84,15 @@ def test_moving_target_exact_filter_is_calibrated():
     assert rows["kalman (white)"].nees > 2 * exact.nees
 
 
-def test_stored_paper_example_regenerates_exactly(tmp_path):
+def test_stored_paper_example_regenerates(tmp_path):
     from pathlib import Path
 
     from gpnoise.experiments import write_paper_example_csv
 
     stored = Path(__file__).resolve().parents[1] / "data" / "paper_example.csv"
     write_paper_example_csv(tmp_path / "again.csv")
-    assert (tmp_path / "again.csv").read_text() == stored.read_text()
     rows = np.loadtxt(stored, delimiter=",", skiprows=1)
+    # The same draws through the same discretisation: equal up to round-off, on any LAPACK.
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "again.csv", delimiter=",", skiprows=1), rows, rtol=1e-12)
     assert rows.shape == (100, 3)
     assert np.all(rows[:, 1] == rows[0, 1])  # a constant truth

@@ -10,6 +10,7 @@ import gpnoise
 from gpnoise import InputError
 from gpnoise.filters.paper import cholesky_update, cholesky_update_python
 from gpnoise.kernels import RBF, Exponential, Matern32, Matern52, RationalQuadratic, White
+from gpnoise.system import per_step as per_step_matrices
 from tests.conftest import (
     EXACT_ATOL,
     EXACT_RTOL,
@@ -37,7 +38,7 @@ def random_problem(n: int, m: int, seed: int, num_steps: int = 30, per_step: boo
 def naive_joint(system, times, kernels):
     """Joint prior of x and z built from transition products and kernel(tau), time-major."""
     num_steps, n, m = times.size, system.state_dim, system.measurement_dim
-    F, Q = system.transitions(num_steps)
+    F, Q = per_step_matrices(system, times)
     means = [system.x0]
     marginals = [system.P0]
     for k in range(num_steps - 1):
@@ -137,11 +138,12 @@ def test_kalman_and_paper_window_one_equal_filterpy(n, m, seed):
     paper_one = gpnoise.filter(system, z, times, noise=kernels, method="paper", window=1)
     R = np.diag([k.variance_at_zero for k in kernels])
     kf = kalman_module.KalmanFilter(dim_x=n, dim_z=m)
-    kf.x, kf.P, kf.F, kf.Q, kf.H = system.x0.copy(), system.P0.copy(), system.F.copy(), system.Q.copy(), system.H.copy()
+    kf.x, kf.P, kf.H = system.x0.copy(), system.P0.copy(), system.H.copy()
+    F, Q = per_step_matrices(system, times)
     means, covs, log_pred = [], [], []
     for k in range(z.shape[0]):
         if k > 0:
-            kf.predict()
+            kf.predict(F=F[k - 1], Q=Q[k - 1])
         observed = ~np.isnan(z[k])
         if observed.all():
             kf.update(z[k], R=R)
@@ -166,7 +168,7 @@ def test_kalman_and_paper_window_one_equal_filterpy(n, m, seed):
 def naive_paper(system, z, times, kernels, window):
     """Corrected Theorem 1 straight from the formulas: build Var(Z_{t-1}) and solve, every step."""
     num_steps, m = z.shape
-    F, Q = system.transitions(num_steps)
+    F, Q = per_step_matrices(system, times)
     H = system.H
     mean, cov = system.x0, system.P0
     history = []  # (step, axis, residual, H P^- H^T) of observed past entries
@@ -238,7 +240,7 @@ def test_cholesky_rank_update_matches_refactoring(rng):
 
 def regular_problem(seed: int, kernel, n: int = 2, m: int = 2, num_steps: int = 60):
     rng = np.random.default_rng(seed)
-    system = random_system(rng, n, m, num_steps)
+    system = random_system(rng, n, m, num_steps, kind="constant")
     times = 0.5 * np.arange(num_steps)
     run = gpnoise.simulate.trajectory(system, times, kernel, rng=rng)
     return system, times, with_missing(rng, run.z)
@@ -385,11 +387,20 @@ def test_per_step_matrices_must_match_the_series(scalar):
 
 
 @pytest.mark.parametrize(("n", "m", "seed"), CASES)
-def test_compiled_recursion_matches_numpy_steps(n, m, seed):
-    from gpnoise.filters.augmented import augment, kalman_recursion, kalman_recursion_numpy, state_space_block
+def test_compiled_core_matches_numpy_steps(n, m, seed):
+    from gpnoise.filters.kalman import kalman
+    from gpnoise.filters.model import assemble, kernel_noise, step_classes
+    from gpnoise.filters.steps import kalman_reference
 
     system, times, kernels, z, _ = random_problem(n, m, seed, per_step=True)
-    model = augment(system, [state_space_block(k, times) for k in kernels], z.shape[0])
-    compiled, reference = kalman_recursion(model, z), kalman_recursion_numpy(model, z)
-    for field, a, b in zip(compiled._fields, compiled, reference, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-12, err_msg=field)
+    classes = step_classes(system, times)
+    model = assemble(system, classes, [kernel_noise(k, classes) for k in kernels])
+    core = kalman(model, z[None], keep=-1)
+    steps = model.gap[1:]
+    reference = kalman_reference(
+        model.prior_mean[0], model.prior_cov[0], model.transition[0][steps], model.process_cov[0][steps],
+        model.measurement[0], model.measurement_cov[0], z,
+    )  # fmt: skip
+    fields = ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred")
+    for field, expected in zip(fields, reference, strict=True):
+        np.testing.assert_allclose(getattr(core.result, field)[0], expected, rtol=1e-11, atol=1e-12, err_msg=field)

@@ -202,7 +202,7 @@ def test_ml2_rejects_bad_input(kwargs, message):
 def test_acf_matches_statsmodels():
     tsa = pytest.importorskip("statsmodels.tsa.stattools")
     v = gpnoise.simulate.noise(Matern32(1.0, 3.0), np.arange(300.0), 2, rng=1)
-    from gpnoise.fit.checks import acf
+    from gpnoise.series import acf
 
     ours = acf(v, 20)
     for axis in range(2):

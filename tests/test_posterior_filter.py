@@ -8,7 +8,7 @@ import scipy.stats
 
 import gpnoise
 from gpnoise import InputError, diagnostics
-from gpnoise.filters.batched import batched_kalman, batched_kalman_fast, matern_noise_batch
+from gpnoise.filters.result import FIELDS
 from gpnoise.fit import family
 from gpnoise.posterior import filter_draws
 from gpnoise.system import LinearGaussian
@@ -68,19 +68,23 @@ def test_ar_draws_equal_single_runs_on_a_regular_grid(name, rng):
         np.testing.assert_allclose(draws.log_pred[s], single.log_pred, rtol=1e-9, atol=1e-9)
 
 
-def test_compiled_batch_equals_numpy_batch(rng):
+def test_parallel_batch_equals_serial_batch(rng):
+    from gpnoise.filters.kalman import kalman
+    from gpnoise.filters.model import assemble, family_noise, step_classes
+
     fam = family("matern52+white")
     times = np.cumsum(rng.uniform(0.2, 1.0, 30))
-    system = gpnoise.constant_velocity(dt=0.5, accel_var=0.1, dims=3)
-    system = LinearGaussian(F=system.F, H=system.H, Q=system.Q, x0=system.x0, P0=system.P0)
+    system = gpnoise.constant_velocity(accel_var=0.1, dims=3)
     params = draws_for(fam, rng, 5)
     z = gpnoise.simulate.trajectory(system, times, kernel_of(fam, params, 0), rng=3).z
     z[4, 0] = np.nan
     z[9] = np.nan
-    blocks = [matern_noise_batch(fam, params, times)] * 3
-    fast, reference = batched_kalman_fast(system, z, blocks), batched_kalman(system, z, blocks)
-    for field, a, b in zip(fast._fields, fast, reference, strict=True):
-        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-11, err_msg=field)
+    classes = step_classes(system, times)
+    model = assemble(system, classes, [family_noise(fam, params, classes)] * 3)
+    parallel, serial = kalman(model, z[None], keep=-1, parallel=True), kalman(model, z[None], keep=-1)
+    for field in FIELDS:
+        np.testing.assert_array_equal(getattr(parallel.result, field), getattr(serial.result, field), err_msg=field)
+    np.testing.assert_array_equal(parallel.predicted_z, serial.predicted_z)
 
 
 def test_mixture_moments_by_the_law_of_total_covariance(rng):

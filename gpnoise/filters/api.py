@@ -1,35 +1,40 @@
 """The front door: ``gpnoise.filter`` and ``gpnoise.smooth`` with input checks.
 
-Data flow: (system, z, t, noise kernel) -> one of the filters -> FilterResult.
+Data flow: (system, z, t, noise kernel) -> step classes -> noise blocks -> augmented model
+-> the Kalman core (or the paper's filter, or the dense reference) -> FilterResult.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from gpnoise.errors import InputError
-from gpnoise.filters.augmented import (
-    ar_block,
-    augment,
-    kalman_recursion,
-    project,
-    smooth_augmented,
-    state_space_block,
-    white_block,
-)
 from gpnoise.filters.exact import exact_filter, exact_smoother
+from gpnoise.filters.kalman import Model, Moments, kalman
+from gpnoise.filters.model import (
+    NoiseBlock,
+    StepClasses,
+    assemble,
+    kernel_ar_noise,
+    kernel_noise,
+    step_classes,
+    white_noise,
+)
 from gpnoise.filters.paper import paper_filter
 from gpnoise.filters.result import FilterResult, SmootherResult
+from gpnoise.filters.steps import rts
 from gpnoise.kernels import Kernel
-from gpnoise.system import LinearGaussian
+from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_kernels, check_measurements, check_times, regular_spacing
 
 METHODS = ("kalman", "exact", "augmented", "paper", "ar")
 
 
-def _check_window(method: str, window: object) -> int | None:
+def check_window(method: str, window: object) -> int | None:
+    """The window N for 'paper' (None: full history) and 'ar' (required); InputError otherwise."""
     if window is None:
         if method == "ar":
             raise InputError("window: the 'ar' method needs window=N >= 1 (AR order N - 1)")
@@ -41,8 +46,51 @@ def _check_window(method: str, window: object) -> int | None:
     return int(window)
 
 
+def raise_if_failed(moments: Moments, times: np.ndarray) -> None:
+    """One clear error when a member's innovation covariance lost positive definiteness."""
+    failed = np.flatnonzero(moments.failed)
+    if failed.size:
+        step = int(moments.failed[failed[0]]) - 1
+        raise InputError(
+            f"noise: the innovation covariance at step {step} (t = {float(times[step]):.6g}) is not positive "
+            "definite: an observed axis has no measurement-noise variance left (a kernel without a white part "
+            "whose state the data already determine); add a White term or check the system"
+        )
+
+
+def noise_blocks(
+    method: str, kernels: list[Kernel], classes: StepClasses, times: np.ndarray, window
+) -> list[NoiseBlock]:
+    """One noise block per axis for the core's methods: 'augmented', 'kalman' or 'ar'."""
+    if method == "kalman":
+        return [white_noise(np.array([kernel.variance_at_zero]), classes) for kernel in kernels]
+    if method == "augmented":
+        return [kernel_noise(kernel, classes) for kernel in kernels]
+    spacing = regular_spacing(times)
+    order = min(window - 1, times.size - 1)  # more lags than steps add nothing
+    return [kernel_ar_noise(kernel, spacing, order, classes) for kernel in kernels]
+
+
+def _checked(system, z, t, noise):
+    system = check_system(system)
+    if noise is None:
+        raise InputError("noise: a noise kernel is required (for example gpnoise.kernels.Matern32(...))")
+    z = check_measurements(z, system.measurement_dim)
+    times = check_times(t, z.shape[0])
+    return system, z, times, check_kernels(noise, system.measurement_dim)
+
+
+def run_core(system, z, times, kernels, method, window, keep: int) -> tuple[Model, Moments]:
+    """Assemble the augmented model and run the core, keeping ``keep`` state coordinates."""
+    classes = step_classes(system, times)
+    model = assemble(system, classes, noise_blocks(method, kernels, classes, times, window))
+    moments = kalman(model, z[None], keep=keep)
+    raise_if_failed(moments, times)
+    return model, moments
+
+
 def filter(  # noqa: A001 - the public name the design asks for
-    system: LinearGaussian,
+    system: LinearGaussian | ContinuousLinear,
     z: object,
     t: object = None,
     noise: Kernel | Sequence[Kernel] | None = None,
@@ -53,8 +101,9 @@ def filter(  # noqa: A001 - the public name the design asks for
 
     Parameters
     ----------
-    system : LinearGaussian
-        x_{k+1} = F x_k + w_k, z_k = H x_k + v_k.
+    system : LinearGaussian or ContinuousLinear
+        x_{k+1} = F x_k + w_k (or the SDE dx = A x dt + L d beta, discretised on the gaps of t),
+        z_k = H x_k + v_k.
     z : array_like, shape (T, m) or (T,)
         Measurements; NaN entries are missing (predict without update; the noise process
         still advances).
@@ -76,35 +125,20 @@ def filter(  # noqa: A001 - the public name the design asks for
     -------
     FilterResult
     """
-    if not isinstance(system, LinearGaussian):
-        raise InputError(f"system: expected a gpnoise.LinearGaussian, got {type(system).__name__}")
     if method not in METHODS:
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
-    if noise is None:
-        raise InputError("noise: a noise kernel is required (for example gpnoise.kernels.Matern32(...))")
-    z = check_measurements(z, system.measurement_dim)
-    num_steps = z.shape[0]
-    times = check_times(t, num_steps)
-    kernels = check_kernels(noise, system.measurement_dim)
-    window = _check_window(method, window)
-    system.transitions(num_steps)  # validates per-step F and Q against T
+    system, z, times, kernels = _checked(system, z, t, noise)
+    window = check_window(method, window)
     if method == "exact":
         return exact_filter(system, z, times, kernels)
     if method == "paper":
         return paper_filter(system, z, times, kernels, window)
-    if method == "kalman":
-        blocks = [white_block(kernel, num_steps) for kernel in kernels]
-    elif method == "augmented":
-        blocks = [state_space_block(kernel, times) for kernel in kernels]
-    else:
-        spacing = regular_spacing(times)
-        blocks = [ar_block(kernel, spacing, window - 1, num_steps) for kernel in kernels]
-    model = augment(system, blocks, num_steps)
-    return project(method, kalman_recursion(model, z), system.state_dim)
+    _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim)
+    return replace(moments.result.member(0), method=method)
 
 
 def smooth(
-    system: LinearGaussian,
+    system: LinearGaussian | ContinuousLinear,
     z: object,
     t: object = None,
     noise: Kernel | Sequence[Kernel] | None = None,
@@ -117,15 +151,12 @@ def smooth(
     """
     if method not in ("augmented", "exact"):
         raise InputError(f"method: smoothing supports 'augmented' or 'exact', got {method!r}")
-    if noise is None:
-        raise InputError("noise: a noise kernel is required")
-    if not isinstance(system, LinearGaussian):
-        raise InputError(f"system: expected a gpnoise.LinearGaussian, got {type(system).__name__}")
-    z = check_measurements(z, system.measurement_dim)
-    times = check_times(t, z.shape[0])
-    kernels = check_kernels(noise, system.measurement_dim)
-    system.transitions(z.shape[0])
+    system, z, times, kernels = _checked(system, z, t, noise)
     if method == "exact":
         return exact_smoother(system, z, times, kernels)
-    blocks = [state_space_block(kernel, times) for kernel in kernels]
-    return smooth_augmented(augment(system, blocks, z.shape[0]), z)
+    model, moments = run_core(system, z, times, kernels, "augmented", None, keep=-1)
+    n = system.state_dim
+    transition = model.transition[0][model.gap[1:]]
+    full = moments.result.member(0)
+    mean, cov = rts(full.mean, full.cov, full.predicted_mean, full.predicted_cov, transition)
+    return SmootherResult("augmented", mean[:, :n], cov[:, :n, :n])

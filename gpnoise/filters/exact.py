@@ -23,7 +23,7 @@ import scipy.linalg
 from gpnoise._constants import DENSE_JITTER, LOG_2PI
 from gpnoise.filters.result import FilterResult, SmootherResult
 from gpnoise.kernels import Kernel
-from gpnoise.system import LinearGaussian
+from gpnoise.system import ContinuousLinear, LinearGaussian, per_step
 
 
 def cholesky_with_jitter(matrix: np.ndarray) -> np.ndarray:
@@ -39,12 +39,13 @@ def _lower_solve(chol: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return scipy.linalg.solve_triangular(chol, rhs, lower=True, check_finite=False)
 
 
-def state_moments(system: LinearGaussian, num_steps: int) -> tuple[np.ndarray, np.ndarray]:
+def state_moments(system: LinearGaussian | ContinuousLinear, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Prior mean (T, n) and joint covariance (T, T, n, n) of the states x_1..T.
 
     Cov(x_j, x_k) = F_{j-1} Cov(x_{j-1}, x_k) for j > k; Cov(x_k, x_k) = F P F^T + Q.
     """
-    F, Q = system.transitions(num_steps)
+    num_steps = times.size
+    F, Q = per_step(system, times)
     n = system.state_dim
     mean = np.empty((num_steps, n))
     cov = np.zeros((num_steps, num_steps, n, n))
@@ -64,7 +65,7 @@ def joint_moments(system: LinearGaussian, times: np.ndarray, kernels: list[Kerne
     """
     num_steps = times.size
     n, m = system.state_dim, system.measurement_dim
-    mean, cov = state_moments(system, num_steps)
+    mean, cov = state_moments(system, times)
     cov_xx = cov.transpose(0, 2, 1, 3).reshape(num_steps * n, num_steps * n)
     big_h = np.kron(np.eye(num_steps), system.H)
     noise = np.zeros((num_steps, m, num_steps, m))

@@ -13,6 +13,8 @@ complement (the paper prints '+'). Var(Z_{t-1}) ignores the cross-covariances of
 prediction errors: that is where the approximation lives, so this filter is *not*
 exact, not even with the full history. N = 1 is the white Kalman filter.
 
+One implementation serves a single kernel and S posterior draws at once (a single run is S = 1).
+
 Cost: the window's Cholesky factor slides. Appending the newest measurements reuses the
 solve already done for zhat (O(p^2)); dropping the oldest is a rank-q Cholesky update
 of the trailing block (O(p^2) each), so a step costs O(N^2 m^2) rather than the
@@ -22,15 +24,19 @@ O((N m)^3) of refactoring. The paper's claim of O(N) via Woodbury does not hold.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
-import scipy.linalg
 from numba import njit
 
-from gpnoise.filters.result import FilterResult
+from gpnoise.filters.kalman import Moments
+from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.filters.steps import predict, update
 from gpnoise.kernels import Kernel
-from gpnoise.system import LinearGaussian
+from gpnoise.system import ContinuousLinear, LinearGaussian, per_step
+
+#: autocov(lags (L,), axis) -> (S, L): each draw's noise covariance on one axis, white part at lag 0.
+Autocov = Callable[[np.ndarray, int], np.ndarray]
 
 
 def cholesky_update_python(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
@@ -58,51 +64,86 @@ def cholesky_update_python(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
 cholesky_update = njit(cache=True)(cholesky_update_python)
 
 
-def _lower_solve(chol: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    return scipy.linalg.solve_triangular(chol, rhs, lower=True, check_finite=False)
+@njit(cache=True)
+def _update_batch(chol, columns):
+    out = np.empty_like(chol)
+    for s in range(chol.shape[0]):
+        out[s] = cholesky_update(chol[s], columns[s])
+    return out
+
+
+@njit(cache=True)
+def _forward_batch(chol, rhs):
+    """Solve chol[s] y = rhs[s] for lower-triangular factors; shapes (S, p, p), (S, p, r)."""
+    out = rhs.copy()
+    for s in range(chol.shape[0]):
+        for c in range(rhs.shape[2]):
+            for i in range(chol.shape[1]):
+                acc = out[s, i, c]
+                for k in range(i):
+                    acc -= chol[s, i, k] * out[s, k, c]
+                out[s, i, c] = acc / chol[s, i, i]
+    return out
 
 
 def paper_filter(
-    system: LinearGaussian,
+    system: LinearGaussian | ContinuousLinear,
     z: np.ndarray,
     times: np.ndarray,
     kernels: list[Kernel],
     window: int | None,
 ) -> FilterResult:
-    """The corrected Theorem-1 filter over z (T, m) with a window of N steps (None: all).
+    """The corrected Theorem-1 filter for one kernel per axis; see :func:`paper_batch`."""
+    moments = paper_batch(system, z, times, lambda lags, axis: kernels[axis](lags)[None], window, 1)
+    return moments.result.member(0)
+
+
+def paper_batch(
+    system: LinearGaussian | ContinuousLinear,
+    z: np.ndarray,
+    times: np.ndarray,
+    autocov: Autocov,
+    window: int | None,
+    size: int,
+) -> Moments:
+    """The corrected Theorem-1 filter over z (T, m) for S noise models, window N (None: all).
 
     The window is counted in time steps: at step t it holds the observed entries of the
     N - 1 previous steps (a missing entry leaves its slot empty).
     """
     num_steps, m = z.shape
     n = system.state_dim
-    F, Q = system.transitions(num_steps)
+    F, Q = per_step(system, times)
     H = system.H
-    white_variance = np.diag([kernel.variance_at_zero for kernel in kernels])
-    out = {key: np.empty(shape) for key, shape in _shapes(num_steps, n, m).items()}
-
+    k_zero = np.stack([autocov(np.zeros(1), axis)[:, 0] for axis in range(m)], axis=1)  # (S, m)
+    shapes = ((n,), (n, n), (n,), (n, n), (m,), (m, m), ())
+    out = {name: np.empty((size, num_steps, *shape)) for name, shape in zip(FIELDS, shapes, strict=True)}
+    out_z = np.empty((size, num_steps, m))
     entry_step = np.zeros(0, dtype=int)  # time index of each window entry, oldest first
     entry_axis = np.zeros(0, dtype=int)
-    residuals = np.zeros(0)  # z_i - (H x^-_i) per entry
-    chol = np.zeros((0, 0))  # lower Cholesky factor of Var(Z_window)
+    residuals = np.zeros((size, 0))  # z_i - (H x^-_i) per entry and draw
+    chol = np.zeros((size, 0, 0))  # lower Cholesky factors of Var(Z_window)
     entries_per_step: deque[int] = deque()
-    mean, cov = system.x0, system.P0
+    mean = np.broadcast_to(system.x0, (size, n)).copy()
+    cov = np.broadcast_to(system.P0, (size, n, n)).copy()
     for k in range(num_steps):
         if k > 0:
             mean, cov = predict(mean, cov, F[k - 1], Q[k - 1])
-        out["predicted_mean"][k], out["predicted_cov"][k] = mean, cov
-        predicted_z = H @ mean
-        cross_t = np.zeros((entry_step.size, m))  # C_t^T: noise covariance of window entries with v_t
-        for axis, kernel in enumerate(kernels):
+        out["predicted_mean"][:, k], out["predicted_cov"][:, k] = mean, cov
+        predicted_z = mean @ H.T
+        cross_t = np.zeros((size, entry_step.size, m))  # C_t^T: noise covariance of window entries with v_t
+        for axis in range(m):
             rows = np.flatnonzero(entry_axis == axis)
-            cross_t[rows, axis] = kernel(times[k] - times[entry_step[rows]])
-        solved_cross = _lower_solve(chol, cross_t)  # L^{-1} C^T, (p, m)
-        solved_residual = _lower_solve(chol, residuals)  # L^{-1} r, (p,)
-        conditional_noise = white_variance - solved_cross.T @ solved_cross
-        step = update(mean, cov, z[k], H, conditional_noise, predicted_z + solved_cross.T @ solved_residual)
+            if rows.size:
+                cross_t[:, rows, axis] = autocov(times[k] - times[entry_step[rows]], axis)
+        solved_cross = _forward_batch(chol, cross_t)  # L^{-1} C^T, (S, p, m)
+        solved_residual = _forward_batch(chol, residuals[..., None])[..., 0]  # L^{-1} r, (S, p)
+        conditional_noise = k_zero[:, :, None] * np.eye(m) - np.swapaxes(solved_cross, -1, -2) @ solved_cross
+        zhat = predicted_z + np.einsum("spm,sp->sm", solved_cross, solved_residual)
+        step = update(mean, cov, z[k], H, conditional_noise, zhat)
         mean, cov = step.mean, step.cov
-        out["mean"][k], out["cov"][k] = mean, cov
-        out["innovation"][k], out["innovation_cov"][k], out["log_pred"][k] = (
+        out["mean"][:, k], out["cov"][:, k], out_z[:, k] = mean, cov, zhat
+        out["innovation"][:, k], out["innovation_cov"][:, k], out["log_pred"][:, k] = (
             step.innovation,
             step.innovation_cov,
             step.log_pred,
@@ -113,32 +154,20 @@ def paper_filter(
         if observed.size:
             # New entries: cross-covariance with the window is C_t^T, so the factor's new rows
             # are the solve above and its new diagonal block the innovation covariance.
-            new_block = np.linalg.cholesky(step.innovation_cov[np.ix_(observed, observed)])
+            new_block = np.linalg.cholesky(step.innovation_cov[:, observed[:, None], observed[None, :]])
             p = entry_step.size
-            grown = np.zeros((p + observed.size, p + observed.size))
-            grown[:p, :p] = chol
-            grown[p:, :p] = solved_cross[:, observed].T
-            grown[p:, p:] = new_block
+            grown = np.zeros((size, p + observed.size, p + observed.size))
+            grown[:, :p, :p] = chol
+            grown[:, p:, :p] = np.swapaxes(solved_cross[:, :, observed], -1, -2)
+            grown[:, p:, p:] = new_block
             chol = grown
             entry_step = np.concatenate([entry_step, np.full(observed.size, k)])
             entry_axis = np.concatenate([entry_axis, observed])
-            residuals = np.concatenate([residuals, z[k, observed] - predicted_z[observed]])
+            residuals = np.concatenate([residuals, z[k, observed] - predicted_z[:, observed]], axis=1)
         entries_per_step.append(observed.size)
         if window is not None and len(entries_per_step) > window - 1:
             q = entries_per_step.popleft()
             if q:
-                chol = cholesky_update(np.ascontiguousarray(chol[q:, q:]), np.ascontiguousarray(chol[q:, :q]))
-                entry_step, entry_axis, residuals = entry_step[q:], entry_axis[q:], residuals[q:]
-    return FilterResult(method="paper", **out)
-
-
-def _shapes(num_steps: int, n: int, m: int) -> dict[str, tuple[int, ...]]:
-    return {
-        "mean": (num_steps, n),
-        "cov": (num_steps, n, n),
-        "predicted_mean": (num_steps, n),
-        "predicted_cov": (num_steps, n, n),
-        "innovation": (num_steps, m),
-        "innovation_cov": (num_steps, m, m),
-        "log_pred": (num_steps,),
-    }
+                chol = _update_batch(np.ascontiguousarray(chol[:, q:, q:]), np.ascontiguousarray(chol[:, q:, :q]))
+                entry_step, entry_axis, residuals = entry_step[q:], entry_axis[q:], residuals[:, q:]
+    return Moments(FilterResult("paper", **out), out_z, np.zeros((size, 0)), np.zeros(size, dtype=np.int64))

@@ -8,10 +8,16 @@ import numpy as np
 
 from gpnoise._arrays import read_only
 
+#: The per-step arrays of a FilterResult, in order.
+FIELDS = ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred")
+
 
 @dataclass(frozen=True)
 class FilterResult:
     """Per-step output of a filter over T measurements of an n-state, m-axis system.
+
+    The one result record: a batch of S runs (posterior draws, the Kalman core's members)
+    carries the same fields with a leading axis S; ``member(s)`` is one run.
 
     Attributes
     ----------
@@ -44,13 +50,21 @@ class FilterResult:
     log_pred: np.ndarray
 
     def __post_init__(self) -> None:
-        for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred"):
+        for name in FIELDS:
             object.__setattr__(self, name, read_only(getattr(self, name)))
 
+    def member(self, index: int) -> FilterResult:
+        """Run ``index`` of a batched result, as a plain FilterResult."""
+        return FilterResult(
+            self.method, *(getattr(self, name)[index] for name in FIELDS)
+        )  # fmt: skip
+
     @property
-    def log_likelihood(self) -> float:
-        """sum_t log p(z_t | z_1..t-1): the log marginal likelihood of z under the filter's model."""
-        return float(np.sum(self.log_pred))
+    def log_likelihood(self) -> float | np.ndarray:
+        """sum_t log p(z_t | z_1..t-1): the log marginal likelihood of z under the filter's model
+        (one per run, shape (S,), for a batch)."""
+        total = np.sum(self.log_pred, axis=-1)
+        return float(total) if np.ndim(total) == 0 else total
 
     @property
     def std(self) -> np.ndarray:
@@ -58,7 +72,7 @@ class FilterResult:
         return np.sqrt(np.diagonal(self.cov, axis1=-2, axis2=-1))
 
     def __len__(self) -> int:
-        return int(self.mean.shape[0])
+        return int(self.mean.shape[-2])
 
 
 @dataclass(frozen=True)

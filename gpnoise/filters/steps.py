@@ -1,4 +1,5 @@
-"""Pure predict and update steps shared by every recursive filter.
+"""Pure predict and update steps in NumPy: the paper's filter, the RTS smoother, and the
+reference the compiled core (:mod:`gpnoise.filters.kalman`) is tested against.
 
 Every function broadcasts over leading axes (for example a batch of posterior draws):
 means are (..., n), covariances (..., n, n). The measurement mask is shared by the batch.
@@ -11,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise._constants import LOG_2PI
+from gpnoise.errors import InputError
 
 
 def symmetrize(cov: np.ndarray) -> np.ndarray:
@@ -89,7 +91,13 @@ def update(
     s_oo = innovation_cov[..., idx[:, None], idx[None, :]]
     r_oo = np.broadcast_to(measurement_cov, innovation_cov.shape)[..., idx[:, None], idx[None, :]]
     residual = innovation[..., idx]
-    chol = np.linalg.cholesky(s_oo)
+    try:
+        chol = np.linalg.cholesky(s_oo)
+    except np.linalg.LinAlgError:
+        raise InputError(
+            "noise: the innovation covariance is not positive definite (an observed axis has no "
+            "measurement-noise variance left)"
+        ) from None
     # K = P H_o^T S_oo^{-1}, via two triangular solves on the transposed system.
     gain_t = np.linalg.solve(np.swapaxes(chol, -1, -2), np.linalg.solve(chol, np.swapaxes(cross[..., idx], -1, -2)))
     gain = np.swapaxes(gain_t, -1, -2)  # (..., n, k)
@@ -100,3 +108,47 @@ def update(
     new_cov = factor @ cov @ np.swapaxes(factor, -1, -2) + gain @ r_oo @ gain_t
     log_pred = gaussian_logpdf_chol(residual, chol)
     return Update(new_mean, symmetrize(new_cov), innovation, innovation_cov, log_pred)
+
+
+def _solve_psd(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """matrix^{-1} rhs for a symmetric PSD matrix; least squares if it is singular."""
+    try:
+        return np.linalg.solve(matrix, rhs)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(matrix, rhs, rcond=None)[0]
+
+
+def rts(
+    mean: np.ndarray, cov: np.ndarray, predicted_mean: np.ndarray, predicted_cov: np.ndarray, transition: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rauch-Tung-Striebel smoother over filtered and predicted moments (T, N), (T, N, N).
+
+    G_k = P_k F_k^T (P_{k+1}^-)^{-1},  x^s_k = x_k + G_k (x^s_{k+1} - x^-_{k+1}),
+    P^s_k = P_k + G_k (P^s_{k+1} - P^-_{k+1}) G_k^T  (Sarkka 2013, "Bayesian Filtering and
+    Smoothing", Theorem 8.2); ``transition`` (T - 1, N, N) holds F_k from step k to k + 1.
+    """
+    smoothed_mean, smoothed_cov = mean.copy(), cov.copy()
+    for k in range(mean.shape[0] - 2, -1, -1):
+        gain = _solve_psd(predicted_cov[k + 1], transition[k] @ cov[k]).T
+        smoothed_mean[k] = mean[k] + gain @ (smoothed_mean[k + 1] - predicted_mean[k + 1])
+        smoothed_cov[k] = symmetrize(cov[k] + gain @ (smoothed_cov[k + 1] - predicted_cov[k + 1]) @ gain.T)
+    return smoothed_mean, smoothed_cov
+
+
+def kalman_reference(prior_mean, prior_cov, transition, process_cov, measurement, measurement_cov, z):
+    """The Kalman recursion with these NumPy steps, one model: the compiled core's reference.
+
+    Shapes: prior (N,), (N, N); transition, process_cov (T - 1, N, N); measurement (m, N);
+    measurement_cov (m, m); z (T, m). Returns mean, cov, predicted_mean, predicted_cov,
+    innovation, innovation_cov, log_pred, per step.
+    """
+    num_steps = z.shape[0]
+    rows: list[tuple] = []
+    mean, cov = prior_mean, prior_cov
+    for k in range(num_steps):
+        if k > 0:
+            mean, cov = predict(mean, cov, transition[k - 1], process_cov[k - 1])
+        step = update(mean, cov, z[k], measurement, measurement_cov)
+        rows.append((step.mean, step.cov, mean, cov, step.innovation, step.innovation_cov, step.log_pred))
+        mean, cov = step.mean, step.cov
+    return tuple(np.array(column) for column in zip(*rows, strict=True))

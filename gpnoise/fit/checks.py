@@ -16,31 +16,7 @@ from gpnoise import simulate
 from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import check_series
 from gpnoise.kernels.families import Family, family
-
-
-def acf(v: np.ndarray, max_lag: int = 30) -> np.ndarray:
-    """Sample autocorrelation per axis, NaN-aware: shape (max_lag + 1, m), row 0 = 1.
-
-    r_k = sum_t x_t x_{t+k} / sum_t x_t^2 over pairs where both values exist, x = v - mean
-    (the standard biased estimator of Box & Jenkins, which keeps the ACF positive definite).
-    """
-    values = np.asarray(v, dtype=float)
-    values = values[:, None] if values.ndim == 1 else values
-    if not isinstance(max_lag, int) or max_lag < 0 or max_lag >= values.shape[0]:
-        raise InputError(f"max_lag: expected an integer in [0, T) = [0, {values.shape[0]}), got {max_lag!r}")
-    centred = np.nan_to_num(values - np.nanmean(values, axis=0))
-    denominator = np.sum(centred**2, axis=0)
-    out = np.empty((max_lag + 1, values.shape[1]))
-    for lag in range(max_lag + 1):
-        out[lag] = np.sum(centred[lag:] * centred[: values.shape[0] - lag], axis=0) / denominator
-    return out
-
-
-def white_noise_band(num_steps: int, level: float = 0.95) -> float:
-    """Half-width of the band in which the ACF of white noise lies at each lag (about 1.96/sqrt(T))."""
-    import scipy.stats
-
-    return float(scipy.stats.norm.ppf(0.5 + level / 2.0) / np.sqrt(num_steps))
+from gpnoise.series import acf
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,11 @@
 A noise series is v with shape (T, m) at times t (T,): m independent axes, NaN for missing.
 With one kernel the axes share hyperparameters (the paper's isotropic model); a list of m
 kernels gives one per axis. log p(v) = sum_t sum_a log p(v_{t,a} | v_{<t,a}).
+
+State-space kernels run through the one Kalman core (:mod:`gpnoise.filters.kalman`), the
+axes as members of one batch; for the fitting families the core also carries forward
+sensitivities, so the gradient in (variance, lengthscale, white_variance) is exact.
+Sources: Hartikainen & Sarkka (2010); Gupta & Mehra (1974) for filter sensitivities.
 """
 
 from __future__ import annotations
@@ -12,15 +17,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from gpnoise._arrays import read_only
 from gpnoise._constants import LOG_2PI
 from gpnoise.errors import DenseLikelihoodWarning, InputError
-from gpnoise.filters.compiled import kalman_loop
 from gpnoise.filters.exact import cholesky_with_jitter
-from gpnoise.fit.sensitivity import matern_loglik
+from gpnoise.filters.kalman import Model, kalman, kalman_serial
+from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.state_space import discretise_nilpotent, matern_params, nilpotent_parts
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
@@ -57,24 +64,24 @@ def check_series(v: object, t: object = None) -> tuple[np.ndarray, np.ndarray]:
     return values, check_times(t, values.shape[0])
 
 
-def _state_space_axis(kernel: Kernel, times: np.ndarray, y: np.ndarray) -> np.ndarray:
-    form = kernel.state_space()
-    if form.dim == 0:
-        log_pred = np.where(
-            np.isnan(y), 0.0, -0.5 * (LOG_2PI + np.log(form.white_variance) + y**2 / form.white_variance)
-        )
-        return np.nan_to_num(log_pred)
-    transition, process_cov = form.transition(np.diff(times))
-    arrays = (
-        np.zeros(form.dim),
-        np.array(form.stationary_cov),
-        transition,
-        process_cov,
-        np.array(form.observation)[None, :],
-        np.array([[form.white_variance]]),
-        y[:, None],
+def _state_space_axes(kernel: Kernel, classes: StepClasses, columns: np.ndarray) -> np.ndarray:
+    """log p(v_t | v_<t) for axes (T, a) sharing one state-space kernel: one core batch."""
+    block = kernel_noise(kernel, classes)
+    d = block.observation.size
+    model = Model(
+        block.transition,
+        block.process_cov,
+        np.concatenate([[-1], classes.index]),
+        block.observation.reshape(1, 1, d),
+        block.white_variance.reshape(1, 1, 1),
+        np.zeros((1, d)),
+        block.initial_cov,
     )
-    return kalman_loop(*[np.ascontiguousarray(a, dtype=float) for a in arrays])[-1]
+    moments = kalman(model, np.ascontiguousarray(columns.T)[:, :, None], np.zeros(columns.shape[1], np.int64),
+                     np.arange(columns.shape[1]))  # fmt: skip
+    if np.any(moments.failed):
+        return np.full(columns.shape, -np.inf)
+    return moments.result.log_pred.T
 
 
 def _dense_axis(kernel: Kernel, times: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -103,19 +110,21 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     if kernel is None:
         raise InputError("kernel: a Kernel is required")
     kernels = check_kernels(kernel, values.shape[1])
-    columns = []
-    for axis, k in enumerate(kernels):
+    log_pred = np.zeros(values.shape)
+    classes = series_classes(times)
+    for k in dict.fromkeys(kernels):  # axes sharing a kernel run as one batch
+        axes = [axis for axis, other in enumerate(kernels) if other is k]
         if k.has_state_space:
-            columns.append(_state_space_axis(k, times, values[:, axis]))
-        else:
-            if values.shape[0] > DENSE_WARN_POINTS:
-                warnings.warn(
-                    f"{k!r} has no state-space form: dense O(T^3) likelihood on T = {values.shape[0]} points",
-                    DenseLikelihoodWarning,
-                    stacklevel=2,
-                )
-            columns.append(_dense_axis(k, times, values[:, axis]))
-    log_pred = np.column_stack(columns)
+            log_pred[:, axes] = _state_space_axes(k, classes, values[:, axes])
+            continue
+        if values.shape[0] > DENSE_WARN_POINTS:
+            warnings.warn(
+                f"{k!r} has no state-space form: dense O(T^3) likelihood on T = {values.shape[0]} points",
+                DenseLikelihoodWarning,
+                stacklevel=2,
+            )
+        for axis in axes:
+            log_pred[:, axis] = _dense_axis(k, times, values[:, axis])
     return Likelihood(float(np.sum(log_pred)), log_pred)
 
 
@@ -173,6 +182,87 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
     return log_pred, grad
 
 
+@njit(cache=True)
+def family_model(order, nugget, params, gaps, with_grad):
+    """The noise model of a Matern(+white) (order 0..2) or white (order -1) family with its
+    sensitivities in ``params`` = (variance[, lengthscale][, white_variance]).
+
+    Returns transition, process_cov (1, U, d, d), measurement (1, 1, d), measurement_cov
+    (1, 1, 1), prior_cov (1, d, d) and d_transition, d_process_cov (1, P, U, d, d),
+    d_measurement_cov (1, P, 1, 1), d_prior_cov (1, P, d, d), transition_varies (P,).
+    """
+    num = params.shape[0]
+    d = order + 1
+    unique = gaps.shape[0]
+    trans = np.zeros((1, unique, d, d))
+    proc = np.zeros((1, unique, d, d))
+    dtrans = np.zeros((1, num, unique, d, d))
+    dproc = np.zeros((1, num, unique, d, d))
+    h = np.zeros((1, 1, d))
+    r = np.zeros((1, 1, 1))
+    dr = np.zeros((1, num, 1, 1))
+    p0 = np.zeros((1, d, d))
+    dp0 = np.zeros((1, num, d, d))
+    varies = np.zeros(num, dtype=np.bool_)
+    if order < 0:
+        r[0, 0, 0] = params[0]
+        dr[0, 0, 0, 0] = 1.0
+        return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
+    powers, gs, dpowers, dgs = nilpotent_parts(n, w, d, dn, dw)
+    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0, :2], dproc[0, :2],
+                         with_grad)  # fmt: skip
+    h[0, 0, 0] = 1.0
+    p0[0] = p
+    dp0[0, 0] = dp[0]
+    dp0[0, 1] = dp[1]
+    varies[1] = True
+    if nugget:
+        r[0, 0, 0] = params[2]
+        dr[0, 2, 0, 0] = 1.0
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
+@njit(cache=True)
+def family_loglik(order, nugget, params, gaps, gap, z, with_grad):
+    """log p(z) and its gradient for a family; z (A, T, 1) holds the A axes sharing the parameters.
+
+    Returns total, grad (P,), log_pred (A, T); total is -inf where the parameters are
+    numerically impossible (an innovation variance lost positivity).
+    """
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = family_model(order, nugget, params, gaps, with_grad)
+    axes = z.shape[0]
+    d = p0.shape[1]
+    num = params.shape[0]
+    mean = np.zeros((axes, d))
+    cov = np.zeros((axes, d, d))
+    dcov = np.zeros((axes, num, d, d))
+    for a in range(axes):
+        cov[a] = p0[0]
+        for g in range(num):
+            dcov[a, g] = dp0[0, g]
+    model_of = np.zeros(axes, dtype=np.int64)
+    z_of = np.arange(axes)
+    out = kalman_serial(mean, cov, trans, proc, gap, h, r, z, model_of, z_of, np.zeros((axes, num, d)), dcov,
+                        dtrans, dproc, dr, varies, with_grad, 0)  # fmt: skip
+    log_pred, grads, failed = out[0], out[1], out[2]
+    grad = np.zeros(params.shape[0])
+    for a in range(axes):
+        if failed[a] != 0:
+            return -np.inf, grad, log_pred
+        if with_grad:
+            for g in range(num):
+                grad[g] += grads[a, g]
+    return log_pred.sum(), grad, log_pred
+
+
+def series_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(class gaps (U,), gap index (T,), z (m, T, 1)) for :func:`family_loglik`."""
+    classes = series_classes(times)
+    gap = np.concatenate([[-1], classes.index]).astype(np.int64)
+    return classes.gaps, gap, np.ascontiguousarray(values.T, dtype=float)[:, :, None]
+
+
 def family_log_likelihood(
     fam: Family | str, params: np.ndarray, times: np.ndarray, values: np.ndarray, with_grad: bool = True
 ) -> tuple[float, np.ndarray, np.ndarray]:
@@ -207,15 +297,6 @@ def family_log_likelihood(
             log_pred[np.ix_(rows, axes)] = block
             grad += axis_grad
         return float(log_pred.sum()), grad, log_pred
-    for axis in range(values.shape[1]):
-        y = np.ascontiguousarray(values[:, axis])
-        if order < 0:
-            column, grads = matern_loglik(-1, 1.0, 1.0, params[0], times, y, with_grad)
-            axis_grad = grads[:, 2].sum(axis=0, keepdims=True)
-        else:
-            white = params[2] if fam.nugget else 0.0
-            column, grads = matern_loglik(order, params[0], params[1], white, times, y, with_grad)
-            axis_grad = grads.sum(axis=0)[: params.size] if fam.nugget else grads.sum(axis=0)[:2]
-        log_pred[:, axis] = column
-        grad += axis_grad
-    return float(log_pred.sum()), grad, log_pred
+    gaps, gap, z = series_inputs(times, values)
+    total, grad, log_pred = family_loglik(order, fam.nugget, params, gaps, gap, z, with_grad)
+    return float(total), grad, log_pred.T

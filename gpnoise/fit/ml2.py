@@ -21,6 +21,7 @@ from gpnoise.errors import InputError, LengthscaleWarning
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
+from gpnoise.series import acf
 
 
 @dataclass(frozen=True)
@@ -63,17 +64,13 @@ class ML2Result:
 def _autocorrelation_time(values: np.ndarray, times: np.ndarray) -> float:
     """Time at which the pooled sample autocorrelation first drops below 1/e (a lengthscale guess)."""
     spacing = float(np.median(np.diff(times))) if times.size > 1 else 1.0
-    centred = values - np.nanmean(values, axis=0)
-    filled = np.nan_to_num(centred)
-    denominator = np.sum(filled**2)
-    if denominator <= 0 or values.shape[0] < 3:
+    weights = np.nansum((values - np.nanmean(values, axis=0)) ** 2, axis=0)
+    if values.shape[0] < 3 or not np.sum(weights) > 0:
         return spacing
     max_lag = min(values.shape[0] - 1, 2000)
-    for lag in range(1, max_lag):
-        acf = np.sum(filled[lag:] * filled[:-lag]) / denominator
-        if acf < math.exp(-1.0):
-            return lag * spacing
-    return max_lag * spacing
+    pooled = acf(values, max_lag) @ weights / np.sum(weights)
+    below = np.flatnonzero(pooled[1:] < math.exp(-1.0))
+    return (int(below[0]) + 1 if below.size else max_lag) * spacing
 
 
 def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts: int) -> list[np.ndarray]:

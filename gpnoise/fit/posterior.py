@@ -30,8 +30,7 @@ from pytensor.link.numba.dispatch import numba_funcify
 from pytensor.link.numba.dispatch.basic import generate_fallback_impl
 
 from gpnoise.errors import InputError
-from gpnoise.fit.likelihood import check_series, family_log_likelihood
-from gpnoise.fit.sensitivity import matern_loglik
+from gpnoise.fit.likelihood import check_series, family_log_likelihood, family_loglik, series_inputs
 from gpnoise.kernels.families import Family, family
 
 PriorFactory = Callable[[str], object]
@@ -108,32 +107,16 @@ def _numba_family_loglik(op, node=None, **kwargs):
             warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
             return generate_fallback_impl(op, node, **kwargs)
     nugget = op.family.nugget
-    num_params = len(op.family.param_names)
-    times = op.times
-    values = np.ascontiguousarray(op.values.T)  # (m, T): one contiguous row per axis
+    gaps, gap, z = series_inputs(op.times, op.values)
 
     @njit
-    def family_loglik(params):
-        grad = np.zeros(num_params)
-        total = 0.0
-        for axis in range(values.shape[0]):
-            if order < 0:
-                lp, gp = matern_loglik(-1, 1.0, 1.0, params[0], times, values[axis], True)
-            else:
-                white = params[2] if nugget else 0.0
-                lp, gp = matern_loglik(order, params[0], params[1], white, times, values[axis], True)
-            total += lp.sum()
-            summed = gp.sum(axis=0)
-            if order < 0:
-                grad[0] += summed[2]
-            else:
-                for i in range(num_params):
-                    grad[i] += summed[i]
+    def family_loglik_op(params):
+        total, grad, _ = family_loglik(order, nugget, params, gaps, gap, z, True)
         if not np.isfinite(total) or not np.all(np.isfinite(grad)):
-            return np.asarray(-np.inf), np.zeros(num_params)
+            return np.asarray(-np.inf), np.zeros(params.shape[0])
         return np.asarray(total), grad
 
-    return family_loglik
+    return family_loglik_op
 
 
 def build_model(

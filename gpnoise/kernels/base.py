@@ -148,6 +148,7 @@ class Scaled(Kernel):
             stationary_cov=self.scale * form.stationary_cov,
             observation=form.observation,
             white_variance=self.scale * form.white_variance,
+            blocks=form.blocks,
         )
 
     def split_white(self) -> tuple[float, Kernel | None]:

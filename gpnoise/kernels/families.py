@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from gpnoise.errors import InputError
 from gpnoise.kernels import (
     RBF,
@@ -70,6 +72,15 @@ class Family:
     @property
     def is_state_space(self) -> bool:
         return self.matern_order is not None
+
+    def covariance(self, params: dict, lags: np.ndarray) -> np.ndarray:
+        """k(lag) for S draws at once: params of shape (S,), lags (L,) -> (S, L), white part at lag 0."""
+        tau = np.abs(np.asarray(lags, dtype=float))[None, :]
+        if self.base is None:
+            return White.covariance(tau, params["variance"][:, None])
+        names = [name for name in self.param_names if name != "white_variance"]
+        colored = BASES[self.base][0].covariance(tau, **{name: params[name][:, None] for name in names})
+        return colored + (White.covariance(tau, params["white_variance"][:, None]) if self.nugget else 0.0)
 
     def kernel(self, params: dict[str, float]) -> Kernel:
         """The kernel with the given hyperparameters."""

@@ -1,4 +1,4 @@
-"""The state-space (linear SDE) form of a stationary Markovian kernel.
+"""State-space (linear SDE) forms and their one exact discretisation.
 
 A kernel k(tau) has an exact state-space form when the process it describes is
 
@@ -8,19 +8,249 @@ A kernel k(tau) has an exact state-space form when the process it describes is
 started in its stationary distribution s ~ N(0, stationary_cov). Then
 k(tau) = observation @ expm(drift tau) @ stationary_cov @ observation + white_variance * delta(tau).
 
-Source: Hartikainen & Sarkka (2010), "Kalman filtering and smoothing solutions to temporal
+Discretisation. Every exact form in gpnoise (the Matern family, the continuous-time motion
+models, and sums and products of them) is block diagonal with blocks whose drift is
+F = -lambda I + N with N nilpotent (N^K = 0). Then, exactly,
+
+    A(dt) = exp(-lambda dt) sum_{j<K} (N dt)^j / j!,
+    Q(dt) = int_0^dt e^{F s} W e^{F^T s} ds = sum_{p<2K-1} gamma_p(dt) G_p,
+    G_p   = sum_{i+j=p} N^i W (N^j)^T / (i! j!),    gamma_p(dt) = int_0^dt s^p e^{-2 lambda s} ds,
+
+with W the diffusion. gamma_p is a lower incomplete gamma function, evaluated by its series
+(for small 2 lambda dt) or by its complement (for large), so no step subtracts nearly
+equal numbers: the textbook Q = P_inf - A P_inf A^T loses every digit of Q[0, 0] ~ dt^5 of
+a Matern-5/2 below dt/l ~ 1e-3, this does not. Derivatives with respect to parameters come
+from the same sums (d gamma_p / d lambda = -2 gamma_{p+1}). A drift without that structure
+is discretised by Van Loan's matrix exponential (the general fallback).
+
+Sources: Hartikainen & Sarkka (2010), "Kalman filtering and smoothing solutions to temporal
 Gaussian process regression models"; Sarkka & Solin (2019), "Applied Stochastic
-Differential Equations", ch. 12.
+Differential Equations", ch. 6 and 12; Van Loan (1978), "Computing integrals involving the
+matrix exponential".
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from numba import njit
 
 from gpnoise._arrays import read_only
+
+#: Matern order index -> sqrt(2 nu): 0 = nu 1/2 (exponential), 1 = nu 3/2, 2 = nu 5/2.
+MATERN_SCALE = (1.0, math.sqrt(3.0), math.sqrt(5.0))
+
+
+@njit(cache=True)
+def matern_unit(order, lam):
+    """N = drift + lambda I, W / variance and P_inf / variance of a Matern-(order + 1/2), and their
+    derivatives in lambda. Drift: companion form with characteristic polynomial (x + lambda)^d.
+
+    Returns n, dn, w, dw, p, dp, each (d, d) with d = order + 1.
+    """
+    d = order + 1
+    n = np.zeros((d, d))
+    dn = np.zeros((d, d))
+    w = np.zeros((d, d))
+    dw = np.zeros((d, d))
+    p = np.zeros((d, d))
+    dp = np.zeros((d, d))
+    p[0, 0] = 1.0
+    if order == 0:  # ds = -lambda s dt + dbeta, q = 2 variance lambda
+        w[0, 0] = 2.0 * lam
+        dw[0, 0] = 2.0
+    elif order == 1:  # drift [[0, 1], [-l^2, -2 l]]
+        n[0, 0], n[0, 1], n[1, 0], n[1, 1] = lam, 1.0, -lam * lam, -lam
+        dn[0, 0], dn[1, 0], dn[1, 1] = 1.0, -2.0 * lam, -1.0
+        w[1, 1], dw[1, 1] = 4.0 * lam**3, 12.0 * lam**2
+        p[1, 1], dp[1, 1] = lam * lam, 2.0 * lam
+    else:  # drift [[0, 1, 0], [0, 0, 1], [-l^3, -3 l^2, -3 l]]
+        n[0, 0], n[0, 1], n[1, 1], n[1, 2] = lam, 1.0, lam, 1.0
+        n[2, 0], n[2, 1], n[2, 2] = -(lam**3), -3.0 * lam * lam, -2.0 * lam
+        dn[0, 0], dn[1, 1], dn[2, 0], dn[2, 1], dn[2, 2] = 1.0, 1.0, -3.0 * lam * lam, -6.0 * lam, -2.0
+        w[2, 2], dw[2, 2] = 16.0 / 3.0 * lam**5, 80.0 / 3.0 * lam**4
+        kappa = lam * lam / 3.0
+        p[0, 2] = p[2, 0] = -kappa
+        p[1, 1] = kappa
+        p[2, 2] = lam**4
+        dp[0, 2] = dp[2, 0] = -2.0 * lam / 3.0
+        dp[1, 1] = 2.0 * lam / 3.0
+        dp[2, 2] = 4.0 * lam**3
+    return n, dn, w, dw, p, dp
+
+
+@njit(cache=True)
+def matern_params(order, variance, lengthscale):
+    """The Matern block with its derivatives in (variance, lengthscale).
+
+    Returns lam, n, w, p (each (d, d)) and dlam (2,), dn, dw, dp (each (2, d, d)).
+    """
+    lam = MATERN_SCALE[order] / lengthscale
+    n, dn_lam, w1, dw1, p1, dp1 = matern_unit(order, lam)
+    dlam_dl = -lam / lengthscale
+    d = order + 1
+    dlam = np.array([0.0, dlam_dl])
+    dn = np.zeros((2, d, d))
+    dw = np.zeros((2, d, d))
+    dp = np.zeros((2, d, d))
+    dn[1] = dn_lam * dlam_dl
+    dw[0] = w1
+    dw[1] = variance * dw1 * dlam_dl
+    dp[0] = p1
+    dp[1] = variance * dp1 * dlam_dl
+    return lam, n, variance * w1, variance * p1, dlam, dn, dw, dp
+
+
+@njit(cache=True)
+def _mm(a, b):
+    out = np.zeros((a.shape[0], b.shape[1]))
+    for i in range(a.shape[0]):
+        for k in range(a.shape[1]):
+            aik = a[i, k]
+            if aik != 0.0:
+                for j in range(b.shape[1]):
+                    out[i, j] += aik * b[k, j]
+    return out
+
+
+@njit(cache=True)
+def nilpotent_parts(n, w, order, dn, dw):
+    """Gap-independent pieces of the closed form for nilpotency index K = ``order``.
+
+    Returns powers (K, d, d) = N^j / j!, g (2K - 1, d, d) = G_p, and their derivatives for the
+    P parameters of dn, dw (P, d, d): dpowers (P, K, d, d), dg (P, 2K - 1, d, d).
+    """
+    d = n.shape[0]
+    num = dn.shape[0]
+    powers = np.zeros((order, d, d))
+    dpowers = np.zeros((num, order, d, d))
+    powers[0] = np.eye(d)
+    for j in range(1, order):
+        powers[j] = _mm(powers[j - 1], n) / j
+        for g in range(num):  # d(N^j / j!) = (d(N^{j-1}/(j-1)!) N + N^{j-1}/(j-1)! dN) / j
+            dpowers[g, j] = (_mm(dpowers[g, j - 1], n) + _mm(powers[j - 1], dn[g])) / j
+    gs = np.zeros((2 * order - 1, d, d))
+    dgs = np.zeros((num, 2 * order - 1, d, d))
+    for i in range(order):
+        left = _mm(powers[i], w)
+        for j in range(order):
+            gs[i + j] += _mm(left, powers[j].T)
+            for g in range(num):
+                dgs[g, i + j] += (
+                    _mm(_mm(dpowers[g, i], w), powers[j].T)
+                    + _mm(_mm(powers[i], dw[g]), powers[j].T)
+                    + _mm(left, dpowers[g, j].T)
+                )
+    return powers, gs, dpowers, dgs
+
+
+@njit(cache=True)
+def gamma_moments(lam, dt, top, out):
+    """out[p] = int_0^dt s^p exp(-2 lam s) ds for p = 0..top, accurate for every lam dt >= 0.
+
+    Series gamma_p = e^{-x} dt^{p+1} / (p + 1) sum_j x^j (p + 1)! / (p + 1 + j)!, x = 2 lam dt,
+    while x < p + 2 (all terms positive); otherwise p! / (2 lam)^{p+1} (1 - e^{-x} sum_{k<=p} x^k/k!),
+    where the bracket is at least about 1/2, so nothing cancels.
+    """
+    x = 2.0 * lam * dt
+    decay = math.exp(-x)
+    for p in range(top + 1):
+        if x < p + 2.0:
+            term = 1.0
+            total = 1.0
+            j = 1
+            while term > 1e-17 * total:
+                term *= x / (p + 1 + j)
+                total += term
+                j += 1
+            out[p] = decay * dt ** (p + 1) / (p + 1) * total
+        else:
+            partial = 0.0
+            term = 1.0
+            for k in range(p + 1):
+                if k > 0:
+                    term *= x / k
+                partial += term
+            factorial = 1.0
+            for k in range(2, p + 1):
+                factorial *= k
+            out[p] = factorial / (2.0 * lam) ** (p + 1) * (1.0 - decay * partial)
+
+
+@njit(cache=True)
+def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad):
+    """A(dt), Q(dt) (and dA, dQ per parameter) of one nilpotent block for every gap.
+
+    Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad).
+    """
+    order, d = powers.shape[0], powers.shape[1]
+    num_g = gs.shape[0]
+    gam = np.zeros(num_g + 1)
+    for u in range(gaps.shape[0]):
+        dt = gaps[u]
+        gamma_moments(lam, dt, num_g, gam)
+        decay = math.exp(-lam * dt)
+        for i in range(d):
+            for j in range(d):
+                total = 0.0
+                step = 1.0
+                for k in range(order):
+                    total += step * powers[k, i, j]
+                    step *= dt
+                a_out[u, i, j] = decay * total
+                q = 0.0
+                for p in range(num_g):
+                    q += gam[p] * gs[p, i, j]
+                q_out[u, i, j] = q
+        for i in range(d):  # exact symmetry
+            for j in range(i + 1, d):
+                mid = 0.5 * (q_out[u, i, j] + q_out[u, j, i])
+                q_out[u, i, j] = mid
+                q_out[u, j, i] = mid
+        if with_grad:
+            for g in range(dlam.shape[0]):
+                for i in range(d):
+                    for j in range(d):
+                        total = 0.0
+                        step = 1.0
+                        for k in range(order):
+                            total += step * dpowers[g, k, i, j]
+                            step *= dt
+                        da_out[g, u, i, j] = decay * total - dlam[g] * dt * a_out[u, i, j]
+                        dq = 0.0
+                        for p in range(num_g):
+                            dq += gam[p] * dgs[g, p, i, j] - 2.0 * dlam[g] * gam[p + 1] * gs[p, i, j]
+                        dq_out[g, u, i, j] = dq
+
+
+def van_loan(drift: np.ndarray, diffusion: np.ndarray, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A = expm(F dt), Q = int_0^dt e^{Fs} W e^{F^T s} ds by one block matrix exponential per gap.
+
+    expm([[-F, W], [0, F^T]] dt) = [[., B], [0, A^T]] and Q = A B (Van Loan 1978). The general
+    fallback for drifts that are not lambda-shifted nilpotent.
+    """
+    d = drift.shape[0]
+    block = np.zeros((gaps.size, 2 * d, 2 * d))
+    block[:, :d, :d] = -drift
+    block[:, :d, d:] = diffusion
+    block[:, d:, d:] = drift.T
+    exp = scipy.linalg.expm(block * gaps[:, None, None])
+    transition = np.swapaxes(exp[:, d:, d:], -1, -2)
+    process_cov = transition @ exp[:, :d, d:]
+    return transition, 0.5 * (process_cov + np.swapaxes(process_cov, -1, -2))
+
+
+@dataclass(frozen=True)
+class Block:
+    """A diagonal block [start, stop) of a form whose drift is -decay I + N, N^order = 0."""
+
+    start: int
+    stop: int
+    decay: float
+    order: int
 
 
 @dataclass(frozen=True)
@@ -30,15 +260,18 @@ class StateSpaceForm:
     Attributes
     ----------
     drift : ndarray, shape (d, d)
-        The feedback matrix A_c of the SDE.
+        The feedback matrix F of the SDE.
     diffusion : ndarray, shape (d, d)
-        L q L^T, the covariance rate of the driving Wiener process.
+        W = L q L^T, the covariance rate of the driving Wiener process.
     stationary_cov : ndarray, shape (d, d)
-        P_inf, solving drift P + P drift^T + diffusion = 0.
+        P_inf, solving F P + P F^T + W = 0.
     observation : ndarray, shape (d,)
         h with v(t) = h @ s(t) + e(t).
     white_variance : float
         Variance of the white (nugget) part e(t); 0 when the kernel has none.
+    blocks : tuple of Block
+        The lambda-shifted nilpotent diagonal blocks that partition the state (empty: none
+        known, Van Loan is used).
     """
 
     drift: np.ndarray
@@ -46,6 +279,7 @@ class StateSpaceForm:
     stationary_cov: np.ndarray
     observation: np.ndarray
     white_variance: float = 0.0
+    blocks: tuple[Block, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("drift", "diffusion", "stationary_cov"):
@@ -59,9 +293,7 @@ class StateSpaceForm:
         return int(np.size(self.observation))
 
     def transition(self, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Exact discretisation over gaps ``dt``.
-
-        A = expm(drift dt) and Q = P_inf - A P_inf A^T, exact for a stationary process.
+        """Exact discretisation over gaps ``dt``: A = expm(F dt) and Q = Cov(s(t + dt) | s(t)).
 
         Parameters
         ----------
@@ -71,20 +303,9 @@ class StateSpaceForm:
         Returns
         -------
         transition : ndarray, shape (k, d, d)
-        process_cov : ndarray, shape (k, d, d)
+        process_cov : ndarray, shape (k, d, d), symmetric positive semi-definite
         """
-        dt = np.atleast_1d(np.asarray(dt, dtype=float))
-        d = self.dim
-        if d == 0:
-            empty = np.zeros((dt.size, 0, 0))
-            return empty, empty.copy()
-        # Regular grids repeat the same gap: exponentiate each distinct gap once.
-        unique_dt, inverse = np.unique(dt, return_inverse=True)
-        a_unique = scipy.linalg.expm(self.drift[None] * unique_dt[:, None, None])
-        p_inf = self.stationary_cov
-        q_unique = p_inf[None] - a_unique @ p_inf @ np.swapaxes(a_unique, -1, -2)
-        q_unique = 0.5 * (q_unique + np.swapaxes(q_unique, -1, -2))
-        return a_unique[inverse], q_unique[inverse]
+        return discretise(self.drift, self.diffusion, self.blocks, np.atleast_1d(np.asarray(dt, dtype=float)))
 
     def covariance(self, tau: np.ndarray) -> np.ndarray:
         """k(tau) computed from the state-space form (the colored part plus the white part)."""
@@ -98,14 +319,80 @@ class StateSpaceForm:
         return (colored + self.white_variance * (flat == 0.0)).reshape(tau.shape)
 
 
+_NO_GRAD = (np.zeros(0), np.zeros((0, 1, 1, 1)))
+
+
+def discretise(
+    drift: np.ndarray, diffusion: np.ndarray, blocks: tuple[Block, ...], gaps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(A, Q) per gap, shapes (k, d, d): the closed form block by block, Van Loan without blocks."""
+    d = drift.shape[0]
+    gaps = np.ascontiguousarray(gaps, dtype=float)
+    if not blocks:
+        return van_loan(np.asarray(drift), np.asarray(diffusion), gaps) if d else (np.zeros((gaps.size, 0, 0)),) * 2
+    transition = np.zeros((gaps.size, d, d))
+    process_cov = np.zeros((gaps.size, d, d))
+    for block in blocks:
+        part = slice(block.start, block.stop)
+        size = block.stop - block.start
+        nil = np.ascontiguousarray(drift[part, part] + block.decay * np.eye(size))
+        w = np.ascontiguousarray(diffusion[part, part])
+        powers, gs, _, _ = nilpotent_parts(nil, w, block.order, np.zeros((0, size, size)), np.zeros((0, size, size)))
+        a = np.empty((gaps.size, size, size))
+        q = np.empty((gaps.size, size, size))
+        empty = np.zeros((0, gaps.size, size, size))
+        discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty, gaps, a, q, empty, empty, False)
+        transition[:, part, part] = a
+        process_cov[:, part, part] = q
+    return transition, process_cov
+
+
+def matern_form(order: int, variance: float, lengthscale: float) -> StateSpaceForm:
+    """The Matern-(order + 1/2) form (companion drift, noise on the highest derivative)."""
+    lam, n, w, p, *_ = matern_params(order, variance, lengthscale)
+    d = order + 1
+    observation = np.zeros(d)
+    observation[0] = 1.0
+    return StateSpaceForm(n - lam * np.eye(d), w, p, observation, 0.0, (Block(0, d, lam, d),))
+
+
 def block_diagonal(forms: list[StateSpaceForm]) -> StateSpaceForm:
     """State-space form of a sum of kernels: independent states stacked block-diagonally."""
+    blocks, offset = [], 0
+    for form in forms:
+        blocks.extend(Block(b.start + offset, b.stop + offset, b.decay, b.order) for b in form.blocks)
+        offset += form.dim
+    known = all(form.blocks or form.dim == 0 for form in forms)
     return StateSpaceForm(
         drift=scipy.linalg.block_diag(*[f.drift for f in forms]),
         diffusion=scipy.linalg.block_diag(*[f.diffusion for f in forms]),
         stationary_cov=scipy.linalg.block_diag(*[f.stationary_cov for f in forms]),
         observation=np.concatenate([f.observation for f in forms]),
         white_variance=sum(f.white_variance for f in forms),
+        blocks=tuple(blocks) if known else (),
+    )
+
+
+def _block_form(form: StateSpaceForm, block: Block) -> StateSpaceForm:
+    part = slice(block.start, block.stop)
+    return StateSpaceForm(
+        form.drift[part, part],
+        form.diffusion[part, part],
+        form.stationary_cov[part, part],
+        form.observation[part],
+        0.0,
+        (Block(0, block.stop - block.start, block.decay, block.order),),
+    )
+
+
+def _kron_colored(left: StateSpaceForm, right: StateSpaceForm, blocks: tuple[Block, ...]) -> StateSpaceForm:
+    eye1, eye2 = np.eye(left.dim), np.eye(right.dim)
+    return StateSpaceForm(
+        drift=np.kron(left.drift, eye2) + np.kron(eye1, right.drift),
+        diffusion=np.kron(left.diffusion, right.stationary_cov) + np.kron(left.stationary_cov, right.diffusion),
+        stationary_cov=np.kron(left.stationary_cov, right.stationary_cov),
+        observation=np.kron(left.observation, right.observation),
+        blocks=blocks,
     )
 
 
@@ -113,22 +400,26 @@ def kronecker(left: StateSpaceForm, right: StateSpaceForm) -> StateSpaceForm:
     """State-space form of a product of two kernels.
 
     The colored parts multiply through the Kronecker sum of the drifts (expm of it is
-    A1 (x) A2) with stationary covariance P1 (x) P2; the white parts combine as
-    delta(tau) f(tau) = delta(tau) f(0):
-    white = w1 w2 + w1 k2_colored(0) + w2 k1_colored(0).
+    A1 (x) A2) with stationary covariance P1 (x) P2; a product of blocks (-l1 I + N1) and
+    (-l2 I + N2) is a block with decay l1 + l2 and nilpotency index K1 + K2 - 1, and a
+    product of sums distributes into a sum of block products. The white parts combine as
+    delta(tau) f(tau) = delta(tau) f(0): white = w1 w2 + w1 k2_colored(0) + w2 k1_colored(0).
     """
     k1_zero = float(left.observation @ left.stationary_cov @ left.observation) if left.dim else 0.0
     k2_zero = float(right.observation @ right.stationary_cov @ right.observation) if right.dim else 0.0
     white = left.white_variance * right.white_variance + left.white_variance * k2_zero + right.white_variance * k1_zero
     if left.dim == 0 or right.dim == 0:
         return StateSpaceForm(np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0), white)
-    eye1, eye2 = np.eye(left.dim), np.eye(right.dim)
-    p_inf = np.kron(left.stationary_cov, right.stationary_cov)
-    diffusion = np.kron(left.diffusion, right.stationary_cov) + np.kron(left.stationary_cov, right.diffusion)
+    if not (left.blocks and right.blocks):
+        product = _kron_colored(left, right, ())
+    else:
+        pairs = []
+        for a in left.blocks:
+            for b in right.blocks:
+                size = (a.stop - a.start) * (b.stop - b.start)
+                block = (Block(0, size, a.decay + b.decay, a.order + b.order - 1),)
+                pairs.append(_kron_colored(_block_form(left, a), _block_form(right, b), block))
+        product = pairs[0] if len(pairs) == 1 else block_diagonal(pairs)
     return StateSpaceForm(
-        drift=np.kron(left.drift, eye2) + np.kron(eye1, right.drift),
-        diffusion=diffusion,
-        stationary_cov=p_inf,
-        observation=np.kron(left.observation, right.observation),
-        white_variance=white,
+        product.drift, product.diffusion, product.stationary_cov, product.observation, white, product.blocks
     )

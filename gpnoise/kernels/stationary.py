@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from gpnoise.kernels.base import Kernel, check_positive
-from gpnoise.kernels.state_space import StateSpaceForm
+from gpnoise.kernels.state_space import StateSpaceForm, matern_form
 
 
 @dataclass(frozen=True)
@@ -30,6 +30,9 @@ class _Leaf(Kernel):
         """The kernel's parameters by name."""
         return {field.name: getattr(self, field.name) for field in fields(self)}
 
+    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
+        return self.covariance(tau, **self.params)
+
 
 @dataclass(frozen=True)
 class White(_Leaf):
@@ -37,8 +40,10 @@ class White(_Leaf):
 
     variance: float = 1.0
 
-    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
-        return self.variance * (tau == 0.0)
+    @staticmethod
+    def covariance(tau: np.ndarray, variance) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        return variance * (tau == 0.0)
 
     def _state_space(self) -> StateSpaceForm:
         empty = np.zeros((0, 0))
@@ -59,17 +64,13 @@ class Exponential(_Leaf):
     variance: float = 1.0
     lengthscale: float = 1.0
 
-    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
-        return self.variance * np.exp(-tau / self.lengthscale)
+    @staticmethod
+    def covariance(tau: np.ndarray, variance, lengthscale) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        return variance * np.exp(-tau / lengthscale)
 
     def _state_space(self) -> StateSpaceForm:
-        lam = 1.0 / self.lengthscale
-        return StateSpaceForm(
-            drift=[[-lam]],
-            diffusion=[[2.0 * self.variance * lam]],
-            stationary_cov=[[self.variance]],
-            observation=[1.0],
-        )
+        return matern_form(0, self.variance, self.lengthscale)
 
 
 @dataclass(frozen=True)
@@ -83,19 +84,14 @@ class Matern32(_Leaf):
     variance: float = 1.0
     lengthscale: float = 1.0
 
-    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
-        r = math.sqrt(3.0) * tau / self.lengthscale
-        return self.variance * (1.0 + r) * np.exp(-r)
+    @staticmethod
+    def covariance(tau: np.ndarray, variance, lengthscale) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        r = math.sqrt(3.0) * tau / lengthscale
+        return variance * (1.0 + r) * np.exp(-r)
 
     def _state_space(self) -> StateSpaceForm:
-        lam = math.sqrt(3.0) / self.lengthscale
-        s2 = self.variance
-        return StateSpaceForm(
-            drift=[[0.0, 1.0], [-(lam**2), -2.0 * lam]],
-            diffusion=[[0.0, 0.0], [0.0, 4.0 * s2 * lam**3]],
-            stationary_cov=[[s2, 0.0], [0.0, s2 * lam**2]],
-            observation=[1.0, 0.0],
-        )
+        return matern_form(1, self.variance, self.lengthscale)
 
 
 @dataclass(frozen=True)
@@ -109,20 +105,14 @@ class Matern52(_Leaf):
     variance: float = 1.0
     lengthscale: float = 1.0
 
-    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
-        r = math.sqrt(5.0) * tau / self.lengthscale
-        return self.variance * (1.0 + r + r**2 / 3.0) * np.exp(-r)
+    @staticmethod
+    def covariance(tau: np.ndarray, variance, lengthscale) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        r = math.sqrt(5.0) * tau / lengthscale
+        return variance * (1.0 + r + r**2 / 3.0) * np.exp(-r)
 
     def _state_space(self) -> StateSpaceForm:
-        lam = math.sqrt(5.0) / self.lengthscale
-        s2 = self.variance
-        kappa = s2 * lam**2 / 3.0
-        return StateSpaceForm(
-            drift=[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-(lam**3), -3.0 * lam**2, -3.0 * lam]],
-            diffusion=np.diag([0.0, 0.0, 16.0 / 3.0 * s2 * lam**5]),
-            stationary_cov=[[s2, 0.0, -kappa], [0.0, kappa, 0.0], [-kappa, 0.0, s2 * lam**4]],
-            observation=[1.0, 0.0, 0.0],
-        )
+        return matern_form(2, self.variance, self.lengthscale)
 
 
 @dataclass(frozen=True)
@@ -136,8 +126,10 @@ class RBF(_Leaf):
     variance: float = 1.0
     lengthscale: float = 1.0
 
-    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
-        return self.variance * np.exp(-0.5 * (tau / self.lengthscale) ** 2)
+    @staticmethod
+    def covariance(tau: np.ndarray, variance, lengthscale) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        return variance * np.exp(-0.5 * (tau / lengthscale) ** 2)
 
 
 @dataclass(frozen=True)
@@ -148,8 +140,10 @@ class Periodic(_Leaf):
     lengthscale: float = 1.0
     period: float = 1.0
 
-    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
-        return self.variance * np.exp(-2.0 * np.sin(np.pi * tau / self.period) ** 2 / self.lengthscale**2)
+    @staticmethod
+    def covariance(tau: np.ndarray, variance, lengthscale, period) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        return variance * np.exp(-2.0 * np.sin(np.pi * tau / period) ** 2 / lengthscale**2)
 
 
 @dataclass(frozen=True)
@@ -160,5 +154,7 @@ class RationalQuadratic(_Leaf):
     lengthscale: float = 1.0
     alpha: float = 1.0
 
-    def _evaluate(self, tau: np.ndarray) -> np.ndarray:
-        return self.variance * (1.0 + tau**2 / (2.0 * self.alpha * self.lengthscale**2)) ** (-self.alpha)
+    @staticmethod
+    def covariance(tau: np.ndarray, variance, lengthscale, alpha) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        return variance * (1.0 + tau**2 / (2.0 * alpha * lengthscale**2)) ** (-alpha)

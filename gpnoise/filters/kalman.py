@@ -1,0 +1,514 @@
+"""The one Kalman core: every exact filter, likelihood, gradient and posterior draw runs here.
+
+A batch of S linear-Gaussian models over one time grid (a single model is S = 1):
+
+    y_k = A[gap[k]] y_{k-1} + u_k,  u_k ~ N(0, Q[gap[k]]),    z_k = H y_k + e_k,  e_k ~ N(0, R),
+
+with any subset of the m measurement axes missing (NaN) at any step. Member s uses model
+``model_of[s]`` and measurements ``z[z_of[s]]``: posterior draws share z and differ in the
+model, the axes of a noise series share the model and differ in z.
+
+Per step: predict (A P A^T + Q), then a Joseph-form update on the observed axes,
+P = (I - K H_o) P (I - K H_o)^T + K R_oo K^T, which keeps P symmetric positive semi-definite
+also for a singular R (noise with no white part), and the one-step log predictive density
+log p(z_k | z_<k). Optionally, forward sensitivities: given dA, dQ, dR and the derivative of
+the prior covariance for P parameters, the derivative of every filter quantity is carried
+along, giving the exact gradient of log p(z) (Gupta & Mehra 1974, "Computational aspects of
+maximum likelihood estimation and reduction in sensitivity function calculations").
+
+Compiled with numba, explicit loops, no allocation inside the time loop. The NumPy steps in
+:mod:`gpnoise.filters.steps` are its reference; the dense exact filter is the oracle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from gpnoise._constants import LOG_2PI
+from gpnoise.filters.result import FilterResult
+
+
+@njit(cache=True)
+def _sandwich(a, m, b, scratch, out):
+    """out = a @ m @ b.T for square matrices."""
+    d = a.shape[0]
+    for i in range(d):
+        for j in range(d):
+            total = 0.0
+            for k in range(d):
+                total += a[i, k] * m[k, j]
+            scratch[i, j] = total
+    for i in range(d):
+        for j in range(d):
+            total = 0.0
+            for k in range(d):
+                total += scratch[i, k] * b[j, k]
+            out[i, j] = total
+
+
+@njit(cache=True)
+def _chol_solve(chol, count, x):
+    """x[:count] <- S^{-1} x[:count] for S = chol chol^T (forward, then backward substitution)."""
+    for i in range(count):
+        acc = x[i]
+        for q in range(i):
+            acc -= chol[i, q] * x[q]
+        x[i] = acc / chol[i, i]
+    for i in range(count - 1, -1, -1):
+        acc = x[i]
+        for q in range(i + 1, count):
+            acc -= chol[q, i] * x[q]
+        x[i] = acc / chol[i, i]
+
+
+@njit(cache=True)
+def _store(mean, cov, keep, out_mean, out_cov):
+    for i in range(keep):
+        out_mean[i] = mean[i]
+        for j in range(keep):
+            out_cov[i, j] = cov[i, j]
+
+
+@njit(cache=True)
+def _member(
+    mean,
+    cov,
+    trans,
+    proc,
+    gap,
+    h,
+    r,
+    z,
+    dmean,
+    dcov,
+    dtrans,
+    dproc,
+    dr,
+    varies,
+    with_grad,
+    keep,
+    logp,
+    grad,
+    o_mean,
+    o_cov,
+    o_pmean,
+    o_pcov,
+    o_innov,
+    o_icov,
+    o_zhat,
+):
+    """One member's recursion; returns 0, or k + 1 when step k's innovation covariance is not PD.
+
+    mean (N,), cov (N, N) enter as the prediction for step 0 and leave filtered at the last
+    step; gap (T,) indexes trans/proc (U, N, N) for the transition into step k (-1: none).
+    Sensitivities: dmean (P, N), dcov (P, N, N) in/out, dtrans/dproc (P, U, N, N), dr (P, m, m);
+    varies[g] says whether dtrans[g] is non-zero. ``keep`` leading state coordinates are stored.
+    """
+    num_steps, m = z.shape
+    size = mean.shape[0]
+    num = dmean.shape[0]
+    scratch = np.zeros((size, size))
+    tmp = np.zeros((size, size))
+    tmp2 = np.zeros((size, size))
+    new_mean = np.zeros(size)
+    cross = np.zeros((size, m))
+    s_full = np.zeros((m, m))
+    idx = np.zeros(m, dtype=np.int64)
+    chol = np.zeros((m, m))
+    s_inv = np.zeros((m, m))
+    gain = np.zeros((size, m))
+    resid = np.zeros(m)
+    white = np.zeros(m)
+    factor = np.zeros((size, size))
+    ds = np.zeros((m, m))
+    dgain = np.zeros((size, m))
+    dresid = np.zeros(m)
+    solved = np.zeros(m)
+    for k in range(num_steps):
+        u = gap[k]
+        if u >= 0:
+            a = trans[u]
+            if with_grad:  # derivatives first: they need the moments before the prediction
+                for g in range(num):
+                    for i in range(size):
+                        total = 0.0
+                        for j in range(size):
+                            total += a[i, j] * dmean[g, j]
+                            if varies[g]:
+                                total += dtrans[g, u, i, j] * mean[j]
+                        new_mean[i] = total
+                    dmean[g, :] = new_mean
+                    _sandwich(a, dcov[g], a, scratch, tmp)
+                    if varies[g]:
+                        _sandwich(dtrans[g, u], cov, a, scratch, tmp2)
+                        for i in range(size):
+                            for j in range(size):
+                                tmp[i, j] += tmp2[i, j] + tmp2[j, i]
+                    for i in range(size):
+                        for j in range(size):
+                            dcov[g, i, j] = tmp[i, j] + dproc[g, u, i, j]
+            for i in range(size):
+                total = 0.0
+                for j in range(size):
+                    total += a[i, j] * mean[j]
+                new_mean[i] = total
+            mean[:] = new_mean
+            _sandwich(a, cov, a, scratch, tmp)
+            for i in range(size):
+                for j in range(size):
+                    cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i]) + 0.5 * (proc[u, i, j] + proc[u, j, i])
+        if keep > 0:
+            _store(mean, cov, keep, o_pmean[k], o_pcov[k])
+        for i in range(size):  # cross = P H^T
+            for c in range(m):
+                total = 0.0
+                for j in range(size):
+                    total += cov[i, j] * h[c, j]
+                cross[i, c] = total
+        count = 0
+        for c in range(m):
+            zhat = 0.0
+            for j in range(size):
+                zhat += h[c, j] * mean[j]
+            for b in range(m):
+                total = r[c, b]
+                for j in range(size):
+                    total += h[c, j] * cross[j, b]
+                s_full[c, b] = total
+            if keep > 0:
+                o_zhat[k, c] = zhat
+                o_innov[k, c] = z[k, c] - zhat
+            if not math.isnan(z[k, c]):
+                idx[count] = c
+                resid[count] = z[k, c] - zhat
+                count += 1
+        for c in range(m):
+            for b in range(c + 1, m):
+                mid = 0.5 * (s_full[c, b] + s_full[b, c])
+                s_full[c, b] = mid
+                s_full[b, c] = mid
+        if keep > 0:
+            for c in range(m):
+                for b in range(m):
+                    o_icov[k, c, b] = s_full[c, b]
+        logp[k] = 0.0
+        if count > 0:
+            for j in range(count):  # Cholesky of the observed block S_oo
+                total = s_full[idx[j], idx[j]]
+                for q in range(j):
+                    total -= chol[j, q] * chol[j, q]
+                if not total > 0.0:
+                    return k + 1
+                chol[j, j] = math.sqrt(total)
+                for i in range(j + 1, count):
+                    acc = s_full[idx[i], idx[j]]
+                    for q in range(j):
+                        acc -= chol[i, q] * chol[j, q]
+                    chol[i, j] = acc / chol[j, j]
+            for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
+                for i in range(count):
+                    gain[row, i] = cross[row, idx[i]]
+                _chol_solve(chol, count, gain[row])
+            quad = 0.0
+            log_det = 0.0
+            for i in range(count):
+                acc = resid[i]
+                for q in range(i):
+                    acc -= chol[i, q] * white[q]
+                white[i] = acc / chol[i, i]
+                quad += white[i] * white[i]
+                log_det += 2.0 * math.log(chol[i, i])
+            logp[k] = -0.5 * (quad + log_det + count * LOG_2PI)
+            if with_grad:
+                for col in range(count):  # S_oo^{-1} (symmetric) row by row
+                    for i in range(count):
+                        s_inv[col, i] = 1.0 if i == col else 0.0
+                    _chol_solve(chol, count, s_inv[col])
+                for i in range(count):
+                    total = 0.0
+                    for q in range(count):
+                        total += s_inv[i, q] * resid[q]
+                    solved[i] = total  # S^{-1} r
+                for g in range(num):
+                    # dS = H_o dP H_o^T + dR_oo, dr = -H_o dmean
+                    for i in range(count):
+                        acc = 0.0
+                        for j in range(size):
+                            acc -= h[idx[i], j] * dmean[g, j]
+                        dresid[i] = acc
+                        for q in range(count):
+                            acc = dr[g, idx[i], idx[q]]
+                            for j in range(size):
+                                hj = h[idx[i], j]
+                                if hj != 0.0:
+                                    for l2 in range(size):
+                                        acc += hj * dcov[g, j, l2] * h[idx[q], l2]
+                            ds[i, q] = acc
+                    # d log p = -0.5 (tr(S^-1 dS) + 2 dr^T S^-1 r - r^T S^-1 dS S^-1 r)
+                    trace = 0.0
+                    quad_d = 0.0
+                    lin = 0.0
+                    for i in range(count):
+                        lin += dresid[i] * solved[i]
+                        for q in range(count):
+                            trace += s_inv[i, q] * ds[q, i]
+                            quad_d += solved[i] * ds[i, q] * solved[q]
+                    grad[g] += -0.5 * (trace + 2.0 * lin - quad_d)
+                    # dK = (dP H_o^T - K dS) S^-1
+                    for row in range(size):
+                        for i in range(count):
+                            acc = 0.0
+                            for j in range(size):
+                                acc += dcov[g, row, j] * h[idx[i], j]
+                            for q in range(count):
+                                acc -= gain[row, q] * ds[q, i]
+                            white[i] = acc
+                        for i in range(count):
+                            total = 0.0
+                            for q in range(count):
+                                total += white[q] * s_inv[q, i]
+                            dgain[row, i] = total
+                    # dmean += dK r + K dr;  dP -= dK S K^T + K dS K^T + K S dK^T, with S K^T = H_o P
+                    for row in range(size):
+                        total = 0.0
+                        for i in range(count):
+                            total += dgain[row, i] * resid[i] + gain[row, i] * dresid[i]
+                        dmean[g, row] += total
+                    for i in range(size):
+                        for j in range(size):
+                            total = 0.0
+                            for q in range(count):
+                                total += dgain[i, q] * cross[j, idx[q]] + cross[i, idx[q]] * dgain[j, q]
+                                for q2 in range(count):
+                                    total += gain[i, q] * ds[q, q2] * gain[j, q2]
+                            tmp[i, j] = total
+                    for i in range(size):
+                        for j in range(size):
+                            dcov[g, i, j] -= 0.5 * (tmp[i, j] + tmp[j, i])
+            for row in range(size):
+                total = 0.0
+                for i in range(count):
+                    total += gain[row, i] * resid[i]
+                mean[row] += total
+            for i in range(size):  # Joseph form
+                for j in range(size):
+                    total = 1.0 if i == j else 0.0
+                    for q in range(count):
+                        total -= gain[i, q] * h[idx[q], j]
+                    factor[i, j] = total
+            _sandwich(factor, cov, factor, scratch, tmp)
+            for i in range(size):
+                for j in range(size):
+                    total = tmp[i, j]
+                    for p in range(count):
+                        for q in range(count):
+                            total += gain[i, p] * r[idx[p], idx[q]] * gain[j, q]
+                    scratch[i, j] = total
+            for i in range(size):
+                for j in range(size):
+                    cov[i, j] = 0.5 * (scratch[i, j] + scratch[j, i])
+        if keep > 0:
+            _store(mean, cov, keep, o_mean[k], o_cov[k])
+    return 0
+
+
+@njit(cache=True)
+def _outputs(size, num_steps, m, keep, num):
+    stored = num_steps if keep > 0 else 0
+    return (
+        np.zeros((size, num_steps)),
+        np.zeros((size, num)),
+        np.zeros(size, dtype=np.int64),
+        np.zeros((size, stored, keep)),
+        np.zeros((size, stored, keep, keep)),
+        np.zeros((size, stored, keep)),
+        np.zeros((size, stored, keep, keep)),
+        np.zeros((size, stored, m)),
+        np.zeros((size, stored, m, m)),
+        np.zeros((size, stored, m)),
+    )
+
+
+@njit(cache=True)
+def _run(
+    s, out, mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, grad_on, keep
+):
+    mo = model_of[s]
+    out[2][s] = _member(
+        mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[z_of[s]],
+        dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, grad_on, keep,
+        out[0][s], out[1][s], out[3][s], out[4][s], out[5][s], out[6][s], out[7][s], out[8][s], out[9][s],
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def kalman_serial(
+    mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, grad_on, keep
+):
+    """The batch, one member after another (inside PyMC's compiled log density)."""
+    out = _outputs(model_of.shape[0], z.shape[1], z.shape[2], keep, dmean.shape[1])
+    for s in range(model_of.shape[0]):
+        _run(
+            s,
+            out,
+            mean,
+            cov,
+            trans,
+            proc,
+            gap,
+            h,
+            r,
+            z,
+            model_of,
+            z_of,
+            dmean,
+            dcov,
+            dtrans,
+            dproc,
+            dr,
+            varies,
+            grad_on,
+            keep,
+        )
+    return out
+
+
+@njit(cache=True, parallel=True)
+def kalman_parallel(
+    mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, grad_on, keep
+):
+    """The batch, members in parallel threads (many posterior draws)."""
+    out = _outputs(model_of.shape[0], z.shape[1], z.shape[2], keep, dmean.shape[1])
+    for s in prange(model_of.shape[0]):
+        _run(
+            s,
+            out,
+            mean,
+            cov,
+            trans,
+            proc,
+            gap,
+            h,
+            r,
+            z,
+            model_of,
+            z_of,
+            dmean,
+            dcov,
+            dtrans,
+            dproc,
+            dr,
+            varies,
+            grad_on,
+            keep,
+        )
+    return out
+
+
+class Model(NamedTuple):
+    """M linear-Gaussian models of state size N over one grid, for :func:`kalman`.
+
+    transition, process_cov : (M, U, N, N) per step class;  gap : (T,) class of the transition
+    into step k (-1 at k = 0);  measurement : (M, m, N);  measurement_cov : (M, m, m);
+    prior_mean : (M, N);  prior_cov : (M, N, N).  Optional sensitivities for P parameters:
+    d_transition, d_process_cov (M, P, U, N, N), d_measurement_cov (M, P, m, m),
+    d_prior_cov (M, P, N, N), transition_varies (P,) bool.
+    """
+
+    transition: np.ndarray
+    process_cov: np.ndarray
+    gap: np.ndarray
+    measurement: np.ndarray
+    measurement_cov: np.ndarray
+    prior_mean: np.ndarray
+    prior_cov: np.ndarray
+    d_transition: np.ndarray | None = None
+    d_process_cov: np.ndarray | None = None
+    d_measurement_cov: np.ndarray | None = None
+    d_prior_cov: np.ndarray | None = None
+    transition_varies: np.ndarray | None = None
+
+
+class Moments(NamedTuple):
+    """The core's output for S members: ``result`` a batched FilterResult of the first ``keep``
+    state coordinates (arrays (S, T, ...); empty when keep = 0 but for log_pred (S, T)),
+    predicted_z (S, T, m), grad (S, P) d log p(z) / d params, failed (S,) 0 or k + 1 where
+    step k lost positive definiteness."""
+
+    result: FilterResult
+    predicted_z: np.ndarray
+    grad: np.ndarray
+    failed: np.ndarray
+
+
+def _c(array: np.ndarray, ndim: int) -> np.ndarray:
+    out = np.ascontiguousarray(array, dtype=float)
+    assert out.ndim == ndim
+    return out
+
+
+def kalman(
+    model: Model,
+    z: np.ndarray,
+    model_of: np.ndarray | None = None,
+    z_of: np.ndarray | None = None,
+    keep: int = 0,
+    with_grad: bool = False,
+    parallel: bool = False,
+) -> Moments:
+    """Run the core over a batch; z is (Z, T, m) with NaN for missing entries.
+
+    ``model_of`` / ``z_of`` (S,) pick each member's model and series (default: member s uses
+    model s and series 0, or series s when there is one model). ``keep`` leading state
+    coordinates are stored per step (0: likelihood only; -1: the whole state). ``with_grad`` needs the model's
+    sensitivities.
+    """
+    num_models = model.transition.shape[0]
+    if model_of is None:
+        size = max(num_models, z.shape[0])
+        model_of = np.arange(size) if num_models == size else np.zeros(size, dtype=np.int64)
+        z_of = np.zeros(size, dtype=np.int64) if z.shape[0] == 1 else np.arange(size)
+    size, n = model_of.size, model.prior_mean.shape[1]
+    m = model.measurement.shape[1]
+    keep = n if keep < 0 else keep
+    if with_grad:
+        num = model.d_transition.shape[1]
+        sens = (
+            _c(model.d_transition, 5),
+            _c(model.d_process_cov, 5),
+            _c(model.d_measurement_cov, 4),
+            np.asarray(model.transition_varies, dtype=np.bool_),
+        )
+        dcov = _c(model.d_prior_cov[model_of], 4).copy()
+    else:
+        num = 0
+        shape = model.transition.shape
+        sens = (np.zeros((num_models, 0, *shape[1:])),) * 2 + (np.zeros((num_models, 0, m, m)), np.zeros(0, np.bool_))
+        dcov = np.zeros((size, 0, n, n))
+    run = kalman_parallel if parallel and size > 1 else kalman_serial
+    out = run(
+        _c(model.prior_mean[model_of], 2).copy(),
+        _c(model.prior_cov[model_of], 3).copy(),
+        _c(model.transition, 4),
+        _c(model.process_cov, 4),
+        np.ascontiguousarray(model.gap, dtype=np.int64),
+        _c(model.measurement, 3),
+        _c(model.measurement_cov, 3),
+        _c(z, 3),
+        np.ascontiguousarray(model_of, dtype=np.int64),
+        np.ascontiguousarray(z_of, dtype=np.int64),
+        np.zeros((size, num, n)),
+        dcov,
+        sens[0],
+        sens[1],
+        sens[2],
+        sens[3],
+        with_grad,
+        keep,
+    )
+    log_pred, grad, failed, *stored, predicted_z = out
+    return Moments(FilterResult("kalman core", *stored, log_pred), predicted_z, grad, failed)

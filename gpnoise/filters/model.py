@@ -1,0 +1,192 @@
+"""Assembling the augmented linear-Gaussian model that the Kalman core runs on.
+
+For a Markovian noise kernel, v_t = h^T s_t + e_t with s a linear Gauss-Markov process; the
+augmented state y = [x; s_1; ...; s_m] follows a linear-Gaussian model with white
+measurement noise e (possibly zero), so the Kalman recursion on y is exact (Bryson &
+Henrikson 1968 for AR(1), generalised here to any Markovian GP). The white Kalman filter is
+the same model with no noise state and R = k(0); the AR(p) window is a discrete-time noise
+state of the last p noise values (Yule-Walker).
+
+Everything is built for S noise models at once (S posterior draws; a single kernel is S = 1),
+on step classes: U distinct transitions and the class of each gap (one class on a regular
+grid, one per gap otherwise).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from gpnoise._constants import DENSE_JITTER, EXACT_GRID_RTOL
+from gpnoise.filters.kalman import Model
+from gpnoise.kernels import Kernel
+from gpnoise.kernels.families import Family
+from gpnoise.kernels.state_space import discretise_nilpotent, matern_params, nilpotent_parts
+from gpnoise.system import ContinuousLinear, LinearGaussian, is_regular
+
+
+class NoiseBlock(NamedTuple):
+    """Discrete models of one axis's noise for S draws: v_t = observation @ s_t + e_t.
+
+    transition, process_cov : (S, U, d, d) per step class;  initial_cov : (S, d, d) (stationary);
+    observation : (d,);  white_variance : (S,).
+    """
+
+    transition: np.ndarray
+    process_cov: np.ndarray
+    initial_cov: np.ndarray
+    observation: np.ndarray
+    white_variance: np.ndarray
+
+
+class StepClasses(NamedTuple):
+    """The distinct gaps (U,) and, for each of the T - 1 gaps, its class."""
+
+    gaps: np.ndarray
+    index: np.ndarray
+
+
+def step_classes(system: LinearGaussian | ContinuousLinear, times: np.ndarray) -> StepClasses:
+    """One class on a regular grid (and for a constant discrete system), one per gap otherwise."""
+    gaps = np.diff(times)
+    per_step = isinstance(system, LinearGaussian) and (system.F.ndim == 3 or system.Q.ndim == 3)
+    if per_step:
+        return StepClasses(gaps if gaps.size else np.ones(1), np.arange(gaps.size))
+    classes = series_classes(times)
+    if isinstance(system, LinearGaussian) and classes.gaps.size > 1:
+        system.discretise(gaps)  # refuses a constant F on irregular gaps (unless F = I, Q = 0)
+    return classes
+
+
+def series_classes(times: np.ndarray) -> StepClasses:
+    """Step classes of a noise series (no system): one class on a regular grid, else one per gap."""
+    gaps = np.diff(times)
+    if gaps.size and is_regular(gaps, EXACT_GRID_RTOL):
+        return StepClasses(np.array([float(np.mean(gaps))]), np.zeros(gaps.size, dtype=np.int64))
+    return StepClasses(gaps if gaps.size else np.ones(1), np.arange(gaps.size))
+
+
+def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
+    """The exact discretisation of a kernel's state-space form (S = 1)."""
+    form = kernel.state_space()
+    transition, process_cov = form.transition(classes.gaps)
+    return NoiseBlock(
+        transition[None],
+        process_cov[None],
+        np.array(form.stationary_cov)[None],
+        np.array(form.observation),
+        np.array([form.white_variance]),
+    )
+
+
+def white_noise(variance: np.ndarray, classes: StepClasses) -> NoiseBlock:
+    """White noise for S draws: no state, variance (S,) (the classical Kalman filter's R)."""
+    size = variance.size
+    empty = np.zeros((size, classes.gaps.size, 0, 0))
+    return NoiseBlock(empty, empty, np.zeros((size, 0, 0)), np.zeros(0), np.asarray(variance, dtype=float))
+
+
+def matern_block(order: int, variance: float, lengthscale: float, gaps: np.ndarray, with_grad: bool = False):
+    """A, Q (U, d, d), P_inf (d, d) of a Matern block, and dA, dQ (2, U, d, d), dP (2, d, d) in
+    (variance, lengthscale) when ``with_grad``: the closed form of gpnoise.kernels.state_space."""
+    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, variance, lengthscale)
+    if not with_grad:
+        dn, dw = dn[:0], dw[:0]
+    powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
+    d, count = order + 1, dn.shape[0]
+    a, q = np.empty((gaps.size, d, d)), np.empty((gaps.size, d, d))
+    da, dq = np.empty((count, gaps.size, d, d)), np.empty((count, gaps.size, d, d))
+    discretise_nilpotent(lam, powers, gs, dlam[:count], dpowers, dgs, gaps, a, q, da, dq, with_grad)
+    return a, q, p, da, dq, dp[:count]
+
+
+def family_noise(fam: Family, params: dict[str, np.ndarray], classes: StepClasses) -> NoiseBlock:
+    """Closed-form noise models of a Matern(+white) or white family for S draws."""
+    if fam.base is None:
+        return white_noise(params["variance"], classes)
+    order = fam.matern_order
+    size = params["variance"].size
+    blocks = [matern_block(order, params["variance"][s], params["lengthscale"][s], classes.gaps) for s in range(size)]
+    observation = np.zeros(order + 1)
+    observation[0] = 1.0
+    white = params["white_variance"] if fam.nugget else np.zeros(size)
+    return NoiseBlock(
+        np.stack([b[0] for b in blocks]), np.stack([b[1] for b in blocks]), np.stack([b[2] for b in blocks]),
+        observation, np.asarray(white, dtype=float),
+    )  # fmt: skip
+
+
+def ar_noise(autocov: np.ndarray, white_variance: np.ndarray, classes: StepClasses) -> NoiseBlock:
+    """AR(p) models of S colored processes on a regular grid from autocovariances (S, p + 1).
+
+    Yule-Walker: Toeplitz(gamma_0..gamma_{p-1}) a = gamma_1..gamma_p (a relative jitter on
+    gamma_0 keeps smooth kernels' nearly singular systems solvable), innovation variance
+    gamma_0 - a^T gamma_{1..p}. State (v_t, ..., v_{t-p+1}), stationary covariance the
+    Toeplitz matrix. Exact for the exponential kernel at p = 1; converges to exact as p grows.
+    """
+    size, order = autocov.shape[0], autocov.shape[1] - 1
+    if order == 0:
+        return white_noise(white_variance + autocov[:, 0], classes)
+    toeplitz = autocov[:, np.abs(np.arange(order)[:, None] - np.arange(order)[None, :])]
+    gram = toeplitz.copy()
+    gram[:, np.arange(order), np.arange(order)] *= 1.0 + DENSE_JITTER
+    coefficients = np.linalg.solve(gram, autocov[:, 1:, None])[..., 0]
+    innovation_var = np.clip(autocov[:, 0] - np.sum(coefficients * autocov[:, 1:], axis=1), 0.0, None)
+    companion = np.zeros((size, 1, order, order))
+    companion[:, 0, 0, :] = coefficients
+    companion[:, 0, 1:, :-1] = np.eye(order - 1)
+    noise = np.zeros((size, 1, order, order))
+    noise[:, 0, 0, 0] = innovation_var
+    observation = np.zeros(order)
+    observation[0] = 1.0
+    return NoiseBlock(companion, noise, toeplitz, observation, np.asarray(white_variance, dtype=float))
+
+
+def kernel_ar_noise(kernel: Kernel, spacing: float, order: int, classes: StepClasses) -> NoiseBlock:
+    """AR(order) approximation of one kernel's colored part on a grid of ``spacing``."""
+    white, colored = kernel.split_white()
+    if colored is None:
+        return white_noise(np.array([white]), classes)
+    return ar_noise(colored(spacing * np.arange(order + 1))[None], np.array([white]), classes)
+
+
+def assemble(system: LinearGaussian | ContinuousLinear, classes: StepClasses, blocks: list[NoiseBlock]) -> Model:
+    """The augmented model of every draw: state [x; s_1; ...; s_m], one noise block per axis.
+
+    Returns a :class:`gpnoise.filters.kalman.Model` with M = S (the draws) and N = n + sum d_a.
+    """
+    n = system.state_dim
+    if classes.index.size:
+        F, Q, _ = system.discretise(classes.gaps)
+    else:
+        F, Q = np.zeros((1, n, n)), np.zeros((1, n, n))
+    if F.shape[0] != classes.gaps.size:  # a constant discrete system on per-gap noise classes
+        F, Q = np.broadcast_to(F, (classes.gaps.size, n, n)), np.broadcast_to(Q, (classes.gaps.size, n, n))
+    m = system.measurement_dim
+    size = max(block.white_variance.size for block in blocks)
+    dims = [block.observation.size for block in blocks]
+    total = n + sum(dims)
+    unique = classes.gaps.size
+    transition = np.zeros((size, unique, total, total))
+    process_cov = np.zeros((size, unique, total, total))
+    transition[:, :, :n, :n] = F
+    process_cov[:, :, :n, :n] = Q
+    measurement = np.zeros((size, m, total))
+    measurement[:, :, :n] = system.H
+    prior_cov = np.zeros((size, total, total))
+    prior_cov[:, :n, :n] = system.P0
+    measurement_cov = np.zeros((size, m, m))
+    offset = n
+    for axis, (block, d) in enumerate(zip(blocks, dims, strict=True)):
+        part = slice(offset, offset + d)
+        transition[:, :, part, part] = block.transition
+        process_cov[:, :, part, part] = block.process_cov
+        measurement[:, axis, part] = block.observation
+        prior_cov[:, part, part] = block.initial_cov
+        measurement_cov[:, axis, axis] = block.white_variance
+        offset += d
+    prior_mean = np.zeros((size, total))
+    prior_mean[:, :n] = system.x0
+    gap = np.concatenate([[-1], classes.index]).astype(np.int64)
+    return Model(transition, process_cov, gap, measurement, measurement_cov, prior_mean, prior_cov)

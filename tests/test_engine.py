@@ -1,0 +1,207 @@
+"""The single engine: the exact discretisation against high precision, the Kalman core on random
+batches against single runs and the dense reference, long runs, and the time base."""
+
+from __future__ import annotations
+
+import mpmath as mp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import gpnoise
+from gpnoise import InputError
+from gpnoise.kernels import Exponential, Matern32, Matern52, White
+from tests.conftest import EXACT_ATOL, EXACT_RTOL
+
+FORMS = {
+    "exponential": Exponential(1.0, 1.0),
+    "matern32": Matern32(1.0, 1.0),
+    "matern52": Matern52(1.0, 1.0),
+    "sum": Matern32(2.0, 0.5) + Matern52(1.0, 3.0),
+    "product": Matern32(1.0, 1.0) * Matern52(1.0, 2.0),
+}
+RATIOS = (1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e3)
+
+
+def van_loan_reference(drift: np.ndarray, diffusion: np.ndarray, dt: float, digits: int = 100):
+    """A and Q = int_0^dt e^{Fs} W e^{F^T s} ds by Van Loan's block exponential in ``digits`` digits."""
+    mp.mp.dps = digits
+    d = drift.shape[0]
+    block = mp.zeros(2 * d)
+    for i in range(d):
+        for j in range(d):
+            block[i, j] = -mp.mpf(drift[i, j]) * dt
+            block[i, d + j] = mp.mpf(diffusion[i, j]) * dt
+            block[d + i, d + j] = mp.mpf(drift[j, i]) * dt
+    exp = mp.expm(block)
+    transition = exp[d:, d:].T
+    return transition, transition * exp[:d, d:]
+
+
+@pytest.mark.parametrize("name", list(FORMS))
+def test_discretisation_matches_high_precision(name):
+    form = FORMS[name].state_space()
+    for ratio in RATIOS:
+        transition, process_cov = form.transition([ratio])
+        ref_a, ref_q = van_loan_reference(np.asarray(form.drift), np.asarray(form.diffusion), mp.mpf(ratio))
+        exact_eigs = mp.eigsy(ref_q)[0]
+        ours_eigs = mp.eigsy(mp.matrix(process_cov[0].tolist()))[0]  # float64 entries, converted exactly
+        for ours, exact in zip(ours_eigs, exact_eigs, strict=True):
+            assert exact > 0 and ours > 0, (name, ratio)  # Q positive definite, not only in exact arithmetic
+            assert abs(ours - exact) / exact <= 1e-10, (name, ratio, float(ours), float(exact))
+        scale = max(float(mp.mnorm(ref_a, 1)), 1e-300)
+        assert float(mp.mnorm(mp.matrix(transition[0].tolist()) - ref_a, 1)) <= 1e-12 * max(scale, 1e-290), ratio
+        np.testing.assert_array_equal(process_cov[0], process_cov[0].T)
+
+
+def test_the_textbook_formula_loses_what_the_closed_form_keeps():
+    form = Matern52(1.0, 1.0).state_space()
+    a, q = form.transition([1e-4])
+    p_inf = np.asarray(form.stationary_cov)
+    textbook = p_inf - a[0] @ p_inf @ a[0].T
+    assert np.min(np.linalg.eigvalsh(textbook)) < 0  # the cancellation the issue measured
+    _, ref_q = van_loan_reference(np.asarray(form.drift), np.asarray(form.diffusion), mp.mpf("1e-4"))
+    assert float(q[0, 0, 0]) == pytest.approx(float(ref_q[0, 0]), rel=1e-12)
+
+
+def test_continuous_models_discretise_to_the_textbook_kinematics():
+    gaps = np.array([0.1, 0.25, 0.05])
+    system = gpnoise.constant_velocity(accel_var=2.0, dims=2)
+    discrete = system.at(gaps)
+    np.testing.assert_allclose(discrete.F[1, 0, 1], 0.25)
+    q = 2.0 * np.array([[0.05**3 / 3, 0.05**2 / 2], [0.05**2 / 2, 0.05]])
+    np.testing.assert_allclose(discrete.Q[2, 2:, 2:], q, rtol=1e-14)
+    jerk = gpnoise.constant_acceleration(jerk_var=3.0).at(0.2)
+    dt = 0.2
+    expected = 3.0 * np.array(
+        [[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2], [dt**3 / 6, dt**2 / 2, dt]]
+    )
+    np.testing.assert_allclose(jerk.Q, expected, rtol=1e-14)
+    np.testing.assert_allclose(gpnoise.random_walk(position_var=0.7).at(0.3).Q, [[0.21]], rtol=1e-14)
+
+
+def matern_mp(order: int, lengthscale: float, tau):
+    """A unit-variance Matern-(order + 1/2) covariance evaluated in mpmath."""
+    r = mp.sqrt(2 * order + 1) * abs(tau) / mp.mpf(lengthscale)
+    return mp.exp(-r) * (1, 1 + r, 1 + r + r**2 / 3)[order]
+
+
+def dense_log_likelihood_mp(order: int, lengthscale: float, times, values, digits: int = 80) -> float:
+    """log N(values; 0, K) with K and its Cholesky factor in ``digits`` digits (the times as given)."""
+    mp.mp.dps = digits
+    size = times.size
+    gram = mp.matrix(size, size)
+    for i in range(size):
+        for j in range(size):
+            gram[i, j] = matern_mp(order, lengthscale, mp.mpf(times[i]) - mp.mpf(times[j]))
+    chol = mp.cholesky(gram)
+    white = mp.lu_solve(chol, mp.matrix(values.tolist()))
+    log_det = 2 * mp.fsum(mp.log(chol[i, i]) for i in range(size))
+    return float(-0.5 * mp.fsum(w**2 for w in white) - 0.5 * log_det - 0.5 * size * mp.log(2 * mp.pi))
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("ratio", [1e-3, 1e-4])
+def test_log_likelihood_without_nugget_matches_high_precision(order, ratio):
+    kernel = (Matern32, Matern52)[order - 1](1.0, 1.0)
+    times = ratio * np.arange(120)
+    values = gpnoise.simulate.noise(kernel, times, 1, rng=5)[:, 0]
+    ours = gpnoise.log_likelihood(values, times, kernel).total
+    assert ours == pytest.approx(dense_log_likelihood_mp(order, 1.0, times, values), rel=1e-6)
+
+
+def test_smooth_matern52_without_white_filters_at_a_millisecond():
+    kernel = Matern52(1e-4, 0.5)
+    times = 1e-3 * np.arange(2000)
+    system = gpnoise.constant_velocity(accel_var=1e-2)
+    run = gpnoise.simulate.trajectory(system, times, kernel, rng=3)
+    result = gpnoise.filter(system, run.z, times, noise=kernel)
+    assert np.all(np.isfinite(result.mean)) and np.isfinite(result.log_likelihood)
+    assert np.min(np.linalg.eigvalsh(result.cov)) >= 0.0
+
+
+# --- random batches: every member equals its own single run and the dense reference --------
+
+FAMILIES = ("white", "exponential", "matern32+white", "matern52", "matern52+white")
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    n=st.integers(1, 6),
+    m=st.integers(1, 3),
+    size=st.integers(1, 7),
+    steps=st.integers(2, 18),
+    name=st.sampled_from(FAMILIES),
+    seed=st.integers(0, 2**31),
+)
+def test_random_batches_equal_single_runs_and_the_dense_reference(n, m, size, steps, name, seed):
+    rng = np.random.default_rng(seed)
+    fam = gpnoise.fit.family(name)
+    skew, c = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+    system = gpnoise.ContinuousLinear(
+        A=0.3 * (skew - skew.T) - 0.1 * (c @ c.T / n + 0.5 * np.eye(n)),
+        L=np.eye(n),
+        Qc=0.05 * np.eye(n),
+        H=rng.normal(size=(m, n)),
+        x0=rng.normal(size=n),
+        P0=np.eye(n),
+    )
+    times = np.cumsum(rng.uniform(0.1, 2.0, steps))
+    params = {p: rng.uniform(0.5, 2.0, size) * (0.05 if p == "white_variance" else 1.0) for p in fam.param_names}
+    kernels = [fam.kernel({p: params[p][s] for p in fam.param_names}) for s in range(size)]
+    z = gpnoise.simulate.trajectory(system, times, kernels[0], rng=rng).z
+    z[rng.uniform(size=z.shape) < 0.2] = np.nan  # any subset of axes at any step
+    draws = gpnoise.filter_draws(system, z, times, fam, params)
+    for s, kernel in enumerate(kernels):
+        single = gpnoise.filter(system, z, times, noise=kernel)
+        exact = gpnoise.filter(system, z, times, noise=kernel, method="exact")
+        for field in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation_cov", "log_pred"):
+            np.testing.assert_allclose(getattr(draws, field)[s], getattr(single, field), rtol=1e-11, atol=1e-11)
+            np.testing.assert_allclose(
+                getattr(single, field), getattr(exact, field), rtol=EXACT_RTOL, atol=EXACT_ATOL, err_msg=field
+            )
+
+
+# --- long runs and the time base ------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_million_steps_keep_covariances_symmetric_positive_definite():
+    steps = 1_000_000
+    times = 0.01 * np.arange(steps)
+    constant = gpnoise.LinearGaussian(F=[[1.0]], H=[[1.0]], Q=[[0.0]], x0=[0.0], P0=[[1.0]])  # near-deterministic
+    # Smooth noise and a white part 1e-10 of it (1e-5 in std): the state and the noise are told
+    # apart only through the dynamics. (At 1e-12 the covariance form loses definiteness within
+    # a few steps; that needs a square-root filter.)
+    kernel = Matern52(1.0, 50.0) + White(1e-10)
+    z = gpnoise.simulate.noise(kernel, times, 1, rng=2) + 0.3
+    result = gpnoise.filter(constant, z, times, noise=kernel)
+    assert np.all(result.cov[:, 0, 0] > 0.0)
+    assert np.all(np.isfinite(result.log_pred))
+    moving = gpnoise.constant_velocity(accel_var=1e-4)
+    run = gpnoise.simulate.trajectory(moving, times, kernel, rng=3)
+    result = gpnoise.filter(moving, run.z, times, noise=kernel)
+    np.testing.assert_array_equal(result.cov, np.swapaxes(result.cov, -1, -2))
+    assert np.min(np.linalg.eigvalsh(result.cov)) > 0.0
+    assert np.all(np.isfinite(result.log_pred))
+
+
+def test_constant_discrete_system_refuses_irregular_times():
+    system = gpnoise.constant_velocity(dt=0.1, accel_var=0.1)
+    times = np.cumsum([0.1, 0.1, 0.3, 0.1])
+    with pytest.raises(InputError, match=r"per-step F and Q stacks .* gpnoise.ContinuousLinear"):
+        gpnoise.filter(system, np.zeros(4), times, noise=Matern32())
+    still = gpnoise.LinearGaussian(F=[[1.0]], H=[[1.0]], Q=[[0.0]], x0=[0.0], P0=[[1.0]])
+    assert np.isfinite(gpnoise.filter(still, np.zeros(4), times, noise=Matern32()).log_likelihood)
+
+
+def test_continuous_system_equals_its_per_step_discretisation():
+    times = np.cumsum(np.random.default_rng(1).uniform(0.05, 0.5, 40))
+    system = gpnoise.constant_velocity(accel_var=0.3, dims=2)
+    kernel = Exponential(0.4, 1.0) + White(0.01)
+    z = gpnoise.simulate.trajectory(system, times, kernel, rng=4).z
+    continuous = gpnoise.filter(system, z, times, noise=kernel)
+    discrete = gpnoise.filter(system.at(np.diff(times)), z, times, noise=kernel)
+    np.testing.assert_allclose(continuous.mean, discrete.mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(continuous.log_pred, discrete.log_pred, rtol=1e-12, atol=1e-12)
