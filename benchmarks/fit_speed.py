@@ -3,7 +3,9 @@
 1. ML-II, Matern-3/2 + white, T = 2000: gpnoise.fit_ml2 vs sklearn GaussianProcessRegressor
    (same optimum within 2%?, time ratio), and T = 50,000 with gpnoise alone.
 2. NUTS on the fr1_xyz RGBDSLAM error series (3 axes, ~790 steps), Matern-3/2 (and with a
-   white nugget): wall time including compilation, r_hat and ess_bulk per parameter.
+   white nugget), 4 chains x (1000 + 1000) on this machine's cores with PyMC's sampler (and
+   nutpie, when installed): wall time including PyTensor's compilation (gpnoise's own numba
+   code cached, as after a first use), r_hat, ess_bulk, divergences.
 3. The same Matern-3/2 model at T = 300 with a dense pm.gp.Marginal beside gpnoise's.
 """
 
@@ -67,13 +69,21 @@ def posterior_on_fr1_xyz() -> tuple[np.ndarray, np.ndarray] | None:
     except gpnoise.InputError as error:
         print(f"2. skipped: {error}")
         return None
-    print(f"2. NUTS on fr1_xyz RGBDSLAM error, {series.error.shape[0]} steps x 3 axes, 2 chains x (1000 + 1000)")
-    for fam in ("matern32", "matern32+white"):
+    print(f"2. NUTS on fr1_xyz RGBDSLAM error, {series.error.shape[0]} steps x 3 axes, 4 chains x (1000 + 1000)")
+    import importlib.util
+
+    runs = [("matern32", "pymc"), ("matern32+white", "pymc")]
+    if importlib.util.find_spec("nutpie"):
+        runs.append(("matern32", "nutpie"))
+    for fam, sampler in runs:
         start = time.perf_counter()
-        tree = gpnoise.fit_posterior(series.error, series.t, fam, draws=1000, tune=1000, chains=2, random_seed=1)
+        tree = gpnoise.fit_posterior(
+            series.error, series.t, fam, draws=1000, tune=1000, chains=4, random_seed=1, sampler=sampler
+        )
         wall = time.perf_counter() - start
         summary = az.summary(tree, var_names=list(gpnoise.fit.family(fam).param_names), round_to="none")
-        print(f"   {fam}: {wall:.1f} s wall (compile included)")
+        divergences = int(tree["sample_stats"]["diverging"].sum())
+        print(f"   {fam}, {sampler}: {wall:.1f} s wall (compile included), {divergences} divergences")
         for name, row in summary.iterrows():
             stats = f"r_hat {row['r_hat']:.3f}  ess_bulk {row['ess_bulk']:.0f}"
             print(f"     {name:15s} mean {row['mean']:.4g}  sd {row['sd']:.2g}  {stats}")
@@ -85,7 +95,7 @@ def dense_marginal_at_300(t: np.ndarray, v: np.ndarray) -> None:
 
     t, v = t[:300], v[:300]
     start = time.perf_counter()
-    gpnoise.fit_posterior(v, t, "matern32", draws=1000, tune=1000, chains=2, random_seed=1)
+    gpnoise.fit_posterior(v, t, "matern32", draws=1000, tune=1000, chains=2, random_seed=1, sampler="pymc")
     t_ours = time.perf_counter() - start
     priors = gpnoise.fit.posterior.default_priors(gpnoise.fit.family("matern32"), v, t)
     start = time.perf_counter()
@@ -96,9 +106,12 @@ def dense_marginal_at_300(t: np.ndarray, v: np.ndarray) -> None:
         for axis in range(v.shape[1]):
             gp = pm.gp.Marginal(cov_func=cov)
             gp.marginal_likelihood(f"v{axis}", X=t[:, None], y=v[:, axis], sigma=1e-6)
-        pm.sample(draws=1000, tune=1000, chains=2, random_seed=1, progressbar=False, compute_convergence_checks=False)
+        pm.sample(
+            draws=1000, tune=1000, chains=2, random_seed=1, progressbar=False, compute_convergence_checks=False,
+            nuts_sampler="pymc",
+        )  # fmt: skip
     t_dense = time.perf_counter() - start
-    print("3. Matern-3/2 posterior at T = 300 x 3 axes, 2 chains x (1000 + 1000), compile included")
+    print("3. Matern-3/2 posterior at T = 300 x 3 axes, 2 chains x (1000 + 1000), PyMC's sampler for both")
     print(f"   gpnoise O(T) Op {t_ours:.1f} s, dense pm.gp.Marginal {t_dense:.1f} s: {t_dense / t_ours:.1f}x")
 
 

@@ -182,7 +182,7 @@ def run_case_study(
     """
     import warnings
 
-    from gpnoise.comparison import _table_from_pointwise
+    from gpnoise.comparison import table_from_pointwise
     from gpnoise.errors import LengthscaleWarning
     from gpnoise.fit.ml2 import fit_ml2
 
@@ -205,7 +205,7 @@ def run_case_study(
             say(f"case study: ML-II {name}: log-likelihood {fits[name].log_likelihood:.1f}")
     timings["ml2"] = time.perf_counter() - start
     observed = ~np.isnan(values)
-    table = _table_from_pointwise(
+    table = table_from_pointwise(
         {n: f.log_pred[observed] for n, f in fits.items()}, {n: float(len(f.params)) for n, f in fits.items()}
     )
     units = [physical_units(fit, median_dt) for fit in fits.values()]

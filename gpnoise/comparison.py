@@ -35,7 +35,7 @@ COLUMNS = ["rank", "elpd_diff", "dse", "p_worse", "diag_diff", "diag_elpd", "p",
 DEFAULT_FAMILIES = ("white", "exponential+white", "matern32+white", "matern52+white")
 
 
-def _table_from_pointwise(pointwise: dict[str, np.ndarray], num_params: dict[str, float]) -> pd.DataFrame:
+def table_from_pointwise(pointwise: dict[str, np.ndarray], num_params: dict[str, float]) -> pd.DataFrame:
     """A compare-shaped table from pointwise scores (each (N,), same observations)."""
     names = list(pointwise)
     elpd = {name: float(np.sum(pointwise[name])) for name in names}
@@ -108,7 +108,7 @@ def compare(
                 report(f"compare: {fam.name} ML-II log-likelihood {fit.log_likelihood:.2f}")
             pointwise[fam.name] = fit.log_pred[observed]
             num_params[fam.name] = float(len(fam.param_names))
-        return _table_from_pointwise(pointwise, num_params)
+        return table_from_pointwise(pointwise, num_params)
     if method == "nuts":
         import arviz as az
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpnoise._arrays import read_only
-from gpnoise._constants import EXACT_GRID_RTOL, REGULAR_GRID_RTOL
+from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.kernels.state_space import Block, discretise
 
@@ -195,16 +195,9 @@ class ContinuousLinear:
         return ()
 
     def discretise(self, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(F, Q) per step class and the class of each gap, as for LinearGaussian."""
-        diffusion = self.L @ self.Qc @ self.L.T
-        if is_regular(gaps, EXACT_GRID_RTOL):
-            unique, index = gaps[:1] if gaps.size else np.ones(1), np.zeros(gaps.size, dtype=np.int64)
-            if gaps.size:
-                unique = np.array([float(np.mean(gaps))])
-        else:
-            unique, index = gaps, np.arange(gaps.size)
-        F, Q = discretise(self.A, diffusion, self._blocks(), unique)
-        return F, Q, index
+        """(F, Q) for each gap, shapes (U, n, n), and the class of each gap (its own)."""
+        F, Q = discretise(self.A, self.L @ self.Qc @ self.L.T, self._blocks(), gaps if gaps.size else np.ones(1))
+        return F, Q, np.arange(gaps.size)
 
     def at(self, dt: float | np.ndarray) -> LinearGaussian:
         """The exact discrete system for one step ``dt`` (or per-step stacks for an array of gaps)."""

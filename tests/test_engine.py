@@ -205,3 +205,43 @@ def test_continuous_system_equals_its_per_step_discretisation():
     discrete = gpnoise.filter(system.at(np.diff(times)), z, times, noise=kernel)
     np.testing.assert_allclose(continuous.mean, discrete.mean, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(continuous.log_pred, discrete.log_pred, rtol=1e-12, atol=1e-12)
+
+
+def test_core_sensitivities_equal_finite_differences_on_a_random_model(rng):
+    """The general core: state 5, three axes with partial missing entries, two parameters entering
+    the transition, process, measurement and prior covariances."""
+    from gpnoise.filters.kalman import Model, kalman
+
+    size, m, steps, classes = 5, 3, 40, 4
+    h = rng.normal(size=(m, size))
+
+    def psd(scale):
+        b = rng.normal(size=(size, size))
+        return scale * b @ b.T / size
+
+    a0 = 0.9 * np.eye(size) + 0.05 * rng.normal(size=(classes, size, size))
+    a1 = 0.05 * rng.normal(size=(classes, size, size))
+    q0, q1 = np.stack([psd(0.1) for _ in range(classes)]), np.stack([psd(0.05) for _ in range(classes)])
+    r0, r1 = np.diag(rng.uniform(0.1, 0.3, m)), np.diag(rng.uniform(0.0, 0.1, m))
+    p0, p1 = psd(1.0) + np.eye(size), psd(0.2)
+    gap = np.concatenate([[-1], rng.integers(0, classes, steps - 1)])
+    z = rng.normal(size=(1, steps, m))
+    z[0, rng.uniform(size=(steps, m)) < 0.25] = np.nan
+
+    def model(theta):
+        first, second = theta
+        return Model(
+            (a0 + first * a1)[None], (q0 + first * q1 + second * q1)[None], gap, h[None],
+            (r0 + second * r1)[None], np.zeros((1, size)), (p0 + first * p1)[None],
+            np.stack([a1, np.zeros_like(a1)])[None], np.stack([q1, q1])[None], np.stack([0 * r1, r1])[None],
+            np.stack([p1, 0 * p1])[None], np.array([True, False]),
+        )  # fmt: skip
+
+    theta = np.array([0.3, 0.7])
+    grad = kalman(model(theta), z, with_grad=True).grad[0]
+    for g in range(2):
+        step = np.zeros(2)
+        step[g] = 1e-6
+        up = kalman(model(theta + step), z).result.log_likelihood
+        down = kalman(model(theta - step), z).result.log_likelihood
+        assert grad[g] == pytest.approx((up[0] - down[0]) / 2e-6, rel=1e-6)

@@ -8,7 +8,8 @@ import scipy.stats
 
 import gpnoise
 from gpnoise import InputError
-from gpnoise.filters.paper import cholesky_update, cholesky_update_python
+from gpnoise.filters.paper import cholesky_update
+from gpnoise.filters.steps import predict, update
 from gpnoise.kernels import RBF, Exponential, Matern32, Matern52, RationalQuadratic, White
 from gpnoise.system import per_step as per_step_matrices
 from tests.conftest import (
@@ -232,7 +233,6 @@ def test_cholesky_rank_update_matches_refactoring(rng):
         columns = rng.normal(size=(p, q))
         expected = np.linalg.cholesky(chol @ chol.T + columns @ columns.T)
         np.testing.assert_allclose(cholesky_update(chol, columns), expected, rtol=1e-10, atol=1e-12)
-        np.testing.assert_allclose(cholesky_update_python(chol, columns), expected, rtol=1e-10, atol=1e-12)
 
 
 # --- the AR(p) window ----------------------------------------------------------------
@@ -386,11 +386,29 @@ def test_per_step_matrices_must_match_the_series(scalar):
         gpnoise.filter(system, np.zeros(5), noise=Matern32())
 
 
+def kalman_reference(prior_mean, prior_cov, transition, process_cov, measurement, measurement_cov, z):
+    """The Kalman recursion with the NumPy steps, one model: the compiled core's reference.
+
+    Shapes: prior (N,), (N, N); transition, process_cov (T - 1, N, N); measurement (m, N);
+    measurement_cov (m, m); z (T, m). Returns mean, cov, predicted_mean, predicted_cov,
+    innovation, innovation_cov, log_pred, per step.
+    """
+    num_steps = z.shape[0]
+    rows: list[tuple] = []
+    mean, cov = prior_mean, prior_cov
+    for k in range(num_steps):
+        if k > 0:
+            mean, cov = predict(mean, cov, transition[k - 1], process_cov[k - 1])
+        step = update(mean, cov, z[k], measurement, measurement_cov)
+        rows.append((step.mean, step.cov, mean, cov, step.innovation, step.innovation_cov, step.log_pred))
+        mean, cov = step.mean, step.cov
+    return tuple(np.array(column) for column in zip(*rows, strict=True))
+
+
 @pytest.mark.parametrize(("n", "m", "seed"), CASES)
 def test_compiled_core_matches_numpy_steps(n, m, seed):
     from gpnoise.filters.kalman import kalman
     from gpnoise.filters.model import assemble, kernel_noise, step_classes
-    from gpnoise.filters.steps import kalman_reference
 
     system, times, kernels, z, _ = random_problem(n, m, seed, per_step=True)
     classes = step_classes(system, times)

@@ -17,8 +17,8 @@ from gpnoise.filters.kalman import Model, Moments, kalman
 from gpnoise.filters.model import (
     NoiseBlock,
     StepClasses,
+    ar_noise,
     assemble,
-    kernel_ar_noise,
     kernel_noise,
     step_classes,
     white_noise,
@@ -66,9 +66,14 @@ def noise_blocks(
         return [white_noise(np.array([kernel.variance_at_zero]), classes) for kernel in kernels]
     if method == "augmented":
         return [kernel_noise(kernel, classes) for kernel in kernels]
-    spacing = regular_spacing(times)
-    order = min(window - 1, times.size - 1)  # more lags than steps add nothing
-    return [kernel_ar_noise(kernel, spacing, order, classes) for kernel in kernels]
+    lags = regular_spacing(times) * np.arange(min(window - 1, times.size - 1) + 1)  # no more lags than steps
+    splits = [kernel.split_white() for kernel in kernels]  # the white part stays white, the colored one AR
+    return [
+        white_noise(np.array([white]), classes)
+        if colored is None
+        else ar_noise(colored(lags)[None], np.array([white]), classes)
+        for white, colored in splits
+    ]
 
 
 def _checked(system, z, t, noise):

@@ -32,7 +32,7 @@ from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sandwich(a, m, b, scratch, out):
     """out = a @ m @ b.T for square matrices."""
     d = a.shape[0]
@@ -50,22 +50,22 @@ def _sandwich(a, m, b, scratch, out):
             out[i, j] = total
 
 
-@njit(cache=True)
-def _chol_solve(chol, count, x):
-    """x[:count] <- S^{-1} x[:count] for S = chol chol^T (forward, then backward substitution)."""
+@njit(cache=True, error_model="numpy")
+def _chol_solve(chol, count, x, row):
+    """x[row, :count] <- S^{-1} x[row, :count] for S = chol chol^T (forward, then backward)."""
     for i in range(count):
-        acc = x[i]
+        acc = x[row, i]
         for q in range(i):
-            acc -= chol[i, q] * x[q]
-        x[i] = acc / chol[i, i]
+            acc -= chol[i, q] * x[row, q]
+        x[row, i] = acc / chol[i, i]
     for i in range(count - 1, -1, -1):
-        acc = x[i]
+        acc = x[row, i]
         for q in range(i + 1, count):
-            acc -= chol[q, i] * x[q]
-        x[i] = acc / chol[i, i]
+            acc -= chol[q, i] * x[row, q]
+        x[row, i] = acc / chol[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _store(mean, cov, keep, out_mean, out_cov):
     for i in range(keep):
         out_mean[i] = mean[i]
@@ -73,7 +73,7 @@ def _store(mean, cov, keep, out_mean, out_cov):
             out_cov[i, j] = cov[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _member(
     mean,
     cov,
@@ -131,36 +131,57 @@ def _member(
     for k in range(num_steps):
         u = gap[k]
         if u >= 0:
-            a = trans[u]
             if with_grad:  # derivatives first: they need the moments before the prediction
                 for g in range(num):
+                    # dx = A dx (+ dA x);  dP = A dP A^T + dQ (+ dA P A^T + A P dA^T)
                     for i in range(size):
                         total = 0.0
                         for j in range(size):
-                            total += a[i, j] * dmean[g, j]
+                            total += trans[u, i, j] * dmean[g, j]
+                            acc = 0.0
+                            acc2 = 0.0
+                            for q in range(size):
+                                acc += trans[u, i, q] * dcov[g, q, j]
+                                if varies[g]:
+                                    acc2 += dtrans[g, u, i, q] * cov[q, j]
+                            scratch[i, j] = acc
+                            tmp2[i, j] = acc2
                             if varies[g]:
                                 total += dtrans[g, u, i, j] * mean[j]
                         new_mean[i] = total
-                    dmean[g, :] = new_mean
-                    _sandwich(a, dcov[g], a, scratch, tmp)
-                    if varies[g]:
-                        _sandwich(dtrans[g, u], cov, a, scratch, tmp2)
-                        for i in range(size):
-                            for j in range(size):
-                                tmp[i, j] += tmp2[i, j] + tmp2[j, i]
                     for i in range(size):
-                        for j in range(size):
-                            dcov[g, i, j] = tmp[i, j] + dproc[g, u, i, j]
+                        dmean[g, i] = new_mean[i]
+                        for j in range(i + 1):
+                            acc = dproc[g, u, i, j]
+                            for q in range(size):
+                                acc += scratch[i, q] * trans[u, j, q]
+                                if varies[g]:
+                                    acc += tmp2[i, q] * trans[u, j, q] + trans[u, i, q] * tmp2[j, q]
+                            dcov[g, i, j] = acc
+                            dcov[g, j, i] = acc
+            # x = A x, P = A P A^T + Q, skipping the zeros of block-diagonal transitions
             for i in range(size):
                 total = 0.0
                 for j in range(size):
-                    total += a[i, j] * mean[j]
+                    total += trans[u, i, j] * mean[j]
                 new_mean[i] = total
-            mean[:] = new_mean
-            _sandwich(a, cov, a, scratch, tmp)
-            for i in range(size):
                 for j in range(size):
-                    cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i]) + 0.5 * (proc[u, i, j] + proc[u, j, i])
+                    acc = 0.0
+                    for q in range(size):
+                        aiq = trans[u, i, q]
+                        if aiq != 0.0:
+                            acc += aiq * cov[q, j]
+                    scratch[i, j] = acc
+            for i in range(size):
+                mean[i] = new_mean[i]
+                for j in range(i + 1):
+                    acc = proc[u, i, j]
+                    for q in range(size):
+                        ajq = trans[u, j, q]
+                        if ajq != 0.0:
+                            acc += scratch[i, q] * ajq
+                    cov[i, j] = acc
+                    cov[j, i] = acc
         if keep > 0:
             _store(mean, cov, keep, o_pmean[k], o_pcov[k])
         for i in range(size):  # cross = P H^T
@@ -212,7 +233,7 @@ def _member(
             for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
                 for i in range(count):
                     gain[row, i] = cross[row, idx[i]]
-                _chol_solve(chol, count, gain[row])
+                _chol_solve(chol, count, gain, row)
             quad = 0.0
             log_det = 0.0
             for i in range(count):
@@ -227,7 +248,7 @@ def _member(
                 for col in range(count):  # S_oo^{-1} (symmetric) row by row
                     for i in range(count):
                         s_inv[col, i] = 1.0 if i == col else 0.0
-                    _chol_solve(chol, count, s_inv[col])
+                    _chol_solve(chol, count, s_inv, col)
                 for i in range(count):
                     total = 0.0
                     for q in range(count):
@@ -316,7 +337,7 @@ def _member(
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _outputs(size, num_steps, m, keep, num):
     stored = num_steps if keep > 0 else 0
     return (
@@ -333,10 +354,9 @@ def _outputs(size, num_steps, m, keep, num):
     )
 
 
-@njit(cache=True)
-def _run(
-    s, out, mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, grad_on, keep
-):
+@njit(cache=True, error_model="numpy")
+def _run(s, out, batch, grad_on, keep):
+    mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies = batch
     mo = model_of[s]
     out[2][s] = _member(
         mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[z_of[s]],
@@ -345,67 +365,28 @@ def _run(
     )  # fmt: skip
 
 
-@njit(cache=True)
-def kalman_serial(
-    mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, grad_on, keep
-):
-    """The batch, one member after another (inside PyMC's compiled log density)."""
-    out = _outputs(model_of.shape[0], z.shape[1], z.shape[2], keep, dmean.shape[1])
-    for s in range(model_of.shape[0]):
-        _run(
-            s,
-            out,
-            mean,
-            cov,
-            trans,
-            proc,
-            gap,
-            h,
-            r,
-            z,
-            model_of,
-            z_of,
-            dmean,
-            dcov,
-            dtrans,
-            dproc,
-            dr,
-            varies,
-            grad_on,
-            keep,
-        )
+@njit(cache=True, error_model="numpy")
+def kalman_serial(batch, grad_on, keep):
+    """The batch, one member after another (inside PyMC's compiled log density).
+
+    batch = (mean (S, N), cov (S, N, N), transition, process_cov (M, U, N, N), gap (T,),
+    measurement (M, m, N), measurement_cov (M, m, m), z (Z, T, m), model_of, z_of (S,),
+    dmean (S, P, N), dcov (S, P, N, N), d_transition, d_process_cov (M, P, U, N, N),
+    d_measurement_cov (M, P, m, m), transition_varies (P,)); mean, cov, dmean, dcov are
+    overwritten. Returns log_pred, grad, failed and the stored moments (see :class:`Moments`).
+    """
+    out = _outputs(batch[8].shape[0], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[1])
+    for s in range(batch[8].shape[0]):
+        _run(s, out, batch, grad_on, keep)
     return out
 
 
-@njit(cache=True, parallel=True)
-def kalman_parallel(
-    mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, grad_on, keep
-):
-    """The batch, members in parallel threads (many posterior draws)."""
-    out = _outputs(model_of.shape[0], z.shape[1], z.shape[2], keep, dmean.shape[1])
-    for s in prange(model_of.shape[0]):
-        _run(
-            s,
-            out,
-            mean,
-            cov,
-            trans,
-            proc,
-            gap,
-            h,
-            r,
-            z,
-            model_of,
-            z_of,
-            dmean,
-            dcov,
-            dtrans,
-            dproc,
-            dr,
-            varies,
-            grad_on,
-            keep,
-        )
+@njit(cache=True, parallel=True, error_model="numpy")
+def kalman_parallel(batch, grad_on, keep):
+    """The batch, members in parallel threads (many posterior draws); as :func:`kalman_serial`."""
+    out = _outputs(batch[8].shape[0], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[1])
+    for s in prange(batch[8].shape[0]):
+        _run(s, out, batch, grad_on, keep)
     return out
 
 
@@ -476,39 +457,27 @@ def kalman(
     m = model.measurement.shape[1]
     keep = n if keep < 0 else keep
     if with_grad:
-        num = model.d_transition.shape[1]
-        sens = (
-            _c(model.d_transition, 5),
-            _c(model.d_process_cov, 5),
-            _c(model.d_measurement_cov, 4),
-            np.asarray(model.transition_varies, dtype=np.bool_),
-        )
-        dcov = _c(model.d_prior_cov[model_of], 4).copy()
+        sens = [_c(model.d_transition, 5), _c(model.d_process_cov, 5), _c(model.d_measurement_cov, 4)]
+        varies, dcov = np.asarray(model.transition_varies, dtype=np.bool_), _c(model.d_prior_cov[model_of], 4).copy()
     else:
-        num = 0
-        shape = model.transition.shape
-        sens = (np.zeros((num_models, 0, *shape[1:])),) * 2 + (np.zeros((num_models, 0, m, m)), np.zeros(0, np.bool_))
-        dcov = np.zeros((size, 0, n, n))
+        sens = [np.zeros((num_models, 0, *model.transition.shape[1:]))] * 2 + [np.zeros((num_models, 0, m, m))]
+        varies, dcov = np.zeros(0, np.bool_), np.zeros((size, 0, n, n))
     run = kalman_parallel if parallel and size > 1 else kalman_serial
-    out = run(
-        _c(model.prior_mean[model_of], 2).copy(),
-        _c(model.prior_cov[model_of], 3).copy(),
-        _c(model.transition, 4),
-        _c(model.process_cov, 4),
+    arrays = (model.prior_mean[model_of], model.prior_cov[model_of], model.transition, model.process_cov)
+    batch = (
+        *(_c(a, a.ndim).copy() for a in arrays[:2]),
+        *(_c(a, 4) for a in arrays[2:]),
         np.ascontiguousarray(model.gap, dtype=np.int64),
         _c(model.measurement, 3),
         _c(model.measurement_cov, 3),
         _c(z, 3),
         np.ascontiguousarray(model_of, dtype=np.int64),
         np.ascontiguousarray(z_of, dtype=np.int64),
-        np.zeros((size, num, n)),
+        np.zeros((size, dcov.shape[1], n)),
         dcov,
-        sens[0],
-        sens[1],
-        sens[2],
-        sens[3],
-        with_grad,
-        keep,
+        *sens,
+        varies,
     )
+    out = run(batch, with_grad, keep)
     log_pred, grad, failed, *stored, predicted_z = out
     return Moments(FilterResult("kalman core", *stored, log_pred), predicted_z, grad, failed)

@@ -143,14 +143,6 @@ def ar_noise(autocov: np.ndarray, white_variance: np.ndarray, classes: StepClass
     return NoiseBlock(companion, noise, toeplitz, observation, np.asarray(white_variance, dtype=float))
 
 
-def kernel_ar_noise(kernel: Kernel, spacing: float, order: int, classes: StepClasses) -> NoiseBlock:
-    """AR(order) approximation of one kernel's colored part on a grid of ``spacing``."""
-    white, colored = kernel.split_white()
-    if colored is None:
-        return white_noise(np.array([white]), classes)
-    return ar_noise(colored(spacing * np.arange(order + 1))[None], np.array([white]), classes)
-
-
 def assemble(system: LinearGaussian | ContinuousLinear, classes: StepClasses, blocks: list[NoiseBlock]) -> Model:
     """The augmented model of every draw: state [x; s_1; ...; s_m], one noise block per axis.
 

@@ -39,7 +39,8 @@ from gpnoise.system import ContinuousLinear, LinearGaussian, per_step
 Autocov = Callable[[np.ndarray, int], np.ndarray]
 
 
-def cholesky_update_python(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
+@njit(cache=True)
+def cholesky_update(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
     """Lower Cholesky factor of chol chol^T + columns columns^T, by rank-1 updates.
 
     Each column is folded in with Givens-like rotations (Golub & Van Loan, sec. 6.5.4).
@@ -58,10 +59,6 @@ def cholesky_update_python(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
             factor[k + 1 :, k] = (factor[k + 1 :, k] + sin * x[k + 1 :]) / cos
             x[k + 1 :] = cos * x[k + 1 :] - sin * factor[k + 1 :, k]
     return factor
-
-
-# The compiled twin; the Python version stays as the test oracle.
-cholesky_update = njit(cache=True)(cholesky_update_python)
 
 
 @njit(cache=True)

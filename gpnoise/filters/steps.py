@@ -133,22 +133,3 @@ def rts(
         smoothed_mean[k] = mean[k] + gain @ (smoothed_mean[k + 1] - predicted_mean[k + 1])
         smoothed_cov[k] = symmetrize(cov[k] + gain @ (smoothed_cov[k + 1] - predicted_cov[k + 1]) @ gain.T)
     return smoothed_mean, smoothed_cov
-
-
-def kalman_reference(prior_mean, prior_cov, transition, process_cov, measurement, measurement_cov, z):
-    """The Kalman recursion with these NumPy steps, one model: the compiled core's reference.
-
-    Shapes: prior (N,), (N, N); transition, process_cov (T - 1, N, N); measurement (m, N);
-    measurement_cov (m, m); z (T, m). Returns mean, cov, predicted_mean, predicted_cov,
-    innovation, innovation_cov, log_pred, per step.
-    """
-    num_steps = z.shape[0]
-    rows: list[tuple] = []
-    mean, cov = prior_mean, prior_cov
-    for k in range(num_steps):
-        if k > 0:
-            mean, cov = predict(mean, cov, transition[k - 1], process_cov[k - 1])
-        step = update(mean, cov, z[k], measurement, measurement_cov)
-        rows.append((step.mean, step.cov, mean, cov, step.innovation, step.innovation_cov, step.log_pred))
-        mean, cov = step.mean, step.cov
-    return tuple(np.array(column) for column in zip(*rows, strict=True))

@@ -182,7 +182,7 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
     return log_pred, grad
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def family_model(order, nugget, params, gaps, with_grad):
     """The noise model of a Matern(+white) (order 0..2) or white (order -1) family with its
     sensitivities in ``params`` = (variance[, lengthscale][, white_variance]).
@@ -196,8 +196,8 @@ def family_model(order, nugget, params, gaps, with_grad):
     unique = gaps.shape[0]
     trans = np.zeros((1, unique, d, d))
     proc = np.zeros((1, unique, d, d))
-    dtrans = np.zeros((1, num, unique, d, d))
-    dproc = np.zeros((1, num, unique, d, d))
+    dtrans = np.zeros((1, num, unique if with_grad else 0, d, d))
+    dproc = np.zeros((1, num, unique if with_grad else 0, d, d))
     h = np.zeros((1, 1, d))
     r = np.zeros((1, 1, 1))
     dr = np.zeros((1, num, 1, 1))
@@ -210,7 +210,7 @@ def family_model(order, nugget, params, gaps, with_grad):
         return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
     lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
     powers, gs, dpowers, dgs = nilpotent_parts(n, w, d, dn, dw)
-    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0, :2], dproc[0, :2],
+    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
                          with_grad)  # fmt: skip
     h[0, 0, 0] = 1.0
     p0[0] = p
@@ -223,13 +223,17 @@ def family_model(order, nugget, params, gaps, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def family_loglik(order, nugget, params, gaps, gap, z, with_grad):
     """log p(z) and its gradient for a family; z (A, T, 1) holds the A axes sharing the parameters.
 
     Returns total, grad (P,), log_pred (A, T); total is -inf where the parameters are
     numerically impossible (an innovation variance lost positivity).
     """
+    grad = np.zeros(params.shape[0])
+    for value in params:
+        if not (value > 0.0 and value < np.inf):  # NUTS may step to 0 or inf on the log scale
+            return -np.inf, grad, np.zeros((z.shape[0], z.shape[1]))
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = family_model(order, nugget, params, gaps, with_grad)
     axes = z.shape[0]
     d = p0.shape[1]
@@ -243,10 +247,10 @@ def family_loglik(order, nugget, params, gaps, gap, z, with_grad):
             dcov[a, g] = dp0[0, g]
     model_of = np.zeros(axes, dtype=np.int64)
     z_of = np.arange(axes)
-    out = kalman_serial(mean, cov, trans, proc, gap, h, r, z, model_of, z_of, np.zeros((axes, num, d)), dcov,
-                        dtrans, dproc, dr, varies, with_grad, 0)  # fmt: skip
+    batch = (mean, cov, trans, proc, gap, h, r, z, model_of, z_of, np.zeros((axes, num, d)), dcov, dtrans, dproc, dr,
+             varies)  # fmt: skip
+    out = kalman_serial(batch, with_grad, 0)
     log_pred, grads, failed = out[0], out[1], out[2]
-    grad = np.zeros(params.shape[0])
     for a in range(axes):
         if failed[a] != 0:
             return -np.inf, grad, log_pred
@@ -254,6 +258,18 @@ def family_loglik(order, nugget, params, gaps, gap, z, with_grad):
             for g in range(num):
                 grad[g] += grads[a, g]
     return log_pred.sum(), grad, log_pred
+
+
+@njit(cache=True, error_model="numpy")
+def family_pointwise(order, nugget, draws, gaps, gap, z):
+    """log p(z_t | z_<t) for S parameter draws (S, P): shape (S, A, T), -inf rows where impossible."""
+    out = np.empty((draws.shape[0], z.shape[0], z.shape[1]))
+    for s in range(draws.shape[0]):
+        total, _, log_pred = family_loglik(order, nugget, draws[s], gaps, gap, z, False)
+        out[s] = log_pred
+        if not np.isfinite(total):
+            out[s] = -np.inf
+    return out
 
 
 def series_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -30,7 +30,13 @@ from pytensor.link.numba.dispatch import numba_funcify
 from pytensor.link.numba.dispatch.basic import generate_fallback_impl
 
 from gpnoise.errors import InputError
-from gpnoise.fit.likelihood import check_series, family_log_likelihood, family_loglik, series_inputs
+from gpnoise.fit.likelihood import (
+    check_series,
+    family_log_likelihood,
+    family_loglik,
+    family_pointwise,
+    series_inputs,
+)
 from gpnoise.kernels.families import Family, family
 
 PriorFactory = Callable[[str], object]
@@ -157,10 +163,11 @@ def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray],
     """log p(v_t | v_<t, theta) for each draw: shape (*draw_shape, T, m)."""
     fam = family(fam)
     stacked = np.stack([np.asarray(draws[name], dtype=float) for name in fam.param_names], axis=-1)
-    flat = stacked.reshape(-1, len(fam.param_names))
-    out = np.empty((flat.shape[0], *values.shape))
-    for i, params in enumerate(flat):
-        out[i] = family_log_likelihood(fam, params, times, values, with_grad=False)[2]
+    flat = np.ascontiguousarray(stacked.reshape(-1, len(fam.param_names)))
+    if fam.is_state_space:  # every draw in one compiled loop
+        out = np.swapaxes(family_pointwise(fam.matern_order, fam.nugget, flat, *series_inputs(times, values)), 1, 2)
+    else:
+        out = np.stack([family_log_likelihood(fam, params, times, values, with_grad=False)[2] for params in flat])
     return out.reshape(*stacked.shape[:-1], *values.shape)
 
 
@@ -188,7 +195,8 @@ def fit_posterior(
     draws, tune, chains : NUTS settings
     random_seed : int, optional
     priors : overrides of :func:`default_priors`, by parameter name
-    sampler : "pymc" (PyMC's NUTS) or "nutpie"
+    sampler : "pymc" (PyMC's NUTS) or "nutpie" (if installed; measured no faster here on 2 cores,
+        benchmarks/fit_speed.py)
     progressbar : show the sampler's progress
     cores : parallel chains (default min(chains, CPU count))
 

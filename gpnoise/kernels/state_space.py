@@ -44,7 +44,7 @@ from gpnoise._arrays import read_only
 MATERN_SCALE = (1.0, math.sqrt(3.0), math.sqrt(5.0))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def matern_unit(order, lam):
     """N = drift + lambda I, W / variance and P_inf / variance of a Matern-(order + 1/2), and their
     derivatives in lambda. Drift: companion form with characteristic polynomial (x + lambda)^d.
@@ -82,7 +82,7 @@ def matern_unit(order, lam):
     return n, dn, w, dw, p, dp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def matern_params(order, variance, lengthscale):
     """The Matern block with its derivatives in (variance, lengthscale).
 
@@ -104,7 +104,7 @@ def matern_params(order, variance, lengthscale):
     return lam, n, variance * w1, variance * p1, dlam, dn, dw, dp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mm(a, b):
     out = np.zeros((a.shape[0], b.shape[1]))
     for i in range(a.shape[0]):
@@ -116,7 +116,7 @@ def _mm(a, b):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def nilpotent_parts(n, w, order, dn, dw):
     """Gap-independent pieces of the closed form for nilpotency index K = ``order``.
 
@@ -147,40 +147,50 @@ def nilpotent_parts(n, w, order, dn, dw):
     return powers, gs, dpowers, dgs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gamma_moments(lam, dt, top, out):
     """out[p] = int_0^dt s^p exp(-2 lam s) ds for p = 0..top, accurate for every lam dt >= 0.
 
-    Series gamma_p = e^{-x} dt^{p+1} / (p + 1) sum_j x^j (p + 1)! / (p + 1 + j)!, x = 2 lam dt,
-    while x < p + 2 (all terms positive); otherwise p! / (2 lam)^{p+1} (1 - e^{-x} sum_{k<=p} x^k/k!),
-    where the bracket is at least about 1/2, so nothing cancels.
+    With x = 2 lam dt and S_n(x) = sum_j x^j n! / (n + j)!, gamma_p = e^{-x} dt^{p+1} / (p + 1)
+    S_{p+1}(x): every term positive. While x < p + 2, S is summed (for the top p) and recurred
+    down, S_n = 1 + x S_{n+1} / (n + 1), adding positive terms; otherwise
+    gamma_p = p! / (2 lam)^{p+1} (1 - e^{-x} sum_{k<=p} x^k / k!), whose bracket is at least
+    about 1/2, so nothing cancels.
     """
     x = 2.0 * lam * dt
-    decay = math.exp(-x)
-    for p in range(top + 1):
-        if x < p + 2.0:
-            term = 1.0
-            total = 1.0
-            j = 1
-            while term > 1e-17 * total:
-                term *= x / (p + 1 + j)
-                total += term
-                j += 1
-            out[p] = decay * dt ** (p + 1) / (p + 1) * total
-        else:
-            partial = 0.0
-            term = 1.0
-            for k in range(p + 1):
-                if k > 0:
-                    term *= x / k
-                partial += term
-            factorial = 1.0
-            for k in range(2, p + 1):
-                factorial *= k
-            out[p] = factorial / (2.0 * lam) ** (p + 1) * (1.0 - decay * partial)
+    half = math.exp(-lam * dt)
+    decay = half * half
+    split = top + 1 if x >= top + 3.0 else max(0, math.ceil(x - 2.0))  # p < split: complement, else series
+    partial = 0.0
+    term = 1.0
+    factorial = 1.0
+    scale = 1.0 / (2.0 * lam) if split > 0 else 0.0
+    power = scale
+    for p in range(split):
+        if p > 0:
+            term *= x / p
+            factorial *= p
+            power *= scale
+        partial += term
+        out[p] = factorial * power * (1.0 - decay * partial)
+    if split > top:
+        return
+    n = top + 1
+    term = 1.0
+    series = 1.0
+    j = 1
+    while term > 1e-17 * series:
+        term *= x / (n + j)
+        series += term
+        j += 1
+    power = decay * dt ** (top + 1)
+    for p in range(top, split - 1, -1):
+        out[p] = power / (p + 1) * series
+        series = 1.0 + x * series / (p + 1)
+        power /= dt
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad):
     """A(dt), Q(dt) (and dA, dQ per parameter) of one nilpotent block for every gap.
 
@@ -330,8 +340,9 @@ def discretise(
     gaps = np.ascontiguousarray(gaps, dtype=float)
     if not blocks:
         return van_loan(np.asarray(drift), np.asarray(diffusion), gaps) if d else (np.zeros((gaps.size, 0, 0)),) * 2
-    transition = np.zeros((gaps.size, d, d))
-    process_cov = np.zeros((gaps.size, d, d))
+    single = len(blocks) == 1 and blocks[0].stop - blocks[0].start == d
+    transition = None if single else np.zeros((gaps.size, d, d))
+    process_cov = None if single else np.zeros((gaps.size, d, d))
     for block in blocks:
         part = slice(block.start, block.stop)
         size = block.stop - block.start
@@ -342,6 +353,8 @@ def discretise(
         q = np.empty((gaps.size, size, size))
         empty = np.zeros((0, gaps.size, size, size))
         discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty, gaps, a, q, empty, empty, False)
+        if single:
+            return a, q
         transition[:, part, part] = a
         process_cov[:, part, part] = q
     return transition, process_cov
