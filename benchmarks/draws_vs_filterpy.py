@@ -3,7 +3,7 @@
 Constant-velocity state (n = 2) measured in position, Matern-3/2 + white noise, T = 1000.
 Each draw's exact augmented model (state 4) is built once for filterpy (not timed); the
 peer then runs predict/update per step per draw. gpnoise runs all draws in one call
-(model construction included in its time). The script checks the results agree.
+(model construction included in its time; median of 5 calls after a warm-up). The script checks the results agree.
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_seconds
+
 import gpnoise
 from gpnoise.filters.model import assemble, kernel_noise, step_classes
 from gpnoise.fit import family
@@ -37,10 +39,8 @@ def main() -> None:
     truth_kernel = fam.kernel({"variance": 0.5, "lengthscale": 2.0, "white_variance": 0.01})
     z = gpnoise.simulate.trajectory(system, times, truth_kernel, rng=1).z
 
-    filter_draws(system, z[:20], times[:20], fam, {k: v[:3] for k, v in params.items()})  # warm-up
-    start = time.perf_counter()
     ours = filter_draws(system, z, times, fam, params)
-    t_ours = time.perf_counter() - start
+    t_ours = median_seconds(lambda: filter_draws(system, z, times, fam, params))  # after a warm-up call
 
     models = []
     for s in range(NUM_DRAWS):

@@ -34,6 +34,22 @@ def _check_covariance(name: str, cov: np.ndarray) -> None:
         raise InputError(f"{name}: covariance must be positive semi-definite")
 
 
+def _observation_and_prior(n: int, H: object, x0: object, P0: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """H (m, n), x0 (n,) and P0 (n, n), checked for a state of size n."""
+    matrix = np.array(H, dtype=float)
+    matrix = _as_matrix_stack("H", matrix.reshape(1, n) if matrix.ndim == 1 and matrix.size == n else matrix, None, n)
+    if matrix.ndim != 2:
+        raise InputError(f"H: expected shape (m, {n}), got shape {matrix.shape}")
+    mean = np.array(x0, dtype=float).reshape(-1)
+    if mean.shape != (n,) or not np.all(np.isfinite(mean)):
+        raise InputError(f"x0: expected {n} finite values, got shape {np.shape(x0)}")
+    cov = _as_matrix_stack("P0", P0, n, n)
+    if cov.ndim != 2:
+        raise InputError(f"P0: expected shape ({n}, {n}), got shape {cov.shape}")
+    _check_covariance("P0", cov)
+    return matrix, mean, cov
+
+
 @dataclass(frozen=True)
 class LinearGaussian:
     """x_{k+1} = F_k x_k + w_k, w_k ~ N(0, Q_k);  z_k = H x_k + v_k;  x_0 ~ N(x0, P0).
@@ -64,23 +80,11 @@ class LinearGaussian:
         n = F.shape[-1]
         if F.shape[-2] != n:
             raise InputError(f"F: must be square, got shape {F.shape}")
-        H = np.array(self.H, dtype=float)
-        if H.ndim == 1 and n == H.size:
-            H = H.reshape(1, n)
-        H = _as_matrix_stack("H", H, None, n)
-        if H.ndim != 2:
-            raise InputError(f"H: expected shape (m, {n}), got shape {H.shape}")
         Q = _as_matrix_stack("Q", self.Q, n, n)
         _check_covariance("Q", Q)
         if F.ndim == 3 and Q.ndim == 3 and F.shape[0] != Q.shape[0]:
             raise InputError(f"Q: per-step stack has {Q.shape[0]} entries but F has {F.shape[0]}")
-        x0 = np.array(self.x0, dtype=float).reshape(-1)
-        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise InputError(f"x0: expected {n} finite values, got shape {np.shape(self.x0)}")
-        P0 = _as_matrix_stack("P0", self.P0, n, n)
-        if P0.ndim != 2:
-            raise InputError(f"P0: expected shape ({n}, {n}), got shape {P0.shape}")
-        _check_covariance("P0", P0)
+        H, x0, P0 = _observation_and_prior(n, self.H, self.x0, self.P0)
         for name, value in (("F", F), ("H", H), ("Q", Q), ("x0", x0), ("P0", P0)):
             object.__setattr__(self, name, read_only(value))
 
@@ -167,13 +171,7 @@ class ContinuousLinear:
         L = _as_matrix_stack("L", self.L, n, None)
         Qc = _as_matrix_stack("Qc", self.Qc, L.shape[1], L.shape[1])
         _check_covariance("Qc", Qc)
-        H = np.array(self.H, dtype=float)
-        H = _as_matrix_stack("H", H.reshape(1, n) if H.ndim == 1 and H.size == n else H, None, n)
-        x0 = np.array(self.x0, dtype=float).reshape(-1)
-        if x0.shape != (n,) or not np.all(np.isfinite(x0)):
-            raise InputError(f"x0: expected {n} finite values, got shape {np.shape(self.x0)}")
-        P0 = _as_matrix_stack("P0", self.P0, n, n)
-        _check_covariance("P0", P0)
+        H, x0, P0 = _observation_and_prior(n, self.H, self.x0, self.P0)
         for name, value in (("A", A), ("L", L), ("Qc", Qc), ("H", H), ("x0", x0), ("P0", P0)):
             object.__setattr__(self, name, read_only(value))
 
@@ -223,27 +221,20 @@ def check_system(system: object) -> LinearGaussian | ContinuousLinear:
     return system
 
 
-def _kinematic(order: int, intensity: float, dims: int, prior_var: float, name: str) -> ContinuousLinear:
-    """Per axis, the state (position, velocity, ...) of ``order`` derivatives driven by white noise."""
+def _kinematic(order: int, intensity: float, dims: int, prior_var: float, name: str, dt) -> ContinuousLinear:
+    """Per axis, the state (position, velocity, ...) of ``order`` derivatives driven by white noise;
+    the discrete system for a step (or per-step stacks) when ``dt`` is given."""
     if not np.isfinite(intensity) or intensity < 0:
         raise InputError(f"{name}: must be non-negative and finite, got {intensity!r}")
-    single = np.eye(order, k=1)
-    inject = np.zeros((order, 1))
-    inject[-1, 0] = 1.0
-    eye = np.eye(dims)
-    observe = np.zeros((1, order))
-    observe[0, 0] = 1.0
-    return ContinuousLinear(
-        A=np.kron(eye, single),
-        L=np.kron(eye, inject),
+    eye, unit = np.eye(dims), np.eye(order)
+    system = ContinuousLinear(
+        A=np.kron(eye, np.eye(order, k=1)),
+        L=np.kron(eye, unit[:, -1:]),
         Qc=intensity * eye,
-        H=np.kron(eye, observe),
+        H=np.kron(eye, unit[:1]),
         x0=np.zeros(order * dims),
         P0=prior_var * np.eye(order * dims),
     )
-
-
-def _maybe_discrete(system: ContinuousLinear, dt: float | np.ndarray | None):
     return system if dt is None else system.at(dt)
 
 
@@ -254,7 +245,7 @@ def random_walk(
 
     Q = position_var dt. With ``dt`` the discrete system for that step (or per-step stacks).
     """
-    return _maybe_discrete(_kinematic(1, position_var, dims, prior_var, "position_var"), dt)
+    return _kinematic(1, position_var, dims, prior_var, "position_var", dt)
 
 
 def constant_velocity(
@@ -269,11 +260,11 @@ def constant_velocity(
     ``dt`` (or an array of T - 1 gaps) the discrete LinearGaussian. Prior: zero mean,
     covariance ``prior_var`` I.
     """
-    return _maybe_discrete(_kinematic(2, accel_var, dims, prior_var, "accel_var"), dt)
+    return _kinematic(2, accel_var, dims, prior_var, "accel_var", dt)
 
 
 def constant_acceleration(
     dt: float | np.ndarray | None = None, jerk_var: float = 1.0, dims: int = 1, prior_var: float = 1e2
 ) -> ContinuousLinear | LinearGaussian:
     """Constant-acceleration model (position, velocity, acceleration) driven by white jerk."""
-    return _maybe_discrete(_kinematic(3, jerk_var, dims, prior_var, "jerk_var"), dt)
+    return _kinematic(3, jerk_var, dims, prior_var, "jerk_var", dt)

@@ -68,12 +68,8 @@ def noise_blocks(
         return [kernel_noise(kernel, classes) for kernel in kernels]
     lags = regular_spacing(times) * np.arange(min(window - 1, times.size - 1) + 1)  # no more lags than steps
     splits = [kernel.split_white() for kernel in kernels]  # the white part stays white, the colored one AR
-    return [
-        white_noise(np.array([white]), classes)
-        if colored is None
-        else ar_noise(colored(lags)[None], np.array([white]), classes)
-        for white, colored in splits
-    ]
+    ar = [(colored(lags) if colored else np.zeros(1))[None] for _, colored in splits]  # white alone: order 0
+    return [ar_noise(autocov, np.array([white]), classes) for autocov, (white, _) in zip(ar, splits, strict=True)]
 
 
 def _checked(system, z, t, noise):

@@ -34,20 +34,16 @@ from gpnoise.filters.result import FilterResult
 
 @njit(cache=True, error_model="numpy")
 def _sandwich(a, m, b, scratch, out):
-    """out = a @ m @ b.T for square matrices."""
+    """out = a @ m @ b.T for square matrices (scratch = a @ m)."""
     d = a.shape[0]
-    for i in range(d):
-        for j in range(d):
-            total = 0.0
-            for k in range(d):
-                total += a[i, k] * m[k, j]
-            scratch[i, j] = total
-    for i in range(d):
-        for j in range(d):
-            total = 0.0
-            for k in range(d):
-                total += scratch[i, k] * b[j, k]
-            out[i, j] = total
+    for step in range(2):
+        left, right, target = (a, m, scratch) if step == 0 else (scratch, b, out)
+        for i in range(d):
+            for j in range(d):
+                total = 0.0
+                for k in range(d):
+                    total += left[i, k] * (right[k, j] if step == 0 else right[j, k])
+                target[i, j] = total
 
 
 @njit(cache=True, error_model="numpy")
@@ -427,8 +423,10 @@ class Moments(NamedTuple):
 
 
 def _c(array: np.ndarray, ndim: int) -> np.ndarray:
+    """A C-contiguous float array of ``ndim`` dimensions: the one layout the core is compiled for."""
     out = np.ascontiguousarray(array, dtype=float)
-    assert out.ndim == ndim
+    if out.ndim != ndim:
+        raise ValueError(f"kalman: expected a {ndim}-d array, got shape {out.shape}")  # an internal invariant
     return out
 
 

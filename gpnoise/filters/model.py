@@ -47,24 +47,20 @@ class StepClasses(NamedTuple):
     index: np.ndarray
 
 
-def step_classes(system: LinearGaussian | ContinuousLinear, times: np.ndarray) -> StepClasses:
-    """One class on a regular grid (and for a constant discrete system), one per gap otherwise."""
+def step_classes(system: LinearGaussian | ContinuousLinear | None, times: np.ndarray) -> StepClasses:
+    """One class on a regular grid, one per gap otherwise (and for per-step F, Q stacks)."""
     gaps = np.diff(times)
     per_step = isinstance(system, LinearGaussian) and (system.F.ndim == 3 or system.Q.ndim == 3)
-    if per_step:
-        return StepClasses(gaps if gaps.size else np.ones(1), np.arange(gaps.size))
-    classes = series_classes(times)
-    if isinstance(system, LinearGaussian) and classes.gaps.size > 1:
+    if gaps.size and not per_step and is_regular(gaps, EXACT_GRID_RTOL):
+        return StepClasses(np.array([float(np.mean(gaps))]), np.zeros(gaps.size, dtype=np.int64))
+    if isinstance(system, LinearGaussian) and not per_step:
         system.discretise(gaps)  # refuses a constant F on irregular gaps (unless F = I, Q = 0)
-    return classes
+    return StepClasses(gaps if gaps.size else np.ones(1), np.arange(gaps.size))
 
 
 def series_classes(times: np.ndarray) -> StepClasses:
-    """Step classes of a noise series (no system): one class on a regular grid, else one per gap."""
-    gaps = np.diff(times)
-    if gaps.size and is_regular(gaps, EXACT_GRID_RTOL):
-        return StepClasses(np.array([float(np.mean(gaps))]), np.zeros(gaps.size, dtype=np.int64))
-    return StepClasses(gaps if gaps.size else np.ones(1), np.arange(gaps.size))
+    """Step classes of a noise series (no system)."""
+    return step_classes(None, times)
 
 
 def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
