@@ -329,8 +329,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = commands.add_parser(
         "demo",
         help="the whole story: the paper's example and the real SLAM case, as figures and a report",
-        description="Run the paper's simulated example with every filter, then (when the TUM fr1_xyz data is "
-        "found: ../shared/data, GPNOISE_DATA or --data) the real SLAM case study: ACF, noise-model and "
+        description="Run the paper's simulated example with every filter, then the real SLAM case study on "
+        "TUM fr1_xyz (embedded in the package; --data or GPNOISE_DATA name another copy): ACF, noise-model and "
         "kernel-comparison figures, NUTS posteriors, real-noise filtering. Writes PNG figures and report.md "
         "into --out.\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n  gpnoise demo --out quick --quick --seeds 20",
         formatter_class=argparse.RawDescriptionHelpFormatter,

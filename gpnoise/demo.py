@@ -256,17 +256,8 @@ def run_demo(
         "",
     ]
     sections.append(simulated_section(out, seeds, say))
-    if real:
-        if data is None and find_dataset() is None:
-            sections += [
-                "## 2. Real noise",
-                "",
-                "Skipped: the TUM fr1_xyz data was not found (pass --data PATH or set GPNOISE_DATA).",
-                "",
-            ]
-            say("gpnoise demo: real data not found, skipping the fr1_xyz case")
-        else:
-            sections.append(real_section(out, data, quick, say))
+    if real:  # the embedded fr1_xyz data unless --data or GPNOISE_DATA names another copy
+        sections.append(real_section(out, data, quick, say))
     sections.append(f"Total: {time.perf_counter() - start:.0f} s.\n")
     report = out / "report.md"
     report.write_text("\n".join(sections))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -72,3 +74,12 @@ def random_noise_kernels(rng: np.random.Generator, m: int):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """Under CI a skipped test is a failed one: a missing oracle or dataset must not pass silently."""
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    skipped = reporter.stats.get("skipped", []) if reporter else []
+    if os.environ.get("CI") and skipped and exitstatus == 0:
+        reporter.write_line(f"CI: {len(skipped)} test(s) skipped; under CI every test must run", red=True)
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

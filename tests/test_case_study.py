@@ -1,4 +1,4 @@
-"""The SLAM case study on real data (skipped, saying why, when TUM fr1_xyz is absent)."""
+"""The SLAM case study on the embedded real data (TUM fr1_xyz)."""
 
 from __future__ import annotations
 
@@ -7,11 +7,6 @@ import pytest
 
 import gpnoise
 from gpnoise.case_study import physical_units, run_case_study
-from gpnoise.data import find_dataset
-
-needs_data = pytest.mark.skipif(
-    find_dataset() is None, reason="TUM fr1_xyz not found (../shared/data/tum_fr1_xyz or GPNOISE_DATA)"
-)
 
 
 @pytest.fixture(scope="module")
@@ -19,14 +14,12 @@ def study():
     return run_case_study(families=("white", "exponential", "matern32"), nuts=False)
 
 
-@needs_data
 def test_error_is_strongly_autocorrelated_unlike_iid(study):
     assert study.error.error.shape == (786, 3)
     assert np.all(study.acf[1:6] > 5 * study.acf_band)  # lags 1-5, every axis
     assert np.mean(np.abs(study.iid_acf[1:]) < 2 * study.acf_band) > 0.9
 
 
-@needs_data
 def test_correlated_kernels_beat_white_by_far(study):
     table = study.comparison_ml2
     assert table.index[0] != "white"
@@ -34,7 +27,6 @@ def test_correlated_kernels_beat_white_by_far(study):
     assert table.index[0].startswith("exponential")  # the paper's choice of kernel wins here too
 
 
-@needs_data
 def test_units_are_consistent_with_the_fits(study):
     rows = {row.family: row for row in study.units}
     fit = study.ml2["exponential+white"]
@@ -46,7 +38,6 @@ def test_units_are_consistent_with_the_fits(study):
     )
 
 
-@needs_data
 def test_real_noise_filtering_exact_is_better_calibrated_than_white_and_paper(study):
     rows = {row.label: row for row in study.filtering}
     exact, white = rows["exact (augmented, ML-II)"], rows["kalman (white)"]

@@ -21,11 +21,8 @@ def test_demo_without_real_data_writes_figures_and_a_report(tmp_path, capsys):
     assert "exact (augmented)" in capsys.readouterr().out
 
 
-def test_demo_with_real_data(tmp_path):
-    from gpnoise.data import find_dataset
-
-    if find_dataset() is None:
-        pytest.skip("TUM fr1_xyz not found (../shared/data or GPNOISE_DATA)")
+def test_demo_with_real_data(tmp_path, monkeypatch):
+    monkeypatch.delenv("GPNOISE_DATA", raising=False)  # the embedded copy, as on a fresh install
     assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "2", "--quick"]) == 0
     report = (tmp_path / "out" / "report.md").read_text()
     for figure in ("acf_fr1_xyz.png", "noise_model_fr1_xyz.png", "comparison_fr1_xyz.png", "posterior_fr1_xyz.png"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import gpnoise.data
 from gpnoise import InputError
 from gpnoise.data import read_noise_csv, write_noise_csv
 
@@ -44,3 +45,17 @@ def test_malformed_files_are_one_line_errors(tmp_path, text, message):
 def test_missing_file(tmp_path):
     with pytest.raises(InputError, match="no such file"):
         read_noise_csv(tmp_path / "absent.csv")
+
+
+def test_real_data_is_embedded_with_its_provenance(monkeypatch):
+    from pathlib import Path
+
+    from gpnoise.data import find_dataset, fr1_xyz_error
+
+    monkeypatch.delenv("GPNOISE_DATA", raising=False)
+    embedded = find_dataset()
+    assert embedded == Path(gpnoise.data.__file__).resolve().parent / "tum_fr1_xyz"
+    provenance = (embedded / "PROVENANCE.md").read_text()
+    assert "CC BY 4.0" in provenance and "Sturm" in provenance
+    assert (Path(__file__).resolve().parents[1] / "data" / "tum_fr1_xyz").resolve() == embedded
+    assert fr1_xyz_error().error.shape == (786, 3)

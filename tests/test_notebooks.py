@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
@@ -36,6 +35,6 @@ def test_notebook_executes(path, monkeypatch):
     client.execute()
     errors = [o for c in notebook.cells if c.cell_type == "code" for o in c.outputs if o.output_type == "error"]
     assert not errors
-    if path.stem.startswith("04") and os.environ.get("GPNOISE_DATA") is None:
+    if path.stem.startswith("04"):  # the real-data notebook ran on the embedded data
         printed = "".join(o.get("text", "") for c in notebook.cells for o in c.get("outputs", []))
-        assert "associated poses" in printed or "not found" in printed
+        assert "associated poses" in printed

@@ -19,7 +19,6 @@ from gpnoise.data import (
 from gpnoise.data.trajectory import Trajectory, read_tum
 
 DATA = find_dataset()
-needs_data = pytest.mark.skipif(DATA is None, reason="TUM fr1_xyz not found (../shared/data or GPNOISE_DATA)")
 
 
 def random_poses(rng, size=50):
@@ -135,7 +134,6 @@ def test_too_few_pairs_is_a_clear_error(rng):
         position_error(far, Trajectory(t, p, q))
 
 
-@needs_data
 def test_fr1_xyz_error_matches_evo():
     sync = pytest.importorskip("evo.core.sync")
     file_interface = pytest.importorskip("evo.tools.file_interface")
@@ -152,7 +150,6 @@ def test_fr1_xyz_error_matches_evo():
         np.testing.assert_allclose(ours.error, aligned.positions_xyz - ref_sync.positions_xyz, atol=1e-12)
 
 
-@needs_data
 def test_fr1_xyz_error_series():
     series = fr1_xyz_error()
     assert series.error.shape == (786, 3)

@@ -1,13 +1,15 @@
-"""Locating the public datasets the package reads in place (never copied into the project).
+"""The public datasets the package ships, and where else to look for them.
 
-Search order for a dataset directory: an explicit path, ``$GPNOISE_DATA`` (the dataset
-directory itself or its parent), then ``../shared/data`` beside the current directory and
-beside this checkout.
+TUM RGB-D fr1_xyz (ground truth and an RGBDSLAM estimate, CC BY 4.0, Sturm et al. 2012) is
+package data (``gpnoise/data/tum_fr1_xyz``, with its PROVENANCE.md), so a fresh clone or a
+``pip install`` has it. Search order for a dataset directory: an explicit path, then
+``$GPNOISE_DATA`` (the dataset directory itself or its parent), then the embedded copy.
 """
 
 from __future__ import annotations
 
 import os
+from importlib import resources
 from pathlib import Path
 
 from gpnoise.data.trajectory import ErrorSeries, position_error, read_tum
@@ -18,7 +20,7 @@ _FR1_FILES = ("groundtruth.txt", "rgbdslam.txt")
 
 
 def find_dataset(name: str = FR1_XYZ, path: str | Path | None = None) -> Path | None:
-    """The directory holding dataset ``name``, or None when it is nowhere to be found."""
+    """The directory holding dataset ``name`` (the embedded copy unless told otherwise), or None."""
     if path is not None:  # an explicit path is the only place to look
         for candidate in (Path(path), Path(path) / name):
             if all((candidate / file).is_file() for file in _FR1_FILES):
@@ -28,8 +30,7 @@ def find_dataset(name: str = FR1_XYZ, path: str | Path | None = None) -> Path | 
     env = os.environ.get("GPNOISE_DATA")
     if env:
         candidates += [Path(env), Path(env) / name]
-    repo_root = Path(__file__).resolve().parents[2]
-    candidates += [Path.cwd() / ".." / "shared" / "data" / name, repo_root / ".." / "shared" / "data" / name]
+    candidates.append(Path(str(resources.files("gpnoise.data") / name)))
     for candidate in candidates:
         if all((candidate / file).is_file() for file in _FR1_FILES):
             return candidate.resolve()
