@@ -150,7 +150,9 @@ def real_noise_filtering(
     rows = []
     runs = [("kalman (white)", "kalman", None, test_t)]
     runs += [(f"paper N={n}", "paper", n, test_t) for n in window_sizes]
-    runs += [("paper full", "paper", None, test_t), ("ar N=5 (regular-grid approx.)", "ar", 5, regular_t)]
+    runs += [("paper full", "paper", None, test_t), ("paper-conditioned N=5", "paper_conditioned", 5, test_t)]
+    runs += [("paper-conditioned full", "paper_conditioned", None, test_t)]
+    runs += [("ar N=5 (regular-grid approx.)", "ar", 5, regular_t)]
     runs += [("exact (augmented, ML-II)", "augmented", None, test_t)]
     for label, method, window, times in runs:
         result = run_filter(system, z_test, times, noise=kernel, method=method, window=window)

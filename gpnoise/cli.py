@@ -111,6 +111,7 @@ def _fit(args: argparse.Namespace) -> int:
             "diagnostics": {
                 "r_hat": {name: float(summary.loc[name, "r_hat"]) for name in fam.param_names},
                 "ess_bulk": {name: float(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
+                "divergences": int(tree["sample_stats"]["diverging"].sum()),
             },
         }
         if args.out:
@@ -129,6 +130,8 @@ def _fit(args: argparse.Namespace) -> int:
                 diag = payload["diagnostics"]
                 extra = f"   r_hat {diag['r_hat'][name]:.3f}  ess_bulk {diag['ess_bulk'][name]:.0f}"
             print(f"  {name:15s} {value:.6g}{extra}")
+        if "diagnostics" in payload:
+            print(f"  divergences     {payload['diagnostics']['divergences']}")
     return 0
 
 
@@ -319,7 +322,9 @@ def _max_dt(text: str) -> float:
 def _sampler_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--draws", type=_positive_int, default=1000, help="NUTS draws per chain (default 1000)")
     parser.add_argument("--tune", type=_positive_int, default=1000, help="NUTS tuning steps per chain (default 1000)")
-    parser.add_argument("--chains", type=_positive_int, default=2, help="NUTS chains (default 2)")
+    parser.add_argument(
+        "--chains", type=_positive_int, default=4, help="NUTS chains (default 4, as ArviZ's r_hat needs)"
+    )
     parser.add_argument("--seed", type=int, default=None, help="random seed for the sampler")
 
 
@@ -425,7 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
     filt.add_argument("--accel-var", type=float, help="constant-velocity process noise density")
     filt.add_argument("--kernel", help="noise family, e.g. matern32+white (default matern32+white)")
     filt.add_argument("--param", action="append", help="noise parameter name=value (repeatable)")
-    filt.add_argument("--method", choices=("augmented", "exact", "kalman", "paper", "ar"), help="filter method")
+    filt.add_argument(
+        "--method", choices=("augmented", "exact", "kalman", "paper", "paper_conditioned", "ar"), help="filter method"
+    )
     filt.add_argument("--window", type=_positive_int, help="window N for paper / ar")
     filt.add_argument("-o", "--output", required=True, help="output CSV")
     filt.set_defaults(run=_filter)

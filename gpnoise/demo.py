@@ -63,7 +63,7 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
     system = paper_system()
     times = np.arange(100.0)
     run = simulate.trajectory(system, times, kernel, rng=7)
-    figure, axes = _figure(2, 3, (11.0, 5.6))
+    figure, axes = _figure(2, 4, (14.0, 5.6))
     for ax, (label, method, window) in zip(axes.ravel(), PAPER_FILTERS, strict=True):
         result = run_filter(system, run.z, times, noise=kernel, method=method, window=window)
         colour = plot.COLORS.get(method.split()[0], plot.COLORS["exact"])
@@ -75,8 +75,9 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
     lines += [
         f"![Every filter on one run]({name})",
         "",
-        "One run of the paper's example: the white Kalman filter and the paper's filter chase the "
-        "correlated measurements with bands that are too narrow; the exact filter's band covers the truth.",
+        "One run of the paper's example: the white Kalman filter and both readings of the paper's filter "
+        "('paper': the '+' in L_t as printed; 'paper-conditioned': the '-' of conditioning) chase the "
+        "correlated measurements; the exact filter's band covers the truth.",
         "",
     ]
     # Many seeds: the tables, and NEES over time.
@@ -99,7 +100,8 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
         f"![NEES over time]({name})",
         "",
         "Averaged over runs, only the exact filter (and the AR window) stays inside the chi-square band "
-        "of a calibrated filter; the paper's filter grows ever more overconfident.",
+        "of a calibrated filter. The paper's filter as printed is less overconfident than the white "
+        "Kalman filter but less accurate; its sign-corrected reading grows ever more overconfident.",
         f"({time.perf_counter() - start:.0f} s)",
         "",
     ]
@@ -107,6 +109,8 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
 
 
 def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[[str], None]) -> str:
+    import arviz as az
+
     from gpnoise.case_study import (
         format_comparison,
         format_filtering,
@@ -201,10 +205,17 @@ def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[
         top = str(study.comparison_nuts.index[0])
         figure = plot.plot_posterior(study.posteriors[top], kind="trace")
         name = _save(figure, out, "posterior_fr1_xyz.png")
+        tree = study.posteriors[top]
+        summary = az.summary(tree, var_names=list(tree["posterior"].data_vars), round_to="none")
+        chains = tree["posterior"].sizes["chain"]
+        divergences = int(tree["sample_stats"]["diverging"].sum())
+        worst = float(summary["r_hat"].max())
+        verdict = "the chains agree" if worst < 1.01 else "the chains do NOT agree (r_hat >= 1.01): do not trust it"
         lines += [
             f"![Posterior trace]({name})",
             "",
-            f"The {top} posterior: two chains that agree (r_hat near 1) and narrow marginals.",
+            f"The {top} posterior, {chains} chains: max r_hat {worst:.3f}, min ess_bulk "
+            f"{float(summary['ess_bulk'].min()):.0f}, {divergences} divergences; {verdict}.",
             "",
         ]
     lines += [

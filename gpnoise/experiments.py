@@ -26,6 +26,8 @@ PAPER_FILTERS: tuple[tuple[str, str, int | None], ...] = (
     ("paper N=2", "paper", 2),
     ("paper N=5", "paper", 5),
     ("paper full", "paper", None),
+    ("paper-conditioned N=5", "paper_conditioned", 5),
+    ("paper-conditioned full", "paper_conditioned", None),
     ("ar N=5", "ar", 5),
     ("exact (augmented)", "augmented", None),
 )

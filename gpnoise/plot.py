@@ -20,6 +20,7 @@ COLORS = {
     "exact": "#0072B2",
     "kalman": "#D55E00",
     "paper": "#009E73",
+    "paper_conditioned": "#F0E442",
     "ar": "#CC79A7",
     "gp": "#0072B2",
     "iid": "#E69F00",

@@ -31,7 +31,7 @@ from gpnoise.kernels.families import Family, family
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_measurements, check_times, regular_spacing
 
-DRAW_METHODS = ("augmented", "ar", "paper", "kalman")
+DRAW_METHODS = ("augmented", "ar", "paper", "paper_conditioned", "kalman")
 
 #: Draws per chunk are chosen so one chunk's working arrays stay below this many bytes.
 CHUNK_BYTES = 256 * 2**20
@@ -105,8 +105,11 @@ class DrawsResult:
         """The Bayesian-model-average filter output over the draws (law of total covariance).
 
         Mean and covariance of the state, filtered and predicted, and of the predicted
-        measurement (so NIS and innovation whiteness can be checked on the mixture). Its
-        ``log_pred`` is log sum_s w_s p(z_t | z_<t, theta_s) with the weights held fixed.
+        measurement (so NIS and innovation whiteness can be checked on the mixture), with the
+        weights held fixed. Its ``log_pred`` is the model average's one-step predictive density,
+        log sum_s w_s(t) p(z_t | z_<t, theta_s) with w_s(t) proportional to w_s p(z_<t | theta_s)
+        (Bayes' rule, step by step), so its sum is log sum_s w_s p(z | theta_s), the marginal
+        likelihood of the average.
         """
         w = self.weights(weights)
 
@@ -120,7 +123,12 @@ class DrawsResult:
         predicted_mean, predicted_cov = combine(self.predicted_mean, self.predicted_cov)
         z = self.innovation[0] + self.predicted_z[0]  # the measurements (NaN where missing)
         zhat, innovation_cov = combine(self.predicted_z, self.innovation_cov)
-        log_pred = scipy.special.logsumexp(self.log_pred, axis=0, b=w[:, None])
+        with np.errstate(divide="ignore"):
+            log_w = np.log(w)[:, None]
+        before = np.cumsum(self.log_pred, axis=1) - self.log_pred  # log p(z_<t | theta_s), (S, T)
+        log_pred = scipy.special.logsumexp(log_w + before + self.log_pred, axis=0) - scipy.special.logsumexp(
+            log_w + before, axis=0
+        )
         return FilterResult(
             method=f"{self.method} mixture",
             mean=mean,
@@ -223,7 +231,7 @@ def filter_draws(
     kernel : family name of the noise model (the same kernel on every axis)
     params : dict of equal-length arrays ({"variance": (S,), "lengthscale": (S,), ...}),
         or the DataTree from :func:`gpnoise.fit_posterior` (all chains and draws)
-    method : "augmented" (exact; Matern families), "ar" (needs window), "paper" (window or
+    method : "augmented" (exact; Matern families), "ar" (needs window), "paper" / "paper_conditioned" (window or
         None for full history), "kalman" (white noise, R = k(0))
     num_draws : thin to this many draws, chosen at random (``random_seed``) without replacement
     chunk_size : draws per batch; by default chosen so a batch's working memory stays below
@@ -265,8 +273,9 @@ def filter_draws(
 def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window) -> Moments:
     m = z.shape[1]
     size = chunk["variance"].size
-    if method == "paper":
-        return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags), window, size)
+    if method in ("paper", "paper_conditioned"):
+        sign = 1 if method == "paper" else -1
+        return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags), window, size, sign)
     classes = step_classes(system, times)
     if method == "augmented":
         block = family_noise(fam, chunk, classes)

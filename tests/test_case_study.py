@@ -41,7 +41,9 @@ def test_units_are_consistent_with_the_fits(study):
 def test_real_noise_filtering_exact_is_better_calibrated_than_white_and_paper(study):
     rows = {row.label: row for row in study.filtering}
     exact, white = rows["exact (augmented, ML-II)"], rows["kalman (white)"]
-    assert exact.nees < white.nees < rows["paper full"].nees
+    assert exact.nees < white.nees < rows["paper-conditioned full"].nees
+    for label in ("paper N=2", "paper N=5", "paper full"):  # as printed: wider bands, larger errors
+        assert rows[label].rmse_mm > white.rmse_mm and rows[label].nees > exact.nees, label
     assert exact.coverage95 > white.coverage95
     assert abs(exact.coverage95 - 0.95) < 0.05
     assert study.accel_var > 0

@@ -107,10 +107,11 @@ def test_fit_nuts_json_with_diagnostics_and_saved_posterior(noise_csv, tmp_path)
 
     out = tmp_path / "post.nc"
     args = ("fit", str(noise_csv), "--kernel", "matern32+white", "--method", "nuts", "--json")
-    done = run_cli(*args, "--draws", "150", "--tune", "150", "--seed", "3", "--out", str(out))
+    done = run_cli(*args, "--draws", "150", "--tune", "150", "--chains", "2", "--seed", "3", "--out", str(out))
     assert done.returncode == 0, done.stderr
     payload = json.loads(done.stdout)
-    assert set(payload["diagnostics"]) == {"r_hat", "ess_bulk"}
+    assert set(payload["diagnostics"]) == {"r_hat", "ess_bulk", "divergences"}
+    assert payload["diagnostics"]["divergences"] >= 0
     assert set(payload["diagnostics"]["r_hat"]) == {"variance", "lengthscale", "white_variance"}
     tree = xr.open_datatree(out)
     assert tree["log_likelihood"]["v"].shape == (2, 150, 200, 2)

@@ -45,8 +45,17 @@ def test_exact_lfo_for_ml2_prefers_the_correlated_model(series):
     elpd_matern, pointwise = lfo_ml2(values[:120], times[:120], "matern32+white", min_observations=100, refit_every=5)
     elpd_white, _ = lfo_ml2(values[:120], times[:120], "white", min_observations=100, refit_every=5)
     assert pointwise.shape == (20, 2)
-    assert elpd_matern == pytest.approx(np.nansum(pointwise))
     assert elpd_matern > elpd_white
+    # Independently: with one fit (no refits), each score is a difference of dense log densities
+    # under the ML-II fit on the first 100 points, log p(v_<=i) - log p(v_<i).
+    from gpnoise.fit import dense_log_likelihood
+
+    _, once = lfo_ml2(values[:110], times[:110], "matern32+white", min_observations=100, refit_every=1000)
+    kernel = gpnoise.fit_ml2(values[:100], times[:100], "matern32+white").kernel
+    for i in (100, 104, 109):
+        upto = dense_log_likelihood(values[: i + 1], times[: i + 1], kernel).log_pred.sum(axis=0)
+        before = dense_log_likelihood(values[:i], times[:i], kernel).log_pred.sum(axis=0)
+        np.testing.assert_allclose(once[i - 100], upto - before, rtol=1e-8)
 
 
 @pytest.mark.parametrize(

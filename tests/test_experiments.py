@@ -56,25 +56,32 @@ def test_ar_window_five_is_close_to_exact(table):
     assert table["ar N=5"].rms_from_exact < 0.01 * table["exact (augmented)"].rmse
 
 
-def test_paper_filter_window_five_matches_its_full_history():
-    """The paper's 'virtually indistinguishable' claim holds between its own variants."""
+@pytest.mark.parametrize("method", ["paper", "paper_conditioned"])
+def test_paper_filter_window_five_matches_its_full_history(method):
+    """The paper's 'virtually indistinguishable' claim holds between its own variants, in both readings."""
     system = paper_system()
     gaps, spreads = [], []
     for seed in range(50):
         run = gpnoise.simulate.trajectory(system, TIMES, KERNEL, rng=seed)
-        five = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method="paper", window=5)
-        full = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method="paper")
+        five = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method=method, window=5)
+        full = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method=method)
         gaps.append(np.abs(five.mean - full.mean).max())
         spreads.append(np.abs(full.mean - run.states).mean())
     assert np.mean(gaps) < 0.1 * np.mean(spreads)
 
 
-def test_paper_filter_is_overconfident_and_no_better_than_exact(table):
-    """Measured, not claimed by the paper: its covariance ignores past prediction-error correlation."""
-    exact = table["exact (augmented)"]
-    for label in ("paper N=2", "paper N=5", "paper full"):
-        assert table[label].nees > 10 * exact.nees, label
-        assert table[label].rmse > exact.rmse, label
+def test_the_two_readings_of_the_paper_filter(table):
+    """What each reading does to the paper's claims, on its own example (the README's words)."""
+    exact, white = table["exact (augmented)"], table["kalman (white)"]
+    for label in ("paper N=2", "paper N=5", "paper full"):  # as printed ('+')
+        assert table[label].nees < white.nees, label  # less overconfident than the white filter ...
+        assert table[label].nees > 5 * exact.nees, label  # ... but still far from calibrated
+        assert table[label].rmse > white.rmse, label  # and less accurate than the white filter
+    for label in ("paper-conditioned N=5", "paper-conditioned full"):  # sign-corrected ('-')
+        assert table[label].nees > 10 * white.nees, label  # far more overconfident than the white filter
+        assert table[label].rmse > white.rmse, label
+    for label in table:
+        assert table[label].rmse >= exact.rmse - 1e-12, label  # nothing beats the exact filter
 
 
 def test_moving_target_exact_filter_is_calibrated():
@@ -82,6 +89,7 @@ def test_moving_target_exact_filter_is_calibrated():
     exact = rows["exact (augmented)"]
     assert 1.5 < exact.nees < 2.6  # n = 2 for a calibrated filter, correlated over time
     assert rows["kalman (white)"].nees > 2 * exact.nees
+    assert rows["paper full"].nees > rows["kalman (white)"].nees  # as printed: no longer the less overconfident
 
 
 def test_stored_paper_example_regenerates(tmp_path):

@@ -137,6 +137,7 @@ def test_kalman_and_paper_window_one_equal_filterpy(n, m, seed):
     system, times, kernels, z, _ = random_problem(n, m, seed)
     ours = gpnoise.filter(system, z, times, noise=kernels, method="kalman")
     paper_one = gpnoise.filter(system, z, times, noise=kernels, method="paper", window=1)
+    conditioned_one = gpnoise.filter(system, z, times, noise=kernels, method="paper_conditioned", window=1)
     R = np.diag([k.variance_at_zero for k in kernels])
     kf = kalman_module.KalmanFilter(dim_x=n, dim_z=m)
     kf.x, kf.P, kf.H = system.x0.copy(), system.P0.copy(), system.H.copy()
@@ -161,13 +162,15 @@ def test_kalman_and_paper_window_one_equal_filterpy(n, m, seed):
     np.testing.assert_allclose(ours.log_pred, np.array(log_pred), rtol=1e-10, atol=1e-10)
     for field in ("mean", "cov", "log_pred", "innovation_cov"):
         np.testing.assert_allclose(getattr(paper_one, field), getattr(ours, field), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(getattr(conditioned_one, field), getattr(ours, field), rtol=1e-12, atol=1e-12)
 
 
 # --- the paper's filter against a naive implementation of its formulas -------------------
 
 
-def naive_paper(system, z, times, kernels, window):
-    """Corrected Theorem 1 straight from the formulas: build Var(Z_{t-1}) and solve, every step."""
+def naive_paper(system, z, times, kernels, window, sign):
+    """Theorem 1 straight from the formulas, L_t with ``sign`` (+1 as printed, -1 conditioned):
+    build Var(Z_{t-1}) and solve, every step."""
     num_steps, m = z.shape
     F, Q = per_step_matrices(system, times)
     H = system.H
@@ -196,7 +199,7 @@ def naive_paper(system, z, times, kernels, window):
             c = np.array([[kernels[b](times[k] - times[e[0]]) if e[1] == b else 0.0 for e in past] for b in range(m)])
             r = np.array([e[2] for e in past])
             zhat = zhat + c @ np.linalg.solve(var, r)
-            cond = cond - c @ np.linalg.solve(var, c.T)
+            cond = cond + sign * c @ np.linalg.solve(var, c.T)
         obs = np.flatnonzero(~np.isnan(z[k]))
         if obs.size:
             gain = cov @ H[obs].T @ np.linalg.inv(cond[np.ix_(obs, obs)])
@@ -209,20 +212,23 @@ def naive_paper(system, z, times, kernels, window):
     return np.array(means), np.array(covs)
 
 
+@pytest.mark.parametrize(("method", "sign"), [("paper", 1), ("paper_conditioned", -1)])
 @pytest.mark.parametrize("window", [None, 2, 4, 7])
 @pytest.mark.parametrize(("n", "m", "seed"), [(1, 1, 0), (2, 2, 2), (3, 2, 3)])
-def test_paper_filter_matches_its_formulas(n, m, seed, window):
+def test_paper_filter_matches_its_formulas(n, m, seed, window, method, sign):
     system, times, kernels, z, _ = random_problem(n, m, seed, num_steps=25)
-    ours = gpnoise.filter(system, z, times, noise=kernels, method="paper", window=window)
-    means, covs = naive_paper(system, z, times, kernels, window)
+    ours = gpnoise.filter(system, z, times, noise=kernels, method=method, window=window)
+    assert ours.method == method
+    means, covs = naive_paper(system, z, times, kernels, window, sign)
     np.testing.assert_allclose(ours.mean, means, rtol=1e-8, atol=1e-8)
     np.testing.assert_allclose(ours.cov, covs, rtol=1e-8, atol=1e-8)
 
 
-def test_paper_window_covering_the_series_equals_full_history():
+@pytest.mark.parametrize("method", ["paper", "paper_conditioned"])
+def test_paper_window_covering_the_series_equals_full_history(method):
     system, times, kernels, z, _ = random_problem(2, 2, 4)
-    full = gpnoise.filter(system, z, times, noise=kernels, method="paper")
-    wide = gpnoise.filter(system, z, times, noise=kernels, method="paper", window=z.shape[0] + 1)
+    full = gpnoise.filter(system, z, times, noise=kernels, method=method)
+    wide = gpnoise.filter(system, z, times, noise=kernels, method=method, window=z.shape[0] + 1)
     np.testing.assert_allclose(wide.mean, full.mean, rtol=1e-12, atol=1e-12)
 
 
@@ -350,7 +356,7 @@ def scalar():
         ({"noise": RBF()}, r"no exact state-space form"),
         ({"method": "paper", "window": 0}, r"window: expected an integer N >= 1"),
         ({"method": "ar"}, r"window: the 'ar' method needs"),
-        ({"method": "exact", "window": 3}, r"window: only the 'paper' and 'ar'"),
+        ({"method": "exact", "window": 3}, r"window: only the 'paper', 'paper_conditioned', 'ar' methods"),
         ({"method": "ar", "window": 3, "t": [0.0, 1.0, 2.5, 3.0, 4.0]}, r"t: the 'ar' method needs a regular"),
     ],
 )

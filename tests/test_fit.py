@@ -143,9 +143,10 @@ def test_ml2_matches_scikit_learn_optimum():
     theirs = gp_module.GaussianProcessRegressor(kernel, alpha=0.0, n_restarts_optimizer=2, random_state=0)
     theirs.fit(times[:, None], values[:, 0])
     fitted = theirs.kernel_
-    assert ours.params["variance"] == pytest.approx(fitted.k1.k1.constant_value, rel=0.02)
-    assert ours.params["lengthscale"] == pytest.approx(fitted.k1.k2.length_scale, rel=0.02)
-    assert ours.params["white_variance"] == pytest.approx(fitted.k2.noise_level, rel=0.02)
+    # the README says "agree to 5 digits": both optimisers reach the same optimum
+    assert ours.params["variance"] == pytest.approx(fitted.k1.k1.constant_value, rel=1e-5)
+    assert ours.params["lengthscale"] == pytest.approx(fitted.k1.k2.length_scale, rel=1e-5)
+    assert ours.params["white_variance"] == pytest.approx(fitted.k2.noise_level, rel=1e-5)
     assert ours.log_likelihood >= theirs.log_marginal_likelihood_value_ - 1e-6
     assert ours.converged
 
@@ -223,3 +224,11 @@ def test_predictive_acf_check_separates_correlated_from_white_models():
     draws = {"variance": np.full(5, 1.0), "lengthscale": np.full(5, 1.0), "white_variance": np.full(5, 0.02)}
     explicit = acf_check(draws, v, times, max_lag=5, num_draws=10, kernel="matern32+white", rng=1)
     assert explicit.data.shape == (6, 2)
+
+
+def test_ml2_uses_every_restart_it_is_asked_for():
+    times = np.arange(200.0)
+    values = gpnoise.simulate.noise(Matern32(1.0, 4.0) + White(0.05), times, 1, rng=3)
+    fit = gpnoise.fit_ml2(values, times, "matern32+white", restarts=7)
+    assert fit.restarts == 7
+    assert fit.converged

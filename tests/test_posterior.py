@@ -2,20 +2,18 @@
 
 from __future__ import annotations
 
+import arviz as az
 import numpy as np
+import pymc as pm  # a hard dependency: a broken install fails here, it does not skip
+import pytensor
+import pytensor.tensor as pt
 import pytest
 
-pm = pytest.importorskip("pymc")
-pytensor = pytest.importorskip("pytensor")
-
-import arviz as az  # noqa: E402
-import pytensor.tensor as pt  # noqa: E402
-
-import gpnoise  # noqa: E402
-from gpnoise import InputError  # noqa: E402
-from gpnoise.fit import family, family_log_likelihood  # noqa: E402
-from gpnoise.fit.posterior import FamilyLogLikelihood, build_model, fit_posterior  # noqa: E402
-from gpnoise.kernels import Matern32, White  # noqa: E402
+import gpnoise
+from gpnoise import InputError
+from gpnoise.fit import family, family_log_likelihood
+from gpnoise.fit.posterior import FamilyLogLikelihood, build_model, fit_posterior
+from gpnoise.kernels import Matern32, White
 
 TRUTH = {"variance": 1.0, "lengthscale": 2.0, "white_variance": 0.05}
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import scipy.stats
 
 import gpnoise
 from gpnoise import InputError, diagnostics
@@ -35,7 +34,10 @@ def kernel_of(fam, params, s):
 
 
 @pytest.mark.parametrize("name", FAMILIES)
-@pytest.mark.parametrize(("method", "window"), [("augmented", None), ("kalman", None), ("paper", 3), ("paper", None)])
+@pytest.mark.parametrize(
+    ("method", "window"),
+    [("augmented", None), ("kalman", None), ("paper", 3), ("paper", None), ("paper_conditioned", 3)],
+)
 def test_each_draw_equals_a_single_filter_run(name, method, window, rng):
     fam = family(name)
     times = np.cumsum(rng.uniform(0.5, 1.5, 40))
@@ -105,8 +107,13 @@ def test_mixture_moments_by_the_law_of_total_covariance(rng):
             )
             np.testing.assert_allclose(mix.mean[k], mean, rtol=1e-12)
             np.testing.assert_allclose(mix.cov[k], cov, rtol=1e-12)
-            density = sum(w[s] * np.exp(draws.log_pred[s, k]) for s in range(6))
+            # Bayes' rule step by step: weights w_s p(z_<k | theta_s), normalised
+            prior = np.array([w[s] * np.exp(draws.log_pred[s, :k].sum()) for s in range(6)])
+            density = sum(prior[s] * np.exp(draws.log_pred[s, k]) for s in range(6)) / prior.sum()
             assert mix.log_pred[k] == pytest.approx(np.log(density), rel=1e-10)
+        # ... so the mixture's log-likelihood is that of the model average
+        average = np.log(np.sum(w * np.exp(draws.log_likelihood - draws.log_likelihood.max())))
+        assert mix.log_likelihood == pytest.approx(average + draws.log_likelihood.max(), rel=1e-10)
     one = filter_draws(system, z, times, fam, {k: v[:1] for k, v in params.items()}).mixture()
     np.testing.assert_allclose(one.cov, draws.cov[0], rtol=1e-12)  # one draw: the plug-in
 
@@ -209,6 +216,10 @@ def test_evaluate_works_on_a_mixture(rng):
     table = diagnostics.evaluate(filter_draws(system, run.z, times, fam, params).mixture(), run.states)
     assert {"rmse[0]", "nees", "nis", "coverage0.9[1]", "ljung_box_p[0]"} <= set(table.index)
     assert np.isfinite(table["value"]).all()
-    assert scipy.stats.chi2.sf(table.loc["ljung_box_q[0]", "value"], 10) == pytest.approx(
-        table.loc["ljung_box_p[0]", "value"]
-    )
+    # Ljung-Box on the mixture's whitened innovations, by statsmodels (an independent implementation)
+    diagnostic = pytest.importorskip("statsmodels.stats.diagnostic")
+    mix = filter_draws(system, run.z, times, fam, params).mixture()
+    whitened = mix.innovation[:, 0] / np.sqrt(mix.innovation_cov[:, 0, 0])
+    peer = diagnostic.acorr_ljungbox(whitened, lags=[10])
+    assert table.loc["ljung_box_q[0]", "value"] == pytest.approx(float(peer["lb_stat"].iloc[0]), rel=1e-10)
+    assert table.loc["ljung_box_p[0]", "value"] == pytest.approx(float(peer["lb_pvalue"].iloc[0]), rel=1e-8)

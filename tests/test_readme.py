@@ -16,3 +16,6 @@ def test_readme_python_blocks_run():
         exec(compile(block, str(README), "exec"), namespace)
     assert namespace["exact"].mean.shape == (500, 2)
     assert namespace["smoothed"].mean.shape == (500, 2)
+    assert namespace["draws"].mean.shape == (1200, 500, 2)  # 4 chains x 300 draws of the posterior
+    assert namespace["mix"].mean.shape == (500, 2)
+    assert set(namespace["dataset"].dims) >= {"chain", "draw", "time", "state"}

@@ -121,8 +121,10 @@ def test_association_is_nearest_within_max_dt_and_one_to_one():
     reference = np.array([0.0, 0.01, 0.02, 0.03, 0.50])
     estimate = np.array([0.004, 0.006, 0.029, 0.2, 0.51])
     i, j = associate(estimate, reference, max_dt=0.02)
-    # 0.004 and 0.006 both want reference 0.0 / 0.01: each reference is used once, by the closer.
-    assert list(zip(i, j, strict=True)) == [(0, 0), (1, 1), (2, 3), (4, 4)]
+    assert list(zip(i, j, strict=True)) == [(0, 0), (1, 1), (2, 3), (4, 4)]  # 0.2 has no reference within 0.02
+    # 0.003 and 0.008 both have reference 0.0 nearest: it is used once, by the closer estimate.
+    i, j = associate(np.array([0.003, 0.008, 0.099]), np.array([0.0, 0.1]), max_dt=0.02)
+    assert list(zip(i, j, strict=True)) == [(0, 0), (2, 1)]
     with pytest.raises(InputError, match="max_dt: expected a positive number"):
         associate(estimate, reference, max_dt=0.0)
 

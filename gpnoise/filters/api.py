@@ -30,17 +30,20 @@ from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_kernels, check_measurements, check_times, regular_spacing
 
-METHODS = ("kalman", "exact", "augmented", "paper", "ar")
+METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar")
+
+#: The methods that take a window N.
+WINDOWED = ("paper", "paper_conditioned", "ar")
 
 
 def check_window(method: str, window: object) -> int | None:
-    """The window N for 'paper' (None: full history) and 'ar' (required); InputError otherwise."""
+    """The window N for the paper's filter (None: full history) and 'ar' (required); InputError otherwise."""
     if window is None:
         if method == "ar":
             raise InputError("window: the 'ar' method needs window=N >= 1 (AR order N - 1)")
         return None
-    if method not in ("paper", "ar"):
-        raise InputError(f"window: only the 'paper' and 'ar' methods take a window, not {method!r}")
+    if method not in WINDOWED:
+        raise InputError(f"window: only the {', '.join(map(repr, WINDOWED))} methods take a window, not {method!r}")
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
         raise InputError(f"window: expected an integer N >= 1, got {window!r}")
     return int(window)
@@ -113,14 +116,15 @@ def filter(  # noqa: A001 - the public name the design asks for
     noise : Kernel or list of m Kernels
         Measurement-noise kernel, independent on every axis (one shared kernel, the paper's
         isotropic model), or one kernel per axis.
-    method : {"augmented", "exact", "kalman", "paper", "ar"}
+    method : {"augmented", "exact", "kalman", "paper", "paper_conditioned", "ar"}
         "augmented": exact, O(1) per step, needs a state-space kernel.
         "exact": dense batch conditioning, any kernel, O(T^3): the reference.
         "kalman": white noise with R = k(0) per axis (ignores correlation).
-        "paper": Kurtz & Lin Theorem 1, corrected; an approximation (``window`` N or None).
+        "paper": Kurtz & Lin Theorem 1 as printed ('+' in L_t); an approximation (``window`` N or None).
+        "paper_conditioned": the same with the sign that conditioning gives ('-'); an approximation.
         "ar": AR(N-1) approximation of any stationary kernel on a regular grid.
     window : int, optional
-        N for "paper" (None: full history) and "ar" (required).
+        N for the paper's filter (None: full history) and "ar" (required).
 
     Returns
     -------
@@ -132,8 +136,8 @@ def filter(  # noqa: A001 - the public name the design asks for
     window = check_window(method, window)
     if method == "exact":
         return exact_filter(system, z, times, kernels)
-    if method == "paper":
-        return paper_filter(system, z, times, kernels, window)
+    if method in ("paper", "paper_conditioned"):
+        return paper_filter(system, z, times, kernels, window, 1 if method == "paper" else -1)
     _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim)
     return replace(moments.result.member(0), method=method)
 

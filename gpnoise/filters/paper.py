@@ -1,23 +1,31 @@
-"""Kurtz & Lin's filter (Theorem 1), full history or a window of N steps, corrected.
+"""Kurtz & Lin's filter (Theorem 1), full history or a window of N steps, in both readings.
 
 The paper conditions the measurement prediction on past measurements:
 
     zhat_t = H x^-_t + C_t Var(Z_{t-1})^{-1} (Z_{t-1} - E[Z_{t-1}]),
-    L_t    = H P^-_t H^T + k(t, t) - C_t Var(Z_{t-1})^{-1} C_t^T,
+    L_t    = H P^-_t H^T + k(t, t) +/- C_t Var(Z_{t-1})^{-1} C_t^T,
     K_t    = P^-_t H^T L_t^{-1},   x_t = x^-_t + K_t (z_t - zhat_t),   P_t = P^-_t - K_t H P^-_t,
 
 with C_t = Cov(v_t, V_{t-1}) (noise covariances only), E[z_i] = H x^-_i and
-Var(Z_{t-1}) = blockdiag(H P^-_i H^T) + K_noise. Corrections to the paper as printed
-(see MATH.md): the inverse is of Var(Z_{t-1}) (past window only), and L_t is a Schur
-complement (the paper prints '+'). Var(Z_{t-1}) ignores the cross-covariances of past
-prediction errors: that is where the approximation lives, so this filter is *not*
-exact, not even with the full history. N = 1 is the white Kalman filter.
+Var(Z_{t-1}) = blockdiag(H P^-_i H^T) + K_noise. Both readings take the inverse of
+Var(Z_{t-1}), the past window only (the paper's Var(Z_t) is a typo). They differ in L_t:
+
+- ``sign=+1``, method "paper": the '+' the paper prints, the faithful reproduction. Its
+  larger L_t is what the paper calls "more conservative error covariances".
+- ``sign=-1``, method "paper_conditioned": the '-' that conditioning gives (L_t as a Schur
+  complement).
+
+Either way Var(Z_{t-1}) ignores the cross-covariances of past prediction errors and J_t =
+P^-_t H^T ignores the correlation of the state error with the noise: that is where the
+approximation lives, so neither reading is exact, not even with the full history. With the
+true joint moments and '-', the theorem's form is dense conditioning. N = 1 is the white
+Kalman filter in both.
 
 One implementation serves a single kernel and S posterior draws at once (a single run is S = 1).
 
 Cost: the window's Cholesky factor slides. Appending the newest measurements reuses the
-solve already done for zhat (O(p^2)); dropping the oldest is a rank-q Cholesky update
-of the trailing block (O(p^2) each), so a step costs O(N^2 m^2) rather than the
+solve already done for zhat (O(p^2) with p = (N - 1) m entries); dropping the oldest is a
+rank-q Cholesky update of the trailing block, so a step costs O(N^2 m^3) rather than the
 O((N m)^3) of refactoring. The paper's claim of O(N) via Woodbury does not hold.
 """
 
@@ -25,10 +33,12 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from numba import njit
 
+from gpnoise.errors import InputError
 from gpnoise.filters.kalman import Moments
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.filters.steps import predict, update
@@ -89,10 +99,12 @@ def paper_filter(
     times: np.ndarray,
     kernels: list[Kernel],
     window: int | None,
+    sign: int = 1,
 ) -> FilterResult:
-    """The corrected Theorem-1 filter for one kernel per axis; see :func:`paper_batch`."""
-    moments = paper_batch(system, z, times, lambda lags, axis: kernels[axis](lags)[None], window, 1)
-    return moments.result.member(0)
+    """The Theorem-1 filter for one kernel per axis; see :func:`paper_batch`."""
+    moments = paper_batch(system, z, times, lambda lags, axis: kernels[axis](lags)[None], window, 1, sign)
+    method = "paper" if sign > 0 else "paper_conditioned"
+    return replace(moments.result.member(0), method=method)
 
 
 def paper_batch(
@@ -102,8 +114,9 @@ def paper_batch(
     autocov: Autocov,
     window: int | None,
     size: int,
+    sign: int = 1,
 ) -> Moments:
-    """The corrected Theorem-1 filter over z (T, m) for S noise models, window N (None: all).
+    """The Theorem-1 filter over z (T, m) for S noise models, window N (None: all), L_t's sign.
 
     The window is counted in time steps: at step t it holds the observed entries of the
     N - 1 previous steps (a missing entry leaves its slot empty).
@@ -135,9 +148,11 @@ def paper_batch(
                 cross_t[:, rows, axis] = autocov(times[k] - times[entry_step[rows]], axis)
         solved_cross = _forward_batch(chol, cross_t)  # L^{-1} C^T, (S, p, m)
         solved_residual = _forward_batch(chol, residuals[..., None])[..., 0]  # L^{-1} r, (S, p)
-        conditional_noise = k_zero[:, :, None] * np.eye(m) - np.swapaxes(solved_cross, -1, -2) @ solved_cross
+        explained = np.swapaxes(solved_cross, -1, -2) @ solved_cross  # C Var(Z)^{-1} C^T, (S, m, m)
+        noise_part = k_zero[:, :, None] * np.eye(m) + sign * explained  # L_t - H P^- H^T
         zhat = predicted_z + np.einsum("spm,sp->sm", solved_cross, solved_residual)
-        step = update(mean, cov, z[k], H, conditional_noise, zhat)
+        hph = H @ cov @ H.T
+        step = update(mean, cov, z[k], H, noise_part, zhat)
         mean, cov = step.mean, step.cov
         out["mean"][:, k], out["cov"][:, k], out_z[:, k] = mean, cov, zhat
         out["innovation"][:, k], out["innovation_cov"][:, k], out["log_pred"][:, k] = (
@@ -150,8 +165,15 @@ def paper_batch(
         observed = np.flatnonzero(~np.isnan(z[k]))
         if observed.size:
             # New entries: cross-covariance with the window is C_t^T, so the factor's new rows
-            # are the solve above and its new diagonal block the innovation covariance.
-            new_block = np.linalg.cholesky(step.innovation_cov[:, observed[:, None], observed[None, :]])
+            # are the solve above and its new diagonal block the Schur complement of Var(Z):
+            # H P^- H^T + k(t, t) - C Var^{-1} C^T (whatever sign L_t was given).
+            schur = hph + k_zero[:, :, None] * np.eye(m) - explained
+            try:
+                new_block = np.linalg.cholesky(schur[:, observed[:, None], observed[None, :]])
+            except np.linalg.LinAlgError:
+                raise InputError(
+                    f"noise: the paper filter's window covariance lost positive definiteness at step {k}"
+                ) from None
             p = entry_step.size
             grown = np.zeros((size, p + observed.size, p + observed.size))
             grown[:, :p, :p] = chol

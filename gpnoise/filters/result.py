@@ -22,7 +22,7 @@ class FilterResult:
     Attributes
     ----------
     method : str
-        The filter that produced it ("kalman", "exact", "augmented", "paper", "ar").
+        The filter that produced it ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar").
     mean : ndarray, shape (T, n)
         Filtered mean E[x_t | z_1..t].
     cov : ndarray, shape (T, n, n)

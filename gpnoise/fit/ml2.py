@@ -77,7 +77,8 @@ def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts
     """Data-driven starts: sample variance, ACF-based lengthscale spread over decades."""
     variance = float(np.nanvar(values)) or 1.0
     tau = _autocorrelation_time(values, times)
-    factors = [1.0, 0.2, 5.0, 0.05, 20.0][: max(restarts, 1)]
+    # 1, 1/5, 5, 1/25, 25, ...: as many starts as asked for, spread over decades of lengthscale
+    factors = [5.0 ** (((i + 1) // 2) * (-1 if i % 2 else 1)) for i in range(max(restarts, 1))]
     starts = []
     for factor in factors:
         point = {"variance": variance, "lengthscale": tau * factor, "alpha": 1.0, "white_variance": 0.1 * variance}

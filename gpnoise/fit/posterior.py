@@ -46,19 +46,20 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
     """Weakly informative priors on the data's own scales (each a LogNormal).
 
     - variance: median the sample variance of v, sigma 2 (95% within a factor ~50).
-    - lengthscale (units of t): median sqrt(min gap x span), sigma log(span / min gap) / 4, so
-      95% of the mass lies between the smallest sample gap and the data span: shorter is
+    - lengthscale (units of t): median sqrt(gap x span), sigma log(span / gap) / 4, so
+      95% of the mass lies between the median sample gap and the data span (the median, so that
+      one near-duplicate timestamp cannot pull the prior to tiny lengthscales): shorter is
       indistinguishable from white noise, longer is drift.
     - white_variance: median 1% of the sample variance, sigma 3.
     - alpha (rational quadratic): median 1, sigma 1.
     """
     variance = float(np.nanvar(values)) or 1.0
     span = float(times[-1] - times[0]) or 1.0
-    min_gap = float(np.min(np.diff(times))) if times.size > 1 else 1.0
-    log_ratio = max(math.log(span / min_gap), 1.0)
+    gap = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    log_ratio = max(math.log(span / gap), 1.0)
     settings = {
         "variance": (math.log(variance), 2.0),
-        "lengthscale": (0.5 * (math.log(min_gap) + math.log(span)), log_ratio / 4.0),
+        "lengthscale": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "white_variance": (math.log(0.01 * variance), 3.0),
         "alpha": (0.0, 1.0),
     }
@@ -177,7 +178,7 @@ def fit_posterior(
     kernel: str | Family = "matern32",
     draws: int = 1000,
     tune: int = 1000,
-    chains: int = 2,
+    chains: int = 4,
     random_seed: int | None = None,
     priors: Mapping[str, PriorFactory] | None = None,
     sampler: str = "pymc",
