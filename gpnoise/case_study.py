@@ -227,13 +227,17 @@ def run_case_study(
         nuts_table = az.compare(posteriors, round_to="none")
     best = str(table.index[0])
     start = time.perf_counter()
+    # The filtering experiment trains on the first half: align on that half only, so the test
+    # half does not leak into training through the alignment.
+    held_out = fr1_xyz_error(path, align_fraction=0.5)
     posterior = None
     if nuts and family(best).is_state_space:
         from gpnoise.fit.posterior import fit_posterior
 
-        cut = int(0.5 * times.size)
-        posterior = fit_posterior(values[:cut], times[:cut], best, draws=draws, tune=tune, chains=2, random_seed=seed)
-    filtering, accel_var = real_noise_filtering(series, best, posterior, report=say)
+        cut = int(0.5 * held_out.t.size)
+        train = (held_out.error[:cut], held_out.t[:cut])
+        posterior = fit_posterior(*train, best, draws=draws, tune=tune, chains=2, random_seed=seed)
+    filtering, accel_var = real_noise_filtering(held_out, best, posterior, split=0.5, report=say)
     timings["filtering"] = time.perf_counter() - start
     return CaseStudy(
         error=series,

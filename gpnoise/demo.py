@@ -87,21 +87,32 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
         rows = paper_example(seeds=range(seeds), moving=moving)
         lines += [f"### {title}, {seeds} seeds", "", format_table(rows), ""]
     nees = {label: np.zeros(100) for label, _, _ in PAPER_FILTERS}
+    mse = {label: np.zeros(100) for label, _, _ in PAPER_FILTERS}
     for seed in range(seeds):
         run = simulate.trajectory(system, times, kernel, rng=seed)
         for label, method, window in PAPER_FILTERS:
             result = run_filter(system, run.z, times, noise=kernel, method=method, window=window)
             nees[label] += diagnostics.nees(result, run.states) / seeds
-    figure, axes = _figure(1, 1, (7.0, 3.8))
+            mse[label] += (result.mean[:, 0] - run.states[:, 0]) ** 2 / seeds
+    figure, axes = _figure(1, 2, (13.0, 3.8))
     plot.plot_nees(nees, 1, ax=axes[0, 0], band=diagnostics.chi2_band(1, seeds))
     axes[0, 0].set_title(f"mean NEES over {seeds} runs (1 when calibrated)")
+    for label, values in mse.items():
+        axes[0, 1].plot(values, label=label, linewidth=1.0)
+    axes[0, 1].set(yscale="log", xlabel="step", ylabel="MSE of the estimate", title=f"MSE over {seeds} runs")
     name = _save(figure, out, "nees_paper_example.png")
+    final = {label: values[-1] for label, values in mse.items()}
     lines += [
-        f"![NEES over time]({name})",
+        f"![NEES and MSE over time]({name})",
         "",
         "Averaged over runs, only the exact filter (and the AR window) stays inside the chi-square band "
-        "of a calibrated filter. The paper's filter as printed is less overconfident than the white "
-        "Kalman filter but less accurate; its sign-corrected reading grows ever more overconfident.",
+        "of a calibrated filter. At the last step the MSE is "
+        + ", ".join(f"{label} {value:.3f}" for label, value in final.items())
+        + (
+            ": the paper's filter, in either reading, ends less accurate than the white Kalman filter."
+            if all(final[label] > final["kalman (white)"] for label in final if label.startswith("paper"))
+            else "."
+        ),
         f"({time.perf_counter() - start:.0f} s)",
         "",
     ]
@@ -150,7 +161,11 @@ def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[
     lines += [
         f"![ACF of the real error]({name})",
         "",
-        "The real error is strongly autocorrelated for about a second; i.i.d. noise is not.",
+        "The real error is strongly autocorrelated; i.i.d. noise is not. Lag-1 autocorrelation "
+        + " / ".join(f"{value:.2f}" for value in study.acf[1])
+        + " (x / y / z), lag 10 "
+        + " / ".join(f"{value:.2f}" for value in study.acf[10])
+        + f", against a white-noise band of +-{study.acf_band:.2f}.",
         "",
     ]
     best = str(study.comparison_ml2.index[0])
@@ -226,7 +241,7 @@ def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[
         "fr1_xyz is a short hand-held sequence in front of one desk, fr1_room a loop through a room where "
         "RGBDSLAM drifts: its errors are larger and slower, hence the paper's bigger variance and lengthscale.",
         "",
-        "### Real-noise filtering (fit on the first half, filter the second)",
+        "### Real-noise filtering (alignment and noise model fitted on the first half, filters run on the second)",
         "",
         format_filtering(study.filtering),
         "",

@@ -65,7 +65,10 @@ def _whitened_innovations(result: FilterResult) -> tuple[np.ndarray, np.ndarray]
         idx = np.flatnonzero(~np.isnan(innovation[k]))
         counts[k] = idx.size
         if idx.size:
-            chol = np.linalg.cholesky(cov[k][np.ix_(idx, idx)])
+            try:
+                chol = np.linalg.cholesky(cov[k][np.ix_(idx, idx)])
+            except np.linalg.LinAlgError:
+                raise InputError(f"result: the innovation covariance at step {k} is not positive definite") from None
             out[k, idx] = np.linalg.solve(chol, innovation[k, idx])
     return out, counts
 

@@ -275,7 +275,7 @@ def test_filter_command_matches_the_library(tmp_path):
         (
             ["--method", "kalman", "--window", "3"],
             "[noise]\nkernel='white'\nvariance=1.0\n",
-            "only the 'paper' and 'ar'",
+            "only the 'paper', 'paper_conditioned', 'ar' methods take a window",
         ),
     ],
 )

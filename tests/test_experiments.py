@@ -104,3 +104,15 @@ def test_stored_paper_example_regenerates(tmp_path):
     np.testing.assert_allclose(np.loadtxt(tmp_path / "again.csv", delimiter=",", skiprows=1), rows, rtol=1e-12)
     assert rows.shape == (100, 3)
     assert np.all(rows[:, 1] == rows[0, 1])  # a constant truth
+
+
+def test_the_paper_filter_ends_less_accurate_than_the_white_filter():
+    """The demo's MSE-over-time caption: at t = 100 both readings have a larger MSE than white."""
+    system, squared = paper_system(), {"kalman": 0.0, "paper": 0.0, "paper_conditioned": 0.0}
+    for seed in range(100):
+        run = gpnoise.simulate.trajectory(system, TIMES, KERNEL, rng=seed)
+        for method in squared:
+            result = gpnoise.filter(system, run.z, TIMES, noise=KERNEL, method=method)
+            squared[method] += (result.mean[-1, 0] - run.states[-1, 0]) ** 2
+    assert squared["paper"] > 1.5 * squared["kalman"]
+    assert squared["paper_conditioned"] > 1.5 * squared["kalman"]

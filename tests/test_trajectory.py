@@ -163,3 +163,20 @@ def test_fr1_xyz_error_series():
 def test_dataset_path_that_is_wrong_says_so(tmp_path):
     with pytest.raises(InputError, match="no tum_fr1_xyz dataset here"):
         fr1_xyz_error(tmp_path)
+
+
+def test_alignment_fitted_on_the_first_part_only(rng):
+    """align_fraction: the alignment sees the training part only; the rest does not leak into it."""
+    t, position, orientation = random_poses(rng, 60)
+    rotation = Rotation.from_euler("xyz", [0.1, -0.2, 0.3]).as_matrix()
+    estimate_position = position @ rotation.T + np.array([1.0, 2.0, -0.5])
+    estimate_position[30:] += 0.05  # a later offset that a whole-sequence alignment would absorb
+    estimate, reference = Trajectory(t, estimate_position, orientation), Trajectory(t, position, orientation)
+    first_half = position_error(estimate, reference, align_fraction=0.5)
+    np.testing.assert_allclose(first_half.error[:30], 0.0, atol=1e-12)
+    # the aligned second half is off by the offset rotated back: R^T (0.05, 0.05, 0.05)
+    np.testing.assert_allclose(first_half.error[30:], np.tile(rotation.T @ np.full(3, 0.05), (30, 1)), atol=1e-12)
+    whole = position_error(estimate, reference)
+    assert np.abs(whole.error[:30]).max() > 1e-3  # the whole-sequence fit bends the first half
+    with pytest.raises(InputError, match=r"align_fraction: expected a number in \(0, 1\]"):
+        position_error(estimate, reference, align_fraction=0.0)

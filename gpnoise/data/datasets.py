@@ -37,8 +37,11 @@ def find_dataset(name: str = FR1_XYZ, path: str | Path | None = None) -> Path | 
     return None
 
 
-def fr1_xyz_error(path: str | Path | None = None, max_dt: float = 0.02, align: str = "se3") -> ErrorSeries:
-    """RGBDSLAM's position error on TUM fr1_xyz, times in seconds from the first pose.
+def fr1_xyz_error(
+    path: str | Path | None = None, max_dt: float = 0.02, align: str = "se3", align_fraction: float = 1.0
+) -> ErrorSeries:
+    """RGBDSLAM's position error on TUM fr1_xyz, times in seconds from the first pose
+    (``align_fraction``: fit the alignment on that first fraction of the poses only).
 
     Raises InputError when the dataset cannot be found (see :func:`find_dataset`).
     """
@@ -47,5 +50,5 @@ def fr1_xyz_error(path: str | Path | None = None, max_dt: float = 0.02, align: s
         raise InputError(f"the {FR1_XYZ} dataset was not found: pass its directory or set GPNOISE_DATA")
     estimate = read_tum(directory / "rgbdslam.txt")
     reference = read_tum(directory / "groundtruth.txt")
-    series = position_error(estimate, reference, max_dt=max_dt, align=align)
+    series = position_error(estimate, reference, max_dt=max_dt, align=align, align_fraction=align_fraction)
     return series._replace(t=series.t - series.t[0])

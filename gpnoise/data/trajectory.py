@@ -238,11 +238,22 @@ class ErrorSeries(NamedTuple):
 
 
 def position_error(
-    estimate: Trajectory, reference: Trajectory, max_dt: float = 0.02, align: str = "se3", min_pairs: int = 10
+    estimate: Trajectory,
+    reference: Trajectory,
+    max_dt: float = 0.02,
+    align: str = "se3",
+    min_pairs: int = 10,
+    align_fraction: float = 1.0,
 ) -> ErrorSeries:
-    """Associate, align (``se3`` default, ``sim3`` for monocular scale, ``none``) and subtract."""
+    """Associate, align (``se3`` default, ``sim3`` for monocular scale, ``none``) and subtract.
+
+    ``align_fraction`` < 1 fits the alignment on the first fraction of the associated pairs
+    only (then applies it to all), so that a later test part does not leak into it.
+    """
     if align not in ALIGNMENTS:
         raise InputError(f"align: expected one of {', '.join(ALIGNMENTS)}, got {align!r}")
+    if not (isinstance(align_fraction, (int, float)) and 0.0 < align_fraction <= 1.0):
+        raise InputError(f"align_fraction: expected a number in (0, 1], got {align_fraction!r}")
     i, j = associate(estimate.t, reference.t, max_dt)
     if i.size < min_pairs:
         raise InputError(
@@ -250,9 +261,10 @@ def position_error(
             f"(need {min_pairs}); check that both files use the same clock"
         )
     source, target = estimate.position[i], reference.position[j]
+    fitted = max(int(align_fraction * i.size), 3)
     if align == "none":
         rotation, translation, scale = np.eye(3), np.zeros(3), 1.0
     else:
-        rotation, translation, scale = umeyama(source, target, with_scale=align == "sim3")
+        rotation, translation, scale = umeyama(source[:fitted], target[:fitted], with_scale=align == "sim3")
     aligned = scale * source @ rotation.T + translation
     return ErrorSeries(estimate.t[i], aligned - target, target, rotation, translation, scale)
