@@ -222,7 +222,7 @@ def run_case_study(
             if not family(name).is_state_space:
                 continue
             say(f"case study: NUTS {name} ...")
-            posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=2, random_seed=seed)
+            posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed)
         timings["nuts"] = time.perf_counter() - start
         nuts_table = az.compare(posteriors, round_to="none")
     best = str(table.index[0])
@@ -236,7 +236,7 @@ def run_case_study(
 
         cut = int(0.5 * held_out.t.size)
         train = (held_out.error[:cut], held_out.t[:cut])
-        posterior = fit_posterior(*train, best, draws=draws, tune=tune, chains=2, random_seed=seed)
+        posterior = fit_posterior(*train, best, draws=draws, tune=tune, chains=4, random_seed=seed)
     filtering, accel_var = real_noise_filtering(held_out, best, posterior, split=0.5, report=say)
     timings["filtering"] = time.perf_counter() - start
     return CaseStudy(
