@@ -22,7 +22,7 @@ from gpnoise._constants import DENSE_JITTER, EXACT_GRID_RTOL
 from gpnoise.filters.kalman import Model
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family
-from gpnoise.kernels.state_space import discretise_nilpotent, matern_params, nilpotent_parts
+from gpnoise.kernels.state_space import family_model
 from gpnoise.system import ContinuousLinear, LinearGaussian, is_regular
 
 
@@ -83,27 +83,18 @@ def white_noise(variance: np.ndarray, classes: StepClasses) -> NoiseBlock:
     return NoiseBlock(empty, empty, np.zeros((size, 0, 0)), np.zeros(0), np.asarray(variance, dtype=float))
 
 
-def matern_block(order: int, variance: float, lengthscale: float, gaps: np.ndarray, with_grad: bool = False):
-    """A, Q (U, d, d), P_inf (d, d) of a Matern block, and dA, dQ (2, U, d, d), dP (2, d, d) in
-    (variance, lengthscale) when ``with_grad``: the closed form of gpnoise.kernels.state_space."""
-    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, variance, lengthscale)
-    if not with_grad:
-        dn, dw = dn[:0], dw[:0]
-    powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
-    d, count = order + 1, dn.shape[0]
-    a, q = np.empty((gaps.size, d, d)), np.empty((gaps.size, d, d))
-    da, dq = np.empty((count, gaps.size, d, d)), np.empty((count, gaps.size, d, d))
-    discretise_nilpotent(lam, powers, gs, dlam[:count], dpowers, dgs, gaps, a, q, da, dq, with_grad)
-    return a, q, p, da, dq, dp[:count]
-
-
 def family_noise(fam: Family, params: dict[str, np.ndarray], classes: StepClasses) -> NoiseBlock:
     """Closed-form noise models of a Matern(+white) or white family for S draws."""
     if fam.base is None:
         return white_noise(params["variance"], classes)
     order = fam.matern_order
     size = params["variance"].size
-    blocks = [matern_block(order, params["variance"][s], params["lengthscale"][s], classes.gaps) for s in range(size)]
+    gaps = np.ascontiguousarray(classes.gaps, dtype=float)
+    blocks = []
+    for s in range(size):
+        draw = np.array([params["variance"][s], params["lengthscale"][s]])
+        trans, proc, _, _, p0, *_ = family_model(order, False, draw, gaps, False)
+        blocks.append((trans[0], proc[0], p0[0]))
     observation = np.zeros(order + 1)
     observation[0] = 1.0
     white = params["white_variance"] if fam.nugget else np.zeros(size)

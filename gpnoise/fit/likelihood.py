@@ -27,7 +27,7 @@ from gpnoise.filters.kalman import Model, kalman, kalman_serial
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
-from gpnoise.kernels.state_space import discretise_nilpotent, matern_params, nilpotent_parts
+from gpnoise.kernels.state_space import family_model
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
@@ -180,47 +180,6 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
         if fam.nugget:
             grad[-1] = 0.5 * np.sum(alpha**2) - 0.5 * count * np.trace(inverse)
     return log_pred, grad
-
-
-@njit(cache=True, error_model="numpy")
-def family_model(order, nugget, params, gaps, with_grad):
-    """The noise model of a Matern(+white) (order 0..2) or white (order -1) family with its
-    sensitivities in ``params`` = (variance[, lengthscale][, white_variance]).
-
-    Returns transition, process_cov (1, U, d, d), measurement (1, 1, d), measurement_cov
-    (1, 1, 1), prior_cov (1, d, d) and d_transition, d_process_cov (1, P, U, d, d),
-    d_measurement_cov (1, P, 1, 1), d_prior_cov (1, P, d, d), transition_varies (P,).
-    """
-    num = params.shape[0]
-    d = order + 1
-    unique = gaps.shape[0]
-    trans = np.zeros((1, unique, d, d))
-    proc = np.zeros((1, unique, d, d))
-    dtrans = np.zeros((1, num, unique if with_grad else 0, d, d))
-    dproc = np.zeros((1, num, unique if with_grad else 0, d, d))
-    h = np.zeros((1, 1, d))
-    r = np.zeros((1, 1, 1))
-    dr = np.zeros((1, num, 1, 1))
-    p0 = np.zeros((1, d, d))
-    dp0 = np.zeros((1, num, d, d))
-    varies = np.zeros(num, dtype=np.bool_)
-    if order < 0:
-        r[0, 0, 0] = params[0]
-        dr[0, 0, 0, 0] = 1.0
-        return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
-    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
-    powers, gs, dpowers, dgs = nilpotent_parts(n, w, d, dn, dw)
-    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
-                         with_grad)  # fmt: skip
-    h[0, 0, 0] = 1.0
-    p0[0] = p
-    dp0[0, 0] = dp[0]
-    dp0[0, 1] = dp[1]
-    varies[1] = True
-    if nugget:
-        r[0, 0, 0] = params[2]
-        dr[0, 2, 0, 0] = 1.0
-    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
 @njit(cache=True, error_model="numpy")
