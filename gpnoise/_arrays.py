@@ -9,6 +9,22 @@ import numpy as np
 from gpnoise.errors import InputError
 
 
+def as_float_array(name: str, value: object) -> np.ndarray:
+    """``value`` as a new float array; InputError naming ``name`` for text, ragged or non-numeric input."""
+    if value is None:
+        raise InputError(f"{name}: expected numbers, got None")
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as error:  # ragged nested lists
+        raise InputError(f"{name}: expected a rectangular array of numbers ({str(error).split('.')[0]})") from None
+    if array.dtype.kind not in "iuf" or array.dtype == object:
+        kind = {"U": "text", "S": "bytes", "O": "objects", "b": "booleans", "c": "complex numbers"}.get(
+            array.dtype.kind, str(array.dtype)
+        )
+        raise InputError(f"{name}: expected real numbers, got {kind}")
+    return np.array(array, dtype=float)
+
+
 def read_only(array: object, dtype: type | None = float) -> np.ndarray:
     """A C-contiguous array that cannot be written (no copy when ``array`` already is one)."""
     out = np.ascontiguousarray(array, dtype=dtype)

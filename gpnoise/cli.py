@@ -11,6 +11,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from gpnoise._io import refuse_clobbering, replace_atomically
 from gpnoise.errors import InputError
 
 DESCRIPTION = """Kalman filtering with Gaussian-process measurement noise.
@@ -66,10 +67,12 @@ def _fit(args: argparse.Namespace) -> int:
     from gpnoise.data import read_noise_csv
     from gpnoise.kernels.families import family
 
-    series = read_noise_csv(args.file)
-    fam = family(args.kernel)
     if args.out and args.method != "nuts":
         raise InputError("--out: saving a posterior needs --method nuts")
+    if args.out:
+        refuse_clobbering(args.out, [args.file], "--out")
+    series = read_noise_csv(args.file)
+    fam = family(args.kernel)
     say = (lambda text: print(text, file=sys.stderr)) if not args.json else (lambda text: None)
     if args.method == "ml2":
         from gpnoise.fit.ml2 import fit_ml2
@@ -108,35 +111,56 @@ def _fit(args: argparse.Namespace) -> int:
             "method": "nuts",
             "params": means,
             "log_likelihood": at_mean,
-            "diagnostics": {
-                "r_hat": {name: float(summary.loc[name, "r_hat"]) for name in fam.param_names},
-                "ess_bulk": {name: float(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
+            "diagnostics": {  # None where a diagnostic is undefined (r_hat of one chain)
+                "r_hat": {name: _finite_or_none(summary.loc[name, "r_hat"]) for name in fam.param_names},
+                "ess_bulk": {name: _finite_or_none(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
                 "divergences": int(tree["sample_stats"]["diverging"].sum()),
             },
         }
         if args.out:
-            try:
-                tree.to_netcdf(args.out)
-            except (OSError, ValueError) as error:
-                raise InputError(f"--out: cannot write {args.out}: {str(error).splitlines()[0]}") from None
+            replace_atomically(args.out, tree.to_netcdf, "--out")
             say(f"gpnoise fit: wrote {args.out}")
+    _require_finite(payload)
     if args.json:
-        print(json.dumps(payload))
+        print(json.dumps(payload, allow_nan=False))
     else:
         print(f"{payload['kernel']} ({payload['method']}), log-likelihood {payload['log_likelihood']:.3f}")
         for name, value in payload["params"].items():
             extra = ""
             if "diagnostics" in payload:
                 diag = payload["diagnostics"]
-                extra = f"   r_hat {diag['r_hat'][name]:.3f}  ess_bulk {diag['ess_bulk'][name]:.0f}"
+                r_hat, ess = _shown(diag["r_hat"][name], ".3f"), _shown(diag["ess_bulk"][name], ".0f")
+                extra = f"   r_hat {r_hat}  ess_bulk {ess}"
             print(f"  {name:15s} {value:.6g}{extra}")
         if "diagnostics" in payload:
             print(f"  divergences     {payload['diagnostics']['divergences']}")
     return 0
 
 
+def _finite_or_none(value: object) -> float | None:
+    import math
+
+    number = float(value)
+    return number if math.isfinite(number) else None
+
+
+def _shown(value: float | None, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
+def _require_finite(payload: dict) -> None:
+    """A result's fitted numbers must be finite: never print or save NaN or inf as an answer."""
+    import math
+
+    numbers = {"log_likelihood": payload["log_likelihood"], **payload["params"]}
+    bad = [name for name, value in numbers.items() if not math.isfinite(value)]
+    if bad:
+        raise InputError(f"fit: the fit gave non-finite {', '.join(bad)}; check the series (its scale, outliers)")
+
+
 def _compare(args: argparse.Namespace) -> int:
     import json
+    import math
 
     from gpnoise.comparison import compare
     from gpnoise.data import read_noise_csv
@@ -157,8 +181,11 @@ def _compare(args: argparse.Namespace) -> int:
         }
         for name, row in table.iterrows()
     ]
+    for row in rows:
+        if not all(math.isfinite(row[key]) for key in ("elpd", "elpd_diff", "dse", "weight")):
+            raise InputError(f"compare: the score of {row['kernel']} is not finite; check the series")
     if args.json:
-        print(json.dumps(rows))
+        print(json.dumps(rows, allow_nan=False))
     else:
         print(f"{'kernel':22s} {'elpd':>12s} {'elpd_diff':>12s} {'dse':>10s} {'weight':>8s}")
         for row in rows:
@@ -174,6 +201,7 @@ def _noise(args: argparse.Namespace) -> int:
 
     from gpnoise.data import DuplicateTimestampWarning, position_error, read_trajectory, write_noise_csv
 
+    output = refuse_clobbering(args.output, [args.estimate, args.reference, args.times, args.reference_times], "-o")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DuplicateTimestampWarning)
         estimate = read_trajectory(args.estimate, args.format, args.times)
@@ -181,10 +209,7 @@ def _noise(args: argparse.Namespace) -> int:
     for warning in caught:
         print(f"gpnoise noise: warning: {warning.message}", file=sys.stderr)
     series = position_error(estimate, reference, max_dt=args.max_dt, align=args.align)
-    try:
-        write_noise_csv(args.output, series.t, series.error, ("x", "y", "z"))
-    except OSError as error:
-        raise InputError(f"-o: cannot write {args.output}: {error.strerror}") from None
+    write_noise_csv(output, series.t, series.error, ("x", "y", "z"))
     rmse = float(np.sqrt(np.mean(np.sum(series.error**2, axis=1))))
     print(
         f"gpnoise noise: {series.t.size} associated poses of {estimate.t.size}, {args.align} alignment "
@@ -194,76 +219,119 @@ def _noise(args: argparse.Namespace) -> int:
     return 0
 
 
+#: What each section of a filter configuration accepts (model-specific keys in SYSTEM_KEYS).
+SECTIONS = ("system", "noise", "filter")
+SYSTEM_KEYS = {
+    "constant_velocity": ("accel_var", "position_var", "velocity_var"),
+    "random_walk": ("process_var", "position_var"),
+    "matrices": ("F", "H", "Q", "x0", "P0"),
+}
+FILTER_KEYS = ("method", "window")
+FILTER_METHODS = ("augmented", "exact", "kalman", "paper", "paper_conditioned", "ar")
+
+
 def _load_config(path: str | None) -> dict:
-    """A TOML or JSON filter configuration (sections system, noise, filter)."""
+    """A TOML or JSON filter configuration (sections system, noise, filter), every key checked."""
     if path is None:
         return {}
     import json
     import tomllib
-    from pathlib import Path
+
+    from gpnoise.data.noise_csv import _decode, _read_bytes
 
     file = Path(path)
+    kind = "JSON" if file.suffix.lower() == ".json" else "TOML"
+    text = _decode(file, _read_bytes(file))
     try:
-        text = file.read_text()
-    except OSError as error:
-        raise InputError(f"{path}: cannot read: {error.strerror}") from None
-    try:
-        config = json.loads(text) if file.suffix.lower() == ".json" else tomllib.loads(text)
+        config = json.loads(text) if kind == "JSON" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as error:
-        raise InputError(f"{path}: not valid {'JSON' if file.suffix.lower() == '.json' else 'TOML'}: {error}") from None
-    unknown = set(config) - {"system", "noise", "filter"}
+        raise InputError(f"{path}: not valid {kind}: {error}") from None
+    if not isinstance(config, dict):
+        raise InputError(f"{path}: expected a {kind} table with sections system, noise, filter")
+    unknown = set(config) - set(SECTIONS)
     if unknown:
         raise InputError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected system, noise, filter)")
+    for section in SECTIONS:
+        if not isinstance(config.get(section, {}), dict):
+            raise InputError(f"{path}: [{section}] must be a table of settings")
     return config
 
 
+def _number_setting(where: str, name: str, value: object, positive: bool = True) -> float:
+    """A finite number (not a boolean or a string), positive unless ``positive`` is False (then >= 0)."""
+    import math
+
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{where}: {name} must be a finite number, got {value!r}")
+    if (value <= 0) if positive else (value < 0):
+        raise InputError(f"{where}: {name} must be {'positive' if positive else 'non-negative'}, got {value!r}")
+    return float(value)
+
+
+def _check_keys(where: str, settings: dict, accepted: Sequence[str]) -> None:
+    unknown = sorted(set(settings) - set(accepted))
+    if unknown:
+        raise InputError(f"{where}: unknown setting(s) {', '.join(unknown)} (accepted: {', '.join(accepted)})")
+
+
 def _filter_system(settings: dict, times, axes: int, first):
+    from dataclasses import replace
+
     import numpy as np
 
-    from gpnoise.system import LinearGaussian, constant_velocity
+    from gpnoise.system import LinearGaussian, constant_velocity, random_walk
 
     model = settings.get("model", "constant_velocity")
+    if model not in SYSTEM_KEYS:
+        raise InputError(f"system: unknown model {model!r} (expected constant_velocity, random_walk or matrices)")
+    _check_keys(f"system (model {model})", settings, ("model", *SYSTEM_KEYS[model]))
+    where = "system"
     if model == "constant_velocity":
-        base = constant_velocity(np.diff(times) if times.size > 1 else 1.0, float(settings.get("accel_var", 1.0)), axes)
+        accel = _number_setting(where, "accel_var", settings.get("accel_var", 1.0), positive=False)
+        base = constant_velocity(None, accel, axes)  # continuous: discretised exactly on every gap
         x0 = np.zeros(2 * axes)
-        x0[0::2] = np.nan_to_num(first)
-        p0 = np.diag(
-            np.tile([float(settings.get("position_var", 1.0)), float(settings.get("velocity_var", 1.0))], axes)
-        )
-        names = [n for axis in range(axes) for n in (f"p{axis}", f"v{axis}")]
-        return LinearGaussian(F=base.F, H=base.H, Q=base.Q, x0=x0, P0=p0), names
+        x0[0::2] = first
+        variances = [_number_setting(where, key, settings.get(key, 1.0)) for key in ("position_var", "velocity_var")]
+        system = replace(base, x0=x0, P0=np.diag(np.tile(variances, axes)))
+        return system, [n for axis in range(axes) for n in (f"p{axis}", f"v{axis}")]
     if model == "random_walk":
-        q = float(settings.get("process_var", 0.0))
-        gaps = np.diff(times)
-        eye = np.eye(axes)
-        system = LinearGaussian(
-            F=np.broadcast_to(eye, (gaps.size, axes, axes)),
-            H=eye,
-            Q=q * gaps[:, None, None] * eye,
-            x0=np.nan_to_num(first),
-            P0=float(settings.get("position_var", 1.0)) * eye,
-        )
+        q = _number_setting(where, "process_var", settings.get("process_var", 0.0), positive=False)
+        position = _number_setting(where, "position_var", settings.get("position_var", 1.0))
+        system = replace(random_walk(q, axes), x0=first, P0=position * np.eye(axes))
         return system, [f"p{axis}" for axis in range(axes)]
-    if model == "matrices":
-        try:
-            system = LinearGaussian(**{key: settings[key] for key in ("F", "H", "Q", "x0", "P0")})
-        except KeyError as error:
-            raise InputError(f"system: the 'matrices' model needs F, H, Q, x0 and P0 (missing {error})") from None
-        return system, [f"x{i}" for i in range(system.state_dim)]
-    raise InputError(f"system: unknown model {model!r} (expected constant_velocity, random_walk or matrices)")
+    missing = [key for key in SYSTEM_KEYS["matrices"] if key not in settings]
+    if missing:
+        raise InputError(f"system: the 'matrices' model needs F, H, Q, x0 and P0 (missing {', '.join(missing)})")
+    system = LinearGaussian(**{key: settings[key] for key in SYSTEM_KEYS["matrices"]})
+    return system, [f"x{i}" for i in range(system.state_dim)]
+
+
+def _noise_kernel(settings: dict):
+    """The noise kernel from [noise]: ``kernel`` and exactly the family's parameters."""
+    from gpnoise.kernels.families import family
+
+    fam = family(settings.get("kernel", "matern32+white"))
+    _check_keys(f"noise (kernel {fam.name})", settings, ("kernel", *fam.param_names))
+    missing = [name for name in fam.param_names if name not in settings]
+    if missing:
+        raise InputError(f"noise: kernel {fam.name} needs {', '.join(fam.param_names)} (missing {', '.join(missing)})")
+    params = {name: _number_setting("noise", name, settings[name]) for name in fam.param_names}
+    return fam, fam.kernel(params)
 
 
 def _filter(args: argparse.Namespace) -> int:
     import numpy as np
 
     from gpnoise.data import read_noise_csv
-    from gpnoise.filters.api import filter as run_filter
-    from gpnoise.kernels.families import family
+    from gpnoise.data.noise_csv import write_table
+    from gpnoise.filters.api import filter_chunks
 
+    output = refuse_clobbering(args.output, [args.file, args.config], "-o")
     config = _load_config(args.config)
     system_settings = dict(config.get("system", {}))
     noise_settings = dict(config.get("noise", {}))
     filter_settings = dict(config.get("filter", {}))
+    _check_keys("filter", filter_settings, FILTER_KEYS)
     if args.model:
         system_settings["model"] = args.model
     if args.accel_var is not None:
@@ -272,41 +340,50 @@ def _filter(args: argparse.Namespace) -> int:
         noise_settings["kernel"] = args.kernel
     for item in args.param or []:
         name, equals, value = item.partition("=")
-        if not equals:
+        if not equals or not name.strip():
             raise InputError(f"--param: expected name=value, got {item!r}")
-        try:
-            noise_settings[name.strip()] = float(value)
-        except ValueError:
-            raise InputError(f"--param: {name.strip()} must be a number, got {value!r}") from None
+        noise_settings[name.strip()] = _parse_float(f"--param {name.strip()}", value)
     method = args.method or filter_settings.get("method", "augmented")
+    if method not in FILTER_METHODS:
+        raise InputError(f"filter: method must be one of {', '.join(FILTER_METHODS)}, got {method!r}")
     window = args.window if args.window is not None else filter_settings.get("window")
     series = read_noise_csv(args.file)
-    fam = family(noise_settings.pop("kernel", "matern32+white"))
-    kernel = fam.kernel(noise_settings)
+    fam, kernel = _noise_kernel(noise_settings)
     # The state starts at the first observed value of each axis (zero for an axis never observed).
     first = np.array([column[~np.isnan(column)][0] if np.any(~np.isnan(column)) else 0.0 for column in series.v.T])
     system, names = _filter_system(system_settings, series.t, series.v.shape[1], first)
-    result = run_filter(system, series.v, series.t, noise=kernel, method=method, window=window)
     header = ["t", *names, *(f"cov[{names[i]},{names[j]}]" for i in range(len(names)) for j in range(i, len(names)))]
-    rows = [",".join(header)]
     upper = np.triu_indices(len(names))
-    for k, time_value in enumerate(series.t):
-        values = [
-            repr(float(time_value)),
-            *map(repr, result.mean[k].tolist()),
-            *map(repr, result.cov[k][upper].tolist()),
-        ]
-        rows.append(",".join(values))
-    try:
-        Path(args.output).write_text("\n".join(rows) + "\n")
-    except OSError as error:
-        raise InputError(f"-o: cannot write {args.output}: {error.strerror}") from None
+    total = 0.0
+
+    def pieces():
+        nonlocal total
+        for start, piece in filter_chunks(system, series.v, series.t, kernel, method, window):
+            total += piece.log_likelihood
+            times = series.t[start : start + len(piece)]
+            yield np.column_stack([times, piece.mean, piece.cov[:, upper[0], upper[1]]])
+
+    write_table(output, header, pieces())
     print(
         f"gpnoise filter: {method} filter, {fam.name} noise, {series.t.size} steps, "
-        f"log-likelihood {result.log_likelihood:.3f}; wrote {args.output}",
+        f"log-likelihood {total:.3f}; wrote {args.output}",
         file=sys.stderr,
     )
     return 0
+
+
+def _parse_float(where: str, text: str) -> float:
+    """A command-line number: plain decimal, finite (no '1_000', 'true' or 'nan')."""
+    import math
+
+    cell = text.strip()
+    try:
+        value = float(cell) if cell.isascii() and "_" not in cell else math.nan
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise InputError(f"{where}: expected a finite number, got {text!r}")
+    return value
 
 
 def _max_dt(text: str) -> float:
@@ -440,16 +517,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    import warnings
+
     parser = build_parser()
     args = parser.parse_args(argv)
+
+    def one_line(message, category, filename, lineno, file=None, line=None) -> None:
+        print(f"gpnoise {args.command}: warning: {str(message).splitlines()[0]}", file=sys.stderr)
+
+    saved = warnings.showwarning
+    warnings.showwarning = one_line  # the package's warnings, as one line each
     try:
         return args.run(args)
     except InputError as error:
         print(f"gpnoise {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print(f"gpnoise {args.command}: error: out of memory (the input is too large here)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("gpnoise: interrupted", file=sys.stderr)
         return 130
+    finally:
+        warnings.showwarning = saved
 
 
 if __name__ == "__main__":

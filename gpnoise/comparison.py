@@ -93,6 +93,10 @@ def compare(
         p_worse, diag_diff, diag_elpd, p, elpd, se, weight.
     """
     values, times = check_series(v, t)
+    if isinstance(kernels, str) or not isinstance(kernels, Sequence) or isinstance(kernels, bytes):
+        raise InputError(
+            f"kernels: expected a list of family names such as ['white', 'matern32+white'], got {kernels!r}"
+        )
     families = [family(name) for name in kernels]
     if len({f.name for f in families}) != len(families):
         raise InputError("kernels: each family may appear once")
@@ -119,7 +123,13 @@ def compare(
             if report:
                 report(f"compare: sampling {fam.name} ...")
             trees[fam.name] = fit_posterior(values, times, fam, **fit_kwargs)
-        table = az.compare(trees, round_to="none")
+        try:
+            table = az.compare(trees, round_to="none")
+        except (ValueError, IndexError, ZeroDivisionError) as error:
+            reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+            raise InputError(
+                f"compare: PSIS-LOO could not score the posteriors ({reason}); sample more draws"
+            ) from None
         return table[COLUMNS]
     raise InputError(f"method: expected 'ml2' or 'nuts', got {method!r}")
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from gpnoise import diagnostics, plot, simulate
+from gpnoise._io import replace_atomically, write_atomically
 from gpnoise.errors import InputError, LengthscaleWarning
 from gpnoise.experiments import PAPER_FILTERS, format_table, paper_example, paper_system
 from gpnoise.filters.api import filter as run_filter
@@ -35,7 +36,7 @@ def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (7.0, 3.6)
 def _save(figure, out: Path, name: str) -> str:
     import matplotlib.pyplot as plt
 
-    figure.savefig(out / name, dpi=110)
+    replace_atomically(out / name, lambda path: figure.savefig(path, dpi=110, format="png"), "--out")
     plt.close(figure)
     return name
 
@@ -286,5 +287,5 @@ def run_demo(
         sections.append(real_section(out, data, quick, say))
     sections.append(f"Total: {time.perf_counter() - start:.0f} s.\n")
     report = out / "report.md"
-    report.write_text("\n".join(sections))
+    write_atomically(report, lambda stream: stream.write("\n".join(sections)), "--out")
     return report

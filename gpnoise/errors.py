@@ -15,3 +15,7 @@ class DenseLikelihoodWarning(UserWarning):
 
 class LengthscaleWarning(UserWarning):
     """A fitted lengthscale ran past the data span: the series looks like drift, not noise."""
+
+
+class CostWarning(UserWarning):
+    """A computation is estimated to run long (see :mod:`gpnoise.budget`)."""

@@ -225,11 +225,7 @@ def paper_example_run(seed: int = PAPER_EXAMPLE_SEED, num_steps: int = 100):
 
 def write_paper_example_csv(path, seed: int = PAPER_EXAMPLE_SEED) -> None:
     """Write one run of the paper's example as CSV: t, truth, z (full precision)."""
-    from pathlib import Path
+    from gpnoise.data.noise_csv import write_table
 
     t, truth, z = paper_example_run(seed)
-    rows = [
-        "t,truth,z",
-        *(f"{a!r},{b!r},{c!r}" for a, b, c in zip(t.tolist(), truth.tolist(), z.tolist(), strict=True)),
-    ]
-    Path(path).write_text("\n".join(rows) + "\n")
+    write_table(path, ("t", "truth", "z"), [np.column_stack([t, truth, z])], "path")

@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.special
 
-from gpnoise._arrays import read_only
+from gpnoise._arrays import as_float_array, read_only
 from gpnoise.errors import InputError
-from gpnoise.filters.api import check_window
+from gpnoise.filters.api import check_finite, check_window
 from gpnoise.filters.kalman import Moments, kalman
 from gpnoise.filters.model import ar_noise, assemble, family_noise, step_classes, white_noise
 from gpnoise.filters.paper import paper_batch
@@ -95,10 +95,17 @@ class DrawsResult:
         if isinstance(weights, str):
             if weights != "likelihood":
                 raise InputError(f"weights: expected None, 'likelihood' or an array, got {weights!r}")
+            if not np.any(np.isfinite(self.log_likelihood)):
+                raise InputError("weights: every draw has log-likelihood -inf; there is nothing to weight by")
             return np.exp(self.log_likelihood - scipy.special.logsumexp(self.log_likelihood))
-        values = np.asarray(weights, dtype=float)
-        if values.shape != (self.num_draws,) or np.any(values < 0) or not values.sum() > 0:
-            raise InputError(f"weights: expected {self.num_draws} non-negative weights with a positive sum")
+        values = as_float_array("weights", weights)
+        if (
+            values.shape != (self.num_draws,)
+            or not np.all(np.isfinite(values))
+            or np.any(values < 0)
+            or not values.sum() > 0
+        ):
+            raise InputError(f"weights: expected {self.num_draws} finite non-negative weights with a positive sum")
         return values / values.sum()
 
     def mixture(self, weights: str | np.ndarray | None = None) -> FilterResult:
@@ -266,6 +273,13 @@ def filter_draws(
     chunks = [{name: values[start : start + step] for name, values in flat.items()} for start in range(0, size, step)]
     pieces = [_run_chunk(system, z, times, fam, chunk, method, window) for chunk in chunks]
     result = FilterResult(method, *(np.concatenate([getattr(p.result, f) for p in pieces]) for f in FIELDS))
+    finite = [np.isfinite(getattr(result, name)).reshape(size, -1).all(axis=1) for name in ("mean", "cov", "log_pred")]
+    bad = np.flatnonzero(~np.logical_and.reduce(finite))
+    if bad.size:  # every draw's answer is finite, or the call names the first that is not
+        try:
+            check_finite(result.member(int(bad[0])), z, times)
+        except InputError as error:
+            raise InputError(f"draw {int(bad[0])}: {error}") from None
     predicted_z = np.concatenate([piece.predicted_z for piece in pieces])
     return DrawsResult(method, fam.name, flat, chain, draw, result, predicted_z)
 

@@ -13,7 +13,8 @@ def acf(v: np.ndarray, max_lag: int = 30) -> np.ndarray:
 
     r_k = sum_t x_t x_{t+k} / sum_t x_t^2 over pairs where both values exist, x = v - mean
     (the standard biased estimator of Box & Jenkins, which keeps the ACF positive definite),
-    computed for all lags at once by FFT in O(T log T).
+    computed for all lags at once by FFT in O(T log T). An axis that never varies has no
+    autocorrelation: its column is NaN.
     """
     values = np.asarray(v, dtype=float)
     values = values[:, None] if values.ndim == 1 else values
@@ -23,7 +24,8 @@ def acf(v: np.ndarray, max_lag: int = 30) -> np.ndarray:
     size = 1 << int(np.ceil(np.log2(2 * values.shape[0])))
     spectrum = np.fft.rfft(centred, n=size, axis=0)
     products = np.fft.irfft(spectrum * np.conj(spectrum), n=size, axis=0)[: max_lag + 1]
-    return products / products[0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(products[0] > 0, products / products[0], np.nan)
 
 
 def white_noise_band(num_steps: int, level: float = 0.95) -> float:

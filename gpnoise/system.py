@@ -6,14 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpnoise._arrays import read_only
+from gpnoise._arrays import as_float_array, read_only
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.kernels.state_space import Block, discretise
 
 
 def _as_matrix_stack(name: str, value: object, rows: int | None, cols: int | None) -> np.ndarray:
-    array = np.array(value, dtype=float)
+    array = as_float_array(name, value)
     if array.ndim == 0:
         array = array.reshape(1, 1)
     if array.ndim not in (2, 3):
@@ -36,11 +36,11 @@ def _check_covariance(name: str, cov: np.ndarray) -> None:
 
 def _observation_and_prior(n: int, H: object, x0: object, P0: object) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """H (m, n), x0 (n,) and P0 (n, n), checked for a state of size n."""
-    matrix = np.array(H, dtype=float)
+    matrix = as_float_array("H", H)
     matrix = _as_matrix_stack("H", matrix.reshape(1, n) if matrix.ndim == 1 and matrix.size == n else matrix, None, n)
     if matrix.ndim != 2:
         raise InputError(f"H: expected shape (m, {n}), got shape {matrix.shape}")
-    mean = np.array(x0, dtype=float).reshape(-1)
+    mean = as_float_array("x0", x0).reshape(-1)
     if mean.shape != (n,) or not np.all(np.isfinite(mean)):
         raise InputError(f"x0: expected {n} finite values, got shape {np.shape(x0)}")
     cov = _as_matrix_stack("P0", P0, n, n)

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from gpnoise._arrays import as_float_array
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.kernels import Kernel
@@ -16,7 +17,7 @@ from gpnoise.kernels import Kernel
 
 def check_measurements(z: object, measurement_dim: int | None = None) -> np.ndarray:
     """z as a float array of shape (T, m); NaN marks a missing entry, inf is an error."""
-    array = np.array(z, dtype=float)
+    array = as_float_array("z", z)
     if array.ndim == 1:
         array = array[:, None]
     if array.ndim != 2 or array.shape[0] == 0:
@@ -32,7 +33,7 @@ def check_times(t: object, num_steps: int) -> np.ndarray:
     """t as a strictly increasing finite float array of shape (T,); defaults to 0..T-1."""
     if t is None:
         return np.arange(num_steps, dtype=float)
-    times = np.array(t, dtype=float).ravel()
+    times = as_float_array("t", t).ravel()
     if times.size != num_steps:
         raise InputError(f"t: expected {num_steps} times (one per row of z), got {times.size}")
     if not np.all(np.isfinite(times)):

@@ -268,7 +268,7 @@ def test_filter_command_matches_the_library(tmp_path):
         (["--kernel", "bogus"], None, "unknown kernel family 'bogus'"),
         (["--kernel", "matern32"], None, "needs variance, lengthscale"),
         (["--param", "variance"], None, "--param: expected name=value"),
-        (["--param", "variance=abc"], None, "variance must be a number"),
+        (["--param", "variance=abc"], None, "--param variance: expected a finite number, got 'abc'"),
         ([], "[system\nmodel=1", "not valid TOML"),
         ([], "[sytem]\nmodel='x'\n", "unknown section(s) sytem"),
         ([], "[system]\nmodel='spline'\n[noise]\nkernel='white'\nvariance=1.0\n", "unknown model 'spline'"),

@@ -1,18 +1,28 @@
-"""Noise series as CSV: a header, a time column ``t`` and one column per axis.
+"""Noise series and result tables as CSV: a header, a time column ``t`` and one column per axis.
 
 Empty cells are missing values (NaN). Errors name the file and the line.
+
+Reading has two paths with one meaning: Arrow's C++ parser reads well-formed files (10^6 rows
+in about a second); anything it does not accept cleanly goes to the strict line-by-line
+parser, which is the definition (and names the line at fault). Writing goes through Arrow
+too (shortest round-trip decimal for every float), in chunks, into a temporary file that
+replaces the target only when complete.
 """
 
 from __future__ import annotations
 
 import csv
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import NamedTuple
+from typing import IO, NamedTuple
 
 import numpy as np
 
-from gpnoise._arrays import read_text
+from gpnoise._io import write_atomically
 from gpnoise.errors import InputError
+
+#: Rows per chunk when writing (bounds the memory of the text being formatted).
+WRITE_CHUNK = 100_000
 
 
 class NoiseSeries(NamedTuple):
@@ -23,56 +33,175 @@ class NoiseSeries(NamedTuple):
     axes: tuple[str, ...]
 
 
-def read_noise_csv(path: str | Path) -> NoiseSeries:
-    """Read a noise series CSV (header ``t,<axis>,...``); InputError naming file and line."""
-    path = Path(path)
-    text = read_text(path)
-    rows = [row for row in csv.reader(text.splitlines()) if row and any(cell.strip() for cell in row)]
-    if not rows:
-        raise InputError(f"{path}: empty file (expected a header line 't,x,...')")
-    header = [cell.strip() for cell in rows[0]]
+def _read_bytes(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, not a file") from None
+    except OSError as error:
+        raise InputError(f"{path}: cannot read: {error.strerror or error}") from None
+
+
+def _decode(path: Path, data: bytes) -> str:
+    if b"\x00" in data:
+        raise InputError(f"{path}: not a text file (NUL byte at offset {data.index(b'\x00')})")
+    try:
+        return data.decode("utf-8-sig")  # a UTF-8 byte-order mark is accepted and dropped
+    except UnicodeDecodeError as error:
+        raise InputError(f"{path}: not a UTF-8 text file (undecodable byte at offset {error.start})") from None
+
+
+def check_header(path: Path, header: list[str]) -> tuple[int, tuple[str, ...]]:
+    """(index of 't', axis names); InputError for a missing 't', empty or duplicate names."""
+    shown = ",".join(header)
     if "t" not in header:
-        raise InputError(f"{path}:1: no time column 't' in the header {','.join(header)!r}")
+        raise InputError(f"{path}:1: no time column 't' in the header {shown!r}")
+    empty = [i + 1 for i, name in enumerate(header) if not name]
+    if empty:
+        raise InputError(f"{path}:1: column {empty[0]} of the header {shown!r} has no name (a trailing comma?)")
+    seen: set[str] = set()
+    for name in header:
+        if name in seen:
+            raise InputError(f"{path}:1: column name {name!r} appears twice in the header {shown!r}")
+        seen.add(name)
     if len(header) < 2:
         raise InputError(f"{path}:1: expected a time column 't' and at least one axis column")
     time_index = header.index("t")
-    axes = tuple(name for i, name in enumerate(header) if i != time_index)
-    data = np.empty((len(rows) - 1, len(header)))
-    for line_number, row in enumerate(rows[1:], start=2):
+    return time_index, tuple(name for i, name in enumerate(header) if i != time_index)
+
+
+def _number(path: Path, line: int, column: str, cell: str, missing_ok: bool) -> float:
+    """One cell by the strict rules: plain ASCII decimal, no digit separators, empty = missing."""
+    if cell == "" and missing_ok:
+        return np.nan
+    if not cell.isascii() or "_" in cell:
+        raise InputError(f"{path}:{line}: not a plain number in column {column!r}: {cell!r}")
+    try:
+        value = float(cell)
+    except ValueError:
+        raise InputError(f"{path}:{line}: not a number in column {column!r}: {cell!r}") from None
+    if np.isinf(value) or (np.isnan(value) and not missing_ok):
+        raise InputError(f"{path}:{line}: non-finite value in column {column!r}: {cell!r}")
+    return value
+
+
+def _strict_table(path: Path, text: str, header: list[str], time_index: int, header_line: int) -> np.ndarray:
+    """The defining parser: every data row, blank rows skipped, errors with their line number."""
+    rows = []
+    for line_number, row in enumerate(csv.reader(text.splitlines()), start=1):
+        if line_number <= header_line or not row or not any(cell.strip() for cell in row):
+            continue
         if len(row) != len(header):
             raise InputError(f"{path}:{line_number}: expected {len(header)} fields, got {len(row)}")
-        for j, cell in enumerate(row):
-            cell = cell.strip()
-            if cell == "" and j != time_index:
-                data[line_number - 2, j] = np.nan
-                continue
-            try:
-                data[line_number - 2, j] = float(cell)
-            except ValueError:
-                raise InputError(f"{path}:{line_number}: not a number in column {header[j]!r}: {cell!r}") from None
-            if not np.isfinite(data[line_number - 2, j]) and not (
-                j != time_index and np.isnan(data[line_number - 2, j])
-            ):
-                raise InputError(f"{path}:{line_number}: non-finite value in column {header[j]!r}")
+        rows.append(
+            [_number(path, line_number, header[j], cell.strip(), j != time_index) for j, cell in enumerate(row)]
+        )
+    return np.array(rows, dtype=float).reshape(len(rows), len(header))
+
+
+def _fast_table(data: bytes, width: int, time_index: int) -> np.ndarray | None:
+    """Arrow's parse of a well-formed file, or None for anything it does not accept cleanly."""
+    import pyarrow as pa
+    import pyarrow.csv as pc
+
+    names = [f"c{i}" for i in range(width)]
+    try:
+        table = pc.read_csv(
+            pa.py_buffer(data),
+            read_options=pc.ReadOptions(skip_rows=1, column_names=names, use_threads=True),
+            convert_options=pc.ConvertOptions(
+                column_types=dict.fromkeys(names, pa.float64()), null_values=[""], strings_can_be_null=False
+            ),
+        )
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        return None
+    if table.num_rows == 0 or table.column(time_index).null_count:
+        return None
+    out = np.empty((table.num_rows, width))
+    for j in range(width):
+        out[:, j] = table.column(j).to_numpy(zero_copy_only=False)
+    if np.any(np.isinf(out)) or np.any(np.isnan(out[:, time_index])):
+        return None  # the strict parser names the line
+    return out
+
+
+def read_noise_csv(path: str | Path) -> NoiseSeries:
+    """Read a noise series CSV (header ``t,<axis>,...``); InputError naming file and line."""
+    path = Path(path)
+    raw = _read_bytes(path)
+    text = _decode(path, raw)
+    lines = text.splitlines()
+    header_line = next((i + 1 for i, line in enumerate(lines) if line.strip(" \t,")), None)
+    if header_line is None:
+        raise InputError(f"{path}: empty file (expected a header line 't,x,...')")
+    header = [cell.strip() for cell in next(csv.reader([lines[header_line - 1]]))]
+    time_index, axes = check_header(path, header)
+    fast = header_line == 1 and text.isascii()
+    data = _fast_table(text.encode("ascii"), len(header), time_index) if fast else None
+    if data is None:
+        data = _strict_table(path, text, header, time_index, header_line)
     if data.shape[0] < 2:
         raise InputError(f"{path}: expected at least two data rows, got {data.shape[0]}")
     times = data[:, time_index]
     bad = np.flatnonzero(np.diff(times) <= 0)
     if bad.size:
-        line = int(bad[0]) + 3  # header is line 1, first data row line 2
+        line = _data_line(lines, header_line, int(bad[0]) + 1)
         raise InputError(
-            f"{path}:{line}: times must be strictly increasing (t = {times[bad[0] + 1]!r} after {times[bad[0]]!r})"
+            f"{path}:{line}: times must be strictly increasing (t = {float(times[bad[0] + 1])!r} "
+            f"after {float(times[bad[0]])!r})"
         )
     values = np.delete(data, time_index, axis=1)
     return NoiseSeries(times, values, axes)
 
 
+def _data_line(lines: list[str], header_line: int, row: int) -> int:
+    """The file line of data row ``row`` (0-based), counting blank lines the parsers skip."""
+    count = -1
+    for number, line in enumerate(lines, start=1):
+        if number > header_line and line.strip(" \t,"):
+            count += 1
+            if count == row:
+                return number
+    return row + header_line + 1
+
+
+def write_table(path: str | Path, header: Sequence[str], columns: Iterable[np.ndarray], flag: str = "-o") -> None:
+    """Write a CSV atomically: ``header`` then the rows of each (rows, len(header)) chunk in ``columns``.
+
+    NaN becomes an empty cell; every other float is written as its shortest round-trip decimal.
+    """
+
+    def write(stream: IO) -> None:
+        stream.write(",".join(header) + "\n")
+        for chunk in columns:
+            for start in range(0, chunk.shape[0], WRITE_CHUNK):
+                stream.write(format_rows(chunk[start : start + WRITE_CHUNK]))
+
+    write_atomically(path, write, flag)
+
+
+def format_rows(rows: np.ndarray) -> str:
+    """CSV text of a float array (rows, c): shortest round-trip decimals, NaN as an empty cell."""
+    import pyarrow as pa
+    import pyarrow.csv as pc
+
+    rows = np.asarray(rows, dtype=float)
+    if rows.shape[0] == 0:
+        return ""
+    arrays = [pa.array(rows[:, j], mask=np.isnan(rows[:, j])) for j in range(rows.shape[1])]
+    table = pa.Table.from_arrays(arrays, names=[f"c{j}" for j in range(rows.shape[1])])
+    sink = pa.BufferOutputStream()
+    pc.write_csv(table, sink, write_options=pc.WriteOptions(include_header=False, quoting_style="none"))
+    return sink.getvalue().to_pybytes().decode("ascii")
+
+
 def write_noise_csv(path: str | Path, t: np.ndarray, v: np.ndarray, axes: tuple[str, ...] = ("x", "y", "z")) -> None:
-    """Write ``t,<axes>`` rows; NaN becomes an empty cell."""
+    """Write ``t,<axes>`` rows atomically; NaN becomes an empty cell."""
+    t = np.asarray(t, dtype=float).ravel()
     v = np.asarray(v, dtype=float).reshape(len(t), -1)
     axes = tuple(axes)[: v.shape[1]] if len(axes) >= v.shape[1] else tuple(f"v{i}" for i in range(v.shape[1]))
-    lines = [",".join(("t", *axes))]
-    for time, row in zip(t, v, strict=True):
-        cells = [repr(float(time)), *("" if np.isnan(x) else repr(float(x)) for x in row)]
-        lines.append(",".join(cells))
-    Path(path).write_text("\n".join(lines) + "\n")
+    if not np.all(np.isfinite(t)) or np.any(np.isinf(v)):
+        raise InputError("write_noise_csv: times must be finite and values finite or NaN (missing)")
+    write_table(path, ("t", *axes), [np.column_stack([t, v])])

@@ -108,6 +108,10 @@ def _quaternion_from_matrix(rotation: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(rotation).as_quat()
 
 
+#: How far from orthonormal a KITTI pose's rotation block may be (files carry ~1e-9 rounding).
+KITTI_ROTATION_TOL = 1e-3
+
+
 def read_kitti(path: str | Path, times: str | Path | None = None) -> Trajectory:
     """KITTI poses (3x4 row-major per line) with times from ``times`` (one per line) or the index."""
     path = Path(path)
@@ -127,7 +131,14 @@ def read_kitti(path: str | Path, times: str | Path | None = None) -> Trajectory:
         stamps = np.array(stamps_list)
         if stamps.size != poses.shape[0]:
             raise InputError(f"{times_path}: {stamps.size} times for {poses.shape[0]} poses in {path}")
-    orientation = _quaternion_from_matrix(poses[:, :, :3]) if poses.size else None
+    rotations = poses[:, :, :3]
+    # A pose's 3x3 block must be a rotation (orthonormal, det +1) up to the file's rounding.
+    error = np.max(np.abs(rotations @ np.swapaxes(rotations, 1, 2) - np.eye(3)), axis=(1, 2)) if poses.size else []
+    bad = np.flatnonzero(~(np.asarray(error) < KITTI_ROTATION_TOL))
+    if bad.size or (poses.size and np.any(np.linalg.det(rotations) < 0)):
+        index = int(bad[0]) if bad.size else int(np.flatnonzero(np.linalg.det(rotations) < 0)[0])
+        raise InputError(f"{path}: pose {index + 1} is not a rotation (its 3x3 block must be orthonormal, det +1)")
+    orientation = _quaternion_from_matrix(rotations) if poses.size else None
     return _finish(path, stamps, poses[:, :, 3], orientation)
 
 
@@ -187,8 +198,9 @@ def associate(estimate_t: np.ndarray, reference_t: np.ndarray, max_dt: float = 0
     A reference pose is used at most once (by the estimate closest to it). Returns two
     increasing integer arrays of equal length.
     """
-    if not (isinstance(max_dt, (int, float)) and max_dt > 0 and math.isfinite(max_dt)):
+    if isinstance(max_dt, bool) or not (isinstance(max_dt, (int, float)) and max_dt > 0 and math.isfinite(max_dt)):
         raise InputError(f"max_dt: expected a positive number of seconds, got {max_dt!r}")
+    estimate_t, reference_t = _times("estimate_t", estimate_t), _times("reference_t", reference_t)
     right = np.clip(np.searchsorted(reference_t, estimate_t), 1, max(reference_t.size - 1, 1))
     left = right - 1
     left_gap = np.abs(estimate_t - reference_t[left])
@@ -203,11 +215,39 @@ def associate(estimate_t: np.ndarray, reference_t: np.ndarray, max_dt: float = 0
     return chosen, nearest[chosen]
 
 
+def _times(name: str, values: object) -> np.ndarray:
+    try:
+        times = np.asarray(values, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected an array of times, got {type(values).__name__}") from None
+    if times.size == 0:
+        raise InputError(f"{name}: no times given")
+    if not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0):
+        raise InputError(f"{name}: times must be finite and sorted")
+    return times
+
+
+def _points(name: str, values: object) -> np.ndarray:
+    try:
+        points = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected an (N, 3) array of positions, got {type(values).__name__}") from None
+    if points.ndim != 2 or points.shape[1] != 3 or points.shape[0] < 3:
+        raise InputError(f"{name}: expected an (N, 3) array of positions with N >= 3, got shape {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise InputError(f"{name}: positions must be finite")
+    return points
+
+
 def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, np.ndarray, float]:
     """Rotation R, translation p and scale s minimising sum ||target - (s R source + p)||^2.
 
-    source, target : (N, 3). Umeyama (1991), eqs. 40-42; a reflection is excluded.
+    source, target : (N, 3). Umeyama (1991), eqs. 40-42; a reflection is excluded. A scale
+    needs a source that moves: InputError for one whose positions are all equal.
     """
+    source, target = _points("source", source), _points("target", target)
+    if source.shape != target.shape:
+        raise InputError(f"umeyama: source {source.shape} and target {target.shape} differ in shape")
     mean_s, mean_t = source.mean(axis=0), target.mean(axis=0)
     centred_s, centred_t = source - mean_s, target - mean_t
     covariance = centred_t.T @ centred_s / source.shape[0]
@@ -216,7 +256,12 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) ->
     if np.linalg.det(u) * np.linalg.det(vt) < 0:
         sign[2, 2] = -1.0
     rotation = u @ sign @ vt
-    scale = float(np.trace(np.diag(singular) @ sign) / np.mean(np.sum(centred_s**2, axis=1))) if with_scale else 1.0
+    spread = float(np.mean(np.sum(centred_s**2, axis=1)))
+    if with_scale and not spread > 1e-24 * max(float(np.max(np.abs(source))), 1e-300) ** 2:
+        raise InputError("align: sim3 needs an estimate that moves; its positions are all equal (use se3 or none)")
+    scale = float(np.trace(np.diag(singular) @ sign) / spread) if with_scale else 1.0
+    if not scale > 0:
+        raise InputError("align: sim3 found no positive scale (the reference does not move with the estimate)")
     translation = mean_t - scale * rotation @ mean_s
     return rotation, translation, scale
 

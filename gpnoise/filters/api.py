@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from gpnoise.budget import check_cost
 from gpnoise.errors import InputError
 from gpnoise.filters.exact import exact_filter, exact_smoother
 from gpnoise.filters.kalman import Model, Moments, kalman
@@ -24,7 +25,7 @@ from gpnoise.filters.model import (
     white_noise,
 )
 from gpnoise.filters.paper import paper_filter
-from gpnoise.filters.result import FilterResult, SmootherResult
+from gpnoise.filters.result import FIELDS, FilterResult, SmootherResult
 from gpnoise.filters.steps import rts
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
@@ -49,14 +50,21 @@ def check_window(method: str, window: object) -> int | None:
     return int(window)
 
 
-def raise_if_failed(moments: Moments, times: np.ndarray) -> None:
+def raise_if_failed(moments: Moments, times: np.ndarray, kernels: Sequence[Kernel] = ()) -> None:
     """One clear error when a member's innovation covariance lost positive definiteness."""
     failed = np.flatnonzero(moments.failed)
     if failed.size:
         step = int(moments.failed[failed[0]]) - 1
+        where = (
+            f"noise: the innovation covariance at step {step} (t = {float(times[step]):.6g}) is not positive definite"
+        )
+        if kernels and all(kernel.split_white()[0] > 0 for kernel in kernels):
+            raise InputError(
+                f"{where} although every axis has a white part: the kernel's parameters or the system are out of "
+                "numerical range for these time gaps (check lengthscales against the gaps, and the variances)"
+            )
         raise InputError(
-            f"noise: the innovation covariance at step {step} (t = {float(times[step]):.6g}) is not positive "
-            "definite: an observed axis has no measurement-noise variance left (a kernel without a white part "
+            f"{where}: an observed axis has no measurement-noise variance left (a kernel without a white part "
             "whose state the data already determine); add a White term or check the system"
         )
 
@@ -84,13 +92,107 @@ def _checked(system, z, t, noise):
     return system, z, times, check_kernels(noise, system.measurement_dim)
 
 
-def run_core(system, z, times, kernels, method, window, keep: int) -> tuple[Model, Moments]:
-    """Assemble the augmented model and run the core, keeping ``keep`` state coordinates."""
+def run_core(system, z, times, kernels, method, window, keep: int, prior=None) -> tuple[Model, Moments]:
+    """Assemble the augmented model and run the core, keeping ``keep`` state coordinates.
+
+    ``prior`` (mean (N,), cov (N, N)) replaces the model's prior on the whole augmented state:
+    a continuation of an earlier run.
+    """
     classes = step_classes(system, times)
     model = assemble(system, classes, noise_blocks(method, kernels, classes, times, window))
+    if prior is not None:
+        model = model._replace(prior_mean=prior[0][None], prior_cov=prior[1][None])
     moments = kalman(model, z[None], keep=keep)
-    raise_if_failed(moments, times)
+    raise_if_failed(moments, times, kernels)
     return model, moments
+
+
+def check_finite(result: FilterResult, z: np.ndarray, times: np.ndarray, offset: int = 0) -> FilterResult:
+    """``result`` if every moment and log density is finite; else an InputError naming the cause.
+
+    A finite model meets data it cannot represent in floating point (a measurement near
+    1e300, a transition that overflows): the error names the first step and the input at fault.
+    """
+    bad = np.zeros(len(result), dtype=bool)
+    for name in ("mean", "cov", "log_pred"):
+        values = getattr(result, name)
+        bad |= ~np.isfinite(values).reshape(values.shape[0], -1).all(axis=1)
+    if not bad.any():
+        return result
+    k = int(np.argmax(bad))
+    step = k + offset
+    row = z[k]
+    observed = row[~np.isnan(row)]
+    if np.isfinite(result.mean[k]).all() and np.isfinite(result.cov[k]).all() and observed.size:
+        largest = float(np.max(np.abs(observed)))
+        raise InputError(
+            f"z: log p(z_{step} | z_<{step}) is not finite at t = {float(times[k]):.6g}: the measurement "
+            f"(largest |z| = {largest:.3g}) lies beyond floating-point range of the model's prediction; "
+            "rescale the data or check it"
+        )
+    raise InputError(
+        f"system: the filter's moments overflowed at step {step} (t = {float(times[k]):.6g}); the system or "
+        "the measurements are out of floating-point range (check F, Q, P0 and the scale of z)"
+    )
+
+
+def _piece_system(system, first: int, stop: int):
+    """The system over steps first..stop-1: per-step F, Q stacks sliced to that piece's gaps."""
+    if isinstance(system, LinearGaussian) and (system.F.ndim == 3 or system.Q.ndim == 3):
+        return replace(
+            system,
+            F=system.F[first : stop - 1] if system.F.ndim == 3 else system.F,
+            Q=system.Q[first : stop - 1] if system.Q.ndim == 3 else system.Q,
+        )
+    return system
+
+
+#: Steps per chunk when filtering a long series in pieces (bounds the stored moments).
+CHUNK_STEPS = 100_000
+
+
+def filter_chunks(
+    system: LinearGaussian | ContinuousLinear,
+    z: object,
+    t: object = None,
+    noise: Kernel | Sequence[Kernel] | None = None,
+    method: str = "augmented",
+    window: int | None = None,
+    chunk: int = CHUNK_STEPS,
+):
+    """:func:`filter` in pieces of ``chunk`` steps: yields (first step index, FilterResult of that piece).
+
+    The core methods ("augmented", "kalman", "ar") carry the whole augmented state from one
+    piece to the next, so the pieces are exactly the rows of one :func:`filter` run, with memory
+    bounded by the piece; the other methods need the whole history and yield one piece.
+    """
+    if method not in METHODS:
+        raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 2:
+        raise InputError(f"chunk: expected an integer >= 2, got {chunk!r}")
+    system, z, times, kernels = _checked(system, z, t, noise)
+    window = check_window(method, window)
+    if method not in ("augmented", "kalman", "ar") or times.size <= chunk:
+        yield 0, filter(system, z, times, kernels, method, window)
+        return
+    prior = None
+    for start in range(0, times.size, chunk):
+        # A continuation re-enters at the previous piece's last step with no measurement, so the
+        # carried state is its prior there and the first gap is predicted exactly.
+        first = max(start - 1, 0)
+        pz = z[first : start + chunk].copy()
+        if start:
+            pz[0] = np.nan
+        piece_system = _piece_system(system, first, start + chunk)
+        _, moments = run_core(piece_system, pz, times[first : start + chunk], kernels, method, window,
+                              keep=system.state_dim, prior=prior)  # fmt: skip
+        piece = moments.result.member(0)
+        if start:
+            piece = FilterResult(method, *(getattr(piece, name)[1:] for name in FIELDS))
+        else:
+            piece = replace(piece, method=method)
+        yield start, check_finite(piece, z[start : start + chunk], times[start : start + chunk], start)
+        prior = (moments.final_mean[0], moments.final_cov[0])
 
 
 def filter(  # noqa: A001 - the public name the design asks for
@@ -134,12 +236,16 @@ def filter(  # noqa: A001 - the public name the design asks for
         raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
     system, z, times, kernels = _checked(system, z, t, noise)
     window = check_window(method, window)
-    if method == "exact":
-        return exact_filter(system, z, times, kernels)
-    if method in ("paper", "paper_conditioned"):
-        return paper_filter(system, z, times, kernels, window, 1 if method == "paper" else -1)
-    _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim)
-    return replace(moments.result.member(0), method=method)
+    check_cost(method, system, z, window)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause
+        if method == "exact":
+            result = exact_filter(system, z, times, kernels)
+        elif method in ("paper", "paper_conditioned"):
+            result = paper_filter(system, z, times, kernels, window, 1 if method == "paper" else -1)
+        else:
+            _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim)
+            result = replace(moments.result.member(0), method=method)
+    return check_finite(result, z, times)
 
 
 def smooth(
@@ -157,6 +263,7 @@ def smooth(
     if method not in ("augmented", "exact"):
         raise InputError(f"method: smoothing supports 'augmented' or 'exact', got {method!r}")
     system, z, times, kernels = _checked(system, z, t, noise)
+    check_cost(method, system, z, None)
     if method == "exact":
         return exact_smoother(system, z, times, kernels)
     model, moments = run_core(system, z, times, kernels, "augmented", None, keep=-1)

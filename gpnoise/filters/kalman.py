@@ -33,20 +33,6 @@ from gpnoise.filters.result import FilterResult
 
 
 @njit(cache=True, error_model="numpy")
-def _sandwich(a, m, b, scratch, out):
-    """out = a @ m @ b.T for square matrices (scratch = a @ m)."""
-    d = a.shape[0]
-    for step in range(2):
-        left, right, target = (a, m, scratch) if step == 0 else (scratch, b, out)
-        for i in range(d):
-            for j in range(d):
-                total = 0.0
-                for k in range(d):
-                    total += left[i, k] * (right[k, j] if step == 0 else right[j, k])
-                target[i, j] = total
-
-
-@njit(cache=True, error_model="numpy")
 def _chol_solve(chol, count, x, row):
     """x[row, :count] <- S^{-1} x[row, :count] for S = chol chol^T (forward, then backward)."""
     for i in range(count):
@@ -119,7 +105,7 @@ def _member(
     gain = np.zeros((size, m))
     resid = np.zeros(m)
     white = np.zeros(m)
-    factor = np.zeros((size, size))
+    cross_gain = np.zeros((size, m))
     ds = np.zeros((m, m))
     dgain = np.zeros((size, m))
     dresid = np.zeros(m)
@@ -311,23 +297,32 @@ def _member(
                 for i in range(count):
                     total += gain[row, i] * resid[i]
                 mean[row] += total
-            for i in range(size):  # Joseph form
-                for j in range(size):
-                    total = 1.0 if i == j else 0.0
-                    for q in range(count):
-                        total -= gain[i, q] * h[idx[q], j]
-                    factor[i, j] = total
-            _sandwich(factor, cov, factor, scratch, tmp)
+            # Joseph form (I - K H_o) P (I - K H_o)^T + K R_oo K^T, associated so that it costs
+            # O(N^2 c), not O(N^3): X = P - K (H_o P) = (I - K H_o) P, then X (I - K H_o)^T =
+            # X - (X H_o^T) K^T. The same product, not the expanded P - K S K^T form.
             for i in range(size):
                 for j in range(size):
-                    total = tmp[i, j]
-                    for p in range(count):
-                        for q in range(count):
-                            total += gain[i, p] * r[idx[p], idx[q]] * gain[j, q]
+                    total = cov[i, j]
+                    for q in range(count):
+                        total -= gain[i, q] * cross[j, idx[q]]  # H_o P = (P H_o^T)^T
                     scratch[i, j] = total
             for i in range(size):
+                for q in range(count):
+                    total = 0.0
+                    for j in range(size):
+                        total += scratch[i, j] * h[idx[q], j]
+                    for p in range(count):
+                        total -= gain[i, p] * r[idx[p], idx[q]]  # minus K R_oo, folded into one product
+                    cross_gain[i, q] = total
+            for i in range(size):
                 for j in range(size):
-                    cov[i, j] = 0.5 * (scratch[i, j] + scratch[j, i])
+                    total = scratch[i, j]
+                    for q in range(count):
+                        total -= cross_gain[i, q] * gain[j, q]
+                    tmp[i, j] = total
+            for i in range(size):
+                for j in range(size):
+                    cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
         if keep > 0:
             _store(mean, cov, keep, o_mean[k], o_cov[k])
     return 0
@@ -414,12 +409,15 @@ class Moments(NamedTuple):
     """The core's output for S members: ``result`` a batched FilterResult of the first ``keep``
     state coordinates (arrays (S, T, ...); empty when keep = 0 but for log_pred (S, T)),
     predicted_z (S, T, m), grad (S, P) d log p(z) / d params, failed (S,) 0 or k + 1 where
-    step k lost positive definiteness."""
+    step k lost positive definiteness; final_mean (S, N), final_cov (S, N, N) the whole state
+    filtered at the last step (the prior of a continuation)."""
 
     result: FilterResult
     predicted_z: np.ndarray
     grad: np.ndarray
     failed: np.ndarray
+    final_mean: np.ndarray
+    final_cov: np.ndarray
 
 
 def _c(array: np.ndarray, ndim: int) -> np.ndarray:
@@ -478,4 +476,4 @@ def kalman(
     )
     out = run(batch, with_grad, keep)
     log_pred, grad, failed, *stored, predicted_z = out
-    return Moments(FilterResult("kalman core", *stored, log_pred), predicted_z, grad, failed)
+    return Moments(FilterResult("kalman core", *stored, log_pred), predicted_z, grad, failed, batch[0], batch[1])

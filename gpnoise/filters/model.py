@@ -48,14 +48,24 @@ class StepClasses(NamedTuple):
 
 
 def step_classes(system: LinearGaussian | ContinuousLinear | None, times: np.ndarray) -> StepClasses:
-    """One class on a regular grid, one per gap otherwise (and for per-step F, Q stacks)."""
+    """One class on a regular grid, one per distinct gap otherwise (one per gap for per-step F, Q).
+
+    Distinct gaps are compared exactly, so sharing a class changes no number; timestamps
+    quantised by a clock (or a file's decimals) repeat few gap values, and the model's
+    memory and discretisation cost scale with those, not with T.
+    """
     gaps = np.diff(times)
     per_step = isinstance(system, LinearGaussian) and (system.F.ndim == 3 or system.Q.ndim == 3)
     if gaps.size and not per_step and is_regular(gaps, EXACT_GRID_RTOL):
         return StepClasses(np.array([float(np.mean(gaps))]), np.zeros(gaps.size, dtype=np.int64))
     if isinstance(system, LinearGaussian) and not per_step:
         system.discretise(gaps)  # refuses a constant F on irregular gaps (unless F = I, Q = 0)
-    return StepClasses(gaps if gaps.size else np.ones(1), np.arange(gaps.size))
+    if not gaps.size:
+        return StepClasses(np.ones(1), np.zeros(0, dtype=np.int64))
+    if per_step:
+        return StepClasses(gaps, np.arange(gaps.size))
+    distinct, index = np.unique(gaps, return_inverse=True)
+    return StepClasses(distinct, index.astype(np.int64))
 
 
 def series_classes(times: np.ndarray) -> StepClasses:

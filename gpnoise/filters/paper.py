@@ -189,4 +189,5 @@ def paper_batch(
             if q:
                 chol = _update_batch(np.ascontiguousarray(chol[:, q:, q:]), np.ascontiguousarray(chol[:, q:, :q]))
                 entry_step, entry_axis, residuals = entry_step[q:], entry_axis[q:], residuals[:, q:]
-    return Moments(FilterResult("paper", **out), out_z, np.zeros((size, 0)), np.zeros(size, dtype=np.int64))
+    return Moments(FilterResult("paper", **out), out_z, np.zeros((size, 0)), np.zeros(size, dtype=np.int64),
+                   np.zeros((size, 0)), np.zeros((size, 0, 0)))  # fmt: skip

@@ -12,8 +12,10 @@ Sources: Hartikainen & Sarkka (2010); Gupta & Mehra (1974) for filter sensitivit
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -21,6 +23,7 @@ from numba import njit
 
 from gpnoise._arrays import read_only
 from gpnoise._constants import LOG_2PI
+from gpnoise.budget import check_dense
 from gpnoise.errors import DenseLikelihoodWarning, InputError
 from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.filters.kalman import Model, kalman, kalman_serial
@@ -117,6 +120,7 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
         if k.has_state_space:
             log_pred[:, axes] = _state_space_axes(k, classes, values[:, axes])
             continue
+        check_dense(f"the likelihood of {k!r}", values.shape[0])
         if values.shape[0] > DENSE_WARN_POINTS:
             warnings.warn(
                 f"{k!r} has no state-space form: dense O(T^3) likelihood on T = {values.shape[0]} points",
@@ -231,6 +235,58 @@ def family_pointwise(order, nugget, draws, gaps, gap, z):
     return out
 
 
+#: Series RMS values whose square (a variance) is a normal double with room for the fit's bounds.
+VALUE_SCALE_RANGE = (1e-150, 1e150)
+
+
+class Scaling(NamedTuple):
+    """A noise series in its own units: values / value_scale, times / time_scale.
+
+    Both scales are powers of two (the division is exact). A family's parameters scale as
+    ``factors`` (value_scale^2 for variances, time_scale for a lengthscale, 1 for alpha), so
+    log p(v | theta) = log p(v / a | theta / factors) - n_obs log a, and a series of values
+    near 1e-160 or 1e200 is fitted exactly as well as one near 1.
+    """
+
+    values: np.ndarray
+    times: np.ndarray
+    value_scale: float
+    time_scale: float
+    observed: np.ndarray
+
+    def factors(self, fam: Family) -> np.ndarray:
+        """(P,) parameter units in the order of ``fam.param_names``."""
+        units = {"variance": self.value_scale**2, "white_variance": self.value_scale**2,
+                 "lengthscale": self.time_scale, "alpha": 1.0}  # fmt: skip
+        return np.array([units[name] for name in fam.param_names])
+
+    @property
+    def log_offset(self) -> float:
+        """n_obs log(value_scale): what the standardised log-likelihood exceeds the original by."""
+        return float(self.observed.sum()) * math.log(self.value_scale)
+
+
+def _power_of_two(value: float) -> float:
+    return 2.0 ** round(math.log2(value)) if value > 0 and math.isfinite(value) else 1.0
+
+
+def standardise(times: np.ndarray, values: np.ndarray) -> Scaling:
+    """The series in units of its RMS and of its median gap (checked series in; see :class:`Scaling`)."""
+    observed = ~np.isnan(values)
+    largest = float(np.max(np.abs(values[observed])))
+    if largest == 0.0:
+        raise InputError("v: every observed value is zero; there is no noise to fit")
+    rms = largest * math.sqrt(float(np.mean((values[observed] / largest) ** 2)))
+    value_scale = _power_of_two(rms)
+    if not VALUE_SCALE_RANGE[0] <= value_scale <= VALUE_SCALE_RANGE[1]:
+        raise InputError(
+            f"v: the series' scale (RMS {rms:.3g}) puts its variance near {rms:.3g}^2, outside double precision "
+            "(about 1e-308 to 1e308); express it in other units (e.g. metres instead of kilometres)"
+        )
+    time_scale = _power_of_two(float(np.median(np.diff(times)))) if times.size > 1 else 1.0
+    return Scaling(values / value_scale, times / time_scale, value_scale, time_scale, observed)
+
+
 def series_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(class gaps (U,), gap index (T,), z (m, T, 1)) for :func:`family_loglik`."""
     classes = series_classes(times)
@@ -257,6 +313,15 @@ def family_log_likelihood(
     """
     fam = family(fam)
     params = np.asarray(params, dtype=float)
+    scaling = standardise(times, values)
+    factors = scaling.factors(fam)
+    total, grad, log_pred = _family_log_likelihood(fam, params / factors, scaling.times, scaling.values, with_grad)
+    log_pred = np.where(scaling.observed, log_pred - math.log(scaling.value_scale), 0.0)
+    return total - scaling.log_offset, grad / factors, log_pred
+
+
+def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, values: np.ndarray, with_grad: bool):
+    """:func:`family_log_likelihood` on a series in its own units."""
     order = fam.matern_order
     log_pred = np.zeros(values.shape)
     grad = np.zeros(params.size)
@@ -268,6 +333,7 @@ def family_log_likelihood(
             patterns.setdefault(masks[:, axis].tobytes(), []).append(axis)
         for axes in patterns.values():
             rows = np.flatnonzero(masks[:, axes[0]])
+            check_dense(f"the {fam.name} likelihood", rows.size)
             block, axis_grad = _dense_family_axes(fam, params, times[rows], values[np.ix_(rows, axes)], with_grad)
             log_pred[np.ix_(rows, axes)] = block
             grad += axis_grad

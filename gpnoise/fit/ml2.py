@@ -18,7 +18,7 @@ import numpy as np
 import scipy.optimize
 
 from gpnoise.errors import InputError, LengthscaleWarning
-from gpnoise.fit.likelihood import check_series, family_log_likelihood
+from gpnoise.fit.likelihood import check_series, family_log_likelihood, standardise
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
 from gpnoise.series import acf
@@ -68,7 +68,7 @@ def _autocorrelation_time(values: np.ndarray, times: np.ndarray) -> float:
     if values.shape[0] < 3 or not np.sum(weights) > 0:
         return spacing
     max_lag = min(values.shape[0] - 1, 2000)
-    pooled = acf(values, max_lag) @ weights / np.sum(weights)
+    pooled = np.nan_to_num(acf(values, max_lag)) @ weights / np.sum(weights)  # constant axes weigh 0
     below = np.flatnonzero(pooled[1:] < math.exp(-1.0))
     return (int(below[0]) + 1 if below.size else max_lag) * spacing
 
@@ -134,13 +134,21 @@ def fit_ml2(
     ML2Result
     """
     values, times = check_series(v, t)
+    if times.size < 3 or np.count_nonzero(~np.isnan(values)) < 3:
+        raise InputError(f"v: a fit needs at least 3 times with observed values, got T = {times.size}")
     fam, first_start = _resolve(kernel)
     if not isinstance(restarts, int) or restarts < 1:
         raise InputError(f"restarts: expected an integer >= 1, got {restarts!r}")
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
+    original_values, original_times = values, times
+    # Optimise in the series' own units (RMS 1, median gap 1): the objective is then O(T), not
+    # offset by T log(scale), so the optimiser's relative tolerances mean the same at any scale.
+    scaling = standardise(times, values)
+    factors = scaling.factors(fam)
+    values, times = scaling.values, scaling.times
     starts = starting_points(fam, values, times, restarts)
     if first_start is not None:
-        starts = [first_start, *starts[: max(restarts - 1, 0)]]
+        starts = [first_start / factors, *starts[: max(restarts - 1, 0)]]
     bounds = _bounds(fam, values, times)
     evaluations = 0
 
@@ -161,8 +169,12 @@ def fit_ml2(
             report(f"ml2 {fam.name}: restart {i + 1}/{len(starts)} log-likelihood {-result.fun:.3f}")
         if best is None or result.fun < best.fun:
             best = result
-    params = dict(zip(fam.param_names, (float(p) for p in np.exp(best.x)), strict=True))
-    total, _, log_pred = family_log_likelihood(fam, np.exp(best.x), times, values, with_grad=False)
+    best_params = np.exp(best.x) * factors
+    params = dict(zip(fam.param_names, (float(p) for p in best_params), strict=True))
+    total, _, log_pred = family_log_likelihood(fam, best_params, original_times, original_values, with_grad=False)
+    if not np.isfinite(total):
+        raise InputError(f"v: no finite likelihood under {fam.name} for any starting point; check the series")
+    times = original_times
     span = float(times[-1] - times[0])
     if "lengthscale" in params and params["lengthscale"] > span:
         warnings.warn(

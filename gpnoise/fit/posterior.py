@@ -36,6 +36,7 @@ from gpnoise.fit.likelihood import (
     family_loglik,
     family_pointwise,
     series_inputs,
+    standardise,
 )
 from gpnoise.kernels.families import Family, family
 
@@ -114,14 +115,16 @@ def _numba_family_loglik(op, node=None, **kwargs):
             warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
             return generate_fallback_impl(op, node, **kwargs)
     nugget = op.family.nugget
-    gaps, gap, z = series_inputs(op.times, op.values)
+    scaling = standardise(op.times, op.values)  # the same units as family_log_likelihood
+    factors, offset = scaling.factors(op.family), scaling.log_offset
+    gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
     @njit
     def family_loglik_op(params):
-        total, grad, _ = family_loglik(order, nugget, params, gaps, gap, z, True)
+        total, grad, _ = family_loglik(order, nugget, params / factors, gaps, gap, z, True)
         if not np.isfinite(total) or not np.all(np.isfinite(grad)):
             return np.asarray(-np.inf), np.zeros(params.shape[0])
-        return np.asarray(total), grad
+        return np.asarray(total - offset), grad / factors
 
     return family_loglik_op
 
@@ -165,8 +168,12 @@ def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray],
     fam = family(fam)
     stacked = np.stack([np.asarray(draws[name], dtype=float) for name in fam.param_names], axis=-1)
     flat = np.ascontiguousarray(stacked.reshape(-1, len(fam.param_names)))
-    if fam.is_state_space:  # every draw in one compiled loop
-        out = np.swapaxes(family_pointwise(fam.matern_order, fam.nugget, flat, *series_inputs(times, values)), 1, 2)
+    if fam.is_state_space:  # every draw in one compiled loop, in the series' own units
+        scaling = standardise(times, values)
+        inputs = series_inputs(scaling.times, scaling.values)
+        flat = np.ascontiguousarray(flat / scaling.factors(fam))
+        out = np.swapaxes(family_pointwise(fam.matern_order, fam.nugget, flat, *inputs), 1, 2)
+        out = np.where(scaling.observed, out - math.log(scaling.value_scale), 0.0)
     else:
         out = np.stack([family_log_likelihood(fam, params, times, values, with_grad=False)[2] for params in flat])
     return out.reshape(*stacked.shape[:-1], *values.shape)

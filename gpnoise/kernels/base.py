@@ -13,15 +13,26 @@ import numpy as np
 from gpnoise.errors import InputError
 from gpnoise.kernels.state_space import StateSpaceForm, block_diagonal, kronecker
 
+#: Parameter magnitudes a kernel accepts: beyond them a discretisation's powers (lambda^5 for
+#: Matern-5/2) leave double precision. Variances as any double variance; lengthscales and
+#: the rest within 1e-100 .. 1e100 of the time unit.
+PARAMETER_RANGE = {"variance": (1e-300, 1e300), "white_variance": (1e-300, 1e300), "scale": (1e-300, 1e300)}
+DEFAULT_RANGE = (1e-100, 1e100)
+
 
 def check_positive(owner: str, name: str, value: object) -> float:
     """Return ``value`` as a float, or raise InputError naming the owner and parameter."""
+    if isinstance(value, (bool, str, bytes)):
+        raise InputError(f"{owner}: {name} must be a positive number, got {value!r}")
     try:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         raise InputError(f"{owner}: {name} must be a positive number, got {value!r}") from None
     if not math.isfinite(number) or number <= 0.0:
-        raise InputError(f"{owner}: {name} must be positive and finite, got {value!r}")
+        raise InputError(f"{owner}: {name} must be positive and finite, got {number!r}")
+    low, high = PARAMETER_RANGE.get(name, DEFAULT_RANGE)
+    if not low <= number <= high:
+        raise InputError(f"{owner}: {name} = {number:.3g} is outside the supported range {low:.0e} to {high:.0e}")
     return number
 
 
