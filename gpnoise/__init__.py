@@ -26,7 +26,12 @@ from gpnoise.system import (
 
 __version__ = "0.1.0"
 
-_LAZY = {"fit_posterior": "gpnoise.fit.posterior", "compare": "gpnoise.comparison"}
+_LAZY = {
+    "fit_posterior": "gpnoise.fit.posterior",
+    "fit_map": "gpnoise.fit.laplace",
+    "fit_laplace": "gpnoise.fit.laplace",
+    "compare": "gpnoise.comparison",
+}
 
 
 def __getattr__(name: str):
@@ -55,6 +60,8 @@ __all__ = [
     "errors",
     "filter",
     "filter_draws",
+    "fit_laplace",
+    "fit_map",
     "fit_ml2",
     "fit_posterior",
     "kernels",

@@ -35,7 +35,7 @@ def read_only(array: object, dtype: type | None = float) -> np.ndarray:
 def read_text(path: Path) -> str:
     """A file's text, or an InputError that names the file and says why in one line."""
     try:
-        return path.read_text()
+        return path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark is dropped
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except IsADirectoryError:

@@ -67,8 +67,8 @@ def _fit(args: argparse.Namespace) -> int:
     from gpnoise.data import read_noise_csv
     from gpnoise.kernels.families import family
 
-    if args.out and args.method != "nuts":
-        raise InputError("--out: saving a posterior needs --method nuts")
+    if args.out and args.method not in ("nuts", "laplace"):
+        raise InputError("--out: saving a posterior needs --method nuts or laplace")
     if args.out:
         refuse_clobbering(args.out, [args.file], "--out")
     series = read_noise_csv(args.file)
@@ -84,6 +84,35 @@ def _fit(args: argparse.Namespace) -> int:
             "params": dict(fit.params),
             "log_likelihood": fit.log_likelihood,
         }
+    elif args.method == "map":
+        from gpnoise.fit.laplace import fit_map
+
+        fit = fit_map(series.v, series.t, fam)
+        payload = {
+            "kernel": fam.name,
+            "method": "map",
+            "params": dict(fit.params),
+            "log_likelihood": fit.log_likelihood,
+            "log_posterior": fit.log_posterior,
+        }
+    elif args.method == "laplace":
+        from gpnoise.fit.laplace import fit_laplace
+        from gpnoise.fit.likelihood import family_log_likelihood
+
+        tree = fit_laplace(series.v, series.t, fam, draws=args.draws, chains=args.chains, random_seed=args.seed)
+        posterior = tree["posterior"]
+        means = {name: float(posterior[name].mean()) for name in fam.param_names}
+        at_mean = family_log_likelihood(fam, np.array(list(means.values())), series.t, series.v, with_grad=False)[0]
+        payload = {
+            "kernel": fam.name,
+            "method": "laplace",
+            "params": means,
+            "log_likelihood": at_mean,
+            "diagnostics": {"sd": {name: float(posterior[name].std()) for name in fam.param_names}},
+        }
+        if args.out:
+            replace_atomically(args.out, tree.to_netcdf, "--out")
+            say(f"gpnoise fit: wrote {args.out}")
     else:
         import arviz as az
 
@@ -127,12 +156,16 @@ def _fit(args: argparse.Namespace) -> int:
         print(f"{payload['kernel']} ({payload['method']}), log-likelihood {payload['log_likelihood']:.3f}")
         for name, value in payload["params"].items():
             extra = ""
-            if "diagnostics" in payload:
+            if "diagnostics" in payload and "r_hat" in payload["diagnostics"]:
                 diag = payload["diagnostics"]
                 r_hat, ess = _shown(diag["r_hat"][name], ".3f"), _shown(diag["ess_bulk"][name], ".0f")
                 extra = f"   r_hat {r_hat}  ess_bulk {ess}"
+            elif "diagnostics" in payload:
+                extra = f"   sd {payload['diagnostics']['sd'][name]:.3g}"
             print(f"  {name:15s} {value:.6g}{extra}")
-        if "diagnostics" in payload:
+        if "log_posterior" in payload:
+            print(f"  log posterior   {payload['log_posterior']:.3f}")
+        if "diagnostics" in payload and "divergences" in payload["diagnostics"]:
             print(f"  divergences     {payload['diagnostics']['divergences']}")
     return 0
 
@@ -153,6 +186,8 @@ def _require_finite(payload: dict) -> None:
     import math
 
     numbers = {"log_likelihood": payload["log_likelihood"], **payload["params"]}
+    numbers.update({"log_posterior": payload["log_posterior"]} if "log_posterior" in payload else {})
+    numbers.update(payload.get("diagnostics", {}).get("sd", {}))
     bad = [name for name, value in numbers.items() if not math.isfinite(value)]
     if bad:
         raise InputError(f"fit: the fit gave non-finite {', '.join(bad)}; check the series (its scale, outliers)")
@@ -170,6 +205,8 @@ def _compare(args: argparse.Namespace) -> int:
     kwargs = {}
     if args.method == "nuts":
         kwargs = {"draws": args.draws, "tune": args.tune, "chains": args.chains, "random_seed": args.seed}
+    elif args.method == "laplace":
+        kwargs = {"draws": args.draws, "chains": args.chains, "random_seed": args.seed}
     table = compare(series.v, series.t, names, method=args.method, progress=not args.json, **kwargs)
     rows = [
         {
@@ -440,11 +477,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="family: white, exponential, matern32, matern52, rbf, "
         "rationalquadratic, each optionally +white (default matern32)",
     )
-    fit.add_argument("--method", choices=("ml2", "nuts"), default="ml2", help="ML-II or NUTS posterior (default ml2)")
+    fit.add_argument(
+        "--method",
+        choices=("ml2", "map", "laplace", "nuts"),
+        default="ml2",
+        help="ML-II, the posterior mode (map), a Laplace posterior at it, or NUTS (default ml2)",
+    )
     fit.add_argument("--restarts", type=_positive_int, default=3, help="ML-II starting points (default 3)")
     _sampler_options(fit)
     fit.add_argument("--json", action="store_true", help="print one JSON object")
-    fit.add_argument("--out", help="save the posterior DataTree as NetCDF (nuts only)")
+    fit.add_argument("--out", help="save the posterior DataTree as NetCDF (nuts or laplace)")
     fit.set_defaults(run=_fit)
 
     comp = commands.add_parser(
@@ -461,7 +503,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="white,exponential+white,matern32+white,matern52+white",
         help="comma-separated families (default white,exponential+white,matern32+white,matern52+white)",
     )
-    comp.add_argument("--method", choices=("ml2", "nuts"), default="ml2", help="ML-II plug-in or NUTS (default ml2)")
+    comp.add_argument(
+        "--method",
+        choices=("ml2", "map", "laplace", "nuts"),
+        default="ml2",
+        help="plug-in at ML-II or the MAP, or PSIS-LOO over Laplace or NUTS draws (default ml2)",
+    )
     _sampler_options(comp)
     comp.add_argument("--json", action="store_true", help="print the table as JSON, best first")
     comp.set_defaults(run=_compare)

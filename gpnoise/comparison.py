@@ -35,6 +35,10 @@ COLUMNS = ["rank", "elpd_diff", "dse", "p_worse", "diag_diff", "diag_elpd", "p",
 DEFAULT_FAMILIES = ("white", "exponential+white", "matern32+white", "matern52+white")
 
 
+#: "ml2" / "map": plug-in scores at a point; "nuts" / "laplace": PSIS-LOO over posterior draws.
+COMPARE_METHODS = ("ml2", "map", "nuts", "laplace")
+
+
 def table_from_pointwise(pointwise: dict[str, np.ndarray], num_params: dict[str, float]) -> pd.DataFrame:
     """A compare-shaped table from pointwise scores (each (N,), same observations)."""
     names = list(pointwise)
@@ -82,9 +86,11 @@ def compare(
     ----------
     v : (T, m) noise series;  t : (T,) times
     kernels : family names ("white", "matern32+white", ...)
-    method : "ml2" (plug-in at the ML-II optimum) or "nuts" (posterior, PSIS-LOO via ArviZ)
+    method : "ml2" (plug-in at the ML-II optimum), "map" (plug-in at the posterior mode), "nuts"
+        (posterior, PSIS-LOO via ArviZ) or "laplace" (the same over Laplace draws)
     progress : report each fit (stderr if True)
-    **fit_kwargs : passed to :func:`gpnoise.fit_ml2` or :func:`gpnoise.fit_posterior`
+    **fit_kwargs : passed to :func:`gpnoise.fit_ml2`, :func:`gpnoise.fit_map`, :func:`gpnoise.fit_posterior`
+        or :func:`gpnoise.fit_laplace`
 
     Returns
     -------
@@ -93,6 +99,8 @@ def compare(
         p_worse, diag_diff, diag_elpd, p, elpd, se, weight.
     """
     values, times = check_series(v, t)
+    if not isinstance(method, str) or method not in COMPARE_METHODS:
+        raise InputError(f"method: expected one of {', '.join(COMPARE_METHODS)}, got {method!r}")
     if isinstance(kernels, str) or not isinstance(kernels, Sequence) or isinstance(kernels, bytes):
         raise InputError(
             f"kernels: expected a list of family names such as ['white', 'matern32+white'], got {kernels!r}"
@@ -104,25 +112,28 @@ def compare(
         raise InputError("kernels: compare needs at least two kernel families")
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
     observed = ~np.isnan(values)
-    if method == "ml2":
+    if method in ("ml2", "map"):
+        if method == "map":
+            from gpnoise.fit.laplace import fit_map
         pointwise, num_params = {}, {}
         for fam in families:
-            fit = fit_ml2(values, times, fam, **fit_kwargs)
+            fit = (fit_ml2 if method == "ml2" else fit_map)(values, times, fam, **fit_kwargs)
             if report:
-                report(f"compare: {fam.name} ML-II log-likelihood {fit.log_likelihood:.2f}")
+                report(f"compare: {fam.name} {method} log-likelihood {fit.log_likelihood:.2f}")
             pointwise[fam.name] = fit.log_pred[observed]
             num_params[fam.name] = float(len(fam.param_names))
         return table_from_pointwise(pointwise, num_params)
-    if method == "nuts":
+    if method in ("nuts", "laplace"):
         import arviz as az
 
+        from gpnoise.fit.laplace import fit_laplace
         from gpnoise.fit.posterior import fit_posterior
 
         trees = {}
         for fam in families:
             if report:
-                report(f"compare: sampling {fam.name} ...")
-            trees[fam.name] = fit_posterior(values, times, fam, **fit_kwargs)
+                report(f"compare: {'sampling' if method == 'nuts' else 'Laplace at the mode of'} {fam.name} ...")
+            trees[fam.name] = (fit_posterior if method == "nuts" else fit_laplace)(values, times, fam, **fit_kwargs)
         try:
             table = az.compare(trees, round_to="none")
         except (ValueError, IndexError, ZeroDivisionError) as error:
@@ -131,7 +142,7 @@ def compare(
                 f"compare: PSIS-LOO could not score the posteriors ({reason}); sample more draws"
             ) from None
         return table[COLUMNS]
-    raise InputError(f"method: expected 'ml2' or 'nuts', got {method!r}")
+    raise InputError(f"method: expected one of {', '.join(COMPARE_METHODS)}, got {method!r}")
 
 
 def lfo_ml2(

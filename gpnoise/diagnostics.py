@@ -9,13 +9,22 @@ from __future__ import annotations
 import numpy as np
 import scipy.stats
 
+from gpnoise._arrays import as_float_array
 from gpnoise.errors import InputError
-from gpnoise.filters.result import FilterResult
+from gpnoise.filters.result import FilterResult, SmootherResult
 from gpnoise.series import acf
+from gpnoise.validation import check_integer, check_number
+
+
+def _result(result: object) -> FilterResult | SmootherResult:
+    if not isinstance(result, (FilterResult, SmootherResult)):
+        raise InputError(f"result: expected a FilterResult or SmootherResult, got {type(result).__name__}")
+    return result
 
 
 def _errors(result: FilterResult, truth: np.ndarray) -> np.ndarray:
-    truth = np.asarray(truth, dtype=float)
+    result = _result(result)
+    truth = as_float_array("truth", truth)
     if truth.ndim == 1:
         truth = truth[:, None]
     if truth.shape != result.mean.shape:
@@ -37,9 +46,8 @@ def nees(result: FilterResult, truth: np.ndarray) -> np.ndarray:
 
 def coverage(result: FilterResult, truth: np.ndarray, level: float = 0.95) -> np.ndarray:
     """Fraction of steps whose truth lies in the central ``level`` marginal interval, shape (n,)."""
-    if not 0.0 < level < 1.0:
-        raise InputError(f"level: expected a probability in (0, 1), got {level!r}")
-    half_width = scipy.stats.norm.ppf(0.5 + level / 2.0) * result.std
+    level = check_number("level", level, 0.0, 1.0)
+    half_width = scipy.stats.norm.ppf(0.5 + level / 2.0) * _result(result).std
     return np.mean(np.abs(_errors(result, truth)) <= half_width, axis=0)
 
 
@@ -49,6 +57,8 @@ def chi2_band(dof: int, count: int, level: float = 0.95) -> tuple[float, float]:
     For NEES averaged over N Monte Carlo runs at one step (Bar-Shalom et al. 2001, sec. 5.4.2),
     or NIS averaged over time (innovations of a correct filter are independent).
     """
+    dof, count = check_integer("dof", dof), check_integer("count", count)
+    level = check_number("level", level, 0.0, 1.0)
     low, high = scipy.stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], df=dof * count)
     return float(low / count), float(high / count)
 
@@ -58,6 +68,8 @@ def _whitened_innovations(result: FilterResult) -> tuple[np.ndarray, np.ndarray]
 
     Returns (T, m) whitened values (NaN where missing) and the number observed per step.
     """
+    if not isinstance(result, FilterResult):
+        raise InputError(f"result: expected a FilterResult, got {type(result).__name__}")
     innovation, cov = result.innovation, result.innovation_cov
     out = np.full(innovation.shape, np.nan)
     counts = np.zeros(innovation.shape[0], dtype=int)
@@ -86,7 +98,7 @@ def ljung_box(series: np.ndarray, lags: int = 10) -> tuple[float, float]:
     Q = T (T + 2) sum_k r_k^2 / (T - k) ~ chi^2(lags) for white noise (Ljung & Box 1978).
     NaN entries are dropped first.
     """
-    values = np.asarray(series, dtype=float).ravel()
+    values = as_float_array("series", series).ravel()
     values = values[~np.isnan(values)]
     size = values.size
     if not isinstance(lags, int) or not 1 <= lags < size:

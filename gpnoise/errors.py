@@ -19,3 +19,12 @@ class LengthscaleWarning(UserWarning):
 
 class CostWarning(UserWarning):
     """A computation is estimated to run long (see :mod:`gpnoise.budget`)."""
+
+
+def shown(value: object) -> str:
+    """A value as a message shows it: numpy scalars as plain numbers (1e+16, not np.float64(1e+16))."""
+    import numpy as np
+
+    if isinstance(value, np.generic) and np.ndim(value) == 0:
+        value = value.item()
+    return repr(value)

@@ -29,7 +29,7 @@ from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.kernels.families import Family, family
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
-from gpnoise.validation import check_measurements, check_times, regular_spacing
+from gpnoise.validation import check_choice, check_measurements, check_times, regular_spacing
 
 DRAW_METHODS = ("augmented", "ar", "paper", "paper_conditioned", "kalman")
 
@@ -255,8 +255,7 @@ def filter_draws(
     threads; "paper" runs its batched NumPy recursion over all draws of a chunk at once.
     """
     system = check_system(system)
-    if method not in DRAW_METHODS:
-        raise InputError(f"method: expected one of {', '.join(DRAW_METHODS)}, got {method!r}")
+    check_choice("method", method, DRAW_METHODS)
     fam = family(kernel)
     if params is None:
         raise InputError("params: give a dict of draws or a fit_posterior DataTree")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.stats
 
+from gpnoise._arrays import as_float_array
 from gpnoise.errors import InputError
 
 
@@ -16,11 +17,20 @@ def acf(v: np.ndarray, max_lag: int = 30) -> np.ndarray:
     computed for all lags at once by FFT in O(T log T). An axis that never varies has no
     autocorrelation: its column is NaN.
     """
-    values = np.asarray(v, dtype=float)
+    values = as_float_array("v", v)
     values = values[:, None] if values.ndim == 1 else values
+    if values.ndim != 2 or values.shape[0] == 0:
+        raise InputError(f"v: expected a series of shape (T, m) or (T,), got shape {np.shape(values)}")
     if isinstance(max_lag, bool) or not isinstance(max_lag, int) or max_lag < 0 or max_lag >= values.shape[0]:
         raise InputError(f"max_lag: expected an integer in [0, T) = [0, {values.shape[0]}), got {max_lag!r}")
-    centred = np.nan_to_num(values - np.nanmean(values, axis=0))
+    if np.any(np.isinf(values)):
+        raise InputError("v: contains infinite values (use NaN for a missing value)")
+    if np.all(np.isnan(values)):
+        raise InputError("v: every value is missing")
+    largest = np.max(np.abs(np.nan_to_num(values)), axis=0)
+    # Correlation is scale-free: work in units of each axis's largest value, so squares cannot overflow.
+    units = np.where(largest > 0, largest, 1.0)
+    centred = np.nan_to_num(values / units - np.nanmean(values / units, axis=0))
     size = 1 << int(np.ceil(np.log2(2 * values.shape[0])))
     spectrum = np.fft.rfft(centred, n=size, axis=0)
     products = np.fft.irfft(spectrum * np.conj(spectrum), n=size, axis=0)[: max_lag + 1]

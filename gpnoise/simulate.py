@@ -6,17 +6,27 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gpnoise._arrays import as_float_array
 from gpnoise.errors import InputError
 from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system, per_step
-from gpnoise.validation import check_kernels, check_times
+from gpnoise.validation import check_integer, check_kernels, check_rng, check_times
 
 
 def _psd_sqrt(cov: np.ndarray) -> np.ndarray:
     """A square root S with S S^T = cov for a PSD (possibly singular) matrix, shape (..., d, d)."""
     values, vectors = np.linalg.eigh(cov)
     return vectors * np.sqrt(np.clip(values, 0.0, None))[..., None, :]
+
+
+def _simulation_times(t: object) -> np.ndarray:
+    if t is None:
+        raise InputError("t: simulation needs the times, an increasing array")
+    times = as_float_array("t", t).ravel()
+    if times.size == 0:
+        raise InputError("t: simulation needs at least one time")
+    return check_times(times, times.size)
 
 
 def noise(kernel: Kernel, t: np.ndarray, axes: int = 1, rng: np.random.Generator | int | None = None) -> np.ndarray:
@@ -37,8 +47,9 @@ def noise(kernel: Kernel, t: np.ndarray, axes: int = 1, rng: np.random.Generator
     -------
     ndarray, shape (T, axes)
     """
-    rng = np.random.default_rng(rng)
-    times = check_times(t, np.size(t))
+    rng = check_rng(rng)
+    times = _simulation_times(t)
+    axes = check_integer("axes", axes)
     if not isinstance(kernel, Kernel):
         raise InputError(f"kernel: expected a gpnoise Kernel, got {kernel!r}")
     num_steps = times.size
@@ -73,11 +84,12 @@ def trajectory(
     rng: np.random.Generator | int | None = None,
 ) -> Trajectory:
     """Simulate x_0 ~ N(x0, P0), x_{k+1} = F_k x_k + w_k, z_k = H x_k + v_k with GP noise v."""
-    rng = np.random.default_rng(rng)
-    times = check_times(t, np.size(t))
+    rng = check_rng(rng)
+    times = _simulation_times(t)
     num_steps = times.size
+    system = check_system(system)
     kernels = check_kernels(noise_kernel, system.measurement_dim)
-    F, Q = per_step(check_system(system), times)
+    F, Q = per_step(system, times)
     roots = _psd_sqrt(Q)
     states = np.empty((num_steps, system.state_dim))
     states[0] = system.x0 + _psd_sqrt(system.P0) @ rng.standard_normal(system.state_dim)

@@ -10,6 +10,7 @@ from gpnoise._arrays import as_float_array, read_only
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.kernels.state_space import Block, discretise
+from gpnoise.validation import check_integer, check_number
 
 
 def _as_matrix_stack(name: str, value: object, rows: int | None, cols: int | None) -> np.ndarray:
@@ -199,7 +200,9 @@ class ContinuousLinear:
 
     def at(self, dt: float | np.ndarray) -> LinearGaussian:
         """The exact discrete system for one step ``dt`` (or per-step stacks for an array of gaps)."""
-        gaps = np.atleast_1d(np.asarray(dt, dtype=float))
+        gaps = np.atleast_1d(as_float_array("dt", dt))
+        if gaps.ndim != 1 or gaps.size == 0:
+            raise InputError(f"dt: expected a step or a 1-d array of gaps, got shape {np.shape(dt)}")
         if not np.all(np.isfinite(gaps)) or np.any(gaps <= 0):
             raise InputError("dt: time steps must be positive and finite")
         F, Q = discretise(self.A, self.L @ self.Qc @ self.L.T, self._blocks(), gaps)
@@ -224,8 +227,9 @@ def check_system(system: object) -> LinearGaussian | ContinuousLinear:
 def _kinematic(order: int, intensity: float, dims: int, prior_var: float, name: str, dt) -> ContinuousLinear:
     """Per axis, the state (position, velocity, ...) of ``order`` derivatives driven by white noise;
     the discrete system for a step (or per-step stacks) when ``dt`` is given."""
-    if not np.isfinite(intensity) or intensity < 0:
-        raise InputError(f"{name}: must be non-negative and finite, got {intensity!r}")
+    intensity = check_number(name, intensity, 0.0, None, inclusive=True)
+    prior_var = check_number("prior_var", prior_var, 0.0)
+    dims = check_integer("dims", dims)
     eye, unit = np.eye(dims), np.eye(order)
     system = ContinuousLinear(
         A=np.kron(eye, np.eye(order, k=1)),

@@ -11,7 +11,7 @@ import numpy as np
 
 from gpnoise._arrays import as_float_array
 from gpnoise._constants import REGULAR_GRID_RTOL
-from gpnoise.errors import InputError
+from gpnoise.errors import InputError, shown
 from gpnoise.kernels import Kernel
 
 
@@ -42,7 +42,8 @@ def check_times(t: object, num_steps: int) -> np.ndarray:
     if bad.size:
         i = int(bad[0]) + 1
         raise InputError(
-            f"t: times must be strictly increasing; t[{i}] = {times[i]!r} follows t[{i - 1}] = {times[i - 1]!r}"
+            f"t: times must be strictly increasing; t[{i}] = {shown(times[i])} "
+            f"follows t[{i - 1}] = {shown(times[i - 1])}"
         )
     return times
 
@@ -70,3 +71,45 @@ def regular_spacing(times: np.ndarray) -> float:
     if np.max(np.abs(gaps - spacing)) > REGULAR_GRID_RTOL * spacing:
         raise InputError("t: the 'ar' method needs a regular time grid; use 'augmented' or 'exact' for irregular times")
     return spacing
+
+
+def check_choice(name: str, value: object, choices: Sequence[str]) -> str:
+    """``value`` if it is one of the strings ``choices``; InputError listing them otherwise."""
+    if not isinstance(value, str) or value not in choices:
+        raise InputError(f"{name}: expected one of {', '.join(choices)}, got {shown(value)}")
+    return value
+
+
+def check_integer(name: str, value: object, minimum: int = 1) -> int:
+    """``value`` as an int >= ``minimum`` (not a bool or a float); InputError otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise InputError(f"{name}: expected an integer >= {minimum}, got {shown(value)}")
+    return int(value)
+
+
+def check_rng(rng: object) -> np.random.Generator:
+    """A NumPy Generator from a seed, a Generator or None; InputError for anything else."""
+    if isinstance(rng, bool):
+        raise InputError(f"rng: expected a seed (a non-negative integer) or a numpy Generator, got {rng!r}")
+    try:
+        return np.random.default_rng(rng)
+    except (TypeError, ValueError):
+        raise InputError(
+            f"rng: expected a seed (a non-negative integer) or a numpy Generator, got {shown(rng)}"
+        ) from None
+
+
+def check_number(name: str, value: object, low: float | None = None, high: float | None = None,
+                 inclusive: bool = False) -> float:  # fmt: skip
+    """A finite real scalar (not a bool, not text) within (low, high), or [low, high] if ``inclusive``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise InputError(f"{name}: expected a number, got {shown(value)}")
+    number = float(value)
+    below = low is not None and (number < low if inclusive else number <= low)
+    above = high is not None and (number > high if inclusive else number >= high)
+    if not np.isfinite(number) or below or above:
+        bounds = (
+            f"{'[' if inclusive else '('}{low if low is not None else '-inf'}, {high if high is not None else 'inf'}"
+        )
+        raise InputError(f"{name}: expected a finite number in {bounds}{']' if inclusive else ')'}, got {shown(value)}")
+    return number

@@ -633,3 +633,62 @@ def test_environment_memory_limit_parser_accepts_units():
     assert _parse_bytes("512m") == 512 * 2**20
     assert _parse_bytes("1000") == 1000
     assert os.environ.get("GPNOISE_MEMORY_LIMIT") is None
+
+
+def _entry_points():
+    """Every public entry point with valid arguments: name -> (function, kwargs)."""
+    t = 0.1 * np.arange(12)
+    z = np.sin(t)[:, None] * 0.1
+    system = gpnoise.random_walk(1.0, 1)
+    result = gpnoise.filter(system, z, t, NOISE)
+    truth = np.zeros((12, 1))
+    params = {"variance": np.array([1e-2]), "lengthscale": np.array([0.5]), "white_variance": np.array([1e-4])}
+    est = gpnoise.data.Trajectory(t, np.c_[np.sin(t), np.cos(t), t], None)
+    return {
+        "filter": (gpnoise.filter, {"system": system, "z": z, "t": t, "noise": NOISE, "method": "augmented"}),
+        "smooth": (gpnoise.smooth, {"system": system, "z": z, "t": t, "noise": NOISE, "method": "augmented"}),
+        "filter_draws": (gpnoise.filter_draws, {"system": system, "z": z, "t": t, "kernel": "matern32+white",
+                                                "params": params, "method": "augmented"}),
+        "log_likelihood": (gpnoise.log_likelihood, {"v": z, "t": t, "kernel": NOISE}),
+        "fit_ml2": (gpnoise.fit_ml2, {"v": z, "t": t, "kernel": "exponential", "restarts": 1}),
+        "compare": (gpnoise.compare, {"v": z, "t": t, "kernels": ["white", "exponential"], "method": "ml2"}),
+        "simulate.noise": (gpnoise.simulate.noise, {"kernel": NOISE, "t": t, "axes": 1, "rng": 0}),
+        "simulate.trajectory": (gpnoise.simulate.trajectory, {"system": system, "t": t, "noise_kernel": NOISE,
+                                                               "rng": 0}),
+        "rmse": (gpnoise.diagnostics.rmse, {"result": result, "truth": truth}),
+        "nees": (gpnoise.diagnostics.nees, {"result": result, "truth": truth}),
+        "coverage": (gpnoise.diagnostics.coverage, {"result": result, "truth": truth, "level": 0.9}),
+        "ljung_box": (gpnoise.diagnostics.ljung_box, {"series": z[:, 0], "lags": 3}),
+        "chi2_band": (gpnoise.diagnostics.chi2_band, {"dof": 1, "count": 10, "level": 0.95}),
+        "constant_velocity": (gpnoise.constant_velocity, {"dt": None, "accel_var": 1.0, "dims": 2, "prior_var": 1.0}),
+        "random_walk": (gpnoise.random_walk, {"position_var": 1.0, "dims": 1, "prior_var": 1.0, "dt": 0.1}),
+        "Matern32": (Matern32, {"variance": 1.0, "lengthscale": 1.0}),
+        "associate": (gpnoise.data.associate, {"estimate_t": t, "reference_t": t, "max_dt": 0.01}),
+        "position_error": (gpnoise.data.position_error, {"estimate": est, "reference": est, "max_dt": 0.01,
+                                                         "align": "se3", "min_pairs": 3}),
+        "acf": (gpnoise.series.acf, {"v": z, "max_lag": 3}),
+    }  # fmt: skip
+
+
+ENTRY_POINTS = _entry_points()
+SLOTS = [(name, arg) for name, (_, kwargs) in ENTRY_POINTS.items() for arg in kwargs]
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(slot=st.sampled_from(SLOTS), garbage=GARBAGE)
+def test_every_entry_point_answers_garbage_with_input_error_or_a_finite_answer(slot, garbage):
+    name, arg = slot
+    function, kwargs = ENTRY_POINTS[name]
+    with warnings.catch_warnings():
+        for category in (CostWarning, LengthscaleWarning, DenseLikelihoodWarning):
+            warnings.simplefilter("ignore", category)
+        try:
+            answer = function(**{**kwargs, arg: garbage})
+        except InputError as error:
+            assert "\n" not in str(error)
+            return
+    for field in ("mean", "cov", "log_pred", "total"):
+        if not isinstance(answer, np.ndarray) and isinstance(getattr(answer, field, None), (np.ndarray, float)):
+            assert np.all(np.isfinite(getattr(answer, field))), (name, arg, field)
+    if isinstance(answer, (np.ndarray, float)):
+        assert np.all(np.isfinite(answer) | np.isnan(np.asarray(answer))), (name, arg)  # NaN: an undefined ACF

@@ -26,7 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise._arrays import read_text
-from gpnoise.errors import InputError
+from gpnoise.errors import InputError, shown
 
 FORMATS = ("tum", "kitti", "euroc", "csv")
 ALIGNMENTS = ("se3", "sim3", "none")
@@ -74,7 +74,7 @@ def _finish(path: Path, times: np.ndarray, position: np.ndarray, orientation: np
     if np.any(np.diff(times) < 0):
         i = int(np.flatnonzero(np.diff(times) < 0)[0]) + 1
         raise InputError(
-            f"{path}: timestamps must not decrease (pose {i + 1} at t = {times[i]!r} after {times[i - 1]!r})"
+            f"{path}: timestamps must not decrease (pose {i + 1} at t = {shown(times[i])} after {shown(times[i - 1])})"
         )
     repeated = np.concatenate([[False], np.diff(times) == 0])
     if repeated.any():
@@ -295,8 +295,17 @@ def position_error(
     ``align_fraction`` < 1 fits the alignment on the first fraction of the associated pairs
     only (then applies it to all), so that a later test part does not leak into it.
     """
-    if align not in ALIGNMENTS:
-        raise InputError(f"align: expected one of {', '.join(ALIGNMENTS)}, got {align!r}")
+    for name, value in (("estimate", estimate), ("reference", reference)):
+        if not isinstance(value, Trajectory):
+            raise InputError(
+                f"{name}: expected a gpnoise.data.Trajectory (read_trajectory), got {type(value).__name__}"
+            )
+    if not isinstance(align, str) or align not in ALIGNMENTS:
+        raise InputError(f"align: expected one of {', '.join(ALIGNMENTS)}, got {shown(align)}")
+    if isinstance(min_pairs, bool) or not isinstance(min_pairs, (int, np.integer)) or min_pairs < 3:
+        raise InputError(
+            f"min_pairs: expected an integer >= 3 (a rigid fit needs three points), got {shown(min_pairs)}"
+        )
     if not (isinstance(align_fraction, (int, float)) and 0.0 < align_fraction <= 1.0):
         raise InputError(f"align_fraction: expected a number in (0, 1], got {align_fraction!r}")
     i, j = associate(estimate.t, reference.t, max_dt)

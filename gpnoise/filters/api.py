@@ -29,7 +29,7 @@ from gpnoise.filters.result import FIELDS, FilterResult, SmootherResult
 from gpnoise.filters.steps import rts
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
-from gpnoise.validation import check_kernels, check_measurements, check_times, regular_spacing
+from gpnoise.validation import check_choice, check_kernels, check_measurements, check_times, regular_spacing
 
 METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar")
 
@@ -166,8 +166,7 @@ def filter_chunks(
     piece to the next, so the pieces are exactly the rows of one :func:`filter` run, with memory
     bounded by the piece; the other methods need the whole history and yield one piece.
     """
-    if method not in METHODS:
-        raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    check_choice("method", method, METHODS)
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 2:
         raise InputError(f"chunk: expected an integer >= 2, got {chunk!r}")
     system, z, times, kernels = _checked(system, z, t, noise)
@@ -232,8 +231,7 @@ def filter(  # noqa: A001 - the public name the design asks for
     -------
     FilterResult
     """
-    if method not in METHODS:
-        raise InputError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    check_choice("method", method, METHODS)
     system, z, times, kernels = _checked(system, z, t, noise)
     window = check_window(method, window)
     check_cost(method, system, z, window)
@@ -260,15 +258,20 @@ def smooth(
     Parameters as in :func:`filter`; ``method`` is "augmented" (O(T), state-space kernels)
     or "exact" (dense, any kernel).
     """
-    if method not in ("augmented", "exact"):
-        raise InputError(f"method: smoothing supports 'augmented' or 'exact', got {method!r}")
+    check_choice("method", method, ("augmented", "exact"))
     system, z, times, kernels = _checked(system, z, t, noise)
     check_cost(method, system, z, None)
     if method == "exact":
-        return exact_smoother(system, z, times, kernels)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            result = exact_smoother(system, z, times, kernels)
+        if not (np.isfinite(result.mean).all() and np.isfinite(result.cov).all()):
+            raise InputError("system: the smoother's moments overflowed; check F, Q, P0 and the scale of z")
+        return result
     model, moments = run_core(system, z, times, kernels, "augmented", None, keep=-1)
     n = system.state_dim
     transition = model.transition[0][model.gap[1:]]
-    full = moments.result.member(0)
+    full = check_finite(moments.result.member(0), z, times)
     mean, cov = rts(full.mean, full.cov, full.predicted_mean, full.predicted_cov, transition)
+    if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+        raise InputError("system: the smoother's moments overflowed; check F, Q, P0 and the scale of z")
     return SmootherResult("augmented", mean[:, :n], cov[:, :n, :n])

@@ -128,7 +128,15 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
                 stacklevel=2,
             )
         for axis in axes:
-            log_pred[:, axis] = _dense_axis(k, times, values[:, axis])
+            with np.errstate(over="ignore", invalid="ignore"):
+                log_pred[:, axis] = _dense_axis(k, times, values[:, axis])
+    bad = np.flatnonzero(~np.isfinite(log_pred).all(axis=1))
+    if bad.size:
+        step = int(bad[0])
+        raise InputError(
+            f"v: log p(v_{step} | v_<{step}) is not finite (t = {float(times[step]):.6g}, largest |v| there "
+            f"{float(np.nanmax(np.abs(values[step]))):.3g}): the value or the kernel is beyond floating-point range"
+        )
     return Likelihood(float(np.sum(log_pred)), log_pred)
 
 

@@ -29,7 +29,7 @@ from pytensor.graph.op import Op
 from pytensor.link.numba.dispatch import numba_funcify
 from pytensor.link.numba.dispatch.basic import generate_fallback_impl
 
-from gpnoise.errors import InputError
+from gpnoise.errors import InputError, shown
 from gpnoise.fit.likelihood import (
     check_series,
     family_log_likelihood,
@@ -218,7 +218,7 @@ def fit_posterior(
     """
     for name, value in (("draws", draws), ("tune", tune), ("chains", chains)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "tune" else 1):
-            raise InputError(f"{name}: expected a positive integer, got {value!r}")
+            raise InputError(f"{name}: expected a positive integer, got {shown(value)}")
     if sampler not in ("pymc", "nutpie"):
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
     values, times = check_series(v, t)
@@ -237,23 +237,40 @@ def fit_posterior(
         )
     posterior = tree["posterior"].to_dataset()
     samples = {name: posterior[name].values for name in fam.param_names}
-    pointwise = pointwise_log_likelihood(fam, samples, times, values)
     chain_coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values}
+    tree["log_likelihood"], tree["observed_data"] = _likelihood_groups(fam, samples, chain_coords, times, values)
+    tree.attrs["gpnoise_family"] = fam.name
+    tree.attrs["gpnoise_method"] = "nuts"
+    return tree
+
+
+def _likelihood_groups(fam: Family, samples: Mapping[str, np.ndarray], chain_coords: dict, times, values):
+    """The log_likelihood (one-step predictive densities per draw) and observed_data groups."""
+    pointwise = pointwise_log_likelihood(fam, samples, times, values)
     axis = np.arange(values.shape[1])
     observed = ~np.isnan(values)
     if observed.all():
         coords = {"time": times, "axis": axis}
-        tree["log_likelihood"] = xr.Dataset(
+        log_likelihood = xr.Dataset(
             {"v": (("chain", "draw", "time", "axis"), pointwise)}, coords={**chain_coords, **coords}
         )
-        tree["observed_data"] = xr.Dataset({"v": (("time", "axis"), values)}, coords=coords)
-    else:
-        # Missing cells carry no likelihood term; PSIS needs them absent, not zero.
-        rows, cols = np.nonzero(observed)
-        coords = {"time": ("obs", times[rows]), "axis": ("obs", axis[cols])}
-        tree["log_likelihood"] = xr.Dataset(
-            {"v": (("chain", "draw", "obs"), pointwise[..., rows, cols])}, coords={**chain_coords, **coords}
-        )
-        tree["observed_data"] = xr.Dataset({"v": (("obs",), values[rows, cols])}, coords=coords)
+        return log_likelihood, xr.Dataset({"v": (("time", "axis"), values)}, coords=coords)
+    # Missing cells carry no likelihood term; PSIS needs them absent, not zero.
+    rows, cols = np.nonzero(observed)
+    coords = {"time": ("obs", times[rows]), "axis": ("obs", axis[cols])}
+    log_likelihood = xr.Dataset(
+        {"v": (("chain", "draw", "obs"), pointwise[..., rows, cols])}, coords={**chain_coords, **coords}
+    )
+    return log_likelihood, xr.Dataset({"v": (("obs",), values[rows, cols])}, coords=coords)
+
+
+def posterior_tree(fam: Family, samples: Mapping[str, np.ndarray], times, values):
+    """A DataTree shaped like :func:`fit_posterior`'s from draws (chain, draw) of each parameter."""
+    first = np.asarray(samples[fam.param_names[0]])
+    chain_coords = {"chain": np.arange(first.shape[0]), "draw": np.arange(first.shape[1])}
+    posterior = xr.Dataset({name: (("chain", "draw"), np.asarray(samples[name])) for name in fam.param_names},
+                           coords=chain_coords)  # fmt: skip
+    log_likelihood, observed = _likelihood_groups(fam, samples, chain_coords, times, values)
+    tree = xr.DataTree.from_dict({"posterior": posterior, "log_likelihood": log_likelihood, "observed_data": observed})
     tree.attrs["gpnoise_family"] = fam.name
     return tree

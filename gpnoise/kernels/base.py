@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gpnoise.errors import InputError
+from gpnoise.errors import InputError, shown
 from gpnoise.kernels.state_space import StateSpaceForm, block_diagonal, kronecker
 
 #: Parameter magnitudes a kernel accepts: beyond them a discretisation's powers (lambda^5 for
@@ -23,11 +23,11 @@ DEFAULT_RANGE = (1e-100, 1e100)
 def check_positive(owner: str, name: str, value: object) -> float:
     """Return ``value`` as a float, or raise InputError naming the owner and parameter."""
     if isinstance(value, (bool, str, bytes)):
-        raise InputError(f"{owner}: {name} must be a positive number, got {value!r}")
+        raise InputError(f"{owner}: {name} must be a positive number, got {shown(value)}")
     try:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
-        raise InputError(f"{owner}: {name} must be a positive number, got {value!r}") from None
+        raise InputError(f"{owner}: {name} must be a positive number, got {shown(value)}") from None
     if not math.isfinite(number) or number <= 0.0:
         raise InputError(f"{owner}: {name} must be positive and finite, got {number!r}")
     low, high = PARAMETER_RANGE.get(name, DEFAULT_RANGE)

@@ -1,0 +1,237 @@
+"""The posterior mode (MAP) and a Laplace approximation there: between ML-II and NUTS.
+
+Both use the model :func:`gpnoise.fit.posterior.build_model` builds for NUTS: the same
+priors (defaults and overrides), the same likelihood Op through the one Kalman core with its
+exact gradient, the same unconstrained parameters (log for the default LogNormal priors).
+
+- :func:`fit_map` maximises log p(v | theta) + log p(theta) in theta, which is what
+  ``pymc.find_MAP`` does (no Jacobian of the transform), optimised on the unconstrained
+  scale with L-BFGS-B.
+- :func:`fit_laplace` approximates the posterior of the unconstrained parameters eta by a
+  Gaussian N(eta*, H^-1) at their own mode eta* (with the Jacobian: the density NUTS samples),
+  H the negative Hessian there, by central differences of the exact gradient. Its draws are
+  returned as a DataTree shaped like :func:`gpnoise.fit_posterior`'s, so ``arviz.summary``,
+  ``gpnoise.compare`` and ``gpnoise.filter_draws`` take it unchanged.
+
+The Laplace approximation is exact only for a Gaussian posterior: good on long series, where
+the likelihood dominates; on short ones the lengthscale's posterior is skewed and NUTS is
+the reference (the README's plug-in table shows both).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+import scipy.optimize
+
+from gpnoise.errors import InputError
+from gpnoise.fit.likelihood import check_series, family_log_likelihood
+from gpnoise.fit.posterior import PriorFactory, build_model, posterior_tree
+from gpnoise.kernels import Kernel
+from gpnoise.kernels.families import Family, family
+from gpnoise.validation import check_integer, check_rng
+
+#: Relative step of the central differences of the exact gradient (on the unconstrained scale).
+HESSIAN_STEP = 1e-4
+
+
+@dataclass(frozen=True)
+class MAPResult:
+    """The posterior mode of a kernel family's hyperparameters.
+
+    Attributes
+    ----------
+    family : str
+    params : mapping of str to float   the mode (read-only)
+    log_posterior : float              log p(v | params) + log p(params), up to the evidence
+    log_likelihood : float             log p(v | params)
+    kernel : Kernel
+    converged : bool                   whether L-BFGS-B reported success
+    message : str
+    log_pred : ndarray, shape (T, m)   one-step predictive log densities at the mode
+    """
+
+    family: str
+    params: MappingProxyType
+    log_posterior: float
+    log_likelihood: float
+    kernel: Kernel
+    converged: bool
+    message: str
+    log_pred: np.ndarray
+
+
+class _Posterior:
+    """log p(eta | v) and its gradient on the unconstrained scale, and eta -> theta, compiled once."""
+
+    def __init__(self, model, fam: Family, jacobian: bool):
+        import pytensor
+
+        outputs = {var.name: var for var in model.unobserved_value_vars}
+        self.value_vars = [model.rvs_to_values[model[name]] for name in fam.param_names]
+        logp = model.logp(jacobian=jacobian)
+        grads = pytensor.gradient.grad(logp, self.value_vars)
+        # The Python linker: the graph is a few scalar priors and the one likelihood Op (compiled
+        # already); numba would spend ~10 s compiling the graph for a few dozen evaluations.
+        self._logp_grad = model.compile_fn([logp, *grads], inputs=self.value_vars, point_fn=False, mode="FAST_COMPILE")
+        self._natural = model.compile_fn(
+            [outputs[name] for name in fam.param_names], inputs=self.value_vars, point_fn=False, mode="FAST_COMPILE"
+        )
+        start = model.initial_point()
+        self.start = np.array([float(start[var.name]) for var in self.value_vars])
+
+    def __call__(self, eta: np.ndarray) -> tuple[float, np.ndarray]:
+        logp, *grads = self._logp_grad(*(np.asarray(x) for x in eta))
+        return float(logp), np.array([float(g) for g in grads])
+
+    def natural(self, eta: np.ndarray) -> np.ndarray:
+        return np.array([float(x) for x in self._natural(*(np.asarray(x) for x in eta))])
+
+
+def _mode(posterior: _Posterior, starts: list[np.ndarray]) -> scipy.optimize.OptimizeResult:
+    def objective(eta: np.ndarray) -> tuple[float, np.ndarray]:
+        logp, grad = posterior(eta)
+        if not (np.isfinite(logp) and np.all(np.isfinite(grad))):
+            return 1e300, np.zeros_like(eta)
+        return -logp, -grad
+
+    best = None
+    for start in starts:
+        result = scipy.optimize.minimize(objective, start, jac=True, method="L-BFGS-B")
+        if best is None or result.fun < best.fun:
+            best = result
+    if not best.fun < 1e300:
+        raise InputError("v: the posterior density is not finite at any starting point; check the series")
+    return best
+
+
+def _starts(posterior: _Posterior, model, fam: Family, values: np.ndarray, times: np.ndarray) -> list[np.ndarray]:
+    """The priors' initial point, and the ML-II optimum when the transforms are logarithms."""
+    starts = [posterior.start]
+    if all(var.name.endswith("_log__") for var in posterior.value_vars):
+        import warnings
+
+        from gpnoise.errors import LengthscaleWarning
+        from gpnoise.fit.ml2 import fit_ml2
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", LengthscaleWarning)  # a degenerate ML-II start is still a start
+            ml2 = fit_ml2(values, times, fam, restarts=1)
+        starts.append(np.log([ml2.params[name] for name in fam.param_names]))
+    return starts
+
+
+def fit_map(
+    v: object,
+    t: object = None,
+    kernel: str | Family = "matern32",
+    priors: Mapping[str, PriorFactory] | None = None,
+) -> MAPResult:
+    """The posterior mode of a kernel family's hyperparameters under :func:`gpnoise.fit_posterior`'s priors.
+
+    Parameters
+    ----------
+    v : array_like, shape (T, m) or (T,)    noise series, NaN for missing; axes share the parameters
+    t : array_like, shape (T,), optional
+    kernel : family name ("matern32", "matern32+white", ...)
+    priors : overrides of :func:`gpnoise.fit.posterior.default_priors`, by parameter name
+
+    Returns
+    -------
+    MAPResult
+    """
+    values, times = check_series(v, t)
+    fam = family(kernel)
+    model = build_model(values, times, fam, priors)
+    posterior = _Posterior(model, fam, jacobian=False)
+    best = _mode(posterior, _starts(posterior, model, fam, values, times))
+    theta = posterior.natural(best.x)
+    total, _, log_pred = family_log_likelihood(fam, theta, times, values, with_grad=False)
+    params = dict(zip(fam.param_names, map(float, theta), strict=True))
+    log_pred.flags.writeable = False
+    return MAPResult(
+        family=fam.name,
+        params=MappingProxyType(params),
+        log_posterior=-float(best.fun),
+        log_likelihood=float(total),
+        kernel=fam.kernel(params),
+        converged=bool(best.success),
+        message=str(best.message),
+        log_pred=log_pred,
+    )
+
+
+def negative_hessian(gradient, eta: np.ndarray) -> np.ndarray:
+    """-d^2 log p / d eta^2 by central differences of the exact gradient, symmetrised: (P, P)."""
+    size = eta.size
+    hessian = np.empty((size, size))
+    for j in range(size):
+        step = HESSIAN_STEP * max(1.0, abs(float(eta[j])))
+        up, down = eta.copy(), eta.copy()
+        up[j] += step
+        down[j] -= step
+        hessian[:, j] = -(gradient(up) - gradient(down)) / (2.0 * step)
+    return 0.5 * (hessian + hessian.T)
+
+
+def laplace_covariance(hessian: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+    """H^-1 for a positive definite negative Hessian H; InputError naming the flat direction otherwise."""
+    eigenvalues, eigenvectors = np.linalg.eigh(hessian)
+    if not np.all(np.isfinite(eigenvalues)) or eigenvalues[0] <= 1e-10 * max(abs(eigenvalues[-1]), 1e-300):
+        worst = names[int(np.argmax(np.abs(eigenvectors[:, 0])))] if np.all(np.isfinite(eigenvectors)) else names[0]
+        raise InputError(
+            f"laplace: the Hessian at the mode is not positive definite (smallest eigenvalue "
+            f"{eigenvalues[0]:.3g}, mostly along {worst}): the posterior is flat or not unimodal there; "
+            "use fit_posterior (NUTS) or a more informative prior on it"
+        )
+    return (eigenvectors / eigenvalues) @ eigenvectors.T
+
+
+def fit_laplace(
+    v: object,
+    t: object = None,
+    kernel: str | Family = "matern32",
+    priors: Mapping[str, PriorFactory] | None = None,
+    draws: int = 1000,
+    chains: int = 4,
+    random_seed: int | None = None,
+):
+    """A Laplace approximation of the hyperparameter posterior, as draws in a DataTree.
+
+    Parameters
+    ----------
+    v, t, kernel, priors : as :func:`fit_map`
+    draws, chains : draws per "chain" (independent Gaussian draws, grouped as ArviZ expects)
+    random_seed : int, optional
+
+    Returns
+    -------
+    xarray.DataTree
+        As :func:`gpnoise.fit_posterior`: groups posterior, log_likelihood, observed_data; and a
+        ``laplace`` group with the mode ``mean`` and ``covariance`` on the unconstrained scale
+        (dims param, param2). ``attrs``: gpnoise_family, gpnoise_method = "laplace".
+    """
+    import xarray as xr
+
+    draws, chains = check_integer("draws", draws), check_integer("chains", chains)
+    rng = check_rng(random_seed)
+    values, times = check_series(v, t)
+    fam = family(kernel)
+    model = build_model(values, times, fam, priors)
+    posterior = _Posterior(model, fam, jacobian=True)
+    best = _mode(posterior, _starts(posterior, model, fam, values, times))
+    covariance = laplace_covariance(negative_hessian(lambda eta: posterior(eta)[1], best.x), fam.param_names)
+    eta = rng.multivariate_normal(best.x, covariance, size=(chains, draws), method="eigh")
+    theta = np.array([posterior.natural(row) for row in eta.reshape(-1, eta.shape[-1])]).reshape(eta.shape)
+    samples = {name: theta[..., i] for i, name in enumerate(fam.param_names)}
+    tree = posterior_tree(fam, samples, times, values)
+    unconstrained = [var.name for var in posterior.value_vars]
+    tree["laplace"] = xr.Dataset(
+        {"mean": (("param",), best.x), "covariance": (("param", "param2"), covariance)},
+        coords={"param": unconstrained, "param2": unconstrained},
+    )
+    tree.attrs["gpnoise_method"] = "laplace"
+    return tree
