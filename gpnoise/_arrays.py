@@ -32,15 +32,28 @@ def read_only(array: object, dtype: type | None = float) -> np.ndarray:
     return out
 
 
-def read_text(path: Path) -> str:
-    """A file's text, or an InputError that names the file and says why in one line."""
+def read_bytes(path: Path) -> bytes:
+    """A file's bytes, or an InputError that names the file and says why in one line."""
     try:
-        return path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark is dropped
+        return path.read_bytes()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except IsADirectoryError:
         raise InputError(f"{path}: is a directory, not a file") from None
-    except UnicodeDecodeError as error:
-        raise InputError(f"{path}: not a text file (undecodable byte at offset {error.start})") from None
     except OSError as error:
         raise InputError(f"{path}: cannot read: {error.strerror or error}") from None
+
+
+def decode_text(path: Path, data: bytes) -> str:
+    """UTF-8 text (a byte-order mark is dropped); InputError for binary or undecodable bytes."""
+    if b"\x00" in data:
+        raise InputError(f"{path}: not a text file (NUL byte at offset {data.index(b'\x00')})")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as error:
+        raise InputError(f"{path}: not a text file (undecodable byte at offset {error.start})") from None
+
+
+def read_text(path: Path) -> str:
+    """A file's text, or an InputError that names the file and says why in one line."""
+    return decode_text(path, read_bytes(path))

@@ -40,19 +40,29 @@ def write_atomically(path: str | os.PathLike, write: Callable[[IO], None], flag:
 
     The previous content of ``path`` survives any failure; the error names ``flag`` and the path.
     """
+
+    def make(temporary: Path) -> None:
+        with open(temporary, "wb" if binary else "w", newline=None if binary else "") as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+
+    replace_atomically(path, make, flag)
+
+
+def replace_atomically(path: str | os.PathLike, make: Callable[[Path], None], flag: str) -> None:
+    """``make(temporary_path)`` writes a file beside ``path`` (a library that wants a path, e.g.
+    NetCDF); it is renamed into place, keeping the target's permissions, only when ``make`` returns."""
     target = Path(path)
     directory = target.parent if str(target.parent) else Path(".")
     try:
         handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".partial", dir=directory)
+        os.close(handle)
     except OSError as error:
         raise InputError(f"{flag}: cannot write {path}: {error.strerror or error}") from None
     try:
-        with os.fdopen(handle, "wb" if binary else "w", newline=None if binary else "") as stream:
-            write(stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        mode = target.stat().st_mode & 0o777 if target.exists() else 0o666 & ~_umask()
-        os.chmod(temporary, mode)
+        make(Path(temporary))
+        os.chmod(temporary, target.stat().st_mode & 0o777 if target.exists() else 0o666 & ~_umask())
         os.replace(temporary, target)
     except OSError as error:
         with contextlib.suppress(OSError):
@@ -69,27 +79,3 @@ def _umask() -> int:
     current = os.umask(0)
     os.umask(current)
     return current
-
-
-def replace_atomically(path: str | os.PathLike, make: Callable[[Path], None], flag: str) -> None:
-    """``make(temporary_path)`` writes a file beside ``path`` (a library that wants a path, e.g.
-    NetCDF); it is renamed into place only when ``make`` returns."""
-    target = Path(path)
-    directory = target.parent if str(target.parent) else Path(".")
-    try:
-        handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".partial", dir=directory)
-        os.close(handle)
-    except OSError as error:
-        raise InputError(f"{flag}: cannot write {path}: {error.strerror or error}") from None
-    try:
-        make(Path(temporary))
-        os.replace(temporary, target)
-    except OSError as error:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
-        reason = error.strerror or error
-        raise InputError(f"{flag}: cannot write {path}: {reason}; the previous file is unchanged") from None
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
-        raise

@@ -74,77 +74,30 @@ def _fit(args: argparse.Namespace) -> int:
     series = read_noise_csv(args.file)
     fam = family(args.kernel)
     say = (lambda text: print(text, file=sys.stderr)) if not args.json else (lambda text: None)
-    if args.method == "ml2":
+    if args.method in ("ml2", "map"):
+        from gpnoise.fit.laplace import fit_map
         from gpnoise.fit.ml2 import fit_ml2
 
-        fit = fit_ml2(series.v, series.t, fam, restarts=args.restarts, progress=True)
-        payload = {
-            "kernel": fam.name,
-            "method": "ml2",
-            "params": dict(fit.params),
-            "log_likelihood": fit.log_likelihood,
-        }
-    elif args.method == "map":
-        from gpnoise.fit.laplace import fit_map
-
-        fit = fit_map(series.v, series.t, fam)
-        payload = {
-            "kernel": fam.name,
-            "method": "map",
-            "params": dict(fit.params),
-            "log_likelihood": fit.log_likelihood,
-            "log_posterior": fit.log_posterior,
-        }
-    elif args.method == "laplace":
-        from gpnoise.fit.laplace import fit_laplace
-        from gpnoise.fit.likelihood import family_log_likelihood
-
-        tree = fit_laplace(series.v, series.t, fam, draws=args.draws, chains=args.chains, random_seed=args.seed)
-        posterior = tree["posterior"]
-        means = {name: float(posterior[name].mean()) for name in fam.param_names}
-        at_mean = family_log_likelihood(fam, np.array(list(means.values())), series.t, series.v, with_grad=False)[0]
-        payload = {
-            "kernel": fam.name,
-            "method": "laplace",
-            "params": means,
-            "log_likelihood": at_mean,
-            "diagnostics": {"sd": {name: float(posterior[name].std()) for name in fam.param_names}},
-        }
-        if args.out:
-            replace_atomically(args.out, tree.to_netcdf, "--out")
-            say(f"gpnoise fit: wrote {args.out}")
+        if args.method == "ml2":
+            fit = fit_ml2(series.v, series.t, fam, restarts=args.restarts, progress=True)
+        else:
+            fit = fit_map(series.v, series.t, fam)
+        payload = {"kernel": fam.name, "method": args.method, "params": dict(fit.params),
+                   "log_likelihood": fit.log_likelihood}  # fmt: skip
+        if args.method == "map":
+            payload["log_posterior"] = fit.log_posterior
     else:
-        import arviz as az
-
         from gpnoise.fit.likelihood import family_log_likelihood
-        from gpnoise.fit.posterior import fit_posterior
 
-        say(f"gpnoise fit: sampling {fam.name}, {args.chains} chains x ({args.tune} tune + {args.draws} draws) ...")
-        start = time.perf_counter()
-        tree = fit_posterior(
-            series.v,
-            series.t,
-            fam,
-            draws=args.draws,
-            tune=args.tune,
-            chains=args.chains,
-            random_seed=args.seed,
-            progressbar=sys.stderr.isatty() and not args.json,
-        )
-        say(f"gpnoise fit: sampled in {time.perf_counter() - start:.1f} s")
-        summary = az.summary(tree, var_names=list(fam.param_names), round_to="none")
+        tree, diagnostics = _sample(args, fam, series, say)
         means = {name: float(tree["posterior"][name].mean()) for name in fam.param_names}
         at_mean = family_log_likelihood(fam, np.array(list(means.values())), series.t, series.v, with_grad=False)[0]
         payload = {
             "kernel": fam.name,
-            "method": "nuts",
+            "method": args.method,
             "params": means,
             "log_likelihood": at_mean,
-            "diagnostics": {  # None where a diagnostic is undefined (r_hat of one chain)
-                "r_hat": {name: _finite_or_none(summary.loc[name, "r_hat"]) for name in fam.param_names},
-                "ess_bulk": {name: _finite_or_none(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
-                "divergences": int(tree["sample_stats"]["diverging"].sum()),
-            },
+            "diagnostics": diagnostics,
         }
         if args.out:
             replace_atomically(args.out, tree.to_netcdf, "--out")
@@ -168,6 +121,38 @@ def _fit(args: argparse.Namespace) -> int:
         if "diagnostics" in payload and "divergences" in payload["diagnostics"]:
             print(f"  divergences     {payload['diagnostics']['divergences']}")
     return 0
+
+
+def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
+    """A Laplace or NUTS posterior DataTree and its diagnostics (None where undefined)."""
+    if args.method == "laplace":
+        from gpnoise.fit.laplace import fit_laplace
+
+        tree = fit_laplace(series.v, series.t, fam, draws=args.draws, chains=args.chains, random_seed=args.seed)
+        return tree, {"sd": {name: float(tree["posterior"][name].std()) for name in fam.param_names}}
+    import arviz as az
+
+    from gpnoise.fit.posterior import fit_posterior
+
+    say(f"gpnoise fit: sampling {fam.name}, {args.chains} chains x ({args.tune} tune + {args.draws} draws) ...")
+    start = time.perf_counter()
+    tree = fit_posterior(
+        series.v,
+        series.t,
+        fam,
+        draws=args.draws,
+        tune=args.tune,
+        chains=args.chains,
+        random_seed=args.seed,
+        progressbar=sys.stderr.isatty() and not args.json,
+    )
+    say(f"gpnoise fit: sampled in {time.perf_counter() - start:.1f} s")
+    summary = az.summary(tree, var_names=list(fam.param_names), round_to="none")
+    return tree, {
+        "r_hat": {name: _finite_or_none(summary.loc[name, "r_hat"]) for name in fam.param_names},
+        "ess_bulk": {name: _finite_or_none(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
+        "divergences": int(tree["sample_stats"]["diverging"].sum()),
+    }
 
 
 def _finite_or_none(value: object) -> float | None:
@@ -274,11 +259,11 @@ def _load_config(path: str | None) -> dict:
     import json
     import tomllib
 
-    from gpnoise.data.noise_csv import _decode, _read_bytes
+    from gpnoise._arrays import read_text
 
     file = Path(path)
     kind = "JSON" if file.suffix.lower() == ".json" else "TOML"
-    text = _decode(file, _read_bytes(file))
+    text = read_text(file)
     try:
         config = json.loads(text) if kind == "JSON" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as error:

@@ -114,19 +114,24 @@ def format_table(rows: Sequence[ComparisonRow]) -> str:
 
 @dataclass(frozen=True)
 class PluginRow:
-    """Calibration of the ML-II plug-in against the posterior mixture for one training length.
+    """Calibration of each way of fitting the noise, for one training length.
 
-    coverage95 and nees are averaged over seeds and test steps; lengthscale_ratio is the
-    median of ML-II lengthscale / truth (its spread shows how uncertain a short series is).
+    coverage95, nees and fit_seconds map a method ("ml2", "map": plug-ins; "laplace", "nuts":
+    posterior mixtures) to its 95% coverage and NEES, averaged over seeds and test steps, and
+    the median wall time of one fit; lengthscale_ratio is the median ML-II lengthscale / truth
+    (its spread shows how uncertain a short series is).
     """
 
     train_steps: int
-    plugin_coverage95: float
-    posterior_coverage95: float
-    plugin_nees: float
-    posterior_nees: float
+    coverage95: dict
+    nees: dict
+    fit_seconds: dict
     lengthscale_ratio_median: float
     lengthscale_ratio_iqr: tuple[float, float]
+
+
+#: The fits compared by :func:`plugin_vs_posterior`, in table order.
+PLUGIN_METHODS = ("ml2", "map", "laplace", "nuts")
 
 
 def plugin_vs_posterior(
@@ -136,14 +141,16 @@ def plugin_vs_posterior(
     draws: int = 500,
     mixture_draws: int = 200,
 ) -> list[PluginRow]:
-    """Does propagating the noise posterior calibrate better than the ML-II plug-in?
+    """Does propagating the noise posterior calibrate better than a plug-in?
 
     Truth: Matern-3/2 + white noise (variance 1, lengthscale 2 s, white 0.05), sampled at
-    10 Hz. For each seed, a training noise series of ``train_steps`` is fitted by ML-II and
-    by NUTS; a separate constant-velocity run of ``test_steps`` measured through the true
-    noise is filtered with the plug-in (one draw) and with the posterior mixture.
+    10 Hz. For each seed, a training noise series of ``train_steps`` is fitted by ML-II, by
+    the MAP, by a Laplace posterior and by NUTS (the last three under the same priors); a
+    separate constant-velocity run of ``test_steps`` measured through the true noise is
+    filtered with each plug-in (one draw) and each posterior mixture.
     """
-    from gpnoise.fit.posterior import fit_posterior
+    import time
+
     from gpnoise.posterior import filter_draws
 
     truth = {"variance": 1.0, "lengthscale": 2.0, "white_variance": 0.05}
@@ -152,37 +159,60 @@ def plugin_vs_posterior(
     system = constant_velocity(dt=0.1, accel_var=0.5)
     test_times = 0.1 * np.arange(test_steps)
     seeds = list(seeds)
+    warm = simulate.noise(kernel, 0.1 * np.arange(50), 1, rng=0)
+    for method in PLUGIN_METHODS:  # compile numba's caches first, so fit times are per-fit costs
+        _fit_by(method, warm, 0.1 * np.arange(50), fam, 50, 0)
     rows = []
     for size in train_sizes:
-        cover = {"plugin": [], "posterior": []}
-        nees_values = {"plugin": [], "posterior": []}
+        cover = {method: [] for method in PLUGIN_METHODS}
+        nees_values = {method: [] for method in PLUGIN_METHODS}
+        seconds = {method: [] for method in PLUGIN_METHODS}
         ratios = []
         for seed in seeds:
             train_times = 0.1 * np.arange(size)
             v = simulate.noise(kernel, train_times, 1, rng=10_000 + seed)
-            ml2 = _fit_quietly(v, train_times, fam)
-            ratios.append(ml2.params["lengthscale"] / truth["lengthscale"])
-            tree = fit_posterior(v, train_times, fam, draws=draws, tune=draws, chains=2, random_seed=seed)
             run = simulate.trajectory(system, test_times, kernel, rng=20_000 + seed)
-            plugin = filter_draws(system, run.z, test_times, fam, {k: [val] for k, val in ml2.params.items()})
-            posterior = filter_draws(system, run.z, test_times, fam, tree, num_draws=mixture_draws, random_seed=seed)
-            for label, draws_result in (("plugin", plugin), ("posterior", posterior)):
-                mix = draws_result.mixture()
-                cover[label].append(diagnostics.coverage(mix, run.states, 0.95)[0])
-                nees_values[label].append(float(np.mean(diagnostics.nees(mix, run.states))))
+            for method in PLUGIN_METHODS:
+                start = time.perf_counter()
+                fitted = _fit_by(method, v, train_times, fam, draws, seed)
+                seconds[method].append(time.perf_counter() - start)
+                if method in ("ml2", "map"):
+                    params = {name: [value] for name, value in fitted.params.items()}
+                    result = filter_draws(system, run.z, test_times, fam, params)
+                    if method == "ml2":
+                        ratios.append(fitted.params["lengthscale"] / truth["lengthscale"])
+                else:
+                    result = filter_draws(system, run.z, test_times, fam, fitted, num_draws=mixture_draws,
+                                          random_seed=seed)  # fmt: skip
+                mix = result.mixture()
+                cover[method].append(diagnostics.coverage(mix, run.states, 0.95)[0])
+                nees_values[method].append(float(np.mean(diagnostics.nees(mix, run.states))))
         q1, q3 = np.quantile(ratios, [0.25, 0.75])
         rows.append(
             PluginRow(
                 train_steps=size,
-                plugin_coverage95=float(np.mean(cover["plugin"])),
-                posterior_coverage95=float(np.mean(cover["posterior"])),
-                plugin_nees=float(np.mean(nees_values["plugin"])),
-                posterior_nees=float(np.mean(nees_values["posterior"])),
+                coverage95={m: float(np.mean(cover[m])) for m in PLUGIN_METHODS},
+                nees={m: float(np.mean(nees_values[m])) for m in PLUGIN_METHODS},
+                fit_seconds={m: float(np.median(seconds[m])) for m in PLUGIN_METHODS},
                 lengthscale_ratio_median=float(np.median(ratios)),
                 lengthscale_ratio_iqr=(float(q1), float(q3)),
             )
         )
     return rows
+
+
+def _fit_by(method: str, v, t, fam: str, draws: int, seed: int):
+    """One fit of the plug-in experiment: an ML2Result / MAPResult, or a Laplace / NUTS DataTree."""
+    from gpnoise.fit.laplace import fit_laplace, fit_map
+    from gpnoise.fit.posterior import fit_posterior
+
+    if method == "ml2":
+        return _fit_quietly(v, t, fam)
+    if method == "map":
+        return fit_map(v, t, fam)
+    if method == "laplace":
+        return fit_laplace(v, t, fam, draws=draws, chains=2, random_seed=seed)
+    return fit_posterior(v, t, fam, draws=draws, tune=draws, chains=2, random_seed=seed)
 
 
 def _fit_quietly(v, t, fam):
@@ -198,18 +228,19 @@ def _fit_quietly(v, t, fam):
 
 
 def format_plugin_table(rows: Sequence[PluginRow]) -> str:
-    """A Markdown table of plug-in against posterior calibration."""
+    """A Markdown table: per training length and method, 95% coverage, NEES and fit time."""
+    labels = {"ml2": "ML-II plug-in", "map": "MAP plug-in", "laplace": "Laplace mixture", "nuts": "NUTS mixture"}
     lines = [
-        "| training steps | 95% coverage, ML-II plug-in | 95% coverage, posterior | NEES plug-in | NEES posterior "
-        "| ML-II l / true l, median (IQR) |",
-        "|---:|---:|---:|---:|---:|---|",
+        "| training steps | fit | 95% coverage | NEES | fit time (median) | ML-II l / true l, median (IQR) |",
+        "|---:|---|---:|---:|---:|---|",
     ]
     for r in rows:
-        lines.append(
-            f"| {r.train_steps} | {r.plugin_coverage95:.3f} | {r.posterior_coverage95:.3f} | {r.plugin_nees:.2f} "
-            f"| {r.posterior_nees:.2f} | {r.lengthscale_ratio_median:.2f} "
-            f"({r.lengthscale_ratio_iqr[0]:.2f}-{r.lengthscale_ratio_iqr[1]:.2f}) |"
-        )
+        spread = f"{r.lengthscale_ratio_median:.2f} ({r.lengthscale_ratio_iqr[0]:.2f}-{r.lengthscale_ratio_iqr[1]:.2f})"
+        for i, method in enumerate(PLUGIN_METHODS):
+            lines.append(
+                f"| {r.train_steps if i == 0 else ''} | {labels[method]} | {r.coverage95[method]:.3f} "
+                f"| {r.nees[method]:.2f} | {r.fit_seconds[method]:.2f} s | {spread if i == 0 else ''} |"
+            )
     return "\n".join(lines)
 
 

@@ -1,7 +1,9 @@
 """Propagating noise-model uncertainty through the filter: many draws, one vectorised run.
 
-Given S draws of the noise hyperparameters (a posterior from :func:`gpnoise.fit_posterior`,
-or a dict of arrays; one draw is the ML-II / MAP plug-in), run the filter for every draw
+Given S draws of the noise hyperparameters (a posterior from :func:`gpnoise.fit_posterior` or
+:func:`gpnoise.fit_laplace`, or a dict of arrays; one draw is a plug-in: the ML-II optimum of
+:func:`gpnoise.fit_ml2`, which ignores the priors, or the posterior mode of
+:func:`gpnoise.fit_map`, which does not), run the filter for every draw
 with batched linear algebra and combine the draws as a mixture (Bayesian model averaging):
 
     mean_t = sum_s w_s mean_{s,t},

@@ -129,3 +129,15 @@ def test_cli_map_and_laplace(series, tmp_path, capsys):
     payload = json.loads(capsys.readouterr().out)
     assert set(payload["diagnostics"]["sd"]) == {"variance", "lengthscale"}
     assert xr.open_datatree(out)["posterior"]["lengthscale"].shape == (2, 100)
+
+
+def test_the_unconstrained_mode_is_the_laplace_centre(series):
+    t, v = series
+    mode = fit_map(v[:150], t[:150], "matern32+white", jacobian=True)
+    tree = fit_laplace(v[:150], t[:150], "matern32+white", draws=10, chains=2, random_seed=0)
+    centre = np.exp(tree["laplace"]["mean"].values)
+    np.testing.assert_allclose([mode.params[n] for n in mode.params], centre, rtol=1e-4)
+    natural = fit_map(v[:150], t[:150], "matern32+white")
+    assert natural.params["white_variance"] < mode.params["white_variance"]  # the LogNormal's density mode
+    with pytest.raises(InputError, match="jacobian"):
+        fit_map(v[:150], t[:150], "matern32+white", jacobian="yes")

@@ -18,6 +18,7 @@ from typing import IO, NamedTuple
 
 import numpy as np
 
+from gpnoise._arrays import decode_text, read_bytes
 from gpnoise._io import write_atomically
 from gpnoise.errors import InputError
 
@@ -31,26 +32,6 @@ class NoiseSeries(NamedTuple):
     t: np.ndarray
     v: np.ndarray
     axes: tuple[str, ...]
-
-
-def _read_bytes(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not a file") from None
-    except OSError as error:
-        raise InputError(f"{path}: cannot read: {error.strerror or error}") from None
-
-
-def _decode(path: Path, data: bytes) -> str:
-    if b"\x00" in data:
-        raise InputError(f"{path}: not a text file (NUL byte at offset {data.index(b'\x00')})")
-    try:
-        return data.decode("utf-8-sig")  # a UTF-8 byte-order mark is accepted and dropped
-    except UnicodeDecodeError as error:
-        raise InputError(f"{path}: not a UTF-8 text file (undecodable byte at offset {error.start})") from None
 
 
 def check_header(path: Path, header: list[str]) -> tuple[int, tuple[str, ...]]:
@@ -130,8 +111,7 @@ def _fast_table(data: bytes, width: int, time_index: int) -> np.ndarray | None:
 def read_noise_csv(path: str | Path) -> NoiseSeries:
     """Read a noise series CSV (header ``t,<axis>,...``); InputError naming file and line."""
     path = Path(path)
-    raw = _read_bytes(path)
-    text = _decode(path, raw)
+    text = decode_text(path, read_bytes(path))
     lines = text.splitlines()
     header_line = next((i + 1 for i, line in enumerate(lines) if line.strip(" \t,")), None)
     if header_line is None:

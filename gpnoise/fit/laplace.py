@@ -46,7 +46,8 @@ class MAPResult:
     ----------
     family : str
     params : mapping of str to float   the mode (read-only)
-    log_posterior : float              log p(v | params) + log p(params), up to the evidence
+    log_posterior : float              log p(v | params) + log p(params), up to the evidence (with the
+                                       log-Jacobian of the transform when ``jacobian=True``)
     log_likelihood : float             log p(v | params)
     kernel : Kernel
     converged : bool                   whether L-BFGS-B reported success
@@ -129,6 +130,7 @@ def fit_map(
     t: object = None,
     kernel: str | Family = "matern32",
     priors: Mapping[str, PriorFactory] | None = None,
+    jacobian: bool = False,
 ) -> MAPResult:
     """The posterior mode of a kernel family's hyperparameters under :func:`gpnoise.fit_posterior`'s priors.
 
@@ -138,6 +140,10 @@ def fit_map(
     t : array_like, shape (T,), optional
     kernel : family name ("matern32", "matern32+white", ...)
     priors : overrides of :func:`gpnoise.fit.posterior.default_priors`, by parameter name
+    jacobian : False (default) for the mode of p(theta | v), as ``pymc.find_MAP``; True for the
+        mode of the unconstrained (log) parameters, the centre of :func:`fit_laplace`. With
+        LogNormal priors the first sits where their densities in theta peak, well below their
+        medians: on short series it pulls variances small (see the README's plug-in table).
 
     Returns
     -------
@@ -145,8 +151,10 @@ def fit_map(
     """
     values, times = check_series(v, t)
     fam = family(kernel)
+    if not isinstance(jacobian, bool):
+        raise InputError(f"jacobian: expected True or False, got {jacobian!r}")
     model = build_model(values, times, fam, priors)
-    posterior = _Posterior(model, fam, jacobian=False)
+    posterior = _Posterior(model, fam, jacobian=jacobian)
     best = _mode(posterior, _starts(posterior, model, fam, values, times))
     theta = posterior.natural(best.x)
     total, _, log_pred = family_log_likelihood(fam, theta, times, values, with_grad=False)
