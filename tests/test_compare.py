@@ -63,7 +63,7 @@ def test_exact_lfo_for_ml2_prefers_the_correlated_model(series):
     [
         ({"kernels": ["matern32"]}, "at least two"),
         ({"kernels": ["matern32", "matern32"]}, "each family may appear once"),
-        ({"method": "waic"}, "method: expected 'ml2' or 'nuts'"),
+        ({"method": "waic"}, "method: expected one of ml2, map, nuts, laplace"),
     ],
 )
 def test_compare_rejects_bad_input(series, kwargs, message):

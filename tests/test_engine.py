@@ -245,3 +245,28 @@ def test_core_sensitivities_equal_finite_differences_on_a_random_model(rng):
         up = kalman(model(theta + step), z).result.log_likelihood
         down = kalman(model(theta - step), z).result.log_likelihood
         assert grad[g] == pytest.approx((up[0] - down[0]) / 2e-6, rel=1e-6)
+
+
+def test_repeated_gaps_share_step_classes_and_stay_exact(monkeypatch):
+    """Clock-quantised times repeat a few gaps: one class each, bit for bit the per-gap answer."""
+    import gpnoise.filters.model as model
+    from gpnoise.filters.model import step_classes
+
+    rng = np.random.default_rng(12)
+    t = 0.125 * np.cumsum(rng.choice([1, 2, 3], size=80))  # clock ticks: the gaps repeat exactly
+    system = gpnoise.constant_velocity(None, 0.5, 2)
+    classes = step_classes(system, t)
+    assert classes.gaps.size == 3 and np.array_equal(classes.gaps[classes.index], np.diff(t))
+    noise = Matern52(0.02, 0.4) + White(1e-4)
+    z = gpnoise.simulate.trajectory(system, t, noise, rng=3).z
+    z[rng.random(z.shape) < 0.15] = np.nan
+    shared = gpnoise.filter(system, z, t, noise)
+    exact = gpnoise.filter(system, z, t, noise, method="exact")
+    np.testing.assert_allclose(shared.mean, exact.mean, rtol=EXACT_RTOL, atol=EXACT_ATOL)
+    np.testing.assert_allclose(shared.cov, exact.cov, rtol=EXACT_RTOL, atol=EXACT_ATOL)
+    monkeypatch.setattr(model, "SHARED_CLASS_LIMIT", 0)
+    monkeypatch.setattr(model, "SHARED_CLASS_FRACTION", 0.0)
+    assert step_classes(system, t).gaps.size == 79
+    per_gap = gpnoise.filter(system, z, t, noise)
+    for field in ("mean", "cov", "log_pred"):
+        np.testing.assert_array_equal(getattr(shared, field), getattr(per_gap, field))

@@ -83,7 +83,7 @@ def test_csv_reader(tmp_path):
         ("tum", "1 2 3\n", ":1: expected 8 values, got 3"),
         ("tum", "0 0 0 0 0 0 0 1\n1 0 0 x 0 0 0 1\n", ":2: not a number: 'x'"),
         ("tum", "1 0 0 0 0 0 0 1\n0 0 0 0 0 0 0 1\n", "timestamps must not decrease"),
-        ("tum", "\x00\x01garbage\x02 \xff", "expected 8 values"),
+        ("tum", "\x00\x01garbage\x02 \xff", "not a text file"),
         ("kitti", "1 0 0 0 0 1 0 0 0 0 1\n", ":1: expected 12 values, got 11"),
         ("euroc", "#h\n1,2,3\n", ":2: expected at least 8 values, got 3"),
         ("csv", "a,b\n1,2\n", "header lacks column"),

@@ -25,6 +25,12 @@ from gpnoise.kernels.families import Family
 from gpnoise.kernels.state_space import family_model
 from gpnoise.system import ContinuousLinear, LinearGaussian, is_regular
 
+#: Gaps sampled to decide whether sharing step classes pays; share when the distinct gaps number
+#: at most this fraction of the gaps (or SHARED_CLASS_LIMIT).
+CLASS_SAMPLE = 1000
+SHARED_CLASS_FRACTION = 0.125
+SHARED_CLASS_LIMIT = 64
+
 
 class NoiseBlock(NamedTuple):
     """Discrete models of one axis's noise for S draws: v_t = observation @ s_t + e_t.
@@ -48,11 +54,12 @@ class StepClasses(NamedTuple):
 
 
 def step_classes(system: LinearGaussian | ContinuousLinear | None, times: np.ndarray) -> StepClasses:
-    """One class on a regular grid, one per distinct gap otherwise (one per gap for per-step F, Q).
+    """One class on a regular grid; one per distinct gap when few distinct gaps repeat; else one per gap.
 
     Distinct gaps are compared exactly, so sharing a class changes no number; timestamps
-    quantised by a clock (or a file's decimals) repeat few gap values, and the model's
-    memory and discretisation cost scale with those, not with T.
+    quantised by a clock (or a file's decimals) repeat few gap values, and then the model's
+    memory and discretisation cost scale with those, not with T. Per-step F, Q stacks keep
+    one class per gap.
     """
     gaps = np.diff(times)
     per_step = isinstance(system, LinearGaussian) and (system.F.ndim == 3 or system.Q.ndim == 3)
@@ -64,8 +71,14 @@ def step_classes(system: LinearGaussian | ContinuousLinear | None, times: np.nda
         return StepClasses(np.ones(1), np.zeros(0, dtype=np.int64))
     if per_step:
         return StepClasses(gaps, np.arange(gaps.size))
-    distinct, index = np.unique(gaps, return_inverse=True)
-    return StepClasses(distinct, index.astype(np.int64))
+    # Share classes only when few gaps repeat many times: a small table stays in cache, while a
+    # large one indexed out of order is slower than one class per gap in time order.
+    sample = gaps[:: max(gaps.size // CLASS_SAMPLE, 1)]
+    if np.unique(sample).size <= SHARED_CLASS_FRACTION * sample.size:
+        distinct, index = np.unique(gaps, return_inverse=True)
+        if distinct.size <= max(SHARED_CLASS_LIMIT, SHARED_CLASS_FRACTION * gaps.size):
+            return StepClasses(distinct, index.astype(np.int64))
+    return StepClasses(gaps, np.arange(gaps.size))
 
 
 def series_classes(times: np.ndarray) -> StepClasses:
