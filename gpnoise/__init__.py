@@ -10,11 +10,12 @@ Data flows one way: data -> noise series -> fit -> kernel -> filter -> diagnosti
 (5, 1)
 """
 
-from gpnoise import data, diagnostics, errors, kernels, simulate
+from gpnoise import data, diagnostics, errors, interop, kernels, simulate
 from gpnoise.errors import InputError
 from gpnoise.filters import METHODS, FilterResult, SmootherResult, filter, smooth
 from gpnoise.fit import log_likelihood
 from gpnoise.fit.ml2 import ML2Result, fit_ml2
+from gpnoise.online import OnlineFilter
 from gpnoise.posterior import DrawsResult, filter_draws
 from gpnoise.system import (
     ContinuousLinear,
@@ -51,6 +52,7 @@ __all__ = [
     "InputError",
     "LinearGaussian",
     "ML2Result",
+    "OnlineFilter",
     "SmootherResult",
     "compare",
     "constant_acceleration",
@@ -64,6 +66,7 @@ __all__ = [
     "fit_map",
     "fit_ml2",
     "fit_posterior",
+    "interop",
     "kernels",
     "log_likelihood",
     "random_walk",
