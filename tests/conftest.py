@@ -6,9 +6,16 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 import gpnoise
 from gpnoise.kernels import Exponential, Matern32, Matern52, White
+
+# Under CI the property-based tests replay a fixed set of examples (a landing must not depend on
+# the draw); run locally they explore new ones each time.
+settings.register_profile("ci", derandomize=True, database=None)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
 
 #: Agreement demanded between exact methods (augmented vs dense conditioning).
 EXACT_RTOL = 1e-8

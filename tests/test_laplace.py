@@ -95,7 +95,9 @@ def test_the_laplace_tree_is_taken_by_arviz_compare_and_filter_draws(series):
     system = gpnoise.random_walk(1.0, 2)
     draws = gpnoise.filter_draws(system, v[:200], t[:200], "matern32+white", tree, num_draws=50, random_seed=1)
     assert draws.mean.shape == (50, 200, 2) and np.all(np.isfinite(draws.mixture().mean))
-    table = gpnoise.compare(v[:200], t[:200], ["white", "matern32+white"], method="laplace", draws=100, chains=2)
+    # seeded: with 200 draws PSIS warns (k-hat > 0.57) for some seeds, and warnings are errors here
+    table = gpnoise.compare(v[:200], t[:200], ["white", "matern32+white"], method="laplace", draws=100, chains=2,
+                            random_seed=0)  # fmt: skip
     assert table.index[0] == "matern32+white"
 
 
