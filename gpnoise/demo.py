@@ -1,4 +1,4 @@
-"""`gpnoise demo`: the whole story end to end, as figures and a Markdown report.
+"""`gpnoise demo`: the whole story end to end, as figures, a Markdown report and its HTML copy.
 
 1. The paper's simulated example (needs nothing downloaded): the noise's ACF, every filter
    on one run (the paper's Fig. 3, with the exact filter beside it), and RMSE / NEES /
@@ -6,13 +6,17 @@
 2. The real fr1_xyz case, when its data is found: the error's ACF (Fig. 2), the actual error
    beside GP and i.i.d. samples (Fig. 1), the kernel comparison (ML-II and NUTS), a
    posterior trace, hyperparameters in physical units, and the real-noise filtering table.
+
+Each stage says when it starts and how long it took (stderr, and a table at the end of the
+report); ``report.html`` beside ``report.md`` embeds every figure and opens offline.
 """
 
 from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +26,31 @@ from gpnoise._io import replace_atomically, write_atomically
 from gpnoise.errors import InputError, LengthscaleWarning
 from gpnoise.experiments import PAPER_FILTERS, format_table, paper_example, paper_system
 from gpnoise.filters.api import filter as run_filter
+from gpnoise.html_report import markdown_to_html
 from gpnoise.kernels import Matern32, White
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white")
+
+
+class Stages:
+    """Progress per stage: ``with stages("name"):`` says when it starts and how long it took."""
+
+    def __init__(self, say: Callable[[str], None]):
+        self.say = say
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str) -> Iterator[None]:
+        self.say(f"gpnoise demo: {name} ...")
+        start = time.perf_counter()
+        yield
+        self.seconds[name] = time.perf_counter() - start
+        self.say(f"gpnoise demo: {name}: done in {self.seconds[name]:.1f} s")
+
+    def table(self) -> str:
+        """A Markdown table of the stages' wall times, in the order they ran."""
+        rows = [f"| {name} | {seconds:.1f} |" for name, seconds in self.seconds.items()]
+        return "\n".join(["| stage | wall time (s) |", "|---|---:|", *rows])
 
 
 def _figure(rows: int = 1, cols: int = 1, size: tuple[float, float] = (7.0, 3.6)):
@@ -41,7 +67,19 @@ def _save(figure, out: Path, name: str) -> str:
     return name
 
 
-def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
+def simulated_section(out: Path, seeds: int, stages: Stages) -> str:
+    with stages("simulated: the noise's ACF and one run of every filter"):
+        lines = _one_run_figures(out)
+    for title, moving in (("Constant scalar (the paper's example)", False), ("Constant-velocity target", True)):
+        with stages(f"simulated: {title.lower()}, {seeds} seeds"):
+            rows = paper_example(seeds=range(seeds), moving=moving)
+        lines += [f"### {title}, {seeds} seeds", "", format_table(rows), ""]
+    with stages(f"simulated: NEES and MSE over time, {seeds} seeds"):
+        lines += _over_time(out, seeds)
+    return "\n".join(lines)
+
+
+def _one_run_figures(out: Path) -> list[str]:
     kernel = Matern32(variance=1.0, lengthscale=5.0)
     lines = ["## 1. The paper's simulated example", ""]
     # ACF of the noise model against white noise.
@@ -67,7 +105,7 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
     figure, axes = _figure(2, 4, (14.0, 5.6))
     for ax, (label, method, window) in zip(axes.ravel(), PAPER_FILTERS, strict=True):
         result = run_filter(system, run.z, times, noise=kernel, method=method, window=window)
-        colour = plot.COLORS.get(method.split()[0], plot.COLORS["exact"])
+        colour = plot.method_style(method)["color"]
         plot.plot_filter(result, times, truth=run.states[:, 0], z=run.z, ax=ax, label=label, color=colour)
         ax.set_title(label)
         ax.get_legend().remove()
@@ -81,12 +119,11 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
         "correlated measurements; the exact filter's band covers the truth.",
         "",
     ]
-    # Many seeds: the tables, and NEES over time.
-    start = time.perf_counter()
-    for title, moving in (("Constant scalar (the paper's example)", False), ("Constant-velocity target", True)):
-        say(f"gpnoise demo: {title.lower()}, {seeds} seeds ...")
-        rows = paper_example(seeds=range(seeds), moving=moving)
-        lines += [f"### {title}, {seeds} seeds", "", format_table(rows), ""]
+    return lines
+
+
+def _over_time(out: Path, seeds: int) -> list[str]:
+    kernel, system, times = Matern32(variance=1.0, lengthscale=5.0), paper_system(), np.arange(100.0)
     nees = {label: np.zeros(100) for label, _, _ in PAPER_FILTERS}
     mse = {label: np.zeros(100) for label, _, _ in PAPER_FILTERS}
     for seed in range(seeds):
@@ -99,11 +136,11 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
     plot.plot_nees(nees, 1, ax=axes[0, 0], band=diagnostics.chi2_band(1, seeds))
     axes[0, 0].set_title(f"mean NEES over {seeds} runs (1 when calibrated)")
     for label, values in mse.items():
-        axes[0, 1].plot(values, label=label, linewidth=1.0)
+        axes[0, 1].plot(values, label=label, linewidth=1.0, **plot.method_style(label))
     axes[0, 1].set(yscale="log", xlabel="step", ylabel="MSE of the estimate", title=f"MSE over {seeds} runs")
     name = _save(figure, out, "nees_paper_example.png")
     final = {label: values[-1] for label, values in mse.items()}
-    lines += [
+    return [
         f"![NEES and MSE over time]({name})",
         "",
         "Averaged over runs, only the exact filter (and the AR window) stays inside the chi-square band "
@@ -114,25 +151,16 @@ def simulated_section(out: Path, seeds: int, say: Callable[[str], None]) -> str:
             if all(final[label] > final["kalman (white)"] for label in final if label.startswith("paper"))
             else "."
         ),
-        f"({time.perf_counter() - start:.0f} s)",
         "",
     ]
-    return "\n".join(lines)
 
 
-def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[[str], None]) -> str:
-    import arviz as az
-
-    from gpnoise.case_study import (
-        format_comparison,
-        format_filtering,
-        format_units,
-        run_case_study,
-    )
+def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages) -> str:
+    from gpnoise.case_study import run_case_study
 
     draws = 300 if quick else 1000
-    start = time.perf_counter()
-    with warnings.catch_warnings():
+    stage = f"real data: ML-II and NUTS fits of every family, real-noise filtering ({draws} + {draws} draws)"
+    with stages(stage), warnings.catch_warnings():
         warnings.simplefilter("ignore", LengthscaleWarning)
         study = run_case_study(
             data,
@@ -141,8 +169,17 @@ def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[
             draws=draws,
             tune=draws,
             nuts_families=NUTS_FAMILIES,
-            report=say,
+            report=stages.say,
         )
+    with stages("real data: figures and tables"):
+        return _real_figures(out, study)
+
+
+def _real_figures(out: Path, study) -> str:
+    import arviz as az
+
+    from gpnoise.case_study import format_comparison, format_filtering, format_units
+
     series = study.error
     median_dt = float(np.median(np.diff(series.t)))
     lines = [
@@ -247,7 +284,6 @@ def real_section(out: Path, data: str | Path | None, quick: bool, say: Callable[
         format_filtering(study.filtering),
         "",
         "No filter removes much error here, but only the GP-aware filters report honest uncertainty.",
-        f"({time.perf_counter() - start:.0f} s)",
         "",
     ]
     return "\n".join(lines)
@@ -261,7 +297,8 @@ def run_demo(
     real: bool = True,
     say: Callable[[str], None] = lambda text: None,
 ) -> Path:
-    """Write the figures and ``report.md`` into ``out``; returns the report's path."""
+    """Write the figures, ``report.md`` and its self-contained copy ``report.html`` into ``out``;
+    returns the Markdown report's path. ``say`` receives one line per stage start and end."""
     import matplotlib
 
     matplotlib.use("Agg")  # files only; no display needed
@@ -282,10 +319,14 @@ def run_demo(
         "NEES is the state dimension for a calibrated filter; 95% coverage should be 0.95.",
         "",
     ]
-    sections.append(simulated_section(out, seeds, say))
+    stages = Stages(say)
+    sections.append(simulated_section(out, seeds, stages))
     if real:  # the embedded fr1_xyz data unless --data or GPNOISE_DATA names another copy
-        sections.append(real_section(out, data, quick, say))
-    sections.append(f"Total: {time.perf_counter() - start:.0f} s.\n")
+        sections.append(real_section(out, data, quick, stages))
+    sections += ["## Time per stage", "", stages.table(), "", f"Total: {time.perf_counter() - start:.0f} s.", ""]
+    text = "\n".join(sections)
     report = out / "report.md"
-    write_atomically(report, lambda stream: stream.write("\n".join(sections)), "--out")
+    write_atomically(report, lambda stream: stream.write(text), "--out")
+    page = markdown_to_html(text, out, title="gpnoise demo")
+    write_atomically(out / "report.html", lambda stream: stream.write(page), "--out")
     return report

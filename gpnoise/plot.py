@@ -27,6 +27,29 @@ COLORS = {
     "band": "#56B4E9",
 }
 AXIS_NAMES = ("x", "y", "z")
+#: Method names and labels as they appear in tables (longest prefix first), to their palette key.
+_METHOD_KEYS = (
+    ("paper-conditioned", "paper_conditioned"),
+    ("paper_conditioned", "paper_conditioned"),
+    ("paper", "paper"),
+    ("kalman", "kalman"),
+    ("white", "kalman"),
+    ("ar", "ar"),
+    ("exact", "exact"),
+    ("augmented", "exact"),
+)
+
+
+def method_style(label: str) -> dict:
+    """Line style of a filter by its method name or table label ("paper N=5", "exact (augmented)"):
+    one colour per method in every figure, and the window by dash (N=2 dotted, N=5 dashed, full solid)."""
+    key = next((key for prefix, key in _METHOD_KEYS if label.lower().startswith(prefix)), None)
+    style = {"color": COLORS[key]} if key else {}
+    if "N=2" in label:
+        style["linestyle"] = ":"
+    elif "N=5" in label and key != "ar":
+        style["linestyle"] = "--"
+    return style
 
 
 def _axes(ax):
@@ -149,7 +172,7 @@ def plot_nees(nees_by_filter: dict[str, np.ndarray], dof: int, ax=None, band: tu
     """Mean NEES over time per filter, with the chi-square band of a calibrated filter."""
     ax = _axes(ax)
     for name, values in nees_by_filter.items():
-        ax.plot(np.asarray(values), label=name, linewidth=1.0)
+        ax.plot(np.asarray(values), label=name, linewidth=1.0, **method_style(name))
     if band is not None:
         ax.axhspan(*band, color=COLORS["band"], alpha=0.3, label="calibrated (chi-square band)")
     ax.axhline(dof, color="0.3", linewidth=0.7)

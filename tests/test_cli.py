@@ -8,6 +8,7 @@ import sys
 import pytest
 
 from gpnoise.cli import main
+from tests.test_html_report import _check_report
 
 
 def test_demo_without_real_data_writes_figures_and_a_report(tmp_path, capsys):
@@ -30,6 +31,7 @@ def test_demo_with_real_data(tmp_path, monkeypatch):
         assert f"]({figure})" in report
     assert "| exponential+white |" in report
     assert "Real-noise filtering" in report
+    _check_report(tmp_path / "out")  # report.html embeds the real-data figures and tables too
 
 
 def test_demo_with_a_wrong_data_path_is_a_one_line_error(tmp_path):
