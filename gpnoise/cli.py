@@ -346,7 +346,7 @@ def _filter(args: argparse.Namespace) -> int:
 
     from gpnoise.data import read_noise_csv
     from gpnoise.data.noise_csv import write_table
-    from gpnoise.filters.api import filter_chunks
+    from gpnoise.filters import api
 
     output = refuse_clobbering(args.output, [args.file, args.config], "-o")
     config = _load_config(args.config)
@@ -376,14 +376,18 @@ def _filter(args: argparse.Namespace) -> int:
     system, names = _filter_system(system_settings, series.t, series.v.shape[1], first)
     header = ["t", *names, *(f"cov[{names[i]},{names[j]}]" for i in range(len(names)) for j in range(i, len(names)))]
     upper = np.triu_indices(len(names))
-    total = 0.0
+    total, began = 0.0, time.perf_counter()
 
     def pieces():
         nonlocal total
-        for start, piece in filter_chunks(system, series.v, series.t, kernel, method, window):
+        for start, piece in api.filter_chunks(system, series.v, series.t, kernel, method, window, api.CHUNK_STEPS):
             total += piece.log_likelihood
             times = series.t[start : start + len(piece)]
             yield np.column_stack([times, piece.mean, piece.cov[:, upper[0], upper[1]]])
+            if len(piece) < series.t.size:  # a long run in pieces: say how far it is
+                done = start + len(piece)
+                print(f"gpnoise filter: {done} / {series.t.size} steps ({time.perf_counter() - began:.1f} s)",
+                      file=sys.stderr)  # fmt: skip
 
     write_table(output, header, pieces())
     print(

@@ -293,6 +293,25 @@ def test_filter_command_errors_are_one_line(tmp_path, extra, config_text, messag
     assert done.stderr.strip().count("\n") == 0, done.stderr
 
 
+def test_a_long_filter_run_shows_progress_and_writes_the_same_rows(tmp_path, monkeypatch, capsys):
+    from gpnoise.filters import api
+
+    _measurement_csv(tmp_path)
+    args = ["filter", str(tmp_path / "z.csv"), "--kernel", "matern32+white", "--param", "variance=0.01"]
+    args += ["--param", "lengthscale=0.5", "--param", "white_variance=1e-4"]
+    assert main([*args, "-o", str(tmp_path / "whole.csv")]) == 0
+    assert "steps (" not in capsys.readouterr().err  # one piece: nothing to report
+    monkeypatch.setattr(api, "CHUNK_STEPS", 50)
+    assert main([*args, "-o", str(tmp_path / "pieces.csv")]) == 0
+    progress = [line for line in capsys.readouterr().err.splitlines() if " steps (" in line]
+    assert [line.split(":")[1].split("(")[0].strip() for line in progress] == [
+        "50 / 120 steps",
+        "100 / 120 steps",
+        "120 / 120 steps",
+    ]
+    assert (tmp_path / "pieces.csv").read_text() == (tmp_path / "whole.csv").read_text()
+
+
 @pytest.mark.parametrize("command", ["demo", "fit", "compare", "noise", "filter"])
 def test_every_subcommand_help_has_an_example(command):
     done = run_cli(command, "--help")
