@@ -4,6 +4,8 @@ Constant velocity (1 axis) measured through Matern-3/2 + white noise: augmented 
 T = 5000 regular steps. gpnoise.OnlineFilter.step (exact discretisation cached per gap, one
 pass of the compiled core per step, Python call overhead included) against filterpy's
 KalmanFilter.predict() + update() on the same augmented matrices (gpnoise.interop.to_filterpy).
+Then the same stream on jittered (irregular) times, where every gap is new and is discretised
+exactly before its step (filterpy has no counterpart: its F and Q hold for one step).
 
     uv run --extra test python benchmarks/online_vs_filterpy.py
 """
@@ -42,6 +44,13 @@ def main(steps: int = 5000) -> None:
     print(f"  gpnoise OnlineFilter.step     : {ours * 1e6:7.1f} us per measurement")
     print(f"  filterpy predict + update     : {theirs * 1e6:7.1f} us per measurement")
     print(f"  ratio gpnoise / filterpy = {ours / theirs:.2f}x   (final |mean difference| = {gap:.1e})")
+    jittered = np.cumsum(np.random.default_rng(2).uniform(0.05, 0.15, steps))
+    online = gpnoise.OnlineFilter(system, noise)
+    start = time.perf_counter()
+    for k in range(steps):
+        online.step(jittered[k], z[k])
+    irregular = (time.perf_counter() - start) / steps
+    print(f"  gpnoise on irregular times    : {irregular * 1e6:7.1f} us per measurement (a new gap each step)")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ measurement (NaN entries are missing). Run over a series it gives exactly the ro
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -17,8 +18,8 @@ import numpy as np
 from gpnoise._arrays import as_float_array
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
-from gpnoise.filters.api import check_finite, raise_if_failed
-from gpnoise.filters.kalman import Model, kalman
+from gpnoise.filters.api import raise_if_failed
+from gpnoise.filters.kalman import Model, kalman_step
 from gpnoise.filters.model import StepClasses, assemble, kernel_noise
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
@@ -47,6 +48,10 @@ class OnlineFilter:
     innovation : ndarray (m,)    the last update's z - E[z | before] (NaN where missing)
     innovation_cov : ndarray (m, m)
     log_likelihood : float       sum of log p(z_k | z_<k) over the updates so far
+
+    Each step is one call of the compiled core's step (:func:`gpnoise.filters.kalman.kalman_step`)
+    on the one-step model of its gap, discretised exactly once per distinct gap and cached
+    (the last ``CACHED_GAPS``): a regular or clock-quantised stream pays the discretisation once.
     """
 
     def __init__(self, system: LinearGaussian | ContinuousLinear, noise: Kernel | Sequence[Kernel], t0=None):
@@ -56,16 +61,20 @@ class OnlineFilter:
         self._kernels = check_kernels(noise, self._system.measurement_dim)
         for kernel in self._kernels:
             kernel.state_space()  # InputError for a kernel without an exact state-space form
-        self._models: dict[float, Model] = {}
-        self._step: float | None = None  # a LinearGaussian's one step, fixed by the first gap
-        prior = self._model(1.0)
+        self._steps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._step_size: float | None = None  # a LinearGaussian's one step, fixed by the first gap
+        prior = self._one_step_model(1.0)
+        self._h = np.ascontiguousarray(prior.measurement[0])
+        self._r = np.ascontiguousarray(prior.measurement_cov[0])
+        self._update_only = self._transition(1.0)  # not applied (no prediction), but the core needs arrays
         self._state = (prior.prior_mean[0].copy(), prior.prior_cov[0].copy())
+        self._spare = (np.empty_like(self._state[0]), np.empty_like(self._state[1]))
         self.t = None if t0 is None else check_number("t0", t0)
-        n, m = self._system.state_dim, self._system.measurement_dim
-        self.innovation = np.full(m, np.nan)
-        self.innovation_cov = np.full((m, m), np.nan)
+        m = self._system.measurement_dim
+        self._innovation = np.full(m, np.nan)
+        self._innovation_cov = np.full((m, m), np.nan)
         self.log_likelihood = 0.0
-        self._n = n
+        self._n, self._m = self._system.state_dim, m
 
     @property
     def mean(self) -> np.ndarray:
@@ -75,43 +84,68 @@ class OnlineFilter:
     def cov(self) -> np.ndarray:
         return self._state[1][: self._n, : self._n].copy()
 
-    def _model(self, gap: float) -> Model:
-        model = self._models.get(gap)
-        if model is None:
-            classes = StepClasses(np.array([gap]), np.zeros(1, dtype=np.int64))
-            model = assemble(self._system, classes, [kernel_noise(kernel, classes) for kernel in self._kernels])
-            if len(self._models) >= CACHED_GAPS:
-                self._models.pop(next(iter(self._models)))
-            self._models[gap] = model
-        return model
+    @property
+    def innovation(self) -> np.ndarray:
+        return self._innovation.copy()
+
+    @property
+    def innovation_cov(self) -> np.ndarray:
+        return self._innovation_cov.copy()
+
+    def _one_step_model(self, gap: float) -> Model:
+        classes = StepClasses(np.array([gap]), np.zeros(1, dtype=np.int64))
+        return assemble(self._system, classes, [kernel_noise(kernel, classes) for kernel in self._kernels])
+
+    def _transition(self, gap: float) -> tuple[np.ndarray, np.ndarray]:
+        """The augmented (A, Q) over one gap, each (1, N, N), as the core reads them."""
+        step = self._steps.get(gap)
+        if step is None:
+            model = self._one_step_model(gap)
+            step = (np.ascontiguousarray(model.transition[0]), np.ascontiguousarray(model.process_cov[0]))
+            if len(self._steps) >= CACHED_GAPS:
+                self._steps.pop(next(iter(self._steps)))
+            self._steps[gap] = step
+        return step
 
     def _gap(self, t: float) -> float:
         gap = t - self.t
         if isinstance(self._system, LinearGaussian) and not self._system._time_invariant:
-            if self._step is None:
-                self._step = gap
-            elif abs(gap - self._step) > REGULAR_GRID_RTOL * self._step:
+            if self._step_size is None:
+                self._step_size = gap
+            elif abs(gap - self._step_size) > REGULAR_GRID_RTOL * self._step_size:
                 raise InputError(
-                    f"t: a gap of {gap:.6g} after steps of {self._step:.6g}, but the system's F and Q hold for one "
-                    "step; use a gpnoise.ContinuousLinear system for irregular times"
+                    f"t: a gap of {gap:.6g} after steps of {self._step_size:.6g}, but the system's F and Q hold for "
+                    "one step; use a gpnoise.ContinuousLinear system for irregular times"
                 )
         return gap
 
     def _run(self, t: float, z: np.ndarray, predict: bool) -> None:
-        model = self._model(self._gap(t) if predict else 1.0)
-        model = model._replace(prior_mean=self._state[0][None], prior_cov=self._state[1][None],
-                               gap=np.array([0 if predict else -1], dtype=np.int64))  # fmt: skip
-        moments = kalman(model, z[None, None], keep=-1)
-        raise_if_failed(moments, np.array([t]), self._kernels)
-        finite = np.isfinite(moments.final_mean).all() and np.isfinite(moments.final_cov).all()
-        if not (finite and np.isfinite(moments.result.log_pred).all()):
-            check_finite(moments.result.member(0), z[None], np.array([t]))  # names the cause
-        if not np.all(np.isnan(z)):
-            self.innovation = moments.result.innovation[0, 0].copy()
-            self.innovation_cov = moments.result.innovation_cov[0, 0].copy()
-            self.log_likelihood += float(moments.result.log_pred[0, 0])
-        self._state = (moments.final_mean[0].copy(), moments.final_cov[0].copy())
+        trans, proc = self._transition(self._gap(t)) if predict else self._update_only
+        mean, cov = self._state
+        new_mean, new_cov = self._spare
+        logp, code = kalman_step(
+            mean, cov, new_mean, new_cov, trans, proc, self._h, self._r, z, predict, self._innovation,
+            self._innovation_cov,
+        )  # fmt: skip
+        if code:
+            self._explain(code, t, z)
+        self._spare, self._state = self._state, self._spare
+        self.log_likelihood += logp
         self.t = t
+
+    def _explain(self, code: int, t: float, z: np.ndarray) -> None:
+        """The one-line error for a failed step (the state is left as it was before the step)."""
+        if code == -1:
+            check_measurements(z.reshape(1, -1), self._m)  # names the infinite entry
+        if code == 1:
+            raise_if_failed(np.ones(1, dtype=np.int64), np.array([t]), self._kernels)
+        raise InputError(f"step at t = {t!r}: the state overflowed (largest |z| {np.nanmax(np.abs(z)):.3g}); "
+                         "check the measurement's scale and the system's matrices")  # fmt: skip
+
+    def _row(self, z: object) -> np.ndarray:
+        if type(z) is np.ndarray and z.dtype == np.float64 and z.shape == (self._m,):
+            return z if z.flags.c_contiguous else z.copy()  # the fast path; infinities are caught by the core
+        return check_measurements(as_float_array("z", z).reshape(1, -1), self._m)[0]
 
     def predict(self, t: float) -> OnlineFilter:
         """Advance the state to time ``t`` (> the current time) without a measurement."""
@@ -121,27 +155,26 @@ class OnlineFilter:
         elif t < self.t:
             raise InputError(f"t: {t!r} is before the filter's current time {self.t!r}")
         elif t > self.t:
-            self._run(t, np.full(self._system.measurement_dim, np.nan), predict=True)
+            self._run(t, np.full(self._m, np.nan), predict=True)
         return self
 
     def update(self, z: object) -> OnlineFilter:
         """Condition on a measurement z (m,) at the current time; NaN entries are missing."""
         if self.t is None:
             raise InputError("update: the filter has no time yet; call step(t, z) or predict(t) first")
-        row = check_measurements(as_float_array("z", z).reshape(1, -1), self._system.measurement_dim)[0]
-        self._run(self.t, row, predict=False)
+        self._run(self.t, self._row(z), predict=False)
         return self
 
     def step(self, t: float, z: object) -> OnlineFilter:
         """``predict(t)`` then ``update(z)``: one measurement at time t, in one pass of the core."""
-        t = check_number("t", t)
-        row = check_measurements(as_float_array("z", z).reshape(1, -1), self._system.measurement_dim)[0]
-        if self.t is not None and t < self.t:
-            raise InputError(f"t: {t!r} is before the filter's current time {self.t!r}")
-        predict = self.t is not None and t > self.t
+        if not isinstance(t, float) or not math.isfinite(t):  # np.float64 is a float
+            t = check_number("t", t)
+        row = self._row(z)
         if self.t is None:
             self.t = t
-        self._run(t, row, predict=predict)
+        elif t < self.t:
+            raise InputError(f"t: {t!r} is before the filter's current time {self.t!r}")
+        self._run(t, row, predict=t > self.t)
         return self
 
     def __repr__(self) -> str:

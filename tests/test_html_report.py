@@ -19,7 +19,7 @@ from gpnoise.html_report import markdown_to_html
 class _Page(HTMLParser):
     """Collects images, table rows (as lists of cell texts) and checks that tags nest."""
 
-    VOID = {"meta", "img", "br", "hr", "link"}
+    VOID = frozenset({"meta", "img", "br", "hr", "link"})
 
     def __init__(self):
         super().__init__()

@@ -31,8 +31,8 @@ def test_online_steps_equal_the_batch_filter(regular):
     for k in range(t.size):
         online.step(t[k], z[k])
         # the batch filter uses one exact class on a regular grid, the online one each actual gap
-        np.testing.assert_allclose(online.mean, batch.mean[k], rtol=1e-11, atol=1e-12)
-        np.testing.assert_allclose(online.cov, batch.cov[k], rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(online.mean, batch.mean[k], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(online.cov, batch.cov[k], rtol=1e-12, atol=1e-12)
         observed = ~np.isnan(z[k])
         np.testing.assert_allclose(online.innovation[observed], batch.innovation[k][observed], rtol=1e-9,
                                    atol=1e-12)  # fmt: skip
@@ -73,6 +73,21 @@ def test_a_discrete_system_takes_its_own_step_only():
 def test_bad_online_input_is_an_input_error(call, message):
     with pytest.raises(InputError, match=message):
         call(OnlineFilter(gpnoise.constant_velocity(None, 0.5, 2), NOISE))
+
+
+def test_a_failed_step_names_the_cause_and_keeps_the_state():
+    online = OnlineFilter(gpnoise.constant_velocity(None, 0.5, 2), NOISE).step(0.0, np.array([1.0, 2.0]))
+    before = (online.t, online.mean, online.cov, online.log_likelihood)
+    with pytest.raises(InputError, match=r"z: .*inf"):
+        online.step(0.1, np.array([np.inf, 2.0]))  # the compiled fast path sees the infinity
+    assert (online.t, online.log_likelihood) == (before[0], before[3])
+    np.testing.assert_array_equal(online.mean, before[1])
+    np.testing.assert_array_equal(online.cov, before[2])
+    online.step(0.1, np.array([1.0, 2.0]))  # and goes on from where it was
+    no_white = OnlineFilter(gpnoise.random_walk(1.0, 1), Matern52(1.0, 1.0)).step(0.0, np.array([0.5]))
+    with pytest.raises(InputError, match="add a White term"):
+        no_white.update(np.array([0.5]))  # the same noise value twice: nothing left to learn, S = 0
+    assert no_white.t == 0.0
 
 
 def test_online_needs_state_space_kernels():

@@ -50,11 +50,12 @@ def check_window(method: str, window: object) -> int | None:
     return int(window)
 
 
-def raise_if_failed(moments: Moments, times: np.ndarray, kernels: Sequence[Kernel] = ()) -> None:
-    """One clear error when a member's innovation covariance lost positive definiteness."""
-    failed = np.flatnonzero(moments.failed)
-    if failed.size:
-        step = int(moments.failed[failed[0]]) - 1
+def raise_if_failed(failed: np.ndarray, times: np.ndarray, kernels: Sequence[Kernel] = ()) -> None:
+    """One clear error when a member's innovation covariance lost positive definiteness;
+    ``failed`` (S,) is the core's code per member (0, or k + 1 for step k)."""
+    members = np.flatnonzero(failed)
+    if members.size:
+        step = int(failed[members[0]]) - 1
         where = (
             f"noise: the innovation covariance at step {step} (t = {float(times[step]):.6g}) is not positive definite"
         )
@@ -103,7 +104,7 @@ def run_core(system, z, times, kernels, method, window, keep: int, prior=None) -
     if prior is not None:
         model = model._replace(prior_mean=prior[0][None], prior_cov=prior[1][None])
     moments = kalman(model, z[None], keep=keep)
-    raise_if_failed(moments, times, kernels)
+    raise_if_failed(moments.failed, times, kernels)
     return model, moments
 
 

@@ -381,6 +381,53 @@ def kalman_parallel(batch, grad_on, keep):
     return out
 
 
+@njit(cache=True, error_model="numpy")
+def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, innovation, innovation_cov):
+    """One step of the core for an online filter: the state (mean (N,), cov (N, N)) is
+    predicted through trans, proc (1, N, N) when ``predict`` and updated on z (m,); the result
+    goes to out_mean, out_cov (the input state is left as it was, so a failure loses nothing),
+    and, when some entry of z is observed, the innovation (m,) and its covariance (m, m).
+
+    Returns (log p(z | past), code): code 0, 1 when the innovation covariance is not positive
+    definite, -1 for an infinite entry of z, -2 when the new state is not finite.
+    """
+    size, m = mean.shape[0], z.shape[0]
+    for c in range(m):
+        if math.isinf(z[c]):
+            return 0.0, -1
+    for i in range(size):
+        out_mean[i] = mean[i]
+        for j in range(size):
+            out_cov[i, j] = cov[i, j]
+    gap = np.full(1, 0 if predict else -1, dtype=np.int64)
+    logp, grad = np.zeros(1), np.zeros(0)
+    o_mean, o_cov = np.zeros((1, 1)), np.zeros((1, 1, 1))
+    o_innov, o_icov, o_zhat = np.zeros((1, m)), np.zeros((1, m, m)), np.zeros((1, m))
+    code = _member(
+        out_mean, out_cov, trans, proc, gap, h, r, z.reshape((1, m)),
+        np.zeros((0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
+        np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), False, 1,
+        logp, grad, o_mean, o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
+    )  # fmt: skip
+    if code:
+        return 0.0, 1
+    for i in range(size):
+        if not math.isfinite(out_mean[i]):
+            return 0.0, -2
+        for j in range(size):
+            if not math.isfinite(out_cov[i, j]):
+                return 0.0, -2
+    observed = False
+    for c in range(m):
+        observed = observed or not math.isnan(z[c])
+    if observed:
+        for c in range(m):
+            innovation[c] = o_innov[0, c]
+            for b in range(m):
+                innovation_cov[c, b] = o_icov[0, c, b]
+    return logp[0], 0
+
+
 class Model(NamedTuple):
     """M linear-Gaussian models of state size N over one grid, for :func:`kalman`.
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from gpnoise import simulate
 from gpnoise.errors import InputError
-from gpnoise.fit.likelihood import check_series
+from gpnoise.fit.likelihood import check_series, one_step_predictive
 from gpnoise.kernels.families import Family, family
 from gpnoise.series import acf
 
@@ -106,3 +106,38 @@ def acf_check(
     discrepancy_sim = np.sum((sim_acf[:, 1:] - centre[1:]) ** 2, axis=1)
     p_value = np.mean(discrepancy_sim >= discrepancy_data, axis=0)
     return ACFCheck(np.arange(max_lag + 1), data_acf, sim_acf, lower, upper, outside, p_value)
+
+
+def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
+    """A copy of a fit_posterior DataTree with a ``posterior_predictive`` group for LOO-PIT.
+
+    For each posterior draw s, one replicate per cell from the one-step predictive of that draw,
+    v_rep[s, t] ~ N(mean_t(theta_s), variance_t(theta_s)) given the observed v_<t: the
+    predictive whose log density is the tree's ``log_likelihood``, so that ``arviz.loo_pit`` /
+    ``arviz.plot_loo_pit`` check its calibration (PIT values near uniform for a right model).
+    Needs a complete series (no missing cells) and a family with a state-space form.
+    """
+    if not (hasattr(tree, "children") and "posterior" in tree.children and "gpnoise_family" in tree.attrs):
+        raise InputError("tree: expected a fit_posterior DataTree")
+    values, times = check_series(v, t)
+    if np.isnan(values).any():
+        raise InputError("v: the one-step predictive replicates need a series without missing cells")
+    if tree["observed_data"]["v"].shape != values.shape:
+        raise InputError(f"v: shape {values.shape} is not the fitted series' {tree['observed_data']['v'].shape}")
+    fam, rng = family(tree.attrs["gpnoise_family"]), np.random.default_rng(rng)
+    posterior = tree["posterior"]
+    chains, draws = posterior.sizes["chain"], posterior.sizes["draw"]
+    replicates = np.empty((chains, draws, *values.shape))
+    for c in range(chains):
+        for d in range(draws):
+            params = {name: float(posterior[name].values[c, d]) for name in fam.param_names}
+            mean, variance = one_step_predictive(values, times, fam.kernel(params))
+            replicates[c, d] = mean + np.sqrt(variance) * rng.standard_normal(values.shape)
+    import xarray as xr
+
+    coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values,
+              "time": tree["observed_data"]["time"].values, "axis": tree["observed_data"]["axis"].values}  # fmt: skip
+    group = xr.Dataset({"v": (("chain", "draw", "time", "axis"), replicates)}, coords=coords)
+    out = tree.copy()
+    out["posterior_predictive"] = xr.DataTree(group)
+    return out

@@ -24,7 +24,7 @@ from numba import njit
 from gpnoise._arrays import read_only
 from gpnoise._constants import LOG_2PI
 from gpnoise.budget import check_dense
-from gpnoise.errors import DenseLikelihoodWarning, InputError
+from gpnoise.errors import DenseLikelihoodWarning, InputError, shown
 from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.filters.kalman import Model, kalman, kalman_serial
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
@@ -69,6 +69,31 @@ def check_series(v: object, t: object = None) -> tuple[np.ndarray, np.ndarray]:
 
 def _state_space_axes(kernel: Kernel, classes: StepClasses, columns: np.ndarray) -> np.ndarray:
     """log p(v_t | v_<t) for axes (T, a) sharing one state-space kernel: one core batch."""
+    moments = _series_moments(kernel, classes, columns, keep=0)
+    if np.any(moments.failed):
+        return np.full(columns.shape, -np.inf)
+    return moments.result.log_pred.T
+
+
+def one_step_predictive(v: object, t: object = None, kernel: Kernel | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The one-step predictive p(v_t | v_<t) = N(mean_t, variance_t) of each axis of a noise series.
+
+    Returns mean, variance, each (T, m), from the Kalman core on the kernel's state-space form
+    (the predicted observation and the innovation variance); the terms whose log densities sum
+    to :func:`log_likelihood`. A missing v_t still has its predictive (from v_<t).
+    """
+    values, times = check_series(v, t)
+    if not isinstance(kernel, Kernel):
+        raise InputError(f"kernel: expected a gpnoise kernel, got {shown(kernel)}")
+    kernel.state_space()  # InputError for a kernel without an exact state-space form
+    moments = _series_moments(kernel, series_classes(times), values, keep=1)
+    if np.any(moments.failed):
+        raise InputError("kernel: the innovation variance is not positive; the kernel needs a white part here")
+    return moments.predicted_z[:, :, 0].T.copy(), moments.result.innovation_cov[:, :, 0, 0].T.copy()
+
+
+def _series_moments(kernel: Kernel, classes: StepClasses, columns: np.ndarray, keep: int):
+    """The core over the axes (T, a) of a noise series sharing one state-space kernel."""
     block = kernel_noise(kernel, classes)
     d = block.observation.size
     model = Model(
@@ -80,11 +105,8 @@ def _state_space_axes(kernel: Kernel, classes: StepClasses, columns: np.ndarray)
         np.zeros((1, d)),
         block.initial_cov,
     )
-    moments = kalman(model, np.ascontiguousarray(columns.T)[:, :, None], np.zeros(columns.shape[1], np.int64),
-                     np.arange(columns.shape[1]))  # fmt: skip
-    if np.any(moments.failed):
-        return np.full(columns.shape, -np.inf)
-    return moments.result.log_pred.T
+    z = np.ascontiguousarray(columns.T)[:, :, None]
+    return kalman(model, z, np.zeros(columns.shape[1], np.int64), np.arange(columns.shape[1]), keep=keep)
 
 
 def _dense_axis(kernel: Kernel, times: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -68,9 +69,13 @@ class Kernel:
         return True
 
     def state_space(self) -> StateSpaceForm:
-        """The exact state-space form; raises InputError for kernels that have none."""
+        """The exact state-space form; raises InputError for kernels that have none.
+
+        Kernels are immutable and forms read-only, so a form is built once per distinct kernel
+        (building a sum's costs about 0.3 ms, which an online filter would pay on every new gap).
+        """
         try:
-            return self._state_space()
+            return _cached_form(self)
         except NotImplementedError:
             raise InputError(f"{self!r} has no exact state-space form; use method='exact', 'paper' or 'ar'") from None
 
@@ -102,6 +107,11 @@ class Kernel:
         return NotImplemented
 
     __rmul__ = __mul__
+
+
+@lru_cache(maxsize=1024)
+def _cached_form(kernel: Kernel) -> StateSpaceForm:
+    return kernel._state_space()
 
 
 @dataclass(frozen=True, repr=False)
