@@ -51,6 +51,17 @@ def coverage(result: FilterResult, truth: np.ndarray, level: float = 0.95) -> np
     return np.mean(np.abs(_errors(result, truth)) <= half_width, axis=0)
 
 
+def monte_carlo_mean(values: object, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of independent Monte Carlo replicates along ``axis`` and its standard error,
+    std / sqrt(R) with R the number of replicates (R >= 2): what a number averaged over seeds
+    is known to, so that "NEES 1.04 +- 0.06" can be told apart from "NEES 1"."""
+    values = as_float_array("values", values)
+    count = values.shape[axis] if values.ndim else 0
+    if count < 2:
+        raise InputError(f"values: a standard error needs at least 2 replicates along axis {axis}, got {count}")
+    return values.mean(axis=axis), values.std(axis=axis, ddof=1) / np.sqrt(count)
+
+
 def chi2_band(dof: int, count: int, level: float = 0.95) -> tuple[float, float]:
     """Two-sided band for the average of ``count`` independent chi^2(dof) values.
 

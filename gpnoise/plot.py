@@ -25,6 +25,8 @@ COLORS = {
     "gp": "#0072B2",
     "iid": "#E69F00",
     "band": "#56B4E9",
+    "plugin": "#E69F00",  # a point estimate plugged in (ML-II, MAP)
+    "posterior": "#0072B2",  # a posterior mixture (NUTS, Laplace)
 }
 AXIS_NAMES = ("x", "y", "z")
 #: Method names and labels as they appear in tables (longest prefix first), to their palette key.
