@@ -22,6 +22,7 @@ examples:
   gpnoise fit noise.csv --method nuts --out post.nc    full posterior with NUTS, saved for ArviZ
   gpnoise compare noise.csv --kernels white,matern32   which kernel family predicts the noise best
   gpnoise noise est.txt ref.txt -o noise.csv           position error of an estimate against ground truth
+  gpnoise notebooks notebooks/*.ipynb --out html       run the teaching notebooks, write HTML copies
 """
 
 
@@ -549,7 +550,34 @@ def build_parser() -> argparse.ArgumentParser:
     filt.add_argument("--window", type=_positive_int, help="window N for paper / ar")
     filt.add_argument("-o", "--output", required=True, help="output CSV")
     filt.set_defaults(run=_filter)
+    books = commands.add_parser(
+        "notebooks",
+        help="run notebooks and write executed HTML copies, for reading without Jupyter",
+        description="Execute each notebook in a fresh kernel and write <name>.html into --out (figures embedded). "
+        "With no paths, every notebooks/*.ipynb under the current directory. Needs the notebooks extra.\n\n"
+        "examples:\n  gpnoise notebooks --out html\n  gpnoise notebooks notebooks/01_*.ipynb --out html --quick",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    books.add_argument("paths", nargs="*", help="notebook files (default: notebooks/*.ipynb)")
+    books.add_argument("--out", default="notebooks-html", help="output directory (default: notebooks-html)")
+    books.add_argument("--quick", action="store_true", help="the small settings the test suite uses")
+    books.set_defaults(run=_notebooks)
     return parser
+
+
+def _notebooks(args: argparse.Namespace) -> int:
+    from gpnoise.notebooks import render
+
+    paths = [Path(p) for p in args.paths] or sorted(Path("notebooks").glob("*.ipynb"))
+    if not paths:
+        raise InputError("no notebooks given, and none in ./notebooks")
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise InputError(f"no such notebook: {missing[0]}")
+    start = time.perf_counter()
+    rendered = render(paths, args.out, quick=args.quick, say=lambda text: print(text, file=sys.stderr))
+    print(f"gpnoise notebooks: {len(rendered)} rendered in {time.perf_counter() - start:.0f} s", file=sys.stderr)
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -23,7 +23,7 @@ import numpy as np
 import pymc as pm
 import pytensor.tensor as pt
 import xarray as xr
-from numba import njit
+from numba import njit, objmode
 from pytensor.graph.basic import Apply
 from pytensor.graph.op import Op
 from pytensor.link.numba.dispatch import numba_funcify
@@ -119,12 +119,20 @@ def _numba_family_loglik(op, node=None, **kwargs):
     factors, offset = scaling.factors(op.family), scaling.log_offset
     gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
-    @njit
-    def family_loglik_op(params):
+    def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
         total, grad, _ = family_loglik(order, nugget, params / factors, gaps, gap, z, True)
         if not np.isfinite(total) or not np.all(np.isfinite(grad)):
-            return np.asarray(-np.inf), np.zeros(params.shape[0])
-        return np.asarray(total - offset), grad / factors
+            return -np.inf, np.zeros(params.shape[0])
+        return float(total - offset), np.ascontiguousarray(grad / factors)
+
+    # The series enters through an object-mode call of the already compiled (and disk-cached)
+    # family_loglik: closing over the arrays in nopython mode would freeze them as constants
+    # and recompile the whole likelihood for every new series (about 10 s per fit here).
+    @njit
+    def family_loglik_op(params):
+        with objmode(total="float64", grad="float64[::1]"):
+            total, grad = evaluate(params)
+        return np.asarray(total), grad
 
     return family_loglik_op
 
