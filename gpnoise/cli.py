@@ -55,7 +55,9 @@ def _demo(args: argparse.Namespace) -> int:
         real=not args.no_real,
         say=lambda text: print(text, file=sys.stderr),
     )
-    print(f"gpnoise demo: wrote {report} and its figures in {time.perf_counter() - start:.0f} s", file=sys.stderr)
+    page = report.with_suffix(".html")
+    print(f"gpnoise demo: wrote {report}, {page.name} and the figures in {time.perf_counter() - start:.0f} s",
+          file=sys.stderr)  # fmt: skip
     print(report.read_text())
     return 0
 
