@@ -46,6 +46,8 @@ def _positive_int(text: str) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from gpnoise.demo import run_demo
 
+    if not args.no_real:
+        _quiet_sampler_logs()
     start = time.perf_counter()
     report = run_demo(
         args.out,
@@ -137,6 +139,7 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
 
     from gpnoise.fit.posterior import fit_posterior
 
+    _quiet_sampler_logs()
     say(f"gpnoise fit: sampling {fam.name}, {args.chains} chains x ({args.tune} tune + {args.draws} draws) ...")
     start = time.perf_counter()
     tree = fit_posterior(
@@ -156,6 +159,15 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
         "ess_bulk": {name: _finite_or_none(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
         "divergences": int(tree["sample_stats"]["diverging"].sum()),
     }
+
+
+def _quiet_sampler_logs() -> None:
+    """PyMC logs each run's set-up at INFO on stderr; the commands print their own progress instead."""
+    import logging
+
+    import pymc  # noqa: F401  (importing it sets its logger's level, so ours goes after)
+
+    logging.getLogger("pymc").setLevel(logging.WARNING)
 
 
 def _finite_or_none(value: object) -> float | None:
@@ -192,6 +204,7 @@ def _compare(args: argparse.Namespace) -> int:
     names = [name.strip() for name in args.kernels.split(",") if name.strip()]
     kwargs = {}
     if args.method == "nuts":
+        _quiet_sampler_logs()
         kwargs = {"draws": args.draws, "tune": args.tune, "chains": args.chains, "random_seed": args.seed}
     elif args.method == "laplace":
         kwargs = {"draws": args.draws, "chains": args.chains, "random_seed": args.seed}

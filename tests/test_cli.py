@@ -111,6 +111,7 @@ def test_fit_nuts_json_with_diagnostics_and_saved_posterior(noise_csv, tmp_path)
     args = ("fit", str(noise_csv), "--kernel", "matern32+white", "--method", "nuts", "--json")
     done = run_cli(*args, "--draws", "150", "--tune", "150", "--chains", "2", "--seed", "3", "--out", str(out))
     assert done.returncode == 0, done.stderr
+    assert "Initializing NUTS" not in done.stderr  # PyMC's set-up chatter is not the command's output
     payload = json.loads(done.stdout)
     assert set(payload["diagnostics"]) == {"r_hat", "ess_bulk", "divergences"}
     assert payload["diagnostics"]["divergences"] >= 0
