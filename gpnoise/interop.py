@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from gpnoise.errors import InputError
-from gpnoise.filters.model import StepClasses, assemble, kernel_noise
+from gpnoise.filters.model import one_step_model
 from gpnoise.kernels import Kernel, White
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_kernels, check_number
@@ -52,8 +52,7 @@ def to_filterpy(system: LinearGaussian | ContinuousLinear, noise: Kernel | Seque
         raise InputError("system: filterpy takes one constant F and Q; give a constant system or ContinuousLinear")
     kernels = check_kernels(noise, system.measurement_dim)
     dt = check_number("dt", dt, 0.0)
-    classes = StepClasses(np.array([dt]), np.zeros(1, dtype=np.int64))
-    model = assemble(system, classes, [kernel_noise(kernel, classes) for kernel in kernels])
+    model = one_step_model(system, kernels, dt)
     size, m = model.transition.shape[-1], system.measurement_dim
     kf = kalman_filter(dim_x=size, dim_z=m)
     kf.F = model.transition[0, 0].copy()

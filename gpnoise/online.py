@@ -1,8 +1,8 @@
 """Exact GP-noise filtering one measurement at a time, for a robot, a tracker or a live notebook.
 
 :class:`OnlineFilter` keeps the augmented state [x; s_1; ...; s_m] (the system's state and
-each axis's noise state) and advances it through the one Kalman core
-(:func:`gpnoise.filters.kalman.kalman`) on a one-step model: ``predict(t)`` discretises the
+each axis's noise state) and advances it through the one Kalman core's compiled step
+(:func:`gpnoise.filters.kalman.kalman_step`) on a one-step model: ``predict(t)`` discretises the
 system and the noise exactly on the gap since the last time, ``update(z)`` conditions on a
 measurement (NaN entries are missing). Run over a series it gives exactly the rows of
 :func:`gpnoise.filter` with ``method="augmented"``.
@@ -19,8 +19,8 @@ from gpnoise._arrays import as_float_array
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.filters.api import raise_if_failed
-from gpnoise.filters.kalman import Model, kalman_step
-from gpnoise.filters.model import StepClasses, assemble, kernel_noise
+from gpnoise.filters.kalman import kalman_step
+from gpnoise.filters.model import one_step_model
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_kernels, check_measurements, check_number
@@ -63,10 +63,11 @@ class OnlineFilter:
             kernel.state_space()  # InputError for a kernel without an exact state-space form
         self._steps: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._step_size: float | None = None  # a LinearGaussian's one step, fixed by the first gap
-        prior = self._one_step_model(1.0)
+        prior = one_step_model(self._system, self._kernels, 1.0)
         self._h = np.ascontiguousarray(prior.measurement[0])
         self._r = np.ascontiguousarray(prior.measurement_cov[0])
-        self._update_only = self._transition(1.0)  # not applied (no prediction), but the core needs arrays
+        # Not applied (an update has no prediction), but the core needs arrays of the right shape.
+        self._update_only = (np.ascontiguousarray(prior.transition[0]), np.ascontiguousarray(prior.process_cov[0]))
         self._state = (prior.prior_mean[0].copy(), prior.prior_cov[0].copy())
         self._spare = (np.empty_like(self._state[0]), np.empty_like(self._state[1]))
         self.t = None if t0 is None else check_number("t0", t0)
@@ -92,15 +93,11 @@ class OnlineFilter:
     def innovation_cov(self) -> np.ndarray:
         return self._innovation_cov.copy()
 
-    def _one_step_model(self, gap: float) -> Model:
-        classes = StepClasses(np.array([gap]), np.zeros(1, dtype=np.int64))
-        return assemble(self._system, classes, [kernel_noise(kernel, classes) for kernel in self._kernels])
-
     def _transition(self, gap: float) -> tuple[np.ndarray, np.ndarray]:
         """The augmented (A, Q) over one gap, each (1, N, N), as the core reads them."""
         step = self._steps.get(gap)
         if step is None:
-            model = self._one_step_model(gap)
+            model = one_step_model(self._system, self._kernels, gap)
             step = (np.ascontiguousarray(model.transition[0]), np.ascontiguousarray(model.process_cov[0]))
             if len(self._steps) >= CACHED_GAPS:
                 self._steps.pop(next(iter(self._steps)))
@@ -139,7 +136,8 @@ class OnlineFilter:
             check_measurements(z.reshape(1, -1), self._m)  # names the infinite entry
         if code == 1:
             raise_if_failed(np.ones(1, dtype=np.int64), np.array([t]), self._kernels)
-        raise InputError(f"step at t = {t!r}: the state overflowed (largest |z| {np.nanmax(np.abs(z)):.3g}); "
+        largest = f" (largest |z| {np.nanmax(np.abs(z)):.3g})" if not np.all(np.isnan(z)) else ""
+        raise InputError(f"step at t = {t!r}: the state overflowed{largest}; "
                          "check the measurement's scale and the system's matrices")  # fmt: skip
 
     def _row(self, z: object) -> np.ndarray:

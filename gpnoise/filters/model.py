@@ -153,6 +153,13 @@ def ar_noise(autocov: np.ndarray, white_variance: np.ndarray, classes: StepClass
     return NoiseBlock(companion, noise, toeplitz, observation, np.asarray(white_variance, dtype=float))
 
 
+def one_step_model(system: LinearGaussian | ContinuousLinear, kernels: list[Kernel], gap: float) -> Model:
+    """The augmented model over one gap (one step class), each axis's noise from its kernel's
+    exact state-space form: what an online filter or a filterpy loop steps through."""
+    classes = StepClasses(np.array([gap]), np.zeros(1, dtype=np.int64))
+    return assemble(system, classes, [kernel_noise(kernel, classes) for kernel in kernels])
+
+
 def assemble(system: LinearGaussian | ContinuousLinear, classes: StepClasses, blocks: list[NoiseBlock]) -> Model:
     """The augmented model of every draw: state [x; s_1; ...; s_m], one noise block per axis.
 

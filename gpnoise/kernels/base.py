@@ -63,7 +63,7 @@ class Kernel:
     def has_state_space(self) -> bool:
         """Whether the kernel has an exact finite-dimensional state-space form."""
         try:
-            self._state_space()
+            _cached_form(self)
         except NotImplementedError:
             return False
         return True
