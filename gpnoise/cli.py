@@ -362,7 +362,7 @@ def _filter(args: argparse.Namespace) -> int:
 
     from gpnoise.data import read_noise_csv
     from gpnoise.data.noise_csv import write_table
-    from gpnoise.filters import api
+    from gpnoise.filters.api import filter_chunks
 
     output = refuse_clobbering(args.output, [args.file, args.config], "-o")
     config = _load_config(args.config)
@@ -396,7 +396,7 @@ def _filter(args: argparse.Namespace) -> int:
 
     def pieces():
         nonlocal total
-        for start, piece in api.filter_chunks(system, series.v, series.t, kernel, method, window, api.CHUNK_STEPS):
+        for start, piece in filter_chunks(system, series.v, series.t, kernel, method, window):
             total += piece.log_likelihood
             times = series.t[start : start + len(piece)]
             yield np.column_stack([times, piece.mean, piece.cov[:, upper[0], upper[1]]])

@@ -159,15 +159,17 @@ def filter_chunks(
     noise: Kernel | Sequence[Kernel] | None = None,
     method: str = "augmented",
     window: int | None = None,
-    chunk: int = CHUNK_STEPS,
+    chunk: int | None = None,
 ):
-    """:func:`filter` in pieces of ``chunk`` steps: yields (first step index, FilterResult of that piece).
+    """:func:`filter` in pieces of ``chunk`` steps (default ``CHUNK_STEPS``, read when called): yields
+    (first step index, FilterResult of that piece).
 
     The core methods ("augmented", "kalman", "ar") carry the whole augmented state from one
     piece to the next, so the pieces are exactly the rows of one :func:`filter` run, with memory
     bounded by the piece; the other methods need the whole history and yield one piece.
     """
     check_choice("method", method, METHODS)
+    chunk = CHUNK_STEPS if chunk is None else chunk
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 2:
         raise InputError(f"chunk: expected an integer >= 2, got {chunk!r}")
     system, z, times, kernels = _checked(system, z, t, noise)
