@@ -32,6 +32,8 @@ _LAZY = {
     "fit_map": "gpnoise.fit.laplace",
     "fit_laplace": "gpnoise.fit.laplace",
     "compare": "gpnoise.comparison",
+    "fit_population": "gpnoise.population",
+    "fit_many": "gpnoise.batch",
 }
 
 
@@ -63,8 +65,10 @@ __all__ = [
     "filter",
     "filter_draws",
     "fit_laplace",
+    "fit_many",
     "fit_map",
     "fit_ml2",
+    "fit_population",
     "fit_posterior",
     "interop",
     "kernels",

@@ -21,6 +21,7 @@ examples:
   gpnoise fit noise.csv --kernel matern32+white        ML-II fit of a noise series (CSV: t,x,y,...)
   gpnoise fit noise.csv --method nuts --out post.nc    full posterior with NUTS, saved for ArviZ
   gpnoise compare noise.csv --kernels white,matern32   which kernel family predicts the noise best
+  gpnoise fit-many 'runs/*.csv' --kernels a,b -o results.csv   every run x family, on Dask
   gpnoise noise est.txt ref.txt -o noise.csv           position error of an estimate against ground truth
   gpnoise notebooks notebooks/*.ipynb --out html       run the teaching notebooks, write HTML copies
 """
@@ -565,6 +566,35 @@ def build_parser() -> argparse.ArgumentParser:
     filt.add_argument("--window", type=_positive_int, help="window N for paper / ar")
     filt.add_argument("-o", "--output", required=True, help="output CSV")
     filt.set_defaults(run=_filter)
+    many = commands.add_parser(
+        "fit-many",
+        help="fit kernel families to many noise series in parallel on Dask, one table row per file x family",
+        description="Fit every family to every noise-series CSV on a Dask cluster (the dask extra) and write one "
+        "row per file x family to -o: the parameters, log_likelihood, elpd_loo (nuts), diagnostics, wall time and "
+        "error. A file that cannot be read or fitted gets an error row; the others complete. The output is "
+        "rewritten after every finished fit, and a rerun skips the rows already there without an error.\n\n"
+        "examples:\n  gpnoise fit-many 'runs/*.csv' --kernels exponential+white,matern32+white -o results.csv\n"
+        "  gpnoise fit-many 'runs/*.csv' --kernels matern32+white --method nuts --scheduler tcp://10.0.0.5:8786 "
+        "-o results.csv",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    many.add_argument("patterns", nargs="+", help="noise CSV files or quoted glob patterns")
+    many.add_argument(
+        "--kernels",
+        default="exponential+white,matern32+white",
+        help="comma-separated families (default exponential+white,matern32+white)",
+    )
+    many.add_argument("--method", choices=("ml2", "nuts"), default="ml2", help="ML-II or NUTS (default ml2)")
+    many.add_argument(
+        "--scheduler",
+        default="local",
+        help="local (one worker per core), local:N (N workers), a scheduler address such as tcp://host:8786, "
+        "or serial (this process, no Dask) (default local)",
+    )
+    _sampler_options(many)
+    many.add_argument("-o", "--output", required=True, help="results CSV (resumed if it exists)")
+    many.set_defaults(run=_fit_many)
+
     books = commands.add_parser(
         "notebooks",
         help="run notebooks and write executed HTML copies, for reading without Jupyter",
@@ -578,6 +608,36 @@ def build_parser() -> argparse.ArgumentParser:
     books.add_argument("--quick", action="store_true", help="the small settings the test suite uses")
     books.set_defaults(run=_notebooks)
     return parser
+
+
+def _fit_many(args: argparse.Namespace) -> int:
+    from gpnoise.batch import fit_many, items_from_patterns
+
+    paths = items_from_patterns(args.patterns)
+    output = refuse_clobbering(args.output, paths, "-o")
+    start = time.perf_counter()
+    width = 30
+
+    def progress(done: int, total: int, row: dict) -> None:
+        filled = width * done // total
+        status = "error: " + row["error"] if row["error"] else f"{row.get('wall_time', 0.0):.1f} s"
+        print(f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {row['item']} {row['kernel']}: {status}",
+              file=sys.stderr)  # fmt: skip
+
+    print(f"gpnoise fit-many: {len(paths)} files x {len(args.kernels.split(','))} families on {args.scheduler}",
+          file=sys.stderr)  # fmt: skip
+    table = fit_many(paths, args.kernels, method=args.method, client=args.scheduler, output=output,
+                     random_seed=0 if args.seed is None else args.seed, draws=args.draws, tune=args.tune,
+                     chains=args.chains, progress=progress)  # fmt: skip
+    failed = int((table["error"] != "").sum())
+    print(f"gpnoise fit-many: wrote {output} ({len(table)} rows, {failed} with an error) in "
+          f"{time.perf_counter() - start:.0f} s", file=sys.stderr)  # fmt: skip
+    if failed:
+        first = table[table["error"] != ""].iloc[0]
+        print(f"gpnoise fit-many: error: {failed} rows failed, first {first['item']} {first['kernel']}: "
+              f"{first['error']}", file=sys.stderr)  # fmt: skip
+        return 1
+    return 0
 
 
 def _notebooks(args: argparse.Namespace) -> int:

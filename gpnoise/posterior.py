@@ -180,6 +180,10 @@ class DrawsResult:
 
 def _draws_from_params(params: object, fam: Family, num_draws: int | None, rng) -> tuple[dict, np.ndarray, np.ndarray]:
     """Parameter arrays (S,) plus chain and draw indices, from a DataTree or a dict."""
+    if hasattr(params, "attrs") and params.attrs.get("gpnoise_method") == "population":
+        from gpnoise.population import new_run
+
+        params = new_run(params)  # a population fit: the noise of a new run
     if hasattr(params, "children") and "posterior" in params.children:
         posterior = params["posterior"]
         missing = [name for name in fam.param_names if name not in posterior.data_vars]
@@ -239,7 +243,8 @@ def filter_draws(
     z : (T, m) or (T,) measurements, NaN for missing;  t : (T,) times
     kernel : family name of the noise model (the same kernel on every axis)
     params : dict of equal-length arrays ({"variance": (S,), "lengthscale": (S,), ...}),
-        or the DataTree from :func:`gpnoise.fit_posterior` (all chains and draws)
+        or the DataTree from :func:`gpnoise.fit_posterior` (all chains and draws), or from
+        :func:`gpnoise.fit_population` (its predictive for a new run)
     method : "augmented" (exact; Matern families), "ar" (needs window), "paper" / "paper_conditioned" (window or
         None for full history), "kalman" (white noise, R = k(0))
     num_draws : thin to this many draws, chosen at random (``random_seed``) without replacement

@@ -1,9 +1,7 @@
 """Full posteriors over kernel hyperparameters with PyMC (beyond the paper's ML-II).
 
-The likelihood enters PyMC as one PyTensor Op with two outputs, log p(v | theta) and its
-gradient, evaluated by the O(T) compiled filter with forward sensitivities (dense
-Cholesky for RBF / rational quadratic). Its ``grad`` returns the second output, and
-PyTensor merges the two identical applications, so each NUTS step runs the filter once.
+The likelihood enters PyMC through :func:`gpnoise.pymc.noise_loglike`, the public building
+block: one PyTensor Op evaluated by the O(T) compiled filter with forward sensitivities.
 
 The returned DataTree holds ``posterior``, ``sample_stats``, ``observed_data`` and a
 ``log_likelihood`` group whose variable ``v`` (dims chain, draw, time, axis) holds the
@@ -16,31 +14,41 @@ from __future__ import annotations
 
 import math
 import os
-import warnings
 from collections.abc import Callable, Mapping
 
 import numpy as np
 import pymc as pm
-import pytensor.tensor as pt
 import xarray as xr
-from numba import njit, objmode
-from pytensor.graph.basic import Apply
-from pytensor.graph.op import Op
-from pytensor.link.numba.dispatch import numba_funcify
-from pytensor.link.numba.dispatch.basic import generate_fallback_impl
 
 from gpnoise.errors import InputError, shown
 from gpnoise.fit.likelihood import (
     check_series,
     family_log_likelihood,
-    family_loglik,
     family_pointwise,
     series_inputs,
     standardise,
 )
 from gpnoise.kernels.families import Family, family
+from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
+
+__all__ = ["FamilyLogLikelihood", "build_model", "default_priors", "fit_posterior", "prior_settings"]
 
 PriorFactory = Callable[[str], object]
+
+
+def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[str, tuple[float, float]]:
+    """(mu, sigma) of the default LogNormal prior of each parameter (see :func:`default_priors`)."""
+    variance = float(np.nanvar(values)) or 1.0
+    span = float(times[-1] - times[0]) or 1.0
+    gap = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    log_ratio = max(math.log(span / gap), 1.0)
+    settings = {
+        "variance": (math.log(variance), 2.0),
+        "lengthscale": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
+        "white_variance": (math.log(0.01 * variance), 3.0),
+        "alpha": (0.0, 1.0),
+    }
+    return {name: settings[name] for name in fam.param_names}
 
 
 def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[str, PriorFactory]:
@@ -54,87 +62,10 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
     - white_variance: median 1% of the sample variance, sigma 3.
     - alpha (rational quadratic): median 1, sigma 1.
     """
-    variance = float(np.nanvar(values)) or 1.0
-    span = float(times[-1] - times[0]) or 1.0
-    gap = float(np.median(np.diff(times))) if times.size > 1 else 1.0
-    log_ratio = max(math.log(span / gap), 1.0)
-    settings = {
-        "variance": (math.log(variance), 2.0),
-        "lengthscale": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
-        "white_variance": (math.log(0.01 * variance), 3.0),
-        "alpha": (0.0, 1.0),
-    }
     return {
-        name: (lambda label, mu=settings[name][0], sigma=settings[name][1]: pm.LogNormal(label, mu=mu, sigma=sigma))
-        for name in fam.param_names
+        name: (lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma))
+        for name, (mu, sigma) in prior_settings(fam, values, times).items()
     }
-
-
-class FamilyLogLikelihood(Op):
-    """params (p,) -> (log p(v | params), d/dparams (p,)) for one kernel family and noise series."""
-
-    __props__ = ()
-
-    def __init__(self, fam: Family, times: np.ndarray, values: np.ndarray):
-        self.family = fam
-        self.times = np.ascontiguousarray(times, dtype=float)
-        self.values = np.ascontiguousarray(values, dtype=float)
-
-    # One series per Op instance: compare by identity, never merge two different series.
-    def __eq__(self, other: object) -> bool:
-        return self is other
-
-    def __hash__(self) -> int:
-        return id(self)
-
-    def make_node(self, params):
-        params = pt.as_tensor_variable(params)
-        return Apply(self, [params], [pt.dscalar(), pt.dvector()])
-
-    def perform(self, node, inputs, outputs):
-        total, grad, _ = family_log_likelihood(self.family, inputs[0], self.times, self.values, with_grad=True)
-        finite = bool(np.isfinite(total) and np.all(np.isfinite(grad)))
-        outputs[0][0] = np.asarray(total if finite else -np.inf)
-        outputs[1][0] = np.asarray(grad if finite else np.zeros_like(grad), dtype=float)
-
-    def pullback(self, inputs, outputs, cotangents):
-        return [cotangents[0] * outputs[1]]
-
-
-@numba_funcify.register(FamilyLogLikelihood)
-def _numba_family_loglik(op, node=None, **kwargs):
-    """A compiled implementation for PyTensor's numba backend (Matern and white families).
-
-    Without it the backend runs ``perform`` in object mode; with it the NUTS log-density
-    and gradient are one compiled function. Dense families (RBF, ...) keep ``perform``.
-    """
-    order = op.family.matern_order
-    if order is None:
-        # Deliberate: the dense likelihood is LAPACK-bound, so object mode costs little.
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
-            return generate_fallback_impl(op, node, **kwargs)
-    nugget = op.family.nugget
-    scaling = standardise(op.times, op.values)  # the same units as family_log_likelihood
-    factors, offset = scaling.factors(op.family), scaling.log_offset
-    gaps, gap, z = series_inputs(scaling.times, scaling.values)
-
-    def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
-        total, grad, _ = family_loglik(order, nugget, params / factors, gaps, gap, z, True)
-        if not np.isfinite(total) or not np.all(np.isfinite(grad)):
-            return -np.inf, np.zeros(params.shape[0])
-        return float(total - offset), np.ascontiguousarray(grad / factors)
-
-    # The series enters through an object-mode call of the already compiled (and disk-cached)
-    # family_loglik: closing over the arrays in nopython mode would freeze them as constants
-    # and recompile the whole likelihood for every new series (about 10 s per fit here).
-    @njit
-    def family_loglik_op(params):
-        with objmode(total="float64", grad="float64[::1]"):
-            total, grad = evaluate(params)
-        return np.asarray(total), grad
-
-    return family_loglik_op
 
 
 def build_model(
@@ -162,12 +93,10 @@ def build_model(
         if name not in fam.param_names:
             raise InputError(f"priors: {fam.name} has no parameter {name!r} (it has {', '.join(fam.param_names)})")
         chosen[name] = factory
-    op = FamilyLogLikelihood(fam, times, values)
     coords = {"time": times, "axis": np.arange(values.shape[1])}
     with pm.Model(coords=coords) as model:
-        params = [chosen[name](name) for name in fam.param_names]
-        total, _ = op(pt.stack(params))
-        pm.Potential("loglik", total)
+        params = {name: chosen[name](name) for name in fam.param_names}
+        noise_loglike("loglik", values, times, fam, **params)
     return model
 
 
