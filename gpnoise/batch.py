@@ -170,7 +170,8 @@ def columns_for(kernels: Sequence[str]) -> list[str]:
 
 
 def _client_for(client: object):
-    """(client, cluster-or-None to close); "local" / "local:N" / an address / a Client / None (local, all cores)."""
+    """(client, what to close: "cluster", "client" or None); from "local" / "local:N" / None (a LocalCluster
+    with one worker per core), an address (a Client of ours on that scheduler) or a Client (the caller's)."""
     from distributed import Client, LocalCluster
 
     if isinstance(client, Client):
@@ -183,10 +184,10 @@ def _client_for(client: object):
                 raise InputError(f"scheduler: expected local:N with N a positive integer, got {client!r}")
             workers = int(text)
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None)
-        return Client(cluster), cluster
+        return Client(cluster), "cluster"
     if isinstance(client, str) and "://" in client:
         try:
-            return Client(client, timeout="10s"), None
+            return Client(client, timeout="10s"), "client"
         except (OSError, TimeoutError) as error:
             raise InputError(f"scheduler: cannot reach {client}: {_one_line(error)}") from None
     raise InputError(f"scheduler: expected None, 'serial', 'local[:N]', an address like tcp://host:8786 or a Client, "
@@ -326,7 +327,7 @@ def fit_many(
 def _run_on_dask(client: object, todo: list, method: str, settings: Mapping, record: Callable[[dict], None]) -> None:
     from distributed import as_completed
 
-    client, cluster = _client_for(client)
+    client, owned = _client_for(client)
     try:
         futures = [
             client.submit(fit_one, item, kernel, method, dict(settings), seed, pure=False, key=f"fit-{i}-{seed}")
@@ -343,9 +344,10 @@ def _run_on_dask(client: object, todo: list, method: str, settings: Mapping, rec
             record(row)
             future.release()
     finally:
-        if cluster is not None:  # ours: workers, then scheduler, then this client (no heartbeat errors)
+        if owned == "cluster":  # ours: workers, then scheduler, then this client (no heartbeat errors)
             client.shutdown()
-            cluster.close()
+        elif owned == "client":
+            client.close()
 
 
 def items_from_patterns(patterns: Iterable[str]) -> list[str]:
