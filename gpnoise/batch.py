@@ -36,7 +36,7 @@ from gpnoise.kernels.families import family
 #: What fit_many can run per task.
 BATCH_METHODS = ("ml2", "nuts")
 #: Result columns before the parameters, and after them.
-LEAD_COLUMNS = ["item", "kernel", "method", "seed"]
+LEAD_COLUMNS = ["item", "kernel", "system", "method", "seed"]
 TAIL_COLUMNS = [
     "log_likelihood",
     "elpd_loo",
@@ -108,7 +108,9 @@ def task_seed(seed: int, item: str, kernel: str) -> int:
 
 def fit_one(item: Item, kernel: str, method: str, settings: Mapping, seed: int) -> dict:
     """One table row: the fit of ``kernel`` to ``item`` by ``method``; any failure becomes the ``error`` cell."""
-    row = {"item": item.name, "kernel": kernel, "method": method, "seed": seed, "error": item.error}
+    system = settings.get("system")
+    row = {"item": item.name, "kernel": kernel, "system": system or "", "method": method, "seed": seed,
+           "error": item.error}  # fmt: skip
     start = time.perf_counter()
     caught: list[warnings.WarningMessage] = []
     if not item.error:
@@ -116,7 +118,8 @@ def fit_one(item: Item, kernel: str, method: str, settings: Mapping, seed: int) 
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             try:
-                row.update(_ml2_row(item, kernel) if method == "ml2" else _nuts_row(item, kernel, settings, seed))
+                fitted = _ml2_row(item, kernel, system) if method == "ml2" else _nuts_row(item, kernel, settings, seed)
+                row.update(fitted)
             except Exception as error:  # one bad series must not stop the others: its row says why
                 row["error"] = _one_line(error)
     row["wall_time"] = time.perf_counter() - start
@@ -124,10 +127,10 @@ def fit_one(item: Item, kernel: str, method: str, settings: Mapping, seed: int) 
     return row
 
 
-def _ml2_row(item: Item, kernel: str) -> dict:
+def _ml2_row(item: Item, kernel: str, system: str | None = None) -> dict:
     from gpnoise.fit.ml2 import fit_ml2
 
-    fit = fit_ml2(item.v, item.t, kernel)
+    fit = fit_ml2(item.v, item.t, kernel, system=system)
     return {**fit.params, "log_likelihood": fit.log_likelihood, "converged": bool(fit.converged)}
 
 
@@ -140,10 +143,11 @@ def _nuts_row(item: Item, kernel: str, settings: Mapping, seed: int) -> dict:
     from gpnoise.fit.posterior import fit_posterior
 
     logging.getLogger("pymc").setLevel(logging.WARNING)
-    fam = family(kernel)
+    fam = family(kernel, settings.get("system"))
     # One core per task: the parallelism is across tasks (and Dask's worker processes are daemons,
     # which may not start PyMC's chain processes).
-    tree = fit_posterior(item.v, item.t, fam, random_seed=seed, cores=1, **settings)
+    sampler = {key: value for key, value in settings.items() if key != "system"}
+    tree = fit_posterior(item.v, item.t, fam, random_seed=seed, cores=1, **sampler)
     posterior = tree["posterior"].to_dataset()
     means = {name: float(posterior[name].mean()) for name in fam.param_names}
     loo = az.loo(tree)
@@ -161,11 +165,11 @@ def _nuts_row(item: Item, kernel: str, settings: Mapping, seed: int) -> dict:
     }
 
 
-def columns_for(kernels: Sequence[str]) -> list[str]:
+def columns_for(kernels: Sequence[str], system: str | None = None) -> list[str]:
     """The table's columns: lead, every family's parameters (first appearance order), tail."""
     params: list[str] = []
     for kernel in kernels:
-        params += [name for name in family(kernel).param_names if name not in params]
+        params += [name for name in family(kernel, system).param_names if name not in params]
     return [*LEAD_COLUMNS, *params, *TAIL_COLUMNS]
 
 
@@ -235,6 +239,7 @@ def fit_many(
     tune: int = 1000,
     chains: int = 4,
     progress: Callable[[int, int, dict], None] | None = None,
+    system: str | None = None,
 ):
     """Fit every kernel family to every item, in parallel on a Dask cluster.
 
@@ -252,6 +257,9 @@ def fit_many(
         task, so an interrupted run loses nothing that finished.
     random_seed : base seed; each task's seed is :func:`task_seed` (seed, item, kernel)
     progress : called as ``progress(done, total, row)`` after each task
+    system : "random_walk", "constant_velocity" or "constant_acceleration": the items are measurements
+        of that motion model and each fit is over the noise's and the motion's parameters together
+        (see :func:`gpnoise.fit_ml2`); the parameter columns then include its intensity
 
     Returns
     -------
@@ -270,22 +278,26 @@ def fit_many(
     names = [name.strip() for name in kernels.split(",")] if isinstance(kernels, str) else list(kernels)
     if not names:
         raise InputError("kernels: no kernel families given")
-    names = [family(name).name for name in names]
+    names = [family(name, system).name for name in names]
     for label, value in (("draws", draws), ("tune", tune), ("chains", chains)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if label == "tune" else 1):
             raise InputError(f"{label}: expected a positive integer, got {value!r}")
     loaded = load_items(items)
     settings = {"draws": draws, "tune": tune, "chains": chains} if method == "nuts" else {}
-    columns = columns_for(names)
+    if system is not None:
+        settings["system"] = system
+    columns = columns_for(names, system)
     previous = read_results(output) if output is not None else []
-    finished = {(row["item"], row["kernel"], row.get("method", method)): row for row in previous if not row["error"]}
+    finished = {(row["item"], row["kernel"], row.get("system", ""), row.get("method", method)): row
+                for row in previous if not row["error"]}  # fmt: skip
     rows: dict[tuple[str, str], dict] = {}
     todo, unreadable = [], []
     for item in loaded:
         for kernel in names:
             seed = task_seed(random_seed, item.name, kernel)
-            if (item.name, kernel, method) in finished:
-                rows[item.name, kernel] = finished[item.name, kernel, method]
+            key = (item.name, kernel, system or "", method)
+            if key in finished:
+                rows[item.name, kernel] = finished[key]
             elif item.error:  # nothing to send: the row is known here
                 unreadable.append(fit_one(item, kernel, method, settings, seed))
             else:
@@ -339,7 +351,8 @@ def _run_on_dask(client: object, todo: list, method: str, settings: Mapping, rec
                 row = future.result()
             except Exception as error:  # the scheduler gave up (KilledWorker after its retries)
                 item, kernel, seed = task_of[future.key]
-                row = {"item": item.name, "kernel": kernel, "method": method, "seed": seed,
+                row = {"item": item.name, "kernel": kernel, "system": settings.get("system") or "", "method": method,
+                       "seed": seed,
                        "error": f"lost on the cluster: {_one_line(error)}", "wall_time": float("nan")}  # fmt: skip
             record(row)
             future.release()

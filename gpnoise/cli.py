@@ -78,7 +78,10 @@ def _fit(args: argparse.Namespace) -> int:
     if args.out:
         refuse_clobbering(args.out, [args.file], "--out")
     series = read_noise_csv(args.file)
-    fam = family(args.kernel)
+    fam = family(args.kernel, args.system)
+    if args.prior and args.method == "ml2":
+        raise InputError("--prior: ML-II has no prior; use --method map, laplace or nuts")
+    args.priors = _load_prior(args.prior) if args.prior else None
     say = (lambda text: print(text, file=sys.stderr)) if not args.json else (lambda text: None)
     if args.method in ("ml2", "map"):
         from gpnoise.fit.laplace import fit_map
@@ -87,7 +90,7 @@ def _fit(args: argparse.Namespace) -> int:
         if args.method == "ml2":
             fit = fit_ml2(series.v, series.t, fam, restarts=args.restarts, progress=True)
         else:
-            fit = fit_map(series.v, series.t, fam)
+            fit = fit_map(series.v, series.t, fam, priors=args.priors)
         payload = {"kernel": fam.name, "method": args.method, "params": dict(fit.params),
                    "log_likelihood": fit.log_likelihood}  # fmt: skip
         if args.method == "map":
@@ -108,6 +111,8 @@ def _fit(args: argparse.Namespace) -> int:
         if args.out:
             replace_atomically(args.out, tree.to_netcdf, "--out")
             say(f"gpnoise fit: wrote {args.out}")
+    if fam.system:
+        payload["system"] = fam.system
     _require_finite(payload)
     if args.json:
         print(json.dumps(payload, allow_nan=False))
@@ -134,7 +139,8 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
     if args.method == "laplace":
         from gpnoise.fit.laplace import fit_laplace
 
-        tree = fit_laplace(series.v, series.t, fam, draws=args.draws, chains=args.chains, random_seed=args.seed)
+        tree = fit_laplace(series.v, series.t, fam, draws=args.draws, chains=args.chains, random_seed=args.seed,
+                           priors=args.priors)  # fmt: skip
         return tree, {"sd": {name: float(tree["posterior"][name].std()) for name in fam.param_names}}
     import arviz as az
 
@@ -152,6 +158,7 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
         chains=args.chains,
         random_seed=args.seed,
         progressbar=sys.stderr.isatty() and not args.json,
+        priors=args.priors,
     )
     say(f"gpnoise fit: sampled in {time.perf_counter() - start:.1f} s")
     summary = az.summary(tree, var_names=list(fam.param_names), round_to="none")
@@ -160,6 +167,21 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
         "ess_bulk": {name: _finite_or_none(summary.loc[name, "ess_bulk"]) for name in fam.param_names},
         "divergences": int(tree["sample_stats"]["diverging"].sum()),
     }
+
+
+def _load_prior(path: str):
+    """The DataTree of an earlier fit (``gpnoise fit --out``), whose posterior becomes the prior."""
+    import xarray as xr
+
+    if not Path(path).is_file():
+        raise InputError(f"--prior: no such file: {path}")
+    try:
+        tree = xr.open_datatree(path)
+    except (OSError, ValueError) as error:
+        raise InputError(f"--prior: {path} is not a posterior NetCDF file ({' '.join(str(error).split())})") from None
+    if "posterior" not in tree.children:
+        raise InputError(f"--prior: {path} has no posterior group (write it with gpnoise fit --method nuts --out)")
+    return tree.load()
 
 
 def _quiet_sampler_logs() -> None:
@@ -448,6 +470,15 @@ def _sampler_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, help="random seed for the sampler")
 
 
+def _system_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--system",
+        choices=("random_walk", "constant_velocity", "constant_acceleration"),
+        help="the file holds measurements of this motion model (per axis), not a noise series: fit the noise "
+        "and the motion's intensity (position_var / accel_var / jerk_var) together",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="gpnoise", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -490,6 +521,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="ML-II, the posterior mode (map), a Laplace posterior at it, or NUTS (default ml2)",
     )
     fit.add_argument("--restarts", type=_positive_int, default=3, help="ML-II starting points (default 3)")
+    _system_option(fit)
+    fit.add_argument(
+        "--prior",
+        help="posterior NetCDF of an earlier fit (gpnoise fit --out): its shared parameters' priors "
+        "(log-normal by moments); map, laplace or nuts",
+    )
     _sampler_options(fit)
     fit.add_argument("--json", action="store_true", help="print one JSON object")
     fit.add_argument("--out", help="save the posterior DataTree as NetCDF (nuts or laplace)")
@@ -592,6 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
         "or serial (this process, no Dask) (default local)",
     )
     _sampler_options(many)
+    _system_option(many)
     many.add_argument("-o", "--output", required=True, help="results CSV (resumed if it exists)")
     many.set_defaults(run=_fit_many)
 
@@ -628,7 +666,7 @@ def _fit_many(args: argparse.Namespace) -> int:
           file=sys.stderr)  # fmt: skip
     table = fit_many(paths, args.kernels, method=args.method, client=args.scheduler, output=output,
                      random_seed=0 if args.seed is None else args.seed, draws=args.draws, tune=args.tune,
-                     chains=args.chains, progress=progress)  # fmt: skip
+                     chains=args.chains, progress=progress, system=args.system)  # fmt: skip
     failed = int((table["error"] != "").sum())
     print(f"gpnoise fit-many: wrote {output} ({len(table)} rows, {failed} with an error) in "
           f"{time.perf_counter() - start:.0f} s", file=sys.stderr)  # fmt: skip

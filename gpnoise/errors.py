@@ -17,6 +17,10 @@ class LengthscaleWarning(UserWarning):
     """A fitted lengthscale ran past the data span: the series looks like drift, not noise."""
 
 
+class IdentifiabilityWarning(UserWarning):
+    """The likelihood barely separates two parameters (noise against motion, fitted from measurements)."""
+
+
 class CostWarning(UserWarning):
     """A computation is estimated to run long (see :mod:`gpnoise.budget`)."""
 

@@ -38,11 +38,20 @@ from pytensor.link.numba.dispatch import numba_funcify
 from pytensor.link.numba.dispatch.basic import generate_fallback_impl
 
 from gpnoise.errors import InputError
-from gpnoise.fit.likelihood import check_series, family_log_likelihood, family_loglik, series_inputs, standardise
+from gpnoise.fit.likelihood import (
+    MOTION_PRIOR_VAR,
+    check_series,
+    family_log_likelihood,
+    family_loglik,
+    scaling_for,
+    series_inputs,
+)
 from gpnoise.kernels.families import Family, family
 
 
-def noise_loglike(name: str, v: object, t: object = None, kernel: str | Family = "matern32", **params):
+def noise_loglike(
+    name: str, v: object, t: object = None, kernel: str | Family = "matern32", system: str | None = None, **params
+):
     """Add log p(v | params) of a noise series to the PyMC model in context.
 
     Parameters
@@ -54,6 +63,10 @@ def noise_loglike(name: str, v: object, t: object = None, kernel: str | Family =
     t : array_like, shape (T,), optional
         Times (default 0, 1, ...), strictly increasing.
     kernel : family name ("matern32", "exponential+white", "rbf", ...)
+    system : "random_walk", "constant_velocity" or "constant_acceleration", optional
+        v are then measurements z of that motion model (per axis) through the noise, and the term
+        is the filter's log p(z | theta); params then include the motion's ``position_var`` /
+        ``accel_var`` / ``jerk_var``.
     **params : one scalar PyTensor variable (or number) per hyperparameter of the family,
         by name (``variance``, ``lengthscale``, ``white_variance``, ``alpha``), on the natural
         (positive) scale.
@@ -62,12 +75,12 @@ def noise_loglike(name: str, v: object, t: object = None, kernel: str | Family =
     -------
     The Potential: a scalar tensor equal to sum_t log p(v_t | v_<t, params).
     """
-    fam = family(kernel)
+    fam = family(kernel, system)
     missing = [key for key in fam.param_names if key not in params]
     extra = [key for key in params if key not in fam.param_names]
     if missing or extra:
         wrong = f"missing {', '.join(missing)}" if missing else f"no parameter {', '.join(map(repr, extra))}"
-        raise InputError(f"noise_loglike {name!r}: {fam.name} takes {', '.join(fam.param_names)}; {wrong}")
+        raise InputError(f"noise_loglike {name!r}: {fam.label} takes {', '.join(fam.param_names)}; {wrong}")
     values, times = check_series(v, t)
     stacked = pt.stack([pt.cast(pt.as_tensor_variable(params[key]), "float64").reshape(()) for key in fam.param_names])
     total, _ = FamilyLogLikelihood(fam, times, values)(stacked)
@@ -118,13 +131,13 @@ def _numba_family_loglik(op, node=None, **kwargs):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
             return generate_fallback_impl(op, node, **kwargs)
-    nugget = op.family.nugget
-    scaling = standardise(op.times, op.values)  # the same units as family_log_likelihood
+    nugget, motion = op.family.nugget, op.family.motion
+    scaling = scaling_for(op.family, op.times, op.values)  # the same units as family_log_likelihood
     factors, offset = scaling.factors(op.family), scaling.log_offset
     gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
     def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
-        total, grad, _ = family_loglik(order, nugget, params / factors, gaps, gap, z, True)
+        total, grad, _ = family_loglik(order, nugget, params / factors, gaps, gap, z, True, motion, MOTION_PRIOR_VAR)
         if not np.isfinite(total) or not np.all(np.isfinite(grad)):
             return -np.inf, np.zeros(params.shape[0])
         return float(total - offset), np.ascontiguousarray(grad / factors)

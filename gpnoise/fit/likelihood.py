@@ -30,7 +30,7 @@ from gpnoise.filters.kalman import Model, kalman, kalman_serial
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
-from gpnoise.kernels.state_space import family_model
+from gpnoise.kernels.state_space import family_model, motion_family_model
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
@@ -217,20 +217,33 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
 
 
 @njit(cache=True, error_model="numpy")
-def family_loglik(order, nugget, params, gaps, gap, z, with_grad):
+def family_loglik(order, nugget, params, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
     """log p(z) and its gradient for a family; z (A, T, 1) holds the A axes sharing the parameters.
+
+    With ``motion`` = k > 0 each axis is a measurement: a motion model of k states (position and
+    k - 1 derivatives, prior N(0, prior_var I)) seen in position through the family's noise, and
+    params end with the motion's q (:func:`gpnoise.kernels.state_space.motion_family_model`).
 
     Returns total, grad (P,), log_pred (A, T); total is -inf where the parameters are
     numerically impossible (an innovation variance lost positivity).
     """
-    grad = np.zeros(params.shape[0])
     for value in params:
         if not (value > 0.0 and value < np.inf):  # NUTS may step to 0 or inf on the log scale
-            return -np.inf, grad, np.zeros((z.shape[0], z.shape[1]))
-    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = family_model(order, nugget, params, gaps, with_grad)
+            return -np.inf, np.zeros(params.shape[0]), np.zeros((z.shape[0], z.shape[1]))
+    if motion > 0:
+        model = motion_family_model(motion, order, nugget, params, gaps, prior_var, with_grad)
+    else:
+        model = family_model(order, nugget, params, gaps, with_grad)
+    return _axes_loglik(model, params.shape[0], gap, z, with_grad)
+
+
+@njit(cache=True, error_model="numpy")
+def _axes_loglik(model, num, gap, z, with_grad):
+    """The core over the A axes of z, one model shared by all: (total, grad (P,), log_pred (A, T))."""
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = model
+    grad = np.zeros(num)
     axes = z.shape[0]
     d = p0.shape[1]
-    num = params.shape[0]
     mean = np.zeros((axes, d))
     cov = np.zeros((axes, d, d))
     dcov = np.zeros((axes, num, d, d))
@@ -254,11 +267,11 @@ def family_loglik(order, nugget, params, gaps, gap, z, with_grad):
 
 
 @njit(cache=True, error_model="numpy")
-def family_pointwise(order, nugget, draws, gaps, gap, z):
+def family_pointwise(order, nugget, draws, gaps, gap, z, motion=0, prior_var=0.0):
     """log p(z_t | z_<t) for S parameter draws (S, P): shape (S, A, T), -inf rows where impossible."""
     out = np.empty((draws.shape[0], z.shape[0], z.shape[1]))
     for s in range(draws.shape[0]):
-        total, _, log_pred = family_loglik(order, nugget, draws[s], gaps, gap, z, False)
+        total, _, log_pred = family_loglik(order, nugget, draws[s], gaps, gap, z, False, motion, prior_var)
         out[s] = log_pred
         if not np.isfinite(total):
             out[s] = -np.inf
@@ -285,9 +298,15 @@ class Scaling(NamedTuple):
     observed: np.ndarray
 
     def factors(self, fam: Family) -> np.ndarray:
-        """(P,) parameter units in the order of ``fam.param_names``."""
-        units = {"variance": self.value_scale**2, "white_variance": self.value_scale**2,
-                 "lengthscale": self.time_scale, "alpha": 1.0}  # fmt: skip
+        """(P,) parameter units in the order of ``fam.param_names``.
+
+        A motion model's q is the spectral density of white noise in the k-th derivative of
+        position: units value^2 / time^(2k - 1) (m^2/s for a random walk, m^2/s^3 for an acceleration).
+        """
+        square = self.value_scale**2
+        units = {"variance": square, "white_variance": square, "lengthscale": self.time_scale, "alpha": 1.0,
+                 "position_var": square / self.time_scale, "accel_var": square / self.time_scale**3,
+                 "jerk_var": square / self.time_scale**5}  # fmt: skip
         return np.array([units[name] for name in fam.param_names])
 
     @property
@@ -300,21 +319,39 @@ def _power_of_two(value: float) -> float:
     return 2.0 ** round(math.log2(value)) if value > 0 and math.isfinite(value) else 1.0
 
 
-def standardise(times: np.ndarray, values: np.ndarray) -> Scaling:
-    """The series in units of its RMS and of its median gap (checked series in; see :class:`Scaling`)."""
+#: The motion state's prior variance in a measurement series' own units (per-axis mean removed,
+#: RMS 1, median gap 1): N(0, 100 I) is diffuse against the data, whose positions are O(1) there.
+MOTION_PRIOR_VAR = 1e2
+
+
+def standardise(times: np.ndarray, values: np.ndarray, centre: bool = False) -> Scaling:
+    """The series in units of its RMS and of its median gap (checked series in; see :class:`Scaling`).
+
+    ``centre`` (measurements of a motion model): each axis' observed mean is removed first, so the
+    motion prior N(0, MOTION_PRIOR_VAR) is centred on the data; a translation of z changes nothing.
+    """
+    label = "z" if centre else "v"
     observed = ~np.isnan(values)
+    if centre:
+        values = values - np.nanmean(values, axis=0)
     largest = float(np.max(np.abs(values[observed])))
     if largest == 0.0:
-        raise InputError("v: every observed value is zero; there is no noise to fit")
+        raise InputError(f"{label}: every observed value is {'constant' if centre else 'zero'}; there is nothing "
+                         "to fit")  # fmt: skip
     rms = largest * math.sqrt(float(np.mean((values[observed] / largest) ** 2)))
     value_scale = _power_of_two(rms)
     if not VALUE_SCALE_RANGE[0] <= value_scale <= VALUE_SCALE_RANGE[1]:
         raise InputError(
-            f"v: the series' scale (RMS {rms:.3g}) puts its variance near {rms:.3g}^2, outside double precision "
+            f"{label}: the series' scale (RMS {rms:.3g}) puts its variance near {rms:.3g}^2, outside double precision "
             "(about 1e-308 to 1e308); express it in other units (e.g. metres instead of kilometres)"
         )
     time_scale = _power_of_two(float(np.median(np.diff(times)))) if times.size > 1 else 1.0
     return Scaling(values / value_scale, times / time_scale, value_scale, time_scale, observed)
+
+
+def scaling_for(fam: Family, times: np.ndarray, values: np.ndarray) -> Scaling:
+    """:func:`standardise` as the family needs it: measurements (a family with a system) are centred."""
+    return standardise(times, values, centre=fam.system is not None)
 
 
 def series_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -331,7 +368,8 @@ def family_log_likelihood(
 
     Parameters
     ----------
-    fam : Family or name
+    fam : Family or name; with a ``system`` the values are measurements of that motion model
+        (z, per axis) and the likelihood is the filter's, noise and motion together
     params : (p,) in the order of ``fam.param_names`` (natural scale, all positive)
     times : (T,) checked times;  values : (T, m) checked series
 
@@ -343,7 +381,7 @@ def family_log_likelihood(
     """
     fam = family(fam)
     params = np.asarray(params, dtype=float)
-    scaling = standardise(times, values)
+    scaling = scaling_for(fam, times, values)
     factors = scaling.factors(fam)
     total, grad, log_pred = _family_log_likelihood(fam, params / factors, scaling.times, scaling.values, with_grad)
     log_pred = np.where(scaling.observed, log_pred - math.log(scaling.value_scale), 0.0)
@@ -369,5 +407,6 @@ def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, v
             grad += axis_grad
         return float(log_pred.sum()), grad, log_pred
     gaps, gap, z = series_inputs(times, values)
-    total, grad, log_pred = family_loglik(order, fam.nugget, params, gaps, gap, z, with_grad)
+    total, grad, log_pred = family_loglik(order, fam.nugget, params, gaps, gap, z, with_grad, fam.motion,
+                                          MOTION_PRIOR_VAR)  # fmt: skip
     return float(total), grad, log_pred.T

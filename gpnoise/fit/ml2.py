@@ -17,8 +17,8 @@ from types import MappingProxyType
 import numpy as np
 import scipy.optimize
 
-from gpnoise.errors import InputError, LengthscaleWarning
-from gpnoise.fit.likelihood import check_series, family_log_likelihood, standardise
+from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
+from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
 from gpnoise.series import acf
@@ -73,15 +73,36 @@ def _autocorrelation_time(values: np.ndarray, times: np.ndarray) -> float:
     return (int(below[0]) + 1 if below.size else max_lag) * spacing
 
 
+def motion_guesses(fam: Family, values: np.ndarray, times: np.ndarray) -> tuple[float, float]:
+    """(noise variance, motion q) guesses from measurements: half the variance of first differences
+    (what white-ish noise contributes to them), and the variance of k-th differences over gap^(2k - 1)."""
+    gap = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    first = np.diff(values, axis=0)
+    variance = 0.5 * float(np.nanvar(first)) if np.isfinite(np.nanvar(first)) else 1.0
+    kth = np.diff(values, n=fam.motion, axis=0)
+    q = float(np.nanvar(kth)) / gap ** (2 * fam.motion - 1) if kth.size else 1.0
+    return (variance if variance > 0 else 1.0), (q if q > 0 and math.isfinite(q) else 1.0)
+
+
 def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts: int) -> list[np.ndarray]:
-    """Data-driven starts: sample variance, ACF-based lengthscale spread over decades."""
+    """Data-driven starts: sample variance, ACF-based lengthscale spread over decades.
+
+    From measurements (a family with a system) the noise variance and the motion's q start at
+    :func:`motion_guesses` and the lengthscale at a few sample gaps.
+    """
     variance = float(np.nanvar(values)) or 1.0
-    tau = _autocorrelation_time(values, times)
+    if fam.system:
+        variance, q = motion_guesses(fam, values, times)
+        tau = 3.0 * (float(np.median(np.diff(times))) if times.size > 1 else 1.0)
+    else:
+        tau = _autocorrelation_time(values, times)
     # 1, 1/5, 5, 1/25, 25, ...: as many starts as asked for, spread over decades of lengthscale
     factors = [5.0 ** (((i + 1) // 2) * (-1 if i % 2 else 1)) for i in range(max(restarts, 1))]
     starts = []
     for factor in factors:
         point = {"variance": variance, "lengthscale": tau * factor, "alpha": 1.0, "white_variance": 0.1 * variance}
+        if fam.system:
+            point[fam.param_names[-1]] = q
         if fam.nugget:
             point["variance"] = 0.9 * variance
         starts.append(np.array([point[name] for name in fam.param_names]))
@@ -94,7 +115,13 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
     variance = float(np.nanvar(values)) or 1.0
     span = float(times[-1] - times[0]) or 1.0
     min_gap = float(np.min(np.diff(times))) if times.size > 1 else 1.0
+    q = 1.0
+    if fam.system:  # measurements: the noise's scale is not the motion-dominated variance of z
+        variance, q = motion_guesses(fam, values, times)
     ranges = {
+        "position_var": (q * 1e-10, q * 1e6),
+        "accel_var": (q * 1e-10, q * 1e6),
+        "jerk_var": (q * 1e-10, q * 1e6),
         "variance": (variance * 1e-8, variance * 1e4),
         "lengthscale": (min_gap * 1e-2, span * 1e3),
         "alpha": (1e-3, 1e3),
@@ -109,6 +136,7 @@ def fit_ml2(
     kernel: str | Family | Kernel = "matern32",
     restarts: int = 3,
     progress: Callable[[str], None] | bool = False,
+    system: str | None = None,
 ) -> ML2Result:
     """Maximise the marginal likelihood of a noise series over a kernel family's hyperparameters.
 
@@ -128,6 +156,12 @@ def fit_ml2(
         Number of starting points (lengthscale guess times 1, 0.2, 5, 0.05, 20).
     progress : bool or callable
         Report each restart (to stderr if True).
+    system : "random_walk", "constant_velocity" or "constant_acceleration", optional
+        Fit from measurements: v is then z (T, m), each axis that motion model measured in position
+        through the noise, and params hold the noise's hyperparameters and the motion's intensity
+        (``position_var``, ``accel_var`` or ``jerk_var``), maximising the filter's log p(z | theta)
+        (exact gradient, the same Kalman core). Slow correlated noise and motion trade off along a
+        ridge; see the issue of identifiability in the README before trusting such a fit alone.
 
     Returns
     -------
@@ -137,13 +171,16 @@ def fit_ml2(
     if times.size < 3 or np.count_nonzero(~np.isnan(values)) < 3:
         raise InputError(f"v: a fit needs at least 3 times with observed values, got T = {times.size}")
     fam, first_start = _resolve(kernel)
+    if system is not None:
+        fam = family(fam, system)
+        first_start = None
     if not isinstance(restarts, int) or restarts < 1:
         raise InputError(f"restarts: expected an integer >= 1, got {restarts!r}")
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
     original_values, original_times = values, times
     # Optimise in the series' own units (RMS 1, median gap 1): the objective is then O(T), not
     # offset by T log(scale), so the optimiser's relative tolerances mean the same at any scale.
-    scaling = standardise(times, values)
+    scaling = scaling_for(fam, times, values)
     factors = scaling.factors(fam)
     values, times = scaling.values, scaling.times
     starts = starting_points(fam, values, times, restarts)
@@ -169,6 +206,8 @@ def fit_ml2(
             report(f"ml2 {fam.name}: restart {i + 1}/{len(starts)} log-likelihood {-result.fun:.3f}")
         if best is None or result.fun < best.fun:
             best = result
+    if fam.system:
+        _warn_if_ridge(objective, best.x, fam)
     best_params = np.exp(best.x) * factors
     params = dict(zip(fam.param_names, (float(p) for p in best_params), strict=True))
     total, _, log_pred = family_log_likelihood(fam, best_params, original_times, original_values, with_grad=False)
@@ -185,7 +224,7 @@ def fit_ml2(
         )
     log_pred.flags.writeable = False
     return ML2Result(
-        family=fam.name,
+        family=fam.label,
         params=MappingProxyType(params),
         log_likelihood=total,
         kernel=fam.kernel(params),
@@ -195,6 +234,44 @@ def fit_ml2(
         evaluations=evaluations,
         log_pred=log_pred,
     )
+
+
+def laplace_log_cov(objective: Callable, log_params: np.ndarray, step: float = 1e-4) -> np.ndarray | None:
+    """Inverse of the Hessian of ``objective`` (value, gradient in log parameters) at its minimum, by
+    central differences of the exact gradient; None when that Hessian is not positive definite."""
+    size = log_params.size
+    hessian = np.empty((size, size))
+    for i in range(size):
+        shift = np.zeros(size)
+        shift[i] = step
+        hessian[:, i] = (objective(log_params + shift)[1] - objective(log_params - shift)[1]) / (2 * step)
+    hessian = 0.5 * (hessian + hessian.T)
+    try:
+        np.linalg.cholesky(hessian)
+    except np.linalg.LinAlgError:
+        return None
+    return np.linalg.inv(hessian)
+
+
+def _warn_if_ridge(objective: Callable, log_params: np.ndarray, fam: Family) -> None:
+    """Fitted from measurements: warn when the Laplace 95% interval of the noise variance spans more than
+    a decade (the noise/motion ridge), naming its correlation with the motion's parameter."""
+    cov = laplace_log_cov(objective, log_params)
+    motion = fam.param_names[-1]
+    if cov is None:
+        warnings.warn(f"fit_ml2: the likelihood is flat or saddle-shaped at the optimum ({fam.label}): noise and "
+                      f"{motion} are not identified from these measurements; use a calibration prior "
+                      "(fit_posterior(..., priors=calibration_tree))",
+                      IdentifiabilityWarning, stacklevel=3)  # fmt: skip
+        return
+    sd = math.sqrt(cov[0, 0])
+    span = math.exp(2 * 1.96 * sd)
+    if span > 10.0:
+        corr = cov[0, -1] / math.sqrt(cov[0, 0] * cov[-1, -1])
+        warnings.warn(f"fit_ml2: the noise variance's Laplace 95% interval spans a factor {span:.3g} ({fam.label}; "
+                      f"correlation with {motion} {corr:+.2f} on the log scale): noise and motion trade off along "
+                      "a ridge; use a calibration prior (fit_posterior(..., priors=calibration_tree))",
+                      IdentifiabilityWarning, stacklevel=3)  # fmt: skip
 
 
 def _resolve(kernel: str | Family | Kernel) -> tuple[Family, np.ndarray | None]:

@@ -22,16 +22,18 @@ import xarray as xr
 
 from gpnoise.errors import InputError, shown
 from gpnoise.fit.likelihood import (
+    MOTION_PRIOR_VAR,
     check_series,
     family_log_likelihood,
     family_pointwise,
+    scaling_for,
     series_inputs,
-    standardise,
 )
 from gpnoise.kernels.families import Family, family
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
-__all__ = ["FamilyLogLikelihood", "build_model", "default_priors", "fit_posterior", "prior_settings"]
+__all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
+           "prior_settings"]  # fmt: skip
 
 PriorFactory = Callable[[str], object]
 
@@ -39,6 +41,12 @@ PriorFactory = Callable[[str], object]
 def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[str, tuple[float, float]]:
     """(mu, sigma) of the default LogNormal prior of each parameter (see :func:`default_priors`)."""
     variance = float(np.nanvar(values)) or 1.0
+    motion = {}
+    if fam.system:  # measurements: the noise's scale from first differences, the motion's from k-th ones
+        from gpnoise.fit.ml2 import motion_guesses
+
+        variance, q = motion_guesses(fam, values, times)
+        motion = {fam.param_names[-1]: (math.log(q), 3.0)}
     span = float(times[-1] - times[0]) or 1.0
     gap = float(np.median(np.diff(times))) if times.size > 1 else 1.0
     log_ratio = max(math.log(span / gap), 1.0)
@@ -47,6 +55,7 @@ def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         "lengthscale": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "white_variance": (math.log(0.01 * variance), 3.0),
         "alpha": (0.0, 1.0),
+        **motion,
     }
     return {name: settings[name] for name in fam.param_names}
 
@@ -61,6 +70,8 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
       indistinguishable from white noise, longer is drift.
     - white_variance: median 1% of the sample variance, sigma 3.
     - alpha (rational quadratic): median 1, sigma 1.
+    - From measurements (a family with a system): "the sample variance" is half the variance of
+      first differences, and the motion's q has median var(k-th differences) / gap^(2k - 1), sigma 3.
     """
     return {
         name: (lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma))
@@ -68,11 +79,38 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
     }
 
 
+def calibration_priors(tree, names: tuple[str, ...] | None = None, widen: float = 1.0) -> dict[str, PriorFactory]:
+    """Priors fitted to an earlier posterior: "calibrate once (with ground truth), deploy anywhere".
+
+    Each parameter of ``tree``'s posterior (or those in ``names``) gets LogNormal(mu, widen x sigma)
+    with mu and sigma the mean and standard deviation of its log draws (log-normal by moments).
+    ``widen`` > 1 allows for the field differing from the calibration run.
+    """
+    if not (hasattr(tree, "children") and "posterior" in tree.children):
+        raise InputError("priors: expected a dict of prior factories or a DataTree with a posterior group")
+    if not (isinstance(widen, (int, float)) and 0 < widen < math.inf):
+        raise InputError(f"widen: expected a positive number, got {widen!r}")
+    posterior = tree["posterior"]
+    chosen = list(names) if names is not None else [str(name) for name in posterior.data_vars]
+    out: dict[str, PriorFactory] = {}
+    for name in chosen:
+        if name not in posterior.data_vars:
+            continue
+        draws = np.asarray(posterior[name].values, dtype=float).ravel()
+        if draws.size < 2 or not np.all(np.isfinite(draws) & (draws > 0)):
+            raise InputError(f"priors: the calibration posterior's {name} needs at least 2 positive, finite draws")
+        logs = np.log(draws)
+        mu, sigma = float(logs.mean()), max(float(logs.std()), 1e-6) * float(widen)
+        out[name] = lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma)
+    return out
+
+
 def build_model(
     v: object,
     t: object = None,
     kernel: str | Family = "matern32",
     priors: Mapping[str, PriorFactory] | None = None,
+    system: str | None = None,
 ):
     """The PyMC model of a noise series under a kernel family (shared across axes).
 
@@ -80,18 +118,21 @@ def build_model(
     ----------
     v : (T, m) noise series; t : (T,) times; kernel : family name
     priors : mapping from parameter name to a function ``name -> PyMC random variable``,
-        overriding :func:`default_priors` for those parameters.
+        overriding :func:`default_priors` for those parameters; or the DataTree of an earlier fit,
+        whose posterior gives the shared parameters their priors (:func:`calibration_priors`)
 
     Returns
     -------
     pymc.Model with one free variable per hyperparameter and a Potential "loglik".
     """
     values, times = check_series(v, t)
-    fam = family(kernel)
+    fam = family(kernel, system)
     chosen = default_priors(fam, values, times)
+    if priors is not None and hasattr(priors, "children"):  # a DataTree (itself a Mapping of groups)
+        priors = calibration_priors(priors, fam.param_names)
     for name, factory in (priors or {}).items():
         if name not in fam.param_names:
-            raise InputError(f"priors: {fam.name} has no parameter {name!r} (it has {', '.join(fam.param_names)})")
+            raise InputError(f"priors: {fam.label} has no parameter {name!r} (it has {', '.join(fam.param_names)})")
         chosen[name] = factory
     coords = {"time": times, "axis": np.arange(values.shape[1])}
     with pm.Model(coords=coords) as model:
@@ -106,10 +147,11 @@ def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray],
     stacked = np.stack([np.asarray(draws[name], dtype=float) for name in fam.param_names], axis=-1)
     flat = np.ascontiguousarray(stacked.reshape(-1, len(fam.param_names)))
     if fam.is_state_space:  # every draw in one compiled loop, in the series' own units
-        scaling = standardise(times, values)
+        scaling = scaling_for(fam, times, values)
         inputs = series_inputs(scaling.times, scaling.values)
         flat = np.ascontiguousarray(flat / scaling.factors(fam))
-        out = np.swapaxes(family_pointwise(fam.matern_order, fam.nugget, flat, *inputs), 1, 2)
+        out = family_pointwise(fam.matern_order, fam.nugget, flat, *inputs, fam.motion, MOTION_PRIOR_VAR)
+        out = np.swapaxes(out, 1, 2)
         out = np.where(scaling.observed, out - math.log(scaling.value_scale), 0.0)
     else:
         out = np.stack([family_log_likelihood(fam, params, times, values, with_grad=False)[2] for params in flat])
@@ -128,6 +170,7 @@ def fit_posterior(
     sampler: str = "pymc",
     progressbar: bool = False,
     cores: int | None = None,
+    system: str | None = None,
 ):
     """Sample the posterior over a kernel family's hyperparameters with NUTS.
 
@@ -139,11 +182,15 @@ def fit_posterior(
     kernel : family name ("matern32", "matern32+white", "exponential", "rbf", ...)
     draws, tune, chains : NUTS settings
     random_seed : int, optional
-    priors : overrides of :func:`default_priors`, by parameter name
+    priors : overrides of :func:`default_priors`, by parameter name, or the DataTree of an earlier
+        fit (a calibration run with ground truth): see :func:`calibration_priors`
     sampler : "pymc" (PyMC's NUTS) or "nutpie" (if installed; measured no faster here on 2 cores,
         benchmarks/fit_speed.py)
     progressbar : show the sampler's progress
     cores : parallel chains (default min(chains, CPU count))
+    system : "random_walk", "constant_velocity" or "constant_acceleration": v are measurements of
+        that motion model, and the posterior is over the noise's and the motion's parameters
+        together (see :func:`gpnoise.fit_ml2`)
 
     Returns
     -------
@@ -159,7 +206,7 @@ def fit_posterior(
     if sampler not in ("pymc", "nutpie"):
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
     values, times = check_series(v, t)
-    fam = family(kernel)
+    fam = family(kernel, system)
     model = build_model(values, times, fam, priors)
     with model:
         tree = pm.sample(
@@ -178,6 +225,8 @@ def fit_posterior(
     tree["log_likelihood"], tree["observed_data"] = _likelihood_groups(fam, samples, chain_coords, times, values)
     tree.attrs["gpnoise_family"] = fam.name
     tree.attrs["gpnoise_method"] = "nuts"
+    if fam.system:
+        tree.attrs["gpnoise_system"] = fam.system
     return tree
 
 

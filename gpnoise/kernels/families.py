@@ -8,7 +8,7 @@ A family name is a base kernel, optionally with a white nugget: "matern32", "mat
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -22,6 +22,7 @@ from gpnoise.kernels import (
     RationalQuadratic,
     White,
 )
+from gpnoise.kernels.state_space import MOTIONS
 
 #: Base kernels by name; the Matern order (0, 1, 2) selects the O(T) likelihood.
 BASES: dict[str, tuple[type[Kernel], int | None]] = {
@@ -51,16 +52,32 @@ class Family:
     name: str
     base: str | None
     nugget: bool
+    system: str | None = None
 
     @property
-    def param_names(self) -> tuple[str, ...]:
-        """Hyperparameter names, in the order the fitting code uses."""
+    def noise_names(self) -> tuple[str, ...]:
+        """The noise kernel's hyperparameter names."""
         if self.base is None:
             return ("variance",)
         names = ("variance", "lengthscale")
         if self.base == "rationalquadratic":
             names = (*names, "alpha")
         return (*names, "white_variance") if self.nugget else names
+
+    @property
+    def motion(self) -> int:
+        """States per axis of the motion model (1 random walk, 2 constant velocity, 3 acceleration); 0: none."""
+        return MOTIONS[self.system][0] if self.system else 0
+
+    @property
+    def label(self) -> str:
+        """The name with the system, e.g. "exponential+white | constant_velocity"."""
+        return f"{self.name} | {self.system}" if self.system else self.name
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Hyperparameter names, in the order the fitting code uses: the noise's, then the system's."""
+        return (*self.noise_names, MOTIONS[self.system][1]) if self.system else self.noise_names
 
     @property
     def matern_order(self) -> int | None:
@@ -78,33 +95,42 @@ class Family:
         tau = np.abs(np.asarray(lags, dtype=float))[None, :]
         if self.base is None:
             return White.covariance(tau, params["variance"][:, None])
-        names = [name for name in self.param_names if name != "white_variance"]
+        names = [name for name in self.noise_names if name != "white_variance"]
         colored = BASES[self.base][0].covariance(tau, **{name: params[name][:, None] for name in names})
         return colored + (White.covariance(tau, params["white_variance"][:, None]) if self.nugget else 0.0)
 
     def kernel(self, params: dict[str, float]) -> Kernel:
         """The kernel with the given hyperparameters."""
-        missing = [name for name in self.param_names if name not in params]
+        missing = [name for name in self.noise_names if name not in params]
         if missing:
             raise InputError(f"params: family {self.name!r} needs {', '.join(missing)}")
         if self.base is None:
             return White(variance=params["variance"])
         cls = BASES[self.base][0]
-        base_params = {name: params[name] for name in self.param_names if name != "white_variance"}
+        base_params = {name: params[name] for name in self.noise_names if name != "white_variance"}
         base = cls(**base_params)
         return base + White(variance=params["white_variance"]) if self.nugget else base
 
 
-def family(name: str | Family) -> Family:
-    """Parse a family name such as "matern32+white"; InputError for an unknown one."""
+def family(name: str | Family, system: str | None = None) -> Family:
+    """Parse a family name such as "matern32+white"; InputError for an unknown one.
+
+    ``system`` ("random_walk", "constant_velocity", "constant_acceleration") makes it a model of
+    measurements: the motion's process-noise intensity joins the parameters.
+    """
+    if system is not None and system not in MOTIONS:
+        raise InputError(f"system: expected one of {', '.join(MOTIONS)}, got {system!r}")
     if isinstance(name, Family):
-        return name
+        return name if system is None else replace(name, system=system)
     text = str(name).strip().lower().replace(" ", "")
     if text == "white":
-        return Family("white", None, False)
+        return Family("white", None, False, system)
     base, plus, rest = text.partition("+")
     if base not in BASES or (plus and rest != "white"):
         known = ", ".join([*sorted(BASES), "white"])
         raise InputError(f"kernel: unknown kernel family {name!r}; known: {known}, each optionally '+white'")
     canonical = "exponential" if base == "matern12" else base
-    return Family(canonical + ("+white" if plus else ""), canonical, bool(plus))
+    fam = Family(canonical + ("+white" if plus else ""), canonical, bool(plus), system)
+    if system is not None and not fam.is_state_space:
+        raise InputError(f"kernel: fitting from measurements needs a state-space family; {fam.name} has none")
+    return fam

@@ -277,6 +277,80 @@ def family_model(order, nugget, params, gaps, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
+#: Motion models for fitting from measurements: name -> (k, the parameter's name). k states per axis
+#: (position and its first k - 1 derivatives), driven by white noise in the k-th derivative.
+MOTIONS = {"random_walk": (1, "position_var"), "constant_velocity": (2, "accel_var"),
+           "constant_acceleration": (3, "jerk_var")}  # fmt: skip
+
+
+@njit(cache=True, error_model="numpy")
+def motion_family_model(motion, order, nugget, params, gaps, prior_var, with_grad):
+    """One axis of a motion model measured in position through a family's noise, with sensitivities.
+
+    The state is [position, its first ``motion - 1`` derivatives, the noise state]; the motion block
+    has drift N = the shift matrix (lambda = 0, N^motion = 0) and diffusion q e_k e_k^T, so it is
+    discretised by the same closed form as the Matern blocks (for a constant velocity, A = [[1, dt],
+    [0, 1]], Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]). params = (noise params..., q); the motion prior is
+    N(0, prior_var I). Shapes as :func:`family_model`, with N = motion + d.
+    """
+    num = params.shape[0]
+    noise_params = params[: num - 1]
+    q = params[num - 1]
+    trans_n, proc_n, h_n, r_n, p0_n, dtrans_n, dproc_n, dr_n, dp0_n, varies_n = family_model(
+        order, nugget, noise_params, gaps, with_grad
+    )
+    k = motion
+    d = p0_n.shape[1] if order >= 0 else 0
+    size = k + d
+    unique = gaps.shape[0]
+    n = np.zeros((k, k))
+    for i in range(k - 1):
+        n[i, i + 1] = 1.0
+    w = np.zeros((k, k))
+    w[k - 1, k - 1] = q
+    dn = np.zeros((1, k, k))
+    dw = np.zeros((1, k, k))
+    dw[0, k - 1, k - 1] = 1.0
+    powers, gs, dpowers, dgs = nilpotent_parts(n, w, k, dn, dw)
+    trans_m = np.zeros((unique, k, k))
+    proc_m = np.zeros((unique, k, k))
+    dtrans_m = np.zeros((1, unique, k, k))
+    dproc_m = np.zeros((1, unique, k, k))
+    discretise_nilpotent(0.0, powers, gs, np.zeros(1), dpowers, dgs, gaps, trans_m, proc_m, dtrans_m, dproc_m, True)
+    trans = np.zeros((1, unique, size, size))
+    proc = np.zeros((1, unique, size, size))
+    dtrans = np.zeros((1, num, unique if with_grad else 0, size, size))
+    dproc = np.zeros((1, num, unique if with_grad else 0, size, size))
+    trans[0, :, :k, :k] = trans_m
+    proc[0, :, :k, :k] = proc_m
+    if d:
+        trans[0, :, k:, k:] = trans_n[0]
+        proc[0, :, k:, k:] = proc_n[0]
+    h = np.zeros((1, 1, size))
+    h[0, 0, 0] = 1.0
+    if d:
+        h[0, 0, k:] = h_n[0, 0]
+    p0 = np.zeros((1, size, size))
+    dp0 = np.zeros((1, num, size, size))
+    for i in range(k):
+        p0[0, i, i] = prior_var
+    if d:
+        p0[0, k:, k:] = p0_n[0]
+    dr = np.zeros((1, num, 1, 1))
+    for g in range(num - 1):
+        dr[0, g] = dr_n[0, g]
+        if d:
+            dp0[0, g, k:, k:] = dp0_n[0, g]
+            if with_grad:
+                dtrans[0, g, :, k:, k:] = dtrans_n[0, g]
+                dproc[0, g, :, k:, k:] = dproc_n[0, g]
+    if with_grad:
+        dproc[0, num - 1, :, :k, :k] = dproc_m[0]
+    varies = np.zeros(num, dtype=np.bool_)
+    varies[: num - 1] = varies_n
+    return trans, proc, h, r_n.copy(), p0, dtrans, dproc, dr, dp0, varies
+
+
 def van_loan(drift: np.ndarray, diffusion: np.ndarray, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A = expm(F dt), Q = int_0^dt e^{Fs} W e^{F^T s} ds by one block matrix exponential per gap.
 

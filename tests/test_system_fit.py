@@ -1,0 +1,163 @@
+"""Fitting from measurements: a motion model and the noise, through the one Kalman core."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import warnings
+
+import numpy as np
+import pymc as pm
+import pytensor
+import pytensor.tensor as pt
+import pytest
+
+import gpnoise
+from gpnoise import InputError
+from gpnoise.batch import fit_many
+from gpnoise.cli import main
+from gpnoise.data.noise_csv import write_noise_csv
+from gpnoise.errors import IdentifiabilityWarning
+from gpnoise.fit.likelihood import MOTION_PRIOR_VAR, family_log_likelihood, scaling_for
+from gpnoise.fit.posterior import build_model, calibration_priors, fit_posterior
+from gpnoise.kernels import Exponential, White
+from gpnoise.kernels.families import family
+from gpnoise.pymc import noise_loglike
+
+MOTIONS = {"random_walk": (gpnoise.random_walk, 1), "constant_velocity": (gpnoise.constant_velocity, 2),
+           "constant_acceleration": (gpnoise.constant_acceleration, 3)}  # fmt: skip
+NOISE = {"variance": 0.3, "lengthscale": 0.7, "white_variance": 0.05}
+
+
+def _problem(system_name: str, family_name: str, seed: int = 0, length: int = 120):
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0.0, 20.0, length))
+    fam = family(family_name, system_name)
+    params = {name: NOISE.get(name, 0.2) for name in fam.param_names}
+    maker, states = MOTIONS[system_name]
+    system = maker(**{fam.param_names[-1]: params[fam.param_names[-1]]}, dims=2)
+    z = gpnoise.simulate.trajectory(system, t, fam.kernel(params), rng=seed + 1).z + np.array([5.0, -3.0])
+    z[rng.random(z.shape) < 0.1] = np.nan
+    z[3, 0] = np.nan  # one axis missing only
+    return fam, np.array([params[name] for name in fam.param_names]), system, states, t, z
+
+
+@pytest.mark.parametrize("system_name", list(MOTIONS))
+@pytest.mark.parametrize("family_name", ["white", "exponential+white", "matern32+white", "matern52"])
+def test_measurement_likelihood_is_the_augmented_filters(system_name, family_name):
+    fam, params, system, states, t, z = _problem(system_name, family_name)
+    scaling = scaling_for(fam, t, z)
+    # The same prior in the data's units: N(0, 100 (value_scale / time_scale^j)^2) per motion state,
+    # centred on each axis' observed mean.
+    prior = np.diag([MOTION_PRIOR_VAR * scaling.value_scale**2 / scaling.time_scale ** (2 * j)
+                     for _ in range(2) for j in range(states)])  # fmt: skip
+    kernel = fam.kernel(dict(zip(fam.param_names, params, strict=True)))
+    centred = z - np.nanmean(z, axis=0)
+    reference = gpnoise.filter(dataclasses.replace(system, P0=prior), centred, t, noise=kernel, method="augmented")
+    total, _, log_pred = family_log_likelihood(fam, params, t, z, with_grad=False)
+    assert total == pytest.approx(reference.log_likelihood, rel=1e-10, abs=1e-9)
+    np.testing.assert_allclose(log_pred.sum(axis=1), reference.log_pred, rtol=1e-8, atol=1e-9)
+
+
+@pytest.mark.parametrize("system_name", list(MOTIONS))
+@pytest.mark.parametrize("family_name", ["white", "exponential+white", "matern32+white"])
+def test_measurement_gradient_equals_finite_differences(system_name, family_name):
+    fam, params, _, _, t, z = _problem(system_name, family_name, seed=3)
+    _, grad, _ = family_log_likelihood(fam, params, t, z)
+
+    def central(i: int, step: float) -> float:
+        shift = np.zeros(params.size)
+        shift[i] = step * params[i]
+        upper = family_log_likelihood(fam, params + shift, t, z, with_grad=False)[0]
+        lower = family_log_likelihood(fam, params - shift, t, z, with_grad=False)[0]
+        return (upper - lower) / (2 * shift[i])
+
+    # Richardson-extrapolated central differences (error O(h^4)); compared in log parameters,
+    # relative to the gradient's largest component there.
+    numeric = np.array([(4 * central(i, 5e-3) - central(i, 1e-2)) / 3 for i in range(params.size)])
+    scale = np.max(np.abs(grad * params))
+    # Constant acceleration under the diffuse N(0, 100) prior on three motion states: the likelihood
+    # itself carries evaluation noise near 1e-6 nats (the differences scatter by 1e-5 relative as
+    # the step shrinks), so there the check can only be 1e-4; it is 1e-6 for the other motions.
+    tolerance = 1e-4 if system_name == "constant_acceleration" else 1e-6
+    np.testing.assert_allclose(grad * params, numeric * params, rtol=0, atol=tolerance * scale)
+
+
+def test_fit_ml2_from_measurements_recovers_identifiable_parameters():
+    t = np.arange(2000) / 30.0
+    system = gpnoise.constant_velocity(accel_var=0.06, dims=3)
+    z = gpnoise.simulate.trajectory(system, t, White(1e-4), rng=4).z + 3.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # white noise and motion are separable: no warning
+        fit = gpnoise.fit_ml2(z, t, "white", system="constant_velocity")
+    assert fit.family == "white | constant_velocity" and set(fit.params) == {"variance", "accel_var"}
+    assert fit.params["variance"] == pytest.approx(1e-4, rel=0.1)
+    assert fit.params["accel_var"] == pytest.approx(0.06, rel=0.25)
+    truth = family_log_likelihood(family("white", "constant_velocity"), np.array([1e-4, 0.06]), t, z, False)[0]
+    assert fit.log_likelihood >= truth - 1e-6  # the optimiser reached at least the truth's likelihood
+
+
+def test_fit_ml2_warns_on_the_noise_motion_ridge():
+    t = np.arange(800) / 30.0
+    kernel = Exponential(variance=6e-5, lengthscale=0.4) + White(variance=1e-6)
+    z = gpnoise.simulate.trajectory(gpnoise.constant_velocity(accel_var=0.06, dims=3), t, kernel, rng=3).z
+    with pytest.warns(IdentifiabilityWarning, match="not identified|spans a factor"):
+        gpnoise.fit_ml2(z, t, "exponential+white", system="constant_velocity")
+
+
+def test_noise_loglike_with_a_system_is_the_measurement_likelihood():
+    fam, params, _, _, t, z = _problem("constant_velocity", "exponential+white", seed=5)
+    symbols = [pt.dscalar(name) for name in fam.param_names]
+    with pm.Model():
+        term = noise_loglike("z", z, t, "exponential+white", system="constant_velocity",
+                             **dict(zip(fam.param_names, symbols, strict=True)))  # fmt: skip
+    total, *grad = pytensor.function(symbols, [term, *pytensor.grad(term, symbols)])(*params)
+    expected, expected_grad, _ = family_log_likelihood(fam, params, t, z)
+    assert total == pytest.approx(expected, rel=1e-12)
+    np.testing.assert_allclose(grad, expected_grad, rtol=1e-10)
+
+
+def test_fit_posterior_from_measurements_and_a_calibration_prior():
+    fam, _, _, _, t, z = _problem("random_walk", "exponential+white", seed=6, length=150)
+    tree = fit_posterior(z, t, "exponential+white", system="random_walk", draws=150, tune=150, chains=2,
+                         random_seed=1)  # fmt: skip
+    assert set(fam.param_names) <= set(tree["posterior"].data_vars)
+    assert tree.attrs["gpnoise_system"] == "random_walk"
+    assert tree["log_likelihood"]["v"].shape[:2] == (2, 150)
+    # calibration prior: log-normal by moments of the earlier posterior, widened on request
+    priors = calibration_priors(tree, widen=2.0)
+    model = build_model(z, t, "exponential+white", priors=tree, system="random_walk")
+    assert {rv.name for rv in model.free_RVs} == set(fam.param_names)
+    with pm.Model():
+        prior = priors["variance"]("variance")
+        draws = pm.draw(prior, draws=4000, random_seed=0)
+    logs = np.log(tree["posterior"]["variance"].values.ravel())
+    assert np.log(draws).mean() == pytest.approx(logs.mean(), abs=0.1)
+    assert np.log(draws).std() == pytest.approx(2.0 * logs.std(), rel=0.1)
+    with pytest.raises(InputError, match="expected a dict of prior factories or a DataTree"):
+        calibration_priors({"variance": 1.0})
+
+
+def test_fit_many_and_the_cli_take_a_system(tmp_path, capsys):
+    _, _, _, _, t, z = _problem("constant_velocity", "white", seed=7, length=300)
+    table = fit_many([("run", t, z)], ["white"], client="serial", system="constant_velocity")
+    assert table.loc[0, "system"] == "constant_velocity" and table.loc[0, "error"] == ""
+    fit = gpnoise.fit_ml2(z, t, "white", system="constant_velocity")
+    assert table.loc[0, "accel_var"] == fit.params["accel_var"]
+    write_noise_csv(tmp_path / "z.csv", t, z, axes=("x", "y"))
+    assert main(["fit", str(tmp_path / "z.csv"), "--kernel", "white", "--system", "constant_velocity", "--json"]) == 0
+    payload = json.loads(capsys.readouterr().out)
+    assert payload["system"] == "constant_velocity"
+    assert payload["params"]["accel_var"] == pytest.approx(fit.params["accel_var"], rel=1e-12)
+    assert main(["fit", str(tmp_path / "z.csv"), "--prior", str(tmp_path / "none.nc"), "--method", "map"]) == 2
+    assert "--prior: no such file" in capsys.readouterr().err
+
+
+def test_system_input_errors():
+    with pytest.raises(InputError, match="system: expected one of random_walk"):
+        family("white", "bicycle")
+    with pytest.raises(InputError, match="needs a state-space family; rbf has none"):
+        family("rbf", "constant_velocity")
+    t = np.arange(10.0)
+    with pytest.raises(InputError, match="z: every observed value is constant"):
+        gpnoise.fit_ml2(np.ones((10, 1)), t, "white", system="random_walk")
