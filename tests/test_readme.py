@@ -19,6 +19,8 @@ def test_readme_python_blocks_run():
     assert namespace["draws"].mean.shape == (1200, 500, 2)  # 4 chains x 300 draws of the posterior
     assert namespace["mix"].mean.shape == (500, 2)
     assert set(namespace["dataset"].dims) >= {"chain", "draw", "time", "state"}
+    assert set(namespace["ml_field"].params) == {"variance", "accel_var"}
+    assert namespace["ml_field"].family == "white | constant_velocity"
     table = namespace["table"]
     assert (table["error"] == "").all() and len(table) == 8  # 4 runs x 2 families, fitted on a LocalCluster
     assert namespace["shared"]["posterior"]["variance_run0"].shape == (2, 300)
