@@ -17,22 +17,14 @@ import time
 import arviz as az
 import numpy as np
 
-from gpnoise.kernels import Exponential
-from gpnoise.population import fit_population
-from gpnoise.simulate import noise
+from gpnoise.population import fit_population, simulate_runs
 
 TRUE_MU = {"variance": 0.0, "lengthscale": math.log(2.0)}
 TRUE_SIGMA = {"variance": 0.5, "lengthscale": 0.3}
 
 
 def runs(count: int = 12, length: int = 200, seed: int = 7):
-    rng = np.random.default_rng(seed)
-    t = np.arange(length) * 0.5
-    out = []
-    for index in range(count):
-        theta = {key: math.exp(TRUE_MU[key] + TRUE_SIGMA[key] * rng.standard_normal()) for key in TRUE_MU}
-        out.append((f"run{index}", t, noise(Exponential(**theta), t, axes=1, rng=rng)))
-    return out
+    return simulate_runs("exponential", TRUE_MU, TRUE_SIGMA, count, np.arange(length) * 0.5, rng=seed)
 
 
 def main() -> None:

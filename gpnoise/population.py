@@ -22,7 +22,7 @@ one eps_new per posterior draw. :func:`new_run` returns it as a DataTree that
 
 from __future__ import annotations
 
-import os
+import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -32,7 +32,7 @@ import xarray as xr
 
 from gpnoise.batch import load_items
 from gpnoise.errors import InputError
-from gpnoise.fit.posterior import pointwise_log_likelihood, prior_settings
+from gpnoise.fit.posterior import pointwise_log_likelihood, prior_settings, sample_nuts
 from gpnoise.kernels.families import Family, family
 from gpnoise.pymc import noise_loglike
 
@@ -116,20 +116,7 @@ def fit_population(
     if bad:
         raise InputError(f"items: {bad[0].error}")
     model = build_population_model(runs, fam, pooling, float(population_scale))
-    import logging
-
-    logging.getLogger("pymc").setLevel(logging.WARNING)
-    with model:
-        tree = pm.sample(
-            draws=draws,
-            tune=tune,
-            chains=chains,
-            cores=cores or min(chains, os.cpu_count() or 1),
-            random_seed=random_seed,
-            progressbar=progressbar,
-            target_accept=target_accept,
-            compute_convergence_checks=False,
-        )
+    tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, target_accept=target_accept)
     posterior = tree["posterior"].to_dataset()
     rng = np.random.default_rng(None if random_seed is None else random_seed + 1)
     predictive = _new_run_draws(posterior, fam, pooling, population_settings(fam, runs), rng)
@@ -177,6 +164,21 @@ def _population_likelihood(fam: Family, posterior: xr.Dataset, runs: list) -> tu
         {"v": (("chain", "draw", "obs"), np.concatenate(pieces, axis=-1))}, coords={**chain_coords, **coords}
     )
     return log_likelihood, xr.Dataset({"v": (("obs",), np.concatenate(values))}, coords=coords)
+
+
+def simulate_runs(kernel: str | Family, mu: Mapping[str, float], sigma: Mapping[str, float], count: int,
+                  times: np.ndarray, axes: int = 1, rng=None) -> list[tuple[str, np.ndarray, np.ndarray]]:  # fmt: skip
+    """``count`` noise series ("run0", t, v) from a known population: each run's log theta_k is
+    drawn from N(mu[k], sigma[k]^2), then v ~ GP(0, kernel(theta)) at ``times`` with ``axes`` axes."""
+    from gpnoise.simulate import noise
+
+    fam = family(kernel)
+    generator = np.random.default_rng(rng)
+    runs = []
+    for index in range(count):
+        theta = {key: math.exp(mu[key] + sigma[key] * generator.standard_normal()) for key in fam.param_names}
+        runs.append((f"run{index}", times, noise(fam.kernel(theta), times, axes=axes, rng=generator)))
+    return runs
 
 
 def new_run(tree) -> xr.DataTree:

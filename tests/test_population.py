@@ -15,10 +15,8 @@ import gpnoise
 from gpnoise import InputError
 from gpnoise.fit.likelihood import family_log_likelihood
 from gpnoise.fit.posterior import fit_posterior, prior_settings
-from gpnoise.kernels import Exponential
-from gpnoise.population import fit_population, new_run, population_settings
+from gpnoise.population import fit_population, new_run, population_settings, simulate_runs
 from gpnoise.pymc import noise_loglike
-from gpnoise.simulate import noise
 
 #: The population the runs are drawn from (log scale): mean and scale of log variance, log lengthscale.
 TRUE_MU = {"variance": math.log(1.0), "lengthscale": math.log(2.0)}
@@ -26,13 +24,7 @@ TRUE_SIGMA = {"variance": 0.5, "lengthscale": 0.3}
 
 
 def _population_runs(count: int, length: int = 200, seed: int = 7):
-    rng = np.random.default_rng(seed)
-    t = np.arange(length) * 0.5
-    runs = []
-    for index in range(count):
-        theta = {key: math.exp(TRUE_MU[key] + TRUE_SIGMA[key] * rng.standard_normal()) for key in TRUE_MU}
-        runs.append((f"run{index}", t, noise(Exponential(**theta), t, axes=1, rng=rng)))
-    return runs
+    return simulate_runs("exponential", TRUE_MU, TRUE_SIGMA, count, np.arange(length) * 0.5, rng=seed)
 
 
 @pytest.mark.parametrize("kernel", ["matern32+white", "exponential", "rbf"])

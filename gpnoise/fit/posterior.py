@@ -33,7 +33,7 @@ from gpnoise.kernels.families import Family, family
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
-           "prior_settings"]  # fmt: skip
+           "prior_settings", "sample_nuts"]  # fmt: skip
 
 PriorFactory = Callable[[str], object]
 
@@ -200,25 +200,12 @@ def fit_posterior(
         missing entries both use one ``obs`` dimension over the observed cells instead, with
         ``time`` and ``axis`` as coordinates (a missing cell has no likelihood term).
     """
-    for name, value in (("draws", draws), ("tune", tune), ("chains", chains)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "tune" else 1):
-            raise InputError(f"{name}: expected a positive integer, got {shown(value)}")
     if sampler not in ("pymc", "nutpie"):
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
     values, times = check_series(v, t)
     fam = family(kernel, system)
     model = build_model(values, times, fam, priors)
-    with model:
-        tree = pm.sample(
-            draws=draws,
-            tune=tune,
-            chains=chains,
-            cores=cores or min(chains, os.cpu_count() or 1),
-            random_seed=random_seed,
-            progressbar=progressbar,
-            nuts_sampler=sampler,
-            compute_convergence_checks=False,
-        )
+    tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, nuts_sampler=sampler)
     posterior = tree["posterior"].to_dataset()
     samples = {name: posterior[name].values for name in fam.param_names}
     chain_coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values}
@@ -228,6 +215,26 @@ def fit_posterior(
     if fam.system:
         tree.attrs["gpnoise_system"] = fam.system
     return tree
+
+
+def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, progressbar: bool = False,
+                cores: int | None = None, **options):  # fmt: skip
+    """``pymc.sample`` on ``model`` with the package's checks and defaults (chains in parallel on up to
+    ``cores`` processes, no convergence warnings: the callers report r_hat and ESS themselves)."""
+    for name, value in (("draws", draws), ("tune", tune), ("chains", chains)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "tune" else 1):
+            raise InputError(f"{name}: expected a positive integer, got {shown(value)}")
+    with model:
+        return pm.sample(
+            draws=draws,
+            tune=tune,
+            chains=chains,
+            cores=cores or min(chains, os.cpu_count() or 1),
+            random_seed=random_seed,
+            progressbar=progressbar,
+            compute_convergence_checks=False,
+            **options,
+        )
 
 
 def _likelihood_groups(fam: Family, samples: Mapping[str, np.ndarray], chain_coords: dict, times, values):
