@@ -231,7 +231,8 @@ def _compare(args: argparse.Namespace) -> int:
         kwargs = {"draws": args.draws, "tune": args.tune, "chains": args.chains, "random_seed": args.seed}
     elif args.method == "laplace":
         kwargs = {"draws": args.draws, "chains": args.chains, "random_seed": args.seed}
-    table = compare(series.v, series.t, names, method=args.method, progress=not args.json, **kwargs)
+    table = compare(series.v, series.t, names, method=args.method, progress=not args.json, system=args.system,
+                    **kwargs)  # fmt: skip
     rows = [
         {
             "kernel": name,
@@ -553,6 +554,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="plug-in at ML-II or the MAP, or PSIS-LOO over Laplace or NUTS draws (default ml2)",
     )
     _sampler_options(comp)
+    _system_option(comp)
     comp.add_argument("--json", action="store_true", help="print the table as JSON, best first")
     comp.set_defaults(run=_compare)
 

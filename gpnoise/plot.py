@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from gpnoise.errors import InputError
 from gpnoise.series import acf as sample_acf
 from gpnoise.series import white_noise_band
 
@@ -189,8 +190,6 @@ def plot_posterior(tree, var_names: Sequence[str] | None = None, kind: str = "tr
     """ArviZ's trace (``kind="trace"``) or pair (``"pair"``) plot of a fit_posterior DataTree; returns the Figure."""
     import arviz as az
 
-    from gpnoise.errors import InputError
-
     if kind == "trace":
         collection = az.plot_trace_dist(tree, var_names=var_names, backend="matplotlib")
     elif kind == "pair":
@@ -198,3 +197,31 @@ def plot_posterior(tree, var_names: Sequence[str] | None = None, kind: str = "tr
     else:
         raise InputError(f"kind: expected 'trace' or 'pair', got {kind!r}")
     return collection.viz.dataset["figure"].item()
+
+
+def plot_pair(tree, x: str = "variance", y: str | None = None, ax=None, max_points: int = 2000):
+    """Posterior draws of two parameters on log axes (default: the noise variance against the motion's
+    intensity, for a fit from measurements), with their log-scale correlation in the title."""
+    ax = _axes(ax)
+    posterior = tree["posterior"]
+    if y is None:
+        system = tree.attrs.get("gpnoise_system")
+        if not system:
+            raise InputError("y: name the second parameter (this posterior has no motion model)")
+        from gpnoise.kernels.state_space import MOTIONS
+
+        y = MOTIONS[system][1]
+    for name in (x, y):
+        if name not in posterior.data_vars:
+            raise InputError(f"plot_pair: the posterior has no {name!r}")
+    xs = np.asarray(posterior[x].values, dtype=float).ravel()
+    ys = np.asarray(posterior[y].values, dtype=float).ravel()
+    step = max(1, xs.size // max_points)
+    ax.scatter(xs[::step], ys[::step], s=4, alpha=0.4, color=COLORS.get("posterior", "C0"))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    corr = float(np.corrcoef(np.log(xs), np.log(ys))[0, 1])
+    ax.set_title(f"posterior draws: corr(log {x}, log {y}) = {corr:+.2f}")
+    return ax

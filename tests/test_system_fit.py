@@ -6,6 +6,10 @@ import dataclasses
 import json
 import warnings
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 import numpy as np
 import pymc as pm
 import pytensor
@@ -18,10 +22,12 @@ from gpnoise.batch import fit_many
 from gpnoise.cli import main
 from gpnoise.data.noise_csv import write_noise_csv
 from gpnoise.errors import IdentifiabilityWarning
+from gpnoise.fit.checks import log_correlation
 from gpnoise.fit.likelihood import MOTION_PRIOR_VAR, family_log_likelihood, scaling_for
 from gpnoise.fit.posterior import build_model, calibration_priors, fit_posterior
 from gpnoise.kernels import Exponential, White
 from gpnoise.kernels.families import family
+from gpnoise.plot import plot_pair
 from gpnoise.pymc import noise_loglike
 
 MOTIONS = {"random_walk": (gpnoise.random_walk, 1), "constant_velocity": (gpnoise.constant_velocity, 2),
@@ -136,6 +142,15 @@ def test_fit_posterior_from_measurements_and_a_calibration_prior():
     assert np.log(draws).std() == pytest.approx(2.0 * logs.std(), rel=0.1)
     with pytest.raises(InputError, match="expected a dict of prior factories or a DataTree"):
         calibration_priors({"variance": 1.0})
+    # identifiability, said out loud: the log-scale correlation, and the pair plot that shows it
+    corr = log_correlation(tree)
+    assert list(corr.index) == list(fam.param_names)
+    logs = np.log([tree["posterior"][name].values.ravel() for name in ("variance", "position_var")])
+    assert corr.loc["variance", "position_var"] == pytest.approx(np.corrcoef(logs)[0, 1], rel=1e-12)
+    ax = plot_pair(tree)
+    assert ax.get_ylabel() == "position_var" and ax.get_xscale() == "log"
+    assert f"{corr.loc['variance', 'position_var']:+.2f}" in ax.get_title()
+    plt.close(ax.figure)
 
 
 def test_fit_many_and_the_cli_take_a_system(tmp_path, capsys):
@@ -151,6 +166,20 @@ def test_fit_many_and_the_cli_take_a_system(tmp_path, capsys):
     assert payload["params"]["accel_var"] == pytest.approx(fit.params["accel_var"], rel=1e-12)
     assert main(["fit", str(tmp_path / "z.csv"), "--prior", str(tmp_path / "none.nc"), "--method", "map"]) == 2
     assert "--prior: no such file" in capsys.readouterr().err
+    # white data: the exponential part's variance is undetermined, and fit_ml2 says so
+    with warnings.catch_warnings():
+        warnings.simplefilter("default")  # the CLI prints warnings as one line each
+        code = main(["compare", str(tmp_path / "z.csv"), "--kernels", "white,exponential+white", "--system",
+                     "constant_velocity", "--json"])  # fmt: skip
+    assert code == 0
+    out, err = capsys.readouterr()
+    assert "gpnoise compare: warning: fit_ml2: the noise variance's Laplace 95% interval" in err
+    assert "barely determine it" in err
+    ranked = json.loads(out)
+    with pytest.warns(IdentifiabilityWarning):
+        direct = gpnoise.compare(z, t, ["white", "exponential+white"], system="constant_velocity")
+    assert [row["kernel"] for row in ranked] == list(direct.index)
+    assert ranked[0]["elpd"] == pytest.approx(float(direct["elpd"].iloc[0]), rel=1e-12)
 
 
 def test_system_input_errors():

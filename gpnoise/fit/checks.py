@@ -7,7 +7,7 @@ Lags are in samples (for irregular times, the ACF is over sample index).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,3 +141,25 @@ def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
     out = tree.copy()
     out["posterior_predictive"] = xr.DataTree(group)
     return out
+
+
+def log_correlation(tree, names: Sequence[str] | None = None):
+    """The posterior correlation matrix of the log parameters (a pandas DataFrame, names x names).
+
+    From measurements (a fit with a system) the entry between ``variance`` and the motion's
+    intensity says how far noise and motion trade off: near -1 is the unidentified ridge.
+    """
+    import pandas as pd
+
+    posterior = tree["posterior"]
+    chosen = list(names) if names is not None else [
+        str(name) for name in posterior.data_vars if posterior[name].dims == ("chain", "draw")]  # fmt: skip
+    logs = []
+    for name in chosen:
+        if name not in posterior.data_vars:
+            raise InputError(f"names: the posterior has no {name!r}")
+        values = np.asarray(posterior[name].values, dtype=float).ravel()
+        if not np.all(values > 0):
+            raise InputError(f"names: {name} has non-positive draws; its log is undefined")
+        logs.append(np.log(values))
+    return pd.DataFrame(np.corrcoef(np.array(logs)), index=chosen, columns=chosen)

@@ -268,9 +268,11 @@ def _warn_if_ridge(objective: Callable, log_params: np.ndarray, fam: Family) -> 
     span = math.exp(2 * 1.96 * sd)
     if span > 10.0:
         corr = cov[0, -1] / math.sqrt(cov[0, 0] * cov[-1, -1])
+        reason = ("noise and motion trade off along a ridge" if abs(corr) > 0.5
+                  else "these measurements barely determine it")  # fmt: skip
         warnings.warn(f"fit_ml2: the noise variance's Laplace 95% interval spans a factor {span:.3g} ({fam.label}; "
-                      f"correlation with {motion} {corr:+.2f} on the log scale): noise and motion trade off along "
-                      "a ridge; use a calibration prior (fit_posterior(..., priors=calibration_tree))",
+                      f"correlation with {motion} {corr:+.2f} on the log scale): {reason}; a calibration prior "
+                      "helps (fit_posterior(..., priors=calibration_tree))",
                       IdentifiabilityWarning, stacklevel=3)  # fmt: skip
 
 
