@@ -289,3 +289,146 @@ def format_comparison(table) -> str:
             f"| {name} | {row['elpd']:.1f} | {row['elpd_diff']:.1f} | {row['dse']:.1f} | {row['weight']:.3f} |"
         )
     return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class FieldRow:
+    """One way of getting the noise (and motion) parameters for the field half, scored there.
+
+    params: the family's noise parameters and accel_var (the fit's point: ML-II optimum or
+    posterior means); rmse_mm, nees, coverage95 of the filter on the field half (the posterior
+    row's filter is the mixture over its draws); seconds: the fit's wall time.
+    """
+
+    label: str
+    params: dict
+    rmse_mm: float
+    nees: float
+    coverage95: float
+    seconds: float
+
+
+@dataclass(frozen=True)
+class FieldFit:
+    """Calibrate on the first half (ground truth), deploy on the second from measurements alone.
+
+    rows: ML-II from z alone; NUTS from z with the calibration prior (posterior propagated);
+    NUTS from z with the default priors (no calibration); the reference fitted on the field
+    half's own noise series. warnings: what fit_ml2 said from z alone. correlation:
+    corr(log variance, log accel_var) in the calibrated field posterior. divergences: of
+    the two field NUTS runs (calibrated, default). posterior, uncalibrated: their DataTrees.
+    """
+
+    family: str
+    calibration_steps: int
+    field_steps: int
+    widen: float
+    rows: list[FieldRow]
+    warnings: list[str]
+    correlation: float
+    divergences: tuple[int, int]
+    posterior: object
+    uncalibrated: object
+
+
+def field_fit(
+    series: ErrorSeries | None = None,
+    fam_name: str = "exponential+white",
+    draws: int = 1000,
+    tune: int = 1000,
+    chains: int = 4,
+    widen: float = 1.0,
+    num_draws: int = 500,
+    seed: int = 1,
+    report: Callable[[str], None] | None = None,
+) -> FieldFit:
+    """The calibrate-then-deploy workflow on fr1_xyz (constant-velocity motion).
+
+    The first half is the calibration run: its noise series v = estimate - truth gets a NUTS
+    posterior, which becomes the prior (:func:`gpnoise.fit.posterior.calibration_priors`, widened
+    ``widen`` x) of a field fit on the second half from the measurements z alone. Every row's
+    filter is the fit's own model (:func:`gpnoise.fit.likelihood.measurement_system`); the
+    posterior rows propagate ``num_draws`` draws of noise and motion together.
+    """
+    import warnings
+
+    from gpnoise.fit.ml2 import fit_ml2
+    from gpnoise.fit.posterior import calibration_priors, fit_posterior
+    from gpnoise.posterior import filter_draws
+
+    say = report or (lambda text: None)
+    series = series if series is not None else fr1_xyz_error()
+    cut = series.t.size // 2
+    calib_t, field_t = series.t[:cut], series.t[cut:] - series.t[cut]
+    field_v, field_truth = series.error[cut:], series.reference[cut:]
+    field_z = field_truth + field_v
+    fam = family(fam_name, "constant_velocity")
+    names = fam.param_names
+
+    def scores(params) -> tuple[float, float, float]:
+        if not isinstance(params, dict):  # a posterior: the mixture over its draws
+            run = filter_draws(None, field_z, field_t, fam_name, params, num_draws=num_draws, random_seed=seed)
+            return position_scores(run.mixture(), field_truth)
+        point = {name: np.array([params[name]]) for name in names}
+        return position_scores(filter_draws(None, field_z, field_t, fam, point).result.member(0), field_truth)
+
+    rows = []
+
+    def add(label: str, params, seconds: float, point: dict) -> None:
+        rows.append(FieldRow(label, point, *scores(params), seconds))
+        say(f"field fit: {label}: {seconds:.1f} s")
+
+    start = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ml = fit_ml2(field_z, field_t, fam_name, system="constant_velocity")
+    add("ML-II from z alone", dict(ml.params), time.perf_counter() - start, dict(ml.params))
+
+    def means(tree) -> dict:
+        return {name: float(tree["posterior"][name].mean()) for name in names}
+
+    start = time.perf_counter()
+    calibration = fit_posterior(series.error[:cut], calib_t, fam_name, draws=draws, tune=tune, chains=chains,
+                                random_seed=seed)  # fmt: skip
+    priors = calibration_priors(calibration, widen=widen)
+    field = fit_posterior(field_z, field_t, fam_name, system="constant_velocity", priors=priors, draws=draws,
+                          tune=tune, chains=chains, random_seed=seed + 1)  # fmt: skip
+    label = "NUTS from z, calibration prior" + (f" (widened {widen:g}x)" if widen != 1.0 else "")
+    add(label, field, time.perf_counter() - start, means(field))
+
+    start = time.perf_counter()
+    default = fit_posterior(field_z, field_t, fam_name, system="constant_velocity", draws=draws, tune=tune,
+                            chains=chains, random_seed=seed + 2)  # fmt: skip
+    add("NUTS from z, default priors", default, time.perf_counter() - start, means(default))
+
+    start = time.perf_counter()
+    reference = fit_ml2(field_v, field_t, fam_name.replace("+white", "") + "+white")
+    noise = {name: np.array([reference.params[name]]) for name in fam.noise_names}
+
+    def negative_log_likelihood(log_q: float) -> float:
+        point = {**noise, "accel_var": np.array([math.exp(log_q)])}
+        return -float(filter_draws(None, field_z, field_t, fam, point).log_likelihood[0])
+
+    best = scipy.optimize.minimize_scalar(negative_log_likelihood, bounds=(-12.0, 6.0), method="bounded")
+    point = {**reference.params, "accel_var": float(math.exp(best.x))}
+    add("reference: noise series (truth) + ML accel_var", point, time.perf_counter() - start, point)
+
+    posterior = field["posterior"]
+    log_var, log_q = np.log(posterior["variance"].values.ravel()), np.log(posterior["accel_var"].values.ravel())
+    divergences = tuple(int(tree["sample_stats"]["diverging"].sum()) for tree in (field, default))
+    return FieldFit(fam_name, cut, series.t.size - cut, widen, rows,
+                    [f"{type(w.message).__name__}: {w.message}" for w in caught],
+                    float(np.corrcoef(log_var, log_q)[0, 1]), divergences, field, default)  # fmt: skip
+
+
+def format_field(fit: FieldFit) -> str:
+    """The field-fit rows as a Markdown table."""
+    lines = ["| fit | variance (m^2) | lengthscale (s) | white (m^2) | accel_var (m^2/s^3) | RMSE (mm) | NEES | "
+             "95% coverage | time (s) |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for row in fit.rows:
+        p = row.params
+        white = p.get("white_variance", 0.0)
+        lines.append(f"| {row.label} | {p['variance']:.3g} | {p['lengthscale']:.3g} | {white:.3g} "
+                     f"| {p['accel_var']:.3g} | {row.rmse_mm:.2f} | {row.nees:.2f} | {row.coverage95:.3f} | "
+                     f"{row.seconds:.1f} |")  # fmt: skip
+    return "\n".join(lines)

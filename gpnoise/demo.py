@@ -172,7 +172,47 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
             report=stages.say,
         )
     with stages("real data: figures and tables"):
-        return _real_figures(out, study)
+        text = _real_figures(out, study)
+    with stages(f"real data: calibrate on the first half, fit the second from measurements ({draws} + {draws} draws)"):
+        return text + "\n" + _field_section(out, study.error, draws)
+
+
+def _field_section(out: Path, series, draws: int) -> str:
+    from gpnoise.case_study import field_fit, format_field
+
+    fit = field_fit(series, draws=draws, tune=draws)
+    figure, axes = _figure(1, 2, (10.0, 3.8))
+    plot.plot_pair(fit.posterior, "variance", "accel_var", ax=axes[0, 0])
+    plot.plot_pair(fit.uncalibrated, "variance", "accel_var", ax=axes[0, 1])
+    axes[0, 0].set_title("calibration prior: " + axes[0, 0].get_title(), fontsize=9)
+    axes[0, 1].set_title("default priors: " + axes[0, 1].get_title(), fontsize=9)
+    name = _save(figure, out, "field_pair_fr1_xyz.png")
+    ml2, calibrated, default, reference = fit.rows
+    lines = [
+        "## 3. Without ground truth: calibrate once, fit the field run from measurements",
+        "",
+        f"The first half ({fit.calibration_steps} poses) is a calibration run: its noise series "
+        "(estimate - truth) gets a NUTS posterior, which becomes the prior of the noise parameters for the "
+        f"second half ({fit.field_steps} poses), fitted from the measurements z alone (constant-velocity motion, "
+        f"{fit.family}; noise and accel_var together). The posterior rows' filters are the mixtures over "
+        "posterior draws of both. The last row uses the field half's truth and is the reference.",
+        "",
+        format_field(fit),
+        "",
+        f"From z alone, slow correlated noise and motion are nearly unidentifiable: ML-II puts the noise variance "
+        f"at {ml2.params['variance']:.2g} m^2 against the reference {reference.params['variance']:.2g}, and its band "
+        f"covers the truth {ml2.coverage95:.0%} of the time"
+        + (f" (it warns: {fit.warnings[0].split(':', 1)[0]})" if fit.warnings else "")
+        + f"; the default-prior posterior does no better ({default.coverage95:.0%}, {fit.divergences[1]} divergences). "
+        f"With the calibration prior the coverage is {calibrated.coverage95:.0%}.",
+        "",
+        f"![Noise variance against accel_var in the field posteriors]({name})",
+        "",
+        f"Posterior correlation of log variance and log accel_var with the calibration prior: {fit.correlation:+.2f}. "
+        "Without it the posterior sits on the ridge of small noise and fast motion that ML-II found.",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 def _real_figures(out: Path, study) -> str:

@@ -29,7 +29,9 @@ from gpnoise.filters.kalman import Moments, kalman
 from gpnoise.filters.model import ar_noise, assemble, family_noise, step_classes, white_noise
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
+from gpnoise.fit.likelihood import measurement_system
 from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.state_space import MOTIONS
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_measurements, check_times, regular_spacing
 
@@ -218,13 +220,40 @@ def _draws_from_params(params: object, fam: Family, num_draws: int | None, rng) 
     return flat, chain, draw
 
 
+def _draws_family(system: object, kernel: str | Family, params: object) -> Family:
+    """The family of the draws, with the motion model when they come from a measurement fit."""
+    fitted = params.attrs.get("gpnoise_system") if hasattr(params, "attrs") else None
+    named = system if isinstance(system, str) else None
+    fam = family(kernel)
+    motions = {name for name in (fitted, named, fam.system) if name is not None}
+    if len(motions) > 1:
+        raise InputError(f"system: the draws' motion models disagree ({', '.join(sorted(motions))})")
+    if not motions:
+        posterior = params["posterior"] if hasattr(params, "children") and "posterior" in params.children else params
+        carried = [name for _, name in MOTIONS.values() if isinstance(posterior, Mapping) and name in posterior]
+        if carried:  # dropping them would filter with a motion model the draws never had
+            raise InputError(
+                f"params: the draws carry {carried[0]}, a motion model's intensity; pass the motion's name as system "
+                f"({', '.join(MOTIONS)}) so each draw's motion is rebuilt"
+            )
+        if system is None:
+            raise InputError("system: give a LinearGaussian or ContinuousLinear (the draws carry no motion model)")
+        return fam
+    if not (system is None or isinstance(system, str)):
+        raise InputError(
+            f"system: the draws come from a fit of measurements with a {motions.pop()} motion, whose intensity is "
+            "drawn too; pass system=None (or its name) so each draw's motion is rebuilt, not a fixed system"
+        )
+    return family(fam, motions.pop())
+
+
 def _chunk_size(num_steps: int, size: int, m: int) -> int:
     per_draw = 8 * num_steps * (3 * size * size + 2 * m * m + 2 * size)
     return max(1, int(CHUNK_BYTES // max(per_draw, 1)))
 
 
 def filter_draws(
-    system: LinearGaussian | ContinuousLinear,
+    system: LinearGaussian | ContinuousLinear | str | None,
     z: object,
     t: object = None,
     kernel: str | Family = "matern32",
@@ -239,7 +268,11 @@ def filter_draws(
 
     Parameters
     ----------
-    system : LinearGaussian or ContinuousLinear
+    system : LinearGaussian or ContinuousLinear; or, for draws of a measurement fit (``fit_posterior(z, t,
+        kernel, system="constant_velocity")``), the motion's name or None (read from the DataTree): each
+        draw's motion intensity (``accel_var`` ...) then scales that fit's own motion model
+        (:func:`gpnoise.fit.likelihood.measurement_system`), so the noise and the process
+        parameters are propagated together and each draw's ``log_likelihood`` is the fit's
     z : (T, m) or (T,) measurements, NaN for missing;  t : (T,) times
     kernel : family name of the noise model (the same kernel on every axis)
     params : dict of equal-length arrays ({"variance": (S,), "lengthscale": (S,), ...}),
@@ -261,23 +294,34 @@ def filter_draws(
     "augmented", "ar" and "kalman" run the one compiled Kalman core, draws in parallel
     threads; "paper" runs its batched NumPy recursion over all draws of a chunk at once.
     """
-    system = check_system(system)
     check_choice("method", method, DRAW_METHODS)
-    fam = family(kernel)
     if params is None:
         raise InputError("params: give a dict of draws or a fit_posterior DataTree")
-    z = check_measurements(z, system.measurement_dim)
+    fam = _draws_family(system, kernel, params)
+    if fam.system is None:
+        system = check_system(system)
+        z = check_measurements(z, system.measurement_dim)
+    else:
+        z = check_measurements(z)
     num_steps, m = z.shape
     times = check_times(t, num_steps)
     window = check_window(method, window)
     flat, chain, draw = _draws_from_params(params, fam, num_draws, random_seed)
+    scale = None
+    if fam.system is not None:
+        if method.startswith("paper"):
+            raise InputError(f"method: {method} does not propagate motion draws; use 'augmented', 'ar' or 'kalman'")
+        system, scale = measurement_system(fam, times, z), flat[fam.param_names[-1]]
     if method == "augmented" and not fam.is_state_space:
         raise InputError(f"kernel: {fam.name} has no exact state-space form; use method='ar' or 'paper'")
     size = chain.size
     state = system.state_dim + (fam.matern_order + 1 if fam.is_state_space and fam.matern_order >= 0 else 0) * m
     step = chunk_size or _chunk_size(num_steps, max(state, system.state_dim + (window or 1) * m), m)
     chunks = [{name: values[start : start + step] for name, values in flat.items()} for start in range(0, size, step)]
-    pieces = [_run_chunk(system, z, times, fam, chunk, method, window) for chunk in chunks]
+    pieces = [
+        _run_chunk(system, z, times, fam, chunk, method, window, None if scale is None else chunk[fam.param_names[-1]])
+        for chunk in chunks
+    ]
     result = FilterResult(method, *(np.concatenate([getattr(p.result, f) for p in pieces]) for f in FIELDS))
     finite = [np.isfinite(getattr(result, name)).reshape(size, -1).all(axis=1) for name in ("mean", "cov", "log_pred")]
     bad = np.flatnonzero(~np.logical_and.reduce(finite))
@@ -290,7 +334,7 @@ def filter_draws(
     return DrawsResult(method, fam.name, flat, chain, draw, result, predicted_z)
 
 
-def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window) -> Moments:
+def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, scale=None) -> Moments:
     m = z.shape[1]
     size = chunk["variance"].size
     if method in ("paper", "paper_conditioned"):
@@ -311,7 +355,7 @@ def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window) 
             colored = fam.covariance(chunk, lags)
             colored[:, 0] -= chunk["white_variance"] if fam.nugget else 0.0
             block = ar_noise(colored, white - colored[:, 0], classes)
-    moments = kalman(assemble(system, classes, [block] * m), z[None], keep=system.state_dim, parallel=True)
+    moments = kalman(assemble(system, classes, [block] * m, scale), z[None], keep=system.state_dim, parallel=True)
     if np.any(moments.failed):
         raise InputError("params: for some draws the innovation covariance became singular (no white variance left)")
     return moments

@@ -26,11 +26,18 @@ def test_demo_with_real_data(tmp_path, monkeypatch):
     monkeypatch.delenv("GPNOISE_DATA", raising=False)  # the embedded copy, as on a fresh install
     assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "2", "--quick"]) == 0
     report = (tmp_path / "out" / "report.md").read_text()
-    for figure in ("acf_fr1_xyz.png", "noise_model_fr1_xyz.png", "comparison_fr1_xyz.png", "posterior_fr1_xyz.png"):
+    figures = ("acf_fr1_xyz.png", "noise_model_fr1_xyz.png", "comparison_fr1_xyz.png", "posterior_fr1_xyz.png",
+               "field_pair_fr1_xyz.png")  # fmt: skip
+    for figure in figures:
         assert (tmp_path / "out" / figure).stat().st_size > 10_000
         assert f"]({figure})" in report
     assert "| exponential+white |" in report
     assert "Real-noise filtering" in report
+    # The measurement-only fits, with and without the calibration prior, beside the ground-truth reference.
+    assert "## 3. Without ground truth" in report
+    for label in ("| ML-II from z alone |", "| NUTS from z, calibration prior |", "| NUTS from z, default priors |",
+                  "| reference: noise series (truth) + ML accel_var |"):  # fmt: skip
+        assert label in report
     _check_report(tmp_path / "out")  # report.html embeds the real-data figures and tables too
 
 

@@ -190,3 +190,66 @@ def test_system_input_errors():
     t = np.arange(10.0)
     with pytest.raises(InputError, match="z: every observed value is constant"):
         gpnoise.fit_ml2(np.ones((10, 1)), t, "white", system="random_walk")
+
+
+@pytest.mark.parametrize("system_name", list(MOTIONS))
+@pytest.mark.parametrize("family_name", ["exponential+white", "matern32"])
+def test_filter_draws_propagates_noise_and_motion_draws(system_name, family_name):
+    fam, params, _, states, t, z = _problem(system_name, family_name)
+    rng = np.random.default_rng(5)
+    spread = np.exp(0.3 * rng.standard_normal((params.size, 3)))
+    draws = {name: params[i] * spread[i] for i, name in enumerate(fam.param_names)}
+    out = gpnoise.filter_draws(system_name, z, t, family_name, draws)
+    assert out.mean.shape == (3, t.size, 2 * states)
+    for s in range(3):
+        theta = np.array([draws[name][s] for name in fam.param_names])
+        total, _, log_pred = family_log_likelihood(fam, theta, t, z, with_grad=False)
+        # Each draw's filter is the fit's own model: its log-likelihood is the fitted one.
+        assert out.log_likelihood[s] == pytest.approx(total, rel=1e-10, abs=1e-9)
+        np.testing.assert_allclose(out.result.log_pred[s], log_pred.sum(axis=1), rtol=1e-9, atol=1e-10)
+        # ... and equal to the exact filter on the motion model at that draw's intensity.
+        motion = maker_at(system_name, theta[-1], states, t, z)
+        kernel = fam.kernel(dict(zip(fam.param_names, theta, strict=True)))
+        exact = gpnoise.filter(motion, z, t, noise=kernel, method="augmented")
+        np.testing.assert_allclose(out.mean[s], exact.mean, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(out.cov[s], exact.cov, rtol=1e-9, atol=1e-12)
+    # A posterior DataTree of a measurement fit carries its system: no name needed.
+    from gpnoise.fit.posterior import posterior_tree
+
+    tree = posterior_tree(fam, {name: values[None] for name, values in draws.items()}, t, z)
+    tree.attrs["gpnoise_system"] = system_name
+    from_tree = gpnoise.filter_draws(None, z, t, family_name, tree)
+    np.testing.assert_array_equal(from_tree.mean, out.mean)
+    assert set(from_tree.params) == set(fam.param_names)
+    mixture = from_tree.mixture()
+    assert mixture.cov.shape == (t.size, 2 * states, 2 * states)
+
+
+def maker_at(system_name: str, intensity: float, states: int, t, z):
+    """The motion model that measurement fits assume (prior centred on each axis' mean), built by hand."""
+    fam = family("white", system_name)
+    scaling = scaling_for(fam, t, z)
+    maker, _ = MOTIONS[system_name]
+    base = maker(**{fam.param_names[-1]: intensity}, dims=2)
+    prior = np.diag([MOTION_PRIOR_VAR * scaling.value_scale**2 / scaling.time_scale ** (2 * j)
+                     for _ in range(2) for j in range(states)])  # fmt: skip
+    x0 = np.zeros(2 * states)
+    x0[0::states] = np.nanmean(z, axis=0)
+    return gpnoise.ContinuousLinear(A=base.A, L=base.L, Qc=base.Qc, H=base.H, x0=x0, P0=prior)
+
+
+def test_filter_draws_of_a_measurement_fit_errors():
+    fam, params, system, _, t, z = _problem("constant_velocity", "exponential+white")
+    draws = {name: np.array([value]) for name, value in zip(fam.param_names, params, strict=True)}
+    with pytest.raises(InputError, match="draws carry accel_var"):
+        gpnoise.filter_draws(system, z, t, "exponential+white", draws)  # motion draws would be dropped
+    with pytest.raises(InputError, match="pass system=None"):
+        gpnoise.filter_draws(system, z, t, family("exponential+white", "constant_velocity"), draws)
+    with pytest.raises(InputError, match="motion models disagree"):
+        gpnoise.filter_draws("random_walk", z, t, family("exponential+white", "constant_velocity"), draws)
+    with pytest.raises(InputError, match="does not propagate motion draws"):
+        gpnoise.filter_draws("constant_velocity", z, t, "exponential+white", draws, method="paper")
+    with pytest.raises(InputError, match="needs accel_var"):
+        gpnoise.filter_draws("constant_velocity", z, t, "exponential+white", {k: draws[k] for k in fam.noise_names})
+    with pytest.raises(InputError, match="give a LinearGaussian"):
+        gpnoise.filter_draws(None, z, t, "exponential+white", {k: draws[k] for k in fam.noise_names})

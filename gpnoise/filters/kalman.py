@@ -123,7 +123,9 @@ def _member(
                             acc = 0.0
                             acc2 = 0.0
                             for q in range(size):
-                                acc += trans[u, i, q] * dcov[g, q, j]
+                                aiq = trans[u, i, q]
+                                if aiq != 0.0:  # block-diagonal transitions are mostly zeros
+                                    acc += aiq * dcov[g, q, j]
                                 if varies[g]:
                                     acc2 += dtrans[g, u, i, q] * cov[q, j]
                             scratch[i, j] = acc
@@ -136,9 +138,11 @@ def _member(
                         for j in range(i + 1):
                             acc = dproc[g, u, i, j]
                             for q in range(size):
-                                acc += scratch[i, q] * trans[u, j, q]
+                                ajq = trans[u, j, q]
+                                if ajq != 0.0:
+                                    acc += scratch[i, q] * ajq
                                 if varies[g]:
-                                    acc += tmp2[i, q] * trans[u, j, q] + trans[u, i, q] * tmp2[j, q]
+                                    acc += tmp2[i, q] * ajq + trans[u, i, q] * tmp2[j, q]
                             dcov[g, i, j] = acc
                             dcov[g, j, i] = acc
             # x = A x, P = A P A^T + Q, skipping the zeros of block-diagonal transitions

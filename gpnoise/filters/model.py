@@ -160,8 +160,16 @@ def one_step_model(system: LinearGaussian | ContinuousLinear, kernels: list[Kern
     return assemble(system, classes, [kernel_noise(kernel, classes) for kernel in kernels])
 
 
-def assemble(system: LinearGaussian | ContinuousLinear, classes: StepClasses, blocks: list[NoiseBlock]) -> Model:
+def assemble(
+    system: LinearGaussian | ContinuousLinear,
+    classes: StepClasses,
+    blocks: list[NoiseBlock],
+    process_scale: np.ndarray | None = None,
+) -> Model:
     """The augmented model of every draw: state [x; s_1; ...; s_m], one noise block per axis.
+
+    ``process_scale`` (S,) multiplies the system's Q per draw: draws of a motion model's
+    intensity (Q is linear in it), the system given at intensity 1.
 
     Returns a :class:`gpnoise.filters.kalman.Model` with M = S (the draws) and N = n + sum d_a.
     """
@@ -173,14 +181,14 @@ def assemble(system: LinearGaussian | ContinuousLinear, classes: StepClasses, bl
     if F.shape[0] != classes.gaps.size:  # a constant discrete system on per-gap noise classes
         F, Q = np.broadcast_to(F, (classes.gaps.size, n, n)), np.broadcast_to(Q, (classes.gaps.size, n, n))
     m = system.measurement_dim
-    size = max(block.white_variance.size for block in blocks)
+    size = max([block.white_variance.size for block in blocks] + [np.size(process_scale)])
     dims = [block.observation.size for block in blocks]
     total = n + sum(dims)
     unique = classes.gaps.size
     transition = np.zeros((size, unique, total, total))
     process_cov = np.zeros((size, unique, total, total))
     transition[:, :, :n, :n] = F
-    process_cov[:, :, :n, :n] = Q
+    process_cov[:, :, :n, :n] = Q if process_scale is None else Q * np.reshape(process_scale, (-1, 1, 1, 1))
     measurement = np.zeros((size, m, total))
     measurement[:, :, :n] = system.H
     prior_cov = np.zeros((size, total, total))

@@ -31,6 +31,7 @@ from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
 from gpnoise.kernels.state_space import family_model, motion_family_model
+from gpnoise.system import ContinuousLinear
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
@@ -352,6 +353,28 @@ def standardise(times: np.ndarray, values: np.ndarray, centre: bool = False) -> 
 def scaling_for(fam: Family, times: np.ndarray, values: np.ndarray) -> Scaling:
     """:func:`standardise` as the family needs it: measurements (a family with a system) are centred."""
     return standardise(times, values, centre=fam.system is not None)
+
+
+def measurement_system(fam: Family, times: np.ndarray, z: np.ndarray) -> ContinuousLinear:
+    """The motion model that a measurement fit's likelihood assumes, at unit intensity.
+
+    Per axis the state is (position, its first k - 1 derivatives), driven by white noise of
+    intensity 1 in the k-th derivative (so Q scales linearly with the fitted ``accel_var`` etc.);
+    the prior is the fit's: mean (observed mean of the axis, 0, ...), covariance
+    MOTION_PRIOR_VAR value_scale^2 / time_scale^(2i) for the i-th derivative (the standardised
+    units' N(0, MOTION_PRIOR_VAR I)). A filter run on it with Q scaled by q reproduces
+    :func:`family_log_likelihood` exactly. times (T,) checked; z (T, m) checked.
+    """
+    if fam.system is None:
+        raise InputError(f"kernel: {fam.name} has no motion model; it describes a noise series")
+    scaling = scaling_for(fam, times, z)
+    k, m = fam.motion, z.shape[1]
+    prior = MOTION_PRIOR_VAR * scaling.value_scale**2 / scaling.time_scale ** (2.0 * np.arange(k))
+    mean = np.zeros((m, k))
+    mean[:, 0] = np.nanmean(z, axis=0)
+    eye, unit = np.eye(m), np.eye(k)
+    return ContinuousLinear(A=np.kron(eye, np.eye(k, k=1)), L=np.kron(eye, unit[:, -1:]), Qc=eye,
+                            H=np.kron(eye, unit[:1]), x0=mean.ravel(), P0=np.kron(eye, np.diag(prior)))  # fmt: skip
 
 
 def series_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
