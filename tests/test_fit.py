@@ -232,3 +232,44 @@ def test_ml2_uses_every_restart_it_is_asked_for():
     fit = gpnoise.fit_ml2(values, times, "matern32+white", restarts=7)
     assert fit.restarts == 7
     assert fit.converged
+
+
+@pytest.mark.parametrize("system", [None, "constant_velocity"])
+@pytest.mark.parametrize("name", ["exponential+white", "matern52+white"])
+def test_axes_sharing_a_missing_pattern_share_one_core_member_without_changing_any_number(name, system):
+    # Axes 0, 2 and 3 have one missing pattern and run as one member (shared covariances); axis 1
+    # has its own. Every number equals the axes fitted one at a time, and the dense Cholesky.
+    rng = np.random.default_rng(11)
+    t = np.sort(rng.uniform(0.0, 30.0, 90))
+    v = gpnoise.simulate.noise(Matern32(0.5, 1.3) + White(0.05), t, axes=4, rng=2)
+    if system:
+        v = v + np.cumsum(rng.normal(size=(90, 4)), axis=0)
+    holes = rng.random(90) < 0.15
+    v[holes, 0] = v[holes, 2] = v[holes, 3] = np.nan
+    v[5, 1] = np.nan
+    fam = family(name, system)
+    params = np.array(
+        [{"variance": 0.4, "lengthscale": 1.1, "white_variance": 0.06}.get(p, 0.3) for p in fam.param_names]
+    )
+    total, grad, log_pred = family_log_likelihood(fam, params, t, v)
+    if system is None:
+        parts = [family_log_likelihood(fam, params, t, v[:, [a]]) for a in range(4)]
+        assert total == pytest.approx(sum(p[0] for p in parts), rel=1e-12, abs=1e-9)
+        np.testing.assert_allclose(grad, sum(p[1] for p in parts), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(log_pred, np.column_stack([p[2][:, 0] for p in parts]), rtol=1e-10, atol=1e-11)
+        kernel = fam.kernel(dict(zip(fam.param_names, params, strict=True)))
+        assert total == pytest.approx(dense_log_likelihood(v, t, kernel).total, rel=1e-9)
+        return
+    # Measurements: the motion prior depends on all axes' scale, so the oracle is the filter of the
+    # whole augmented model (every axis one block of one member), and finite differences.
+    draws = gpnoise.filter_draws(
+        system, v, t, fam, {p: np.array([x]) for p, x in zip(fam.param_names, params, strict=True)}
+    )
+    assert total == pytest.approx(draws.log_likelihood[0], rel=1e-11)
+    np.testing.assert_allclose(log_pred.sum(axis=1), draws.result.log_pred[0], rtol=1e-9, atol=1e-10)
+    for i in range(params.size):
+        step = np.zeros(params.size)
+        step[i] = 1e-5 * params[i]
+        central = (family_log_likelihood(fam, params + step, t, v, False)[0]
+                   - family_log_likelihood(fam, params - step, t, v, False)[0]) / (2 * step[i])  # fmt: skip
+        assert grad[i] == pytest.approx(central, rel=1e-6, abs=1e-6 * np.max(np.abs(grad * params)) / params[i])

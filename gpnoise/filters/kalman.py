@@ -85,14 +85,19 @@ def _member(
 ):
     """One member's recursion; returns 0, or k + 1 when step k's innovation covariance is not PD.
 
-    mean (N,), cov (N, N) enter as the prediction for step 0 and leave filtered at the last
-    step; gap (T,) indexes trans/proc (U, N, N) for the transition into step k (-1: none).
-    Sensitivities: dmean (P, N), dcov (P, N, N) in/out, dtrans/dproc (P, U, N, N), dr (P, m, m);
-    varies[g] says whether dtrans[g] is non-zero. ``keep`` leading state coordinates are stored.
+    A member filters R series (right-hand sides) through one model: the covariances, gains and
+    their sensitivities do not depend on the data, so they are computed once and shared, and
+    only the means run per series (the R axes of a noise fit that share parameters and missing
+    pattern cost little more than one). mean (R, N), cov (N, N) enter as the prediction for
+    step 0 and leave filtered at the last step; z (R, T, m) must share one missing pattern (the
+    first series' is used); gap (T,) indexes trans/proc (U, N, N) for the transition into step k
+    (-1: none). Sensitivities: dmean (R, P, N), dcov (P, N, N) in/out, dtrans/dproc (P, U, N, N),
+    dr (P, m, m); varies[g] says whether dtrans[g] is non-zero. logp (R, T); grad (P,) sums the
+    series. ``keep`` leading state coordinates of the first series are stored.
     """
-    num_steps, m = z.shape
-    size = mean.shape[0]
-    num = dmean.shape[0]
+    rhs, num_steps, m = z.shape
+    size = cov.shape[0]
+    num = dmean.shape[1]
     scratch = np.zeros((size, size))
     tmp = np.zeros((size, size))
     tmp2 = np.zeros((size, size))
@@ -103,54 +108,70 @@ def _member(
     chol = np.zeros((m, m))
     s_inv = np.zeros((m, m))
     gain = np.zeros((size, m))
-    resid = np.zeros(m)
+    resid = np.zeros((rhs, m))
     white = np.zeros(m)
+    buffer = np.zeros(m)
     cross_gain = np.zeros((size, m))
     ds = np.zeros((m, m))
     dgain = np.zeros((size, m))
-    dresid = np.zeros(m)
-    solved = np.zeros(m)
+    dresid = np.zeros((rhs, m))
+    solved = np.zeros((rhs, m))
     for k in range(num_steps):
         u = gap[k]
         if u >= 0:
             if with_grad:  # derivatives first: they need the moments before the prediction
                 for g in range(num):
                     # dx = A dx (+ dA x);  dP = A dP A^T + dQ (+ dA P A^T + A P dA^T)
+                    for s in range(rhs):
+                        for i in range(size):
+                            total = 0.0
+                            for j in range(size):
+                                total += trans[u, i, j] * dmean[s, g, j]
+                                if varies[g]:
+                                    total += dtrans[g, u, i, j] * mean[s, j]
+                            new_mean[i] = total
+                        for i in range(size):
+                            dmean[s, g, i] = new_mean[i]
                     for i in range(size):
-                        total = 0.0
                         for j in range(size):
-                            total += trans[u, i, j] * dmean[g, j]
                             acc = 0.0
-                            acc2 = 0.0
                             for q in range(size):
                                 aiq = trans[u, i, q]
                                 if aiq != 0.0:  # block-diagonal transitions are mostly zeros
                                     acc += aiq * dcov[g, q, j]
-                                if varies[g]:
-                                    acc2 += dtrans[g, u, i, q] * cov[q, j]
                             scratch[i, j] = acc
-                            tmp2[i, j] = acc2
-                            if varies[g]:
-                                total += dtrans[g, u, i, j] * mean[j]
-                        new_mean[i] = total
+                    if varies[g]:  # scratch = A dP + dA P, and tmp2 = dA P for the A P dA^T term
+                        for i in range(size):
+                            for j in range(size):
+                                acc = 0.0
+                                for q in range(size):
+                                    daiq = dtrans[g, u, i, q]
+                                    if daiq != 0.0:
+                                        acc += daiq * cov[q, j]
+                                tmp2[i, j] = acc
+                                scratch[i, j] += acc
                     for i in range(size):
-                        dmean[g, i] = new_mean[i]
                         for j in range(i + 1):
                             acc = dproc[g, u, i, j]
                             for q in range(size):
                                 ajq = trans[u, j, q]
                                 if ajq != 0.0:
                                     acc += scratch[i, q] * ajq
-                                if varies[g]:
-                                    acc += tmp2[i, q] * ajq + trans[u, i, q] * tmp2[j, q]
+                            if varies[g]:
+                                for q in range(size):
+                                    acc += trans[u, i, q] * tmp2[j, q]
                             dcov[g, i, j] = acc
                             dcov[g, j, i] = acc
             # x = A x, P = A P A^T + Q, skipping the zeros of block-diagonal transitions
+            for s in range(rhs):
+                for i in range(size):
+                    total = 0.0
+                    for j in range(size):
+                        total += trans[u, i, j] * mean[s, j]
+                    new_mean[i] = total
+                for i in range(size):
+                    mean[s, i] = new_mean[i]
             for i in range(size):
-                total = 0.0
-                for j in range(size):
-                    total += trans[u, i, j] * mean[j]
-                new_mean[i] = total
                 for j in range(size):
                     acc = 0.0
                     for q in range(size):
@@ -159,7 +180,6 @@ def _member(
                             acc += aiq * cov[q, j]
                     scratch[i, j] = acc
             for i in range(size):
-                mean[i] = new_mean[i]
                 for j in range(i + 1):
                     acc = proc[u, i, j]
                     for q in range(size):
@@ -169,7 +189,7 @@ def _member(
                     cov[i, j] = acc
                     cov[j, i] = acc
         if keep > 0:
-            _store(mean, cov, keep, o_pmean[k], o_pcov[k])
+            _store(mean[0], cov, keep, o_pmean[k], o_pcov[k])
         for i in range(size):  # cross = P H^T
             for c in range(m):
                 total = 0.0
@@ -178,20 +198,23 @@ def _member(
                 cross[i, c] = total
         count = 0
         for c in range(m):
-            zhat = 0.0
-            for j in range(size):
-                zhat += h[c, j] * mean[j]
             for b in range(m):
                 total = r[c, b]
                 for j in range(size):
                     total += h[c, j] * cross[j, b]
                 s_full[c, b] = total
-            if keep > 0:
-                o_zhat[k, c] = zhat
-                o_innov[k, c] = z[k, c] - zhat
-            if not math.isnan(z[k, c]):
+            observed = not math.isnan(z[0, k, c])
+            for s in range(rhs):
+                zhat = 0.0
+                for j in range(size):
+                    zhat += h[c, j] * mean[s, j]
+                if keep > 0 and s == 0:
+                    o_zhat[k, c] = zhat
+                    o_innov[k, c] = z[0, k, c] - zhat
+                if observed:
+                    resid[s, count] = z[s, k, c] - zhat
+            if observed:
                 idx[count] = c
-                resid[count] = z[k, c] - zhat
                 count += 1
         for c in range(m):
             for b in range(c + 1, m):
@@ -202,7 +225,8 @@ def _member(
             for c in range(m):
                 for b in range(m):
                     o_icov[k, c, b] = s_full[c, b]
-        logp[k] = 0.0
+        for s in range(rhs):
+            logp[s, k] = 0.0
         if count > 0:
             for j in range(count):  # Cholesky of the observed block S_oo
                 total = s_full[idx[j], idx[j]]
@@ -220,33 +244,37 @@ def _member(
                 for i in range(count):
                     gain[row, i] = cross[row, idx[i]]
                 _chol_solve(chol, count, gain, row)
-            quad = 0.0
             log_det = 0.0
             for i in range(count):
-                acc = resid[i]
-                for q in range(i):
-                    acc -= chol[i, q] * white[q]
-                white[i] = acc / chol[i, i]
-                quad += white[i] * white[i]
                 log_det += 2.0 * math.log(chol[i, i])
-            logp[k] = -0.5 * (quad + log_det + count * LOG_2PI)
+            for s in range(rhs):
+                quad = 0.0
+                for i in range(count):
+                    acc = resid[s, i]
+                    for q in range(i):
+                        acc -= chol[i, q] * white[q]
+                    white[i] = acc / chol[i, i]
+                    quad += white[i] * white[i]
+                logp[s, k] = -0.5 * (quad + log_det + count * LOG_2PI)
             if with_grad:
                 for col in range(count):  # S_oo^{-1} (symmetric) row by row
                     for i in range(count):
                         s_inv[col, i] = 1.0 if i == col else 0.0
                     _chol_solve(chol, count, s_inv, col)
-                for i in range(count):
-                    total = 0.0
-                    for q in range(count):
-                        total += s_inv[i, q] * resid[q]
-                    solved[i] = total  # S^{-1} r
+                for s in range(rhs):
+                    for i in range(count):
+                        total = 0.0
+                        for q in range(count):
+                            total += s_inv[i, q] * resid[s, q]
+                        solved[s, i] = total  # S^{-1} r
                 for g in range(num):
                     # dS = H_o dP H_o^T + dR_oo, dr = -H_o dmean
                     for i in range(count):
-                        acc = 0.0
-                        for j in range(size):
-                            acc -= h[idx[i], j] * dmean[g, j]
-                        dresid[i] = acc
+                        for s in range(rhs):
+                            acc = 0.0
+                            for j in range(size):
+                                acc -= h[idx[i], j] * dmean[s, g, j]
+                            dresid[s, i] = acc
                         for q in range(count):
                             acc = dr[g, idx[i], idx[q]]
                             for j in range(size):
@@ -255,16 +283,19 @@ def _member(
                                     for l2 in range(size):
                                         acc += hj * dcov[g, j, l2] * h[idx[q], l2]
                             ds[i, q] = acc
-                    # d log p = -0.5 (tr(S^-1 dS) + 2 dr^T S^-1 r - r^T S^-1 dS S^-1 r)
+                    # d log p = -0.5 (tr(S^-1 dS) + 2 dr^T S^-1 r - r^T S^-1 dS S^-1 r), per series
                     trace = 0.0
-                    quad_d = 0.0
-                    lin = 0.0
                     for i in range(count):
-                        lin += dresid[i] * solved[i]
                         for q in range(count):
                             trace += s_inv[i, q] * ds[q, i]
-                            quad_d += solved[i] * ds[i, q] * solved[q]
-                    grad[g] += -0.5 * (trace + 2.0 * lin - quad_d)
+                    for s in range(rhs):
+                        quad_d = 0.0
+                        lin = 0.0
+                        for i in range(count):
+                            lin += dresid[s, i] * solved[s, i]
+                            for q in range(count):
+                                quad_d += solved[s, i] * ds[i, q] * solved[s, q]
+                        grad[g] += -0.5 * (trace + 2.0 * lin - quad_d)
                     # dK = (dP H_o^T - K dS) S^-1
                     for row in range(size):
                         for i in range(count):
@@ -273,18 +304,19 @@ def _member(
                                 acc += dcov[g, row, j] * h[idx[i], j]
                             for q in range(count):
                                 acc -= gain[row, q] * ds[q, i]
-                            white[i] = acc
+                            buffer[i] = acc
                         for i in range(count):
                             total = 0.0
                             for q in range(count):
-                                total += white[q] * s_inv[q, i]
+                                total += buffer[q] * s_inv[q, i]
                             dgain[row, i] = total
                     # dmean += dK r + K dr;  dP -= dK S K^T + K dS K^T + K S dK^T, with S K^T = H_o P
-                    for row in range(size):
-                        total = 0.0
-                        for i in range(count):
-                            total += dgain[row, i] * resid[i] + gain[row, i] * dresid[i]
-                        dmean[g, row] += total
+                    for s in range(rhs):
+                        for row in range(size):
+                            total = 0.0
+                            for i in range(count):
+                                total += dgain[row, i] * resid[s, i] + gain[row, i] * dresid[s, i]
+                            dmean[s, g, row] += total
                     for i in range(size):
                         for j in range(size):
                             total = 0.0
@@ -296,11 +328,12 @@ def _member(
                     for i in range(size):
                         for j in range(size):
                             dcov[g, i, j] -= 0.5 * (tmp[i, j] + tmp[j, i])
-            for row in range(size):
-                total = 0.0
-                for i in range(count):
-                    total += gain[row, i] * resid[i]
-                mean[row] += total
+            for s in range(rhs):
+                for row in range(size):
+                    total = 0.0
+                    for i in range(count):
+                        total += gain[row, i] * resid[s, i]
+                    mean[s, row] += total
             # Joseph form (I - K H_o) P (I - K H_o)^T + K R_oo K^T, associated so that it costs
             # O(N^2 c), not O(N^3): X = P - K (H_o P) = (I - K H_o) P, then X (I - K H_o)^T =
             # X - (X H_o^T) K^T. The same product, not the expanded P - K S K^T form.
@@ -328,15 +361,15 @@ def _member(
                 for j in range(size):
                     cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
         if keep > 0:
-            _store(mean, cov, keep, o_mean[k], o_cov[k])
+            _store(mean[0], cov, keep, o_mean[k], o_cov[k])
     return 0
 
 
 @njit(cache=True, error_model="numpy")
-def _outputs(size, num_steps, m, keep, num):
+def _outputs(size, rhs, num_steps, m, keep, num):
     stored = num_steps if keep > 0 else 0
     return (
-        np.zeros((size, num_steps)),
+        np.zeros((size, rhs, num_steps)),
         np.zeros((size, num)),
         np.zeros(size, dtype=np.int64),
         np.zeros((size, stored, keep)),
@@ -354,7 +387,7 @@ def _run(s, out, batch, grad_on, keep):
     mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies = batch
     mo = model_of[s]
     out[2][s] = _member(
-        mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[z_of[s]],
+        mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[z_of[s] : z_of[s] + mean.shape[1]],
         dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, grad_on, keep,
         out[0][s], out[1][s], out[3][s], out[4][s], out[5][s], out[6][s], out[7][s], out[8][s], out[9][s],
     )  # fmt: skip
@@ -364,13 +397,16 @@ def _run(s, out, batch, grad_on, keep):
 def kalman_serial(batch, grad_on, keep):
     """The batch, one member after another (inside PyMC's compiled log density).
 
-    batch = (mean (S, N), cov (S, N, N), transition, process_cov (M, U, N, N), gap (T,),
+    batch = (mean (S, R, N), cov (S, N, N), transition, process_cov (M, U, N, N), gap (T,),
     measurement (M, m, N), measurement_cov (M, m, m), z (Z, T, m), model_of, z_of (S,),
-    dmean (S, P, N), dcov (S, P, N, N), d_transition, d_process_cov (M, P, U, N, N),
-    d_measurement_cov (M, P, m, m), transition_varies (P,)); mean, cov, dmean, dcov are
-    overwritten. Returns log_pred, grad, failed and the stored moments (see :class:`Moments`).
+    dmean (S, R, P, N), dcov (S, P, N, N), d_transition, d_process_cov (M, P, U, N, N),
+    d_measurement_cov (M, P, m, m), transition_varies (P,)); member s filters the R series
+    z[z_of[s] : z_of[s] + R] (one missing pattern) with shared covariances (see :func:`_member`).
+    mean, cov, dmean, dcov are overwritten. Returns log_pred (S, R, T), grad (S, P), failed and
+    the stored moments of each member's first series (see :class:`Moments`).
     """
-    out = _outputs(batch[8].shape[0], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[1])
+    out = _outputs(batch[8].shape[0], batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep,
+                   batch[10].shape[2])  # fmt: skip
     for s in range(batch[8].shape[0]):
         _run(s, out, batch, grad_on, keep)
     return out
@@ -379,7 +415,8 @@ def kalman_serial(batch, grad_on, keep):
 @njit(cache=True, parallel=True, error_model="numpy")
 def kalman_parallel(batch, grad_on, keep):
     """The batch, members in parallel threads (many posterior draws); as :func:`kalman_serial`."""
-    out = _outputs(batch[8].shape[0], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[1])
+    out = _outputs(batch[8].shape[0], batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep,
+                   batch[10].shape[2])  # fmt: skip
     for s in prange(batch[8].shape[0]):
         _run(s, out, batch, grad_on, keep)
     return out
@@ -404,12 +441,12 @@ def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, inn
         for j in range(size):
             out_cov[i, j] = cov[i, j]
     gap = np.full(1, 0 if predict else -1, dtype=np.int64)
-    logp, grad = np.zeros(1), np.zeros(0)
+    logp, grad = np.zeros((1, 1)), np.zeros(0)
     o_mean, o_cov = np.zeros((1, 1)), np.zeros((1, 1, 1))
     o_innov, o_icov, o_zhat = np.zeros((1, m)), np.zeros((1, m, m)), np.zeros((1, m))
     code = _member(
-        out_mean, out_cov, trans, proc, gap, h, r, z.reshape((1, m)),
-        np.zeros((0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
+        out_mean.reshape((1, size)), out_cov, trans, proc, gap, h, r, z.reshape((1, 1, m)),
+        np.zeros((1, 0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
         np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), False, 1,
         logp, grad, o_mean, o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
     )  # fmt: skip
@@ -429,7 +466,7 @@ def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, inn
             innovation[c] = o_innov[0, c]
             for b in range(m):
                 innovation_cov[c, b] = o_icov[0, c, b]
-    return logp[0], 0
+    return logp[0, 0], 0
 
 
 class Model(NamedTuple):
@@ -510,7 +547,7 @@ def kalman(
         sens = [np.zeros((num_models, 0, *model.transition.shape[1:]))] * 2 + [np.zeros((num_models, 0, m, m))]
         varies, dcov = np.zeros(0, np.bool_), np.zeros((size, 0, n, n))
     run = kalman_parallel if parallel and size > 1 else kalman_serial
-    arrays = (model.prior_mean[model_of], model.prior_cov[model_of], model.transition, model.process_cov)
+    arrays = (model.prior_mean[model_of][:, None], model.prior_cov[model_of], model.transition, model.process_cov)
     batch = (
         *(_c(a, a.ndim).copy() for a in arrays[:2]),
         *(_c(a, 4) for a in arrays[2:]),
@@ -520,11 +557,12 @@ def kalman(
         _c(z, 3),
         np.ascontiguousarray(model_of, dtype=np.int64),
         np.ascontiguousarray(z_of, dtype=np.int64),
-        np.zeros((size, dcov.shape[1], n)),
+        np.zeros((size, 1, dcov.shape[1], n)),
         dcov,
         *sens,
         varies,
     )
     out = run(batch, with_grad, keep)
     log_pred, grad, failed, *stored, predicted_z = out
-    return Moments(FilterResult("kalman core", *stored, log_pred), predicted_z, grad, failed, batch[0], batch[1])
+    return Moments(FilterResult("kalman core", *stored, log_pred[:, 0]), predicted_z, grad, failed, batch[0][:, 0],
+                   batch[1])  # fmt: skip

@@ -217,7 +217,7 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
     return log_pred, grad
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def family_loglik(order, nugget, params, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
     """log p(z) and its gradient for a family; z (A, T, 1) holds the A axes sharing the parameters.
 
@@ -240,30 +240,52 @@ def family_loglik(order, nugget, params, gaps, gap, z, with_grad, motion=0, prio
 
 @njit(cache=True, error_model="numpy")
 def _axes_loglik(model, num, gap, z, with_grad):
-    """The core over the A axes of z, one model shared by all: (total, grad (P,), log_pred (A, T))."""
+    """The core over the A axes of z, one model shared by all: (total, grad (P,), log_pred (A, T)).
+
+    Axes with the same missing pattern run as one member of the core (its series share the
+    covariances, gains and their sensitivities, which do not depend on the data), so three axes of a
+    position cost about 1.5 times one.
+    """
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = model
     grad = np.zeros(num)
-    axes = z.shape[0]
+    axes, steps = z.shape[0], z.shape[1]
+    log_pred = np.zeros((axes, steps))
     d = p0.shape[1]
-    mean = np.zeros((axes, d))
-    cov = np.zeros((axes, d, d))
-    dcov = np.zeros((axes, num, d, d))
-    for a in range(axes):
-        cov[a] = p0[0]
+    done = np.zeros(axes, dtype=np.bool_)
+    for first in range(axes):
+        if done[first]:
+            continue
+        group = np.zeros(axes, dtype=np.int64)
+        size = 0
+        for a in range(first, axes):
+            same = not done[a]
+            for k in range(steps):
+                if not same:
+                    break
+                same = np.isnan(z[a, k, 0]) == np.isnan(z[first, k, 0])
+            if same:
+                group[size] = a
+                size += 1
+                done[a] = True
+        series = np.empty((size, steps, 1))
+        for i in range(size):
+            series[i] = z[group[i]]
+        mean = np.zeros((1, size, d))
+        cov = np.zeros((1, d, d))
+        cov[0] = p0[0]
+        dcov = np.zeros((1, num, d, d))
         for g in range(num):
-            dcov[a, g] = dp0[0, g]
-    model_of = np.zeros(axes, dtype=np.int64)
-    z_of = np.arange(axes)
-    batch = (mean, cov, trans, proc, gap, h, r, z, model_of, z_of, np.zeros((axes, num, d)), dcov, dtrans, dproc, dr,
-             varies)  # fmt: skip
-    out = kalman_serial(batch, with_grad, 0)
-    log_pred, grads, failed = out[0], out[1], out[2]
-    for a in range(axes):
-        if failed[a] != 0:
+            dcov[0, g] = dp0[0, g]
+        batch = (mean, cov, trans, proc, gap, h, r, series, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
+                 np.zeros((1, size, num, d)), dcov, dtrans, dproc, dr, varies)  # fmt: skip
+        out = kalman_serial(batch, with_grad, 0)
+        if out[2][0] != 0:
             return -np.inf, grad, log_pred
+        for i in range(size):
+            log_pred[group[i]] = out[0][0, i]
         if with_grad:
             for g in range(num):
-                grad[g] += grads[a, g]
+                grad[g] += out[1][0, g]
     return log_pred.sum(), grad, log_pred
 
 

@@ -1,0 +1,54 @@
+"""NUTS from measurements on the whole of fr1_xyz: the issue's target of <= 60 s, converged.
+
+Constant-velocity motion, exponential + white noise, z = truth + the real error (786 x 3), default
+priors, 4 chains x (1000 tune + 1000 draws) on the machine's cores, compilation included (the wall
+time of one ``gpnoise.fit_posterior`` call, log_likelihood group and all). Converged means
+r_hat <= 1.01 and ess_bulk >= 400 for every parameter; divergences are reported. PyMC's sampler always;
+nutpie too when it is installed (not a dependency), in the same process one after the other, so the
+ratio between them is measured on the same machine.
+
+    uv run --extra test python benchmarks/field_nuts_fr1.py
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+import time
+
+import arviz as az
+import pymc  # noqa: F401  (imported first so that its logger exists to be quietened)
+
+import gpnoise
+from gpnoise.data.datasets import fr1_xyz_error
+
+TARGET_SECONDS = 60.0
+
+
+def main() -> None:
+    logging.getLogger("pymc").setLevel(logging.WARNING)
+    series = fr1_xyz_error()
+    z = series.reference + series.error
+    print(f"fr1_xyz measurements {z.shape[0]} x {z.shape[1]}, constant velocity + exponential+white, "
+          f"4 chains x (1000 + 1000), {os.cpu_count()} cores")  # fmt: skip
+    walls = {}
+    samplers = ["pymc"] + (["nutpie"] if importlib.util.find_spec("nutpie") else [])
+    for sampler in samplers:
+        start = time.perf_counter()
+        tree = gpnoise.fit_posterior(z, series.t, "exponential+white", system="constant_velocity", draws=1000,
+                                     tune=1000, chains=4, random_seed=3, sampler=sampler)  # fmt: skip
+        walls[sampler] = wall = time.perf_counter() - start
+        summary = az.summary(tree, kind="diagnostics")
+        r_hat, ess = float(summary["r_hat"].max()), float(summary["ess_bulk"].min())
+        divergences = int(tree["sample_stats"]["diverging"].sum())
+        converged = r_hat <= 1.01 and ess >= 400
+        print(f"{sampler:7s} wall {wall:6.1f} s ({wall / TARGET_SECONDS:.2f} x the {TARGET_SECONDS:.0f} s target); "
+              f"max r_hat {r_hat:.3f}, min ess_bulk {ess:.0f}, {divergences} divergences; "
+              f"{'converged' if converged else 'NOT converged'}")  # fmt: skip
+    if "nutpie" in walls:
+        print(f"pymc / nutpie wall time: {walls['pymc'] / walls['nutpie']:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
