@@ -18,10 +18,14 @@ import os
 import time
 
 import arviz as az
+import numpy as np
 import pymc  # noqa: F401  (imported first so that its logger exists to be quietened)
+from _timing import median_seconds
 
 import gpnoise
 from gpnoise.data.datasets import fr1_xyz_error
+from gpnoise.fit.likelihood import MOTION_PRIOR_VAR, family_loglik, scaling_for, series_inputs
+from gpnoise.kernels.families import family
 
 TARGET_SECONDS = 60.0
 
@@ -32,6 +36,24 @@ def main() -> None:
     z = series.reference + series.error
     print(f"fr1_xyz measurements {z.shape[0]} x {z.shape[1]}, constant velocity + exponential+white, "
           f"4 chains x (1000 + 1000), {os.cpu_count()} cores")  # fmt: skip
+    # The log density and gradient NUTS evaluates (the compiled part, inputs prepared once as the Op does):
+    # the three axes as one member of the core (shared covariances) against one axis at a time.
+    fam = family("exponential+white", "constant_velocity")
+    scaling = scaling_for(fam, series.t, z)
+    params = np.array([7.7e-6, 0.0426, 9e-8, 0.0622]) / scaling.factors(fam)  # near the posterior mean
+    gaps, gap, values = series_inputs(scaling.times, scaling.values)
+    args = (fam.matern_order, fam.nugget, params, gaps, gap)
+
+    def together() -> None:
+        family_loglik(*args, values, True, fam.motion, MOTION_PRIOR_VAR)
+
+    def apart() -> None:
+        for axis in range(3):
+            family_loglik(*args, values[axis : axis + 1], True, fam.motion, MOTION_PRIOR_VAR)
+
+    shared, single = median_seconds(together, 20), median_seconds(apart, 20)
+    print(f"log density + gradient: {1e3 * shared:.2f} ms with the axes sharing the core's covariances, "
+          f"{1e3 * single:.2f} ms one axis at a time ({single / shared:.2f}x)")  # fmt: skip
     walls = {}
     samplers = ["pymc"] + (["nutpie"] if importlib.util.find_spec("nutpie") else [])
     for sampler in samplers:

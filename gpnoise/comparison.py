@@ -102,7 +102,7 @@ def compare(
         Index: family name, best first. Columns as ``arviz.compare``: rank, elpd_diff, dse,
         p_worse, diag_diff, diag_elpd, p, elpd, se, weight.
     """
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, system)
     if not isinstance(method, str) or method not in COMPARE_METHODS:
         raise InputError(f"method: expected one of {', '.join(COMPARE_METHODS)}, got {method!r}")
     if isinstance(kernels, str) or not isinstance(kernels, Sequence) or isinstance(kernels, bytes):

@@ -81,7 +81,7 @@ def noise_loglike(
     if missing or extra:
         wrong = f"missing {', '.join(missing)}" if missing else f"no parameter {', '.join(map(repr, extra))}"
         raise InputError(f"noise_loglike {name!r}: {fam.label} takes {', '.join(fam.param_names)}; {wrong}")
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, system)
     stacked = pt.stack([pt.cast(pt.as_tensor_variable(params[key]), "float64").reshape(()) for key in fam.param_names])
     total, _ = FamilyLogLikelihood(fam, times, values)(stacked)
     return pm.Potential(name, total)

@@ -15,6 +15,7 @@ import pymc as pm
 import pytensor
 import pytensor.tensor as pt
 import pytest
+import xarray as xr
 
 import gpnoise
 from gpnoise import InputError
@@ -190,6 +191,15 @@ def test_system_input_errors():
     t = np.arange(10.0)
     with pytest.raises(InputError, match="z: every observed value is constant"):
         gpnoise.fit_ml2(np.ones((10, 1)), t, "white", system="random_walk")
+    with pytest.raises(InputError, match="z: every value is missing"):
+        gpnoise.fit_ml2(np.full((10, 2), np.nan), t, "white", system="random_walk")
+    with pytest.raises(InputError, match="z: every value is missing"):
+        gpnoise.fit_posterior(np.full((10, 2), np.nan), t, "exponential", system="constant_velocity")
+    other = xr.DataTree.from_dict({"posterior": xr.Dataset({"alpha": (("chain", "draw"), np.ones((1, 5)))})})
+    with pytest.raises(InputError, match=r"posterior has none of exponential \| constant_velocity's parameters"):
+        build_model(np.ones((10, 1)) * np.arange(10.0)[:, None], t, "exponential", other, "constant_velocity")
+    with pytest.raises(InputError, match=r"z: expected 2 columns \(the rows of H\), got shape \(10, 3\)"):
+        gpnoise.filter(gpnoise.constant_velocity(dims=2), np.zeros((10, 3)), t, noise=White(1.0))
 
 
 @pytest.mark.parametrize("system_name", list(MOTIONS))

@@ -57,14 +57,16 @@ class Likelihood:
         object.__setattr__(self, "log_pred", read_only(self.log_pred))
 
 
-def check_series(v: object, t: object = None) -> tuple[np.ndarray, np.ndarray]:
-    """A noise series as (v (T, m), t (T,)) with the package's checks, naming ``v`` and ``t``."""
+def check_series(v: object, t: object = None, system: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A noise series as (v (T, m), t (T,)) with the package's checks, naming ``v`` and ``t``
+    (``z`` when a ``system`` makes them measurements)."""
+    label = "z" if system else "v"
     try:
         values = check_measurements(v)
     except InputError as error:
-        raise InputError(str(error).replace("z:", "v:", 1)) from None
+        raise InputError(str(error).replace("z:", f"{label}:", 1)) from None
     if np.all(np.isnan(values)):
-        raise InputError("v: every value is missing")
+        raise InputError(f"{label}: every value is missing")
     return values, check_times(t, values.shape[0])
 
 

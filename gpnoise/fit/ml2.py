@@ -167,7 +167,7 @@ def fit_ml2(
     -------
     ML2Result
     """
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, system)
     if times.size < 3 or np.count_nonzero(~np.isnan(values)) < 3:
         raise InputError(f"v: a fit needs at least 3 times with observed values, got T = {times.size}")
     fam, first_start = _resolve(kernel)

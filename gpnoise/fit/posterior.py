@@ -125,11 +125,14 @@ def build_model(
     -------
     pymc.Model with one free variable per hyperparameter and a Potential "loglik".
     """
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, system)
     fam = family(kernel, system)
     chosen = default_priors(fam, values, times)
     if priors is not None and hasattr(priors, "children"):  # a DataTree (itself a Mapping of groups)
         priors = calibration_priors(priors, fam.param_names)
+        if not priors:  # a tree of another model: it would calibrate nothing
+            raise InputError(f"priors: the calibration posterior has none of {fam.label}'s parameters "
+                             f"({', '.join(fam.param_names)})")  # fmt: skip
     for name, factory in (priors or {}).items():
         if name not in fam.param_names:
             raise InputError(f"priors: {fam.label} has no parameter {name!r} (it has {', '.join(fam.param_names)})")
@@ -202,7 +205,7 @@ def fit_posterior(
     """
     if sampler not in ("pymc", "nutpie"):
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, system)
     fam = family(kernel, system)
     model = build_model(values, times, fam, priors)
     tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, nuts_sampler=sampler)
