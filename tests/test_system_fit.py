@@ -24,7 +24,7 @@ from gpnoise.cli import main
 from gpnoise.data.noise_csv import write_noise_csv
 from gpnoise.errors import IdentifiabilityWarning
 from gpnoise.fit.checks import log_correlation
-from gpnoise.fit.likelihood import MOTION_PRIOR_VAR, family_log_likelihood, scaling_for
+from gpnoise.fit.likelihood import MOTION_PRIOR_VAR, family_log_likelihood, family_loglik, scaling_for, series_inputs
 from gpnoise.fit.posterior import build_model, calibration_priors, fit_posterior
 from gpnoise.kernels import Exponential, White
 from gpnoise.kernels.families import family
@@ -263,3 +263,29 @@ def test_filter_draws_of_a_measurement_fit_errors():
         gpnoise.filter_draws("constant_velocity", z, t, "exponential+white", {k: draws[k] for k in fam.noise_names})
     with pytest.raises(InputError, match="give a LinearGaussian"):
         gpnoise.filter_draws(None, z, t, "exponential+white", {k: draws[k] for k in fam.noise_names})
+
+
+@pytest.mark.parametrize("family_name", ["white", "exponential+white", "matern32+white", "matern52+white"])
+def test_constant_acceleration_gradient_to_1e6_under_a_prior_that_keeps_the_likelihood_smooth(family_name):
+    # The same compiled gradient as under the diffuse prior, checked where the likelihood carries no
+    # ~1e-6-nat evaluation noise (motion prior N(0, I) in the series' units): 1e-6 like the other motions.
+    # Matern-5/2 without a white part stays noisy even so (its innovations are nearly deterministic:
+    # central differences scatter by 1e-4 as the step shrinks), so it keeps the 1e-4 check above.
+    fam, params, _, _, t, z = _problem("constant_acceleration", family_name, seed=3)
+    scaling = scaling_for(fam, t, z)
+    theta = params / scaling.factors(fam)
+    gaps, gap, values = series_inputs(scaling.times, scaling.values)
+
+    def value(point: np.ndarray, with_grad: bool = False):
+        return family_loglik(fam.matern_order, fam.nugget, point, gaps, gap, values, with_grad, fam.motion, 1.0)
+
+    _, grad, _ = value(theta, True)
+
+    def central(i: int, step: float) -> float:
+        shift = np.zeros(theta.size)
+        shift[i] = step * theta[i]
+        return (value(theta + shift)[0] - value(theta - shift)[0]) / (2 * shift[i])
+
+    numeric = np.array([(4 * central(i, 5e-3) - central(i, 1e-2)) / 3 for i in range(theta.size)])
+    scale = np.max(np.abs(grad * theta))
+    np.testing.assert_allclose(grad * theta, numeric * theta, rtol=0, atol=1e-6 * scale)
