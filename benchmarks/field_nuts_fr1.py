@@ -3,16 +3,15 @@
 Constant-velocity motion, exponential + white noise, z = truth + the real error (786 x 3), default
 priors, 4 chains x (1000 tune + 1000 draws) on the machine's cores, compilation included (the wall
 time of one ``gpnoise.fit_posterior`` call, log_likelihood group and all). Converged means
-r_hat <= 1.01 and ess_bulk >= 400 for every parameter; divergences are reported. PyMC's sampler always;
-nutpie too when it is installed (not a dependency), in the same process one after the other, so the
-ratio between them is measured on the same machine.
+r_hat <= 1.01 and ess_bulk >= 400 for every parameter; divergences are reported. nutpie (the ``nutpie``
+extra, low-rank mass matrix) and PyMC's sampler run in the same process one after the other, so the
+ratio between them is measured on the same machine; leapfrog steps per draw are printed too.
 
     uv run --extra test python benchmarks/field_nuts_fr1.py
 """
 
 from __future__ import annotations
 
-import importlib.util
 import logging
 import os
 import time
@@ -55,8 +54,7 @@ def main() -> None:
     print(f"log density + gradient: {1e3 * shared:.2f} ms with the axes sharing the core's covariances, "
           f"{1e3 * single:.2f} ms one axis at a time ({single / shared:.2f}x)")  # fmt: skip
     walls = {}
-    samplers = ["pymc"] + (["nutpie"] if importlib.util.find_spec("nutpie") else [])
-    for sampler in samplers:
+    for sampler in ("nutpie", "pymc"):
         start = time.perf_counter()
         tree = gpnoise.fit_posterior(z, series.t, "exponential+white", system="constant_velocity", draws=1000,
                                      tune=1000, chains=4, random_seed=3, sampler=sampler)  # fmt: skip
@@ -64,12 +62,12 @@ def main() -> None:
         summary = az.summary(tree, kind="diagnostics")
         r_hat, ess = float(summary["r_hat"].max()), float(summary["ess_bulk"].min())
         divergences = int(tree["sample_stats"]["diverging"].sum())
+        steps = float(tree["sample_stats"]["n_steps"].mean())
         converged = r_hat <= 1.01 and ess >= 400
         print(f"{sampler:7s} wall {wall:6.1f} s ({wall / TARGET_SECONDS:.2f} x the {TARGET_SECONDS:.0f} s target); "
-              f"max r_hat {r_hat:.3f}, min ess_bulk {ess:.0f}, {divergences} divergences; "
+              f"max r_hat {r_hat:.3f}, min ess_bulk {ess:.0f}, {divergences} divergences, {steps:.1f} steps/draw; "
               f"{'converged' if converged else 'NOT converged'}")  # fmt: skip
-    if "nutpie" in walls:
-        print(f"pymc / nutpie wall time: {walls['pymc'] / walls['nutpie']:.2f}x")
+    print(f"pymc / nutpie wall time: {walls['pymc'] / walls['nutpie']:.2f}x")
 
 
 if __name__ == "__main__":

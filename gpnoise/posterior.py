@@ -322,7 +322,9 @@ def filter_draws(
         _run_chunk(system, z, times, fam, chunk, method, window, None if scale is None else chunk[fam.param_names[-1]])
         for chunk in chunks
     ]
-    result = FilterResult(method, *(np.concatenate([getattr(p.result, f) for p in pieces]) for f in FIELDS))
+    # One chunk (the usual case) is taken as it is: concatenating would copy every (S, T, n, n) array.
+    join = (lambda arrays: arrays[0]) if len(pieces) == 1 else np.concatenate
+    result = FilterResult(method, *(join([getattr(p.result, f) for p in pieces]) for f in FIELDS))
     finite = [np.isfinite(getattr(result, name)).reshape(size, -1).all(axis=1) for name in ("mean", "cov", "log_pred")]
     bad = np.flatnonzero(~np.logical_and.reduce(finite))
     if bad.size:  # every draw's answer is finite, or the call names the first that is not
@@ -330,7 +332,7 @@ def filter_draws(
             check_finite(result.member(int(bad[0])), z, times)
         except InputError as error:
             raise InputError(f"draw {int(bad[0])}: {error}") from None
-    predicted_z = np.concatenate([piece.predicted_z for piece in pieces])
+    predicted_z = join([piece.predicted_z for piece in pieces])
     return DrawsResult(method, fam.name, flat, chain, draw, result, predicted_z)
 
 

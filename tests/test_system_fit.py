@@ -289,3 +289,18 @@ def test_constant_acceleration_gradient_to_1e6_under_a_prior_that_keeps_the_like
     numeric = np.array([(4 * central(i, 5e-3) - central(i, 1e-2)) / 3 for i in range(theta.size)])
     scale = np.max(np.abs(grad * theta))
     np.testing.assert_allclose(grad * theta, numeric * theta, rtol=0, atol=1e-6 * scale)
+
+
+def test_nutpie_samples_the_same_measurement_posterior_as_pymc():
+    fam, _, _, _, t, z = _problem("constant_velocity", "exponential+white", seed=4, length=150)
+    settings = {"system": "constant_velocity", "draws": 400, "tune": 400, "chains": 2, "random_seed": 9}
+    trees = {name: fit_posterior(z, t, "exponential+white", sampler=name, **settings) for name in ("pymc", "nutpie")}
+    assert set(trees["nutpie"].children) >= {"posterior", "sample_stats", "log_likelihood", "observed_data"}
+    assert trees["nutpie"].attrs["gpnoise_system"] == "constant_velocity"
+    for name in fam.param_names:
+        logs = {sampler: np.log(tree["posterior"][name].values.ravel()) for sampler, tree in trees.items()}
+        spread = np.std(logs["pymc"])
+        # Both are MCMC estimates of one posterior (effective sizes of some hundreds): their means of
+        # the log parameter agree to a third of its posterior sd, and so do the sds themselves.
+        assert abs(np.mean(logs["nutpie"]) - np.mean(logs["pymc"])) < 0.35 * spread, name
+        assert np.std(logs["nutpie"]) == pytest.approx(spread, rel=0.3), name

@@ -187,8 +187,9 @@ def fit_posterior(
     random_seed : int, optional
     priors : overrides of :func:`default_priors`, by parameter name, or the DataTree of an earlier
         fit (a calibration run with ground truth): see :func:`calibration_priors`
-    sampler : "pymc" (PyMC's NUTS) or "nutpie" (if installed; measured no faster here on 2 cores,
-        benchmarks/fit_speed.py)
+    sampler : "pymc" (PyMC's NUTS) or "nutpie" (the ``nutpie`` extra: compiled NUTS with a low-rank
+        mass matrix, which follows these posteriors' correlations; about half the leapfrog steps and
+        half the wall time on fr1_xyz measurements, benchmarks/field_nuts_fr1.py)
     progressbar : show the sampler's progress
     cores : parallel chains (default min(chains, CPU count))
     system : "random_walk", "constant_velocity" or "constant_acceleration": v are measurements of
@@ -208,7 +209,12 @@ def fit_posterior(
     values, times = check_series(v, t, system)
     fam = family(kernel, system)
     model = build_model(values, times, fam, priors)
-    tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, nuts_sampler=sampler)
+    # nutpie's low-rank mass matrix follows the strong correlations of these posteriors (log variance
+    # against log lengthscale, noise against motion): about half the leapfrog steps of a diagonal one.
+    # Its larger steps diverge more often at the edge of a barely determined white variance (118 of
+    # 4000 draws on fr1_xyz measurements at 0.8, 20 at 0.9), hence the higher acceptance target.
+    options = {"nuts": {"adaptation": "low_rank", "target_accept": 0.9}} if sampler == "nutpie" else {}
+    tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, nuts_sampler=sampler, **options)
     posterior = tree["posterior"].to_dataset()
     samples = {name: posterior[name].values for name in fam.param_names}
     chain_coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values}
