@@ -41,7 +41,7 @@ def main() -> None:
     scaling = scaling_for(fam, series.t, z)
     params = np.array([7.7e-6, 0.0426, 9e-8, 0.0622]) / scaling.factors(fam)  # near the posterior mean
     gaps, gap, values = series_inputs(scaling.times, scaling.values)
-    args = (fam.matern_order, fam.nugget, params, gaps, gap)
+    args = (fam.code, fam.nugget, params, gaps, gap)
 
     def together() -> None:
         family_loglik(*args, values, True, fam.motion, MOTION_PRIOR_VAR)

@@ -402,7 +402,7 @@ def field_fit(
     add("NUTS from z, default priors", default, time.perf_counter() - start, means(default))
 
     start = time.perf_counter()
-    reference = fit_ml2(field_v, field_t, fam_name.replace("+white", "") + "+white")
+    reference = fit_ml2(field_v, field_t, fam.name)  # the same family, fitted where the truth is known
     noise = {name: np.array([reference.params[name]]) for name in fam.noise_names}
 
     def negative_log_likelihood(log_q: float) -> float:

@@ -188,6 +188,12 @@ def _field_section(out: Path, series, draws: int) -> str:
     axes[0, 1].set_title("default priors: " + axes[0, 1].get_title(), fontsize=9)
     name = _save(figure, out, "field_pair_fr1_xyz.png")
     ml2, calibrated, default, reference = fit.rows
+    # The verdicts follow the numbers of this run, not those of the run the text was written from.
+    default_verdict = "does no better" if default.coverage95 <= ml2.coverage95 + 0.05 else "does better"
+    variance = default.params["variance"]
+    ridge = (f"Without it the posterior sits on the ridge of small noise and fast motion that ML-II found (noise "
+             f"variance {variance:.2g} m^2)." if variance < 0.5 * reference.params["variance"]
+             else f"Without it the posterior's noise variance is {variance:.2g} m^2.")  # fmt: skip
     lines = [
         "## 3. Without ground truth: calibrate once, fit the field run from measurements",
         "",
@@ -203,13 +209,13 @@ def _field_section(out: Path, series, draws: int) -> str:
         f"at {ml2.params['variance']:.2g} m^2 against the reference {reference.params['variance']:.2g}, and its band "
         f"covers the truth {ml2.coverage95:.0%} of the time"
         + (f" (it warns: {fit.warnings[0].split(':', 1)[0]})" if fit.warnings else "")
-        + f"; the default-prior posterior does no better ({default.coverage95:.0%}, {fit.divergences[1]} divergences). "
-        f"With the calibration prior the coverage is {calibrated.coverage95:.0%}.",
+        + f"; the default-prior posterior {default_verdict} ({default.coverage95:.0%}, {fit.divergences[1]} "
+        f"divergences). With the calibration prior the coverage is {calibrated.coverage95:.0%}.",
         "",
         f"![Noise variance against accel_var in the field posteriors]({name})",
         "",
         f"Posterior correlation of log variance and log accel_var with the calibration prior: {fit.correlation:+.2f}. "
-        "Without it the posterior sits on the ridge of small noise and fast motion that ML-II found.",
+        + ridge,
         "",
     ]
     return "\n".join(lines)

@@ -278,8 +278,8 @@ def filter_draws(
     params : dict of equal-length arrays ({"variance": (S,), "lengthscale": (S,), ...}),
         or the DataTree from :func:`gpnoise.fit_posterior` (all chains and draws), or from
         :func:`gpnoise.fit_population` (its predictive for a new run)
-    method : "augmented" (exact; Matern families), "ar" (needs window), "paper" / "paper_conditioned" (window or
-        None for full history), "kalman" (white noise, R = k(0))
+    method : "augmented" (exact; the state-space families), "ar" (needs window), "paper" / "paper_conditioned"
+        (window or None for full history), "kalman" (white noise, R = k(0))
     num_draws : thin to this many draws, chosen at random (``random_seed``) without replacement
     chunk_size : draws per batch; by default chosen so a batch's working memory stays below
         CHUNK_BYTES (256 MiB); the returned arrays hold all S x T results regardless
@@ -315,7 +315,7 @@ def filter_draws(
     if method == "augmented" and not fam.is_state_space:
         raise InputError(f"kernel: {fam.name} has no exact state-space form; use method='ar' or 'paper'")
     size = chain.size
-    state = system.state_dim + (fam.matern_order + 1 if fam.is_state_space and fam.matern_order >= 0 else 0) * m
+    state = system.state_dim + fam.state_dim * m
     step = chunk_size or _chunk_size(num_steps, max(state, system.state_dim + (window or 1) * m), m)
     chunks = [{name: values[start : start + step] for name, values in flat.items()} for start in range(0, size, step)]
     pieces = [

@@ -120,13 +120,13 @@ class FamilyLogLikelihood(Op):
 
 @numba_funcify.register(FamilyLogLikelihood)
 def _numba_family_loglik(op, node=None, **kwargs):
-    """A compiled implementation for PyTensor's numba backend (Matern and white families).
+    """A compiled implementation for PyTensor's numba backend (every state-space family).
 
     Without it the backend runs ``perform`` in object mode; with it the NUTS log-density
     and gradient are one compiled function. Dense families (RBF, ...) keep ``perform``.
     """
-    order = op.family.matern_order
-    if order is None:
+    code = op.family.code
+    if code is None:
         # Deliberate: the dense likelihood is LAPACK-bound, so object mode costs little.
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
@@ -137,7 +137,7 @@ def _numba_family_loglik(op, node=None, **kwargs):
     gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
     def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
-        total, grad, _ = family_loglik(order, nugget, params / factors, gaps, gap, z, True, motion, MOTION_PRIOR_VAR)
+        total, grad, _ = family_loglik(code, nugget, params / factors, gaps, gap, z, True, motion, MOTION_PRIOR_VAR)
         if not np.isfinite(total) or not np.all(np.isfinite(grad)):
             return -np.inf, np.zeros(params.shape[0])
         return float(total - offset), np.ascontiguousarray(grad / factors)

@@ -11,6 +11,8 @@ import scipy.linalg
 from gpnoise import InputError
 from gpnoise.kernels import (
     RBF,
+    SHO,
+    Cosine,
     Exponential,
     Kernel,
     Matern32,
@@ -33,6 +35,12 @@ STATE_SPACE_KERNELS: dict[str, Kernel] = {
     "three-term sum": Exponential(0.5, 4.0) + Matern32(0.3, 0.7) + White(0.02),
     "product": Matern32(1.0, 2.0) * Exponential(0.8, 5.0),
     "product with white": (Matern32(1.0, 2.0) + White(0.1)) * Exponential(0.8, 5.0),
+    "sho underdamped": SHO(S0=0.5, w0=2.0, Q=4.0),
+    "sho critical": SHO(S0=1.0, w0=1.5, Q=0.5),
+    "sho overdamped": SHO(S0=1.0, w0=1.5, Q=0.3),
+    "exponential*cosine": Exponential(0.7, 2.5) * Cosine(3.0),
+    "matern32*cosine+white": Matern32(1.2, 2.0) * Cosine(1.5) + White(0.05),
+    "sho+matern52": SHO(0.2, 3.0, 2.0) + Matern52(0.9, 3.1),
 }
 OTHER_KERNELS: dict[str, Kernel] = {
     "rbf": RBF(variance=0.8, lengthscale=1.5),
@@ -160,6 +168,8 @@ def test_split_white_reassembles_the_kernel():
         (lambda: Periodic(period=float("inf")), "Periodic: period must be positive"),
         (lambda: RationalQuadratic(alpha="x"), "RationalQuadratic: alpha must be a positive number"),
         (lambda: White(variance=-2), "White: variance must be positive"),
+        (lambda: SHO(Q=0.0), "SHO: Q must be positive"),
+        (lambda: Cosine(period=0.0), "Cosine: period must be positive"),
     ],
 )
 def test_bad_parameters_raise_clear_errors(make, message):

@@ -33,7 +33,7 @@ from gpnoise.pymc import noise_loglike
 
 MOTIONS = {"random_walk": (gpnoise.random_walk, 1), "constant_velocity": (gpnoise.constant_velocity, 2),
            "constant_acceleration": (gpnoise.constant_acceleration, 3)}  # fmt: skip
-NOISE = {"variance": 0.3, "lengthscale": 0.7, "white_variance": 0.05}
+NOISE = {"variance": 0.3, "lengthscale": 0.7, "white_variance": 0.05, "w0": 2.0, "Q": 2.0, "period": 3.0}
 
 
 def _problem(system_name: str, family_name: str, seed: int = 0, length: int = 120):
@@ -50,7 +50,9 @@ def _problem(system_name: str, family_name: str, seed: int = 0, length: int = 12
 
 
 @pytest.mark.parametrize("system_name", list(MOTIONS))
-@pytest.mark.parametrize("family_name", ["white", "exponential+white", "matern32+white", "matern52"])
+@pytest.mark.parametrize(
+    "family_name", ["white", "exponential+white", "matern32+white", "matern52", "sho+white", "matern32*cosine+white"]
+)
 def test_measurement_likelihood_is_the_augmented_filters(system_name, family_name):
     fam, params, system, states, t, z = _problem(system_name, family_name)
     scaling = scaling_for(fam, t, z)
@@ -67,7 +69,8 @@ def test_measurement_likelihood_is_the_augmented_filters(system_name, family_nam
 
 
 @pytest.mark.parametrize("system_name", list(MOTIONS))
-@pytest.mark.parametrize("family_name", ["white", "exponential+white", "matern32+white"])
+@pytest.mark.parametrize("family_name", ["white", "exponential+white", "matern32+white", "sho+white",
+                                         "exponential*cosine+white"])  # fmt: skip
 def test_measurement_gradient_equals_finite_differences(system_name, family_name):
     fam, params, _, _, t, z = _problem(system_name, family_name, seed=3)
     _, grad, _ = family_log_likelihood(fam, params, t, z)
@@ -203,7 +206,7 @@ def test_system_input_errors():
 
 
 @pytest.mark.parametrize("system_name", list(MOTIONS))
-@pytest.mark.parametrize("family_name", ["exponential+white", "matern32"])
+@pytest.mark.parametrize("family_name", ["exponential+white", "matern32", "sho+white"])
 def test_filter_draws_propagates_noise_and_motion_draws(system_name, family_name):
     fam, params, _, states, t, z = _problem(system_name, family_name)
     rng = np.random.default_rng(5)
@@ -265,7 +268,9 @@ def test_filter_draws_of_a_measurement_fit_errors():
         gpnoise.filter_draws(None, z, t, "exponential+white", {k: draws[k] for k in fam.noise_names})
 
 
-@pytest.mark.parametrize("family_name", ["white", "exponential+white", "matern32+white", "matern52+white"])
+@pytest.mark.parametrize(
+    "family_name", ["white", "exponential+white", "matern32+white", "matern52+white", "sho+white", "matern32*cosine"]
+)
 def test_constant_acceleration_gradient_to_1e6_under_a_prior_that_keeps_the_likelihood_smooth(family_name):
     # The same compiled gradient as under the diffuse prior, checked where the likelihood carries no
     # ~1e-6-nat evaluation noise (motion prior N(0, I) in the series' units): 1e-6 like the other motions.
@@ -277,7 +282,7 @@ def test_constant_acceleration_gradient_to_1e6_under_a_prior_that_keeps_the_like
     gaps, gap, values = series_inputs(scaling.times, scaling.values)
 
     def value(point: np.ndarray, with_grad: bool = False):
-        return family_loglik(fam.matern_order, fam.nugget, point, gaps, gap, values, with_grad, fam.motion, 1.0)
+        return family_loglik(fam.code, fam.nugget, point, gaps, gap, values, with_grad, fam.motion, 1.0)
 
     _, grad, _ = value(theta, True)
 

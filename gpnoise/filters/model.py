@@ -107,19 +107,18 @@ def white_noise(variance: np.ndarray, classes: StepClasses) -> NoiseBlock:
 
 
 def family_noise(fam: Family, params: dict[str, np.ndarray], classes: StepClasses) -> NoiseBlock:
-    """Closed-form noise models of a Matern(+white) or white family for S draws."""
+    """Exact noise models of a state-space family (Matern, SHO, Matern x cosine; +white) for S draws."""
     if fam.base is None:
         return white_noise(params["variance"], classes)
-    order = fam.matern_order
+    names = [name for name in fam.noise_names if name != "white_variance"]
     size = params["variance"].size
     gaps = np.ascontiguousarray(classes.gaps, dtype=float)
     blocks = []
     for s in range(size):
-        draw = np.array([params["variance"][s], params["lengthscale"][s]])
-        trans, proc, _, _, p0, *_ = family_model(order, False, draw, gaps, False)
+        draw = np.array([params[name][s] for name in names])
+        trans, proc, h, _, p0, *_ = family_model(fam.code, False, draw, gaps, False)
         blocks.append((trans[0], proc[0], p0[0]))
-    observation = np.zeros(order + 1)
-    observation[0] = 1.0
+    observation = np.ascontiguousarray(h[0, 0])
     white = params["white_variance"] if fam.nugget else np.zeros(size)
     return NoiseBlock(
         np.stack([b[0] for b in blocks]), np.stack([b[1] for b in blocks]), np.stack([b[2] for b in blocks]),

@@ -12,6 +12,7 @@ Sources: Hartikainen & Sarkka (2010); Gupta & Mehra (1974) for filter sensitivit
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
@@ -31,8 +32,12 @@ from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
 from gpnoise.kernels.state_space import family_model, motion_family_model
-from gpnoise.system import ContinuousLinear
+from gpnoise.system import ContinuousLinear, constant_acceleration, constant_velocity, random_walk
 from gpnoise.validation import check_kernels, check_measurements, check_times
+
+#: The public motion models by the name a measurement family's ``system`` carries.
+MOTION_MAKERS = {"random_walk": random_walk, "constant_velocity": constant_velocity,
+                 "constant_acceleration": constant_acceleration}  # fmt: skip
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
 DENSE_WARN_POINTS = 3000
@@ -220,8 +225,9 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def family_loglik(order, nugget, params, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
-    """log p(z) and its gradient for a family; z (A, T, 1) holds the A axes sharing the parameters.
+def family_loglik(code, nugget, params, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
+    """log p(z) and its gradient for a family (``code``: :attr:`Family.code`); z (A, T, 1) holds the A
+    axes sharing the parameters.
 
     With ``motion`` = k > 0 each axis is a measurement: a motion model of k states (position and
     k - 1 derivatives, prior N(0, prior_var I)) seen in position through the family's noise, and
@@ -234,9 +240,9 @@ def family_loglik(order, nugget, params, gaps, gap, z, with_grad, motion=0, prio
         if not (value > 0.0 and value < np.inf):  # NUTS may step to 0 or inf on the log scale
             return -np.inf, np.zeros(params.shape[0]), np.zeros((z.shape[0], z.shape[1]))
     if motion > 0:
-        model = motion_family_model(motion, order, nugget, params, gaps, prior_var, with_grad)
+        model = motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad)
     else:
-        model = family_model(order, nugget, params, gaps, with_grad)
+        model = family_model(code, nugget, params, gaps, with_grad)
     return _axes_loglik(model, params.shape[0], gap, z, with_grad)
 
 
@@ -292,11 +298,11 @@ def _axes_loglik(model, num, gap, z, with_grad):
 
 
 @njit(cache=True, error_model="numpy")
-def family_pointwise(order, nugget, draws, gaps, gap, z, motion=0, prior_var=0.0):
+def family_pointwise(code, nugget, draws, gaps, gap, z, motion=0, prior_var=0.0):
     """log p(z_t | z_<t) for S parameter draws (S, P): shape (S, A, T), -inf rows where impossible."""
     out = np.empty((draws.shape[0], z.shape[0], z.shape[1]))
     for s in range(draws.shape[0]):
-        total, _, log_pred = family_loglik(order, nugget, draws[s], gaps, gap, z, False, motion, prior_var)
+        total, _, log_pred = family_loglik(code, nugget, draws[s], gaps, gap, z, False, motion, prior_var)
         out[s] = log_pred
         if not np.isfinite(total):
             out[s] = -np.inf
@@ -330,6 +336,7 @@ class Scaling(NamedTuple):
         """
         square = self.value_scale**2
         units = {"variance": square, "white_variance": square, "lengthscale": self.time_scale, "alpha": 1.0,
+                 "period": self.time_scale, "w0": 1.0 / self.time_scale, "Q": 1.0,
                  "position_var": square / self.time_scale, "accel_var": square / self.time_scale**3,
                  "jerk_var": square / self.time_scale**5}  # fmt: skip
         return np.array([units[name] for name in fam.param_names])
@@ -396,9 +403,8 @@ def measurement_system(fam: Family, times: np.ndarray, z: np.ndarray) -> Continu
     prior = MOTION_PRIOR_VAR * scaling.value_scale**2 / scaling.time_scale ** (2.0 * np.arange(k))
     mean = np.zeros((m, k))
     mean[:, 0] = np.nanmean(z, axis=0)
-    eye, unit = np.eye(m), np.eye(k)
-    return ContinuousLinear(A=np.kron(eye, np.eye(k, k=1)), L=np.kron(eye, unit[:, -1:]), Qc=eye,
-                            H=np.kron(eye, unit[:1]), x0=mean.ravel(), P0=np.kron(eye, np.diag(prior)))  # fmt: skip
+    motion = MOTION_MAKERS[fam.system](**{fam.param_names[-1]: 1.0, "dims": m})
+    return dataclasses.replace(motion, x0=mean.ravel(), P0=np.diag(np.tile(prior, m)))
 
 
 def series_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -437,10 +443,10 @@ def family_log_likelihood(
 
 def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, values: np.ndarray, with_grad: bool):
     """:func:`family_log_likelihood` on a series in its own units."""
-    order = fam.matern_order
+    code = fam.code
     log_pred = np.zeros(values.shape)
     grad = np.zeros(params.size)
-    if order is None:
+    if code is None:
         # Dense: axes with the same missing pattern share one factorisation.
         masks = ~np.isnan(values)
         patterns: dict[bytes, list[int]] = {}
@@ -454,6 +460,6 @@ def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, v
             grad += axis_grad
         return float(log_pred.sum()), grad, log_pred
     gaps, gap, z = series_inputs(times, values)
-    total, grad, log_pred = family_loglik(order, fam.nugget, params, gaps, gap, z, with_grad, fam.motion,
+    total, grad, log_pred = family_loglik(code, fam.nugget, params, gaps, gap, z, with_grad, fam.motion,
                                           MOTION_PRIOR_VAR)  # fmt: skip
     return float(total), grad, log_pred.T

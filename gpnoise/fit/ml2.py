@@ -1,7 +1,7 @@
 """ML-II (type-II maximum likelihood) fits of a kernel family to a noise series.
 
 The paper's method: maximise log p(v | phi) over the hyperparameters phi. Here with the
-O(T) likelihood and its exact gradient for Matern families (dense for RBF and rational
+O(T) likelihood and its exact gradient for the state-space families (dense for RBF and rational
 quadratic), L-BFGS-B on log parameters, data-driven starting points and several restarts.
 """
 
@@ -84,8 +84,26 @@ def motion_guesses(fam: Family, values: np.ndarray, times: np.ndarray) -> tuple[
     return (variance if variance > 0 else 1.0), (q if q > 0 and math.isfinite(q) else 1.0)
 
 
+def _oscillation_period(values: np.ndarray, times: np.ndarray, tau: float) -> float:
+    """Twice the lag of the pooled sample ACF's deepest dip below zero (a period guess; 4 tau if none)."""
+    spacing = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    if values.shape[0] < 4:
+        return 4.0 * tau
+    max_lag = min(values.shape[0] - 1, 2000)
+    weights = np.nansum((values - np.nanmean(values, axis=0)) ** 2, axis=0)
+    if not np.sum(weights) > 0:
+        return 4.0 * tau
+    pooled = np.nan_to_num(acf(values, max_lag)) @ weights / np.sum(weights)
+    lag = int(np.argmin(pooled[1:])) + 1
+    return 2.0 * lag * spacing if pooled[lag] < 0 else 4.0 * tau
+
+
 def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts: int) -> list[np.ndarray]:
     """Data-driven starts: sample variance, ACF-based lengthscale spread over decades.
+
+    Oscillatory families start their period (2 pi / w0 for the SHO) at twice the lag of the ACF's
+    deepest dip below zero (4 lengthscale guesses without one), the SHO's Q at 1 and, over the
+    restarts, at its 1/e decay time spread like a lengthscale (Q = w0 tau / 2).
 
     From measurements (a family with a system) the noise variance and the motion's q start at
     :func:`motion_guesses` and the lengthscale at a few sample gaps.
@@ -98,9 +116,12 @@ def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts
         tau = _autocorrelation_time(values, times)
     # 1, 1/5, 5, 1/25, 25, ...: as many starts as asked for, spread over decades of lengthscale
     factors = [5.0 ** (((i + 1) // 2) * (-1 if i % 2 else 1)) for i in range(max(restarts, 1))]
+    period = _oscillation_period(values, times, tau) if {"period", "w0"} & set(fam.param_names) else 1.0
     starts = []
-    for factor in factors:
-        point = {"variance": variance, "lengthscale": tau * factor, "alpha": 1.0, "white_variance": 0.1 * variance}
+    for i, factor in enumerate(factors):
+        point = {"variance": variance, "lengthscale": tau * factor, "alpha": 1.0, "white_variance": 0.1 * variance,
+                 "period": period, "w0": 2.0 * math.pi / period,
+                 "Q": 1.0 if i == 0 else max(math.pi * tau * factor / period, 0.05)}  # fmt: skip
         if fam.system:
             point[fam.param_names[-1]] = q
         if fam.nugget:
@@ -125,6 +146,9 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
         "variance": (variance * 1e-8, variance * 1e4),
         "lengthscale": (min_gap * 1e-2, span * 1e3),
         "alpha": (1e-3, 1e3),
+        "period": (min_gap * 1e-1, span * 1e2),
+        "w0": (2.0 * math.pi / (span * 1e2), 2.0 * math.pi / (min_gap * 1e-1)),
+        "Q": (1e-3, 1e4),
         "white_variance": (variance * 1e-12, variance * 1e2),
     }
     return [(math.log(ranges[n][0]), math.log(ranges[n][1])) for n in fam.param_names]
@@ -280,14 +304,13 @@ def _resolve(kernel: str | Family | Kernel) -> tuple[Family, np.ndarray | None]:
     """The family of ``kernel`` and, for a Kernel instance, its parameters as a starting point."""
     if not isinstance(kernel, Kernel):
         return family(kernel), None
-    from gpnoise.kernels import Sum, White
+    from gpnoise.kernels import SHO, Sum, White
+    from gpnoise.kernels.families import ALIASES, BASES
 
     terms = kernel.terms if isinstance(kernel, Sum) else (kernel,)
     whites = [term for term in terms if isinstance(term, White)]
     bases = [term for term in terms if not isinstance(term, White)]
-    from gpnoise.kernels.families import BASES
-
-    names_by_class = {cls: base for base, (cls, _) in BASES.items() if base != "matern12"}
+    names_by_class = {spec.kernel: base for base, spec in BASES.items() if base not in ALIASES}
     name = None
     if len(bases) == 1 and len(whites) <= 1:
         name = names_by_class.get(type(bases[0]))
@@ -297,6 +320,8 @@ def _resolve(kernel: str | Family | Kernel) -> tuple[Family, np.ndarray | None]:
         raise InputError(f"kernel: fit_ml2 fits a base kernel with an optional White nugget; cannot fit {kernel!r}")
     fam = family(name + ("+white" if whites else ""))
     values = dict(bases[0].params)
+    if isinstance(bases[0], SHO):
+        values["variance"] = bases[0].variance
     if whites:
         values["white_variance"] = whites[0].variance
     return fam, np.array([values[p] for p in fam.param_names])

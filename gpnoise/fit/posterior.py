@@ -55,6 +55,9 @@ def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         "lengthscale": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "white_variance": (math.log(0.01 * variance), 3.0),
         "alpha": (0.0, 1.0),
+        "period": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
+        "w0": (math.log(2.0 * math.pi) - 0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
+        "Q": (0.0, 1.5),
         **motion,
     }
     return {name: settings[name] for name in fam.param_names}
@@ -70,6 +73,8 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
       indistinguishable from white noise, longer is drift.
     - white_variance: median 1% of the sample variance, sigma 3.
     - alpha (rational quadratic): median 1, sigma 1.
+    - period (Matern x cosine): as the lengthscale; w0 (SHO) as 2 pi / period; Q (SHO): median 1,
+      sigma 1.5 (95% between 0.05, heavily damped, and 19, ringing).
     - From measurements (a family with a system): "the sample variance" is half the variance of
       first differences, and the motion's q has median var(k-th differences) / gap^(2k - 1), sigma 3.
     """
@@ -153,7 +158,7 @@ def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray],
         scaling = scaling_for(fam, times, values)
         inputs = series_inputs(scaling.times, scaling.values)
         flat = np.ascontiguousarray(flat / scaling.factors(fam))
-        out = family_pointwise(fam.matern_order, fam.nugget, flat, *inputs, fam.motion, MOTION_PRIOR_VAR)
+        out = family_pointwise(fam.code, fam.nugget, flat, *inputs, fam.motion, MOTION_PRIOR_VAR)
         out = np.swapaxes(out, 1, 2)
         out = np.where(scaling.observed, out - math.log(scaling.value_scale), 0.0)
     else:

@@ -10,6 +10,8 @@ from gpnoise.kernels.base import Kernel, Product, Scaled, Sum
 from gpnoise.kernels.state_space import StateSpaceForm
 from gpnoise.kernels.stationary import (
     RBF,
+    SHO,
+    Cosine,
     Exponential,
     Matern32,
     Matern52,
@@ -28,11 +30,14 @@ KERNEL_FAMILIES: dict[str, type[Kernel]] = {
     "rbf": RBF,
     "periodic": Periodic,
     "rationalquadratic": RationalQuadratic,
+    "sho": SHO,
 }
 
 __all__ = [
     "KERNEL_FAMILIES",
     "RBF",
+    "SHO",
+    "Cosine",
     "Exponential",
     "Kernel",
     "Matern32",

@@ -1,9 +1,11 @@
 """Kernel families the fitting layer knows: names, parameters, and how to build the kernel.
 
 A family name is a base kernel, optionally with a white nugget: "matern32", "matern32+white",
-"exponential+white", "rbf", "white", ... Parameters are named ``variance``, ``lengthscale``
-(for the base kernel) and ``white_variance`` (the nugget); the "white" family has only
-``variance``.
+"exponential+white", "sho+white", "matern32*cosine", "rbf", "white", ... Parameters are named
+``variance`` (k(0) of the base kernel), ``lengthscale``, ``alpha`` (rational quadratic),
+``period`` (the cosine of "exponential*cosine" and "matern32*cosine"), ``w0`` and ``Q`` (the SHO's
+undamped angular frequency and quality factor, as in celerite2; its S0 = variance / (w0 Q)), and
+``white_variance`` (the nugget); the "white" family has only ``variance``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import numpy as np
 from gpnoise.errors import InputError
 from gpnoise.kernels import (
     RBF,
+    SHO,
+    Cosine,
     Exponential,
     Kernel,
     Matern32,
@@ -22,17 +26,56 @@ from gpnoise.kernels import (
     RationalQuadratic,
     White,
 )
-from gpnoise.kernels.state_space import MOTIONS
+from gpnoise.kernels.state_space import EXP_COSINE_CODE, MATERN32_COSINE_CODE, MOTIONS, SHO_CODE, code_shape
+from gpnoise.kernels.stationary import sho_covariance
 
-#: Base kernels by name; the Matern order (0, 1, 2) selects the O(T) likelihood.
-BASES: dict[str, tuple[type[Kernel], int | None]] = {
-    "exponential": (Exponential, 0),
-    "matern12": (Exponential, 0),
-    "matern32": (Matern32, 1),
-    "matern52": (Matern52, 2),
-    "rbf": (RBF, None),
-    "rationalquadratic": (RationalQuadratic, None),
+
+@dataclass(frozen=True)
+class Base:
+    """A base kernel of the fitting families.
+
+    names: its parameters in the fitting order; code: the compiled O(T) model's code
+    (:func:`gpnoise.kernels.state_space.family_model`), None for a dense likelihood; kernel:
+    builds the Kernel from the named parameters; covariance: k(tau) with array parameters.
+    """
+
+    names: tuple[str, ...]
+    code: int | None
+    kernel: object
+    covariance: object
+
+
+def _cosine_product(cls: type[Kernel]) -> Base:
+    return Base(("variance", "lengthscale", "period"), EXP_COSINE_CODE if cls is Exponential else MATERN32_COSINE_CODE,
+                lambda variance, lengthscale, period: cls(variance, lengthscale) * Cosine(period),
+                lambda tau, variance, lengthscale, period: cls.covariance(tau, variance, lengthscale)
+                * Cosine.covariance(tau, period))  # fmt: skip
+
+
+def _plain(cls: type[Kernel], code: int | None, names=("variance", "lengthscale")) -> Base:
+    return Base(names, code, cls, cls.covariance)
+
+
+#: Base kernels by name; ``code`` selects the O(T) likelihood (None: dense).
+BASES: dict[str, Base] = {
+    "exponential": _plain(Exponential, 0),
+    "matern12": _plain(Exponential, 0),
+    "matern32": _plain(Matern32, 1),
+    "matern52": _plain(Matern52, 2),
+    "sho": Base(
+        ("variance", "w0", "Q"),
+        SHO_CODE,
+        lambda variance, w0, Q: SHO(S0=variance / (w0 * Q), w0=w0, Q=Q),
+        sho_covariance,
+    ),
+    "exponential*cosine": _cosine_product(Exponential),
+    "matern12*cosine": _cosine_product(Exponential),
+    "matern32*cosine": _cosine_product(Matern32),
+    "rbf": _plain(RBF, None),
+    "rationalquadratic": _plain(RationalQuadratic, None, ("variance", "lengthscale", "alpha")),
 }
+#: Alternative spellings and their canonical names.
+ALIASES = {"matern12": "exponential", "matern12*cosine": "exponential*cosine"}
 
 
 @dataclass(frozen=True)
@@ -59,9 +102,7 @@ class Family:
         """The noise kernel's hyperparameter names."""
         if self.base is None:
             return ("variance",)
-        names = ("variance", "lengthscale")
-        if self.base == "rationalquadratic":
-            names = (*names, "alpha")
+        names = BASES[self.base].names
         return (*names, "white_variance") if self.nugget else names
 
     @property
@@ -80,23 +121,29 @@ class Family:
         return (*self.noise_names, MOTIONS[self.system][1]) if self.system else self.noise_names
 
     @property
-    def matern_order(self) -> int | None:
-        """0, 1, 2 for Matern 1/2, 3/2, 5/2 (O(T) likelihood); -1 for white; None for dense."""
+    def code(self) -> int | None:
+        """The compiled O(T) model's code: -1 white, 0..2 Matern-1/2..5/2, 3 SHO, 4 and 5 Matern-1/2 and
+        -3/2 times cosine (:func:`gpnoise.kernels.state_space.family_model`); None for a dense likelihood."""
         if self.base is None:
             return -1
-        return BASES[self.base][1]
+        return BASES[self.base].code
 
     @property
     def is_state_space(self) -> bool:
-        return self.matern_order is not None
+        return self.code is not None
+
+    @property
+    def state_dim(self) -> int:
+        """States per axis of the noise model (0 for white or a dense family)."""
+        return code_shape(self.code)[0] if self.is_state_space else 0
 
     def covariance(self, params: dict, lags: np.ndarray) -> np.ndarray:
         """k(lag) for S draws at once: params of shape (S,), lags (L,) -> (S, L), white part at lag 0."""
         tau = np.abs(np.asarray(lags, dtype=float))[None, :]
         if self.base is None:
             return White.covariance(tau, params["variance"][:, None])
-        names = [name for name in self.noise_names if name != "white_variance"]
-        colored = BASES[self.base][0].covariance(tau, **{name: params[name][:, None] for name in names})
+        base = BASES[self.base]
+        colored = base.covariance(tau, **{name: params[name][:, None] for name in base.names})
         return colored + (White.covariance(tau, params["white_variance"][:, None]) if self.nugget else 0.0)
 
     def kernel(self, params: dict[str, float]) -> Kernel:
@@ -106,9 +153,8 @@ class Family:
             raise InputError(f"params: family {self.name!r} needs {', '.join(missing)}")
         if self.base is None:
             return White(variance=params["variance"])
-        cls = BASES[self.base][0]
-        base_params = {name: params[name] for name in self.noise_names if name != "white_variance"}
-        base = cls(**base_params)
+        spec = BASES[self.base]
+        base = spec.kernel(**{name: params[name] for name in spec.names})
         return base + White(variance=params["white_variance"]) if self.nugget else base
 
 
@@ -129,7 +175,7 @@ def family(name: str | Family, system: str | None = None) -> Family:
     if base not in BASES or (plus and rest != "white"):
         known = ", ".join([*sorted(BASES), "white"])
         raise InputError(f"kernel: unknown kernel family {name!r}; known: {known}, each optionally '+white'")
-    canonical = "exponential" if base == "matern12" else base
+    canonical = ALIASES.get(base, base)
     fam = Family(canonical + ("+white" if plus else ""), canonical, bool(plus), system)
     if system is not None and not fam.is_state_space:
         raise InputError(f"kernel: fitting from measurements needs a state-space family; {fam.name} has none")

@@ -8,9 +8,9 @@ A kernel k(tau) has an exact state-space form when the process it describes is
 started in its stationary distribution s ~ N(0, stationary_cov). Then
 k(tau) = observation @ expm(drift tau) @ stationary_cov @ observation + white_variance * delta(tau).
 
-Discretisation. Every exact form in gpnoise (the Matern family, the continuous-time motion
-models, and sums and products of them) is block diagonal with blocks whose drift is
-F = -lambda I + N with N nilpotent (N^K = 0). Then, exactly,
+Discretisation. The Matern family, the continuous-time motion models, and sums and products of
+them are block diagonal with blocks whose drift is F = -lambda I + N with N nilpotent (N^K = 0).
+Then, exactly,
 
     A(dt) = exp(-lambda dt) sum_{j<K} (N dt)^j / j!,
     Q(dt) = int_0^dt e^{F s} W e^{F^T s} ds = sum_{p<2K-1} gamma_p(dt) G_p,
@@ -20,8 +20,11 @@ with W the diffusion. gamma_p is a lower incomplete gamma function, evaluated by
 (for small 2 lambda dt) or by its complement (for large), so no step subtracts nearly
 equal numbers: the textbook Q = P_inf - A P_inf A^T loses every digit of Q[0, 0] ~ dt^5 of
 a Matern-5/2 below dt/l ~ 1e-3, this does not. Derivatives with respect to parameters come
-from the same sums (d gamma_p / d lambda = -2 gamma_{p+1}). A drift without that structure
-is discretised by Van Loan's matrix exponential (the general fallback).
+from the same sums (d gamma_p / d lambda = -2 gamma_{p+1}). The oscillatory fitting families have
+closed forms of their own (the SHO: :func:`sho_unit_step`, derivatives by complex steps; a Matern
+times a cosine: the Matern's closed form (x) a rotation). Any other drift
+is discretised by its Taylor series on dt / 2^k followed by k doublings of (A, Q) (the general
+path: :func:`discretise_series`), which adds positive semi-definite parts and never subtracts.
 
 Sources: Hartikainen & Sarkka (2010), "Kalman filtering and smoothing solutions to temporal
 Gaussian process regression models"; Sarkka & Solin (2019), "Applied Stochastic
@@ -237,16 +240,359 @@ def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out
 
 
 @njit(cache=True, error_model="numpy")
-def family_model(order, nugget, params, gaps, with_grad):
-    """The noise model of a Matern(+white) (order 0..2) or white (order -1) family with its
-    sensitivities in ``params`` = (variance[, lengthscale][, white_variance]).
+def _mmt(a, b):
+    """a @ b.T for small dense matrices."""
+    out = np.zeros((a.shape[0], b.shape[0]))
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            total = 0.0
+            for k in range(a.shape[1]):
+                total += a[i, k] * b[j, k]
+            out[i, j] = total
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _settled(term, total):
+    """Whether every entry of a series term is below 1e-17 of its partial sum (or zero)."""
+    for i in range(term.shape[0]):
+        for j in range(term.shape[1]):
+            if term[i, j] != 0.0 and abs(term[i, j]) > 1e-17 * abs(total[i, j]):
+                return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, q_out, da_out, dq_out, with_grad):
+    """A(dt) = expm(F dt) and Q(dt) = int_0^dt e^{Fs} W e^{F^T s} ds for any drift, with derivatives.
+
+    The general discretisation (drifts that are not lambda-shifted nilpotent: oscillators, products
+    with a cosine, user systems). On h = dt / 2^k with ||F h|| <= 1/2 both are summed as series,
+    A = sum_j (F h)^j / j! and Q = sum_p G_p h^{p+1} / (p + 1) with G_0 = W, G_p = (F G_{p-1} +
+    G_{p-1} F^T) / p (the Taylor coefficients of e^{Fs} W e^{F^T s}), until every entry has settled,
+    so a Q[0, 0] of order h^5 keeps its relative digits; then k doublings Q <- A Q A^T + Q,
+    A <- A A add positive semi-definite parts (no subtraction of nearly equal covariances). The
+    state is first rescaled by ``scale`` (the stationary standard deviations), which balances a
+    companion drift; derivatives (ddrift, ddiffusion: (P, d, d)) follow every step exactly.
+
+    Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad).
+    """
+    d = drift.shape[0]
+    num = ddrift.shape[0] if with_grad else 0
+    f = np.empty((d, d))
+    w = np.empty((d, d))
+    df = np.empty((num, d, d))
+    dw = np.empty((num, d, d))
+    for i in range(d):
+        for j in range(d):
+            f[i, j] = drift[i, j] * scale[j] / scale[i]
+            w[i, j] = diffusion[i, j] / (scale[i] * scale[j])
+            for g in range(num):
+                df[g, i, j] = ddrift[g, i, j] * scale[j] / scale[i]
+                dw[g, i, j] = ddiffusion[g, i, j] / (scale[i] * scale[j])
+    norm = 0.0
+    for i in range(d):
+        row = 0.0
+        for j in range(d):
+            row += abs(f[i, j])
+        norm = max(norm, row)
+    for u in range(gaps.shape[0]):
+        h = gaps[u]
+        doublings = 0
+        while norm * h > 0.5:
+            h *= 0.5
+            doublings += 1
+        a = np.eye(d)
+        term = np.eye(d)
+        g_p = w.copy()
+        q = w * h
+        da = np.zeros((num, d, d))
+        dterm = np.zeros((num, d, d))
+        dg = dw.copy()
+        dq = dw * h
+        power = h
+        for p in range(1, 60):
+            for c in range(num):  # derivatives first: they use the previous terms
+                dterm[c] = (_mm(dterm[c], f) + _mm(term, df[c])) * (h / p)
+                dg[c] = (_mm(df[c], g_p) + _mm(f, dg[c]) + _mmt(dg[c], f) + _mmt(g_p, df[c])) / p
+            term = _mm(term, f) * (h / p)
+            g_p = (_mm(f, g_p) + _mmt(g_p, f)) / p
+            power *= h
+            q_term = g_p * (power / (p + 1))
+            a += term
+            q += q_term
+            for c in range(num):
+                da[c] += dterm[c]
+                dq[c] += dg[c] * (power / (p + 1))
+            if p >= 2 * d + 2 and _settled(term, a) and _settled(q_term, q):
+                break
+        for _ in range(doublings):
+            if with_grad:
+                for c in range(num):
+                    left = _mm(da[c], q)
+                    dq[c] = dq[c] + _mmt(left, a) + _mmt(_mm(a, dq[c]), a) + _mmt(_mm(a, q), da[c])
+                    da[c] = _mm(da[c], a) + _mm(a, da[c])
+            q = _mmt(_mm(a, q), a) + q
+            a = _mm(a, a)
+        for i in range(d):
+            for j in range(d):
+                a_out[u, i, j] = a[i, j] * scale[i] / scale[j]
+                q_out[u, i, j] = 0.5 * (q[i, j] + q[j, i]) * scale[i] * scale[j]
+                for c in range(num):
+                    da_out[c, u, i, j] = da[c, i, j] * scale[i] / scale[j]
+                    dq_out[c, u, i, j] = 0.5 * (dq[c, i, j] + dq[c, j, i]) * scale[i] * scale[j]
+
+
+@njit(cache=True, error_model="numpy")
+def sho_params(variance, w0, quality):
+    """The stochastically driven damped harmonic oscillator x'' + (w0 / Q) x' + w0^2 x = noise, with
+    derivatives in (variance, w0, Q).
+
+    State (x, x'): drift [[0, 1], [-w0^2, -w0 / Q]], P_inf = diag(variance, w0^2 variance), diffusion
+    2 w0^3 variance / Q on x' (from F P + P F^T + W = 0). variance = S0 w0 Q in celerite2's terms.
+    Returns f, w, p (2, 2) and df, dw, dp (3, 2, 2).
+    """
+    f = np.array([[0.0, 1.0], [-w0 * w0, -w0 / quality]])
+    w = np.zeros((2, 2))
+    p = np.zeros((2, 2))
+    w[1, 1] = 2.0 * w0**3 * variance / quality
+    p[0, 0], p[1, 1] = variance, w0 * w0 * variance
+    df = np.zeros((3, 2, 2))
+    dw = np.zeros((3, 2, 2))
+    dp = np.zeros((3, 2, 2))
+    dw[0], dp[0] = w / variance, p / variance
+    df[1, 1, 0], df[1, 1, 1] = -2.0 * w0, -1.0 / quality
+    dw[1, 1, 1] = 6.0 * w0 * w0 * variance / quality
+    dp[1, 1, 1] = 2.0 * w0 * variance
+    df[2, 1, 1] = w0 / quality**2
+    dw[2, 1, 1] = -2.0 * w0**3 * variance / quality**2
+    return f, w, p, df, dw, dp
+
+
+@njit(cache=True, error_model="numpy")
+def _expm1_neg(z):
+    """-(e^{-z} - 1) = 1 - e^{-z} for complex z, by its series where |z| < 1 (no cancellation)."""
+    if abs(z) >= 1.0:
+        return 1.0 - np.exp(-z)
+    total = 0.0 * z
+    term = -1.0 + 0.0 * z
+    for n in range(1, 30):
+        term = -term * z / n
+        total += term
+        if abs(term) <= 1e-18 * abs(total):
+            break
+    return total
+
+
+#: Terms of the SHO's near-critical series: with |kappa dt^2| <= 1 the n-th is below 4^n / (2n)! of the first.
+SHO_SERIES_TERMS = 12
+
+
+@njit(cache=True, error_model="numpy")
+def _even_moments(a, dt, out):
+    """out[n] = int_0^dt s^{2n} e^{-2 a s} ds for n = 1..len(out) - 1 (out[0] unused), complex a with
+    |2 a dt| < 4: gamma_p = e^{-x} dt^{p+1} / (p + 1) S_{p+1}(x), x = 2 a dt, S_k = sum_j x^j k! / (k + j)!
+    summed once at the top and recurred down, S_k = 1 + x S_{k+1} / (k + 1) (positive terms for real x)."""
+    x = 2.0 * a * dt
+    top = 2 * (out.shape[0] - 1)
+    term = 1.0 + 0.0 * x
+    series = term
+    for j in range(1, 80):
+        term = term * x / (top + 1 + j)
+        series += term
+        if abs(term) <= 1e-18 * abs(series):
+            break
+    decay = np.exp(-x)
+    for p in range(top, 1, -1):  # series = S_{p+1}
+        if p % 2 == 0:
+            out[p // 2] = decay * dt ** (p + 1) / (p + 1) * series
+        series = 1.0 + x * series / (p + 1)
+
+
+@njit(cache=True, error_model="numpy")
+def sho_unit_step(w0, quality, dt):
+    """A(dt) and Q(dt) / variance of the SHO in closed form (complex arguments give complex-step
+    derivatives: every branch is chosen on real parts and every operation is analytic).
+
+    With a = w0 / (2 Q), kappa = a^2 - w0^2, M = F + a I (M^2 = kappa I), C = cosh(sqrt(kappa) dt) and
+    S = sinh(sqrt(kappa) dt) / sqrt(kappa) (cos and sin / eta when underdamped, series in kappa dt^2
+    near critical damping): A = e^{-a dt} (C I + S M). Q = q [[J, E], [E, g0 - w0^2 J - 2 a E]] with
+    q = 2 w0^3 / Q, J = int_0^dt e^{-2as} S(s)^2 ds, E = e^{-2a dt} S(dt)^2 / 2, g0 = (1 - e^{-2a dt}) / (2a),
+    each a sum of non-negative terms or a difference bounded away from cancellation; once the slowest
+    decay rate r has r dt >= 1, Q = P_inf - A P_inf A^T loses at most a factor 1.2.
+    Returns (2, 2) A and Q (complex).
+    """
+    a = w0 / (2.0 * quality)
+    kappa = a * a - w0 * w0
+    x = kappa * dt * dt
+    if abs(x.real) <= 1.0:
+        c = 1.0 + 0.0 * x
+        s = 1.0 + 0.0 * x
+        term = 1.0 + 0.0 * x
+        for n in range(1, 16):
+            term = term * x / ((2 * n - 1) * (2 * n))
+            c += term
+            s += term / (2 * n + 1)
+            if abs(term) <= 1e-18:
+                break
+        decay = np.exp(-a * dt)
+        ct, st = decay * c, decay * s * dt
+        slow = w0 * w0 / (a + np.sqrt(kappa)) if kappa.real > 0 else a
+    elif x.real > 0:
+        eta = np.sqrt(kappa)
+        slow = w0 * w0 / (a + eta)  # a - eta without cancellation
+        e1, e2 = np.exp(-slow * dt), np.exp(-(a + eta) * dt)
+        ct, st = 0.5 * (e1 + e2), 0.5 * (e1 - e2) / eta
+    else:
+        eta = np.sqrt(-kappa)
+        decay = np.exp(-a * dt)
+        ct, st = decay * np.cos(eta * dt), decay * np.sin(eta * dt) / eta
+        slow = a
+    trans = np.empty((2, 2), dtype=np.complex128)
+    trans[0, 0], trans[0, 1] = ct + a * st, st
+    trans[1, 0], trans[1, 1] = -w0 * w0 * st, ct - a * st
+    proc = np.empty((2, 2), dtype=np.complex128)
+    if slow.real * dt >= 1.0:
+        p11 = w0 * w0
+        for i in range(2):
+            for j in range(2):
+                proc[i, j] = (1.0 if i == j == 0 else 0.0) + (p11 if i == j == 1 else 0.0)
+                proc[i, j] -= trans[i, 0] * trans[j, 0] + trans[i, 1] * p11 * trans[j, 1]
+        return trans, proc
+    q = 2.0 * w0**3 / quality
+    g0 = _expm1_neg(2.0 * a * dt) / (2.0 * a)
+    e = 0.5 * st * st
+    if abs(x.real) <= 1.0:  # S^2 = sum_{n>=1} 4^n kappa^{n-1} s^{2n} / (2 (2n)!)
+        moments = np.empty(SHO_SERIES_TERMS + 1, dtype=np.complex128)
+        _even_moments(a, dt, moments)
+        j_int = 0.0 * x
+        coef = 1.0 + 0.0 * x
+        for n in range(1, SHO_SERIES_TERMS + 1):
+            coef = coef * 4.0 / ((2 * n - 1) * (2 * n)) * (kappa if n > 1 else 1.0)
+            j_int += 0.5 * coef * moments[n]
+    elif x.real > 0:
+        eta = np.sqrt(kappa)
+        fast = a + eta
+        j_int = (_expm1_neg(2.0 * slow * dt) / (2.0 * slow) + _expm1_neg(2.0 * fast * dt) / (2.0 * fast) - 2.0 * g0) / (
+            4.0 * kappa
+        )
+    else:
+        eta = np.sqrt(-kappa)
+        decay2 = np.exp(-2.0 * a * dt)
+        ic = (2.0 * a - decay2 * (2.0 * a * np.cos(2.0 * eta * dt) - 2.0 * eta * np.sin(2.0 * eta * dt))) / (
+            4.0 * w0 * w0
+        )
+        j_int = (g0 - ic) / (2.0 * eta * eta)
+    proc[0, 0] = q * j_int
+    proc[0, 1] = proc[1, 0] = q * e
+    proc[1, 1] = q * (g0 - w0 * w0 * j_int - 2.0 * a * e)
+    return trans, proc
+
+
+@njit(cache=True, error_model="numpy")
+def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, with_grad):
+    """The SHO's A, Q per gap with derivatives in (variance, w0, Q) by complex steps of 1e-20 relative
+    (exact to rounding: no difference is taken). Shapes as :func:`discretise_series` (P = 3)."""
+    step = 1e-20
+    for u in range(gaps.shape[0]):
+        dt = gaps[u]
+        trans, proc = sho_unit_step(w0 + 1j * step * w0 if with_grad else w0 + 0j, quality + 0j, dt)
+        for i in range(2):
+            for j in range(2):
+                a_out[u, i, j] = trans[i, j].real
+                q_out[u, i, j] = variance * proc[i, j].real
+        if with_grad:
+            for i in range(2):
+                for j in range(2):
+                    da_out[0, u, i, j] = 0.0
+                    dq_out[0, u, i, j] = proc[i, j].real
+                    da_out[1, u, i, j] = trans[i, j].imag / (step * w0)
+                    dq_out[1, u, i, j] = variance * proc[i, j].imag / (step * w0)
+            trans, proc = sho_unit_step(w0 + 0j, quality + 1j * step * quality, dt)
+            for i in range(2):
+                for j in range(2):
+                    da_out[2, u, i, j] = trans[i, j].imag / (step * quality)
+                    dq_out[2, u, i, j] = variance * proc[i, j].imag / (step * quality)
+
+
+@njit(cache=True, error_model="numpy")
+def _matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, dtrans, dproc, dp0, with_grad):
+    """A Matern-(order + 1/2) block times cos(2 pi tau / period), exactly: the product's drift is the
+    Kronecker sum F_m (+) omega J (J the rotation generator) with diffusion W_m (x) I_2, and the two
+    commute, so A = A_m (x) R(omega dt) and Q = Q_m (x) I_2, with A_m, Q_m the Matern closed form;
+    P_inf = P_m (x) I_2. Fills the (U, 2d, 2d) outputs and their derivatives in (variance,
+    lengthscale, period) (dtrans, dproc: (3, U, 2d, 2d); dp0 (3, 2d, 2d))."""
+    d = order + 1
+    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, variance, lengthscale)
+    powers, gs, dpowers, dgs = nilpotent_parts(n, w, d, dn, dw)
+    unique = gaps.shape[0]
+    a_m = np.zeros((unique, d, d))
+    q_m = np.zeros((unique, d, d))
+    da_m = np.zeros((2, unique, d, d))
+    dq_m = np.zeros((2, unique, d, d))
+    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_m, q_m, da_m, dq_m, with_grad)
+    omega = 2.0 * math.pi / period
+    domega = -omega / period
+    for i in range(d):
+        for j in range(d):
+            for c in range(2):
+                p0[2 * i + c, 2 * j + c] = p[i, j]
+                dp0[0, 2 * i + c, 2 * j + c] = dp[0, i, j]
+                dp0[1, 2 * i + c, 2 * j + c] = dp[1, i, j]
+    for u in range(unique):
+        dt = gaps[u]
+        cos, sin = math.cos(omega * dt), math.sin(omega * dt)
+        rot = np.array([[cos, -sin], [sin, cos]])
+        drot = np.array([[-sin, -cos], [cos, -sin]]) * (dt * domega)
+        for i in range(d):
+            for j in range(d):
+                for r in range(2):
+                    for c in range(2):
+                        trans[u, 2 * i + r, 2 * j + c] = a_m[u, i, j] * rot[r, c]
+                        if with_grad:
+                            for g in range(2):
+                                dtrans[g, u, 2 * i + r, 2 * j + c] = da_m[g, u, i, j] * rot[r, c]
+                            dtrans[2, u, 2 * i + r, 2 * j + c] = a_m[u, i, j] * drot[r, c]
+                    proc[u, 2 * i + r, 2 * j + r] = q_m[u, i, j]
+                    if with_grad:
+                        for g in range(2):
+                            dproc[g, u, 2 * i + r, 2 * j + r] = dq_m[g, u, i, j]
+
+
+#: Compiled codes of the fitting families' noise models: -1 white, 0..2 Matern-1/2..5/2, then these.
+SHO_CODE = 3
+EXP_COSINE_CODE = 4
+MATERN32_COSINE_CODE = 5
+#: State dimension and number of base parameters (white excluded) of each code.
+CODE_DIM = {-1: 0, 0: 1, 1: 2, 2: 3, SHO_CODE: 2, EXP_COSINE_CODE: 2, MATERN32_COSINE_CODE: 4}
+
+
+@njit(cache=True, error_model="numpy")
+def code_shape(code):
+    """(state dimension, base parameters) of a family code."""
+    if code < 0:
+        return 0, 1
+    if code <= 2:
+        return code + 1, 2
+    if code == 3:
+        return 2, 3
+    return 2 * (code - 3), 3
+
+
+@njit(cache=True, error_model="numpy")
+def family_model(code, nugget, params, gaps, with_grad):
+    """The noise model of a fitting family with its sensitivities in ``params``.
+
+    ``code``: -1 white (params (variance,)); 0..2 Matern-(code + 1/2) (variance, lengthscale); 3 the
+    SHO (variance, w0, Q); 4, 5 Matern-1/2, -3/2 times cosine (variance, lengthscale, period); each
+    followed by white_variance when ``nugget``.
 
     Returns transition, process_cov (1, U, d, d), measurement (1, 1, d), measurement_cov
     (1, 1, 1), prior_cov (1, d, d) and d_transition, d_process_cov (1, P, U, d, d),
     d_measurement_cov (1, P, 1, 1), d_prior_cov (1, P, d, d), transition_varies (P,).
     """
     num = params.shape[0]
-    d = order + 1
+    d, base = code_shape(code)
     unique = gaps.shape[0]
     trans = np.zeros((1, unique, d, d))
     proc = np.zeros((1, unique, d, d))
@@ -258,22 +604,34 @@ def family_model(order, nugget, params, gaps, with_grad):
     p0 = np.zeros((1, d, d))
     dp0 = np.zeros((1, num, d, d))
     varies = np.zeros(num, dtype=np.bool_)
-    if order < 0:
+    if code < 0:
         r[0, 0, 0] = params[0]
         dr[0, 0, 0, 0] = 1.0
         return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
-    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
-    powers, gs, dpowers, dgs = nilpotent_parts(n, w, d, dn, dw)
-    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
-                         with_grad)  # fmt: skip
+    if code <= 2:
+        lam, n, w, p, dlam, dn, dw, dp = matern_params(code, params[0], params[1])
+        powers, gs, dpowers, dgs = nilpotent_parts(n, w, d, dn, dw)
+        discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
+                             with_grad)  # fmt: skip
+        p0[0] = p
+        dp0[0, 0] = dp[0]
+        dp0[0, 1] = dp[1]
+        varies[1] = True
+    elif code == SHO_CODE:
+        _, _, p, _, _, dp = sho_params(params[0], params[1], params[2])
+        discretise_sho(params[0], params[1], params[2], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
+        p0[0] = p
+        for g in range(3):
+            dp0[0, g] = dp[g]
+        varies[1] = varies[2] = True
+    else:
+        _matern_cosine(code - 4, params[0], params[1], params[2], gaps, trans[0], proc[0], p0[0], dtrans[0],
+                       dproc[0], dp0[0], with_grad)  # fmt: skip
+        varies[1] = varies[2] = True
     h[0, 0, 0] = 1.0
-    p0[0] = p
-    dp0[0, 0] = dp[0]
-    dp0[0, 1] = dp[1]
-    varies[1] = True
     if nugget:
-        r[0, 0, 0] = params[2]
-        dr[0, 2, 0, 0] = 1.0
+        r[0, 0, 0] = params[base]
+        dr[0, base, 0, 0] = 1.0
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
@@ -284,7 +642,7 @@ MOTIONS = {"random_walk": (1, "position_var"), "constant_velocity": (2, "accel_v
 
 
 @njit(cache=True, error_model="numpy")
-def motion_family_model(motion, order, nugget, params, gaps, prior_var, with_grad):
+def motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad):
     """One axis of a motion model measured in position through a family's noise, with sensitivities.
 
     The state is [position, its first ``motion - 1`` derivatives, the noise state]; the motion block
@@ -297,10 +655,10 @@ def motion_family_model(motion, order, nugget, params, gaps, prior_var, with_gra
     noise_params = params[: num - 1]
     q = params[num - 1]
     trans_n, proc_n, h_n, r_n, p0_n, dtrans_n, dproc_n, dr_n, dp0_n, varies_n = family_model(
-        order, nugget, noise_params, gaps, with_grad
+        code, nugget, noise_params, gaps, with_grad
     )
     k = motion
-    d = p0_n.shape[1] if order >= 0 else 0
+    d = p0_n.shape[1]
     size = k + d
     unique = gaps.shape[0]
     n = np.zeros((k, k))
@@ -351,26 +709,11 @@ def motion_family_model(motion, order, nugget, params, gaps, prior_var, with_gra
     return trans, proc, h, r_n.copy(), p0, dtrans, dproc, dr, dp0, varies
 
 
-def van_loan(drift: np.ndarray, diffusion: np.ndarray, gaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A = expm(F dt), Q = int_0^dt e^{Fs} W e^{F^T s} ds by one block matrix exponential per gap.
-
-    expm([[-F, W], [0, F^T]] dt) = [[., B], [0, A^T]] and Q = A B (Van Loan 1978). The general
-    fallback for drifts that are not lambda-shifted nilpotent.
-    """
-    d = drift.shape[0]
-    block = np.zeros((gaps.size, 2 * d, 2 * d))
-    block[:, :d, :d] = -drift
-    block[:, :d, d:] = diffusion
-    block[:, d:, d:] = drift.T
-    exp = scipy.linalg.expm(block * gaps[:, None, None])
-    transition = np.swapaxes(exp[:, d:, d:], -1, -2)
-    process_cov = transition @ exp[:, :d, d:]
-    return transition, 0.5 * (process_cov + np.swapaxes(process_cov, -1, -2))
-
-
 @dataclass(frozen=True)
 class Block:
-    """A diagonal block [start, stop) of a form whose drift is -decay I + N, N^order = 0."""
+    """A diagonal block [start, stop) of a form: drift -decay I + N with N^order = 0 (the closed
+    form); ``order`` -1 for an SHO (drift [[0, 1], [-w0^2, -w0 / Q]], its closed form); ``order`` 0
+    for a block without known structure (the general series with doubling)."""
 
     start: int
     stop: int
@@ -396,7 +739,7 @@ class StateSpaceForm:
         Variance of the white (nugget) part e(t); 0 when the kernel has none.
     blocks : tuple of Block
         The lambda-shifted nilpotent diagonal blocks that partition the state (empty: none
-        known, Van Loan is used).
+        known, the general series with doubling is used).
     """
 
     drift: np.ndarray
@@ -430,7 +773,8 @@ class StateSpaceForm:
         transition : ndarray, shape (k, d, d)
         process_cov : ndarray, shape (k, d, d), symmetric positive semi-definite
         """
-        return discretise(self.drift, self.diffusion, self.blocks, np.atleast_1d(np.asarray(dt, dtype=float)))
+        gaps = np.atleast_1d(np.asarray(dt, dtype=float))
+        return discretise(self.drift, self.diffusion, self.blocks, gaps, np.diag(self.stationary_cov))
 
     def covariance(self, tau: np.ndarray) -> np.ndarray:
         """k(tau) computed from the state-space form (the colored part plus the white part)."""
@@ -448,31 +792,62 @@ _NO_GRAD = (np.zeros(0), np.zeros((0, 1, 1, 1)))
 
 
 def discretise(
-    drift: np.ndarray, diffusion: np.ndarray, blocks: tuple[Block, ...], gaps: np.ndarray
+    drift: np.ndarray,
+    diffusion: np.ndarray,
+    blocks: tuple[Block, ...],
+    gaps: np.ndarray,
+    variances: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(A, Q) per gap, shapes (k, d, d): the closed form block by block, Van Loan without blocks."""
+    """(A, Q) per gap, shapes (k, d, d), block by block: the nilpotent closed form, or for general
+    blocks (and for no blocks at all) the series with doubling (:func:`discretise_series`), balanced
+    by the stationary ``variances`` (d,) when known."""
     d = drift.shape[0]
     gaps = np.ascontiguousarray(gaps, dtype=float)
-    if not blocks:
-        return van_loan(np.asarray(drift), np.asarray(diffusion), gaps) if d else (np.zeros((gaps.size, 0, 0)),) * 2
+    if not d:
+        return (np.zeros((gaps.size, 0, 0)),) * 2
+    blocks = blocks or (Block(0, d, 0.0, 0),)
+    variances = np.ones(d) if variances is None else np.asarray(variances, dtype=float)
     single = len(blocks) == 1 and blocks[0].stop - blocks[0].start == d
     transition = None if single else np.zeros((gaps.size, d, d))
     process_cov = None if single else np.zeros((gaps.size, d, d))
     for block in blocks:
         part = slice(block.start, block.stop)
         size = block.stop - block.start
-        nil = np.ascontiguousarray(drift[part, part] + block.decay * np.eye(size))
-        w = np.ascontiguousarray(diffusion[part, part])
-        powers, gs, _, _ = nilpotent_parts(nil, w, block.order, np.zeros((0, size, size)), np.zeros((0, size, size)))
+        w = np.ascontiguousarray(diffusion[part, part], dtype=float)
         a = np.empty((gaps.size, size, size))
         q = np.empty((gaps.size, size, size))
         empty = np.zeros((0, gaps.size, size, size))
-        discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty, gaps, a, q, empty, empty, False)
+        if block.order == -1:  # the SHO: w0 and Q from its drift, the variance from P_inf
+            w0 = math.sqrt(-drift[block.start + 1, block.start])
+            quality = w0 / -drift[block.start + 1, block.start + 1]
+            discretise_sho(float(variances[block.start]), w0, quality, gaps, a, q, empty, empty, False)
+        elif block.order == 0:
+            scale = np.sqrt(np.where(variances[part] > 0, variances[part], 1.0))
+            local = np.ascontiguousarray(drift[part, part], dtype=float)
+            none = np.zeros((0, size, size))
+            discretise_series(local, w, scale, none, none, gaps, a, q, empty, empty, False)
+        else:
+            nil = np.ascontiguousarray(drift[part, part] + block.decay * np.eye(size))
+            powers, gs, _, _ = nilpotent_parts(nil, w, block.order, np.zeros((0, size, size)),
+                                               np.zeros((0, size, size)))  # fmt: skip
+            discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty, gaps, a, q, empty, empty,
+                                 False)  # fmt: skip
         if single:
             return a, q
         transition[:, part, part] = a
         process_cov[:, part, part] = q
     return transition, process_cov
+
+
+def general_form(drift, diffusion, stationary_cov, observation) -> StateSpaceForm:
+    """A form discretised by the general series (one block without nilpotent structure)."""
+    dim = np.size(observation)
+    return StateSpaceForm(drift, diffusion, stationary_cov, np.asarray(observation, dtype=float), 0.0,
+                          (Block(0, dim, 0.0, 0),) if dim else ())  # fmt: skip
+
+
+def _blocks_of(form: StateSpaceForm) -> tuple[Block, ...]:
+    return form.blocks or ((Block(0, form.dim, 0.0, 0),) if form.dim else ())
 
 
 def matern_form(order: int, variance: float, lengthscale: float) -> StateSpaceForm:
@@ -488,16 +863,15 @@ def block_diagonal(forms: list[StateSpaceForm]) -> StateSpaceForm:
     """State-space form of a sum of kernels: independent states stacked block-diagonally."""
     blocks, offset = [], 0
     for form in forms:
-        blocks.extend(Block(b.start + offset, b.stop + offset, b.decay, b.order) for b in form.blocks)
+        blocks.extend(Block(b.start + offset, b.stop + offset, b.decay, b.order) for b in _blocks_of(form))
         offset += form.dim
-    known = all(form.blocks or form.dim == 0 for form in forms)
     return StateSpaceForm(
         drift=scipy.linalg.block_diag(*[f.drift for f in forms]),
         diffusion=scipy.linalg.block_diag(*[f.diffusion for f in forms]),
         stationary_cov=scipy.linalg.block_diag(*[f.stationary_cov for f in forms]),
         observation=np.concatenate([f.observation for f in forms]),
         white_variance=sum(f.white_variance for f in forms),
-        blocks=tuple(blocks) if known else (),
+        blocks=tuple(blocks),
     )
 
 
@@ -530,7 +904,8 @@ def kronecker(left: StateSpaceForm, right: StateSpaceForm) -> StateSpaceForm:
     The colored parts multiply through the Kronecker sum of the drifts (expm of it is
     A1 (x) A2) with stationary covariance P1 (x) P2; a product of blocks (-l1 I + N1) and
     (-l2 I + N2) is a block with decay l1 + l2 and nilpotency index K1 + K2 - 1, and a
-    product of sums distributes into a sum of block products. The white parts combine as
+    product of sums distributes into a sum of block products (general when either factor is). The
+    white parts combine as
     delta(tau) f(tau) = delta(tau) f(0): white = w1 w2 + w1 k2_colored(0) + w2 k1_colored(0).
     """
     k1_zero = float(left.observation @ left.stationary_cov @ left.observation) if left.dim else 0.0
@@ -538,16 +913,14 @@ def kronecker(left: StateSpaceForm, right: StateSpaceForm) -> StateSpaceForm:
     white = left.white_variance * right.white_variance + left.white_variance * k2_zero + right.white_variance * k1_zero
     if left.dim == 0 or right.dim == 0:
         return StateSpaceForm(np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0), white)
-    if not (left.blocks and right.blocks):
-        product = _kron_colored(left, right, ())
-    else:
-        pairs = []
-        for a in left.blocks:
-            for b in right.blocks:
-                size = (a.stop - a.start) * (b.stop - b.start)
-                block = (Block(0, size, a.decay + b.decay, a.order + b.order - 1),)
-                pairs.append(_kron_colored(_block_form(left, a), _block_form(right, b), block))
-        product = pairs[0] if len(pairs) == 1 else block_diagonal(pairs)
+    pairs = []
+    for a in _blocks_of(left):
+        for b in _blocks_of(right):
+            size = (a.stop - a.start) * (b.stop - b.start)
+            order = 0 if min(a.order, b.order) <= 0 else a.order + b.order - 1  # general unless both nilpotent
+            block = (Block(0, size, a.decay + b.decay, order),)
+            pairs.append(_kron_colored(_block_form(left, a), _block_form(right, b), block))
+    product = pairs[0] if len(pairs) == 1 else block_diagonal(pairs)
     return StateSpaceForm(
         product.drift, product.diffusion, product.stationary_cov, product.observation, white, product.blocks
     )

@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from gpnoise.kernels.base import Kernel, check_positive
-from gpnoise.kernels.state_space import StateSpaceForm, matern_form
+from gpnoise.kernels.state_space import Block, StateSpaceForm, general_form, matern_form, sho_params
 
 
 @dataclass(frozen=True)
@@ -158,3 +158,81 @@ class RationalQuadratic(_Leaf):
     def covariance(tau: np.ndarray, variance, lengthscale, alpha) -> np.ndarray:
         """k(tau) for parameters that may be arrays (broadcast against tau)."""
         return variance * (1.0 + tau**2 / (2.0 * alpha * lengthscale**2)) ** (-alpha)
+
+
+def sho_covariance(tau: np.ndarray, variance, w0, quality) -> np.ndarray:
+    """The SHO kernel variance e^{-a tau} (cosh(eta tau) + (a / eta) sinh(eta tau)), a = w0 / (2 Q),
+    eta^2 = a^2 - w0^2, continuous through critical damping (Q = 1/2, where it is the Matern-3/2
+    with lengthscale sqrt(3) / w0) and evaluated without overflow; arrays broadcast.
+    """
+    tau, variance, w0, quality = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (tau, variance, w0,
+                                                                                            quality)))  # fmt: skip
+    a = w0 / (2.0 * quality)
+    kappa = a * a - w0 * w0
+    x = kappa * tau * tau
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        # |x| <= 1: cosh and sinh / eta as series in x (their terms shrink at least as 1 / (2n)!)
+        c_series, s_series, term = np.ones_like(x), np.ones_like(x), np.ones_like(x)
+        for n in range(1, 12):
+            term = term * x / ((2 * n - 1) * (2 * n))
+            c_series = c_series + term
+            s_series = s_series + term / (2 * n + 1)
+        near = np.exp(-a * tau) * (c_series + a * tau * s_series)
+        eta = np.sqrt(np.abs(kappa))
+        slow = w0 * w0 / (a + eta)  # a - eta without cancellation
+        over = 0.5 * (1.0 + a / eta) * np.exp(-slow * tau) + 0.5 * (1.0 - a / eta) * np.exp(-(a + eta) * tau)
+        under = np.exp(-a * tau) * (np.cos(eta * tau) + a / eta * np.sin(eta * tau))
+    shape = np.where(np.abs(x) <= 1.0, near, np.where(x > 0, over, under))
+    return variance * shape
+
+
+@dataclass(frozen=True)
+class SHO(_Leaf):
+    """Stochastically driven damped simple harmonic oscillator (celerite2's ``SHOTerm``).
+
+    x'' + (w0 / Q) x' + w0^2 x = white noise, with power spectrum
+    S(w) = sqrt(2 / pi) S0 w0^4 / ((w^2 - w0^2)^2 + w0^2 w^2 / Q^2) and variance S0 w0 Q:
+    k(tau) = S0 w0 Q e^{-w0 tau / (2 Q)} (cos(eta tau) + sin(eta tau) / (2 eta Q)),
+    eta = w0 sqrt(1 - 1 / (4 Q^2)), for Q > 1/2 (cosh / sinh below, the Matern-3/2 at Q = 1/2).
+    Its autocorrelation dips below zero for Q > 1/2: the oscillating error of a vibrating or
+    swaying platform. Exact state-space form: (x, x'), drift [[0, 1], [-w0^2, -w0 / Q]].
+    Source: Foreman-Mackey et al. (2017), "Fast and scalable Gaussian process modeling".
+    """
+
+    S0: float = 1.0
+    w0: float = 1.0
+    Q: float = 1.0
+
+    @property
+    def variance(self) -> float:
+        """k(0) = S0 w0 Q."""
+        return self.S0 * self.w0 * self.Q
+
+    @staticmethod
+    def covariance(tau: np.ndarray, S0, w0, Q) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        return sho_covariance(tau, np.asarray(S0) * w0 * Q, w0, Q)
+
+    def _state_space(self) -> StateSpaceForm:
+        f, w, p, *_ = sho_params(self.variance, self.w0, self.Q)
+        return StateSpaceForm(f, w, p, np.array([1.0, 0.0]), 0.0, (Block(0, 2, 0.0, -1),))
+
+
+@dataclass(frozen=True)
+class Cosine(_Leaf):
+    """k(tau) = cos(2 pi tau / period): a rotation with a random phase, to multiply a Matern with.
+
+    State-space form: drift omega [[0, -1], [1, 0]] (omega = 2 pi / period), no diffusion,
+    P_inf = I. Matern-1/2 x Cosine is celerite2's ``ComplexTerm`` with b = 0.
+    """
+
+    period: float = 1.0
+
+    @staticmethod
+    def covariance(tau: np.ndarray, period) -> np.ndarray:
+        """k(tau) for parameters that may be arrays (broadcast against tau)."""
+        return np.cos(2.0 * np.pi * tau / period)
+
+    def _state_space(self) -> StateSpaceForm:
+        omega = 2.0 * math.pi / self.period
+        return general_form(np.array([[0.0, -omega], [omega, 0.0]]), np.zeros((2, 2)), np.eye(2), np.array([1.0, 0.0]))
