@@ -402,15 +402,16 @@ def _even_moments(a, dt, out):
         series += term
         if abs(term) <= 1e-18 * abs(series):
             break
-    decay = np.exp(-x)
+    power = np.exp(-x) * dt ** (top + 1)  # e^{-x} dt^{p+1}, divided by dt as p falls
     for p in range(top, 1, -1):  # series = S_{p+1}
         if p % 2 == 0:
-            out[p // 2] = decay * dt ** (p + 1) / (p + 1) * series
+            out[p // 2] = power / (p + 1) * series
         series = 1.0 + x * series / (p + 1)
+        power /= dt
 
 
 @njit(cache=True, error_model="numpy")
-def sho_unit_step(w0, quality, dt):
+def sho_unit_step(w0, quality, dt, trans, proc, moments):
     """A(dt) and Q(dt) / variance of the SHO in closed form (complex arguments give complex-step
     derivatives: every branch is chosen on real parts and every operation is analytic).
 
@@ -420,7 +421,7 @@ def sho_unit_step(w0, quality, dt):
     q = 2 w0^3 / Q, J = int_0^dt e^{-2as} S(s)^2 ds, E = e^{-2a dt} S(dt)^2 / 2, g0 = (1 - e^{-2a dt}) / (2a),
     each a sum of non-negative terms or a difference bounded away from cancellation; once the slowest
     decay rate r has r dt >= 1, Q = P_inf - A P_inf A^T loses at most a factor 1.2.
-    Returns (2, 2) A and Q (complex).
+    Fills trans, proc (2, 2) with A and Q (complex); moments (SHO_SERIES_TERMS + 1,) complex scratch.
     """
     a = w0 / (2.0 * quality)
     kappa = a * a - w0 * w0
@@ -448,22 +449,19 @@ def sho_unit_step(w0, quality, dt):
         decay = np.exp(-a * dt)
         ct, st = decay * np.cos(eta * dt), decay * np.sin(eta * dt) / eta
         slow = a
-    trans = np.empty((2, 2), dtype=np.complex128)
     trans[0, 0], trans[0, 1] = ct + a * st, st
     trans[1, 0], trans[1, 1] = -w0 * w0 * st, ct - a * st
-    proc = np.empty((2, 2), dtype=np.complex128)
     if slow.real * dt >= 1.0:
         p11 = w0 * w0
         for i in range(2):
             for j in range(2):
                 proc[i, j] = (1.0 if i == j == 0 else 0.0) + (p11 if i == j == 1 else 0.0)
                 proc[i, j] -= trans[i, 0] * trans[j, 0] + trans[i, 1] * p11 * trans[j, 1]
-        return trans, proc
+        return
     q = 2.0 * w0**3 / quality
     g0 = _expm1_neg(2.0 * a * dt) / (2.0 * a)
     e = 0.5 * st * st
     if abs(x.real) <= 1.0:  # S^2 = sum_{n>=1} 4^n kappa^{n-1} s^{2n} / (2 (2n)!)
-        moments = np.empty(SHO_SERIES_TERMS + 1, dtype=np.complex128)
         _even_moments(a, dt, moments)
         j_int = 0.0 * x
         coef = 1.0 + 0.0 * x
@@ -486,33 +484,40 @@ def sho_unit_step(w0, quality, dt):
     proc[0, 0] = q * j_int
     proc[0, 1] = proc[1, 0] = q * e
     proc[1, 1] = q * (g0 - w0 * w0 * j_int - 2.0 * a * e)
-    return trans, proc
 
 
 @njit(cache=True, error_model="numpy")
 def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, with_grad):
     """The SHO's A, Q per gap with derivatives in (variance, w0, Q) by complex steps of 1e-20 relative
     (exact to rounding: no difference is taken). Shapes as :func:`discretise_series` (P = 3)."""
+    if not with_grad:  # the same closed form in real arithmetic
+        real_trans, real_proc = np.empty((2, 2)), np.empty((2, 2))
+        real_moments = np.empty(SHO_SERIES_TERMS + 1)
+        for u in range(gaps.shape[0]):
+            sho_unit_step(w0, quality, gaps[u], real_trans, real_proc, real_moments)
+            a_out[u] = real_trans
+            q_out[u] = variance * real_proc
+        return
     step = 1e-20
+    trans = np.empty((2, 2), dtype=np.complex128)
+    proc = np.empty((2, 2), dtype=np.complex128)
+    moments = np.empty(SHO_SERIES_TERMS + 1, dtype=np.complex128)
     for u in range(gaps.shape[0]):
         dt = gaps[u]
-        trans, proc = sho_unit_step(w0 + 1j * step * w0 if with_grad else w0 + 0j, quality + 0j, dt)
+        sho_unit_step(w0 + 1j * step * w0, quality + 0j, dt, trans, proc, moments)
         for i in range(2):
             for j in range(2):
                 a_out[u, i, j] = trans[i, j].real
                 q_out[u, i, j] = variance * proc[i, j].real
-        if with_grad:
-            for i in range(2):
-                for j in range(2):
-                    da_out[0, u, i, j] = 0.0
-                    dq_out[0, u, i, j] = proc[i, j].real
-                    da_out[1, u, i, j] = trans[i, j].imag / (step * w0)
-                    dq_out[1, u, i, j] = variance * proc[i, j].imag / (step * w0)
-            trans, proc = sho_unit_step(w0 + 0j, quality + 1j * step * quality, dt)
-            for i in range(2):
-                for j in range(2):
-                    da_out[2, u, i, j] = trans[i, j].imag / (step * quality)
-                    dq_out[2, u, i, j] = variance * proc[i, j].imag / (step * quality)
+                da_out[0, u, i, j] = 0.0
+                dq_out[0, u, i, j] = proc[i, j].real
+                da_out[1, u, i, j] = trans[i, j].imag / (step * w0)
+                dq_out[1, u, i, j] = variance * proc[i, j].imag / (step * w0)
+        sho_unit_step(w0 + 0j, quality + 1j * step * quality, dt, trans, proc, moments)
+        for i in range(2):
+            for j in range(2):
+                da_out[2, u, i, j] = trans[i, j].imag / (step * quality)
+                dq_out[2, u, i, j] = variance * proc[i, j].imag / (step * quality)
 
 
 @njit(cache=True, error_model="numpy")
@@ -542,21 +547,23 @@ def _matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, 
     for u in range(unique):
         dt = gaps[u]
         cos, sin = math.cos(omega * dt), math.sin(omega * dt)
-        rot = np.array([[cos, -sin], [sin, cos]])
-        drot = np.array([[-sin, -cos], [cos, -sin]]) * (dt * domega)
+        rate = dt * domega  # d rotation / d period = rate J R, J R = [[-sin, -cos], [cos, -sin]]
         for i in range(d):
             for j in range(d):
-                for r in range(2):
-                    for c in range(2):
-                        trans[u, 2 * i + r, 2 * j + c] = a_m[u, i, j] * rot[r, c]
-                        if with_grad:
-                            for g in range(2):
-                                dtrans[g, u, 2 * i + r, 2 * j + c] = da_m[g, u, i, j] * rot[r, c]
-                            dtrans[2, u, 2 * i + r, 2 * j + c] = a_m[u, i, j] * drot[r, c]
-                    proc[u, 2 * i + r, 2 * j + r] = q_m[u, i, j]
-                    if with_grad:
-                        for g in range(2):
-                            dproc[g, u, 2 * i + r, 2 * j + r] = dq_m[g, u, i, j]
+                am = a_m[u, i, j]
+                r0, r1 = 2 * i, 2 * i + 1
+                c0, c1 = 2 * j, 2 * j + 1
+                trans[u, r0, c0], trans[u, r0, c1] = am * cos, -am * sin
+                trans[u, r1, c0], trans[u, r1, c1] = am * sin, am * cos
+                proc[u, r0, c0] = proc[u, r1, c1] = q_m[u, i, j]
+                if with_grad:
+                    for g in range(2):
+                        dam = da_m[g, u, i, j]
+                        dtrans[g, u, r0, c0], dtrans[g, u, r0, c1] = dam * cos, -dam * sin
+                        dtrans[g, u, r1, c0], dtrans[g, u, r1, c1] = dam * sin, dam * cos
+                        dproc[g, u, r0, c0] = dproc[g, u, r1, c1] = dq_m[g, u, i, j]
+                    dtrans[2, u, r0, c0], dtrans[2, u, r0, c1] = -am * sin * rate, -am * cos * rate
+                    dtrans[2, u, r1, c0], dtrans[2, u, r1, c1] = am * cos * rate, -am * sin * rate
 
 
 #: Compiled codes of the fitting families' noise models: -1 white, 0..2 Matern-1/2..5/2, then these.
