@@ -8,7 +8,9 @@ freiburg1_room and show its autocorrelation. Here, on the sister sequence freibu
 3. the hyperparameters in physical units beside the paper's figures;
 4. a real-noise filtering experiment: truth = ground-truth positions, measurement = truth +
    the real error (that is, the aligned SLAM estimate); the noise model is fitted on the first
-   half and every filter runs on the second half with a constant-velocity model.
+   half and every filter runs on the second half with a constant-velocity model;
+5. what each noise family does to the one-step predictive density, to the predictive ACF check
+   and to the exact filter's calibration (:func:`model_checks`), oscillatory kernels included.
 """
 
 from __future__ import annotations
@@ -54,6 +56,27 @@ class FilterRow:
     """A filter on the held-out half: position RMSE (mm), position NEES (3 for calibrated), 95% coverage."""
 
     label: str
+    rmse_mm: float
+    nees: float
+    coverage95: float
+
+
+@dataclass(frozen=True)
+class ModelCheck:
+    """One noise family on fr1_xyz, judged three ways.
+
+    log_likelihood: ML-II on the whole error series; lpd_per_point: that divided by the observed
+    values (the mean one-step predictive log density, nats); acf_p: (3,) the plug-in predictive
+    ACF check's p-value per axis (x, y, z); rmse_mm, nees, coverage95: the exact filter on the
+    held-out half, noise fitted on the first half (as :func:`real_noise_filtering`); params: the
+    ML-II optimum on the whole series.
+    """
+
+    family: str
+    params: dict
+    log_likelihood: float
+    lpd_per_point: float
+    acf_p: np.ndarray
     rmse_mm: float
     nees: float
     coverage95: float
@@ -163,6 +186,72 @@ def real_noise_filtering(
         mixture = filter_draws(system, z_test, test_t, fam_name, posterior, num_draws=200, random_seed=0).mixture()
         rows.append(FilterRow("exact, posterior mixture", *position_scores(mixture, truth_test)))
     return rows, accel_var
+
+
+def exact_filter_scores(series: ErrorSeries, fam_name: str, split: float = 0.5) -> FilterRow:
+    """The exact (augmented) filter on the held-out part, noise by ML-II on the first part."""
+    from gpnoise.fit.ml2 import fit_ml2
+
+    cut = int(split * series.t.size)
+    fit = fit_ml2(series.error[:cut], series.t[:cut], fam_name)
+    z_train = series.reference[:cut] + series.error[:cut]
+    z_test = series.reference[cut:] + series.error[cut:]
+    accel_var = fit_accel_var(series.t[:cut], z_train, fit.kernel, z_train[0])
+    system = _system(series.t[cut:], accel_var, z_test[0])
+    result = run_filter(system, z_test, series.t[cut:], noise=fit.kernel, method="augmented")
+    return FilterRow(fam_name, *position_scores(result, series.reference[cut:]))
+
+
+def model_checks(
+    path: str | Path | None = None,
+    families: Sequence[str] = ("exponential+white", "sho+white", "exponential*cosine+white", "matern32*cosine+white"),
+    max_lag: int = 80,
+    num_draws: int = 200,
+    seed: int = 0,
+) -> list[ModelCheck]:
+    """Each family's ML-II fit on fr1_xyz: one-step predictive density, ACF check, filter calibration.
+
+    The ACF check is the plug-in predictive check of :func:`gpnoise.fit.checks.acf_check` (``max_lag``
+    lags, ``num_draws`` simulated series); the filter is :func:`exact_filter_scores` on the series
+    aligned on its first half only (no leak of the held-out half through the alignment).
+    """
+    import warnings
+
+    from gpnoise.errors import LengthscaleWarning
+    from gpnoise.fit.checks import acf_check
+    from gpnoise.fit.ml2 import fit_ml2
+
+    series = fr1_xyz_error(path)
+    held_out = fr1_xyz_error(path, align_fraction=0.5)
+    observed = int(np.sum(~np.isnan(series.error)))
+    rows = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LengthscaleWarning)
+        for name in families:
+            fit = fit_ml2(series.error, series.t, name)
+            check = acf_check(fit, series.error, series.t, max_lag=max_lag, num_draws=num_draws, rng=seed)
+            scores = exact_filter_scores(held_out, name)
+            rows.append(ModelCheck(name, dict(fit.params), fit.log_likelihood, fit.log_likelihood / observed,
+                                   check.p_value,
+                                   scores.rmse_mm, scores.nees, scores.coverage95))  # fmt: skip
+    return rows
+
+
+def format_model_checks(rows: Sequence[ModelCheck], level: float = 0.05) -> str:
+    """A Markdown table of :func:`model_checks` and a verdict on the ACF check at ``level``."""
+    lines = [
+        "| family | ML-II log p | per point (nats) | ACF check p (x / y / z) | RMSE (mm) | NEES (3 ideal) "
+        "| 95% coverage |",
+        "|---|---:|---:|---|---:|---:|---:|",
+    ]
+    for row in rows:
+        p_text = " / ".join(f"{p:.2f}" for p in row.acf_p)
+        lines.append(f"| {row.family} | {row.log_likelihood:.1f} | {row.lpd_per_point:.4f} | {p_text} "
+                     f"| {row.rmse_mm:.2f} | {row.nees:.2f} | {row.coverage95:.3f} |")  # fmt: skip
+    passing = [row.family for row in rows if np.all(row.acf_p >= level)]
+    verdict = (f"No family passes the ACF check on every axis (p >= {level:g})." if not passing
+               else f"Passing the ACF check on every axis (p >= {level:g}): {', '.join(passing)}.")  # fmt: skip
+    return "\n".join([*lines, "", verdict])
 
 
 def run_case_study(

@@ -29,7 +29,13 @@ from gpnoise.filters.api import filter as run_filter
 from gpnoise.html_report import markdown_to_html
 from gpnoise.kernels import Matern32, White
 
-NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white")
+NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
+                 "matern32*cosine+white")  # fmt: skip
+#: The families the real section fits by ML-II (each also with "+white").
+REAL_FAMILIES = ("white", "exponential", "matern32", "matern52", "sho", "exponential*cosine", "matern32*cosine", "rbf")
+#: The families judged by the one-step density, the ACF check and the filter's calibration.
+CHECK_FAMILIES = ("exponential+white", "matern32+white", "sho+white", "exponential*cosine+white",
+                  "matern32*cosine+white")  # fmt: skip
 
 
 class Stages:
@@ -164,7 +170,7 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
         warnings.simplefilter("ignore", LengthscaleWarning)
         study = run_case_study(
             data,
-            families=("white", "exponential", "matern32", "matern52", "rbf"),
+            families=REAL_FAMILIES,
             nuts=True,
             draws=draws,
             tune=draws,
@@ -173,8 +179,43 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
         )
     with stages("real data: figures and tables"):
         text = _real_figures(out, study)
+    with stages("real data: one-step density, ACF check and filter calibration per family"):
+        text += "\n" + _checks_section(data, 100 if quick else 200)
     with stages(f"real data: calibrate on the first half, fit the second from measurements ({draws} + {draws} draws)"):
         return text + "\n" + _field_section(out, study.error, draws)
+
+
+def _checks_section(data, num_draws: int) -> str:
+    from gpnoise.case_study import format_model_checks, model_checks
+
+    rows = model_checks(data, CHECK_FAMILIES, num_draws=num_draws)
+    by_name = {row.family: row for row in rows}
+    base = by_name["exponential+white"]
+    gains = ", ".join(f"{row.family} {row.log_likelihood - base.log_likelihood:+.1f}" for row in rows[1:])
+    shapes = []  # does the fitted oscillator oscillate within its own correlation time?
+    for row in rows:
+        params = row.params
+        if "Q" in params:
+            kind = "rings" if params["Q"] > 0.5 else "is overdamped: it does not oscillate"
+            shapes.append(f"{row.family} has Q = {params['Q']:.2g} ({kind})")
+        elif "period" in params:
+            ratio = params["period"] / params["lengthscale"]
+            kind = "oscillates" if ratio < 4.0 else "decays before it turns"
+            shapes.append(f"{row.family} a period of {params['period']:.3g} s against a lengthscale of "
+                          f"{params['lengthscale']:.2g} s ({kind})")  # fmt: skip
+    return "\n".join([
+        "### Oscillatory kernels, the ACF check and the filter's calibration (ML-II)",
+        "",
+        "The error's ACF dips below zero near 1.7 s on every axis, which no Matern can do; the SHO and the "
+        "Matern x cosine kernels can. Each family below is fitted by ML-II on the whole series (log p, and per "
+        f"observed value), checked by the plug-in predictive ACF check over 80 lags ({num_draws} simulated "
+        "series; p near 0 rejects), and used by the exact filter on the held-out half (noise fitted on the first).",
+        "",
+        format_model_checks(rows),
+        "",
+        f"Log-likelihood against exponential+white: {gains} nats. At the optimum " + "; ".join(shapes) + ".",
+        "",
+    ])  # fmt: skip
 
 
 def _field_section(out: Path, series, draws: int) -> str:
@@ -287,7 +328,7 @@ def _real_figures(out: Path, study) -> str:
         f"![Kernel comparison]({name})",
         "",
         "Higher is better: correlated kernels beat white noise by thousands of nats; "
-        "the exponential (OU) kernel of the paper ranks first.",
+        f"{study.comparison_ml2.index[0]} ranks first.",
         "",
         "### Kernel comparison (ML-II)",
         "",

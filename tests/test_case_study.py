@@ -57,3 +57,21 @@ def test_constant_velocity_with_irregular_gaps():
     np.testing.assert_allclose(system.Q[2, 2:, 2:], 2.0 * np.array([[0.05**3 / 3, 0.05**2 / 2], [0.05**2 / 2, 0.05]]))
     with pytest.raises(gpnoise.InputError, match="dt: time steps must be positive"):
         gpnoise.constant_velocity(np.array([0.1, -0.1]))
+
+
+def test_model_checks_nest_the_oscillators_and_state_the_acf_verdict():
+    from gpnoise.case_study import format_model_checks, model_checks
+
+    names = ("exponential+white", "matern32+white", "sho+white", "exponential*cosine+white", "matern32*cosine+white")
+    rows = {row.family: row for row in model_checks(families=names, num_draws=40)}
+    # Each oscillator contains its non-oscillating kernel as a limit (period -> infinity; the SHO's
+    # overdamped limit has an OU component), so ML-II cannot do worse than there, up to the optimiser.
+    assert rows["exponential*cosine+white"].log_likelihood >= rows["exponential+white"].log_likelihood - 1e-3
+    assert rows["matern32*cosine+white"].log_likelihood >= rows["matern32+white"].log_likelihood - 1e-3
+    assert rows["sho+white"].log_likelihood >= rows["exponential+white"].log_likelihood - 1.0
+    for row in rows.values():
+        assert row.acf_p.shape == (3,) and np.all((row.acf_p >= 0) & (row.acf_p <= 1))
+        assert 0.5 < row.coverage95 <= 1.0 and row.nees > 0
+    text = format_model_checks(list(rows.values()))
+    passing = [row.family for row in rows.values() if np.all(row.acf_p >= 0.05)]
+    assert ("No family passes" in text) == (not passing)
