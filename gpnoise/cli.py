@@ -78,7 +78,7 @@ def _fit(args: argparse.Namespace) -> int:
     if args.out:
         refuse_clobbering(args.out, [args.file], "--out")
     series = read_noise_csv(args.file)
-    fam = family(args.kernel, args.system)
+    fam = family(args.kernel, args.system, args.axes, dims=series.v.shape[1])
     if args.prior and args.method == "ml2":
         raise InputError("--prior: ML-II has no prior; use --method map, laplace or nuts")
     args.priors = _load_prior(args.prior) if args.prior else None
@@ -232,7 +232,7 @@ def _compare(args: argparse.Namespace) -> int:
     elif args.method == "laplace":
         kwargs = {"draws": args.draws, "chains": args.chains, "random_seed": args.seed}
     table = compare(series.v, series.t, names, method=args.method, progress=not args.json, system=args.system,
-                    **kwargs)  # fmt: skip
+                    axes=args.axes, **kwargs)  # fmt: skip
     rows = [
         {
             "kernel": name,
@@ -480,6 +480,16 @@ def _system_option(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _axes_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--axes",
+        choices=("shared", "scaled"),
+        default="shared",
+        help="shared: the axes share every parameter (default); scaled: one variance and white variance per "
+        "axis, the shape parameters shared (also as a family name: scaled:exponential+white)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="gpnoise", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -512,9 +522,10 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument(
         "--kernel",
         default="matern32",
-        help="family: white, exponential, matern32, matern52, rbf, "
+        help="family: white, exponential, matern32, matern52, sho, exponential*cosine, matern32*cosine, rbf, "
         "rationalquadratic, each optionally +white (default matern32)",
     )
+    _axes_option(fit)
     fit.add_argument(
         "--method",
         choices=("ml2", "map", "laplace", "nuts"),
@@ -555,6 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _sampler_options(comp)
     _system_option(comp)
+    _axes_option(comp)
     comp.add_argument("--json", action="store_true", help="print the table as JSON, best first")
     comp.set_defaults(run=_compare)
 

@@ -79,6 +79,7 @@ def compare(
     method: str = "ml2",
     progress: Callable[[str], None] | bool = False,
     system: str | None = None,
+    axes: str | None = None,
     **fit_kwargs,
 ) -> pd.DataFrame:
     """Compare kernel families on a noise series by one-step predictive accuracy.
@@ -86,13 +87,15 @@ def compare(
     Parameters
     ----------
     v : (T, m) noise series;  t : (T,) times
-    kernels : family names ("white", "matern32+white", ...)
+    kernels : family names ("white", "matern32+white", ...); "scaled:<family>" gives each axis its own
+        variances (shared shape parameters), so a list may rank the shared model against the scaled one
     method : "ml2" (plug-in at the ML-II optimum), "map" (plug-in at the posterior mode), "nuts"
         (posterior, PSIS-LOO via ArviZ) or "laplace" (the same over Laplace draws)
     progress : report each fit (stderr if True)
     system : a motion model ("constant_velocity", ...): v are then measurements and each family is
         fitted with that system's parameter (see :func:`gpnoise.fit_ml2`); the scores are the
         filter's one-step predictive densities log p(z_t | z_<t)
+    axes : "scaled" makes every family in ``kernels`` the scaled model (see :func:`gpnoise.fit_ml2`)
     **fit_kwargs : passed to :func:`gpnoise.fit_ml2`, :func:`gpnoise.fit_map`, :func:`gpnoise.fit_posterior`
         or :func:`gpnoise.fit_laplace`
 
@@ -109,7 +112,7 @@ def compare(
         raise InputError(
             f"kernels: expected a list of family names such as ['white', 'matern32+white'], got {kernels!r}"
         )
-    families = [family(name, system) for name in kernels]
+    families = [family(name, system, axes, dims=values.shape[1]) for name in kernels]
     if len({f.name for f in families}) != len(families):
         raise InputError("kernels: each family may appear once")
     if len(families) < 2:

@@ -16,6 +16,7 @@ the noise posterior with the filtered measurements themselves.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -220,11 +221,11 @@ def _draws_from_params(params: object, fam: Family, num_draws: int | None, rng) 
     return flat, chain, draw
 
 
-def _draws_family(system: object, kernel: str | Family, params: object) -> Family:
+def _draws_family(system: object, kernel: str | Family, params: object, dims: int) -> Family:
     """The family of the draws, with the motion model when they come from a measurement fit."""
     fitted = params.attrs.get("gpnoise_system") if hasattr(params, "attrs") else None
     named = system if isinstance(system, str) else None
-    fam = family(kernel)
+    fam = family(kernel, dims=dims)
     motions = {name for name in (fitted, named, fam.system) if name is not None}
     if len(motions) > 1:
         raise InputError(f"system: the draws' motion models disagree ({', '.join(sorted(motions))})")
@@ -297,7 +298,7 @@ def filter_draws(
     check_choice("method", method, DRAW_METHODS)
     if params is None:
         raise InputError("params: give a dict of draws or a fit_posterior DataTree")
-    fam = _draws_family(system, kernel, params)
+    fam = _draws_family(system, kernel, params, np.shape(z)[1] if np.ndim(z) == 2 else 1)
     if fam.system is None:
         system = check_system(system)
         z = check_measurements(z, system.measurement_dim)
@@ -338,26 +339,32 @@ def filter_draws(
 
 def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, scale=None) -> Moments:
     m = z.shape[1]
-    size = chunk["variance"].size
+    size = chunk[fam.param_names[0]].size
     if method in ("paper", "paper_conditioned"):
         sign = 1 if method == "paper" else -1
-        return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags), window, size, sign)
+        return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags, axis), window, size, sign)
     classes = step_classes(system, times)
-    if method == "augmented":
-        block = family_noise(fam, chunk, classes)
-    elif method == "kalman":
-        block = white_noise(fam.covariance(chunk, np.zeros(1))[:, 0], classes)
-    else:
-        order = min(window - 1, times.size - 1)
-        white = fam.covariance(chunk, np.zeros(1))[:, 0]
-        if fam.base is None or order == 0:
-            block = white_noise(white, classes)
+    unscaled = dataclasses.replace(fam, axes=0)  # each axis' noise under the unscaled family's names
+    blocks = []
+    for axis in range(m if fam.scaled else 1):
+        params = fam.axis_params(chunk, axis)
+        if method == "augmented":
+            block = family_noise(unscaled, params, classes)
+        elif method == "kalman":
+            block = white_noise(unscaled.covariance(params, np.zeros(1))[:, 0], classes)
         else:
-            lags = regular_spacing(times) * np.arange(order + 1)
-            colored = fam.covariance(chunk, lags)
-            colored[:, 0] -= chunk["white_variance"] if fam.nugget else 0.0
-            block = ar_noise(colored, white - colored[:, 0], classes)
-    moments = kalman(assemble(system, classes, [block] * m, scale), z[None], keep=system.state_dim, parallel=True)
+            order = min(window - 1, times.size - 1)
+            white = unscaled.covariance(params, np.zeros(1))[:, 0]
+            if fam.base is None or order == 0:
+                block = white_noise(white, classes)
+            else:
+                lags = regular_spacing(times) * np.arange(order + 1)
+                colored = unscaled.covariance(params, lags)
+                colored[:, 0] -= params["white_variance"] if fam.nugget else 0.0
+                block = ar_noise(colored, white - colored[:, 0], classes)
+        blocks.append(block)
+    blocks = blocks if fam.scaled else blocks * m
+    moments = kalman(assemble(system, classes, blocks, scale), z[None], keep=system.state_dim, parallel=True)
     if np.any(moments.failed):
         raise InputError("params: for some draws the innovation covariance became singular (no white variance left)")
     return moments

@@ -42,7 +42,7 @@ from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
     check_series,
     family_log_likelihood,
-    family_loglik,
+    family_loglik_axes,
     scaling_for,
     series_inputs,
 )
@@ -75,13 +75,13 @@ def noise_loglike(
     -------
     The Potential: a scalar tensor equal to sum_t log p(v_t | v_<t, params).
     """
-    fam = family(kernel, system)
+    values, times = check_series(v, t, system)
+    fam = family(kernel, system, dims=values.shape[1])
     missing = [key for key in fam.param_names if key not in params]
     extra = [key for key in params if key not in fam.param_names]
     if missing or extra:
         wrong = f"missing {', '.join(missing)}" if missing else f"no parameter {', '.join(map(repr, extra))}"
         raise InputError(f"noise_loglike {name!r}: {fam.label} takes {', '.join(fam.param_names)}; {wrong}")
-    values, times = check_series(v, t, system)
     stacked = pt.stack([pt.cast(pt.as_tensor_variable(params[key]), "float64").reshape(()) for key in fam.param_names])
     total, _ = FamilyLogLikelihood(fam, times, values)(stacked)
     return pm.Potential(name, total)
@@ -131,13 +131,14 @@ def _numba_family_loglik(op, node=None, **kwargs):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
             return generate_fallback_impl(op, node, **kwargs)
-    nugget, motion = op.family.nugget, op.family.motion
+    nugget, motion, index = op.family.nugget, op.family.motion, op.family.axis_index()
     scaling = scaling_for(op.family, op.times, op.values)  # the same units as family_log_likelihood
     factors, offset = scaling.factors(op.family), scaling.log_offset
     gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
     def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
-        total, grad, _ = family_loglik(code, nugget, params / factors, gaps, gap, z, True, motion, MOTION_PRIOR_VAR)
+        total, grad, _ = family_loglik_axes(code, nugget, params / factors, index, gaps, gap, z, True, motion,
+                                            MOTION_PRIOR_VAR)  # fmt: skip
         if not np.isfinite(total) or not np.all(np.isfinite(grad)):
             return -np.inf, np.zeros(params.shape[0])
         return float(total - offset), np.ascontiguousarray(grad / factors)

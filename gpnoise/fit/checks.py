@@ -47,17 +47,17 @@ class ACFCheck:
     p_value: np.ndarray
 
 
-def _draws_from(source: object, fam: Family | None, num_draws: int, rng: np.random.Generator):
+def _draws_from(source: object, fam: Family | None, num_draws: int, rng: np.random.Generator, dims: int | None = None):
     """(family, list of parameter dicts) from a DataTree, an ML2Result or explicit draws."""
     from gpnoise.fit.ml2 import ML2Result
 
     if isinstance(source, ML2Result):
-        return family(source.family), [dict(source.params)] * num_draws
+        return family(source.family, dims=dims), [dict(source.params)] * num_draws
     if hasattr(source, "children") and "posterior" in source.children:  # a fit_posterior DataTree
-        fam = fam or family(source.attrs.get("gpnoise_family", ""))
+        fam = fam or family(source.attrs.get("gpnoise_family", ""), dims=dims)
         posterior = source["posterior"]
         stacked = {name: posterior[name].values.ravel() for name in fam.param_names}
-        return _draws_from(stacked, fam, num_draws, rng)
+        return _draws_from(stacked, fam, num_draws, rng, dims)
     if isinstance(source, Mapping):
         if fam is None:
             raise InputError("kernel: give the family when passing parameter draws")
@@ -77,8 +77,12 @@ def simulate_from_fit(
     or a dict of parameter draws with ``kernel`` naming the family.
     """
     rng = np.random.default_rng(rng)
-    fam, draws = _draws_from(source, family(kernel) if kernel is not None else None, num_draws, rng)
+    chosen = family(kernel, dims=axes) if kernel is not None else None
+    fam, draws = _draws_from(source, chosen, num_draws, rng, axes)
     times = np.asarray(t, dtype=float)
+    if fam.scaled:  # one kernel per axis
+        return np.stack([np.column_stack([simulate.noise(fam.kernel(params, a), times, 1, rng)[:, 0]
+                                          for a in range(axes)]) for params in draws])  # fmt: skip
     return np.stack([simulate.noise(fam.kernel(params), times, axes, rng) for params in draws])
 
 
@@ -124,14 +128,18 @@ def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
         raise InputError("v: the one-step predictive replicates need a series without missing cells")
     if tree["observed_data"]["v"].shape != values.shape:
         raise InputError(f"v: shape {values.shape} is not the fitted series' {tree['observed_data']['v'].shape}")
-    fam, rng = family(tree.attrs["gpnoise_family"]), np.random.default_rng(rng)
+    fam, rng = family(tree.attrs["gpnoise_family"], dims=values.shape[1]), np.random.default_rng(rng)
     posterior = tree["posterior"]
     chains, draws = posterior.sizes["chain"], posterior.sizes["draw"]
     replicates = np.empty((chains, draws, *values.shape))
     for c in range(chains):
         for d in range(draws):
             params = {name: float(posterior[name].values[c, d]) for name in fam.param_names}
-            mean, variance = one_step_predictive(values, times, fam.kernel(params))
+            if fam.scaled:  # each axis under its own kernel
+                parts = [one_step_predictive(values[:, [a]], times, fam.kernel(params, a)) for a in range(fam.axes)]
+                mean, variance = (np.column_stack([part[k][:, 0] for part in parts]) for k in (0, 1))
+            else:
+                mean, variance = one_step_predictive(values, times, fam.kernel(params))
             replicates[c, d] = mean + np.sqrt(variance) * rng.standard_normal(values.shape)
     import xarray as xr
 

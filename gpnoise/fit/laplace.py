@@ -150,7 +150,7 @@ def fit_map(
     MAPResult
     """
     values, times = check_series(v, t)
-    fam = family(kernel)
+    fam = family(kernel, dims=values.shape[1])
     if not isinstance(jacobian, bool):
         raise InputError(f"jacobian: expected True or False, got {jacobian!r}")
     model = build_model(values, times, fam, priors)
@@ -227,7 +227,7 @@ def fit_laplace(
     draws, chains = check_integer("draws", draws), check_integer("chains", chains)
     rng = check_rng(random_seed)
     values, times = check_series(v, t)
-    fam = family(kernel)
+    fam = family(kernel, dims=values.shape[1])
     model = build_model(values, times, fam, priors)
     posterior = _Posterior(model, fam, jacobian=True)
     best = _mode(posterior, _starts(posterior, model, fam, values, times))

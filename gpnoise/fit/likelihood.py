@@ -30,7 +30,7 @@ from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.filters.kalman import Model, kalman, kalman_serial
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.families import Family, family, root_name
 from gpnoise.kernels.state_space import family_model, motion_family_model
 from gpnoise.system import ContinuousLinear, constant_acceleration, constant_velocity, random_walk
 from gpnoise.validation import check_kernels, check_measurements, check_times
@@ -297,12 +297,37 @@ def _axes_loglik(model, num, gap, z, with_grad):
     return log_pred.sum(), grad, log_pred
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def family_loglik_axes(code, nugget, params, index, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
+    """:func:`family_loglik` with the axes' parameters picked from ``params`` by ``index`` (rows, P_axis)
+    (:meth:`Family.axis_index`): one row, every axis shares them (one call, shared covariances);
+    one row per axis, the scaled model (axis a runs with params[index[a]], its gradient added back).
+    """
+    if index.shape[0] == 1:
+        total, grad_axis, log_pred = family_loglik(code, nugget, params[index[0]], gaps, gap, z, with_grad, motion,
+                                                   prior_var)  # fmt: skip
+        grad = np.zeros(params.shape[0])
+        grad[index[0]] = grad_axis
+        return total, grad, log_pred
+    grad = np.zeros(params.shape[0])
+    log_pred = np.zeros((z.shape[0], z.shape[1]))
+    total = 0.0
+    for a in range(z.shape[0]):
+        part, grad_axis, pred = family_loglik(code, nugget, params[index[a]], gaps, gap, z[a : a + 1], with_grad,
+                                              motion, prior_var)  # fmt: skip
+        total += part
+        log_pred[a] = pred[0]
+        for i in range(index.shape[1]):
+            grad[index[a, i]] += grad_axis[i]
+    return total, grad, log_pred
+
+
 @njit(cache=True, error_model="numpy")
-def family_pointwise(code, nugget, draws, gaps, gap, z, motion=0, prior_var=0.0):
+def family_pointwise(code, nugget, draws, index, gaps, gap, z, motion=0, prior_var=0.0):
     """log p(z_t | z_<t) for S parameter draws (S, P): shape (S, A, T), -inf rows where impossible."""
     out = np.empty((draws.shape[0], z.shape[0], z.shape[1]))
     for s in range(draws.shape[0]):
-        total, _, log_pred = family_loglik(code, nugget, draws[s], gaps, gap, z, False, motion, prior_var)
+        total, _, log_pred = family_loglik_axes(code, nugget, draws[s], index, gaps, gap, z, False, motion, prior_var)
         out[s] = log_pred
         if not np.isfinite(total):
             out[s] = -np.inf
@@ -339,7 +364,7 @@ class Scaling(NamedTuple):
                  "period": self.time_scale, "w0": 1.0 / self.time_scale, "Q": 1.0,
                  "position_var": square / self.time_scale, "accel_var": square / self.time_scale**3,
                  "jerk_var": square / self.time_scale**5}  # fmt: skip
-        return np.array([units[name] for name in fam.param_names])
+        return np.array([units[root_name(name)] for name in fam.param_names])
 
     @property
     def log_offset(self) -> float:
@@ -432,7 +457,7 @@ def family_log_likelihood(
     grad : (p,) d total / d params
     log_pred : (T, m)
     """
-    fam = family(fam)
+    fam = family(fam, dims=values.shape[1])
     params = np.asarray(params, dtype=float)
     scaling = scaling_for(fam, times, values)
     factors = scaling.factors(fam)
@@ -447,19 +472,23 @@ def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, v
     log_pred = np.zeros(values.shape)
     grad = np.zeros(params.size)
     if code is None:
-        # Dense: axes with the same missing pattern share one factorisation.
+        # Dense: axes with the same missing pattern (and parameters) share one factorisation.
         masks = ~np.isnan(values)
-        patterns: dict[bytes, list[int]] = {}
+        index = fam.axis_index()
+        unscaled = dataclasses.replace(fam, axes=0)
+        patterns: dict[tuple, list[int]] = {}
         for axis in range(values.shape[1]):
-            patterns.setdefault(masks[:, axis].tobytes(), []).append(axis)
-        for axes in patterns.values():
+            row = tuple(index[0 if index.shape[0] == 1 else axis])
+            patterns.setdefault((masks[:, axis].tobytes(), row), []).append(axis)
+        for (_, row), axes in patterns.items():
             rows = np.flatnonzero(masks[:, axes[0]])
             check_dense(f"the {fam.name} likelihood", rows.size)
-            block, axis_grad = _dense_family_axes(fam, params, times[rows], values[np.ix_(rows, axes)], with_grad)
+            block, axis_grad = _dense_family_axes(unscaled, params[list(row)], times[rows], values[np.ix_(rows, axes)],
+                                                  with_grad)  # fmt: skip
             log_pred[np.ix_(rows, axes)] = block
-            grad += axis_grad
+            grad[list(row)] += axis_grad
         return float(log_pred.sum()), grad, log_pred
     gaps, gap, z = series_inputs(times, values)
-    total, grad, log_pred = family_loglik(code, fam.nugget, params, gaps, gap, z, with_grad, fam.motion,
-                                          MOTION_PRIOR_VAR)  # fmt: skip
+    total, grad, log_pred = family_loglik_axes(code, fam.nugget, params, fam.axis_index(), gaps, gap, z, with_grad,
+                                               fam.motion, MOTION_PRIOR_VAR)  # fmt: skip
     return float(total), grad, log_pred.T

@@ -20,7 +20,7 @@ import scipy.optimize
 from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.families import Family, family, root_name
 from gpnoise.series import acf
 
 
@@ -36,7 +36,7 @@ class ML2Result:
         The maximising hyperparameters (read-only).
     log_likelihood : float
         log p(v | params).
-    kernel : Kernel
+    kernel : Kernel, or list of Kernel (one per axis: the scaled model)
         The fitted kernel.
     converged : bool
         Whether the best restart's optimiser reported success.
@@ -98,6 +98,27 @@ def _oscillation_period(values: np.ndarray, times: np.ndarray, tau: float) -> fl
     return 2.0 * lag * spacing if pooled[lag] < 0 else 4.0 * tau
 
 
+def axis_ratios(fam: Family, values: np.ndarray) -> np.ndarray:
+    """(m,) each axis' share of the pooled scale (of v, or of z's first differences from measurements):
+    what the scaled model's per-axis variances start from and centre their priors on."""
+    series = np.diff(values, axis=0) if fam.system else values
+    per_axis = np.nanvar(series, axis=0)
+    pooled = float(np.nanvar(series))
+    ratios = per_axis / pooled if pooled > 0 else np.ones(values.shape[1])
+    return np.where(np.isfinite(ratios) & (ratios > 0), ratios, 1.0)
+
+
+def per_name(fam: Family, shared: dict, values: np.ndarray) -> np.ndarray:
+    """A parameter vector in ``fam.param_names`` order from values by root name; the scaled model's
+    per-axis variances are the shared value times :func:`axis_ratios`."""
+    ratios = axis_ratios(fam, values) if fam.scaled else None
+    out = []
+    for name in fam.param_names:
+        root = root_name(name)
+        out.append(shared[root] * (ratios[int(name.rpartition("_")[2])] if root != name else 1.0))
+    return np.array(out)
+
+
 def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts: int) -> list[np.ndarray]:
     """Data-driven starts: sample variance, ACF-based lengthscale spread over decades.
 
@@ -126,7 +147,7 @@ def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts
             point[fam.param_names[-1]] = q
         if fam.nugget:
             point["variance"] = 0.9 * variance
-        starts.append(np.array([point[name] for name in fam.param_names]))
+        starts.append(per_name(fam, point, values))
         if fam.base is None:
             break  # white noise: one parameter, concave in log variance
     return starts
@@ -151,7 +172,7 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
         "Q": (1e-3, 1e4),
         "white_variance": (variance * 1e-12, variance * 1e2),
     }
-    return [(math.log(ranges[n][0]), math.log(ranges[n][1])) for n in fam.param_names]
+    return [(math.log(ranges[root_name(n)][0]), math.log(ranges[root_name(n)][1])) for n in fam.param_names]
 
 
 def fit_ml2(
@@ -161,11 +182,14 @@ def fit_ml2(
     restarts: int = 3,
     progress: Callable[[str], None] | bool = False,
     system: str | None = None,
+    axes: str | None = None,
 ) -> ML2Result:
     """Maximise the marginal likelihood of a noise series over a kernel family's hyperparameters.
 
-    The axes of v share the hyperparameters (the paper's isotropic model); fit axes one at
-    a time (``v[:, [a]]``) for per-axis models.
+    The axes of v share the hyperparameters (the paper's isotropic model) unless ``axes`` is
+    "scaled" (or the family is named "scaled:<family>"): then each axis has its own variance and
+    white variance (``variance_0``, ..., ``white_variance_0``, ...) and shares the shape parameters
+    (lengthscale, period, w0, Q, ...).
 
     Parameters
     ----------
@@ -194,10 +218,10 @@ def fit_ml2(
     values, times = check_series(v, t, system)
     if times.size < 3 or np.count_nonzero(~np.isnan(values)) < 3:
         raise InputError(f"v: a fit needs at least 3 times with observed values, got T = {times.size}")
-    fam, first_start = _resolve(kernel)
-    if system is not None:
-        fam = family(fam, system)
-        first_start = None
+    fam, first_start = _resolve(kernel, values.shape[1])
+    if system is not None or axes is not None:
+        fam = family(fam, system, axes, dims=values.shape[1])
+        first_start = None if system is not None or fam.scaled else first_start
     if not isinstance(restarts, int) or restarts < 1:
         raise InputError(f"restarts: expected an integer >= 1, got {restarts!r}")
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
@@ -251,7 +275,7 @@ def fit_ml2(
         family=fam.label,
         params=MappingProxyType(params),
         log_likelihood=total,
-        kernel=fam.kernel(params),
+        kernel=fam.kernels(params),
         converged=bool(best.success),
         message=str(best.message),
         restarts=len(starts),
@@ -300,10 +324,10 @@ def _warn_if_ridge(objective: Callable, log_params: np.ndarray, fam: Family) -> 
                       IdentifiabilityWarning, stacklevel=3)  # fmt: skip
 
 
-def _resolve(kernel: str | Family | Kernel) -> tuple[Family, np.ndarray | None]:
+def _resolve(kernel: str | Family | Kernel, dims: int) -> tuple[Family, np.ndarray | None]:
     """The family of ``kernel`` and, for a Kernel instance, its parameters as a starting point."""
     if not isinstance(kernel, Kernel):
-        return family(kernel), None
+        return family(kernel, dims=dims), None
     from gpnoise.kernels import SHO, Sum, White
     from gpnoise.kernels.families import ALIASES, BASES
 

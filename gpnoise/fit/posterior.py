@@ -29,7 +29,7 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
 )
-from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.families import Family, family, root_name
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -60,7 +60,16 @@ def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         "Q": (0.0, 1.5),
         **motion,
     }
-    return {name: settings[name] for name in fam.param_names}
+    if not fam.scaled:
+        return {name: settings[name] for name in fam.param_names}
+    from gpnoise.fit.ml2 import axis_ratios
+
+    logs = np.log(axis_ratios(fam, values))  # each axis' variances centred on its own scale
+    out = {}
+    for name in fam.param_names:
+        mu, sigma = settings[root_name(name)]
+        out[name] = (mu + (logs[int(name.rpartition("_")[2])] if root_name(name) != name else 0.0), sigma)
+    return out
 
 
 def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[str, PriorFactory]:
@@ -116,6 +125,7 @@ def build_model(
     kernel: str | Family = "matern32",
     priors: Mapping[str, PriorFactory] | None = None,
     system: str | None = None,
+    axes: str | None = None,
 ):
     """The PyMC model of a noise series under a kernel family (shared across axes).
 
@@ -131,7 +141,7 @@ def build_model(
     pymc.Model with one free variable per hyperparameter and a Potential "loglik".
     """
     values, times = check_series(v, t, system)
-    fam = family(kernel, system)
+    fam = family(kernel, system, axes, dims=values.shape[1])
     chosen = default_priors(fam, values, times)
     if priors is not None and hasattr(priors, "children"):  # a DataTree (itself a Mapping of groups)
         priors = calibration_priors(priors, fam.param_names)
@@ -151,14 +161,14 @@ def build_model(
 
 def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray], times, values) -> np.ndarray:
     """log p(v_t | v_<t, theta) for each draw: shape (*draw_shape, T, m)."""
-    fam = family(fam)
+    fam = family(fam, dims=np.shape(values)[1])
     stacked = np.stack([np.asarray(draws[name], dtype=float) for name in fam.param_names], axis=-1)
     flat = np.ascontiguousarray(stacked.reshape(-1, len(fam.param_names)))
     if fam.is_state_space:  # every draw in one compiled loop, in the series' own units
         scaling = scaling_for(fam, times, values)
         inputs = series_inputs(scaling.times, scaling.values)
         flat = np.ascontiguousarray(flat / scaling.factors(fam))
-        out = family_pointwise(fam.code, fam.nugget, flat, *inputs, fam.motion, MOTION_PRIOR_VAR)
+        out = family_pointwise(fam.code, fam.nugget, flat, fam.axis_index(), *inputs, fam.motion, MOTION_PRIOR_VAR)
         out = np.swapaxes(out, 1, 2)
         out = np.where(scaling.observed, out - math.log(scaling.value_scale), 0.0)
     else:
@@ -179,6 +189,7 @@ def fit_posterior(
     progressbar: bool = False,
     cores: int | None = None,
     system: str | None = None,
+    axes: str | None = None,
 ):
     """Sample the posterior over a kernel family's hyperparameters with NUTS.
 
@@ -200,6 +211,8 @@ def fit_posterior(
     system : "random_walk", "constant_velocity" or "constant_acceleration": v are measurements of
         that motion model, and the posterior is over the noise's and the motion's parameters
         together (see :func:`gpnoise.fit_ml2`)
+    axes : "shared" (default) or "scaled": one variance and white variance per axis, shape
+        parameters shared (see :func:`gpnoise.fit_ml2`); their priors centre on each axis' scale
 
     Returns
     -------
@@ -212,7 +225,7 @@ def fit_posterior(
     if sampler not in ("pymc", "nutpie"):
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
     values, times = check_series(v, t, system)
-    fam = family(kernel, system)
+    fam = family(kernel, system, axes, dims=values.shape[1])
     model = build_model(values, times, fam, priors)
     # nutpie's low-rank mass matrix follows the strong correlations of these posteriors (log variance
     # against log lengthscale, noise against motion): about half the leapfrog steps of a diagonal one.

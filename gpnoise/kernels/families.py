@@ -96,14 +96,45 @@ class Family:
     base: str | None
     nugget: bool
     system: str | None = None
+    axes: int = 0
 
     @property
-    def noise_names(self) -> tuple[str, ...]:
-        """The noise kernel's hyperparameter names."""
+    def base_noise_names(self) -> tuple[str, ...]:
+        """The noise kernel's hyperparameter names for one axis."""
         if self.base is None:
             return ("variance",)
         names = BASES[self.base].names
         return (*names, "white_variance") if self.nugget else names
+
+    @property
+    def noise_names(self) -> tuple[str, ...]:
+        """The noise model's hyperparameter names: with ``axes`` = m > 0 (the scaled model) the
+        variances are per axis, ``variance_0 .. variance_{m-1}`` (and ``white_variance_a``)."""
+        names = []
+        for name in self.base_noise_names:
+            names += [f"{name}_{a}" for a in range(self.axes)] if self.axes and name in PER_AXIS else [name]
+        return tuple(names)
+
+    @property
+    def scaled(self) -> bool:
+        """Whether each axis has its own variances (shared shape parameters)."""
+        return self.axes > 0
+
+    def axis_index(self) -> np.ndarray:
+        """(rows, P_axis) int: for each axis (one row when the axes share every parameter), the
+        positions in ``param_names`` of that axis' parameters in the order of the unscaled family."""
+        names = self.param_names
+        base = (*self.base_noise_names, *((MOTIONS[self.system][1],) if self.system else ()))
+        if not self.axes:
+            return np.arange(len(names), dtype=np.int64)[None, :]
+        return np.array([[names.index(f"{n}_{a}" if n in PER_AXIS else n) for n in base] for a in range(self.axes)],
+                        dtype=np.int64)  # fmt: skip
+
+    def axis_params(self, params: dict, axis: int = 0) -> dict:
+        """The parameters of one axis under the unscaled family's names."""
+        if not self.axes:
+            return params
+        return {n: params[f"{n}_{axis}" if n in PER_AXIS else n] for n in self.base_noise_names}
 
     @property
     def motion(self) -> int:
@@ -137,8 +168,9 @@ class Family:
         """States per axis of the noise model (0 for white or a dense family)."""
         return code_shape(self.code)[0] if self.is_state_space else 0
 
-    def covariance(self, params: dict, lags: np.ndarray) -> np.ndarray:
-        """k(lag) for S draws at once: params of shape (S,), lags (L,) -> (S, L), white part at lag 0."""
+    def covariance(self, params: dict, lags: np.ndarray, axis: int = 0) -> np.ndarray:
+        """k(lag) of ``axis`` for S draws at once: params of shape (S,), lags (L,) -> (S, L), white part at lag 0."""
+        params = self.axis_params(params, axis)
         tau = np.abs(np.asarray(lags, dtype=float))[None, :]
         if self.base is None:
             return White.covariance(tau, params["variance"][:, None])
@@ -146,11 +178,16 @@ class Family:
         colored = base.covariance(tau, **{name: params[name][:, None] for name in base.names})
         return colored + (White.covariance(tau, params["white_variance"][:, None]) if self.nugget else 0.0)
 
-    def kernel(self, params: dict[str, float]) -> Kernel:
-        """The kernel with the given hyperparameters."""
+    def kernels(self, params: dict[str, float]) -> Kernel | list[Kernel]:
+        """The kernel with the given hyperparameters; for the scaled model, a list of one per axis."""
+        return [self.kernel(params, a) for a in range(self.axes)] if self.axes else self.kernel(params)
+
+    def kernel(self, params: dict[str, float], axis: int = 0) -> Kernel:
+        """The kernel (of ``axis`` for the scaled model) with the given hyperparameters."""
         missing = [name for name in self.noise_names if name not in params]
         if missing:
             raise InputError(f"params: family {self.name!r} needs {', '.join(missing)}")
+        params = self.axis_params(params, axis)
         if self.base is None:
             return White(variance=params["variance"])
         spec = BASES[self.base]
@@ -158,17 +195,47 @@ class Family:
         return base + White(variance=params["white_variance"]) if self.nugget else base
 
 
-def family(name: str | Family, system: str | None = None) -> Family:
+#: Parameters that the scaled model gives each axis.
+PER_AXIS = ("variance", "white_variance")
+#: How the axes of a noise series share the parameters.
+AXES = ("shared", "scaled")
+SCALED_PREFIX = "scaled:"
+
+
+def root_name(name: str) -> str:
+    """A parameter's name without its axis: "variance_2" -> "variance"; others unchanged."""
+    head, _, tail = name.rpartition("_")
+    return head if head in PER_AXIS and tail.isdigit() else name
+
+
+def family(name: str | Family, system: str | None = None, axes: str | None = None, dims: int | None = None) -> Family:
     """Parse a family name such as "matern32+white"; InputError for an unknown one.
 
     ``system`` ("random_walk", "constant_velocity", "constant_acceleration") makes it a model of
-    measurements: the motion's process-noise intensity joins the parameters.
+    measurements: the motion's process-noise intensity joins the parameters. ``axes`` "scaled"
+    (or a name "scaled:<family>") gives each of the ``dims`` axes its own variances with the shape
+    parameters (lengthscale, ...) shared: k_a = variance_a rho + white_variance_a delta; "shared"
+    (the default, the paper's isotropic model) shares everything.
     """
     if system is not None and system not in MOTIONS:
         raise InputError(f"system: expected one of {', '.join(MOTIONS)}, got {system!r}")
+    if axes is not None and axes not in AXES:
+        raise InputError(f"axes: expected one of {', '.join(AXES)}, got {axes!r}")
     if isinstance(name, Family):
-        return name if system is None else replace(name, system=system)
+        fam = name if system is None else replace(name, system=system)
+        if axes == "scaled" and not fam.axes:
+            fam = family(SCALED_PREFIX + fam.name, fam.system, None, dims)
+        if fam.axes and dims is not None and dims != fam.axes:
+            raise InputError(f"kernel: {fam.name} was built for {fam.axes} axes; the series has {dims}")
+        return fam
     text = str(name).strip().lower().replace(" ", "")
+    if text.startswith(SCALED_PREFIX) or axes == "scaled":
+        if dims is None:
+            raise InputError(f"kernel: the scaled model of {name!r} needs the number of axes")
+        unscaled = family(text.removeprefix(SCALED_PREFIX), system)
+        if unscaled.base is None:
+            return replace(unscaled, name=SCALED_PREFIX + "white", axes=int(dims))
+        return replace(unscaled, name=SCALED_PREFIX + unscaled.name, axes=int(dims))
     if text == "white":
         return Family("white", None, False, system)
     base, plus, rest = text.partition("+")
