@@ -308,7 +308,7 @@ def run_case_study(
 
         start = time.perf_counter()
         for name in nuts_families or names:
-            if not family(name).is_state_space:
+            if not family(name, dims=values.shape[1]).is_state_space:
                 continue
             say(f"case study: NUTS {name} ...")
             posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed)
@@ -320,7 +320,7 @@ def run_case_study(
     # half does not leak into training through the alignment.
     held_out = fr1_xyz_error(path, align_fraction=0.5)
     posterior = None
-    if nuts and family(best).is_state_space:
+    if nuts and family(best, dims=values.shape[1]).is_state_space:
         from gpnoise.fit.posterior import fit_posterior
 
         cut = int(0.5 * held_out.t.size)

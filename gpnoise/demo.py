@@ -30,12 +30,13 @@ from gpnoise.html_report import markdown_to_html
 from gpnoise.kernels import Matern32, White
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
-                 "matern32*cosine+white")  # fmt: skip
+                 "matern32*cosine+white", "scaled:exponential+white", "scaled:exponential*cosine+white")  # fmt: skip
 #: The families the real section fits by ML-II (each also with "+white").
 REAL_FAMILIES = ("white", "exponential", "matern32", "matern52", "sho", "exponential*cosine", "matern32*cosine", "rbf")
 #: The families judged by the one-step density, the ACF check and the filter's calibration.
 CHECK_FAMILIES = ("exponential+white", "matern32+white", "sho+white", "exponential*cosine+white",
-                  "matern32*cosine+white")  # fmt: skip
+                  "matern32*cosine+white", "scaled:exponential+white", "scaled:sho+white",
+                  "scaled:exponential*cosine+white")  # fmt: skip
 
 
 class Stages:
@@ -186,34 +187,43 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
 
 
 def _checks_section(data, num_draws: int) -> str:
+    from gpnoise import data as gpnoise_data
     from gpnoise.case_study import format_model_checks, model_checks
+    from gpnoise.series import acf
 
     rows = model_checks(data, CHECK_FAMILIES, num_draws=num_draws)
     by_name = {row.family: row for row in rows}
     base = by_name["exponential+white"]
     gains = ", ".join(f"{row.family} {row.log_likelihood - base.log_likelihood:+.1f}" for row in rows[1:])
-    shapes = []  # does the fitted oscillator oscillate within its own correlation time?
+    from gpnoise.kernels.families import family
+
+    # How far below zero each fitted kernel's correlation reaches (its colored part, lags up to 10 s),
+    # against the data's own ACF minimum: an oscillator that ML-II sends to a non-oscillating limit
+    # shows ~0 here.
+    lags = np.linspace(1e-3, 10.0, 4000)
+    troughs = []
     for row in rows:
-        params = row.params
-        if "Q" in params:
-            kind = "rings" if params["Q"] > 0.5 else "is overdamped: it does not oscillate"
-            shapes.append(f"{row.family} has Q = {params['Q']:.2g} ({kind})")
-        elif "period" in params:
-            ratio = params["period"] / params["lengthscale"]
-            kind = "oscillates" if ratio < 4.0 else "decays before it turns"
-            shapes.append(f"{row.family} a period of {params['period']:.3g} s against a lengthscale of "
-                          f"{params['lengthscale']:.2g} s ({kind})")  # fmt: skip
+        fam = family(row.family, dims=3)
+        params = {name: np.array([value]) for name, value in row.params.items()}
+        colored = fam.covariance(params, lags)[0]
+        troughs.append(f"{row.family} {float(np.min(colored)) / float(colored[0]):+.3f}")
+    series = gpnoise_data.fr1_xyz_error(data)
+    data_min = np.nanmin(acf(series.error, 80)[1:], axis=0)
     return "\n".join([
         "### Oscillatory kernels, the ACF check and the filter's calibration (ML-II)",
         "",
         "The error's ACF dips below zero near 1.7 s on every axis, which no Matern can do; the SHO and the "
-        "Matern x cosine kernels can. Each family below is fitted by ML-II on the whole series (log p, and per "
+        "Matern x cosine kernels can. Its scale differs by axis too (rms about 10 / 8 / 5 mm), which the "
+        "scaled models (\"scaled:\": one variance and white variance per axis, the shape shared) follow. "
+        "Each family below is fitted by ML-II on the whole series (log p, and per "
         f"observed value), checked by the plug-in predictive ACF check over 80 lags ({num_draws} simulated "
         "series; p near 0 rejects), and used by the exact filter on the held-out half (noise fitted on the first).",
         "",
         format_model_checks(rows),
         "",
-        f"Log-likelihood against exponential+white: {gains} nats. At the optimum " + "; ".join(shapes) + ".",
+        f"Log-likelihood against exponential+white: {gains} nats. The deepest correlation each fit reaches "
+        f"(its colored part, lags to 10 s): {', '.join(troughs)}; the data's ACF reaches "
+        f"{' / '.join(f'{value:+.2f}' for value in data_min)} (x / y / z, 80 lags).",
         "",
     ])  # fmt: skip
 

@@ -128,6 +128,15 @@ def test_sho_matches_celerite2_and_dips_below_zero():
     np.testing.assert_allclose(critical(tau), Matern32(variance=1.5, lengthscale=np.sqrt(3.0) / 1.5)(tau), rtol=1e-12)
 
 
+@pytest.mark.parametrize("fam_name", list(FAMILY_CASES))
+def test_family_covariance_for_draws_equals_the_kernel(fam_name):
+    fam = family(fam_name)
+    params = FAMILY_CASES[fam_name]
+    lags = np.linspace(0.0, 12.0, 200)
+    drawn = fam.covariance({name: np.array([value, value]) for name, value in params.items()}, lags)
+    np.testing.assert_allclose(drawn[1], fam.kernel(params)(lags), rtol=1e-13, atol=1e-15)
+
+
 def simulated(fam_name: str, size: int = 300, axes: int = 2, seed: int = 3):
     fam = family(fam_name)
     params = FAMILY_CASES[fam_name]

@@ -66,7 +66,7 @@ BASES: dict[str, Base] = {
         ("variance", "w0", "Q"),
         SHO_CODE,
         lambda variance, w0, Q: SHO(S0=variance / (w0 * Q), w0=w0, Q=Q),
-        sho_covariance,
+        lambda tau, variance, w0, Q: sho_covariance(tau, variance, w0, Q),
     ),
     "exponential*cosine": _cosine_product(Exponential),
     "matern12*cosine": _cosine_product(Exponential),
