@@ -237,6 +237,21 @@ def model_checks(
     return rows
 
 
+def correlation_trough(row: ModelCheck, max_lag_s: float = 10.0) -> float:
+    """The lowest correlation a fitted family's colored part reaches over lags up to ``max_lag_s``
+    (about 0 for a fit whose oscillation ML-II sent to a non-oscillating limit)."""
+    fam = family(row.family, dims=3)
+    lags = np.linspace(1e-3, max_lag_s, 4000)
+    colored = fam.covariance({name: np.array([value]) for name, value in row.params.items()}, lags)[0]
+    return float(np.min(colored)) / float(colored[0])
+
+
+def acf_dips(series: ErrorSeries, max_lag: int = 80) -> tuple[np.ndarray, np.ndarray]:
+    """(depth (3,), lag in seconds (3,)) of the error's sample ACF minimum per axis over ``max_lag`` lags."""
+    values = acf(series.error, max_lag)[1:]
+    return np.nanmin(values, axis=0), (np.nanargmin(values, axis=0) + 1) * float(np.median(np.diff(series.t)))
+
+
 def format_model_checks(rows: Sequence[ModelCheck], level: float = 0.05) -> str:
     """A Markdown table of :func:`model_checks` and a verdict on the ACF check at ``level``."""
     lines = [

@@ -188,32 +188,22 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
 
 def _checks_section(data, num_draws: int) -> str:
     from gpnoise import data as gpnoise_data
-    from gpnoise.case_study import format_model_checks, model_checks
-    from gpnoise.series import acf
+    from gpnoise.case_study import acf_dips, correlation_trough, format_model_checks, model_checks
 
     rows = model_checks(data, CHECK_FAMILIES, num_draws=num_draws)
     by_name = {row.family: row for row in rows}
     base = by_name["exponential+white"]
     gains = ", ".join(f"{row.family} {row.log_likelihood - base.log_likelihood:+.1f}" for row in rows[1:])
-    from gpnoise.kernels.families import family
-
-    # How far below zero each fitted kernel's correlation reaches (its colored part, lags up to 10 s),
-    # against the data's own ACF minimum: an oscillator that ML-II sends to a non-oscillating limit
-    # shows ~0 here.
-    lags = np.linspace(1e-3, 10.0, 4000)
-    troughs = []
-    for row in rows:
-        fam = family(row.family, dims=3)
-        params = {name: np.array([value]) for name, value in row.params.items()}
-        colored = fam.covariance(params, lags)[0]
-        troughs.append(f"{row.family} {float(np.min(colored)) / float(colored[0]):+.3f}")
     series = gpnoise_data.fr1_xyz_error(data)
-    data_min = np.nanmin(acf(series.error, 80)[1:], axis=0)
+    data_min, dip_s = acf_dips(series)
+    troughs = [f"{row.family} {correlation_trough(row):+.3f}" for row in rows]
+    rms_mm = 1e3 * np.sqrt(np.nanmean(series.error**2, axis=0))
     return "\n".join([
         "### Oscillatory kernels, the ACF check and the filter's calibration (ML-II)",
         "",
-        "The error's ACF dips below zero near 1.7 s on every axis, which no Matern can do; the SHO and the "
-        "Matern x cosine kernels can. Its scale differs by axis too (rms about 10 / 8 / 5 mm), which the "
+        f"The error's ACF dips below zero, deepest at {' / '.join(f'{s:.2f}' for s in dip_s)} s (x / y / z), which "
+        "no Matern can do; the SHO and the Matern x cosine kernels can. Its scale differs by axis too (rms "
+        f"{' / '.join(f'{r:.1f}' for r in rms_mm)} mm), which the "
         "scaled models (\"scaled:\": one variance and white variance per axis, the shape shared) follow. "
         "Each family below is fitted by ML-II on the whole series (log p, and per "
         f"observed value), checked by the plug-in predictive ACF check over 80 lags ({num_draws} simulated "

@@ -16,6 +16,8 @@ def test_readme_python_blocks_run():
         exec(compile(block, str(README), "exec"), namespace)
     assert namespace["exact"].mean.shape == (500, 2)
     assert namespace["smoothed"].mean.shape == (500, 2)
+    assert namespace["ringing"].log_likelihood > namespace["damped"].log_likelihood + 100  # "hundreds of nats"
+    assert {"variance_0", "variance_1", "lengthscale"} <= set(namespace["per_axis"].params)
     assert namespace["draws"].mean.shape == (1200, 500, 2)  # 4 chains x 300 draws of the posterior
     assert namespace["mix"].mean.shape == (500, 2)
     assert set(namespace["dataset"].dims) >= {"chain", "draw", "time", "state"}
