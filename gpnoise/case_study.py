@@ -279,12 +279,14 @@ def run_case_study(
     seed: int = 0,
     report: Callable[[str], None] | None = None,
     nuts_families: Sequence[str] | None = None,
+    sampler: str = "pymc",
 ) -> CaseStudy:
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
     ``families`` are fitted as given and with a white nugget ("+white"); NUTS is run for the
     state-space families among them, or for ``nuts_families`` when given (RBF's dense
-    likelihood would take tens of minutes under NUTS: ML-II only).
+    likelihood would take tens of minutes under NUTS: ML-II only), with ``sampler`` ("pymc" or
+    "nutpie", see :func:`gpnoise.fit_posterior`).
     """
     import warnings
 
@@ -326,7 +328,8 @@ def run_case_study(
             if not family(name, dims=values.shape[1]).is_state_space:
                 continue
             say(f"case study: NUTS {name} ...")
-            posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed)
+            posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
+                                             sampler=sampler)  # fmt: skip
         timings["nuts"] = time.perf_counter() - start
         nuts_table = az.compare(posteriors, round_to="none")
     best = str(table.index[0])
@@ -340,7 +343,7 @@ def run_case_study(
 
         cut = int(0.5 * held_out.t.size)
         train = (held_out.error[:cut], held_out.t[:cut])
-        posterior = fit_posterior(*train, best, draws=draws, tune=tune, chains=4, random_seed=seed)
+        posterior = fit_posterior(*train, best, draws=draws, tune=tune, chains=4, random_seed=seed, sampler=sampler)
     filtering, accel_var = real_noise_filtering(held_out, best, posterior, split=0.5, report=say)
     timings["filtering"] = time.perf_counter() - start
     return CaseStudy(

@@ -31,6 +31,9 @@ from gpnoise.kernels import Matern32, White
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
                  "matern32*cosine+white", "scaled:exponential+white", "scaled:exponential*cosine+white")  # fmt: skip
+#: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
+#: took 42 leapfrog steps per draw against nutpie's 10 (fr1_xyz, 2 chains x 600, one run).
+DEMO_SAMPLER = "nutpie"
 #: The families the real section fits by ML-II (each also with "+white").
 REAL_FAMILIES = ("white", "exponential", "matern32", "matern52", "sho", "exponential*cosine", "matern32*cosine", "rbf")
 #: The families judged by the one-step density, the ACF check and the filter's calibration.
@@ -177,6 +180,7 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
             tune=draws,
             nuts_families=NUTS_FAMILIES,
             report=stages.say,
+            sampler=DEMO_SAMPLER,
         )
     with stages("real data: figures and tables"):
         text = _real_figures(out, study)
@@ -337,7 +341,7 @@ def _real_figures(out: Path, study) -> str:
     ]
     if study.comparison_nuts is not None:
         lines += [
-            "### Kernel comparison (NUTS, PSIS-LOO over one-step predictive densities)",
+            f"### Kernel comparison (NUTS by {DEMO_SAMPLER}, PSIS-LOO over one-step predictive densities)",
             "",
             format_comparison(study.comparison_nuts),
             "",
