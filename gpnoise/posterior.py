@@ -221,7 +221,7 @@ def _draws_from_params(params: object, fam: Family, num_draws: int | None, rng) 
     return flat, chain, draw
 
 
-def _draws_family(system: object, kernel: str | Family, params: object, dims: int) -> Family:
+def _draws_family(system: object, kernel: str | Family, params: object, dims: int | None) -> Family:
     """The family of the draws, with the motion model when they come from a measurement fit."""
     fitted = params.attrs.get("gpnoise_system") if hasattr(params, "attrs") else None
     named = system if isinstance(system, str) else None
@@ -298,7 +298,11 @@ def filter_draws(
     check_choice("method", method, DRAW_METHODS)
     if params is None:
         raise InputError("params: give a dict of draws or a fit_posterior DataTree")
-    fam = _draws_family(system, kernel, params, np.shape(z)[1] if np.ndim(z) == 2 else 1)
+    try:  # the scaled model's axes, read before z is checked (a ragged z is refused by that check)
+        dims = np.shape(z)[1] if np.ndim(z) == 2 else 1
+    except ValueError:
+        dims = None
+    fam = _draws_family(system, kernel, params, dims)
     if fam.system is None:
         system = check_system(system)
         z = check_measurements(z, system.measurement_dim)
