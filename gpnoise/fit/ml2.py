@@ -20,7 +20,7 @@ import scipy.optimize
 from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import Family, family, root_name
+from gpnoise.kernels.families import Family, axis_of, family, root_name
 from gpnoise.series import acf
 
 
@@ -61,16 +61,24 @@ class ML2Result:
     log_pred: np.ndarray
 
 
+def _pooled_acf(values: np.ndarray, min_steps: int) -> np.ndarray | None:
+    """The sample ACF pooled over axes by their sums of squares (constant axes weigh 0), lags
+    0..min(T - 1, 2000); None for fewer than ``min_steps`` steps or no variation at all."""
+    weights = np.nansum((values - np.nanmean(values, axis=0)) ** 2, axis=0)
+    if values.shape[0] < min_steps or not np.sum(weights) > 0:
+        return None
+    max_lag = min(values.shape[0] - 1, 2000)
+    return np.nan_to_num(acf(values, max_lag)) @ weights / np.sum(weights)
+
+
 def _autocorrelation_time(values: np.ndarray, times: np.ndarray) -> float:
     """Time at which the pooled sample autocorrelation first drops below 1/e (a lengthscale guess)."""
     spacing = float(np.median(np.diff(times))) if times.size > 1 else 1.0
-    weights = np.nansum((values - np.nanmean(values, axis=0)) ** 2, axis=0)
-    if values.shape[0] < 3 or not np.sum(weights) > 0:
+    pooled = _pooled_acf(values, 3)
+    if pooled is None:
         return spacing
-    max_lag = min(values.shape[0] - 1, 2000)
-    pooled = np.nan_to_num(acf(values, max_lag)) @ weights / np.sum(weights)  # constant axes weigh 0
     below = np.flatnonzero(pooled[1:] < math.exp(-1.0))
-    return (int(below[0]) + 1 if below.size else max_lag) * spacing
+    return (int(below[0]) + 1 if below.size else pooled.size - 1) * spacing
 
 
 def motion_guesses(fam: Family, values: np.ndarray, times: np.ndarray) -> tuple[float, float]:
@@ -87,13 +95,9 @@ def motion_guesses(fam: Family, values: np.ndarray, times: np.ndarray) -> tuple[
 def _oscillation_period(values: np.ndarray, times: np.ndarray, tau: float) -> float:
     """Twice the lag of the pooled sample ACF's deepest dip below zero (a period guess; 4 tau if none)."""
     spacing = float(np.median(np.diff(times))) if times.size > 1 else 1.0
-    if values.shape[0] < 4:
+    pooled = _pooled_acf(values, 4)
+    if pooled is None:
         return 4.0 * tau
-    max_lag = min(values.shape[0] - 1, 2000)
-    weights = np.nansum((values - np.nanmean(values, axis=0)) ** 2, axis=0)
-    if not np.sum(weights) > 0:
-        return 4.0 * tau
-    pooled = np.nan_to_num(acf(values, max_lag)) @ weights / np.sum(weights)
     lag = int(np.argmin(pooled[1:])) + 1
     return 2.0 * lag * spacing if pooled[lag] < 0 else 4.0 * tau
 
@@ -114,8 +118,8 @@ def per_name(fam: Family, shared: dict, values: np.ndarray) -> np.ndarray:
     ratios = axis_ratios(fam, values) if fam.scaled else None
     out = []
     for name in fam.param_names:
-        root = root_name(name)
-        out.append(shared[root] * (ratios[int(name.rpartition("_")[2])] if root != name else 1.0))
+        axis = axis_of(name)
+        out.append(shared[root_name(name)] * (ratios[axis] if axis is not None else 1.0))
     return np.array(out)
 
 

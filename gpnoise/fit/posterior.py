@@ -29,7 +29,7 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
 )
-from gpnoise.kernels.families import Family, family, root_name
+from gpnoise.kernels.families import Family, axis_of, family, root_name
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -68,7 +68,8 @@ def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
     out = {}
     for name in fam.param_names:
         mu, sigma = settings[root_name(name)]
-        out[name] = (mu + (logs[int(name.rpartition("_")[2])] if root_name(name) != name else 0.0), sigma)
+        axis = axis_of(name)
+        out[name] = (mu + (logs[axis] if axis is not None else 0.0), sigma)
     return out
 
 

@@ -208,6 +208,11 @@ def root_name(name: str) -> str:
     return head if head in PER_AXIS and tail.isdigit() else name
 
 
+def axis_of(name: str) -> int | None:
+    """The axis of a scaled model's per-axis parameter ("variance_2" -> 2); None for a shared one."""
+    return int(name.rpartition("_")[2]) if root_name(name) != name else None
+
+
 def family(name: str | Family, system: str | None = None, axes: str | None = None, dims: int | None = None) -> Family:
     """Parse a family name such as "matern32+white"; InputError for an unknown one.
 

@@ -570,8 +570,6 @@ def _matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, 
 SHO_CODE = 3
 EXP_COSINE_CODE = 4
 MATERN32_COSINE_CODE = 5
-#: State dimension and number of base parameters (white excluded) of each code.
-CODE_DIM = {-1: 0, 0: 1, 1: 2, 2: 3, SHO_CODE: 2, EXP_COSINE_CODE: 2, MATERN32_COSINE_CODE: 4}
 
 
 @njit(cache=True, error_model="numpy")
