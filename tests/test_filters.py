@@ -353,7 +353,6 @@ def scalar():
         ({"noise": [Matern32(), Matern32()]}, r"noise: expected a Kernel or a list of 1"),
         ({"noise": "matern32"}, r"noise: expected a Kernel"),
         ({"method": "magic"}, r"method: expected one of"),
-        ({"noise": RBF()}, r"no exact state-space form"),
         ({"method": "paper", "window": 0}, r"window: expected an integer N >= 1"),
         ({"method": "ar"}, r"window: the 'ar' method needs"),
         ({"method": "exact", "window": 3}, r"window: only the 'paper', 'paper_conditioned', 'ar' methods"),

@@ -21,7 +21,7 @@ FAMILY_PARAMS = {
     "matern32+white": [1.0, 3.0, 0.1],
     "matern52": [0.8, 2.5],
     "matern52+white": [0.8, 2.5, 0.05],
-    "rbf+white": [1.0, 2.0, 0.1],
+    "dense:rbf+white": [1.0, 2.0, 0.1],
     "rationalquadratic+white": [1.0, 2.0, 0.7, 0.1],
 }
 

@@ -110,11 +110,11 @@ def test_gram_is_positive_semidefinite_and_symmetric(name):
 
 
 @pytest.mark.parametrize("name", OTHER_KERNELS)
-def test_kernels_without_state_space_say_so(name):
+def test_kernels_without_exact_state_space_say_so_and_give_a_labelled_approximation(name):
     kernel = OTHER_KERNELS[name]
     assert not kernel.has_state_space
-    with pytest.raises(InputError, match="no exact state-space form"):
-        kernel.state_space()
+    form = kernel.state_space()
+    assert not form.is_exact and form.approximation.error <= form.approximation.tol == 1e-4
 
 
 def test_values_match_scikit_learn():

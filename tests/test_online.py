@@ -90,9 +90,15 @@ def test_a_failed_step_names_the_cause_and_keeps_the_state():
     assert no_white.t == 0.0
 
 
-def test_online_needs_state_space_kernels():
-    with pytest.raises(InputError, match="no exact state-space form"):
-        OnlineFilter(gpnoise.random_walk(1.0, 1), RBF(1.0, 1.0))
+def test_online_filter_takes_an_rbf_through_its_approximate_form_as_the_augmented_filter_does():
+    times = np.arange(1.0, 21.0)
+    z = np.sin(times)[:, None]
+    system = gpnoise.random_walk(1.0, 1)
+    online = OnlineFilter(system, RBF(1.0, 1.0) + White(0.1), t0=0.0)
+    for t, row in zip(times, z, strict=True):
+        online.step(t, row)
+    batch = gpnoise.filter(system, z, times, noise=RBF(1.0, 1.0) + White(0.1), method="augmented")
+    np.testing.assert_allclose(online.mean, batch.mean[-1], rtol=1e-7, atol=1e-10)  # one step at a time: other rounding
 
 
 def test_a_filterpy_loop_over_to_filterpy_equals_the_augmented_filter():

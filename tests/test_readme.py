@@ -18,6 +18,10 @@ def test_readme_python_blocks_run():
     assert namespace["smoothed"].mean.shape == (500, 2)
     assert namespace["ringing"].log_likelihood > namespace["damped"].log_likelihood + 100  # "hundreds of nats"
     assert {"variance_0", "variance_1", "lengthscale"} <= set(namespace["per_axis"].params)
+    assert namespace["form"].approximation.order == 9 and namespace["form"].approximation.error <= 1e-4
+    assert (
+        namespace["seasonal"].approximation.error <= 1e-2 and "resonators" in namespace["seasonal"].approximation.method
+    )
     assert namespace["draws"].mean.shape == (1200, 500, 2)  # 4 chains x 300 draws of the posterior
     assert namespace["mix"].mean.shape == (500, 2)
     assert set(namespace["dataset"].dims) >= {"chain", "draw", "time", "state"}

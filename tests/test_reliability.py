@@ -341,7 +341,7 @@ def test_dense_requests_past_the_memory_available_are_refused_before_allocating(
     with pytest.raises(InputError, match=r"dense exact filter at T = 20000 .* needs about \d+(\.\d+)? GiB"):
         gpnoise.filter(system, np.zeros(20_000), noise=NOISE, method="exact")
     with pytest.raises(InputError, match="rbf likelihood on T = 100000 points"):
-        gpnoise.fit_ml2(np.random.default_rng(0).standard_normal(100_000), kernel="rbf")
+        gpnoise.fit_ml2(np.random.default_rng(0).standard_normal(100_000), kernel="dense:rbf")
 
 
 def test_the_paper_filter_with_full_history_warns_of_its_cost():

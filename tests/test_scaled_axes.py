@@ -31,9 +31,9 @@ def scaled_series(base: str = "exponential+white", size: int = 300, seed: int = 
     return fam, params, times, values
 
 
-@pytest.mark.parametrize("base", ["exponential+white", "matern32+white", "sho+white", "rbf+white"])
+@pytest.mark.parametrize("base", ["exponential+white", "matern32+white", "sho+white", "dense:rbf+white"])
 def test_scaled_likelihood_equals_the_dense_reference_axis_by_axis(base):
-    fam, params, times, values = scaled_series(base, size=150 if base.startswith("rbf") else 300)
+    fam, params, times, values = scaled_series(base, size=150 if "rbf" in base else 300)
     theta = np.array([params[n] for n in fam.param_names])
     total, grad, log_pred = family_log_likelihood(fam, theta, times, values)
     dense = dense_log_likelihood(values, times, fam.kernels(params))

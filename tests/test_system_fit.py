@@ -189,8 +189,8 @@ def test_fit_many_and_the_cli_take_a_system(tmp_path, capsys):
 def test_system_input_errors():
     with pytest.raises(InputError, match="system: expected one of random_walk"):
         family("white", "bicycle")
-    with pytest.raises(InputError, match="needs a state-space family; rbf has none"):
-        family("rbf", "constant_velocity")
+    with pytest.raises(InputError, match="needs a state-space family; rationalquadratic has none"):
+        family("rationalquadratic", "constant_velocity")
     t = np.arange(10.0)
     with pytest.raises(InputError, match="z: every observed value is constant"):
         gpnoise.fit_ml2(np.ones((10, 1)), t, "white", system="random_walk")

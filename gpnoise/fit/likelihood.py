@@ -93,7 +93,8 @@ def one_step_predictive(v: object, t: object = None, kernel: Kernel | None = Non
     values, times = check_series(v, t)
     if not isinstance(kernel, Kernel):
         raise InputError(f"kernel: expected a gpnoise kernel, got {shown(kernel)}")
-    kernel.state_space()  # InputError for a kernel without an exact state-space form
+    if not kernel.has_state_space:  # its log densities must sum to log_likelihood's, which is dense here
+        raise InputError(f"kernel: {kernel!r} has no exact state-space form; its one-step predictive needs one")
     moments = _series_moments(kernel, series_classes(times), values, keep=1)
     if np.any(moments.failed):
         raise InputError("kernel: the innovation variance is not positive; the kernel needs a white part here")
@@ -361,7 +362,7 @@ class Scaling(NamedTuple):
         """
         square = self.value_scale**2
         units = {"variance": square, "white_variance": square, "lengthscale": self.time_scale, "alpha": 1.0,
-                 "period": self.time_scale, "w0": 1.0 / self.time_scale, "Q": 1.0,
+                 "gamma": 1.0, "period": self.time_scale, "w0": 1.0 / self.time_scale, "Q": 1.0,
                  "position_var": square / self.time_scale, "accel_var": square / self.time_scale**3,
                  "jerk_var": square / self.time_scale**5}  # fmt: skip
         return np.array([units[root_name(name)] for name in fam.param_names])

@@ -20,7 +20,9 @@ import scipy.optimize
 from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.kernels import Kernel
+from gpnoise.kernels.approximations import periodic_gamma_max
 from gpnoise.kernels.families import Family, axis_of, family, root_name
+from gpnoise.kernels.state_space import DEFAULT_TOL, PERIODIC_HARMONICS
 from gpnoise.series import acf
 
 
@@ -144,7 +146,8 @@ def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts
     period = _oscillation_period(values, times, tau) if {"period", "w0"} & set(fam.param_names) else 1.0
     starts = []
     for i, factor in enumerate(factors):
-        point = {"variance": variance, "lengthscale": tau * factor, "alpha": 1.0, "white_variance": 0.1 * variance,
+        point = {"variance": variance, "lengthscale": tau * factor, "alpha": 1.0, "gamma": 1.0,
+                 "white_variance": 0.1 * variance,
                  "period": period, "w0": 2.0 * math.pi / period,
                  "Q": 1.0 if i == 0 else max(math.pi * tau * factor / period, 0.05)}  # fmt: skip
         if fam.system:
@@ -171,6 +174,7 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
         "variance": (variance * 1e-8, variance * 1e4),
         "lengthscale": (min_gap * 1e-2, span * 1e3),
         "alpha": (1e-3, 1e3),
+        "gamma": (1e-2, periodic_gamma_max(PERIODIC_HARMONICS, DEFAULT_TOL)),  # where the resonators hold
         "period": (min_gap * 1e-1, span * 1e2),
         "w0": (2.0 * math.pi / (span * 1e2), 2.0 * math.pi / (min_gap * 1e-1)),
         "Q": (1e-3, 1e4),

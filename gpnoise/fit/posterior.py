@@ -55,6 +55,7 @@ def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         "lengthscale": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "white_variance": (math.log(0.01 * variance), 3.0),
         "alpha": (0.0, 1.0),
+        "gamma": (0.0, 1.0),
         "period": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "w0": (math.log(2.0 * math.pi) - 0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "Q": (0.0, 1.5),
@@ -82,7 +83,8 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
       one near-duplicate timestamp cannot pull the prior to tiny lengthscales): shorter is
       indistinguishable from white noise, longer is drift.
     - white_variance: median 1% of the sample variance, sigma 3.
-    - alpha (rational quadratic): median 1, sigma 1.
+    - alpha (rational quadratic): median 1, sigma 1; gamma (periodic, exp(-gamma sin^2)): median 1
+      (MacKay lengthscale 1.4), sigma 1.
     - period (Matern x cosine): as the lengthscale; w0 (SHO) as 2 pi / period; Q (SHO): median 1,
       sigma 1.5 (95% between 0.05, heavily damped, and 19, ringing).
     - From measurements (a family with a system): "the sample variance" is half the variance of

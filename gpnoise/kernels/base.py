@@ -61,15 +61,19 @@ class Kernel:
 
     @property
     def has_state_space(self) -> bool:
-        """Whether the kernel has an exact finite-dimensional state-space form."""
+        """Whether the kernel has an exact finite-dimensional state-space form (approximate forms of
+        the others come from ``state_space(tol)``)."""
         try:
             _cached_form(self)
         except NotImplementedError:
             return False
         return True
 
-    def state_space(self) -> StateSpaceForm:
-        """The exact state-space form; raises InputError for kernels that have none.
+    def state_space(self, tol: float | None = None) -> StateSpaceForm:
+        """The state-space form: the exact one when the kernel has it (``tol`` is then unused), else an
+        approximation within ``tol`` (default 1e-4) of max |k_form(tau) - k(tau)| / k(0), labelled
+        in ``form.approximation`` with its order and measured error (RBF, periodic, rational quadratic,
+        and sums and products with them: :mod:`gpnoise.kernels.approximations`).
 
         Kernels are immutable and forms read-only, so a form is built once per distinct kernel
         (building a sum's costs about 0.3 ms, which an online filter would pay on every new gap).
@@ -77,7 +81,17 @@ class Kernel:
         try:
             return _cached_form(self)
         except NotImplementedError:
-            raise InputError(f"{self!r} has no exact state-space form; use method='exact', 'paper' or 'ar'") from None
+            pass
+        from gpnoise.kernels.approximations import check_tol
+
+        try:
+            return _cached_approximation(self, check_tol(tol))
+        except NotImplementedError:
+            raise InputError(f"{self!r} has no state-space form; use method='exact', 'paper' or 'ar'") from None
+
+    def _approximate_form(self, tol: float) -> StateSpaceForm:
+        """The form with approximations (each within ``tol``) where no exact one exists."""
+        return self._state_space()
 
     def split_white(self) -> tuple[float, Kernel | None]:
         """Split into (white variance, colored kernel or None): k = w delta + colored."""
@@ -114,6 +128,13 @@ def _cached_form(kernel: Kernel) -> StateSpaceForm:
     return kernel._state_space()
 
 
+@lru_cache(maxsize=256)
+def _cached_approximation(kernel: Kernel, tol: float) -> StateSpaceForm:
+    from gpnoise.kernels.approximations import measured
+
+    return measured(kernel._approximate_form(tol), kernel)
+
+
 @dataclass(frozen=True, repr=False)
 class Sum(Kernel):
     """k(tau) = sum_i k_i(tau); state-space form: the terms' states stacked block-diagonally."""
@@ -134,6 +155,9 @@ class Sum(Kernel):
 
     def _state_space(self) -> StateSpaceForm:
         return block_diagonal([term._state_space() for term in self.terms])
+
+    def _approximate_form(self, tol: float) -> StateSpaceForm:
+        return block_diagonal([term._approximate_form(tol) for term in self.terms])
 
     def split_white(self) -> tuple[float, Kernel | None]:
         parts = [term.split_white() for term in self.terms]
@@ -162,7 +186,12 @@ class Scaled(Kernel):
         return self.scale * self.base._evaluate(tau)
 
     def _state_space(self) -> StateSpaceForm:
-        form = self.base._state_space()
+        return self._scaled(self.base._state_space())
+
+    def _approximate_form(self, tol: float) -> StateSpaceForm:
+        return self._scaled(self.base._approximate_form(tol))
+
+    def _scaled(self, form: StateSpaceForm) -> StateSpaceForm:
         return StateSpaceForm(
             drift=form.drift,
             diffusion=self.scale * form.diffusion,
@@ -170,6 +199,7 @@ class Scaled(Kernel):
             observation=form.observation,
             white_variance=self.scale * form.white_variance,
             blocks=form.blocks,
+            approximation=form.approximation,
         )
 
     def split_white(self) -> tuple[float, Kernel | None]:
@@ -192,6 +222,9 @@ class Product(Kernel):
 
     def _state_space(self) -> StateSpaceForm:
         return kronecker(self.left._state_space(), self.right._state_space())
+
+    def _approximate_form(self, tol: float) -> StateSpaceForm:
+        return kronecker(self.left._approximate_form(tol), self.right._approximate_form(tol))
 
     def split_white(self) -> tuple[float, Kernel | None]:
         # (w1 delta + c1)(w2 delta + c2) = delta (w1 w2 + w1 c2(0) + w2 c1(0)) + c1 c2

@@ -1,9 +1,13 @@
 """Kernel families the fitting layer knows: names, parameters, and how to build the kernel.
 
 A family name is a base kernel, optionally with a white nugget: "matern32", "matern32+white",
-"exponential+white", "sho+white", "matern32*cosine", "rbf", "white", ... Parameters are named
+"exponential+white", "sho+white", "matern32*cosine", "rbf", "periodic", "quasiperiodic", "white", ...
+The RBF, periodic and quasi-periodic families' O(T) likelihoods are approximations (labelled in
+:attr:`Family.approximation`); "dense:rbf+white" selects the exact dense likelihood. Parameters are named
 ``variance`` (k(0) of the base kernel), ``lengthscale``, ``alpha`` (rational quadratic),
-``period`` (the cosine of "exponential*cosine" and "matern32*cosine"), ``w0`` and ``Q`` (the SHO's
+``period`` (the cosine of "exponential*cosine" and "matern32*cosine", and the periodic kernel's),
+``gamma`` (the periodic kernel exp(-gamma sin^2(pi tau / period)); MacKay's lengthscale is
+sqrt(2 / gamma)), ``w0`` and ``Q`` (the SHO's
 undamped angular frequency and quality factor, as in celerite2; its S0 = variance / (w0 Q)), and
 ``white_variance`` (the nugget); the "white" family has only ``variance``.
 """
@@ -23,10 +27,22 @@ from gpnoise.kernels import (
     Kernel,
     Matern32,
     Matern52,
+    Periodic,
     RationalQuadratic,
     White,
 )
-from gpnoise.kernels.state_space import EXP_COSINE_CODE, MATERN32_COSINE_CODE, MOTIONS, SHO_CODE, code_shape
+from gpnoise.kernels.state_space import (
+    EXP_COSINE_CODE,
+    MATERN32_COSINE_CODE,
+    MOTIONS,
+    PERIODIC_CODE,
+    PERIODIC_HARMONICS,
+    QUASIPERIODIC_CODE,
+    RBF_CODE,
+    RBF_FIT_ORDER,
+    SHO_CODE,
+    code_shape,
+)
 from gpnoise.kernels.stationary import sho_covariance
 
 
@@ -43,6 +59,7 @@ class Base:
     code: int | None
     kernel: object
     covariance: object
+    approximation: str | None = None
 
 
 def _cosine_product(cls: type[Kernel]) -> Base:
@@ -52,8 +69,23 @@ def _cosine_product(cls: type[Kernel]) -> Base:
                 * Cosine.covariance(tau, period))  # fmt: skip
 
 
-def _plain(cls: type[Kernel], code: int | None, names=("variance", "lengthscale")) -> Base:
-    return Base(names, code, cls, cls.covariance)
+def _plain(cls: type[Kernel], code: int | None, names=("variance", "lengthscale"), approximation=None) -> Base:
+    return Base(names, code, cls, cls.covariance, approximation)
+
+
+def _periodic_covariance(tau, variance, gamma, period, lengthscale=np.inf):
+    return variance * np.exp(-gamma * np.sin(np.pi * tau / period) ** 2 - tau / lengthscale)
+
+
+def _periodic(decay: bool) -> Base:
+    names = ("variance", "gamma", "period", "lengthscale") if decay else ("variance", "gamma", "period")
+
+    def kernel(variance, gamma, period, lengthscale=None):
+        periodic = Periodic(variance, float(np.sqrt(2.0 / gamma)), period)
+        return periodic * Exponential(1.0, lengthscale) if decay else periodic
+
+    label = f"{PERIODIC_HARMONICS} resonators" + (" times an exponential" if decay else "")
+    return Base(names, QUASIPERIODIC_CODE if decay else PERIODIC_CODE, kernel, _periodic_covariance, label)
 
 
 #: Base kernels by name; ``code`` selects the O(T) likelihood (None: dense).
@@ -71,11 +103,17 @@ BASES: dict[str, Base] = {
     "exponential*cosine": _cosine_product(Exponential),
     "matern12*cosine": _cosine_product(Exponential),
     "matern32*cosine": _cosine_product(Matern32),
-    "rbf": _plain(RBF, None),
+    "rbf": _plain(RBF, RBF_CODE, approximation=f"[2/{RBF_FIT_ORDER}] Pade spectral form"),
+    "periodic": _periodic(False),
+    "quasiperiodic": _periodic(True),
+    "periodic*exponential": _periodic(True),
     "rationalquadratic": _plain(RationalQuadratic, None, ("variance", "lengthscale", "alpha")),
 }
 #: Alternative spellings and their canonical names.
-ALIASES = {"matern12": "exponential", "matern12*cosine": "exponential*cosine"}
+ALIASES = {"matern12": "exponential", "matern12*cosine": "exponential*cosine", "periodic*exponential": "quasiperiodic"}
+#: Bases whose dense (exact, O(T^3)) likelihood "dense:<family>" selects instead of the approximation.
+DENSE_BASES = ("rbf", "rationalquadratic")
+DENSE_PREFIX = "dense:"
 
 
 @dataclass(frozen=True)
@@ -97,6 +135,15 @@ class Family:
     nugget: bool
     system: str | None = None
     axes: int = 0
+    dense: bool = False
+
+    @property
+    def approximation(self) -> str | None:
+        """How the O(T) likelihood approximates the kernel (None: exact, or the dense likelihood)."""
+        if self.base is None or self.dense:
+            return None
+        label = BASES[self.base].approximation
+        return None if label is None else f"{self.base}: {label}"
 
     @property
     def base_noise_names(self) -> tuple[str, ...]:
@@ -157,7 +204,7 @@ class Family:
         -3/2 times cosine (:func:`gpnoise.kernels.state_space.family_model`); None for a dense likelihood."""
         if self.base is None:
             return -1
-        return BASES[self.base].code
+        return None if self.dense else BASES[self.base].code
 
     @property
     def is_state_space(self) -> bool:
@@ -234,6 +281,15 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
             raise InputError(f"kernel: {fam.name} was built for {fam.axes} axes; the series has {dims}")
         return fam
     text = str(name).strip().lower().replace(" ", "")
+    if DENSE_PREFIX in text:
+        unprefixed = text.replace(DENSE_PREFIX, "", 1)
+        fam = family(unprefixed, system, axes, dims)
+        if fam.base not in DENSE_BASES:
+            raise InputError(f"kernel: {DENSE_PREFIX!r} selects the dense likelihood of {', '.join(DENSE_BASES)}, "
+                             f"not of {name!r}")  # fmt: skip
+        if system is not None:
+            raise InputError(f"kernel: fitting from measurements needs a state-space family; {name!r} is dense")
+        return replace(fam, name=text, dense=True)
     if text.startswith(SCALED_PREFIX) or axes == "scaled":
         if dims is None:
             raise InputError(f"kernel: the scaled model of {name!r} needs the number of axes")

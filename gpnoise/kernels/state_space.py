@@ -566,10 +566,220 @@ def _matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, 
                     dtrans[2, u, r1, c0], dtrans[2, u, r1, c1] = am * cos * rate, -am * sin * rate
 
 
+# --- approximate state-space forms: RBF (spectral Pade), periodic (resonator series) ---------------
+
+
+def _pade_exp_neg(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The [m/n] Pade approximant of e^{-x}: (numerator (m+1,), denominator (n+1,)), coefficients from x^0 up.
+
+    Closed form (Baker & Graves-Morris, "Pade approximants", sec. 1.2): for e^z, P_j = (m+n-j)! m! /
+    ((m+n)! j! (m-j)!) and Q_j = (m+n-j)! n! / ((m+n)! j! (n-j)!) (-1)^j; here z = -x.
+    """
+    f = math.factorial
+    num = np.array([f(m + n - j) * f(m) / (f(m + n) * f(j) * f(m - j)) * (-1.0) ** j for j in range(m + 1)])
+    den = np.array([f(m + n - j) * f(n) / (f(m + n) * f(j) * f(n - j)) for j in range(n + 1)])
+    return num, den
+
+
+def _stable_factor(coeffs_x: np.ndarray) -> np.ndarray:
+    """Monic b(s) (coefficients from s^0 up) with its roots in the left half-plane and |b(i w)|^2
+    proportional to p(w^2 / 2), p given by ``coeffs_x`` (x^0 up), positive for x >= 0."""
+    degree = coeffs_x.size - 1
+    in_s = np.zeros(2 * degree + 1)
+    in_s[::2] = coeffs_x * (-0.5) ** np.arange(degree + 1)  # x = w^2 / 2 = -s^2 / 2
+    roots = np.roots(in_s[::-1])
+    stable = roots[roots.real < 0.0]
+    if stable.size != degree:
+        raise ValueError("the spectral polynomial has roots on the imaginary axis")
+    return np.real(np.poly(stable))[::-1].copy()
+
+
+def balanced_form(drift: np.ndarray, diffusion: np.ndarray, observation: np.ndarray):
+    """(F, W, h) of the same process in coordinates where P_inf = I, scaled to k(0) = 1.
+
+    With P_inf = L L^T the state L^{-1} s has identity covariance; a companion form's P_inf spans
+    many decades (cond ~1e8 at order 9), the balanced one none, so the core's covariances stay well
+    conditioned."""
+    p = scipy.linalg.solve_continuous_lyapunov(drift, -diffusion)
+    chol = np.linalg.cholesky(0.5 * (p + p.T))
+    inv = np.linalg.inv(chol)
+    f = inv @ drift @ chol
+    h = observation @ chol
+    variance = float(h @ h)
+    w = -(f + f.T)  # F I + I F^T + W = 0
+    return np.ascontiguousarray(f), np.ascontiguousarray(w), h / math.sqrt(variance)
+
+
+#: State dimensions the spectral RBF approximation is offered at.
+RBF_ORDERS = range(3, 13)
+
+
+def rbf_unit_form(order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The RBF k(tau) = exp(-tau^2 / 2) (unit variance, lengthscale 1) approximated by a state of
+    ``order`` dimensions: S(w) = sqrt(2 pi) e^{-w^2/2} with e^{-x} (x = w^2 / 2) replaced by its
+    [2/order] Pade approximant, spectrally factorised (Hartikainen & Sarkka 2010 use the Taylor
+    series of e^{x}, the [0/order] approximant; the [2/order] one reaches 1e-4 at order 9 against 11),
+    renormalised to k(0) = 1 and balanced (P_inf = I). Returns F, W (order, order), h (order,).
+    """
+    num, den = _pade_exp_neg(2, order)
+    a = _stable_factor(den)
+    b = _stable_factor(num)
+    drift = np.zeros((order, order))
+    drift[:-1, 1:] = np.eye(order - 1)
+    drift[-1] = -a[:-1]
+    diffusion = np.zeros((order, order))
+    diffusion[-1, -1] = 1.0
+    observation = np.zeros(order)
+    observation[: b.size] = b  # v = b(d/dt) x with a(d/dt) x = white noise
+    return balanced_form(drift, diffusion, observation)
+
+
+@njit(cache=True, error_model="numpy")
+def unit_scaled_model(f, w, variance, lengthscale, gaps, trans, proc, dtrans, dproc, with_grad):
+    """A process whose form in time units of its lengthscale is fixed (F, W with P_inf = I):
+    A(dt) = A_1(dt / l), Q(dt) = variance Q_1(dt / l), P_inf = variance I, by the general series.
+
+    Derivatives (slot 0 variance, 1 lengthscale) from d A_1(u) / du = F A_1 and d Q_1 / du = A_1 W A_1^T
+    at u = dt / l, du / dl = -u / l. Shapes: trans, proc (U, d, d); dtrans, dproc (2, U, d, d).
+    """
+    d = f.shape[0]
+    unique = gaps.shape[0]
+    u = gaps / lengthscale
+    none = np.zeros((0, d, d))
+    empty = np.zeros((0, unique, d, d))
+    a = np.empty((unique, d, d))
+    q = np.empty((unique, d, d))
+    discretise_series(f, w, np.ones(d), none, none, u, a, q, empty, empty, False)
+    for k in range(unique):
+        trans[k] = a[k]
+        proc[k] = variance * q[k]
+        if with_grad:
+            rate = -u[k] / lengthscale
+            dtrans[1, k] = rate * _mm(f, a[k])
+            dproc[0, k] = q[k]
+            dproc[1, k] = (variance * rate) * _mmt(_mm(a[k], w), a[k])
+
+
+@njit(cache=True, error_model="numpy")
+def periodic_weights(x, harmonics, weights, dweights):
+    """Weights of the resonator series e^{x (cos theta - 1)} ~ sum_{j<=J} c_j cos(j theta) and d/dx.
+
+    c_0 = I_0(x) e^{-x}, c_j = 2 I_j(x) e^{-x} (the modified Bessel functions), renormalised over
+    j <= J = ``harmonics`` so they sum to 1 (the truncated kernel keeps k(0)). I_j e^{-x} come from
+    Miller's backward recurrence I_{j-1} = I_{j+1} + (2 j / x) I_j normalised by I_0 + 2 sum I_j = e^x,
+    which is stable for every x > 0; d(I_j e^{-x})/dx = (I_{j-1} + I_{j+1}) / 2 e^{-x} - I_j e^{-x}.
+    Source: Solin & Sarkka (2014), "Explicit link between periodic covariance functions and state
+    space models". Shapes: weights, dweights (J + 1,).
+    """
+    top = harmonics + 30 + int(12.0 * math.sqrt(x))
+    ive = np.zeros(top + 2)
+    ive[top] = 1.0
+    for j in range(top, 0, -1):
+        ive[j - 1] = ive[j + 1] + (2.0 * j / x) * ive[j]
+        if ive[j - 1] > 1e200:  # rescale; the normalisation below removes the factor
+            for i in range(j - 1, top + 2):
+                ive[i] *= 1e-200
+    total = ive[0]
+    for j in range(1, top + 1):
+        total += 2.0 * ive[j]
+    for j in range(top + 2):
+        ive[j] /= total
+    c_sum = 0.0
+    dc_sum = 0.0
+    c = np.zeros(harmonics + 1)
+    dc = np.zeros(harmonics + 1)
+    for j in range(harmonics + 1):
+        below = ive[1] if j == 0 else ive[j - 1]
+        factor = 1.0 if j == 0 else 2.0
+        c[j] = factor * ive[j]
+        dc[j] = factor * (0.5 * (below + ive[j + 1]) - ive[j])
+        c_sum += c[j]
+        dc_sum += dc[j]
+    for j in range(harmonics + 1):
+        weights[j] = c[j] / c_sum
+        dweights[j] = dc[j] / c_sum - c[j] * dc_sum / (c_sum * c_sum)
+
+
+@njit(cache=True, error_model="numpy")
+def periodic_model(harmonics, variance, gamma, period, lengthscale, gaps, trans, proc, h, p0, dtrans, dproc, dp0,
+                   with_grad):  # fmt: skip
+    """The periodic kernel variance exp(-gamma sin^2(pi tau / period)) by J = ``harmonics`` resonators,
+    times exp(-tau / lengthscale) when ``lengthscale`` is finite (the quasi-periodic kernel).
+
+    State: c_0 (one coordinate), then (a_j, b_j) per harmonic j, rotating at j omega (omega = 2 pi /
+    period) and, with a decay, each coordinate an Ornstein-Uhlenbeck process of that lengthscale:
+    A_j = e^{-dt/l} R(j omega dt), Q_j = variance w_j (1 - e^{-2 dt/l}) I (zero without decay),
+    P_inf = variance diag(w_j), h picks the first coordinate of each (w_j: :func:`periodic_weights` at
+    x = gamma / 2). MacKay's lengthscale l_p is gamma = 2 / l_p^2. Derivative slots: variance, gamma,
+    period, lengthscale. Shapes: trans, proc (U, d, d), d = 2 J + 1; dtrans, dproc (4, U, d, d).
+    """
+    weights = np.zeros(harmonics + 1)
+    dweights = np.zeros(harmonics + 1)
+    periodic_weights(0.5 * gamma, harmonics, weights, dweights)
+    omega = 2.0 * math.pi / period
+    decays = lengthscale < np.inf
+    for j in range(harmonics + 1):
+        first = 0 if j == 0 else 2 * j - 1
+        size = 1 if j == 0 else 2
+        h[first] = 1.0
+        for c in range(size):
+            p0[first + c, first + c] = variance * weights[j]
+            dp0[0, first + c, first + c] = weights[j]
+            dp0[1, first + c, first + c] = 0.5 * variance * dweights[j]
+    for k in range(gaps.shape[0]):
+        dt = gaps[k]
+        envelope = math.exp(-dt / lengthscale) if decays else 1.0
+        spread = _expm1_neg(2.0 * dt / lengthscale) if decays else 0.0  # 1 - e^{-2 dt / l}
+        dspread = -2.0 * dt / lengthscale**2 * math.exp(-2.0 * dt / lengthscale) if decays else 0.0
+        for j in range(harmonics + 1):
+            first = 0 if j == 0 else 2 * j - 1
+            size = 1 if j == 0 else 2
+            cos, sin = math.cos(j * omega * dt), math.sin(j * omega * dt)
+            if size == 1:
+                trans[k, first, first] = envelope
+            else:
+                trans[k, first, first], trans[k, first, first + 1] = envelope * cos, -envelope * sin
+                trans[k, first + 1, first], trans[k, first + 1, first + 1] = envelope * sin, envelope * cos
+            for c in range(size):
+                proc[k, first + c, first + c] = variance * weights[j] * spread
+            if with_grad:
+                rate = -j * omega * dt / period  # d (j omega dt) / d period
+                for c in range(size):
+                    dproc[0, k, first + c, first + c] = weights[j] * spread
+                    dproc[1, k, first + c, first + c] = 0.5 * variance * dweights[j] * spread
+                    if decays:
+                        dproc[3, k, first + c, first + c] = variance * weights[j] * dspread
+                if size == 2:
+                    dtrans[2, k, first, first], dtrans[2, k, first, first + 1] = (
+                        -envelope * sin * rate,
+                        -envelope * cos * rate,
+                    )
+                    dtrans[2, k, first + 1, first], dtrans[2, k, first + 1, first + 1] = (
+                        envelope * cos * rate,
+                        -envelope * sin * rate,
+                    )
+                if decays:
+                    for r in range(size):
+                        for c in range(size):
+                            dtrans[3, k, first + r, first + c] = trans[k, first + r, first + c] * dt / lengthscale**2
+
+
 #: Compiled codes of the fitting families' noise models: -1 white, 0..2 Matern-1/2..5/2, then these.
 SHO_CODE = 3
 EXP_COSINE_CODE = 4
 MATERN32_COSINE_CODE = 5
+#: Approximate forms (labelled so wherever they appear): the RBF at RBF_FIT_ORDER states, the periodic
+#: kernel and the periodic times an exponential (quasi-periodic) at PERIODIC_HARMONICS resonators.
+RBF_CODE = 6
+PERIODIC_CODE = 7
+QUASIPERIODIC_CODE = 8
+#: Default error budget of an approximate form: max |k_approx(tau) - k(tau)| / k(0).
+DEFAULT_TOL = 1e-4
+#: The fitting families' orders, chosen for DEFAULT_TOL: the RBF's over every lengthscale (the error is
+#: scale free); the periodic's for gamma up to PERIODIC_GAMMA_MAX (the error grows with gamma).
+RBF_FIT_ORDER = 9
+PERIODIC_HARMONICS = 7
+_RBF_F, _RBF_W, _RBF_H = rbf_unit_form(RBF_FIT_ORDER)
 
 
 @njit(cache=True, error_model="numpy")
@@ -581,7 +791,11 @@ def code_shape(code):
         return code + 1, 2
     if code == 3:
         return 2, 3
-    return 2 * (code - 3), 3
+    if code <= 5:
+        return 2 * (code - 3), 3
+    if code == RBF_CODE:
+        return RBF_FIT_ORDER, 2
+    return 2 * PERIODIC_HARMONICS + 1, 3 if code == PERIODIC_CODE else 4
 
 
 @njit(cache=True, error_model="numpy")
@@ -589,7 +803,9 @@ def family_model(code, nugget, params, gaps, with_grad):
     """The noise model of a fitting family with its sensitivities in ``params``.
 
     ``code``: -1 white (params (variance,)); 0..2 Matern-(code + 1/2) (variance, lengthscale); 3 the
-    SHO (variance, w0, Q); 4, 5 Matern-1/2, -3/2 times cosine (variance, lengthscale, period); each
+    SHO (variance, w0, Q); 4, 5 Matern-1/2, -3/2 times cosine (variance, lengthscale, period); the approximate
+    forms 6 RBF (variance, lengthscale), 7 periodic (variance, gamma, period), 8 quasi-periodic (variance,
+    gamma, period, lengthscale); each
     followed by white_variance when ``nugget``.
 
     Returns transition, process_cov (1, U, d, d), measurement (1, 1, d), measurement_cov
@@ -629,11 +845,27 @@ def family_model(code, nugget, params, gaps, with_grad):
         for g in range(3):
             dp0[0, g] = dp[g]
         varies[1] = varies[2] = True
-    else:
+    elif code <= MATERN32_COSINE_CODE:
         _matern_cosine(code - 4, params[0], params[1], params[2], gaps, trans[0], proc[0], p0[0], dtrans[0],
                        dproc[0], dp0[0], with_grad)  # fmt: skip
         varies[1] = varies[2] = True
-    h[0, 0, 0] = 1.0
+    elif code == RBF_CODE:
+        unit_scaled_model(_RBF_F, _RBF_W, params[0], params[1], gaps, trans[0], proc[0], dtrans[0], dproc[0],
+                          with_grad)  # fmt: skip
+        for i in range(d):
+            p0[0, i, i] = params[0]
+            dp0[0, 0, i, i] = 1.0
+            h[0, 0, i] = _RBF_H[i]
+        varies[1] = True
+    else:
+        decay = params[3] if code == QUASIPERIODIC_CODE else np.inf
+        periodic_model(PERIODIC_HARMONICS, params[0], params[1], params[2], decay, gaps, trans[0], proc[0], h[0, 0],
+                       p0[0], dtrans[0], dproc[0], dp0[0], with_grad)  # fmt: skip
+        varies[2] = True
+        if code == QUASIPERIODIC_CODE:
+            varies[3] = True
+    if code < RBF_CODE:
+        h[0, 0, 0] = 1.0
     if nugget:
         r[0, 0, 0] = params[base]
         dr[0, base, 0, 0] = 1.0
@@ -727,6 +959,31 @@ class Block:
 
 
 @dataclass(frozen=True)
+class Approximation:
+    """How an approximate state-space form departs from its kernel.
+
+    Attributes
+    ----------
+    method : str
+        What was approximated and how, e.g. "RBF: [2/10] Pade spectral form".
+    order : int
+        The form's state dimension.
+    error : float
+        The achieved max |k_form(tau) - k(tau)| / k(0), over ``lags`` (NaN until measured).
+    tol : float
+        The error budget the order was chosen for.
+    lags : float
+        The error was measured on 2001 lags spanning [0, lags] (10 lengthscales, or three periods).
+    """
+
+    method: str
+    order: int
+    error: float
+    tol: float
+    lags: float
+
+
+@dataclass(frozen=True)
 class StateSpaceForm:
     """Continuous-time state-space form of a kernel, with a state of dimension d.
 
@@ -745,6 +1002,8 @@ class StateSpaceForm:
     blocks : tuple of Block
         The lambda-shifted nilpotent diagonal blocks that partition the state (empty: none
         known, the general series with doubling is used).
+    approximation : Approximation or None
+        None for an exact form; else the approximation and its measured error.
     """
 
     drift: np.ndarray
@@ -753,6 +1012,12 @@ class StateSpaceForm:
     observation: np.ndarray
     white_variance: float = 0.0
     blocks: tuple[Block, ...] = ()
+    approximation: Approximation | None = None
+
+    @property
+    def is_exact(self) -> bool:
+        """Whether the form is the kernel's exact one (not an approximation)."""
+        return self.approximation is None
 
     def __post_init__(self) -> None:
         for name in ("drift", "diffusion", "stationary_cov"):
@@ -877,7 +1142,18 @@ def block_diagonal(forms: list[StateSpaceForm]) -> StateSpaceForm:
         observation=np.concatenate([f.observation for f in forms]),
         white_variance=sum(f.white_variance for f in forms),
         blocks=tuple(blocks),
+        approximation=combined_approximation([f.approximation for f in forms]),
     )
+
+
+def combined_approximation(parts: list[Approximation | None]) -> Approximation | None:
+    """The label of a sum's or product's form: its parts' methods, the error still to be measured."""
+    known = [part for part in parts if part is not None]
+    if not known:
+        return None
+    methods = "; ".join(dict.fromkeys(part.method for part in known))
+    return Approximation(methods, sum(part.order for part in known), math.nan, max(part.tol for part in known),
+                         max(part.lags for part in known))  # fmt: skip
 
 
 def _block_form(form: StateSpaceForm, block: Block) -> StateSpaceForm:
@@ -927,5 +1203,6 @@ def kronecker(left: StateSpaceForm, right: StateSpaceForm) -> StateSpaceForm:
             pairs.append(_kron_colored(_block_form(left, a), _block_form(right, b), block))
     product = pairs[0] if len(pairs) == 1 else block_diagonal(pairs)
     return StateSpaceForm(
-        product.drift, product.diffusion, product.stationary_cov, product.observation, white, product.blocks
-    )
+        product.drift, product.diffusion, product.stationary_cov, product.observation, white, product.blocks,
+        combined_approximation([left.approximation, right.approximation]),
+    )  # fmt: skip

@@ -120,7 +120,8 @@ class RBF(_Leaf):
     """Squared exponential: k(tau) = variance exp(-tau^2 / (2 l^2)).
 
     The paper prints this without the minus sign. Infinitely smooth; no finite exact
-    state-space form (use the exact, paper or AR-window filters).
+    state-space form: ``state_space(tol)`` gives a spectral (Pade) approximation, labelled, and the
+    exact, paper and AR-window filters take the kernel itself.
     """
 
     variance: float = 1.0
@@ -131,10 +132,19 @@ class RBF(_Leaf):
         """k(tau) for parameters that may be arrays (broadcast against tau)."""
         return variance * np.exp(-0.5 * (tau / lengthscale) ** 2)
 
+    def _approximate_form(self, tol: float) -> StateSpaceForm:
+        from gpnoise.kernels.approximations import approximate_rbf
+
+        return approximate_rbf(self, tol)
+
 
 @dataclass(frozen=True)
 class Periodic(_Leaf):
-    """Periodic (MacKay): k(tau) = variance exp(-2 sin^2(pi tau / period) / l^2)."""
+    """Periodic (MacKay): k(tau) = variance exp(-2 sin^2(pi tau / period) / l^2) (l dimensionless).
+
+    No finite exact state-space form: ``state_space(tol)`` gives the truncated resonator series
+    (Solin & Sarkka 2014), labelled; times a Matern it is the quasi-periodic kernel.
+    """
 
     variance: float = 1.0
     lengthscale: float = 1.0
@@ -144,6 +154,11 @@ class Periodic(_Leaf):
     def covariance(tau: np.ndarray, variance, lengthscale, period) -> np.ndarray:
         """k(tau) for parameters that may be arrays (broadcast against tau)."""
         return variance * np.exp(-2.0 * np.sin(np.pi * tau / period) ** 2 / lengthscale**2)
+
+    def _approximate_form(self, tol: float) -> StateSpaceForm:
+        from gpnoise.kernels.approximations import approximate_periodic
+
+        return approximate_periodic(self, tol)
 
 
 @dataclass(frozen=True)
@@ -158,6 +173,11 @@ class RationalQuadratic(_Leaf):
     def covariance(tau: np.ndarray, variance, lengthscale, alpha) -> np.ndarray:
         """k(tau) for parameters that may be arrays (broadcast against tau)."""
         return variance * (1.0 + tau**2 / (2.0 * alpha * lengthscale**2)) ** (-alpha)
+
+    def _approximate_form(self, tol: float) -> StateSpaceForm:
+        from gpnoise.kernels.approximations import approximate_rational_quadratic
+
+        return approximate_rational_quadratic(self, tol)
 
 
 def sho_covariance(tau: np.ndarray, variance, w0, quality) -> np.ndarray:
