@@ -27,7 +27,15 @@ from gpnoise._arrays import as_float_array, read_only
 from gpnoise.errors import InputError
 from gpnoise.filters.api import check_finite, check_window
 from gpnoise.filters.kalman import Moments, kalman
-from gpnoise.filters.model import ar_noise, assemble, family_noise, step_classes, white_noise
+from gpnoise.filters.model import (
+    NoiseBlock,
+    ar_noise,
+    assemble,
+    coregional_noise,
+    family_noise,
+    step_classes,
+    white_noise,
+)
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.fit.likelihood import measurement_system
@@ -348,6 +356,17 @@ def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, 
         sign = 1 if method == "paper" else -1
         return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags, axis), window, size, sign)
     classes = step_classes(system, times)
+    if fam.coregional:  # one joint block over the axes per draw
+        if method != "augmented":
+            raise InputError(f"method: coregionalised noise propagates through 'augmented', not {method!r}")
+        joint = [coregional_noise(fam.kernels({name: float(values[s]) for name, values in chunk.items()}), classes)
+                 for s in range(size)]  # fmt: skip
+        block = NoiseBlock(*(np.concatenate([getattr(b, name) for b in joint]) for name in NoiseBlock._fields[:3]),
+                           joint[0].observation, np.concatenate([b.white_variance for b in joint]))  # fmt: skip
+        moments = kalman(assemble(system, classes, [block], scale), z[None], keep=system.state_dim, parallel=True)
+        if np.any(moments.failed):
+            raise InputError("params: for some draws the innovation covariance became singular")
+        return moments
     unscaled = dataclasses.replace(fam, axes=0)  # each axis' noise under the unscaled family's names
     blocks = []
     for axis in range(m if fam.scaled else 1):

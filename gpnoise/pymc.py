@@ -41,8 +41,10 @@ from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
     check_series,
+    coregional_inputs,
     family_log_likelihood,
     family_loglik_axes,
+    icm_loglik,
     scaling_for,
     series_inputs,
 )
@@ -131,14 +133,21 @@ def _numba_family_loglik(op, node=None, **kwargs):
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
             return generate_fallback_impl(op, node, **kwargs)
-    nugget, motion, index = op.family.nugget, op.family.motion, op.family.axis_index()
-    scaling = scaling_for(op.family, op.times, op.values)  # the same units as family_log_likelihood
-    factors, offset = scaling.factors(op.family), scaling.log_offset
-    gaps, gap, z = series_inputs(scaling.times, scaling.values)
+    fam = op.family
+    nugget, motion, index = fam.nugget, fam.motion, fam.axis_index()
+    scaling = scaling_for(fam, op.times, op.values)  # the same units as family_log_likelihood
+    factors, offset = scaling.factors(fam), scaling.log_offset
+    if fam.coregional:
+        gaps, gap, z = coregional_inputs(scaling.times, scaling.values)
+    else:
+        gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
     def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
-        total, grad, _ = family_loglik_axes(code, nugget, params / factors, index, gaps, gap, z, True, motion,
-                                            MOTION_PRIOR_VAR)  # fmt: skip
+        if fam.coregional:  # the joint filter over the axes
+            total, grad, _ = icm_loglik(code, nugget, params / factors, fam.axes, gaps, gap, z, True)
+        else:
+            total, grad, _ = family_loglik_axes(code, nugget, params / factors, index, gaps, gap, z, True, motion,
+                                                MOTION_PRIOR_VAR)  # fmt: skip
         if not np.isfinite(total) or not np.all(np.isfinite(grad)):
             return -np.inf, np.zeros(params.shape[0])
         return float(total - offset), np.ascontiguousarray(grad / factors)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import numpy as np
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -18,6 +20,7 @@ def test_readme_python_blocks_run():
     assert namespace["smoothed"].mean.shape == (500, 2)
     assert namespace["ringing"].log_likelihood > namespace["damped"].log_likelihood + 100  # "hundreds of nats"
     assert {"variance_0", "variance_1", "lengthscale"} <= set(namespace["per_axis"].params)
+    np.testing.assert_allclose(namespace["icm_b"], namespace["b"], rtol=0.3)  # 400 points recover B
     assert namespace["form"].approximation.order == 9 and namespace["form"].approximation.error <= 1e-4
     assert (
         namespace["seasonal"].approximation.error <= 1e-2 and "resonators" in namespace["seasonal"].approximation.method

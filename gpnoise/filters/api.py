@@ -236,6 +236,8 @@ def filter(  # noqa: A001 - the public name the design asks for
     """
     check_choice("method", method, METHODS)
     system, z, times, kernels = _checked(system, z, t, noise)
+    if method != "augmented" and not all(isinstance(kernel, Kernel) for kernel in kernels):
+        raise InputError(f"method: Coregional noise runs through the 'augmented' filter, not {method!r}")
     window = check_window(method, window)
     check_cost(method, system, z, window)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause

@@ -87,7 +87,11 @@ def series_classes(times: np.ndarray) -> StepClasses:
 
 
 def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
-    """The exact discretisation of a kernel's state-space form (S = 1)."""
+    """The exact discretisation of a kernel's state-space form (S = 1); a Coregional's joint block."""
+    from gpnoise.kernels.coregional import Coregional
+
+    if isinstance(kernel, Coregional):
+        return coregional_noise(kernel, classes)
     form = kernel.state_space()
     transition, process_cov = form.transition(classes.gaps)
     return NoiseBlock(
@@ -97,6 +101,21 @@ def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
         np.array(form.observation),
         np.array([form.white_variance]),
     )
+
+
+def coregional_noise(noise, classes: StepClasses) -> NoiseBlock:
+    """The joint noise block of m correlated axes (:class:`gpnoise.kernels.Coregional`, S = 1): in the
+    state (L (x) I) s, A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1, observation I (x) h (m, m d),
+    white_variance the measurement covariance (1, m, m) = B w + diag(white), w the kernel's white part."""
+    form = noise.kernel.state_space()
+    a1, q1 = form.transition(classes.gaps)
+    eye = np.eye(noise.axes)
+    transition = np.stack([np.kron(eye, a) for a in a1])
+    process_cov = np.stack([np.kron(noise.B, q) for q in q1])
+    initial = np.kron(noise.B, form.stationary_cov)
+    observation = np.kron(eye, np.asarray(form.observation)[None, :])
+    white = form.white_variance * noise.B + np.diag(noise.white)
+    return NoiseBlock(transition[None], process_cov[None], initial[None], observation, white[None])
 
 
 def white_noise(variance: np.ndarray, classes: StepClasses) -> NoiseBlock:
@@ -180,8 +199,8 @@ def assemble(
     if F.shape[0] != classes.gaps.size:  # a constant discrete system on per-gap noise classes
         F, Q = np.broadcast_to(F, (classes.gaps.size, n, n)), np.broadcast_to(Q, (classes.gaps.size, n, n))
     m = system.measurement_dim
-    size = max([block.white_variance.size for block in blocks] + [np.size(process_scale)])
-    dims = [block.observation.size for block in blocks]
+    size = max([block.transition.shape[0] for block in blocks] + [np.size(process_scale)])
+    dims = [block.observation.shape[-1] for block in blocks]
     total = n + sum(dims)
     unique = classes.gaps.size
     transition = np.zeros((size, unique, total, total))
@@ -194,6 +213,14 @@ def assemble(
     prior_cov[:, :n, :n] = system.P0
     measurement_cov = np.zeros((size, m, m))
     offset = n
+    if len(blocks) == 1 and blocks[0].observation.ndim == 2:  # one joint block over every axis
+        block = blocks[0]
+        transition[:, :, n:, n:] = block.transition
+        process_cov[:, :, n:, n:] = block.process_cov
+        measurement[:, :, n:] = block.observation
+        prior_cov[:, n:, n:] = block.initial_cov
+        measurement_cov[:] = block.white_variance
+        blocks, dims = [], []
     for axis, (block, d) in enumerate(zip(blocks, dims, strict=True)):
         part = slice(offset, offset + d)
         transition[:, :, part, part] = block.transition

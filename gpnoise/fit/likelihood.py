@@ -31,7 +31,7 @@ from gpnoise.filters.kalman import Model, kalman, kalman_serial
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family, root_name
-from gpnoise.kernels.state_space import family_model, motion_family_model
+from gpnoise.kernels.state_space import family_model, icm_model, motion_family_model
 from gpnoise.system import ContinuousLinear, constant_acceleration, constant_velocity, random_walk
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
@@ -335,6 +335,54 @@ def family_pointwise(code, nugget, draws, index, gaps, gap, z, motion=0, prior_v
     return out
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def icm_loglik(code, nugget, params, m, gaps, gap, z, with_grad):
+    """log p(z) and its gradient under the coregionalised model (:func:`icm_model`): z (1, T, m) holds
+    the m axes of one series, filtered jointly (one m-axis measurement a step, any axes missing).
+
+    Returns total, grad (P,), log_pred (T,) (joint over the axes observed at each step); -inf where
+    the parameters are impossible."""
+    for value in params:
+        if not (value > 0.0 and value < np.inf):
+            return -np.inf, np.zeros(params.shape[0]), np.zeros(z.shape[1])
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = icm_model(code, nugget, params, m, gaps, with_grad)
+    num = params.shape[0]
+    size = p0.shape[1]
+    cov = p0.copy()
+    dcov = dp0.copy()
+    batch = (np.zeros((1, 1, size)), cov, trans, proc, gap, h, r, z, np.zeros(1, dtype=np.int64),
+             np.zeros(1, dtype=np.int64), np.zeros((1, 1, num, size)), dcov, dtrans, dproc, dr, varies)  # fmt: skip
+    out = kalman_serial(batch, with_grad, 0)
+    if out[2][0] != 0:
+        return -np.inf, np.zeros(num), np.zeros(z.shape[1])
+    return out[0][0, 0].sum(), out[1][0].copy(), out[0][0, 0].copy()
+
+
+@njit(cache=True, error_model="numpy")
+def icm_pointwise(code, nugget, draws, m, gaps, gap, z):
+    """log p(z_{t,a} | z_{t,<a}, z_<t) for S draws (S, P): shape (S, T, m), -inf rows where impossible.
+
+    Each step is split into m sub-steps a zero gap apart (A = I, Q = 0), sub-step a observing axis a
+    only: the core's one-step densities are then the sequential conditionals, which sum to the joint
+    and, for independent axes, equal the per-axis densities of the shared and scaled models, so
+    pointwise comparisons (PSIS-LOO) use the same units for every model."""
+    steps = z.shape[1]
+    sub_gaps = np.concatenate((gaps, np.zeros(1)))
+    sub_gap = np.empty(steps * m, dtype=np.int64)
+    sub_z = np.full((1, steps * m, m), np.nan)
+    for k in range(steps):
+        for a in range(m):
+            sub_gap[k * m + a] = gap[k] if a == 0 else gaps.shape[0]
+            sub_z[0, k * m + a, a] = z[0, k, a]
+    out = np.empty((draws.shape[0], steps, m))
+    for s in range(draws.shape[0]):
+        total, _, log_pred = icm_loglik(code, nugget, draws[s], m, sub_gaps, sub_gap, sub_z, False)
+        out[s] = log_pred.reshape(steps, m)
+        if not np.isfinite(total):
+            out[s] = -np.inf
+    return out
+
+
 #: Series RMS values whose square (a variance) is a normal double with room for the fit's bounds.
 VALUE_SCALE_RANGE = (1e-150, 1e150)
 
@@ -362,7 +410,7 @@ class Scaling(NamedTuple):
         """
         square = self.value_scale**2
         units = {"variance": square, "white_variance": square, "lengthscale": self.time_scale, "alpha": 1.0,
-                 "gamma": 1.0, "period": self.time_scale, "w0": 1.0 / self.time_scale, "Q": 1.0,
+                 "gamma": 1.0, "cpc_odds": 1.0, "period": self.time_scale, "w0": 1.0 / self.time_scale, "Q": 1.0,
                  "position_var": square / self.time_scale, "accel_var": square / self.time_scale**3,
                  "jerk_var": square / self.time_scale**5}  # fmt: skip
         return np.array([units[root_name(name)] for name in fam.param_names])
@@ -467,11 +515,34 @@ def family_log_likelihood(
     return total - scaling.log_offset, grad / factors, log_pred
 
 
+def coregional_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(class gaps (U,), gap index (T,), z (1, T, m)) for :func:`icm_loglik`: the axes filtered jointly."""
+    gaps, gap, _ = series_inputs(times, values)
+    return gaps, gap, np.ascontiguousarray(values, dtype=float)[None]
+
+
+def _coregional_log_likelihood(fam: Family, params: np.ndarray, times, values, with_grad: bool):
+    """The coregionalised family (its own units): total and gradient from the joint filter, log_pred
+    (T, m) the sequential conditionals log p(v_{t,a} | v_{t,<a}, v_<t) (:func:`icm_pointwise`)."""
+    gaps, gap, z = coregional_inputs(times, values)
+    pointwise = icm_pointwise(fam.code, fam.nugget, params[None], fam.axes, gaps, gap, z)[0]
+    grad = np.zeros(params.size)
+    if with_grad:
+        total, grad, _ = icm_loglik(fam.code, fam.nugget, params, fam.axes, gaps, gap, z, True)
+    else:
+        total = float(pointwise.sum())
+    if not np.isfinite(total):
+        return -np.inf, np.zeros(params.size), np.full(values.shape, -np.inf)
+    return float(total), grad, np.where(np.isnan(values), 0.0, pointwise)
+
+
 def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, values: np.ndarray, with_grad: bool):
     """:func:`family_log_likelihood` on a series in its own units."""
     code = fam.code
     log_pred = np.zeros(values.shape)
     grad = np.zeros(params.size)
+    if fam.coregional:
+        return _coregional_log_likelihood(fam, params, times, values, with_grad)
     if code is None:
         # Dense: axes with the same missing pattern (and parameters) share one factorisation.
         masks = ~np.isnan(values)

@@ -21,7 +21,7 @@ from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarnin
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.approximations import periodic_gamma_max
-from gpnoise.kernels.families import Family, axis_of, family, root_name
+from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, root_name
 from gpnoise.kernels.state_space import DEFAULT_TOL, PERIODIC_HARMONICS
 from gpnoise.series import acf
 
@@ -114,14 +114,38 @@ def axis_ratios(fam: Family, values: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(ratios) & (ratios > 0), ratios, 1.0)
 
 
+def sample_cpc_odds(values: np.ndarray) -> dict[str, float]:
+    """The coregionalised model's start: the odds (1 + z) / (1 - z) of the canonical partial correlations
+    z of the series' sample correlation (over the times where every axis is observed), z clipped to
+    +-0.9; 1 (z = 0) where too few times are complete."""
+    m = values.shape[1]
+    complete = values[np.all(~np.isnan(values), axis=1)]
+    corr = np.corrcoef(complete.T) if complete.shape[0] > m + 2 else np.eye(m)
+    try:
+        chol = np.linalg.cholesky(corr + 1e-9 * np.eye(m))
+    except np.linalg.LinAlgError:
+        chol = np.eye(m)
+    out = {}
+    for i in range(1, m):
+        used = 0.0
+        for j in range(i):
+            z = float(np.clip(chol[i, j] / math.sqrt(max(1.0 - used, 1e-12)), -0.9, 0.9))
+            used += chol[i, j] ** 2
+            out[f"{CPC_ROOT}_{i}_{j}"] = (1.0 + z) / (1.0 - z)
+    return out
+
+
 def per_name(fam: Family, shared: dict, values: np.ndarray) -> np.ndarray:
     """A parameter vector in ``fam.param_names`` order from values by root name; the scaled model's
-    per-axis variances are the shared value times :func:`axis_ratios`."""
+    per-axis variances are the shared value times :func:`axis_ratios`; the coregionalised model's
+    correlations start at the sample ones (:func:`sample_cpc_odds`)."""
     ratios = axis_ratios(fam, values) if fam.scaled else None
+    odds = sample_cpc_odds(values) if fam.coregional else {}
     out = []
     for name in fam.param_names:
         axis = axis_of(name)
-        out.append(shared[root_name(name)] * (ratios[axis] if axis is not None else 1.0))
+        value = odds[name] if name in odds else shared[root_name(name)]
+        out.append(value * (ratios[axis] if axis is not None else 1.0))
     return np.array(out)
 
 
@@ -175,6 +199,7 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
         "lengthscale": (min_gap * 1e-2, span * 1e3),
         "alpha": (1e-3, 1e3),
         "gamma": (1e-2, periodic_gamma_max(PERIODIC_HARMONICS, DEFAULT_TOL)),  # where the resonators hold
+        "cpc_odds": (1e-3, 1e3),  # partial correlations within +-0.998
         "period": (min_gap * 1e-1, span * 1e2),
         "w0": (2.0 * math.pi / (span * 1e2), 2.0 * math.pi / (min_gap * 1e-1)),
         "Q": (1e-3, 1e4),

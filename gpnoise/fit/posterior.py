@@ -24,12 +24,14 @@ from gpnoise.errors import InputError, shown
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
     check_series,
+    coregional_inputs,
     family_log_likelihood,
     family_pointwise,
+    icm_pointwise,
     scaling_for,
     series_inputs,
 )
-from gpnoise.kernels.families import Family, axis_of, family, root_name
+from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, root_name
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -56,6 +58,7 @@ def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         "white_variance": (math.log(0.01 * variance), 3.0),
         "alpha": (0.0, 1.0),
         "gamma": (0.0, 1.0),
+        "cpc_odds": (0.0, 1.0),
         "period": (0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "w0": (math.log(2.0 * math.pi) - 0.5 * (math.log(gap) + math.log(span)), log_ratio / 4.0),
         "Q": (0.0, 1.5),
@@ -83,6 +86,8 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
       one near-duplicate timestamp cannot pull the prior to tiny lengthscales): shorter is
       indistinguishable from white noise, longer is drift.
     - white_variance: median 1% of the sample variance, sigma 3.
+    - cpc_odds_i_j (coregionalised): an LKJ(2) prior on the correlation matrix (:func:`lkj_priors`);
+      MAP and Laplace use LogNormal(0, 1) on the odds (a normal prior on 2 atanh of each partial correlation).
     - alpha (rational quadratic): median 1, sigma 1; gamma (periodic, exp(-gamma sin^2)): median 1
       (MacKay lengthscale 1.4), sigma 1.
     - period (Matern x cosine): as the lengthscale; w0 (SHO) as 2 pi / period; Q (SHO): median 1,
@@ -90,10 +95,34 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
     - From measurements (a family with a system): "the sample variance" is half the variance of
       first differences, and the motion's q has median var(k-th differences) / gap^(2k - 1), sigma 3.
     """
-    return {
+    priors = {
         name: (lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma))
         for name, (mu, sigma) in prior_settings(fam, values, times).items()
     }
+    if fam.coregional:
+        priors.update(lkj_priors(fam.axes))
+    return priors
+
+
+#: The LKJ prior's shape on the coregionalised model's correlation matrix (2: mildly towards independence).
+LKJ_ETA = 2.0
+
+
+def lkj_priors(m: int, eta: float = LKJ_ETA) -> dict[str, PriorFactory]:
+    """An LKJ(eta) prior on the correlation matrix, through its canonical partial correlations: z_ij
+    (level j + 1 of the vine) has (z + 1) / 2 ~ Beta(b, b) with b = eta + (m - 2 - j) / 2, independent
+    (Lewandowski, Kurowicka & Joe 2009, sec. 3.2), so the odds x = (1 + z) / (1 - z) = u / (1 - u), u ~ Beta."""
+    out = {}
+    for i in range(1, m):
+        for j in range(i):
+            shape = eta + (m - 2 - j) / 2.0
+
+            def factory(label, shape=shape):
+                u = pm.Beta(f"{label}_beta", alpha=shape, beta=shape)
+                return pm.Deterministic(label, u / (1.0 - u))
+
+            out[f"{CPC_ROOT}_{i}_{j}"] = factory
+    return out
 
 
 def calibration_priors(tree, names: tuple[str, ...] | None = None, widen: float = 1.0) -> dict[str, PriorFactory]:
@@ -167,7 +196,13 @@ def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray],
     fam = family(fam, dims=np.shape(values)[1])
     stacked = np.stack([np.asarray(draws[name], dtype=float) for name in fam.param_names], axis=-1)
     flat = np.ascontiguousarray(stacked.reshape(-1, len(fam.param_names)))
-    if fam.is_state_space:  # every draw in one compiled loop, in the series' own units
+    if fam.coregional:  # the sequential conditionals of the joint model, every draw in one compiled loop
+        scaling = scaling_for(fam, times, values)
+        flat = np.ascontiguousarray(flat / scaling.factors(fam))
+        gaps, gap, z = coregional_inputs(scaling.times, scaling.values)
+        out = icm_pointwise(fam.code, fam.nugget, flat, fam.axes, gaps, gap, z)
+        out = np.where(scaling.observed, out - math.log(scaling.value_scale), 0.0)
+    elif fam.is_state_space:  # every draw in one compiled loop, in the series' own units
         scaling = scaling_for(fam, times, values)
         inputs = series_inputs(scaling.times, scaling.values)
         flat = np.ascontiguousarray(flat / scaling.factors(fam))

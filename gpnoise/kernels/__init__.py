@@ -7,6 +7,7 @@ True
 """
 
 from gpnoise.kernels.base import Kernel, Product, Scaled, Sum
+from gpnoise.kernels.coregional import Coregional
 from gpnoise.kernels.state_space import StateSpaceForm
 from gpnoise.kernels.stationary import (
     RBF,
@@ -37,6 +38,7 @@ __all__ = [
     "KERNEL_FAMILIES",
     "RBF",
     "SHO",
+    "Coregional",
     "Cosine",
     "Exponential",
     "Kernel",

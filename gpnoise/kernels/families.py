@@ -136,6 +136,7 @@ class Family:
     system: str | None = None
     axes: int = 0
     dense: bool = False
+    coregional: bool = False
 
     @property
     def approximation(self) -> str | None:
@@ -160,7 +161,20 @@ class Family:
         names = []
         for name in self.base_noise_names:
             names += [f"{name}_{a}" for a in range(self.axes)] if self.axes and name in PER_AXIS else [name]
+            if self.coregional and name == "variance":
+                names += [f"{CPC_ROOT}_{i}_{j}" for i in range(1, self.axes) for j in range(i)]
         return tuple(names)
+
+    def coregionalisation(self, params: dict) -> np.ndarray:
+        """B (m, m) of the coregionalised model: the colored part's covariance across the axes at lag 0,
+        B = D C D with D = diag(sqrt(variance_a)) and C the correlation matrix of the canonical partial
+        correlations z = (x - 1) / (x + 1) of the ``cpc_odds_i_j`` parameters x."""
+        from gpnoise.kernels.state_space import coregionalisation
+
+        if not self.coregional:
+            raise InputError(f"kernel: {self.name} is not a coregionalised family")
+        names = [name for name in self.noise_names if name.startswith(("variance_", CPC_ROOT))]
+        return coregionalisation(np.array([float(params[name]) for name in names]), self.axes)[0]
 
     @property
     def scaled(self) -> bool:
@@ -226,7 +240,15 @@ class Family:
         return colored + (White.covariance(tau, params["white_variance"][:, None]) if self.nugget else 0.0)
 
     def kernels(self, params: dict[str, float]) -> Kernel | list[Kernel]:
-        """The kernel with the given hyperparameters; for the scaled model, a list of one per axis."""
+        """The kernel with the given hyperparameters; for the scaled model, a list of one per axis; for
+        the coregionalised one, a :class:`gpnoise.kernels.Coregional` over all axes."""
+        if self.coregional:
+            from gpnoise.kernels.coregional import Coregional
+
+            spec = BASES[self.base]
+            unit = spec.kernel(**{name: 1.0 if name == "variance" else params[name] for name in spec.names})
+            white = [params[f"white_variance_{a}"] for a in range(self.axes)] if self.nugget else None
+            return Coregional(unit, self.coregionalisation(params), white)
         return [self.kernel(params, a) for a in range(self.axes)] if self.axes else self.kernel(params)
 
     def kernel(self, params: dict[str, float], axis: int = 0) -> Kernel:
@@ -247,17 +269,23 @@ PER_AXIS = ("variance", "white_variance")
 #: How the axes of a noise series share the parameters.
 AXES = ("shared", "scaled")
 SCALED_PREFIX = "scaled:"
+#: The coregionalised model (intrinsic coregionalisation, ICM) and its correlation parameters.
+COREGIONAL_PREFIX = "icm:"
+CPC_ROOT = "cpc_odds"
 
 
 def root_name(name: str) -> str:
-    """A parameter's name without its axis: "variance_2" -> "variance"; others unchanged."""
+    """A parameter's name without its axis: "variance_2" -> "variance", "cpc_odds_2_1" -> "cpc_odds"."""
+    if name.startswith(CPC_ROOT + "_"):
+        return CPC_ROOT
     head, _, tail = name.rpartition("_")
     return head if head in PER_AXIS and tail.isdigit() else name
 
 
 def axis_of(name: str) -> int | None:
     """The axis of a scaled model's per-axis parameter ("variance_2" -> 2); None for a shared one."""
-    return int(name.rpartition("_")[2]) if root_name(name) != name else None
+    root = root_name(name)
+    return int(name.rpartition("_")[2]) if root != name and root != CPC_ROOT else None
 
 
 def family(name: str | Family, system: str | None = None, axes: str | None = None, dims: int | None = None) -> Family:
@@ -267,7 +295,10 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
     measurements: the motion's process-noise intensity joins the parameters. ``axes`` "scaled"
     (or a name "scaled:<family>") gives each of the ``dims`` axes its own variances with the shape
     parameters (lengthscale, ...) shared: k_a = variance_a rho + white_variance_a delta; "shared"
-    (the default, the paper's isotropic model) shares everything.
+    (the default, the paper's isotropic model) shares everything. "icm:<family>" correlates the axes
+    (intrinsic coregionalisation): K(tau) = B rho(tau) + diag(white_variance_a) delta(tau), B = D C D
+    from ``variance_a`` and the correlation's canonical partial correlations (``cpc_odds_i_j``, see
+    :meth:`Family.coregionalisation`).
     """
     if system is not None and system not in MOTIONS:
         raise InputError(f"system: expected one of {', '.join(MOTIONS)}, got {system!r}")
@@ -281,6 +312,16 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
             raise InputError(f"kernel: {fam.name} was built for {fam.axes} axes; the series has {dims}")
         return fam
     text = str(name).strip().lower().replace(" ", "")
+    if text.startswith(COREGIONAL_PREFIX):
+        if dims is None or dims < 2:
+            raise InputError(f"kernel: the coregionalised model {name!r} needs a series of at least 2 axes")
+        if system is not None:
+            raise InputError(f"kernel: {name!r}: coregionalised noise is fitted from noise series, not measurements")
+        unscaled = family(text.removeprefix(COREGIONAL_PREFIX))
+        if unscaled.base is None or not unscaled.is_state_space:
+            raise InputError(f"kernel: {name!r}: coregionalisation needs a state-space colored base, not "
+                             f"{unscaled.name!r}")  # fmt: skip
+        return replace(unscaled, name=COREGIONAL_PREFIX + unscaled.name, axes=int(dims), coregional=True)
     if DENSE_PREFIX in text:
         unprefixed = text.replace(DENSE_PREFIX, "", 1)
         fam = family(unprefixed, system, axes, dims)

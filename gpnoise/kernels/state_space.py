@@ -946,6 +946,125 @@ def motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad
     return trans, proc, h, r_n.copy(), p0, dtrans, dproc, dr, dp0, varies
 
 
+@njit(cache=True, error_model="numpy")
+def cpc_cholesky(cpc, m):
+    """The Cholesky factor L (m, m) of the correlation matrix with canonical partial correlations ``cpc``
+    (in (-1, 1), ordered (1, 0), (2, 0), (2, 1), (3, 0), ...): L[i, j] = cpc_ij sqrt(1 - sum_{q<j} L[i, q]^2),
+    L[i, i] = sqrt(1 - sum_{q<i} L[i, q]^2). Every cpc in (-1, 1)^{m(m-1)/2} gives a valid correlation
+    matrix (Lewandowski, Kurowicka & Joe 2009); complex-step safe (``cpc`` may be complex)."""
+    chol = np.zeros((m, m), dtype=cpc.dtype)
+    chol[0, 0] = 1.0
+    k = 0
+    for i in range(1, m):
+        used = 0.0 * cpc[0]
+        for j in range(i):
+            chol[i, j] = cpc[k] * np.sqrt(1.0 - used)
+            used = used + chol[i, j] * chol[i, j]
+            k += 1
+        chol[i, i] = np.sqrt(1.0 - used)
+    return chol
+
+
+@njit(cache=True, error_model="numpy")
+def coregionalisation(params, m):
+    """B = D C D (m, m) from params (variance_0..m-1, cpc_odds ...) and dB (m + m(m-1)/2, m, m).
+
+    D = diag(sqrt(variance_a)); C from the canonical partial correlations z = (x - 1) / (x + 1) of the
+    positive odds x (so every parameter is positive and a log scale covers the correlations); the
+    odds' derivatives by complex steps of 1e-20 through :func:`cpc_cholesky`."""
+    pairs = m * (m - 1) // 2
+    sd = np.sqrt(params[:m])
+    odds = params[m : m + pairs]
+    cpc = (odds - 1.0) / (odds + 1.0)
+    chol = cpc_cholesky(cpc.astype(np.complex128), m).real
+    corr = chol @ chol.T
+    b = np.empty((m, m))
+    db = np.zeros((m + pairs, m, m))
+    for i in range(m):
+        for j in range(m):
+            b[i, j] = sd[i] * sd[j] * corr[i, j]
+    for a in range(m):
+        for j in range(m):
+            db[a, a, j] += 0.5 * b[a, j] / params[a]
+            db[a, j, a] += 0.5 * b[j, a] / params[a]
+    step = 1e-20
+    for k in range(pairs):
+        shifted = cpc.astype(np.complex128)
+        shifted[k] += 1j * step
+        dchol = cpc_cholesky(shifted, m).imag / step
+        dcorr = dchol @ chol.T + chol @ dchol.T
+        dz = 2.0 / (odds[k] + 1.0) ** 2
+        for i in range(m):
+            for j in range(m):
+                db[m + k, i, j] = sd[i] * sd[j] * dcorr[i, j] * dz
+    return b, db
+
+
+@njit(cache=True, error_model="numpy")
+def icm_model(code, nugget, params, m, gaps, with_grad):
+    """The intrinsic coregionalisation model K(tau) = B rho(tau) + diag(white) delta(tau) of m axes, with
+    sensitivities: rho the unit-variance base kernel of ``code`` (:func:`family_model`).
+
+    params = (variance_0..m-1, cpc_odds (m(m-1)/2), the base's shape parameters, white_variance_0..m-1
+    when ``nugget``). With v = (L (x) h) s for m independent unit copies s of the base state and B = L L^T,
+    the state (L (x) I) s has A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1 and H = I (x) h: B enters
+    only covariances, so the core's sensitivities (no derivative of H) give the exact gradient.
+    Shapes as :func:`family_model` with N = m d states and m measurement axes.
+    """
+    num = params.shape[0]
+    pairs = m * (m - 1) // 2
+    d, base = code_shape(code)
+    shape = np.ones(base)
+    shape[1:] = params[m + pairs : m + pairs + base - 1]
+    trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = family_model(code, False, shape, gaps, with_grad)
+    for u in range(gaps.shape[0]):
+        if gaps[u] == 0.0:  # a zero gap (the sub-steps of :func:`icm_pointwise`): nothing moves
+            trans1[0, u] = np.eye(d)
+            proc1[0, u] = 0.0
+            if with_grad:
+                dtrans1[0, :, u] = 0.0
+                dproc1[0, :, u] = 0.0
+    b, db = coregionalisation(params, m)
+    size = m * d
+    unique = gaps.shape[0]
+    trans = np.zeros((1, unique, size, size))
+    proc = np.zeros((1, unique, size, size))
+    dtrans = np.zeros((1, num, unique if with_grad else 0, size, size))
+    dproc = np.zeros((1, num, unique if with_grad else 0, size, size))
+    h = np.zeros((1, m, size))
+    r = np.zeros((1, m, m))
+    dr = np.zeros((1, num, m, m))
+    p0 = np.zeros((1, size, size))
+    dp0 = np.zeros((1, num, size, size))
+    varies = np.zeros(num, dtype=np.bool_)
+    first_shape = m + pairs
+    for a in range(m):
+        for c in range(m):
+            rows, cols = slice(a * d, a * d + d), slice(c * d, c * d + d)
+            proc[0, :, rows, cols] = b[a, c] * proc1[0]
+            p0[0, rows, cols] = b[a, c] * p1[0]
+            for g in range(m + pairs):
+                dp0[0, g, rows, cols] = db[g, a, c] * p1[0]
+                if with_grad:
+                    dproc[0, g, :, rows, cols] = db[g, a, c] * proc1[0]
+            for j in range(base - 1):
+                dp0[0, first_shape + j, rows, cols] = b[a, c] * dp1[0, 1 + j]
+                if with_grad:
+                    dproc[0, first_shape + j, :, rows, cols] = b[a, c] * dproc1[0, 1 + j]
+        part = slice(a * d, a * d + d)
+        trans[0, :, part, part] = trans1[0]
+        h[0, a, part] = h1[0, 0]
+        if with_grad:
+            for j in range(base - 1):
+                dtrans[0, first_shape + j, :, part, part] = dtrans1[0, 1 + j]
+        if nugget:
+            r[0, a, a] = params[first_shape + base - 1 + a]
+            dr[0, first_shape + base - 1 + a, a, a] = 1.0
+    for j in range(base - 1):
+        varies[first_shape + j] = varies1[1 + j]
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
 @dataclass(frozen=True)
 class Block:
     """A diagonal block [start, stop) of a form: drift -decay I + N with N^order = 0 (the closed

@@ -1,0 +1,82 @@
+"""Noise correlated across axes: the intrinsic coregionalisation model (ICM).
+
+K(tau) = B k(tau) + diag(white) delta(tau) for an m-axis noise v_t: every axis has the same
+correlation in time (that of ``kernel``), the axes covary as B at each lag. With B = L L^T,
+v = (L (x) h) s for m independent copies s of the kernel's state; in the state (L (x) I) s the
+model is A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1, H = I (x) h (Alvarez, Rosasco &
+Lawrence 2012, "Kernels for vector-valued functions", sec. 4.1; its state-space form by stacking,
+Sarkka & Solin 2019, ch. 12).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gpnoise._arrays import read_only
+from gpnoise.errors import InputError
+from gpnoise.kernels.base import Kernel, check_positive
+
+
+@dataclass(frozen=True, eq=False)
+class Coregional:
+    """m axes of noise with covariance B k(tau) + diag(white) delta(tau), for ``gpnoise.filter``.
+
+    Attributes
+    ----------
+    kernel : Kernel
+        The shared correlation in time (its own variance multiplies B; use unit variance).
+    B : ndarray, shape (m, m)
+        Symmetric positive semi-definite covariance across the axes.
+    white : ndarray, shape (m,)
+        Independent white variances per axis (zeros if None).
+    """
+
+    kernel: Kernel
+    B: np.ndarray
+    white: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.kernel, Kernel):
+            raise InputError(f"Coregional: kernel must be a gpnoise kernel, got {type(self.kernel).__name__}")
+        b = np.asarray(self.B, dtype=float)
+        if b.ndim != 2 or b.shape[0] != b.shape[1] or b.shape[0] < 1 or not np.all(np.isfinite(b)):
+            raise InputError(f"Coregional: B must be a finite square matrix, got shape {np.shape(self.B)}")
+        if not np.allclose(b, b.T, rtol=1e-12, atol=0.0):
+            raise InputError("Coregional: B must be symmetric")
+        lowest = float(np.min(np.linalg.eigvalsh(b)))
+        if lowest < -1e-12 * max(float(np.max(np.abs(b))), 1e-300):
+            raise InputError(f"Coregional: B must be positive semi-definite; its smallest eigenvalue is {lowest:.3g}")
+        m = b.shape[0]
+        white = np.zeros(m) if self.white is None else np.asarray(self.white, dtype=float).ravel()
+        if white.size != m:
+            raise InputError(f"Coregional: white must have one variance per axis ({m}), got {white.size}")
+        for a, value in enumerate(white):
+            if value != 0.0:
+                check_positive("Coregional", f"white[{a}]", value)
+        object.__setattr__(self, "B", read_only(0.5 * (b + b.T)))
+        object.__setattr__(self, "white", read_only(white))
+
+    def split_white(self) -> tuple[float, Kernel]:
+        """(the smallest white variance of an axis, the kernel): whether every axis has a white part."""
+        return float(np.min(self.white)) + self.kernel.split_white()[0] * float(np.min(np.diag(self.B))), self.kernel
+
+    @property
+    def axes(self) -> int:
+        """m, the number of axes."""
+        return int(self.B.shape[0])
+
+    def __call__(self, tau) -> np.ndarray:
+        """K(tau), shape (*tau.shape, m, m)."""
+        tau = np.abs(np.asarray(tau, dtype=float))
+        colored = np.asarray(self.kernel(tau))[..., None, None] * self.B
+        return colored + (tau == 0.0)[..., None, None] * np.diag(self.white)
+
+    def gram(self, t: np.ndarray) -> np.ndarray:
+        """The (T m) x (T m) covariance of v.ravel() (time-major: index t m + a) at times t."""
+        t = np.asarray(t, dtype=float).ravel()
+        return np.kron(self.kernel.gram(t), self.B) + np.kron(np.eye(t.size), np.diag(self.white))
+
+    def __repr__(self) -> str:
+        return f"Coregional({self.kernel!r}, B={np.array2string(self.B, precision=3)}, white={self.white})"
