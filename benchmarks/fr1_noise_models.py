@@ -1,6 +1,7 @@
 """What oscillatory kernels and per-axis scales do on fr1_xyz (not a speed race).
 
-For each family, shared across the axes and scaled (one variance and white variance per axis):
+For each family, shared across the axes, scaled (one variance and white variance per axis) and
+coregionalised (``icm:``, the axes correlated through B):
 the ML-II log-likelihood on the whole error series and per observed value, the fitted parameters and
 the deepest correlation the fitted kernel reaches (against the data's ACF minimum), the plug-in predictive
 ACF check's p-value per axis (80 lags, 400 simulated series), and the exact filter's position
@@ -21,7 +22,7 @@ FAMILIES = ("exponential+white", "matern32+white", "sho+white", "exponential*cos
 
 def main() -> None:
     start = time.perf_counter()
-    names = [*FAMILIES, *(f"scaled:{name}" for name in FAMILIES)]
+    names = [*FAMILIES, *(f"scaled:{name}" for name in FAMILIES), *(f"icm:{name}" for name in FAMILIES)]
     rows = model_checks(families=names, num_draws=400)
     print(format_model_checks(rows))
     depth, lag = acf_dips(fr1_xyz_error())

@@ -39,7 +39,8 @@ REAL_FAMILIES = ("white", "exponential", "matern32", "matern52", "sho", "exponen
 #: The families judged by the one-step density, the ACF check and the filter's calibration.
 CHECK_FAMILIES = ("exponential+white", "matern32+white", "sho+white", "exponential*cosine+white",
                   "matern32*cosine+white", "scaled:exponential+white", "scaled:sho+white",
-                  "scaled:exponential*cosine+white")  # fmt: skip
+                  "scaled:exponential*cosine+white", "icm:exponential+white",
+                  "icm:exponential*cosine+white")  # fmt: skip
 
 
 class Stages:
