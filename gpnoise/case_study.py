@@ -284,8 +284,8 @@ def run_case_study(
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
     ``families`` are fitted as given and with a white nugget ("+white"); NUTS is run for the
-    state-space families among them, or for ``nuts_families`` when given (RBF's dense
-    likelihood would take tens of minutes under NUTS: ML-II only), with ``sampler`` ("pymc" or
+    exact state-space families among them, or for ``nuts_families`` when given (the RBF's dense
+    likelihood, and its O(T) approximation, would take hours under NUTS: ML-II only), with ``sampler`` ("pymc" or
     "nutpie", see :func:`gpnoise.fit_posterior`).
     """
     import warnings
@@ -325,8 +325,9 @@ def run_case_study(
 
         start = time.perf_counter()
         for name in nuts_families or names:
-            if not family(name, dims=values.shape[1]).is_state_space:
-                continue
+            fam = family(name, dims=values.shape[1])
+            if not fam.is_state_space or (nuts_families is None and fam.approximation is not None):
+                continue  # by default NUTS only through exact forms (the approximate ones cost hours here)
             say(f"case study: NUTS {name} ...")
             posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
                                              sampler=sampler)  # fmt: skip
@@ -338,7 +339,8 @@ def run_case_study(
     # half does not leak into training through the alignment.
     held_out = fr1_xyz_error(path, align_fraction=0.5)
     posterior = None
-    if nuts and family(best, dims=values.shape[1]).is_state_space:
+    best_family = family(best, dims=values.shape[1])
+    if nuts and best_family.is_state_space and best_family.approximation is None:
         from gpnoise.fit.posterior import fit_posterior
 
         cut = int(0.5 * held_out.t.size)

@@ -53,6 +53,21 @@ def random_system(rng: np.random.Generator, n: int, m: int, num_steps: int, per_
     return gpnoise.LinearGaussian(F=F, H=rng.normal(size=(m, n)), Q=Q, x0=rng.normal(size=n), P0=one_cov(1.0))
 
 
+def family_central_differences(fam, point: np.ndarray, times: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """d log p / d params of a family by central differences with steps 1e-6 of each parameter (P,)."""
+    from gpnoise.fit.likelihood import family_log_likelihood
+
+    numeric = np.empty(point.size)
+    for i in range(point.size):
+        step = 1e-6 * point[i]
+        up, down = point.copy(), point.copy()
+        up[i] += step
+        down[i] -= step
+        numeric[i] = (family_log_likelihood(fam, up, times, values, False)[0]
+                      - family_log_likelihood(fam, down, times, values, False)[0]) / (2 * step)  # fmt: skip
+    return numeric
+
+
 def irregular_times(rng: np.random.Generator, num_steps: int) -> np.ndarray:
     return np.cumsum(rng.uniform(0.2, 1.8, num_steps))
 

@@ -10,6 +10,7 @@ from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import dense_log_likelihood, family_log_likelihood
 from gpnoise.kernels import RBF, Exponential, Matern32, Periodic, RationalQuadratic, White
 from gpnoise.kernels.families import family
+from tests.conftest import family_central_differences
 
 KERNELS = {
     "rbf short": (RBF(2.0, 0.3), 10 * 0.3),
@@ -84,14 +85,9 @@ def test_family_gradient_matches_central_differences(name, params):
     values = simulate(fam.kernel(params), times, axes=2, seed=4)
     point = np.array(list(params.values()))
     _, grad, _ = family_log_likelihood(fam, point, times, values)
+    numeric = family_central_differences(fam, point, times, values)
     for i in range(point.size):
-        step = 1e-6 * point[i]
-        up, down = point.copy(), point.copy()
-        up[i] += step
-        down[i] -= step
-        numeric = (family_log_likelihood(fam, up, times, values, False)[0]
-                   - family_log_likelihood(fam, down, times, values, False)[0]) / (2 * step)  # fmt: skip
-        assert grad[i] == pytest.approx(numeric, rel=1e-5, abs=1e-5)
+        assert grad[i] == pytest.approx(numeric[i], rel=1e-5, abs=1e-5)
 
 
 def test_dense_rbf_family_is_the_exact_dense_likelihood():

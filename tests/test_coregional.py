@@ -9,6 +9,7 @@ from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import family_log_likelihood
 from gpnoise.kernels import Coregional, Exponential, Matern32, White
 from gpnoise.kernels.families import family
+from tests.conftest import family_central_differences
 
 B3 = np.array([[2.0e-4, 3.0e-5, -5.0e-5], [3.0e-5, 1.2e-4, -1.0e-5], [-5.0e-5, -1.0e-5, 4.0e-5]])
 
@@ -71,14 +72,9 @@ def test_joint_likelihood_equals_the_dense_tm_by_tm_reference(name, b, shape, wh
     assert log_pred.sum() == pytest.approx(total, rel=1e-10)  # the sequential conditionals sum to the joint
     np.testing.assert_allclose(family(name, dims=b.shape[0]).coregionalisation(params), b, rtol=1e-12)
     point = np.array(list(params.values()))
+    numeric = family_central_differences(name, point, times, values)
     for i in range(point.size):
-        step = 1e-6 * point[i]
-        up, down = point.copy(), point.copy()
-        up[i] += step
-        down[i] -= step
-        numeric = (family_log_likelihood(name, up, times, values, False)[0]
-                   - family_log_likelihood(name, down, times, values, False)[0]) / (2 * step)  # fmt: skip
-        assert grad[i] == pytest.approx(numeric, rel=1e-5, abs=1e-3 * np.max(np.abs(grad)) * 1e-3)
+        assert grad[i] == pytest.approx(numeric[i], rel=1e-5, abs=1e-3 * np.max(np.abs(grad)) * 1e-3)
 
 
 def test_diagonal_b_gives_back_the_independent_scaled_model_exactly():

@@ -11,6 +11,7 @@ from gpnoise.errors import DenseLikelihoodWarning, LengthscaleWarning
 from gpnoise.fit import dense_log_likelihood, family, family_log_likelihood, log_likelihood
 from gpnoise.fit import likelihood as likelihood_module
 from gpnoise.kernels import RBF, Exponential, Matern32, Matern52, White
+from tests.conftest import family_central_differences
 
 #: Each family with test parameters (the catalogue every fitting test loops over).
 FAMILY_PARAMS = {
@@ -51,16 +52,9 @@ def test_family_gradient_matches_finite_differences(name):
     fam, _, times, values = irregular_series(name, seed=3)
     params = np.array(FAMILY_PARAMS[name], dtype=float)
     _, grad, _ = family_log_likelihood(fam, params, times, values)
+    numeric = family_central_differences(fam, params, times, values)
     for i in range(params.size):
-        step = 1e-6 * params[i]
-        up, down = params.copy(), params.copy()
-        up[i] += step
-        down[i] -= step
-        numeric = (
-            family_log_likelihood(fam, up, times, values, False)[0]
-            - family_log_likelihood(fam, down, times, values, False)[0]
-        ) / (2 * step)
-        assert grad[i] == pytest.approx(numeric, rel=1e-5, abs=1e-6), fam.param_names[i]
+        assert grad[i] == pytest.approx(numeric[i], rel=1e-5, abs=1e-6), fam.param_names[i]
 
 
 @pytest.mark.parametrize(

@@ -198,13 +198,14 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
         "variance": (variance * 1e-8, variance * 1e4),
         "lengthscale": (min_gap * 1e-2, span * 1e3),
         "alpha": (1e-3, 1e3),
-        "gamma": (1e-2, periodic_gamma_max(PERIODIC_HARMONICS, DEFAULT_TOL)),  # where the resonators hold
         "cpc_odds": (1e-3, 1e3),  # partial correlations within +-0.998
         "period": (min_gap * 1e-1, span * 1e2),
         "w0": (2.0 * math.pi / (span * 1e2), 2.0 * math.pi / (min_gap * 1e-1)),
         "Q": (1e-3, 1e4),
         "white_variance": (variance * 1e-12, variance * 1e2),
     }
+    if any(root_name(name) == "gamma" for name in fam.param_names):  # where the resonators hold (periodic)
+        ranges["gamma"] = (1e-2, periodic_gamma_max(PERIODIC_HARMONICS, DEFAULT_TOL))
     return [(math.log(ranges[root_name(n)][0]), math.log(ranges[root_name(n)][1])) for n in fam.param_names]
 
 
