@@ -156,12 +156,28 @@ def test_nuts_with_the_lkj_prior_covers_the_correlation():
     assert tree["log_likelihood"]["v"].shape[-2:] == values.shape
 
 
+def test_simulated_coregional_noise_has_the_model_covariance():
+    """coregional_noise mixes independent copies of the base kernel: over many draws the empirical
+    (T m) x (T m) covariance matches the Gram matrix within five Monte Carlo standard errors."""
+    times = np.array([0.0, 0.3, 0.5, 1.2])
+    noise = Coregional(Exponential(1.0, 0.5) + White(0.1), B3 / 1e-4, [0.2, 0.0, 0.05])
+    rng = np.random.default_rng(14)
+    count = 6000
+    draws = np.stack([gpnoise.simulate.coregional_noise(noise, times, rng).ravel() for _ in range(count)])
+    gram = noise.gram(times)
+    empirical = draws.T @ draws / count
+    standard_error = np.sqrt((np.outer(np.diag(gram), np.diag(gram)) + gram**2) / count)
+    assert np.max(np.abs(empirical - gram) / standard_error) < 5.0
+    assert np.max(np.abs(gram)) > 10 * np.max(standard_error)  # the check is sharp, not trivially loose
+
+
 @pytest.mark.parametrize(
     "make, message",
     [
         (lambda: Coregional(Exponential(), [[1.0, 2.0], [2.0, 1.0]]), "positive semi-definite"),
         (lambda: Coregional(Exponential(), [[1.0, 0.5], [0.4, 1.0]]), "symmetric"),
         (lambda: Coregional(Exponential(), np.eye(2), [1.0]), "one variance per axis"),
+        (lambda: gpnoise.simulate.coregional_noise(Exponential(), [0.0, 1.0]), "expected a gpnoise Coregional"),
         (lambda: Coregional("exponential", np.eye(2)), "kernel must be a gpnoise kernel"),
         (lambda: family("icm:white", dims=3), "colored base"),
         (lambda: family("icm:matern32", dims=1), "at least 2 axes"),

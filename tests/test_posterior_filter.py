@@ -159,7 +159,10 @@ def test_params_from_a_posterior_datatree_and_named_dims(rng):
         ({"params": {"variance": [1.0]}}, "needs lengthscale"),
         ({"params": {"variance": [-1.0], "lengthscale": [1.0]}}, "variance must be positive"),
         ({"method": "exact"}, "method: expected one of augmented, ar, paper, paper_conditioned, kalman"),
-        ({"kernel": "rationalquadratic"}, "no exact state-space form"),
+        (
+            {"kernel": "rationalquadratic", "params": {"variance": [1.0], "lengthscale": [1.0], "alpha": [2.0]}},
+            "no exact state-space form",
+        ),
         ({"method": "ar"}, "window: the 'ar' method needs"),
         ({"params": [1.0, 2.0]}, "expected a dict of equal-length arrays or a fit_posterior DataTree"),
     ],

@@ -80,12 +80,8 @@ def simulate_from_fit(
     chosen = family(kernel, dims=axes) if kernel is not None else None
     fam, draws = _draws_from(source, chosen, num_draws, rng, axes)
     times = np.asarray(t, dtype=float)
-    if fam.coregional:  # the axes drawn jointly from the (T m) x (T m) covariance
-        out = []
-        for params in draws:
-            chol = np.linalg.cholesky(fam.kernels(params).gram(times) + 1e-12 * np.eye(times.size * axes))
-            out.append((chol @ rng.standard_normal(times.size * axes)).reshape(times.size, axes))
-        return np.stack(out)
+    if fam.coregional:  # the axes drawn jointly, mixed from independent copies of the base kernel
+        return np.stack([simulate.coregional_noise(fam.kernels(params), times, rng) for params in draws])
     if fam.scaled:  # one kernel per axis
         return np.stack([np.column_stack([simulate.noise(fam.kernel(params, a), times, 1, rng)[:, 0]
                                           for a in range(axes)]) for params in draws])  # fmt: skip

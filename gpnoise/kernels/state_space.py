@@ -976,8 +976,10 @@ def coregionalisation(params, m):
     sd = np.sqrt(params[:m])
     odds = params[m : m + pairs]
     cpc = (odds - 1.0) / (odds + 1.0)
-    chol = cpc_cholesky(cpc.astype(np.complex128), m).real
-    corr = chol @ chol.T
+    # .real / .imag are strided views: copy them so '@' gets contiguous operands.
+    chol = np.ascontiguousarray(cpc_cholesky(cpc.astype(np.complex128), m).real)
+    chol_t = np.ascontiguousarray(chol.T)
+    corr = chol @ chol_t
     b = np.empty((m, m))
     db = np.zeros((m + pairs, m, m))
     for i in range(m):
@@ -991,8 +993,8 @@ def coregionalisation(params, m):
     for k in range(pairs):
         shifted = cpc.astype(np.complex128)
         shifted[k] += 1j * step
-        dchol = cpc_cholesky(shifted, m).imag / step
-        dcorr = dchol @ chol.T + chol @ dchol.T
+        dchol = np.ascontiguousarray(cpc_cholesky(shifted, m).imag) / step
+        dcorr = dchol @ chol_t + chol @ np.ascontiguousarray(dchol.T)
         dz = 2.0 / (odds[k] + 1.0) ** 2
         for i in range(m):
             for j in range(m):
