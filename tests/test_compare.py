@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
 import gpnoise
 from gpnoise import InputError
 from gpnoise.comparison import COLUMNS, lfo_ml2
+from gpnoise.fit.likelihood import family_log_likelihood
+from gpnoise.fit.posterior import pointwise_log_likelihood
 from gpnoise.kernels import Matern32, White
+from gpnoise.kernels.families import family
 
 
 @pytest.fixture(scope="module")
@@ -71,3 +76,44 @@ def test_compare_rejects_bad_input(series, kwargs, message):
     arguments = {"kernels": ["white", "matern32"], **kwargs}
     with pytest.raises(InputError, match=message):
         gpnoise.compare(values, times, **arguments)
+
+
+@pytest.mark.parametrize("axes", ["shared", "scaled"])
+def test_pointwise_draws_equal_one_likelihood_per_draw(series, axes):
+    times, values = series
+    values = values.copy()
+    values[40:60, 1] = np.nan  # one axis missing for a while: its own group in the core
+    fam = family("matern32+white", axes=axes, dims=2)
+    draws = np.exp(np.random.default_rng(5).normal(0.0, 0.3, (3, len(fam.param_names))))
+    named = {name: draws[:, i] for i, name in enumerate(fam.param_names)}
+    out = pointwise_log_likelihood(fam, named, times, values)
+    assert out.shape == (3, *values.shape)
+    for s in range(3):
+        _, _, log_pred = family_log_likelihood(fam, draws[s], times, values, with_grad=False)
+        np.testing.assert_allclose(out[s], log_pred, rtol=1e-12, atol=1e-12)
+    assert np.all(out[:, 40:60, 1] == 0.0) and np.all(out[:, :40, 1] != 0.0)
+
+
+def test_compiled_functions_have_one_version_per_argument_type():
+    # A literal constant (False, 0) passed from compiled code makes numba compile the whole callee
+    # tree again for that constant; after the fits above no signature may carry one.
+    from numba.core.registry import CPUDispatcher
+
+    literal = [
+        f"{module}.{name}{signature}"
+        for module, value in list(sys.modules.items())
+        if module.startswith("gpnoise")
+        for name, dispatcher in vars(value).items()
+        if isinstance(dispatcher, CPUDispatcher) and dispatcher.__module__ == module
+        for signature in dispatcher.signatures
+        if "Literal" in str(signature)
+    ]
+    compiled = sum(
+        len(dispatcher.signatures)
+        for module, value in list(sys.modules.items())
+        if module.startswith("gpnoise")
+        for dispatcher in vars(value).values()
+        if isinstance(dispatcher, CPUDispatcher)
+    )
+    assert compiled > 0  # the module's fits ran compiled code in this process
+    assert literal == []

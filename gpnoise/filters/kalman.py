@@ -243,7 +243,7 @@ def _member(
             for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
                 for i in range(count):
                     gain[row, i] = cross[row, idx[i]]
-                _chol_solve(chol, count, gain, row)
+                _chol_solve(chol, np.int64(count), gain, row)  # np.int64: one compiled version (not one per literal)
             log_det = 0.0
             for i in range(count):
                 log_det += 2.0 * math.log(chol[i, i])
@@ -260,7 +260,7 @@ def _member(
                 for col in range(count):  # S_oo^{-1} (symmetric) row by row
                     for i in range(count):
                         s_inv[col, i] = 1.0 if i == col else 0.0
-                    _chol_solve(chol, count, s_inv, col)
+                    _chol_solve(chol, np.int64(count), s_inv, col)
                 for s in range(rhs):
                     for i in range(count):
                         total = 0.0
@@ -382,7 +382,9 @@ def _outputs(size, rhs, num_steps, m, keep, num):
     )
 
 
-@njit(cache=True, error_model="numpy")
+# Inlined into its two callers: numba links (and re-optimises) every callee's code into each
+# caller, so each level of small wrappers above the recursion costs about one more compile of it.
+@njit(cache=True, inline="always", error_model="numpy")
 def _run(s, out, batch, grad_on, keep):
     mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies = batch
     mo = model_of[s]
@@ -418,8 +420,27 @@ def kalman_parallel(batch, grad_on, keep):
     out = _outputs(batch[8].shape[0], batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep,
                    batch[10].shape[2])  # fmt: skip
     for s in prange(batch[8].shape[0]):
-        _run(s, out, batch, grad_on, keep)
+        _run(np.int64(s), out, batch, grad_on, keep)
     return out
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, with_grad):
+    """The core for a likelihood: one member (R series through one model, as :func:`_member`), no
+    moments stored. mean (R, N), cov (N, N), dmean (R, P, N), dcov (P, N, N) are overwritten.
+
+    Returns (failed, log_pred (R, T), grad (P,)); failed is 0 or k + 1 where step k's innovation
+    covariance was not positive definite. Inlined into the compiled likelihoods (one level less
+    for numba to link and optimise again; see :func:`_run`).
+    """
+    rhs, steps, m = z.shape
+    logp = np.zeros((rhs, steps))
+    grad = np.zeros(dmean.shape[1])
+    none2, none3 = np.zeros((0, 0)), np.zeros((0, 0, 0))
+    none_m2, none_m3 = np.zeros((0, m)), np.zeros((0, m, m))
+    failed = _member(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, with_grad,
+                     np.int64(0), logp, grad, none2, none3, none2, none3, none_m2, none_m3, none_m2)  # fmt: skip
+    return failed, logp, grad
 
 
 @njit(cache=True, error_model="numpy")
@@ -447,7 +468,7 @@ def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, inn
     code = _member(
         out_mean.reshape((1, size)), out_cov, trans, proc, gap, h, r, z.reshape((1, 1, m)),
         np.zeros((1, 0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
-        np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), False, 1,
+        np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), np.bool_(False), np.int64(1),
         logp, grad, o_mean, o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
     )  # fmt: skip
     if code:

@@ -27,7 +27,7 @@ from gpnoise._constants import LOG_2PI
 from gpnoise.budget import check_dense
 from gpnoise.errors import DenseLikelihoodWarning, InputError, shown
 from gpnoise.filters.exact import cholesky_with_jitter
-from gpnoise.filters.kalman import Model, kalman, kalman_serial
+from gpnoise.filters.kalman import Model, kalman, kalman_loglik
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family, root_name
@@ -247,7 +247,7 @@ def family_loglik(code, nugget, params, gaps, gap, z, with_grad, motion=0, prior
     return _axes_loglik(model, params.shape[0], gap, z, with_grad)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def _axes_loglik(model, num, gap, z, with_grad):
     """The core over the A axes of z, one model shared by all: (total, grad (P,), log_pred (A, T)).
 
@@ -279,38 +279,34 @@ def _axes_loglik(model, num, gap, z, with_grad):
         series = np.empty((size, steps, 1))
         for i in range(size):
             series[i] = z[group[i]]
-        mean = np.zeros((1, size, d))
-        cov = np.zeros((1, d, d))
-        cov[0] = p0[0]
-        dcov = np.zeros((1, num, d, d))
-        for g in range(num):
-            dcov[0, g] = dp0[0, g]
-        batch = (mean, cov, trans, proc, gap, h, r, series, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
-                 np.zeros((1, size, num, d)), dcov, dtrans, dproc, dr, varies)  # fmt: skip
-        out = kalman_serial(batch, with_grad, 0)
-        if out[2][0] != 0:
+        failed, logp, grad_group = kalman_loglik(np.zeros((size, d)), p0[0].copy(), trans[0], proc[0], gap, h[0], r[0],
+                                                 series, np.zeros((size, num, d)), dp0[0].copy(), dtrans[0], dproc[0],
+                                                 dr[0], varies, with_grad)  # fmt: skip
+        if failed != 0:
             return -np.inf, grad, log_pred
         for i in range(size):
-            log_pred[group[i]] = out[0][0, i]
+            log_pred[group[i]] = logp[i]
         if with_grad:
             for g in range(num):
-                grad[g] += out[1][0, g]
+                grad[g] += grad_group[g]
     return log_pred.sum(), grad, log_pred
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
 def family_loglik_axes(code, nugget, params, index, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
     """:func:`family_loglik` with the axes' parameters picked from ``params`` by ``index`` (rows, P_axis)
     (:meth:`Family.axis_index`): one row, every axis shares them (one call, shared covariances);
     one row per axis, the scaled model (axis a runs with params[index[a]], its gradient added back).
+
+    Python over compiled calls (a few microseconds each): a compiled wrapper would make numba link
+    and optimise the whole likelihood once more.
     """
+    params = np.ascontiguousarray(params, dtype=float)
+    grad = np.zeros(params.shape[0])
     if index.shape[0] == 1:
         total, grad_axis, log_pred = family_loglik(code, nugget, params[index[0]], gaps, gap, z, with_grad, motion,
                                                    prior_var)  # fmt: skip
-        grad = np.zeros(params.shape[0])
         grad[index[0]] = grad_axis
         return total, grad, log_pred
-    grad = np.zeros(params.shape[0])
     log_pred = np.zeros((z.shape[0], z.shape[1]))
     total = 0.0
     for a in range(z.shape[0]):
@@ -318,20 +314,16 @@ def family_loglik_axes(code, nugget, params, index, gaps, gap, z, with_grad, mot
                                               motion, prior_var)  # fmt: skip
         total += part
         log_pred[a] = pred[0]
-        for i in range(index.shape[1]):
-            grad[index[a, i]] += grad_axis[i]
+        np.add.at(grad, index[a], grad_axis)
     return total, grad, log_pred
 
 
-@njit(cache=True, error_model="numpy")
 def family_pointwise(code, nugget, draws, index, gaps, gap, z, motion=0, prior_var=0.0):
     """log p(z_t | z_<t) for S parameter draws (S, P): shape (S, A, T), -inf rows where impossible."""
     out = np.empty((draws.shape[0], z.shape[0], z.shape[1]))
     for s in range(draws.shape[0]):
         total, _, log_pred = family_loglik_axes(code, nugget, draws[s], index, gaps, gap, z, False, motion, prior_var)
-        out[s] = log_pred
-        if not np.isfinite(total):
-            out[s] = -np.inf
+        out[s] = log_pred if np.isfinite(total) else -np.inf
     return out
 
 
@@ -348,17 +340,14 @@ def icm_loglik(code, nugget, params, m, gaps, gap, z, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = icm_model(code, nugget, params, m, gaps, with_grad)
     num = params.shape[0]
     size = p0.shape[1]
-    cov = p0.copy()
-    dcov = dp0.copy()
-    batch = (np.zeros((1, 1, size)), cov, trans, proc, gap, h, r, z, np.zeros(1, dtype=np.int64),
-             np.zeros(1, dtype=np.int64), np.zeros((1, 1, num, size)), dcov, dtrans, dproc, dr, varies)  # fmt: skip
-    out = kalman_serial(batch, with_grad, 0)
-    if out[2][0] != 0:
+    failed, logp, grad = kalman_loglik(np.zeros((1, size)), p0[0].copy(), trans[0], proc[0], gap, h[0], r[0], z,
+                                       np.zeros((1, num, size)), dp0[0].copy(), dtrans[0], dproc[0], dr[0], varies,
+                                       with_grad)  # fmt: skip
+    if failed != 0:
         return -np.inf, np.zeros(num), np.zeros(z.shape[1])
-    return out[0][0, 0].sum(), out[1][0].copy(), out[0][0, 0].copy()
+    return logp[0].sum(), grad, logp[0].copy()
 
 
-@njit(cache=True, error_model="numpy")
 def icm_pointwise(code, nugget, draws, m, gaps, gap, z):
     """log p(z_{t,a} | z_{t,<a}, z_<t) for S draws (S, P): shape (S, T, m), -inf rows where impossible.
 
@@ -368,18 +357,16 @@ def icm_pointwise(code, nugget, draws, m, gaps, gap, z):
     pointwise comparisons (PSIS-LOO) use the same units for every model."""
     steps = z.shape[1]
     sub_gaps = np.concatenate((gaps, np.zeros(1)))
-    sub_gap = np.empty(steps * m, dtype=np.int64)
-    sub_z = np.full((1, steps * m, m), np.nan)
-    for k in range(steps):
-        for a in range(m):
-            sub_gap[k * m + a] = gap[k] if a == 0 else gaps.shape[0]
-            sub_z[0, k * m + a, a] = z[0, k, a]
+    sub_gap = np.full((steps, m), gaps.shape[0], dtype=np.int64)
+    sub_gap[:, 0] = gap
+    sub_z = np.full((steps, m, m), np.nan)
+    axes = np.arange(m)
+    sub_z[:, axes, axes] = z[0]
+    sub_gap, sub_z = sub_gap.reshape(steps * m), sub_z.reshape(1, steps * m, m)
     out = np.empty((draws.shape[0], steps, m))
     for s in range(draws.shape[0]):
         total, _, log_pred = icm_loglik(code, nugget, draws[s], m, sub_gaps, sub_gap, sub_z, False)
-        out[s] = log_pred.reshape(steps, m)
-        if not np.isfinite(total):
-            out[s] = -np.inf
+        out[s] = log_pred.reshape(steps, m) if np.isfinite(total) else -np.inf
     return out
 
 

@@ -196,13 +196,13 @@ def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray],
     fam = family(fam, dims=np.shape(values)[1])
     stacked = np.stack([np.asarray(draws[name], dtype=float) for name in fam.param_names], axis=-1)
     flat = np.ascontiguousarray(stacked.reshape(-1, len(fam.param_names)))
-    if fam.coregional:  # the sequential conditionals of the joint model, every draw in one compiled loop
+    if fam.coregional:  # the sequential conditionals of the joint model, each draw one compiled call
         scaling = scaling_for(fam, times, values)
         flat = np.ascontiguousarray(flat / scaling.factors(fam))
         gaps, gap, z = coregional_inputs(scaling.times, scaling.values)
         out = icm_pointwise(fam.code, fam.nugget, flat, fam.axes, gaps, gap, z)
         out = np.where(scaling.observed, out - math.log(scaling.value_scale), 0.0)
-    elif fam.is_state_space:  # every draw in one compiled loop, in the series' own units
+    elif fam.is_state_space:  # each draw one compiled call, in the series' own units
         scaling = scaling_for(fam, times, values)
         inputs = series_inputs(scaling.times, scaling.values)
         flat = np.ascontiguousarray(flat / scaling.factors(fam))

@@ -140,12 +140,12 @@ def nilpotent_parts(n, w, order, dn, dw):
     for i in range(order):
         left = _mm(powers[i], w)
         for j in range(order):
-            gs[i + j] += _mm(left, powers[j].T)
+            gs[i + j] += _mmt(left, powers[j])
             for g in range(num):
                 dgs[g, i + j] += (
-                    _mm(_mm(dpowers[g, i], w), powers[j].T)
-                    + _mm(_mm(powers[i], dw[g]), powers[j].T)
-                    + _mm(left, dpowers[g, j].T)
+                    _mmt(_mm(dpowers[g, i], w), powers[j])
+                    + _mmt(_mm(powers[i], dw[g]), powers[j])
+                    + _mmt(left, dpowers[g, j])
                 )
     return powers, gs, dpowers, dgs
 
@@ -649,7 +649,8 @@ def unit_scaled_model(f, w, variance, lengthscale, gaps, trans, proc, dtrans, dp
     empty = np.zeros((0, unique, d, d))
     a = np.empty((unique, d, d))
     q = np.empty((unique, d, d))
-    discretise_series(f, w, np.ones(d), none, none, u, a, q, empty, empty, False)
+    # np.bool_, not the literal False, so numba compiles one version of the callee (not one per constant)
+    discretise_series(f, w, np.ones(d), none, none, u, a, q, empty, empty, np.bool_(False))
     for k in range(unique):
         trans[k] = a[k]
         proc[k] = variance * q[k]
@@ -850,8 +851,9 @@ def family_model(code, nugget, params, gaps, with_grad):
                        dproc[0], dp0[0], with_grad)  # fmt: skip
         varies[1] = varies[2] = True
     elif code == RBF_CODE:
-        unit_scaled_model(_RBF_F, _RBF_W, params[0], params[1], gaps, trans[0], proc[0], dtrans[0], dproc[0],
-                          with_grad)  # fmt: skip
+        # Copies: writable arrays, so the callees compile once (the globals are read-only).
+        unit_scaled_model(_RBF_F.copy(), _RBF_W.copy(), params[0], params[1], gaps, trans[0], proc[0], dtrans[0],
+                          dproc[0], with_grad)  # fmt: skip
         for i in range(d):
             p0[0, i, i] = params[0]
             dp0[0, 0, i, i] = 1.0
@@ -859,8 +861,8 @@ def family_model(code, nugget, params, gaps, with_grad):
         varies[1] = True
     else:
         decay = params[3] if code == QUASIPERIODIC_CODE else np.inf
-        periodic_model(PERIODIC_HARMONICS, params[0], params[1], params[2], decay, gaps, trans[0], proc[0], h[0, 0],
-                       p0[0], dtrans[0], dproc[0], dp0[0], with_grad)  # fmt: skip
+        periodic_model(np.int64(PERIODIC_HARMONICS), params[0], params[1], params[2], decay, gaps, trans[0], proc[0],
+                       h[0, 0], p0[0], dtrans[0], dproc[0], dp0[0], with_grad)  # fmt: skip
         varies[2] = True
         if code == QUASIPERIODIC_CODE:
             varies[3] = True
@@ -911,7 +913,8 @@ def motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad
     proc_m = np.zeros((unique, k, k))
     dtrans_m = np.zeros((1, unique, k, k))
     dproc_m = np.zeros((1, unique, k, k))
-    discretise_nilpotent(0.0, powers, gs, np.zeros(1), dpowers, dgs, gaps, trans_m, proc_m, dtrans_m, dproc_m, True)
+    discretise_nilpotent(0.0, powers, gs, np.zeros(1), dpowers, dgs, gaps, trans_m, proc_m, dtrans_m, dproc_m,
+                         with_grad)  # fmt: skip
     trans = np.zeros((1, unique, size, size))
     proc = np.zeros((1, unique, size, size))
     dtrans = np.zeros((1, num, unique if with_grad else 0, size, size))
@@ -1018,7 +1021,8 @@ def icm_model(code, nugget, params, m, gaps, with_grad):
     d, base = code_shape(code)
     shape = np.ones(base)
     shape[1:] = params[m + pairs : m + pairs + base - 1]
-    trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = family_model(code, False, shape, gaps, with_grad)
+    no_nugget = np.bool_(False)
+    trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = family_model(code, no_nugget, shape, gaps, with_grad)
     for u in range(gaps.shape[0]):
         if gaps[u] == 0.0:  # a zero gap (the sub-steps of :func:`icm_pointwise`): nothing moves
             trans1[0, u] = np.eye(d)
@@ -1204,7 +1208,7 @@ def discretise(
     for block in blocks:
         part = slice(block.start, block.stop)
         size = block.stop - block.start
-        w = np.ascontiguousarray(diffusion[part, part], dtype=float)
+        w = np.array(diffusion[part, part], dtype=float)  # a writable copy: one compiled version
         a = np.empty((gaps.size, size, size))
         q = np.empty((gaps.size, size, size))
         empty = np.zeros((0, gaps.size, size, size))
@@ -1214,7 +1218,7 @@ def discretise(
             discretise_sho(float(variances[block.start]), w0, quality, gaps, a, q, empty, empty, False)
         elif block.order == 0:
             scale = np.sqrt(np.where(variances[part] > 0, variances[part], 1.0))
-            local = np.ascontiguousarray(drift[part, part], dtype=float)
+            local = np.array(drift[part, part], dtype=float)
             none = np.zeros((0, size, size))
             discretise_series(local, w, scale, none, none, gaps, a, q, empty, empty, False)
         else:
