@@ -16,17 +16,21 @@ the prior covariance for P parameters, the derivative of every filter quantity i
 along, giving the exact gradient of log p(z) (Gupta & Mehra 1974, "Computational aspects of
 maximum likelihood estimation and reduction in sensitivity function calculations").
 
-Compiled with numba, explicit loops, no allocation inside the time loop. The NumPy steps in
+Compiled with numba, explicit loops, no allocation inside the time loop; the recursion
+(:func:`_member`) is the one compiled function, and everything above it is Python, so numba
+compiles it once for every caller. The NumPy steps in
 :mod:`gpnoise.filters.steps` are its reference; the dense exact filter is the oracle.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
@@ -55,7 +59,7 @@ def _store(mean, cov, keep, out_mean, out_cov):
             out_cov[i, j] = cov[i, j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _member(
     mean,
     cov,
@@ -365,7 +369,6 @@ def _member(
     return 0
 
 
-@njit(cache=True, error_model="numpy")
 def _outputs(size, rhs, num_steps, m, keep, num):
     stored = num_steps if keep > 0 else 0
     return (
@@ -382,22 +385,24 @@ def _outputs(size, rhs, num_steps, m, keep, num):
     )
 
 
-# Inlined into its two callers: numba links (and re-optimises) every callee's code into each
-# caller, so each level of small wrappers above the recursion costs about one more compile of it.
-@njit(cache=True, inline="always", error_model="numpy")
-def _run(s, out, batch, grad_on, keep):
+def _run(s: int, out: tuple, batch: tuple, with_grad: bool, keep: int) -> None:
+    """Member s of the batch through the compiled recursion, its results into row s of ``out``."""
     mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies = batch
-    mo = model_of[s]
+    mo, zo = model_of[s], z_of[s]
     out[2][s] = _member(
-        mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[z_of[s] : z_of[s] + mean.shape[1]],
-        dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, grad_on, keep,
+        mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[zo : zo + mean.shape[1]],
+        dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, with_grad, keep,
         out[0][s], out[1][s], out[3][s], out[4][s], out[5][s], out[6][s], out[7][s], out[8][s], out[9][s],
     )  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
-def kalman_serial(batch, grad_on, keep):
-    """The batch, one member after another (inside PyMC's compiled log density).
+def _threads() -> int:
+    """Threads for a parallel batch (the recursion releases the GIL): numba's thread count."""
+    return max(1, int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)))
+
+
+def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) -> tuple:
+    """The batch through the one compiled recursion (:func:`_member`), member by member.
 
     batch = (mean (S, R, N), cov (S, N, N), transition, process_cov (M, U, N, N), gap (T,),
     measurement (M, m, N), measurement_cov (M, m, m), z (Z, T, m), model_of, z_of (S,),
@@ -406,40 +411,38 @@ def kalman_serial(batch, grad_on, keep):
     z[z_of[s] : z_of[s] + R] (one missing pattern) with shared covariances (see :func:`_member`).
     mean, cov, dmean, dcov are overwritten. Returns log_pred (S, R, T), grad (S, P), failed and
     the stored moments of each member's first series (see :class:`Moments`).
+
+    Python over compiled calls (about 20 microseconds each): one compiled copy of the recursion
+    serves every caller (a compiled batch loop would make numba link and generate its machine code
+    again, about 7 s a caller); ``parallel`` runs members in threads, the recursion without the GIL.
     """
-    out = _outputs(batch[8].shape[0], batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep,
-                   batch[10].shape[2])  # fmt: skip
-    for s in range(batch[8].shape[0]):
-        _run(s, out, batch, grad_on, keep)
+    size = batch[8].shape[0]
+    out = _outputs(size, batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[2])
+    with_grad = bool(with_grad)
+    threads = min(_threads(), size) if parallel else 1
+    if threads > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(lambda s: _run(s, out, batch, with_grad, keep), range(size)))
+    else:
+        for s in range(size):
+            _run(s, out, batch, with_grad, keep)
     return out
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
-def kalman_parallel(batch, grad_on, keep):
-    """The batch, members in parallel threads (many posterior draws); as :func:`kalman_serial`."""
-    out = _outputs(batch[8].shape[0], batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep,
-                   batch[10].shape[2])  # fmt: skip
-    for s in prange(batch[8].shape[0]):
-        _run(np.int64(s), out, batch, grad_on, keep)
-    return out
-
-
-@njit(cache=True, inline="always", error_model="numpy")
 def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, with_grad):
     """The core for a likelihood: one member (R series through one model, as :func:`_member`), no
     moments stored. mean (R, N), cov (N, N), dmean (R, P, N), dcov (P, N, N) are overwritten.
 
     Returns (failed, log_pred (R, T), grad (P,)); failed is 0 or k + 1 where step k's innovation
-    covariance was not positive definite. Inlined into the compiled likelihoods (one level less
-    for numba to link and optimise again; see :func:`_run`).
+    covariance was not positive definite.
     """
     rhs, steps, m = z.shape
     logp = np.zeros((rhs, steps))
     grad = np.zeros(dmean.shape[1])
     none2, none3 = np.zeros((0, 0)), np.zeros((0, 0, 0))
     none_m2, none_m3 = np.zeros((0, m)), np.zeros((0, m, m))
-    failed = _member(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, with_grad,
-                     np.int64(0), logp, grad, none2, none3, none2, none3, none_m2, none_m3, none_m2)  # fmt: skip
+    failed = _member(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, bool(with_grad), 0,
+                     logp, grad, none2, none3, none2, none3, none_m2, none_m3, none_m2)  # fmt: skip
     return failed, logp, grad
 
 
@@ -567,7 +570,6 @@ def kalman(
     else:
         sens = [np.zeros((num_models, 0, *model.transition.shape[1:]))] * 2 + [np.zeros((num_models, 0, m, m))]
         varies, dcov = np.zeros(0, np.bool_), np.zeros((size, 0, n, n))
-    run = kalman_parallel if parallel and size > 1 else kalman_serial
     arrays = (model.prior_mean[model_of][:, None], model.prior_cov[model_of], model.transition, model.process_cov)
     batch = (
         *(_c(a, a.ndim).copy() for a in arrays[:2]),
@@ -583,7 +585,7 @@ def kalman(
         *sens,
         varies,
     )
-    out = run(batch, with_grad, keep)
+    out = run_batch(batch, with_grad, keep, parallel)
     log_pred, grad, failed, *stored, predicted_z = out
     return Moments(FilterResult("kalman core", *stored, log_pred[:, 0]), predicted_z, grad, failed, batch[0][:, 0],
                    batch[1])  # fmt: skip

@@ -20,7 +20,6 @@ from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
-from numba import njit
 
 from gpnoise._arrays import read_only
 from gpnoise._constants import LOG_2PI
@@ -225,7 +224,6 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
     return log_pred, grad
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
 def family_loglik(code, nugget, params, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
     """log p(z) and its gradient for a family (``code``: :attr:`Family.code`); z (A, T, 1) holds the A
     axes sharing the parameters.
@@ -234,62 +232,46 @@ def family_loglik(code, nugget, params, gaps, gap, z, with_grad, motion=0, prior
     k - 1 derivatives, prior N(0, prior_var I)) seen in position through the family's noise, and
     params end with the motion's q (:func:`gpnoise.kernels.state_space.motion_family_model`).
 
+    Python over compiled calls, the family's model builder and the core's recursion (a few
+    microseconds each): numba compiles each family's builder alone and the recursion once for all.
+
     Returns total, grad (P,), log_pred (A, T); total is -inf where the parameters are
     numerically impossible (an innovation variance lost positivity).
     """
-    for value in params:
-        if not (value > 0.0 and value < np.inf):  # NUTS may step to 0 or inf on the log scale
-            return -np.inf, np.zeros(params.shape[0]), np.zeros((z.shape[0], z.shape[1]))
+    params = np.ascontiguousarray(params, dtype=float)
+    if not np.all((params > 0.0) & (params < np.inf)):  # NUTS may step to 0 or inf on the log scale
+        return -np.inf, np.zeros(params.shape[0]), np.zeros((z.shape[0], z.shape[1]))
     if motion > 0:
         model = motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad)
     else:
         model = family_model(code, nugget, params, gaps, with_grad)
-    return _axes_loglik(model, params.shape[0], gap, z, with_grad)
+    return _axes_loglik(model, gap, z, with_grad)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _axes_loglik(model, num, gap, z, with_grad):
-    """The core over the A axes of z, one model shared by all: (total, grad (P,), log_pred (A, T)).
+def _axes_loglik(model, gap, z, with_grad):
+    """The core over the A axes of z (A, T, m), one model shared by all: (total, grad (P,), log_pred (A, T)).
 
     Axes with the same missing pattern run as one member of the core (its series share the
     covariances, gains and their sensitivities, which do not depend on the data), so three axes of a
     position cost about 1.5 times one.
     """
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = model
+    num, d = varies.shape[0], p0.shape[1]
     grad = np.zeros(num)
-    axes, steps = z.shape[0], z.shape[1]
-    log_pred = np.zeros((axes, steps))
-    d = p0.shape[1]
-    done = np.zeros(axes, dtype=np.bool_)
-    for first in range(axes):
-        if done[first]:
-            continue
-        group = np.zeros(axes, dtype=np.int64)
-        size = 0
-        for a in range(first, axes):
-            same = not done[a]
-            for k in range(steps):
-                if not same:
-                    break
-                same = np.isnan(z[a, k, 0]) == np.isnan(z[first, k, 0])
-            if same:
-                group[size] = a
-                size += 1
-                done[a] = True
-        series = np.empty((size, steps, 1))
-        for i in range(size):
-            series[i] = z[group[i]]
-        failed, logp, grad_group = kalman_loglik(np.zeros((size, d)), p0[0].copy(), trans[0], proc[0], gap, h[0], r[0],
-                                                 series, np.zeros((size, num, d)), dp0[0].copy(), dtrans[0], dproc[0],
-                                                 dr[0], varies, with_grad)  # fmt: skip
+    log_pred = np.zeros(z.shape[:2])
+    patterns = np.isnan(z).reshape(z.shape[0], -1)
+    groups: dict[bytes, list[int]] = {}
+    for axis in range(z.shape[0]):
+        groups.setdefault(patterns[axis].tobytes(), []).append(axis)
+    for axes in groups.values():
+        failed, logp, grad_group = kalman_loglik(np.zeros((len(axes), d)), p0[0].copy(), trans[0], proc[0], gap, h[0],
+                                                 r[0], z[axes], np.zeros((len(axes), num, d)), dp0[0].copy(),
+                                                 dtrans[0], dproc[0], dr[0], varies, with_grad)  # fmt: skip
         if failed != 0:
-            return -np.inf, grad, log_pred
-        for i in range(size):
-            log_pred[group[i]] = logp[i]
-        if with_grad:
-            for g in range(num):
-                grad[g] += grad_group[g]
-    return log_pred.sum(), grad, log_pred
+            return -np.inf, np.zeros(num), log_pred
+        log_pred[axes] = logp
+        grad += grad_group
+    return float(log_pred.sum()), grad, log_pred
 
 
 def family_loglik_axes(code, nugget, params, index, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
@@ -327,25 +309,17 @@ def family_pointwise(code, nugget, draws, index, gaps, gap, z, motion=0, prior_v
     return out
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
 def icm_loglik(code, nugget, params, m, gaps, gap, z, with_grad):
     """log p(z) and its gradient under the coregionalised model (:func:`icm_model`): z (1, T, m) holds
     the m axes of one series, filtered jointly (one m-axis measurement a step, any axes missing).
 
     Returns total, grad (P,), log_pred (T,) (joint over the axes observed at each step); -inf where
     the parameters are impossible."""
-    for value in params:
-        if not (value > 0.0 and value < np.inf):
-            return -np.inf, np.zeros(params.shape[0]), np.zeros(z.shape[1])
-    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = icm_model(code, nugget, params, m, gaps, with_grad)
-    num = params.shape[0]
-    size = p0.shape[1]
-    failed, logp, grad = kalman_loglik(np.zeros((1, size)), p0[0].copy(), trans[0], proc[0], gap, h[0], r[0], z,
-                                       np.zeros((1, num, size)), dp0[0].copy(), dtrans[0], dproc[0], dr[0], varies,
-                                       with_grad)  # fmt: skip
-    if failed != 0:
-        return -np.inf, np.zeros(num), np.zeros(z.shape[1])
-    return logp[0].sum(), grad, logp[0].copy()
+    params = np.ascontiguousarray(params, dtype=float)
+    if not np.all((params > 0.0) & (params < np.inf)):
+        return -np.inf, np.zeros(params.shape[0]), np.zeros(z.shape[1])
+    total, grad, log_pred = _axes_loglik(icm_model(code, nugget, params, m, gaps, with_grad), gap, z, bool(with_grad))
+    return total, grad, log_pred[0]
 
 
 def icm_pointwise(code, nugget, draws, m, gaps, gap, z):

@@ -95,28 +95,73 @@ def matern_params(order, variance, lengthscale):
     n, dn_lam, w1, dw1, p1, dp1 = matern_unit(order, lam)
     dlam_dl = -lam / lengthscale
     d = order + 1
-    dlam = np.array([0.0, dlam_dl])
+    dlam = np.zeros(2)
+    dlam[1] = dlam_dl
+    w = np.empty((d, d))
+    p = np.empty((d, d))
     dn = np.zeros((2, d, d))
     dw = np.zeros((2, d, d))
     dp = np.zeros((2, d, d))
-    dn[1] = dn_lam * dlam_dl
-    dw[0] = w1
-    dw[1] = variance * dw1 * dlam_dl
-    dp[0] = p1
-    dp[1] = variance * dp1 * dlam_dl
-    return lam, n, variance * w1, variance * p1, dlam, dn, dw, dp
+    # Element loops, not array expressions: numba compiles a shape check with a formatted error
+    # message for every array assignment, which took most of this function's 10 s compile.
+    for i in range(d):
+        for j in range(d):
+            w[i, j] = variance * w1[i, j]
+            p[i, j] = variance * p1[i, j]
+            dn[1, i, j] = dn_lam[i, j] * dlam_dl
+            dw[0, i, j] = w1[i, j]
+            dw[1, i, j] = variance * dw1[i, j] * dlam_dl
+            dp[0, i, j] = p1[i, j]
+            dp[1, i, j] = variance * dp1[i, j] * dlam_dl
+    return lam, n, w, p, dlam, dn, dw, dp
 
 
 @njit(cache=True, error_model="numpy")
 def _mm(a, b):
+    """a @ b for small dense matrices."""
     out = np.zeros((a.shape[0], b.shape[1]))
+    _mm_add(a, b, 1.0, out)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _mm_add(a, b, scale, out):
+    """out += scale a @ b for small dense matrices (in place: no temporary, no array expression)."""
     for i in range(a.shape[0]):
         for k in range(a.shape[1]):
-            aik = a[i, k]
+            aik = scale * a[i, k]
             if aik != 0.0:
                 for j in range(b.shape[1]):
                     out[i, j] += aik * b[k, j]
-    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _mmt_add(a, b, out):
+    """out += a @ b.T for small dense matrices."""
+    for i in range(a.shape[0]):
+        for j in range(b.shape[0]):
+            total = 0.0
+            for k in range(a.shape[1]):
+                total += a[i, k] * b[j, k]
+            out[i, j] += total
+
+
+@njit(cache=True, error_model="numpy")
+def _place2(dst, src, row, col, scale):
+    """dst[row:row + a, col:col + b] = scale src for src (a, b): element loops, because numba compiles
+    every array assignment with a shape check that formats its error message (seconds each)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[row + i, col + j] = scale * src[i, j]
+
+
+@njit(cache=True, error_model="numpy")
+def _place3(dst, src, row, col, scale):
+    """:func:`_place2` for each of the U leading entries: dst (U, ., .), src (U, a, b)."""
+    for u in range(src.shape[0]):
+        for i in range(src.shape[1]):
+            for j in range(src.shape[2]):
+                dst[u, row + i, col + j] = scale * src[u, i, j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -130,23 +175,23 @@ def nilpotent_parts(n, w, order, dn, dw):
     num = dn.shape[0]
     powers = np.zeros((order, d, d))
     dpowers = np.zeros((num, order, d, d))
-    powers[0] = np.eye(d)
+    for i in range(d):
+        powers[0, i, i] = 1.0
     for j in range(1, order):
-        powers[j] = _mm(powers[j - 1], n) / j
+        _mm_add(powers[j - 1], n, 1.0 / j, powers[j])
         for g in range(num):  # d(N^j / j!) = (d(N^{j-1}/(j-1)!) N + N^{j-1}/(j-1)! dN) / j
-            dpowers[g, j] = (_mm(dpowers[g, j - 1], n) + _mm(powers[j - 1], dn[g])) / j
+            _mm_add(dpowers[g, j - 1], n, 1.0 / j, dpowers[g, j])
+            _mm_add(powers[j - 1], dn[g], 1.0 / j, dpowers[g, j])
     gs = np.zeros((2 * order - 1, d, d))
     dgs = np.zeros((num, 2 * order - 1, d, d))
     for i in range(order):
         left = _mm(powers[i], w)
         for j in range(order):
-            gs[i + j] += _mmt(left, powers[j])
+            _mmt_add(left, powers[j], gs[i + j])
             for g in range(num):
-                dgs[g, i + j] += (
-                    _mmt(_mm(dpowers[g, i], w), powers[j])
-                    + _mmt(_mm(powers[i], dw[g]), powers[j])
-                    + _mmt(left, dpowers[g, j])
-                )
+                _mmt_add(_mm(dpowers[g, i], w), powers[j], dgs[g, i + j])
+                _mmt_add(_mm(powers[i], dw[g]), powers[j], dgs[g, i + j])
+                _mmt_add(left, dpowers[g, j], dgs[g, i + j])
     return powers, gs, dpowers, dgs
 
 
@@ -651,14 +696,14 @@ def unit_scaled_model(f, w, variance, lengthscale, gaps, trans, proc, dtrans, dp
     q = np.empty((unique, d, d))
     # np.bool_, not the literal False, so numba compiles one version of the callee (not one per constant)
     discretise_series(f, w, np.ones(d), none, none, u, a, q, empty, empty, np.bool_(False))
-    for k in range(unique):
-        trans[k] = a[k]
-        proc[k] = variance * q[k]
-        if with_grad:
+    _place3(trans, a, 0, 0, 1.0)
+    _place3(proc, q, 0, 0, variance)
+    if with_grad:
+        _place3(dproc[0], q, 0, 0, 1.0)
+        for k in range(unique):
             rate = -u[k] / lengthscale
-            dtrans[1, k] = rate * _mm(f, a[k])
-            dproc[0, k] = q[k]
-            dproc[1, k] = (variance * rate) * _mmt(_mm(a[k], w), a[k])
+            _place2(dtrans[1, k], _mm(f, a[k]), 0, 0, rate)
+            _place2(dproc[1, k], _mmt(_mm(a[k], w), a[k]), 0, 0, variance * rate)
 
 
 @njit(cache=True, error_model="numpy")
@@ -783,95 +828,158 @@ PERIODIC_HARMONICS = 7
 _RBF_F, _RBF_W, _RBF_H = rbf_unit_form(RBF_FIT_ORDER)
 
 
-@njit(cache=True, error_model="numpy")
-def code_shape(code):
+def code_shape(code: int) -> tuple[int, int]:
     """(state dimension, base parameters) of a family code."""
     if code < 0:
         return 0, 1
     if code <= 2:
         return code + 1, 2
-    if code == 3:
+    if code == SHO_CODE:
         return 2, 3
-    if code <= 5:
+    if code <= MATERN32_COSINE_CODE:
         return 2 * (code - 3), 3
     if code == RBF_CODE:
         return RBF_FIT_ORDER, 2
     return 2 * PERIODIC_HARMONICS + 1, 3 if code == PERIODIC_CODE else 4
 
 
+# One compiled builder per family, chosen in Python by :func:`family_model`: numba compiles only
+# the family a fit uses (one builder holding every family compiled all of them, with the core, at
+# the first call of any), and every builder returns the same ten array types, so the likelihood
+# that consumes them compiles once for all families.
+
+
 @njit(cache=True, error_model="numpy")
-def family_model(code, nugget, params, gaps, with_grad):
-    """The noise model of a fitting family with its sensitivities in ``params``.
-
-    ``code``: -1 white (params (variance,)); 0..2 Matern-(code + 1/2) (variance, lengthscale); 3 the
-    SHO (variance, w0, Q); 4, 5 Matern-1/2, -3/2 times cosine (variance, lengthscale, period); the approximate
-    forms 6 RBF (variance, lengthscale), 7 periodic (variance, gamma, period), 8 quasi-periodic (variance,
-    gamma, period, lengthscale); each
-    followed by white_variance when ``nugget``.
-
-    Returns transition, process_cov (1, U, d, d), measurement (1, 1, d), measurement_cov
-    (1, 1, 1), prior_cov (1, d, d) and d_transition, d_process_cov (1, P, U, d, d),
-    d_measurement_cov (1, P, 1, 1), d_prior_cov (1, P, d, d), transition_varies (P,).
-    """
-    num = params.shape[0]
-    d, base = code_shape(code)
-    unique = gaps.shape[0]
+def _empty_model(num, d, unique, with_grad):
+    """Zeroed model arrays for a family of ``num`` parameters and state dimension d (shapes as
+    :func:`family_model`)."""
     trans = np.zeros((1, unique, d, d))
     proc = np.zeros((1, unique, d, d))
     dtrans = np.zeros((1, num, unique if with_grad else 0, d, d))
     dproc = np.zeros((1, num, unique if with_grad else 0, d, d))
     h = np.zeros((1, 1, d))
+    if d:
+        h[0, 0, 0] = 1.0
     r = np.zeros((1, 1, 1))
     dr = np.zeros((1, num, 1, 1))
     p0 = np.zeros((1, d, d))
     dp0 = np.zeros((1, num, d, d))
     varies = np.zeros(num, dtype=np.bool_)
-    if code < 0:
-        r[0, 0, 0] = params[0]
-        dr[0, 0, 0, 0] = 1.0
-        return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
-    if code <= 2:
-        lam, n, w, p, dlam, dn, dw, dp = matern_params(code, params[0], params[1])
-        powers, gs, dpowers, dgs = nilpotent_parts(n, w, d, dn, dw)
-        discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
-                             with_grad)  # fmt: skip
-        p0[0] = p
-        dp0[0, 0] = dp[0]
-        dp0[0, 1] = dp[1]
-        varies[1] = True
-    elif code == SHO_CODE:
-        _, _, p, _, _, dp = sho_params(params[0], params[1], params[2])
-        discretise_sho(params[0], params[1], params[2], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
-        p0[0] = p
-        for g in range(3):
-            dp0[0, g] = dp[g]
-        varies[1] = varies[2] = True
-    elif code <= MATERN32_COSINE_CODE:
-        _matern_cosine(code - 4, params[0], params[1], params[2], gaps, trans[0], proc[0], p0[0], dtrans[0],
-                       dproc[0], dp0[0], with_grad)  # fmt: skip
-        varies[1] = varies[2] = True
-    elif code == RBF_CODE:
-        # Copies: writable arrays, so the callees compile once (the globals are read-only).
-        unit_scaled_model(_RBF_F.copy(), _RBF_W.copy(), params[0], params[1], gaps, trans[0], proc[0], dtrans[0],
-                          dproc[0], with_grad)  # fmt: skip
-        for i in range(d):
-            p0[0, i, i] = params[0]
-            dp0[0, 0, i, i] = 1.0
-            h[0, 0, i] = _RBF_H[i]
-        varies[1] = True
-    else:
-        decay = params[3] if code == QUASIPERIODIC_CODE else np.inf
-        periodic_model(np.int64(PERIODIC_HARMONICS), params[0], params[1], params[2], decay, gaps, trans[0], proc[0],
-                       h[0, 0], p0[0], dtrans[0], dproc[0], dp0[0], with_grad)  # fmt: skip
-        varies[2] = True
-        if code == QUASIPERIODIC_CODE:
-            varies[3] = True
-    if code < RBF_CODE:
-        h[0, 0, 0] = 1.0
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
+@njit(cache=True, error_model="numpy")
+def _white_model(nugget, params, gaps, with_grad):
+    model = _empty_model(params.shape[0], 0, gaps.shape[0], with_grad)
+    model[3][0, 0, 0] = params[0]
+    model[7][0, 0, 0, 0] = 1.0
+    return model
+
+
+@njit(cache=True, error_model="numpy")
+def _matern_model(order, nugget, params, gaps, with_grad):
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], order + 1, gaps.shape[0],
+                                                                         with_grad)  # fmt: skip
+    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
+    powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
+    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
+                         with_grad)  # fmt: skip
+    _place2(p0[0], p, 0, 0, 1.0)
+    _place3(dp0[0], dp, 0, 0, 1.0)
+    varies[1] = True
+    if nugget:
+        r[0, 0, 0] = params[2]
+        dr[0, 2, 0, 0] = 1.0
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
+@njit(cache=True, error_model="numpy")
+def _sho_model(nugget, params, gaps, with_grad):
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2, gaps.shape[0],
+                                                                         with_grad)  # fmt: skip
+    _, _, p, _, _, dp = sho_params(params[0], params[1], params[2])
+    discretise_sho(params[0], params[1], params[2], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
+    _place2(p0[0], p, 0, 0, 1.0)
+    _place3(dp0[0], dp, 0, 0, 1.0)
+    varies[1] = varies[2] = True
+    if nugget:
+        r[0, 0, 0] = params[3]
+        dr[0, 3, 0, 0] = 1.0
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
+@njit(cache=True, error_model="numpy")
+def _matern_cosine_model(order, nugget, params, gaps, with_grad):
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * (order + 1),
+                                                                         gaps.shape[0], with_grad)  # fmt: skip
+    _matern_cosine(order, params[0], params[1], params[2], gaps, trans[0], proc[0], p0[0], dtrans[0], dproc[0],
+                   dp0[0], with_grad)  # fmt: skip
+    varies[1] = varies[2] = True
+    if nugget:
+        r[0, 0, 0] = params[3]
+        dr[0, 3, 0, 0] = 1.0
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
+@njit(cache=True, error_model="numpy")
+def _rbf_model(drift, diffusion, observation, nugget, params, gaps, with_grad):
+    d = observation.shape[0]
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], d, gaps.shape[0], with_grad)
+    unit_scaled_model(drift, diffusion, params[0], params[1], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
+    for i in range(d):
+        p0[0, i, i] = params[0]
+        dp0[0, 0, i, i] = 1.0
+        h[0, 0, i] = observation[i]
+    varies[1] = True
+    if nugget:
+        r[0, 0, 0] = params[2]
+        dr[0, 2, 0, 0] = 1.0
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
+@njit(cache=True, error_model="numpy")
+def _periodic_family_model(harmonics, quasi, nugget, params, gaps, with_grad):
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * harmonics + 1,
+                                                                         gaps.shape[0], with_grad)  # fmt: skip
+    decay = params[3] if quasi else np.inf
+    periodic_model(harmonics, params[0], params[1], params[2], decay, gaps, trans[0], proc[0], h[0, 0], p0[0],
+                   dtrans[0], dproc[0], dp0[0], with_grad)  # fmt: skip
+    varies[2] = True
+    base = 3
+    if quasi:
+        varies[3] = True
+        base = 4
     if nugget:
         r[0, 0, 0] = params[base]
         dr[0, base, 0, 0] = 1.0
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+
+def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, with_grad: bool):
+    """The noise model of a fitting family with its sensitivities in ``params``.
+
+    ``code``: -1 white (params (variance,)); 0..2 Matern-(code + 1/2) (variance, lengthscale); 3 the
+    SHO (variance, w0, Q); 4, 5 Matern-1/2, -3/2 times cosine (variance, lengthscale, period); the approximate
+    forms 6 RBF (variance, lengthscale), 7 periodic (variance, gamma, period), 8 quasi-periodic (variance,
+    gamma, period, lengthscale); each followed by white_variance when ``nugget``.
+
+    Returns transition, process_cov (1, U, d, d), measurement (1, 1, d), measurement_cov
+    (1, 1, 1), prior_cov (1, d, d) and d_transition, d_process_cov (1, P, U, d, d),
+    d_measurement_cov (1, P, 1, 1), d_prior_cov (1, P, d, d), transition_varies (P,).
+    """
+    params = np.ascontiguousarray(params, dtype=float)
+    nugget, with_grad = bool(nugget), bool(with_grad)
+    if code < 0:
+        return _white_model(nugget, params, gaps, with_grad)
+    if code <= 2:
+        return _matern_model(code, nugget, params, gaps, with_grad)
+    if code == SHO_CODE:
+        return _sho_model(nugget, params, gaps, with_grad)
+    if code <= MATERN32_COSINE_CODE:
+        return _matern_cosine_model(code - 4, nugget, params, gaps, with_grad)
+    if code == RBF_CODE:
+        return _rbf_model(_RBF_F, _RBF_W, _RBF_H, nugget, params, gaps, with_grad)
+    return _periodic_family_model(PERIODIC_HARMONICS, code == QUASIPERIODIC_CODE, nugget, params, gaps, with_grad)
 
 
 #: Motion models for fitting from measurements: name -> (k, the parameter's name). k states per axis
@@ -880,8 +988,8 @@ MOTIONS = {"random_walk": (1, "position_var"), "constant_velocity": (2, "accel_v
            "constant_acceleration": (3, "jerk_var")}  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
-def motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad):
+def motion_family_model(motion: int, code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray,
+                        prior_var: float, with_grad: bool):  # fmt: skip
     """One axis of a motion model measured in position through a family's noise, with sensitivities.
 
     The state is [position, its first ``motion - 1`` derivatives, the noise state]; the motion block
@@ -890,12 +998,17 @@ def motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad
     [0, 1]], Q = q [[dt^3/3, dt^2/2], [dt^2/2, dt]]). params = (noise params..., q); the motion prior is
     N(0, prior_var I). Shapes as :func:`family_model`, with N = motion + d.
     """
-    num = params.shape[0]
-    noise_params = params[: num - 1]
-    q = params[num - 1]
-    trans_n, proc_n, h_n, r_n, p0_n, dtrans_n, dproc_n, dr_n, dp0_n, varies_n = family_model(
-        code, nugget, noise_params, gaps, with_grad
-    )
+    params = np.ascontiguousarray(params, dtype=float)
+    noise = family_model(code, nugget, params[:-1], gaps, with_grad)
+    return _with_motion(motion, noise, params[-1], gaps, float(prior_var), bool(with_grad))
+
+
+@njit(cache=True, error_model="numpy")
+def _with_motion(motion, noise, q, gaps, prior_var, with_grad):
+    """The motion model of k = ``motion`` states beside a family's noise model (the tuple of
+    :func:`family_model`); the parameters are the noise's, then q."""
+    trans_n, proc_n, h_n, r_n, p0_n, dtrans_n, dproc_n, dr_n, dp0_n, varies_n = noise
+    num = varies_n.shape[0] + 1
     k = motion
     d = p0_n.shape[1]
     size = k + d
@@ -919,33 +1032,31 @@ def motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad
     proc = np.zeros((1, unique, size, size))
     dtrans = np.zeros((1, num, unique if with_grad else 0, size, size))
     dproc = np.zeros((1, num, unique if with_grad else 0, size, size))
-    trans[0, :, :k, :k] = trans_m
-    proc[0, :, :k, :k] = proc_m
-    if d:
-        trans[0, :, k:, k:] = trans_n[0]
-        proc[0, :, k:, k:] = proc_n[0]
+    _place3(trans[0], trans_m, 0, 0, 1.0)
+    _place3(proc[0], proc_m, 0, 0, 1.0)
+    _place3(trans[0], trans_n[0], k, k, 1.0)
+    _place3(proc[0], proc_n[0], k, k, 1.0)
     h = np.zeros((1, 1, size))
     h[0, 0, 0] = 1.0
-    if d:
-        h[0, 0, k:] = h_n[0, 0]
+    for i in range(d):
+        h[0, 0, k + i] = h_n[0, 0, i]
     p0 = np.zeros((1, size, size))
     dp0 = np.zeros((1, num, size, size))
     for i in range(k):
         p0[0, i, i] = prior_var
-    if d:
-        p0[0, k:, k:] = p0_n[0]
+    _place2(p0[0], p0_n[0], k, k, 1.0)
     dr = np.zeros((1, num, 1, 1))
     for g in range(num - 1):
-        dr[0, g] = dr_n[0, g]
-        if d:
-            dp0[0, g, k:, k:] = dp0_n[0, g]
-            if with_grad:
-                dtrans[0, g, :, k:, k:] = dtrans_n[0, g]
-                dproc[0, g, :, k:, k:] = dproc_n[0, g]
+        dr[0, g, 0, 0] = dr_n[0, g, 0, 0]
+        _place2(dp0[0, g], dp0_n[0, g], k, k, 1.0)
+        if with_grad:
+            _place3(dtrans[0, g], dtrans_n[0, g], k, k, 1.0)
+            _place3(dproc[0, g], dproc_n[0, g], k, k, 1.0)
     if with_grad:
-        dproc[0, num - 1, :, :k, :k] = dproc_m[0]
+        _place3(dproc[0, num - 1], dproc_m[0], 0, 0, 1.0)
     varies = np.zeros(num, dtype=np.bool_)
-    varies[: num - 1] = varies_n
+    for g in range(num - 1):
+        varies[g] = varies_n[g]
     return trans, proc, h, r_n.copy(), p0, dtrans, dproc, dr, dp0, varies
 
 
@@ -1005,8 +1116,7 @@ def coregionalisation(params, m):
     return b, db
 
 
-@njit(cache=True, error_model="numpy")
-def icm_model(code, nugget, params, m, gaps, with_grad):
+def icm_model(code: int, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray, with_grad: bool):
     """The intrinsic coregionalisation model K(tau) = B rho(tau) + diag(white) delta(tau) of m axes, with
     sensitivities: rho the unit-variance base kernel of ``code`` (:func:`family_model`).
 
@@ -1016,20 +1126,33 @@ def icm_model(code, nugget, params, m, gaps, with_grad):
     only covariances, so the core's sensitivities (no derivative of H) give the exact gradient.
     Shapes as :func:`family_model` with N = m d states and m measurement axes.
     """
-    num = params.shape[0]
+    params = np.ascontiguousarray(params, dtype=float)
     pairs = m * (m - 1) // 2
-    d, base = code_shape(code)
+    base = code_shape(code)[1]
     shape = np.ones(base)
     shape[1:] = params[m + pairs : m + pairs + base - 1]
-    no_nugget = np.bool_(False)
-    trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = family_model(code, no_nugget, shape, gaps, with_grad)
+    unit = family_model(code, False, shape, gaps, with_grad)
+    return _coregionalised(unit, bool(nugget), params, m, gaps, bool(with_grad))
+
+
+@njit(cache=True, error_model="numpy")
+def _coregionalised(unit, nugget, params, m, gaps, with_grad):
+    """m coregionalised copies of a unit-variance base model (the tuple of :func:`family_model`)."""
+    trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = unit
+    num = params.shape[0]
+    pairs = m * (m - 1) // 2
+    d = p1.shape[1]
+    base = varies1.shape[0]
     for u in range(gaps.shape[0]):
         if gaps[u] == 0.0:  # a zero gap (the sub-steps of :func:`icm_pointwise`): nothing moves
-            trans1[0, u] = np.eye(d)
-            proc1[0, u] = 0.0
-            if with_grad:
-                dtrans1[0, :, u] = 0.0
-                dproc1[0, :, u] = 0.0
+            for i in range(d):
+                for j in range(d):
+                    trans1[0, u, i, j] = 1.0 if i == j else 0.0
+                    proc1[0, u, i, j] = 0.0
+                    if with_grad:
+                        for g in range(base):
+                            dtrans1[0, g, u, i, j] = 0.0
+                            dproc1[0, g, u, i, j] = 0.0
     b, db = coregionalisation(params, m)
     size = m * d
     unique = gaps.shape[0]
@@ -1046,23 +1169,22 @@ def icm_model(code, nugget, params, m, gaps, with_grad):
     first_shape = m + pairs
     for a in range(m):
         for c in range(m):
-            rows, cols = slice(a * d, a * d + d), slice(c * d, c * d + d)
-            proc[0, :, rows, cols] = b[a, c] * proc1[0]
-            p0[0, rows, cols] = b[a, c] * p1[0]
+            _place3(proc[0], proc1[0], a * d, c * d, b[a, c])
+            _place2(p0[0], p1[0], a * d, c * d, b[a, c])
             for g in range(m + pairs):
-                dp0[0, g, rows, cols] = db[g, a, c] * p1[0]
+                _place2(dp0[0, g], p1[0], a * d, c * d, db[g, a, c])
                 if with_grad:
-                    dproc[0, g, :, rows, cols] = db[g, a, c] * proc1[0]
+                    _place3(dproc[0, g], proc1[0], a * d, c * d, db[g, a, c])
             for j in range(base - 1):
-                dp0[0, first_shape + j, rows, cols] = b[a, c] * dp1[0, 1 + j]
+                _place2(dp0[0, first_shape + j], dp1[0, 1 + j], a * d, c * d, b[a, c])
                 if with_grad:
-                    dproc[0, first_shape + j, :, rows, cols] = b[a, c] * dproc1[0, 1 + j]
-        part = slice(a * d, a * d + d)
-        trans[0, :, part, part] = trans1[0]
-        h[0, a, part] = h1[0, 0]
+                    _place3(dproc[0, first_shape + j], dproc1[0, 1 + j], a * d, c * d, b[a, c])
+        _place3(trans[0], trans1[0], a * d, a * d, 1.0)
+        for i in range(d):
+            h[0, a, a * d + i] = h1[0, 0, i]
         if with_grad:
             for j in range(base - 1):
-                dtrans[0, first_shape + j, :, part, part] = dtrans1[0, 1 + j]
+                _place3(dtrans[0, first_shape + j], dtrans1[0, 1 + j], a * d, a * d, 1.0)
         if nugget:
             r[0, a, a] = params[first_shape + base - 1 + a]
             dr[0, first_shape + base - 1 + a, a, a] = 1.0
