@@ -332,7 +332,9 @@ def run_case_study(
             posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
                                              sampler=sampler)  # fmt: skip
         timings["nuts"] = time.perf_counter() - start
-        nuts_table = az.compare(posteriors, round_to="none")
+        with warnings.catch_warnings():  # not hidden: the table's diag_elpd column counts the high k's
+            warnings.filterwarnings("ignore", message="Estimated shape parameter of Pareto", category=UserWarning)
+            nuts_table = az.compare(posteriors, round_to="none")
     best = str(table.index[0])
     start = time.perf_counter()
     # The filtering experiment trains on the first half: align on that half only, so the test
@@ -392,11 +394,17 @@ def format_filtering(rows: Sequence[FilterRow]) -> str:
 
 
 def format_comparison(table) -> str:
-    lines = ["| kernel | elpd | elpd_diff | dse | weight |", "|---|---:|---:|---:|---:|"]
+    """A comparison table in Markdown; with PSIS-LOO, its diagnostic column too (how many
+    observations have a Pareto k above the threshold: their LOO estimate is unreliable)."""
+    diagnosed = "diag_elpd" in table.columns
+    lines = ["| kernel | elpd | elpd_diff | dse | weight |" + (" PSIS diagnostic |" if diagnosed else ""),
+             "|---|---:|---:|---:|---:|" + ("---|" if diagnosed else "")]  # fmt: skip
     for name, row in table.iterrows():
-        lines.append(
-            f"| {name} | {row['elpd']:.1f} | {row['elpd_diff']:.1f} | {row['dse']:.1f} | {row['weight']:.3f} |"
-        )
+        line = f"| {name} | {row['elpd']:.1f} | {row['elpd_diff']:.1f} | {row['dse']:.1f} | {row['weight']:.3f} |"
+        if diagnosed:
+            flag = row["diag_elpd"]
+            line += f" {flag if isinstance(flag, str) and flag else 'every k below the threshold'} |"
+        lines.append(line)
     return "\n".join(lines)
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import gpnoise
-from gpnoise.case_study import physical_units, run_case_study
+from gpnoise.case_study import format_comparison, physical_units, run_case_study
 
 
 @pytest.fixture(scope="module")
@@ -75,3 +75,18 @@ def test_model_checks_nest_the_oscillators_and_state_the_acf_verdict():
     text = format_model_checks(list(rows.values()))
     passing = [row.family for row in rows.values() if np.all(row.acf_p >= 0.05)]
     assert ("No family passes" in text) == (not passing)
+
+
+def test_the_nuts_comparison_reports_pareto_diagnostics_instead_of_hiding_them():
+    import pandas as pd
+
+    table = pd.DataFrame(
+        {"elpd": [10.0, 8.0], "elpd_diff": [0.0, 2.0], "dse": [0.0, 1.5], "weight": [0.9, 0.1],
+         "diag_elpd": ["", "3 k̂ > 0.70"]},
+        index=["matern32+white", "exponential+white"],
+    )  # fmt: skip
+    rows = format_comparison(table).splitlines()
+    assert rows[0].endswith("PSIS diagnostic |")
+    assert rows[2].endswith("| every k below the threshold |")
+    assert rows[3].endswith("| 3 k̂ > 0.70 |")
+    assert "PSIS" not in format_comparison(table.drop(columns="diag_elpd"))  # ML-II tables have none

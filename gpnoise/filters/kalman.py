@@ -434,7 +434,8 @@ def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dpr
     moments stored. mean (R, N), cov (N, N), dmean (R, P, N), dcov (P, N, N) are overwritten.
 
     Returns (failed, log_pred (R, T), grad (P,)); failed is 0 or k + 1 where step k's innovation
-    covariance was not positive definite.
+    covariance was not positive definite. Python over the compiled recursion: a compiled wrapper
+    was 7% faster per step here and cost one more compile of the recursion.
     """
     rhs, steps, m = z.shape
     logp = np.zeros((rhs, steps))

@@ -266,7 +266,7 @@ def _axes_loglik(model, gap, z, with_grad):
     for axes in groups.values():
         failed, logp, grad_group = kalman_loglik(np.zeros((len(axes), d)), p0[0].copy(), trans[0], proc[0], gap, h[0],
                                                  r[0], z[axes], np.zeros((len(axes), num, d)), dp0[0].copy(),
-                                                 dtrans[0], dproc[0], dr[0], varies, with_grad)  # fmt: skip
+                                                 dtrans[0], dproc[0], dr[0], varies, bool(with_grad))  # fmt: skip
         if failed != 0:
             return -np.inf, np.zeros(num), log_pred
         log_pred[axes] = logp
