@@ -146,6 +146,11 @@ def _mmt_add(a, b, out):
             out[i, j] += total
 
 
+#: A typed zero offset for :func:`_place2` / :func:`_place3`: a literal 0 from compiled code makes
+#: numba compile a separate version for the constant.
+_ZERO = np.int64(0)
+
+
 @njit(cache=True, error_model="numpy")
 def _place2(dst, src, row, col, scale):
     """dst[row:row + a, col:col + b] = scale src for src (a, b): element loops, because numba compiles
@@ -696,14 +701,14 @@ def unit_scaled_model(f, w, variance, lengthscale, gaps, trans, proc, dtrans, dp
     q = np.empty((unique, d, d))
     # np.bool_, not the literal False, so numba compiles one version of the callee (not one per constant)
     discretise_series(f, w, np.ones(d), none, none, u, a, q, empty, empty, np.bool_(False))
-    _place3(trans, a, 0, 0, 1.0)
-    _place3(proc, q, 0, 0, variance)
+    _place3(trans, a, _ZERO, _ZERO, 1.0)
+    _place3(proc, q, _ZERO, _ZERO, variance)
     if with_grad:
-        _place3(dproc[0], q, 0, 0, 1.0)
+        _place3(dproc[0], q, _ZERO, _ZERO, 1.0)
         for k in range(unique):
             rate = -u[k] / lengthscale
-            _place2(dtrans[1, k], _mm(f, a[k]), 0, 0, rate)
-            _place2(dproc[1, k], _mmt(_mm(a[k], w), a[k]), 0, 0, variance * rate)
+            _place2(dtrans[1, k], _mm(f, a[k]), _ZERO, _ZERO, rate)
+            _place2(dproc[1, k], _mmt(_mm(a[k], w), a[k]), _ZERO, _ZERO, variance * rate)
 
 
 @njit(cache=True, error_model="numpy")
@@ -884,8 +889,8 @@ def _matern_model(order, nugget, params, gaps, with_grad):
     powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
     discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
                          with_grad)  # fmt: skip
-    _place2(p0[0], p, 0, 0, 1.0)
-    _place3(dp0[0], dp, 0, 0, 1.0)
+    _place2(p0[0], p, _ZERO, _ZERO, 1.0)
+    _place3(dp0[0], dp, _ZERO, _ZERO, 1.0)
     varies[1] = True
     if nugget:
         r[0, 0, 0] = params[2]
@@ -899,8 +904,8 @@ def _sho_model(nugget, params, gaps, with_grad):
                                                                          with_grad)  # fmt: skip
     _, _, p, _, _, dp = sho_params(params[0], params[1], params[2])
     discretise_sho(params[0], params[1], params[2], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
-    _place2(p0[0], p, 0, 0, 1.0)
-    _place3(dp0[0], dp, 0, 0, 1.0)
+    _place2(p0[0], p, _ZERO, _ZERO, 1.0)
+    _place3(dp0[0], dp, _ZERO, _ZERO, 1.0)
     varies[1] = varies[2] = True
     if nugget:
         r[0, 0, 0] = params[3]
@@ -1032,8 +1037,8 @@ def _with_motion(motion, noise, q, gaps, prior_var, with_grad):
     proc = np.zeros((1, unique, size, size))
     dtrans = np.zeros((1, num, unique if with_grad else 0, size, size))
     dproc = np.zeros((1, num, unique if with_grad else 0, size, size))
-    _place3(trans[0], trans_m, 0, 0, 1.0)
-    _place3(proc[0], proc_m, 0, 0, 1.0)
+    _place3(trans[0], trans_m, _ZERO, _ZERO, 1.0)
+    _place3(proc[0], proc_m, _ZERO, _ZERO, 1.0)
     _place3(trans[0], trans_n[0], k, k, 1.0)
     _place3(proc[0], proc_n[0], k, k, 1.0)
     h = np.zeros((1, 1, size))
@@ -1053,7 +1058,7 @@ def _with_motion(motion, noise, q, gaps, prior_var, with_grad):
             _place3(dtrans[0, g], dtrans_n[0, g], k, k, 1.0)
             _place3(dproc[0, g], dproc_n[0, g], k, k, 1.0)
     if with_grad:
-        _place3(dproc[0, num - 1], dproc_m[0], 0, 0, 1.0)
+        _place3(dproc[0, num - 1], dproc_m[0], _ZERO, _ZERO, 1.0)
     varies = np.zeros(num, dtype=np.bool_)
     for g in range(num - 1):
         varies[g] = varies_n[g]
