@@ -25,10 +25,10 @@ compiles it once for every caller. The NumPy steps in
 from __future__ import annotations
 
 import math
-import os
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -396,11 +396,6 @@ def _run(s: int, out: tuple, batch: tuple, with_grad: bool, keep: int) -> None:
     )  # fmt: skip
 
 
-def _threads() -> int:
-    """Threads for a parallel batch (the recursion releases the GIL): numba's thread count."""
-    return max(1, int(os.environ.get("NUMBA_NUM_THREADS", os.cpu_count() or 1)))
-
-
 def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) -> tuple:
     """The batch through the one compiled recursion (:func:`_member`), member by member.
 
@@ -419,7 +414,7 @@ def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) 
     size = batch[8].shape[0]
     out = _outputs(size, batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[2])
     with_grad = bool(with_grad)
-    threads = min(_threads(), size) if parallel else 1
+    threads = min(numba.config.NUMBA_NUM_THREADS, size) if parallel else 1  # the recursion releases the GIL
     if threads > 1:
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(lambda s: _run(s, out, batch, with_grad, keep), range(size)))

@@ -232,8 +232,8 @@ def family_loglik(code, nugget, params, gaps, gap, z, with_grad, motion=0, prior
     k - 1 derivatives, prior N(0, prior_var I)) seen in position through the family's noise, and
     params end with the motion's q (:func:`gpnoise.kernels.state_space.motion_family_model`).
 
-    Python over compiled calls, the family's model builder and the core's recursion (a few
-    microseconds each): numba compiles each family's builder alone and the recursion once for all.
+    Python over compiled calls, the family's model builder and the core's recursion (about 20
+    microseconds of dispatch each): numba compiles each family's builder alone and the recursion once.
 
     Returns total, grad (P,), log_pred (A, T); total is -inf where the parameters are
     numerically impossible (an innovation variance lost positivity).
@@ -266,7 +266,7 @@ def _axes_loglik(model, gap, z, with_grad):
     for axes in groups.values():
         failed, logp, grad_group = kalman_loglik(np.zeros((len(axes), d)), p0[0].copy(), trans[0], proc[0], gap, h[0],
                                                  r[0], z[axes], np.zeros((len(axes), num, d)), dp0[0].copy(),
-                                                 dtrans[0], dproc[0], dr[0], varies, bool(with_grad))  # fmt: skip
+                                                 dtrans[0], dproc[0], dr[0], varies, with_grad)  # fmt: skip
         if failed != 0:
             return -np.inf, np.zeros(num), log_pred
         log_pred[axes] = logp

@@ -874,7 +874,7 @@ def _empty_model(num, d, unique, with_grad):
 
 
 @njit(cache=True, error_model="numpy")
-def _white_model(nugget, params, gaps, with_grad):
+def _white_model(params, gaps, with_grad):
     model = _empty_model(params.shape[0], 0, gaps.shape[0], with_grad)
     model[3][0, 0, 0] = params[0]
     model[7][0, 0, 0, 0] = 1.0
@@ -882,7 +882,7 @@ def _white_model(nugget, params, gaps, with_grad):
 
 
 @njit(cache=True, error_model="numpy")
-def _matern_model(order, nugget, params, gaps, with_grad):
+def _matern_model(order, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], order + 1, gaps.shape[0],
                                                                          with_grad)  # fmt: skip
     lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
@@ -892,14 +892,11 @@ def _matern_model(order, nugget, params, gaps, with_grad):
     _place2(p0[0], p, _ZERO, _ZERO, 1.0)
     _place3(dp0[0], dp, _ZERO, _ZERO, 1.0)
     varies[1] = True
-    if nugget:
-        r[0, 0, 0] = params[2]
-        dr[0, 2, 0, 0] = 1.0
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
 @njit(cache=True, error_model="numpy")
-def _sho_model(nugget, params, gaps, with_grad):
+def _sho_model(params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2, gaps.shape[0],
                                                                          with_grad)  # fmt: skip
     _, _, p, _, _, dp = sho_params(params[0], params[1], params[2])
@@ -907,27 +904,21 @@ def _sho_model(nugget, params, gaps, with_grad):
     _place2(p0[0], p, _ZERO, _ZERO, 1.0)
     _place3(dp0[0], dp, _ZERO, _ZERO, 1.0)
     varies[1] = varies[2] = True
-    if nugget:
-        r[0, 0, 0] = params[3]
-        dr[0, 3, 0, 0] = 1.0
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
 @njit(cache=True, error_model="numpy")
-def _matern_cosine_model(order, nugget, params, gaps, with_grad):
+def _matern_cosine_model(order, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * (order + 1),
                                                                          gaps.shape[0], with_grad)  # fmt: skip
     _matern_cosine(order, params[0], params[1], params[2], gaps, trans[0], proc[0], p0[0], dtrans[0], dproc[0],
                    dp0[0], with_grad)  # fmt: skip
     varies[1] = varies[2] = True
-    if nugget:
-        r[0, 0, 0] = params[3]
-        dr[0, 3, 0, 0] = 1.0
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
 @njit(cache=True, error_model="numpy")
-def _rbf_model(drift, diffusion, observation, nugget, params, gaps, with_grad):
+def _rbf_model(drift, diffusion, observation, params, gaps, with_grad):
     d = observation.shape[0]
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], d, gaps.shape[0], with_grad)
     unit_scaled_model(drift, diffusion, params[0], params[1], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
@@ -936,27 +927,19 @@ def _rbf_model(drift, diffusion, observation, nugget, params, gaps, with_grad):
         dp0[0, 0, i, i] = 1.0
         h[0, 0, i] = observation[i]
     varies[1] = True
-    if nugget:
-        r[0, 0, 0] = params[2]
-        dr[0, 2, 0, 0] = 1.0
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
 @njit(cache=True, error_model="numpy")
-def _periodic_family_model(harmonics, quasi, nugget, params, gaps, with_grad):
+def _periodic_family_model(harmonics, quasi, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * harmonics + 1,
                                                                          gaps.shape[0], with_grad)  # fmt: skip
     decay = params[3] if quasi else np.inf
     periodic_model(harmonics, params[0], params[1], params[2], decay, gaps, trans[0], proc[0], h[0, 0], p0[0],
                    dtrans[0], dproc[0], dp0[0], with_grad)  # fmt: skip
     varies[2] = True
-    base = 3
     if quasi:
         varies[3] = True
-        base = 4
-    if nugget:
-        r[0, 0, 0] = params[base]
-        dr[0, base, 0, 0] = 1.0
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
@@ -973,18 +956,23 @@ def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, 
     d_measurement_cov (1, P, 1, 1), d_prior_cov (1, P, d, d), transition_varies (P,).
     """
     params = np.ascontiguousarray(params, dtype=float)
-    nugget, with_grad = bool(nugget), bool(with_grad)
+    with_grad = bool(with_grad)
     if code < 0:
-        return _white_model(nugget, params, gaps, with_grad)
-    if code <= 2:
-        return _matern_model(code, nugget, params, gaps, with_grad)
-    if code == SHO_CODE:
-        return _sho_model(nugget, params, gaps, with_grad)
-    if code <= MATERN32_COSINE_CODE:
-        return _matern_cosine_model(code - 4, nugget, params, gaps, with_grad)
-    if code == RBF_CODE:
-        return _rbf_model(_RBF_F, _RBF_W, _RBF_H, nugget, params, gaps, with_grad)
-    return _periodic_family_model(PERIODIC_HARMONICS, code == QUASIPERIODIC_CODE, nugget, params, gaps, with_grad)
+        model = _white_model(params, gaps, with_grad)
+    elif code <= 2:
+        model = _matern_model(code, params, gaps, with_grad)
+    elif code == SHO_CODE:
+        model = _sho_model(params, gaps, with_grad)
+    elif code <= MATERN32_COSINE_CODE:
+        model = _matern_cosine_model(code - 4, params, gaps, with_grad)
+    elif code == RBF_CODE:
+        model = _rbf_model(_RBF_F, _RBF_W, _RBF_H, params, gaps, with_grad)
+    else:
+        model = _periodic_family_model(PERIODIC_HARMONICS, code == QUASIPERIODIC_CODE, params, gaps, with_grad)
+    if nugget:  # the white part: R = white_variance, its parameter the last
+        model[3][0, 0, 0] = params[-1]
+        model[7][0, -1, 0, 0] = 1.0
+    return model
 
 
 #: Motion models for fitting from measurements: name -> (k, the parameter's name). k states per axis
