@@ -25,6 +25,10 @@ class CostWarning(UserWarning):
     """A computation is estimated to run long (see :mod:`gpnoise.budget`)."""
 
 
+class SamplerFallbackWarning(UserWarning):
+    """The requested sampler setting failed and the fit was sampled again with a safer one."""
+
+
 def shown(value: object) -> str:
     """A value as a message shows it: numpy scalars as plain numbers (1e+16, not np.float64(1e+16))."""
     import numpy as np

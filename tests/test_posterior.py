@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import arviz as az
 import numpy as np
 import pymc as pm  # a hard dependency: a broken install fails here, it does not skip
@@ -11,8 +13,9 @@ import pytest
 
 import gpnoise
 from gpnoise import InputError
+from gpnoise.errors import SamplerFallbackWarning
 from gpnoise.fit import family, family_log_likelihood
-from gpnoise.fit.posterior import FamilyLogLikelihood, build_model, fit_posterior
+from gpnoise.fit.posterior import FamilyLogLikelihood, build_model, fit_posterior, sample_nuts
 from gpnoise.kernels import Matern32, White
 
 TRUTH = {"variance": 1.0, "lengthscale": 2.0, "white_variance": 0.05}
@@ -96,3 +99,52 @@ def test_fit_posterior_rejects_bad_settings(series, kwargs, message):
     times, values = series
     with pytest.raises(InputError, match=message):
         fit_posterior(values, times, "matern32", **kwargs)
+
+
+def test_nutpie_low_rank_failure_on_fr1_is_resampled_with_the_diagonal_adaptation():
+    # The reproducer: on the real fr1_xyz error, matern32, 4 chains on 2 cores, nuts-rs's low-rank
+    # adaptation hands a chain a point near exp(+-100) and aborts the run with a Rust panic. The fit must
+    # come back (warning, not a PanicException) with the posterior PyMC's sampler finds
+    # (benchmarks/fit_speed.py: variance 5.0e-5, lengthscale 0.0774).
+    from gpnoise.data import fr1_xyz_error
+
+    series = fr1_xyz_error()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tree = fit_posterior(series.error, series.t, "matern32", draws=1000, tune=1000, chains=4, cores=2,
+                             random_seed=1, sampler="nutpie")  # fmt: skip
+    fallbacks = [w for w in caught if issubclass(w.category, SamplerFallbackWarning)]
+    assert tree.attrs.get("gpnoise_nuts_adaptation", "low_rank").startswith("diag") == bool(fallbacks)
+    posterior = tree["posterior"]
+    assert posterior.sizes["chain"] == 4 and np.all(np.isfinite(posterior["variance"].values))
+    assert float(posterior["variance"].mean()) == pytest.approx(5.0e-5, rel=0.05)
+    assert float(posterior["lengthscale"].mean()) == pytest.approx(0.0774, rel=0.05)
+    assert float(az.rhat(tree["posterior"].to_dataset())["lengthscale"]) < 1.01
+
+
+def test_sample_nuts_falls_back_only_for_a_nuts_rs_panic(series, monkeypatch):
+    class PanicException(BaseException):  # the name pyo3 gives a Rust panic
+        pass
+
+    calls = []
+
+    def fake_sample(**kwargs):
+        calls.append(kwargs["nuts"]["adaptation"])
+        if kwargs["nuts"]["adaptation"] == "low_rank":
+            raise PanicException("Poisoned sampler state mutex\nbacktrace")
+        return az.from_dict({"posterior": {"variance": np.ones((1, 2))}})
+
+    monkeypatch.setattr(pm, "sample", fake_sample)
+    times, values = series
+    model = build_model(values, times, "matern32")
+    options = {"nuts_sampler": "nutpie", "nuts": {"adaptation": "low_rank", "target_accept": 0.9}}
+    with pytest.warns(SamplerFallbackWarning, match="low_rank mass-matrix adaptation aborted .Poisoned sampler"):
+        tree = sample_nuts(model, 2, 1, 1, **options)
+    assert calls == ["low_rank", "diag"] and tree.attrs["gpnoise_nuts_adaptation"].startswith("diag")
+
+    def interrupted(**kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pm, "sample", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        sample_nuts(model, 2, 1, 1, **options)

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from collections.abc import Callable, Mapping
 
 import numpy as np
 import pymc as pm
 import xarray as xr
 
-from gpnoise.errors import InputError, shown
+from gpnoise.errors import InputError, SamplerFallbackWarning, shown
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
     check_series,
@@ -243,7 +244,9 @@ def fit_posterior(
         fit (a calibration run with ground truth): see :func:`calibration_priors`
     sampler : "pymc" (PyMC's NUTS) or "nutpie" (the ``nutpie`` extra: compiled NUTS with a low-rank
         mass matrix, which follows these posteriors' correlations; about half the leapfrog steps and
-        half the wall time on fr1_xyz measurements, benchmarks/field_nuts_fr1.py)
+        half the wall time on fr1_xyz measurements, benchmarks/field_nuts_fr1.py; where nuts-rs aborts
+        the low-rank run, as it does for matern32 on the fr1_xyz error with 4 chains, the fit is sampled
+        again with the diagonal adaptation and a SamplerFallbackWarning says so)
     progressbar : show the sampler's progress
     cores : parallel chains (default min(chains, CPU count))
     system : "random_walk", "constant_velocity" or "constant_acceleration": v are measurements of
@@ -289,17 +292,27 @@ def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, pro
     for name, value in (("draws", draws), ("tune", tune), ("chains", chains)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "tune" else 1):
             raise InputError(f"{name}: expected a positive integer, got {shown(value)}")
+    settings = dict(draws=draws, tune=tune, chains=chains, cores=cores or min(chains, os.cpu_count() or 1),
+                    random_seed=random_seed, progressbar=progressbar, compute_convergence_checks=False)  # fmt: skip
     with model:
-        return pm.sample(
-            draws=draws,
-            tune=tune,
-            chains=chains,
-            cores=cores or min(chains, os.cpu_count() or 1),
-            random_seed=random_seed,
-            progressbar=progressbar,
-            compute_convergence_checks=False,
-            **options,
-        )
+        try:
+            return pm.sample(**settings, **options)
+        except BaseException as error:  # nuts-rs panics surface as pyo3's PanicException, a BaseException
+            nuts = options.get("nuts", {})
+            if type(error).__name__ != "PanicException" or nuts.get("adaptation", "diag") == "diag":
+                raise
+            # Seen on fr1_xyz (matern32, 4 chains on 2 cores): the low-rank adaptation hands a chain a
+            # point at about exp(+-100) and nuts-rs aborts the run on its -inf density instead of
+            # retrying. The diagonal adaptation is nutpie's default and does not do this.
+            warnings.warn(
+                f"nutpie's {nuts['adaptation']} mass-matrix adaptation aborted ({str(error).splitlines()[0]}); "
+                "sampled again with its diagonal adaptation",
+                SamplerFallbackWarning,
+                stacklevel=3,
+            )
+            tree = pm.sample(**settings, **{**options, "nuts": {**nuts, "adaptation": "diag"}})
+            tree.attrs["gpnoise_nuts_adaptation"] = "diag (after a low-rank failure)"
+            return tree
 
 
 def _likelihood_groups(fam: Family, samples: Mapping[str, np.ndarray], chain_coords: dict, times, values):
