@@ -72,18 +72,22 @@ def posterior_on_fr1_xyz() -> tuple[np.ndarray, np.ndarray] | None:
     print(f"2. NUTS on fr1_xyz RGBDSLAM error, {series.error.shape[0]} steps x 3 axes, 4 chains x (1000 + 1000)")
     import importlib.util
 
-    runs = [("matern32", "pymc"), ("matern32+white", "pymc")]
+    runs = [("matern32", "pymc", "diag"), ("matern32+white", "pymc", "diag")]
     if importlib.util.find_spec("nutpie"):
-        runs.append(("matern32", "nutpie"))
-    for fam, sampler in runs:
+        runs += [
+            (fam, "nutpie", adaptation) for fam in ("matern32", "matern32+white") for adaptation in ("diag", "low_rank")
+        ]
+    for fam, sampler, adaptation in runs:
         start = time.perf_counter()
         tree = gpnoise.fit_posterior(
-            series.error, series.t, fam, draws=1000, tune=1000, chains=4, random_seed=1, sampler=sampler
-        )
+            series.error, series.t, fam, draws=1000, tune=1000, chains=4, random_seed=1, sampler=sampler,
+            **({"adaptation": adaptation} if sampler == "nutpie" else {}),
+        )  # fmt: skip
         wall = time.perf_counter() - start
         summary = az.summary(tree, var_names=list(gpnoise.fit.family(fam).param_names), round_to="none")
         divergences = int(tree["sample_stats"]["diverging"].sum())
-        print(f"   {fam}, {sampler}: {wall:.1f} s wall (compile included), {divergences} divergences")
+        used = tree.attrs.get("gpnoise_nuts_adaptation", adaptation)
+        print(f"   {fam}, {sampler} ({used}): {wall:.1f} s wall (compile included), {divergences} divergences")
         for name, row in summary.iterrows():
             stats = f"r_hat {row['r_hat']:.3f}  ess_bulk {row['ess_bulk']:.0f}"
             print(f"     {name:15s} mean {row['mean']:.4g}  sd {row['sd']:.2g}  {stats}")

@@ -93,7 +93,11 @@ def test_priors_can_be_overridden(series):
 
 @pytest.mark.parametrize(
     ("kwargs", "message"),
-    [({"draws": 0}, "draws: expected a positive integer"), ({"sampler": "emcee"}, "sampler: expected")],
+    [
+        ({"draws": 0}, "draws: expected a positive integer"),
+        ({"sampler": "emcee"}, "sampler: expected"),
+        ({"sampler": "nutpie", "adaptation": "dense"}, "adaptation: expected 'low_rank' or 'diag', got 'dense'"),
+    ],
 )
 def test_fit_posterior_rejects_bad_settings(series, kwargs, message):
     times, values = series

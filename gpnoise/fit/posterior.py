@@ -229,6 +229,7 @@ def fit_posterior(
     cores: int | None = None,
     system: str | None = None,
     axes: str | None = None,
+    adaptation: str = "low_rank",
 ):
     """Sample the posterior over a kernel family's hyperparameters with NUTS.
 
@@ -247,6 +248,8 @@ def fit_posterior(
         half the wall time on fr1_xyz measurements, benchmarks/field_nuts_fr1.py; where nuts-rs aborts
         the low-rank run, as it does for matern32 on the fr1_xyz error with 4 chains, the fit is sampled
         again with the diagonal adaptation and a SamplerFallbackWarning says so)
+    adaptation : nutpie's mass matrix, "low_rank" (default) or "diag" (nutpie's own default: on the
+        fr1_xyz error with matern32 the faster here, benchmarks/fit_speed.py); PyMC's sampler is diagonal
     progressbar : show the sampler's progress
     cores : parallel chains (default min(chains, CPU count))
     system : "random_walk", "constant_velocity" or "constant_acceleration": v are measurements of
@@ -265,6 +268,8 @@ def fit_posterior(
     """
     if sampler not in ("pymc", "nutpie"):
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
+    if adaptation not in ("low_rank", "diag"):
+        raise InputError(f"adaptation: expected 'low_rank' or 'diag', got {shown(adaptation)}")
     values, times = check_series(v, t, system)
     fam = family(kernel, system, axes, dims=values.shape[1])
     model = build_model(values, times, fam, priors)
@@ -272,7 +277,7 @@ def fit_posterior(
     # against log lengthscale, noise against motion): about half the leapfrog steps of a diagonal one.
     # Its larger steps diverge more often at the edge of a barely determined white variance (118 of
     # 4000 draws on fr1_xyz measurements at 0.8, 20 at 0.9), hence the higher acceptance target.
-    options = {"nuts": {"adaptation": "low_rank", "target_accept": 0.9}} if sampler == "nutpie" else {}
+    options = {"nuts": {"adaptation": adaptation, "target_accept": 0.9}} if sampler == "nutpie" else {}
     tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, nuts_sampler=sampler, **options)
     posterior = tree["posterior"].to_dataset()
     samples = {name: posterior[name].values for name in fam.param_names}
