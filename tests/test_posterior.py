@@ -146,6 +146,15 @@ def test_sample_nuts_falls_back_only_for_a_nuts_rs_panic(series, monkeypatch):
         tree = sample_nuts(model, 2, 1, 1, **options)
     assert calls == ["low_rank", "diag"] and tree.attrs["gpnoise_nuts_adaptation"].startswith("diag")
 
+    def silent_panic(**kwargs):  # a panic without a message still gets a readable warning
+        if kwargs["nuts"]["adaptation"] == "low_rank":
+            raise PanicException()
+        return az.from_dict({"posterior": {"variance": np.ones((1, 2))}})
+
+    monkeypatch.setattr(pm, "sample", silent_panic)
+    with pytest.warns(SamplerFallbackWarning, match=r"aborted \(PanicException\)"):
+        sample_nuts(model, 2, 1, 1, **options)
+
     def interrupted(**kwargs):
         raise KeyboardInterrupt
 

@@ -248,8 +248,8 @@ def fit_posterior(
         half the wall time on fr1_xyz measurements, benchmarks/field_nuts_fr1.py; where nuts-rs aborts
         the low-rank run, as it does for matern32 on the fr1_xyz error with 4 chains, the fit is sampled
         again with the diagonal adaptation and a SamplerFallbackWarning says so)
-    adaptation : nutpie's mass matrix, "low_rank" (default) or "diag" (nutpie's own default: on the
-        fr1_xyz error with matern32 the faster here, benchmarks/fit_speed.py); PyMC's sampler is diagonal
+    adaptation : nutpie's mass matrix, "low_rank" (default) or "diag" (nutpie's own default; both are
+        timed in benchmarks/fit_speed.py); ignored by PyMC's sampler, whose mass matrix is diagonal
     progressbar : show the sampler's progress
     cores : parallel chains (default min(chains, CPU count))
     system : "random_walk", "constant_velocity" or "constant_acceleration": v are measurements of
@@ -310,7 +310,7 @@ def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, pro
             # point at about exp(+-100) and nuts-rs aborts the run on its -inf density instead of
             # retrying. The diagonal adaptation is nutpie's default and does not do this.
             warnings.warn(
-                f"nutpie's {nuts['adaptation']} mass-matrix adaptation aborted ({str(error).splitlines()[0]}); "
+                f"nutpie's {nuts['adaptation']} mass-matrix adaptation aborted ({_first_line(error)}); "
                 "sampled again with its diagonal adaptation",
                 SamplerFallbackWarning,
                 stacklevel=3,
@@ -318,6 +318,10 @@ def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, pro
             tree = pm.sample(**settings, **{**options, "nuts": {**nuts, "adaptation": "diag"}})
             tree.attrs["gpnoise_nuts_adaptation"] = "diag (after a low-rank failure)"
             return tree
+
+
+def _first_line(error: BaseException) -> str:
+    return (str(error).splitlines() or [type(error).__name__])[0]
 
 
 def _likelihood_groups(fam: Family, samples: Mapping[str, np.ndarray], chain_coords: dict, times, values):
