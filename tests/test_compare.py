@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
 import sys
 
 import numpy as np
@@ -117,3 +119,28 @@ def test_compiled_functions_have_one_version_per_argument_type():
     )
     assert compiled > 0  # the module's fits ran compiled code in this process
     assert literal == []
+
+
+_EVERY_BUILDER = """
+import sys, numpy as np
+from numba.core.registry import CPUDispatcher
+from gpnoise.kernels import state_space as ss
+for code in range(-1, ss.QUASIPERIODIC_CODE + 1):
+    params = np.full(ss.code_shape(code)[1] + 1, 0.7)
+    for with_grad in (False, True):
+        assert np.isfinite(ss.family_model(code, True, params, np.array([0.3, 1.1]), with_grad)[1]).all()
+for name, value in vars(ss).items():
+    if isinstance(value, CPUDispatcher):
+        for signature in value.signatures:
+            if "Literal" in str(signature):
+                print(f"{name}{signature}")
+"""
+
+
+def test_every_family_builder_compiles_one_version_from_a_cold_cache(tmp_path):
+    # A cached caller does not recompile its callees, so the literal-constant check above only sees
+    # what this process compiled; here every builder compiles from an empty numba cache.
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    run = subprocess.run([sys.executable, "-c", _EVERY_BUILDER], env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split("\n") == [""], run.stdout

@@ -77,9 +77,11 @@ def test_posterior_run_has_arviz_groups_and_recovers_truth(series):
     # Posterior predictive ACF check straight from the tree (missing cell mirrored).
     from gpnoise.fit.checks import acf_check
 
-    check = acf_check(tree, values, times, max_lag=10, num_draws=30, rng=0)
-    assert check.simulated.shape == (30, 11, 2)
-    assert np.all(check.p_value > 0.05)
+    check = acf_check(tree, values, times, max_lag=10, num_draws=200, rng=0)
+    assert check.simulated.shape == (200, 11, 2)
+    # The model is the truth, so p is about uniform per axis: p > 0.05 on both axes failed about one run
+    # in ten (p = 1/30 with 30 draws in one CI run); at least 2 of 200 draws as extreme fails about 1 in 100.
+    assert np.all(check.p_value > 0.005)
 
 
 def test_priors_can_be_overridden(series):

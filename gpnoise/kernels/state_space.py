@@ -149,6 +149,7 @@ def _mmt_add(a, b, out):
 #: A typed zero offset for :func:`_place2` / :func:`_place3`: a literal 0 from compiled code makes
 #: numba compile a separate version for the constant.
 _ZERO = np.int64(0)
+_TWO = np.int64(2)
 
 
 @njit(cache=True, error_model="numpy")
@@ -875,7 +876,7 @@ def _empty_model(num, d, unique, with_grad):
 
 @njit(cache=True, error_model="numpy")
 def _white_model(params, gaps, with_grad):
-    model = _empty_model(params.shape[0], 0, gaps.shape[0], with_grad)
+    model = _empty_model(params.shape[0], _ZERO, gaps.shape[0], with_grad)
     model[3][0, 0, 0] = params[0]
     model[7][0, 0, 0, 0] = 1.0
     return model
@@ -897,7 +898,7 @@ def _matern_model(order, params, gaps, with_grad):
 
 @njit(cache=True, error_model="numpy")
 def _sho_model(params, gaps, with_grad):
-    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2, gaps.shape[0],
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], _TWO, gaps.shape[0],
                                                                          with_grad)  # fmt: skip
     _, _, p, _, _, dp = sho_params(params[0], params[1], params[2])
     discretise_sho(params[0], params[1], params[2], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
