@@ -75,6 +75,8 @@ def _member(
     dproc,
     dr,
     varies,
+    lo,
+    hi,
     with_grad,
     keep,
     logp,
@@ -96,8 +98,11 @@ def _member(
     step 0 and leave filtered at the last step; z (R, T, m) must share one missing pattern (the
     first series' is used); gap (T,) indexes trans/proc (U, N, N) for the transition into step k
     (-1: none). Sensitivities: dmean (R, P, N), dcov (P, N, N) in/out, dtrans/dproc (P, U, N, N),
-    dr (P, m, m); varies[g] says whether dtrans[g] is non-zero. logp (R, T); grad (P,) sums the
-    series. ``keep`` leading state coordinates of the first series are stored.
+    dr (P, m, m); varies[g] says whether dtrans[g] is non-zero. lo, hi (N,): row i of every
+    transition and its derivatives is zero outside columns lo[i]:hi[i] (:func:`row_profile`), so a
+    block-diagonal transition (a sum of kernels, an augmented model, resonators) costs O(N^2 b) a
+    prediction for blocks of b, not O(N^3). logp (R, T); grad (P,) sums the series. ``keep``
+    leading state coordinates of the first series are stored.
     """
     rhs, num_steps, m = z.shape
     size = cov.shape[0]
@@ -129,7 +134,7 @@ def _member(
                     for s in range(rhs):
                         for i in range(size):
                             total = 0.0
-                            for j in range(size):
+                            for j in range(lo[i], hi[i]):
                                 total += trans[u, i, j] * dmean[s, g, j]
                                 if varies[g]:
                                     total += dtrans[g, u, i, j] * mean[s, j]
@@ -139,38 +144,32 @@ def _member(
                     for i in range(size):
                         for j in range(size):
                             acc = 0.0
-                            for q in range(size):
-                                aiq = trans[u, i, q]
-                                if aiq != 0.0:  # block-diagonal transitions are mostly zeros
-                                    acc += aiq * dcov[g, q, j]
+                            for q in range(lo[i], hi[i]):
+                                acc += trans[u, i, q] * dcov[g, q, j]
                             scratch[i, j] = acc
                     if varies[g]:  # scratch = A dP + dA P, and tmp2 = dA P for the A P dA^T term
                         for i in range(size):
                             for j in range(size):
                                 acc = 0.0
-                                for q in range(size):
-                                    daiq = dtrans[g, u, i, q]
-                                    if daiq != 0.0:
-                                        acc += daiq * cov[q, j]
+                                for q in range(lo[i], hi[i]):
+                                    acc += dtrans[g, u, i, q] * cov[q, j]
                                 tmp2[i, j] = acc
                                 scratch[i, j] += acc
                     for i in range(size):
                         for j in range(i + 1):
                             acc = dproc[g, u, i, j]
-                            for q in range(size):
-                                ajq = trans[u, j, q]
-                                if ajq != 0.0:
-                                    acc += scratch[i, q] * ajq
+                            for q in range(lo[j], hi[j]):
+                                acc += scratch[i, q] * trans[u, j, q]
                             if varies[g]:
-                                for q in range(size):
+                                for q in range(lo[i], hi[i]):
                                     acc += trans[u, i, q] * tmp2[j, q]
                             dcov[g, i, j] = acc
                             dcov[g, j, i] = acc
-            # x = A x, P = A P A^T + Q, skipping the zeros of block-diagonal transitions
+            # x = A x, P = A P A^T + Q over each row's non-zero columns only
             for s in range(rhs):
                 for i in range(size):
                     total = 0.0
-                    for j in range(size):
+                    for j in range(lo[i], hi[i]):
                         total += trans[u, i, j] * mean[s, j]
                     new_mean[i] = total
                 for i in range(size):
@@ -178,18 +177,14 @@ def _member(
             for i in range(size):
                 for j in range(size):
                     acc = 0.0
-                    for q in range(size):
-                        aiq = trans[u, i, q]
-                        if aiq != 0.0:
-                            acc += aiq * cov[q, j]
+                    for q in range(lo[i], hi[i]):
+                        acc += trans[u, i, q] * cov[q, j]
                     scratch[i, j] = acc
             for i in range(size):
                 for j in range(i + 1):
                     acc = proc[u, i, j]
-                    for q in range(size):
-                        ajq = trans[u, j, q]
-                        if ajq != 0.0:
-                            acc += scratch[i, q] * ajq
+                    for q in range(lo[j], hi[j]):
+                        acc += scratch[i, q] * trans[u, j, q]
                     cov[i, j] = acc
                     cov[j, i] = acc
         if keep > 0:
@@ -369,6 +364,23 @@ def _member(
     return 0
 
 
+def row_profile(trans: np.ndarray, dtrans: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (N,) int64: the columns lo[i]:hi[i] hold every non-zero of row i of the transitions
+    (..., N, N) and of their derivatives (..., N, N), over all models, classes and parameters.
+
+    An all-zero row gets the empty range 0:0. For a block-diagonal transition row i's range is its
+    block, so the core's prediction skips the zero blocks without a test per entry.
+    """
+    n = trans.shape[-1]
+    nonzero = (trans != 0.0).reshape(-1, n, n).any(axis=0)
+    if dtrans is not None and dtrans.size:
+        nonzero |= (dtrans != 0.0).reshape(-1, n, n).any(axis=0)
+    used = nonzero.any(axis=1)
+    lo = np.where(used, nonzero.argmax(axis=1), 0)
+    hi = np.where(used, n - nonzero[:, ::-1].argmax(axis=1), 0)
+    return lo.astype(np.int64), hi.astype(np.int64)
+
+
 def _outputs(size, rhs, num_steps, m, keep, num):
     stored = num_steps if keep > 0 else 0
     return (
@@ -387,11 +399,11 @@ def _outputs(size, rhs, num_steps, m, keep, num):
 
 def _run(s: int, out: tuple, batch: tuple, with_grad: bool, keep: int) -> None:
     """Member s of the batch through the compiled recursion, its results into row s of ``out``."""
-    mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies = batch
+    mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, lo, hi = batch
     mo, zo = model_of[s], z_of[s]
     out[2][s] = _member(
         mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[zo : zo + mean.shape[1]],
-        dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, with_grad, keep,
+        dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, lo, hi, with_grad, keep,
         out[0][s], out[1][s], out[3][s], out[4][s], out[5][s], out[6][s], out[7][s], out[8][s], out[9][s],
     )  # fmt: skip
 
@@ -402,7 +414,8 @@ def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) 
     batch = (mean (S, R, N), cov (S, N, N), transition, process_cov (M, U, N, N), gap (T,),
     measurement (M, m, N), measurement_cov (M, m, m), z (Z, T, m), model_of, z_of (S,),
     dmean (S, R, P, N), dcov (S, P, N, N), d_transition, d_process_cov (M, P, U, N, N),
-    d_measurement_cov (M, P, m, m), transition_varies (P,)); member s filters the R series
+    d_measurement_cov (M, P, m, m), transition_varies (P,), lo, hi (N,) the transitions' row
+    profile over all M models (:func:`row_profile`)); member s filters the R series
     z[z_of[s] : z_of[s] + R] (one missing pattern) with shared covariances (see :func:`_member`).
     mean, cov, dmean, dcov are overwritten. Returns log_pred (S, R, T), grad (S, P), failed and
     the stored moments of each member's first series (see :class:`Moments`).
@@ -437,8 +450,9 @@ def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dpr
     grad = np.zeros(dmean.shape[1])
     none2, none3 = np.zeros((0, 0)), np.zeros((0, 0, 0))
     none_m2, none_m3 = np.zeros((0, m)), np.zeros((0, m, m))
-    failed = _member(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, bool(with_grad), 0,
-                     logp, grad, none2, none3, none2, none3, none_m2, none_m3, none_m2)  # fmt: skip
+    lo, hi = row_profile(trans, dtrans if with_grad else None)
+    failed = _member(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, lo, hi,
+                     bool(with_grad), 0, logp, grad, none2, none3, none2, none3, none_m2, none_m3, none_m2)  # fmt: skip
     return failed, logp, grad
 
 
@@ -467,7 +481,8 @@ def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, inn
     code = _member(
         out_mean.reshape((1, size)), out_cov, trans, proc, gap, h, r, z.reshape((1, 1, m)),
         np.zeros((1, 0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
-        np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), np.bool_(False), np.int64(1),
+        np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), np.zeros(size, dtype=np.int64),
+        np.full(size, size, dtype=np.int64), np.bool_(False), np.int64(1),
         logp, grad, o_mean, o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
     )  # fmt: skip
     if code:
@@ -580,6 +595,7 @@ def kalman(
         dcov,
         *sens,
         varies,
+        *row_profile(model.transition, sens[0] if with_grad else None),
     )
     out = run_batch(batch, with_grad, keep, parallel)
     log_pred, grad, failed, *stored, predicted_z = out
