@@ -270,3 +270,121 @@ def test_repeated_gaps_share_step_classes_and_stay_exact(monkeypatch):
     per_gap = gpnoise.filter(system, z, t, noise)
     for field in ("mean", "cov", "log_pred"):
         np.testing.assert_array_equal(getattr(shared, field), getattr(per_gap, field))
+
+
+def test_block_structured_transitions_equal_the_same_model_in_a_dense_basis(rng):
+    """The core skips the zero columns of each transition row (its row profile); a block-diagonal,
+    quasi-triangular model must give the log-likelihood, its gradient and the filtered moments of the
+    same model after a random change of basis (dense transitions, nothing to skip)."""
+    from gpnoise.filters.kalman import Model, kalman, row_profile
+
+    size, m, steps, classes = 6, 2, 60, 5
+    blocks = [slice(0, 2), slice(2, 3), slice(3, 6)]
+    a0 = np.zeros((classes, size, size))
+    a1 = np.zeros((classes, size, size))
+    for part in blocks:
+        width = part.stop - part.start
+        a0[:, part, part] = np.triu(0.8 * np.eye(width) + 0.1 * rng.normal(size=(classes, width, width)), -1)
+        a1[:, part, part] = np.triu(0.05 * rng.normal(size=(classes, width, width)))
+    a1[:, 0, 1] = 0.0  # a zero of dA inside A's profile, and dA non-zero where A is zero below:
+    a0[:, 5, 3] = 0.0
+    a1[:, 5, 3] = 0.07
+    root = rng.normal(size=(classes, size, size))
+    q0 = 0.05 * root @ root.transpose(0, 2, 1) / size
+    p0 = np.eye(size) + 0.1 * np.ones((size, size))
+    h = rng.normal(size=(m, size))
+    r0 = np.diag([0.2, 0.3])
+    gap = np.concatenate([[-1], rng.integers(0, classes, steps - 1)])
+    z = rng.normal(size=(1, steps, m))
+    z[0, rng.uniform(size=(steps, m)) < 0.2] = np.nan
+    lo, hi = row_profile(a0, a1[None])
+    assert lo.tolist() == [0, 0, 2, 3, 3, 3] and hi.tolist() == [2, 2, 3, 6, 6, 6]
+    basis = np.linalg.qr(rng.normal(size=(size, size)))[0] @ np.diag(rng.uniform(0.5, 2.0, size))
+    inverse = np.linalg.inv(basis)
+
+    def model(change):
+        to, back = (inverse, basis) if change else (np.eye(size), np.eye(size))
+        a, da, q = to @ a0 @ back, to @ a1 @ back, to @ q0 @ to.T
+        p = to @ p0 @ to.T
+        return Model(a[None], q[None], gap, (h @ back)[None], r0[None], np.zeros((1, size)), p[None],
+                     np.stack([da, 0 * da])[None], np.stack([q, 0 * q])[None],
+                     np.stack([0 * r0, r0])[None], np.stack([0 * p, p])[None], np.array([True, False]))  # fmt: skip
+
+    structured = kalman(model(False), z, keep=-1, with_grad=True)
+    dense = kalman(model(True), z, keep=-1, with_grad=True)
+    assert row_profile(model(True).transition)[0].tolist() == [0] * size  # the dense basis has nothing to skip
+    np.testing.assert_allclose(structured.result.log_pred, dense.result.log_pred, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(structured.grad, dense.grad, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(structured.result.mean[0], dense.result.mean[0] @ basis.T, rtol=1e-9, atol=1e-11)
+
+
+def test_all_zero_transition_rows_get_an_empty_profile():
+    from gpnoise.filters.kalman import row_profile
+
+    trans = np.zeros((3, 4, 4))
+    trans[:, 1, 2] = 1.0
+    trans[1, 3, 0] = 2.0
+    lo, hi = row_profile(trans)
+    assert lo.tolist() == [0, 2, 0, 0] and hi.tolist() == [0, 3, 0, 1]
+
+
+@pytest.mark.parametrize("drift_kind", ["rbf", "companion", "random"])
+def test_chained_series_equals_the_series_of_each_gap(drift_kind, rng):
+    """Jittered timestamps make every gap distinct; discretise_series chains the sorted gaps
+    (A(u) = A(u') A(delta), Q(u) = A(delta) Q(u') A(delta)^T + Q(delta)). Each gap's result must equal
+    the full series of that gap alone: A to 1e-13 of max(|A|, 1) and Q to 1e-13 of sqrt(Q_ii Q_jj)."""
+    import scipy.linalg
+
+    from gpnoise.kernels.state_space import _RBF_F, _RBF_W, discretise_series
+
+    if drift_kind == "rbf":
+        drift, diffusion = _RBF_F, _RBF_W
+    elif drift_kind == "companion":  # (d/dt + 1)^5 x = white noise: Q's entries span many decades
+        coeffs = np.poly(-np.ones(5))[::-1]
+        drift = np.zeros((5, 5))
+        drift[:-1, 1:] = np.eye(4)
+        drift[-1] = -coeffs[:-1]
+        diffusion = np.zeros((5, 5))
+        diffusion[-1, -1] = 1.0
+    else:
+        drift = rng.normal(size=(4, 4)) - 3.0 * np.eye(4)
+        root = rng.normal(size=(4, 2))
+        diffusion = root @ root.T
+    d = drift.shape[0]
+    stationary = scipy.linalg.solve_continuous_lyapunov(drift, -diffusion)
+    scale = np.sqrt(np.diag(stationary))
+    jittered = np.concatenate([
+        1e-6 * rng.uniform(1.0, 1.1, 200), 0.03 * rng.uniform(0.9, 1.1, 300), rng.uniform(0.3, 3.0, 200),
+        np.full(5, 0.0301), 300.0 * rng.uniform(1.0, 1.5, 20),
+    ])  # fmt: skip
+    gaps = rng.permutation(jittered)
+
+    def discretised(values):
+        count = values.size
+        a, q = np.empty((count, d, d)), np.empty((count, d, d))
+        empty, none = np.zeros((0, count, d, d)), np.zeros((0, d, d))
+        discretise_series(drift, diffusion, scale, none, none, values, a, q, empty, empty, np.bool_(False))
+        return a, q
+
+    chained_a, chained_q = discretised(gaps)
+    for k in range(0, gaps.size, 7):
+        single_a, single_q = discretised(gaps[k : k + 1])
+        assert np.abs(chained_a[k] - single_a[0]).max() <= 1e-13 * max(np.abs(single_a[0]).max(), 1.0), gaps[k]
+        spread = np.sqrt(np.outer(np.diag(single_q[0]), np.diag(single_q[0])))
+        assert np.all(np.abs(chained_q[k] - single_q[0]) <= 1e-13 * spread), gaps[k]
+        np.testing.assert_array_equal(chained_q[k], chained_q[k].T)
+
+
+def test_series_saturation_counts_the_terms_a_structured_drift_needs():
+    from gpnoise.kernels.state_space import series_saturation
+
+    n = 5
+    companion = np.diag(np.ones(n - 1), 1)
+    companion[-1] = -1.0
+    corner = np.zeros((n, n))
+    corner[-1, -1] = 1.0
+    # Q[0, 0] is reached only through G_{2n-2}: term 2n - 1 is the first to add no new non-zero
+    assert series_saturation(companion, corner) == 2 * n - 1
+    assert series_saturation(-np.eye(n) + 0.1, np.eye(n)) == 2  # full after term 1; term 2 adds nothing
+    upper = np.triu(np.ones((n, n)))
+    assert series_saturation(upper, np.eye(n)) == 2  # A upper triangular after term 1, Q full after term 1

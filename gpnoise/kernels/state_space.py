@@ -314,6 +314,89 @@ def _settled(term, total):
 
 
 @njit(cache=True, error_model="numpy")
+def _settled_against(term, partial, reference):
+    """Whether every entry of a series term is below 1e-17 of its partial sum or of ``reference``'s entry."""
+    for i in range(term.shape[0]):
+        for j in range(term.shape[1]):
+            bound = max(abs(partial[i, j]), abs(reference[i, j]))
+            if term[i, j] != 0.0 and abs(term[i, j]) > 1e-17 * bound:
+                return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def series_saturation(f, w):
+    """The first series term p that adds no new non-zero to A or Q: the patterns of sum_{j<=p} F^j and
+    sum_{j<=p} G_j (G_0 = W, G_j = F G_{j-1} + G_{j-1} F^T) have stopped growing at p.
+
+    A series may stop only after this many terms: an entry that is structurally zero in the early
+    terms (a companion drift fills Q[0, 0] at term 2 d - 2) would otherwise look settled. Once a
+    union of patterns does not grow it never does again (a term's pattern is the previous one times F's).
+    """
+    d = f.shape[0]
+    nz_f = f != 0.0
+    term = np.eye(d) != 0.0
+    g = w != 0.0
+    seen_a = term.copy()
+    seen_q = g.copy()
+    for p in range(1, 4 * d + 4):
+        new_term = np.zeros((d, d), dtype=np.bool_)
+        new_g = np.zeros((d, d), dtype=np.bool_)
+        for i in range(d):
+            for j in range(d):
+                for k in range(d):
+                    if term[i, k] and nz_f[k, j]:
+                        new_term[i, j] = True
+                    if (nz_f[i, k] and g[k, j]) or (g[i, k] and nz_f[j, k]):
+                        new_g[i, j] = True
+        grew = False
+        for i in range(d):
+            for j in range(d):
+                if new_term[i, j] and not seen_a[i, j]:
+                    seen_a[i, j] = True
+                    grew = True
+                if new_g[i, j] and not seen_q[i, j]:
+                    seen_q[i, j] = True
+                    grew = True
+        if not grew:
+            return p
+        term = new_term
+        g = new_g
+    return 4 * d + 4
+
+
+@njit(cache=True, error_model="numpy")
+def _increment(f, w, delta, minimum, a_prev, q_prev):
+    """(A(delta), Q(delta)) by their Taylor series for a small step (||F delta|| <= 1/2), summed until every
+    term is below 1e-17 of the partial sum or of the entry of (A, Q)(u) it will be added to (a_prev,
+    q_prev: the neighbouring gap's, whose size the result's error is measured against); at least
+    ``minimum`` terms (:func:`series_saturation`)."""
+    d = f.shape[0]
+    a = np.eye(d)
+    term = np.eye(d)
+    g_p = w.copy()
+    q = w * delta
+    power = delta
+    for p in range(1, 60):
+        term = _mm(term, f) * (delta / p)
+        fg = _mm(f, g_p)
+        g_p = (fg + fg.T) / p  # F G + G F^T with G symmetric: one product
+        power *= delta
+        q_term = g_p * (power / (p + 1))
+        a += term
+        q += q_term
+        if p >= minimum and _settled_against(term, a, a_prev) and _settled_against(q_term, q, q_prev):
+            break
+    return a, q
+
+
+#: Chained gaps: a gap within CHAIN_SPREAD of the next smaller one is discretised from it, and a chain
+#: restarts from a full series every CHAIN_LINKS gaps (rounding grows at most linearly along a chain).
+CHAIN_SPREAD = 0.25
+CHAIN_LINKS = 64
+
+
+@njit(cache=True, error_model="numpy")
 def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, q_out, da_out, dq_out, with_grad):
     """A(dt) = expm(F dt) and Q(dt) = int_0^dt e^{Fs} W e^{F^T s} ds for any drift, with derivatives.
 
@@ -325,6 +408,12 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
     A <- A A add positive semi-definite parts (no subtraction of nearly equal covariances). The
     state is first rescaled by ``scale`` (the stationary standard deviations), which balances a
     companion drift; derivatives (ddrift, ddiffusion: (P, d, d)) follow every step exactly.
+
+    Many nearly equal gaps (jittered timestamps: every gap distinct) are chained without derivatives:
+    in increasing order, a gap u within CHAIN_SPREAD u of the previous one, u' = u - delta, is
+    A(u) = A(u') A(delta), Q(u) = A(delta) Q(u') A(delta)^T + Q(delta), again sums of positive
+    semi-definite parts, with (A, Q)(delta) from a short series (:func:`_increment`); about a quarter of
+    the products of a full series for the RBF's 9 states.
 
     Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad).
     """
@@ -347,51 +436,81 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
         for j in range(d):
             row += abs(f[i, j])
         norm = max(norm, row)
-    for u in range(gaps.shape[0]):
-        h = gaps[u]
-        doublings = 0
-        while norm * h > 0.5:
-            h *= 0.5
-            doublings += 1
-        a = np.eye(d)
-        term = np.eye(d)
-        g_p = w.copy()
-        q = w * h
-        da = np.zeros((num, d, d))
-        dterm = np.zeros((num, d, d))
-        dg = dw.copy()
-        dq = dw * h
-        power = h
-        for p in range(1, 60):
-            for c in range(num):  # derivatives first: they use the previous terms
-                dterm[c] = (_mm(dterm[c], f) + _mm(term, df[c])) * (h / p)
-                dg[c] = (_mm(df[c], g_p) + _mm(f, dg[c]) + _mmt(dg[c], f) + _mmt(g_p, df[c])) / p
-            term = _mm(term, f) * (h / p)
-            g_p = (_mm(f, g_p) + _mmt(g_p, f)) / p
-            power *= h
-            q_term = g_p * (power / (p + 1))
-            a += term
-            q += q_term
+    order = np.argsort(gaps) if not with_grad else np.arange(gaps.shape[0])
+    minimum = series_saturation(f, w) if not with_grad else 0
+    a_prev = np.eye(d)
+    q_prev = np.zeros((d, d))
+    u_prev = -1.0
+    links = 0
+    for position in range(gaps.shape[0]):
+        u = order[position]
+        delta = gaps[u] - u_prev
+        close = u_prev > 0.0 and links < CHAIN_LINKS and delta <= CHAIN_SPREAD * gaps[u] and norm * delta <= 0.5
+        if not with_grad and u_prev >= 0.0 and delta == 0.0:
+            a, q = a_prev, q_prev
+        elif not with_grad and close:
+            a_step, q_step = _increment(f, w, delta, minimum, a_prev, q_prev)
+            a = _mm(a_prev, a_step)
+            q = _mmt(_mm(a_step, q_prev), a_step) + q_step
+            links += 1
+        else:
+            a, q, da, dq = _full_series(f, w, df, dw, norm, gaps[u], num, with_grad)
+            links = 0
             for c in range(num):
-                da[c] += dterm[c]
-                dq[c] += dg[c] * (power / (p + 1))
-            if p >= 2 * d + 2 and _settled(term, a) and _settled(q_term, q):
-                break
-        for _ in range(doublings):
-            if with_grad:
-                for c in range(num):
-                    left = _mm(da[c], q)
-                    dq[c] = dq[c] + _mmt(left, a) + _mmt(_mm(a, dq[c]), a) + _mmt(_mm(a, q), da[c])
-                    da[c] = _mm(da[c], a) + _mm(a, da[c])
-            q = _mmt(_mm(a, q), a) + q
-            a = _mm(a, a)
+                for i in range(d):
+                    for j in range(d):
+                        da_out[c, u, i, j] = da[c, i, j] * scale[i] / scale[j]
+                        dq_out[c, u, i, j] = 0.5 * (dq[c, i, j] + dq[c, j, i]) * (scale[i] * scale[j])
+        q = 0.5 * (q + q.T)
         for i in range(d):
             for j in range(d):
                 a_out[u, i, j] = a[i, j] * scale[i] / scale[j]
-                q_out[u, i, j] = 0.5 * (q[i, j] + q[j, i]) * scale[i] * scale[j]
-                for c in range(num):
-                    da_out[c, u, i, j] = da[c, i, j] * scale[i] / scale[j]
-                    dq_out[c, u, i, j] = 0.5 * (dq[c, i, j] + dq[c, j, i]) * scale[i] * scale[j]
+                q_out[u, i, j] = q[i, j] * (scale[i] * scale[j])  # one product: exactly symmetric
+        a_prev, q_prev, u_prev = a, q, gaps[u]
+
+
+@njit(cache=True, error_model="numpy")
+def _full_series(f, w, df, dw, norm, gap, num, with_grad):
+    """(A, Q, dA, dQ) of one gap by the series on gap / 2^k and k doublings (see :func:`discretise_series`)."""
+    d = f.shape[0]
+    h = gap
+    doublings = 0
+    while norm * h > 0.5:
+        h *= 0.5
+        doublings += 1
+    a = np.eye(d)
+    term = np.eye(d)
+    g_p = w.copy()
+    q = w * h
+    da = np.zeros((num, d, d))
+    dterm = np.zeros((num, d, d))
+    dg = dw.copy()
+    dq = dw * h
+    power = h
+    for p in range(1, 60):
+        for c in range(num):  # derivatives first: they use the previous terms
+            dterm[c] = (_mm(dterm[c], f) + _mm(term, df[c])) * (h / p)
+            dg[c] = (_mm(df[c], g_p) + _mm(f, dg[c]) + _mmt(dg[c], f) + _mmt(g_p, df[c])) / p
+        term = _mm(term, f) * (h / p)
+        g_p = (_mm(f, g_p) + _mmt(g_p, f)) / p
+        power *= h
+        q_term = g_p * (power / (p + 1))
+        a += term
+        q += q_term
+        for c in range(num):
+            da[c] += dterm[c]
+            dq[c] += dg[c] * (power / (p + 1))
+        if p >= 2 * d + 2 and _settled(term, a) and _settled(q_term, q):
+            break
+    for _ in range(doublings):
+        if with_grad:
+            for c in range(num):
+                left = _mm(da[c], q)
+                dq[c] = dq[c] + _mmt(left, a) + _mmt(_mm(a, dq[c]), a) + _mmt(_mm(a, q), da[c])
+                da[c] = _mm(da[c], a) + _mm(a, da[c])
+        q = _mmt(_mm(a, q), a) + q
+        a = _mm(a, a)
+    return a, q, da, dq
 
 
 @njit(cache=True, error_model="numpy")
@@ -646,16 +765,20 @@ def _stable_factor(coeffs_x: np.ndarray) -> np.ndarray:
 
 
 def balanced_form(drift: np.ndarray, diffusion: np.ndarray, observation: np.ndarray):
-    """(F, W, h) of the same process in coordinates where P_inf = I, scaled to k(0) = 1.
+    """(F, W, h) of the same process in coordinates where P_inf = I, scaled to k(0) = 1, and F in
+    real Schur form (quasi-upper-triangular).
 
     With P_inf = L L^T the state L^{-1} s has identity covariance; a companion form's P_inf spans
     many decades (cond ~1e8 at order 9), the balanced one none, so the core's covariances stay well
-    conditioned."""
+    conditioned. An orthogonal change of basis keeps P_inf = I; the Schur basis makes F, and so every
+    A(dt) = e^{F dt}, zero below its first subdiagonal (exactly: products of such matrices keep the
+    zeros), which the core's prediction skips (about half its work at 9 states)."""
     p = scipy.linalg.solve_continuous_lyapunov(drift, -diffusion)
     chol = np.linalg.cholesky(0.5 * (p + p.T))
     inv = np.linalg.inv(chol)
-    f = inv @ drift @ chol
-    h = observation @ chol
+    f, rotation = scipy.linalg.schur(inv @ drift @ chol, output="real")
+    f = np.triu(f, -1)  # LAPACK's zeros below the subdiagonal, made exact
+    h = observation @ chol @ rotation
     variance = float(h @ h)
     w = -(f + f.T)  # F I + I F^T + W = 0
     return np.ascontiguousarray(f), np.ascontiguousarray(w), h / math.sqrt(variance)
