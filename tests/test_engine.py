@@ -326,6 +326,8 @@ def test_all_zero_transition_rows_get_an_empty_profile():
     trans[1, 3, 0] = 2.0
     lo, hi = row_profile(trans)
     assert lo.tolist() == [0, 2, 0, 0] and hi.tolist() == [0, 3, 0, 1]
+    lo, hi = row_profile(np.zeros((2, 0, 0)), np.zeros((1, 2, 0, 0)))  # white noise: no state
+    assert lo.shape == hi.shape == (0,) and lo.dtype == np.int64
 
 
 @pytest.mark.parametrize("drift_kind", ["rbf", "companion", "random"])

@@ -372,6 +372,8 @@ def row_profile(trans: np.ndarray, dtrans: np.ndarray | None = None) -> tuple[np
     block, so the core's prediction skips the zero blocks without a test per entry.
     """
     n = trans.shape[-1]
+    if n == 0:  # white noise has no state (and reshape(-1, 0, 0) cannot infer -1)
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     nonzero = (trans != 0.0).reshape(-1, n, n).any(axis=0)
     if dtrans is not None and dtrans.size:
         nonzero |= (dtrans != 0.0).reshape(-1, n, n).any(axis=0)
