@@ -284,9 +284,9 @@ def run_case_study(
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
     ``families`` are fitted as given and with a white nugget ("+white"); NUTS is run for the
-    exact state-space families among them, or for ``nuts_families`` when given (the RBF's dense
-    likelihood, and its O(T) approximation, would take hours under NUTS: ML-II only), with ``sampler`` ("pymc" or
-    "nutpie", see :func:`gpnoise.fit_posterior`).
+    exact state-space families among them, or for ``nuts_families`` when given (approximate forms
+    only then: rbf+white takes about 8 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
+    with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`).
     """
     import warnings
 
@@ -327,7 +327,7 @@ def run_case_study(
         for name in nuts_families or names:
             fam = family(name, dims=values.shape[1])
             if not fam.is_state_space or (nuts_families is None and fam.approximation is not None):
-                continue  # by default NUTS only through exact forms (the approximate ones cost hours here)
+                continue  # by default NUTS only through exact forms (the approximate ones cost minutes each here)
             say(f"case study: NUTS {name} ...")
             posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
                                              sampler=sampler)  # fmt: skip
