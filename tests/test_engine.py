@@ -330,6 +330,92 @@ def test_all_zero_transition_rows_get_an_empty_profile():
     assert lo.shape == hi.shape == (0,) and lo.dtype == np.int64
 
 
+def test_row_profile_equals_the_union_of_every_matrix_pattern(rng):
+    """row_profile reads only the columns outside each row's current range and stops a row at full
+    width; on random sparse stacks it must equal the plain union of non-zero patterns, with and
+    without the ``varies`` mask (a parameter that does not move A is not read by the core)."""
+    from gpnoise.filters.kalman import row_profile
+
+    for _ in range(60):
+        n, count, params = int(rng.integers(1, 8)), int(rng.integers(1, 5)), int(rng.integers(1, 4))
+        trans = rng.normal(size=(count, n, n)) * (rng.uniform(size=(count, n, n)) < 0.3)
+        dtrans = rng.normal(size=(params, count, n, n)) * (rng.uniform(size=(params, count, n, n)) < 0.2)
+        varies = rng.uniform(size=params) < 0.5
+        for mask, read in ((None, dtrans), (varies, dtrans[varies])):
+            union = (np.concatenate([trans, read.reshape(-1, n, n)]) != 0.0).any(axis=0)
+            used = union.any(axis=1)
+            expected_lo = np.where(used, union.argmax(axis=1), 0)
+            expected_hi = np.where(used, n - union[:, ::-1].argmax(axis=1), 0)
+            lo, hi = row_profile(trans, dtrans, mask)
+            assert lo.tolist() == expected_lo.tolist() and hi.tolist() == expected_hi.tolist()
+
+
+@pytest.mark.parametrize("nugget", [True, False])
+def test_variance_gradient_from_the_scaling_identity_equals_the_full_sensitivities(nugget, rng):
+    """family_loglik takes d/d variance from sum_v theta_v dL/dtheta_v = -(n_obs - sum q) / 2 and runs
+    the core with one sensitivity fewer; for every family code, with missing entries on one axis, it
+    must equal the gradient of the core carrying every sensitivity."""
+    from gpnoise.fit.likelihood import _axes_loglik, family_loglik
+    from gpnoise.kernels.state_space import code_shape, family_model
+
+    steps = 150
+    times = np.cumsum(rng.uniform(0.05, 0.3, steps))
+    gaps, gap = np.unique(np.diff(times), return_inverse=True)
+    gap = np.concatenate(([-1], gap)).astype(np.int64)
+    z = rng.normal(size=(3, steps, 1))
+    z[1, 5:9] = np.nan
+    checked = 0
+    for code in range(9):
+        base = code_shape(code)[1]
+        params = np.array([1.3, 0.9, 2.1, 1.7][:base] + ([0.2] if nugget else []))
+        total, grad, _ = family_loglik(code, nugget, params, gaps, gap, z, True)
+        full_total, full_grad, *_ = _axes_loglik(family_model(code, nugget, params, gaps, True), gap, z, True)
+        assert total == full_total or (np.isinf(total) and np.isinf(full_total))
+        if np.isfinite(total):
+            # Without a nugget the smooth families are nearly singular on this white test data (the RBF's
+            # log-likelihood is about -1e11): the full sensitivities then keep about 7 digits, while the
+            # identity is exact given the sum of whitened innovations, which the value itself uses.
+            rtol = 1e-9 if nugget or np.abs(full_grad).max() < 1e8 else 1e-6
+            np.testing.assert_allclose(grad, full_grad, rtol=rtol, atol=0.0)
+            checked += 1
+    assert checked >= 8  # only the periodic family without a nugget is numerically impossible here
+
+
+def test_compiled_builders_and_core_release_the_gil():
+    """nutpie samples chains in threads that enter the likelihood through one object-mode call, so
+    a compiled builder that held the GIL serialised them (rbf+white NUTS on fr1_xyz, 4 chains: 174 s
+    of sampling, 76 s with the GIL released); every compiled function of the engine releases it."""
+    from numba.core.registry import CPUDispatcher
+
+    from gpnoise.filters import kalman, paper
+    from gpnoise.kernels import state_space
+
+    compiled = [(module.__name__, name, value) for module in (state_space, kalman, paper)
+                for name, value in vars(module).items() if isinstance(value, CPUDispatcher)]  # fmt: skip
+    assert len(compiled) > 30
+    holding = [f"{module}.{name}" for module, name, value in compiled if not value.targetoptions.get("nogil")]
+    assert holding == []
+
+
+def test_pointwise_likelihoods_in_threads_equal_one_call_per_draw(rng):
+    """A posterior's pointwise log-likelihoods run in threads when there are many draws; each draw
+    must equal its own call (no shared scratch between threads)."""
+    from gpnoise.fit.likelihood import family_loglik_axes, family_pointwise, scaling_for, series_inputs
+
+    times = np.cumsum(rng.uniform(0.05, 0.2, 120))
+    series = gpnoise.simulate.noise(Matern32(1.0, 0.5) + White(0.1), times, 2, rng=4)
+    fam = gpnoise.fit.family("matern32+white", dims=2)
+    scaling = scaling_for(fam, times, series)
+    inputs = series_inputs(scaling.times, scaling.values)
+    draws = np.exp(rng.normal(0.0, 0.3, size=(200, 3)))
+    draws[7, 1] = 0.0  # an impossible draw gives a -inf row
+    out = family_pointwise(fam.code, fam.nugget, draws, fam.axis_index(), *inputs)
+    for s in (0, 7, 100, 199):
+        total, _, expected = family_loglik_axes(fam.code, fam.nugget, draws[s], fam.axis_index(), *inputs, False)
+        np.testing.assert_array_equal(out[s], expected if np.isfinite(total) else np.full_like(expected, -np.inf))
+    assert np.isinf(out[7]).all() and np.isfinite(out[[0, 100, 199]]).all()
+
+
 @pytest.mark.parametrize("drift_kind", ["rbf", "companion", "random"])
 def test_chained_series_equals_the_series_of_each_gap(drift_kind, rng):
     """Jittered timestamps make every gap distinct; discretise_series chains the sorted gaps

@@ -36,7 +36,7 @@ from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _chol_solve(chol, count, x, row):
     """x[row, :count] <- S^{-1} x[row, :count] for S = chol chol^T (forward, then backward)."""
     for i in range(count):
@@ -51,7 +51,7 @@ def _chol_solve(chol, count, x, row):
         x[row, i] = acc / chol[i, i]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _store(mean, cov, keep, out_mean, out_cov):
     for i in range(keep):
         out_mean[i] = mean[i]
@@ -81,6 +81,7 @@ def _member(
     keep,
     logp,
     grad,
+    quads,
     o_mean,
     o_cov,
     o_pmean,
@@ -101,8 +102,10 @@ def _member(
     dr (P, m, m); varies[g] says whether dtrans[g] is non-zero. lo, hi (N,): row i of every
     transition and its derivatives is zero outside columns lo[i]:hi[i] (:func:`row_profile`), so a
     block-diagonal transition (a sum of kernels, an augmented model, resonators) costs O(N^2 b) a
-    prediction for blocks of b, not O(N^3). logp (R, T); grad (P,) sums the series. ``keep``
-    leading state coordinates of the first series are stored.
+    prediction for blocks of b, not O(N^3). logp (R, T); grad (P,) sums the series; quads (R,)
+    accumulates each series' sum of squared whitened innovations r^T S^{-1} r (the scale
+    derivative, see :func:`gpnoise.fit.likelihood.family_loglik`). ``keep`` leading state
+    coordinates of the first series are stored.
     """
     rhs, num_steps, m = z.shape
     size = cov.shape[0]
@@ -255,6 +258,7 @@ def _member(
                     white[i] = acc / chol[i, i]
                     quad += white[i] * white[i]
                 logp[s, k] = -0.5 * (quad + log_det + count * LOG_2PI)
+                quads[s] += quad
             if with_grad:
                 for col in range(count):  # S_oo^{-1} (symmetric) row by row
                     for i in range(count):
@@ -364,23 +368,50 @@ def _member(
     return 0
 
 
-def row_profile(trans: np.ndarray, dtrans: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def row_profile(trans: np.ndarray, dtrans: np.ndarray | None = None, varies: np.ndarray | None = None):
     """(lo, hi) (N,) int64: the columns lo[i]:hi[i] hold every non-zero of row i of the transitions
-    (..., N, N) and of their derivatives (..., N, N), over all models, classes and parameters.
+    (..., N, N) and of their derivatives (..., P, U, N, N), over all models, classes and parameters;
+    with ``varies`` (P,) only the derivatives the core reads (those of parameters that move A).
 
     An all-zero row gets the empty range 0:0. For a block-diagonal transition row i's range is its
     block, so the core's prediction skips the zero blocks without a test per entry.
     """
     n = trans.shape[-1]
+    lo, hi = np.full(n, n, dtype=np.int64), np.zeros(n, dtype=np.int64)
     if n == 0:  # white noise has no state (and reshape(-1, 0, 0) cannot infer -1)
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    nonzero = (trans != 0.0).reshape(-1, n, n).any(axis=0)
+        return lo, hi
+    _widen_profile(np.ascontiguousarray(trans, dtype=float).reshape(-1, n, n), lo, hi)
     if dtrans is not None and dtrans.size:
-        nonzero |= (dtrans != 0.0).reshape(-1, n, n).any(axis=0)
-    used = nonzero.any(axis=1)
-    lo = np.where(used, nonzero.argmax(axis=1), 0)
-    hi = np.where(used, n - nonzero[:, ::-1].argmax(axis=1), 0)
-    return lo.astype(np.int64), hi.astype(np.int64)
+        slots = np.ascontiguousarray(dtrans, dtype=float)
+        if varies is None:
+            _widen_profile(slots.reshape(-1, n, n), lo, hi)
+        else:
+            for g in np.flatnonzero(varies):
+                _widen_profile(slots[..., g, :, :, :].reshape(-1, n, n), lo, hi)
+    unused = lo == n
+    lo[unused] = hi[unused] = 0
+    return lo, hi
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _widen_profile(mats, lo, hi):
+    """Widen lo[i]:hi[i] (start lo = N, hi = 0) to every non-zero of row i of mats (K, N, N).
+
+    Only the columns outside the current range are read, and a row stops once it spans all N: a
+    dense model costs O(N^2), not a pass over K matrices (the fitting path calls this per gradient)."""
+    count, n = mats.shape[0], mats.shape[1]
+    for i in range(n):
+        for k in range(count):
+            if lo[i] == 0 and hi[i] == n:
+                break
+            for j in range(lo[i]):
+                if mats[k, i, j] != 0.0:
+                    lo[i] = j
+                    break
+            for j in range(n - 1, hi[i] - 1, -1):
+                if mats[k, i, j] != 0.0:
+                    hi[i] = j + 1
+                    break
 
 
 def _outputs(size, rhs, num_steps, m, keep, num):
@@ -406,7 +437,8 @@ def _run(s: int, out: tuple, batch: tuple, with_grad: bool, keep: int) -> None:
     out[2][s] = _member(
         mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[zo : zo + mean.shape[1]],
         dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, lo, hi, with_grad, keep,
-        out[0][s], out[1][s], out[3][s], out[4][s], out[5][s], out[6][s], out[7][s], out[8][s], out[9][s],
+        out[0][s], out[1][s], np.zeros(mean.shape[1]), out[3][s], out[4][s], out[5][s], out[6][s], out[7][s],
+        out[8][s], out[9][s],
     )  # fmt: skip
 
 
@@ -443,22 +475,25 @@ def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dpr
     """The core for a likelihood: one member (R series through one model, as :func:`_member`), no
     moments stored. mean (R, N), cov (N, N), dmean (R, P, N), dcov (P, N, N) are overwritten.
 
-    Returns (failed, log_pred (R, T), grad (P,)); failed is 0 or k + 1 where step k's innovation
-    covariance was not positive definite. Python over the compiled recursion: a compiled wrapper
-    was 7% faster per step here and cost one more compile of the recursion.
+    Returns (failed, log_pred (R, T), grad (P,), quads (R,)); failed is 0 or k + 1 where step k's
+    innovation covariance was not positive definite; quads as :func:`_member`. Python over the
+    compiled recursion: a compiled wrapper was 7% faster per step here and cost one more compile of
+    the recursion.
     """
     rhs, steps, m = z.shape
     logp = np.zeros((rhs, steps))
     grad = np.zeros(dmean.shape[1])
+    quads = np.zeros(rhs)
     none2, none3 = np.zeros((0, 0)), np.zeros((0, 0, 0))
     none_m2, none_m3 = np.zeros((0, m)), np.zeros((0, m, m))
-    lo, hi = row_profile(trans, dtrans if with_grad else None)
+    lo, hi = row_profile(trans, dtrans if with_grad else None, varies)
     failed = _member(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, lo, hi,
-                     bool(with_grad), 0, logp, grad, none2, none3, none2, none3, none_m2, none_m3, none_m2)  # fmt: skip
-    return failed, logp, grad
+                     bool(with_grad), 0, logp, grad, quads, none2, none3, none2, none3, none_m2, none_m3,
+                     none_m2)  # fmt: skip
+    return failed, logp, grad, quads
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, innovation, innovation_cov):
     """One step of the core for an online filter: the state (mean (N,), cov (N, N)) is
     predicted through trans, proc (1, N, N) when ``predict`` and updated on z (m,); the result
@@ -485,7 +520,7 @@ def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, inn
         np.zeros((1, 0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
         np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), np.zeros(size, dtype=np.int64),
         np.full(size, size, dtype=np.int64), np.bool_(False), np.int64(1),
-        logp, grad, o_mean, o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
+        logp, grad, np.zeros(1), o_mean, o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
     )  # fmt: skip
     if code:
         return 0.0, 1
@@ -597,7 +632,7 @@ def kalman(
         dcov,
         *sens,
         varies,
-        *row_profile(model.transition, sens[0] if with_grad else None),
+        *row_profile(model.transition, sens[0] if with_grad else None, varies if with_grad else None),
     )
     out = run_batch(batch, with_grad, keep, parallel)
     log_pred, grad, failed, *stored, predicted_z = out

@@ -49,7 +49,7 @@ from gpnoise.system import ContinuousLinear, LinearGaussian, per_step
 Autocov = Callable[[np.ndarray, int], np.ndarray]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def cholesky_update(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
     """Lower Cholesky factor of chol chol^T + columns columns^T, by rank-1 updates.
 
@@ -71,7 +71,7 @@ def cholesky_update(chol: np.ndarray, columns: np.ndarray) -> np.ndarray:
     return factor
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _update_batch(chol, columns):
     out = np.empty_like(chol)
     for s in range(chol.shape[0]):
@@ -79,7 +79,7 @@ def _update_batch(chol, columns):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _forward_batch(chol, rhs):
     """Solve chol[s] y = rhs[s] for lower-triangular factors; shapes (S, p, p), (S, p, r)."""
     out = rhs.copy()

@@ -15,9 +15,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba
 import numpy as np
 import scipy.linalg
 
@@ -245,11 +247,36 @@ def family_loglik(code, nugget, params, gaps, gap, z, with_grad, motion=0, prior
         model = motion_family_model(motion, code, nugget, params, gaps, prior_var, with_grad)
     else:
         model = family_model(code, nugget, params, gaps, with_grad)
-    return _axes_loglik(model, gap, z, with_grad)
+    if not with_grad or motion > 0 or code < 0:
+        return _axes_loglik(model, gap, z, with_grad)[:3]
+    return _scale_identity_loglik(model, gap, z, params, nugget)
+
+
+def _scale_identity_loglik(model, gap, z, params, nugget):
+    """:func:`_axes_loglik` with the gradient in the variance (slot 0) from the scaling identity, so the
+    core carries one sensitivity fewer (a third less work for a two-parameter family with a nugget).
+
+    The variance scales the prior and process covariances and the white variance (the last slot,
+    when ``nugget``) scales R, so scaling both by c scales every innovation covariance S_k by c:
+    log p(z) = sum_k -(n_k log(2 pi c) + log|S_k| + q_k / c) / 2 with q_k = r_k^T S_k^{-1} r_k, and
+    at c = 1: variance dL/dvariance + white_variance dL/dwhite_variance = -(n_obs - sum_k q_k) / 2.
+    (True of every family code >= 0; tested against the full sensitivities.)
+    """
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = model
+    rest = (trans, proc, h, r, p0, dtrans[:, 1:], dproc[:, 1:], dr[:, 1:], dp0[:, 1:], varies[1:])
+    total, grad_rest, log_pred, quad, observed = _axes_loglik(rest, gap, z, True)
+    grad = np.zeros(params.shape[0])
+    if not np.isfinite(total):
+        return total, grad, log_pred
+    grad[1:] = grad_rest
+    scaled = -0.5 * (observed - quad) - (params[-1] * grad[-1] if nugget else 0.0)
+    grad[0] = scaled / params[0]
+    return total, grad, log_pred
 
 
 def _axes_loglik(model, gap, z, with_grad):
-    """The core over the A axes of z (A, T, m), one model shared by all: (total, grad (P,), log_pred (A, T)).
+    """The core over the A axes of z (A, T, m), one model shared by all: (total, grad (P,), log_pred (A, T),
+    the sum of squared whitened innovations over the axes, the number of observed entries).
 
     Axes with the same missing pattern run as one member of the core (its series share the
     covariances, gains and their sensitivities, which do not depend on the data), so three axes of a
@@ -258,20 +285,24 @@ def _axes_loglik(model, gap, z, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = model
     num, d = varies.shape[0], p0.shape[1]
     grad = np.zeros(num)
+    quad = 0.0
     log_pred = np.zeros(z.shape[:2])
     patterns = np.isnan(z).reshape(z.shape[0], -1)
     groups: dict[bytes, list[int]] = {}
     for axis in range(z.shape[0]):
         groups.setdefault(patterns[axis].tobytes(), []).append(axis)
     for axes in groups.values():
-        failed, logp, grad_group = kalman_loglik(np.zeros((len(axes), d)), p0[0].copy(), trans[0], proc[0], gap, h[0],
-                                                 r[0], z[axes], np.zeros((len(axes), num, d)), dp0[0].copy(),
-                                                 dtrans[0], dproc[0], dr[0], varies, with_grad)  # fmt: skip
+        failed, logp, grad_group, quads = kalman_loglik(np.zeros((len(axes), d)), p0[0].copy(), trans[0], proc[0],
+                                                        gap, h[0], r[0], z[axes], np.zeros((len(axes), num, d)),
+                                                        dp0[0].copy(), np.ascontiguousarray(dtrans[0]),
+                                                        np.ascontiguousarray(dproc[0]), np.ascontiguousarray(dr[0]),
+                                                        np.ascontiguousarray(varies), with_grad)  # fmt: skip
         if failed != 0:
-            return -np.inf, np.zeros(num), log_pred
+            return -np.inf, np.zeros(num), log_pred, 0.0, 0
         log_pred[axes] = logp
         grad += grad_group
-    return float(log_pred.sum()), grad, log_pred
+        quad += float(quads.sum())
+    return float(log_pred.sum()), grad, log_pred, quad, int(np.count_nonzero(~patterns))
 
 
 def family_loglik_axes(code, nugget, params, index, gaps, gap, z, with_grad, motion=0, prior_var=0.0):
@@ -303,10 +334,25 @@ def family_loglik_axes(code, nugget, params, index, gaps, gap, z, with_grad, mot
 def family_pointwise(code, nugget, draws, index, gaps, gap, z, motion=0, prior_var=0.0):
     """log p(z_t | z_<t) for S parameter draws (S, P): shape (S, A, T), -inf rows where impossible."""
     out = np.empty((draws.shape[0], z.shape[0], z.shape[1]))
-    for s in range(draws.shape[0]):
+
+    def one(s: int) -> None:
         total, _, log_pred = family_loglik_axes(code, nugget, draws[s], index, gaps, gap, z, False, motion, prior_var)
         out[s] = log_pred if np.isfinite(total) else -np.inf
+
+    _each_draw(one, draws.shape[0])
     return out
+
+
+def _each_draw(one, count: int) -> None:
+    """one(s) for s < count, in threads when there are many draws: the builders and the core are compiled
+    without the GIL, so a posterior's thousands of pointwise likelihoods use every core."""
+    threads = min(numba.config.NUMBA_NUM_THREADS, count // 64)
+    if threads > 1:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, range(count)))
+    else:
+        for s in range(count):
+            one(s)
 
 
 def icm_loglik(code, nugget, params, m, gaps, gap, z, with_grad):
@@ -318,7 +364,8 @@ def icm_loglik(code, nugget, params, m, gaps, gap, z, with_grad):
     params = np.ascontiguousarray(params, dtype=float)
     if not np.all((params > 0.0) & (params < np.inf)):
         return -np.inf, np.zeros(params.shape[0]), np.zeros(z.shape[1])
-    total, grad, log_pred = _axes_loglik(icm_model(code, nugget, params, m, gaps, with_grad), gap, z, bool(with_grad))
+    total, grad, log_pred, _, _ = _axes_loglik(icm_model(code, nugget, params, m, gaps, with_grad), gap, z,
+                                               bool(with_grad))  # fmt: skip
     return total, grad, log_pred[0]
 
 
@@ -338,9 +385,12 @@ def icm_pointwise(code, nugget, draws, m, gaps, gap, z):
     sub_z[:, axes, axes] = z[0]
     sub_gap, sub_z = sub_gap.reshape(steps * m), sub_z.reshape(1, steps * m, m)
     out = np.empty((draws.shape[0], steps, m))
-    for s in range(draws.shape[0]):
+
+    def one(s: int) -> None:
         total, _, log_pred = icm_loglik(code, nugget, draws[s], m, sub_gaps, sub_gap, sub_z, False)
         out[s] = log_pred.reshape(steps, m) if np.isfinite(total) else -np.inf
+
+    _each_draw(one, draws.shape[0])
     return out
 
 

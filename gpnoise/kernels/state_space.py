@@ -47,7 +47,7 @@ from gpnoise._arrays import read_only
 MATERN_SCALE = (1.0, math.sqrt(3.0), math.sqrt(5.0))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def matern_unit(order, lam):
     """N = drift + lambda I, W / variance and P_inf / variance of a Matern-(order + 1/2), and their
     derivatives in lambda. Drift: companion form with characteristic polynomial (x + lambda)^d.
@@ -85,7 +85,7 @@ def matern_unit(order, lam):
     return n, dn, w, dw, p, dp
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def matern_params(order, variance, lengthscale):
     """The Matern block with its derivatives in (variance, lengthscale).
 
@@ -116,7 +116,7 @@ def matern_params(order, variance, lengthscale):
     return lam, n, w, p, dlam, dn, dw, dp
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _mm(a, b):
     """a @ b for small dense matrices."""
     out = np.zeros((a.shape[0], b.shape[1]))
@@ -124,7 +124,7 @@ def _mm(a, b):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _mm_add(a, b, scale, out):
     """out += scale a @ b for small dense matrices (in place: no temporary, no array expression)."""
     for i in range(a.shape[0]):
@@ -135,7 +135,7 @@ def _mm_add(a, b, scale, out):
                     out[i, j] += aik * b[k, j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _mmt_add(a, b, out):
     """out += a @ b.T for small dense matrices."""
     for i in range(a.shape[0]):
@@ -152,7 +152,7 @@ _ZERO = np.int64(0)
 _TWO = np.int64(2)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _place2(dst, src, row, col, scale):
     """dst[row:row + a, col:col + b] = scale src for src (a, b): element loops, because numba compiles
     every array assignment with a shape check that formats its error message (seconds each)."""
@@ -161,7 +161,7 @@ def _place2(dst, src, row, col, scale):
             dst[row + i, col + j] = scale * src[i, j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _place3(dst, src, row, col, scale):
     """:func:`_place2` for each of the U leading entries: dst (U, ., .), src (U, a, b)."""
     for u in range(src.shape[0]):
@@ -170,7 +170,7 @@ def _place3(dst, src, row, col, scale):
                 dst[u, row + i, col + j] = scale * src[u, i, j]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def nilpotent_parts(n, w, order, dn, dw):
     """Gap-independent pieces of the closed form for nilpotency index K = ``order``.
 
@@ -201,7 +201,7 @@ def nilpotent_parts(n, w, order, dn, dw):
     return powers, gs, dpowers, dgs
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def gamma_moments(lam, dt, top, out):
     """out[p] = int_0^dt s^p exp(-2 lam s) ds for p = 0..top, accurate for every lam dt >= 0.
 
@@ -244,7 +244,7 @@ def gamma_moments(lam, dt, top, out):
         power /= dt
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad):
     """A(dt), Q(dt) (and dA, dQ per parameter) of one nilpotent block for every gap.
 
@@ -290,7 +290,7 @@ def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out
                         dq_out[g, u, i, j] = dq
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _mmt(a, b):
     """a @ b.T for small dense matrices."""
     out = np.zeros((a.shape[0], b.shape[0]))
@@ -303,7 +303,7 @@ def _mmt(a, b):
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _settled(term, total):
     """Whether every entry of a series term is below 1e-17 of its partial sum (or zero)."""
     for i in range(term.shape[0]):
@@ -313,7 +313,7 @@ def _settled(term, total):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _settled_against(term, partial, reference):
     """Whether every entry of a series term is below 1e-17 of its partial sum or of ``reference``'s entry."""
     for i in range(term.shape[0]):
@@ -324,7 +324,7 @@ def _settled_against(term, partial, reference):
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def series_saturation(f, w):
     """The first series term p that adds no new non-zero to A or Q: the patterns of sum_{j<=p} F^j and
     sum_{j<=p} G_j (G_0 = W, G_j = F G_{j-1} + G_{j-1} F^T) have stopped growing at p.
@@ -365,29 +365,81 @@ def series_saturation(f, w):
     return 4 * d + 4
 
 
-@njit(cache=True, error_model="numpy")
-def _increment(f, w, delta, minimum, a_prev, q_prev):
-    """(A(delta), Q(delta)) by their Taylor series for a small step (||F delta|| <= 1/2), summed until every
-    term is below 1e-17 of the partial sum or of the entry of (A, Q)(u) it will be added to (a_prev,
-    q_prev: the neighbouring gap's, whose size the result's error is measured against); at least
-    ``minimum`` terms (:func:`series_saturation`)."""
+@njit(cache=True, nogil=True, error_model="numpy")
+def _chain_link(f, w, delta, minimum, a, q, work):
+    """(A, Q)(u) from (A, Q)(u - delta) in place: A <- A A(delta), Q <- A(delta) Q A(delta)^T + Q(delta).
+
+    (A(delta), Q(delta)) by their Taylor series for a small step (||F delta|| <= 1/2), summed until every
+    term is below 1e-17 of the partial sum or of the entry of (A, Q)(u - delta) it is combined with (whose
+    size the result's error is measured against); at least ``minimum`` terms (:func:`series_saturation`).
+    work (7, d, d) is scratch: the link allocates no matrix (it runs once per distinct gap); the products
+    run row by row over contiguous rows and skip F's zeros (the RBF's Schur form is quasi-triangular)."""
     d = f.shape[0]
-    a = np.eye(d)
-    term = np.eye(d)
-    g_p = w.copy()
-    q = w * delta
+    a_step, q_step, term, nxt, g_p, fg, left = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
+    row_lo, row_hi = np.full(d, d), np.zeros(d, dtype=np.int64)  # F[i, k] != 0 only for row_lo[i] <= k < row_hi[i]
+    for i in range(d):
+        for j in range(d):
+            if f[i, j] != 0.0:
+                row_lo[i], row_hi[i] = min(row_lo[i], j), max(row_hi[i], j + 1)
+    for i in range(d):
+        for j in range(d):
+            a_step[i, j] = term[i, j] = 1.0 if i == j else 0.0
+            g_p[i, j] = w[i, j]
+            q_step[i, j] = w[i, j] * delta
     power = delta
     for p in range(1, 60):
-        term = _mm(term, f) * (delta / p)
-        fg = _mm(f, g_p)
-        g_p = (fg + fg.T) / p  # F G + G F^T with G symmetric: one product
+        rate = delta / p
         power *= delta
-        q_term = g_p * (power / (p + 1))
-        a += term
-        q += q_term
-        if p >= minimum and _settled_against(term, a, a_prev) and _settled_against(q_term, q, q_prev):
+        weight = power / (p + 1)
+        nxt[:] = 0.0
+        fg[:] = 0.0
+        for i in range(d):  # nxt = term F delta / p;  fg = F G_{p-1}
+            for k in range(d):
+                t_ik = term[i, k] * rate
+                if t_ik != 0.0:
+                    for j in range(row_lo[k], row_hi[k]):
+                        nxt[i, j] += t_ik * f[k, j]
+            for k in range(row_lo[i], row_hi[i]):
+                f_ik = f[i, k]
+                for j in range(d):
+                    fg[i, j] += f_ik * g_p[k, j]
+        term, nxt = nxt, term
+        for i in range(d):
+            for j in range(d):
+                g_p[i, j] = (fg[i, j] + fg[j, i]) / p  # F G + G F^T with G symmetric: one product
+        settled = p >= minimum
+        for i in range(d):
+            for j in range(d):
+                q_term = g_p[i, j] * weight
+                a_step[i, j] += term[i, j]
+                q_step[i, j] += q_term
+                if settled and term[i, j] != 0.0 and abs(term[i, j]) > 1e-17 * max(abs(a_step[i, j]), abs(a[i, j])):
+                    settled = False
+                if settled and q_term != 0.0 and abs(q_term) > 1e-17 * max(abs(q_step[i, j]), abs(q[i, j])):
+                    settled = False
+        if settled:
             break
-    return a, q
+    _product(a_step, q, nxt)  # A(delta) Q(u')
+    _product(a, a_step, fg)  # A(u') A(delta)
+    for i in range(d):
+        for j in range(d):
+            left[i, j] = a_step[j, i]
+            a[i, j] = fg[i, j]
+    _product(nxt, left, q)  # A(delta) Q(u') A(delta)^T
+    for i in range(d):  # + Q(delta), symmetrised
+        for j in range(i + 1):
+            q[i, j] = q[j, i] = 0.5 * (q[i, j] + q[j, i]) + q_step[i, j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _product(x, y, out):
+    """out = x @ y, row by row (each inner loop over a contiguous row of y and out)."""
+    out[:] = 0.0
+    for i in range(x.shape[0]):
+        for k in range(x.shape[1]):
+            x_ik = x[i, k]
+            for j in range(y.shape[1]):
+                out[i, j] += x_ik * y[k, j]
 
 
 #: Chained gaps: a gap within CHAIN_SPREAD of the next smaller one is discretised from it, and a chain
@@ -396,7 +448,7 @@ CHAIN_SPREAD = 0.25
 CHAIN_LINKS = 64
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, q_out, da_out, dq_out, with_grad):
     """A(dt) = expm(F dt) and Q(dt) = int_0^dt e^{Fs} W e^{F^T s} ds for any drift, with derivatives.
 
@@ -412,7 +464,7 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
     Many nearly equal gaps (jittered timestamps: every gap distinct) are chained without derivatives:
     in increasing order, a gap u within CHAIN_SPREAD u of the previous one, u' = u - delta, is
     A(u) = A(u') A(delta), Q(u) = A(delta) Q(u') A(delta)^T + Q(delta), again sums of positive
-    semi-definite parts, with (A, Q)(delta) from a short series (:func:`_increment`); about a quarter of
+    semi-definite parts, with (A, Q)(delta) from a short series (:func:`_chain_link`); about a quarter of
     the products of a full series for the RBF's 9 states.
 
     Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad).
@@ -438,8 +490,9 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
         norm = max(norm, row)
     order = np.argsort(gaps) if not with_grad else np.arange(gaps.shape[0])
     minimum = series_saturation(f, w) if not with_grad else 0
-    a_prev = np.eye(d)
-    q_prev = np.zeros((d, d))
+    a = np.eye(d)  # (A, Q) of the previous gap in the order, updated in place along a chain
+    q = np.zeros((d, d))
+    work = np.empty((7, d, d))
     u_prev = -1.0
     links = 0
     for position in range(gaps.shape[0]):
@@ -447,11 +500,9 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
         delta = gaps[u] - u_prev
         close = u_prev > 0.0 and links < CHAIN_LINKS and delta <= CHAIN_SPREAD * gaps[u] and norm * delta <= 0.5
         if not with_grad and u_prev >= 0.0 and delta == 0.0:
-            a, q = a_prev, q_prev
+            pass  # the same gap again
         elif not with_grad and close:
-            a_step, q_step = _increment(f, w, delta, minimum, a_prev, q_prev)
-            a = _mm(a_prev, a_step)
-            q = _mmt(_mm(a_step, q_prev), a_step) + q_step
+            _chain_link(f, w, delta, minimum, a, q, work)
             links += 1
         else:
             a, q, da, dq = _full_series(f, w, df, dw, norm, gaps[u], num, with_grad)
@@ -461,15 +512,17 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
                     for j in range(d):
                         da_out[c, u, i, j] = da[c, i, j] * scale[i] / scale[j]
                         dq_out[c, u, i, j] = 0.5 * (dq[c, i, j] + dq[c, j, i]) * (scale[i] * scale[j])
-        q = 0.5 * (q + q.T)
+            for i in range(d):
+                for j in range(i):
+                    q[i, j] = q[j, i] = 0.5 * (q[i, j] + q[j, i])
         for i in range(d):
             for j in range(d):
                 a_out[u, i, j] = a[i, j] * scale[i] / scale[j]
                 q_out[u, i, j] = q[i, j] * (scale[i] * scale[j])  # one product: exactly symmetric
-        a_prev, q_prev, u_prev = a, q, gaps[u]
+        u_prev = gaps[u]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _full_series(f, w, df, dw, norm, gap, num, with_grad):
     """(A, Q, dA, dQ) of one gap by the series on gap / 2^k and k doublings (see :func:`discretise_series`)."""
     d = f.shape[0]
@@ -513,7 +566,7 @@ def _full_series(f, w, df, dw, norm, gap, num, with_grad):
     return a, q, da, dq
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def sho_params(variance, w0, quality):
     """The stochastically driven damped harmonic oscillator x'' + (w0 / Q) x' + w0^2 x = noise, with
     derivatives in (variance, w0, Q).
@@ -539,7 +592,7 @@ def sho_params(variance, w0, quality):
     return f, w, p, df, dw, dp
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _expm1_neg(z):
     """-(e^{-z} - 1) = 1 - e^{-z} for complex z, by its series where |z| < 1 (no cancellation)."""
     if abs(z) >= 1.0:
@@ -558,7 +611,7 @@ def _expm1_neg(z):
 SHO_SERIES_TERMS = 12
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _even_moments(a, dt, out):
     """out[n] = int_0^dt s^{2n} e^{-2 a s} ds for n = 1..len(out) - 1 (out[0] unused), complex a with
     |2 a dt| < 4: gamma_p = e^{-x} dt^{p+1} / (p + 1) S_{p+1}(x), x = 2 a dt, S_k = sum_j x^j k! / (k + j)!
@@ -580,7 +633,7 @@ def _even_moments(a, dt, out):
         power /= dt
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def sho_unit_step(w0, quality, dt, trans, proc, moments):
     """A(dt) and Q(dt) / variance of the SHO in closed form (complex arguments give complex-step
     derivatives: every branch is chosen on real parts and every operation is analytic).
@@ -656,7 +709,7 @@ def sho_unit_step(w0, quality, dt, trans, proc, moments):
     proc[1, 1] = q * (g0 - w0 * w0 * j_int - 2.0 * a * e)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, with_grad):
     """The SHO's A, Q per gap with derivatives in (variance, w0, Q) by complex steps of 1e-20 relative
     (exact to rounding: no difference is taken). Shapes as :func:`discretise_series` (P = 3)."""
@@ -690,7 +743,7 @@ def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, wi
                 dq_out[2, u, i, j] = variance * proc[i, j].imag / (step * quality)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, dtrans, dproc, dp0, with_grad):
     """A Matern-(order + 1/2) block times cos(2 pi tau / period), exactly: the product's drift is the
     Kronecker sum F_m (+) omega J (J the rotation generator) with diffusion W_m (x) I_2, and the two
@@ -808,7 +861,7 @@ def rbf_unit_form(order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return balanced_form(drift, diffusion, observation)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def unit_scaled_model(f, w, variance, lengthscale, gaps, trans, proc, dtrans, dproc, with_grad):
     """A process whose form in time units of its lengthscale is fixed (F, W with P_inf = I):
     A(dt) = A_1(dt / l), Q(dt) = variance Q_1(dt / l), P_inf = variance I, by the general series.
@@ -835,7 +888,7 @@ def unit_scaled_model(f, w, variance, lengthscale, gaps, trans, proc, dtrans, dp
             _place2(dproc[1, k], _mmt(_mm(a[k], w), a[k]), _ZERO, _ZERO, variance * rate)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def periodic_weights(x, harmonics, weights, dweights):
     """Weights of the resonator series e^{x (cos theta - 1)} ~ sum_{j<=J} c_j cos(j theta) and d/dx.
 
@@ -875,7 +928,7 @@ def periodic_weights(x, harmonics, weights, dweights):
         dweights[j] = dc[j] / c_sum - c[j] * dc_sum / (c_sum * c_sum)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def periodic_model(harmonics, variance, gamma, period, lengthscale, gaps, trans, proc, h, p0, dtrans, dproc, dp0,
                    with_grad):  # fmt: skip
     """The periodic kernel variance exp(-gamma sin^2(pi tau / period)) by J = ``harmonics`` resonators,
@@ -978,7 +1031,7 @@ def code_shape(code: int) -> tuple[int, int]:
 # that consumes them compiles once for all families.
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _empty_model(num, d, unique, with_grad):
     """Zeroed model arrays for a family of ``num`` parameters and state dimension d (shapes as
     :func:`family_model`)."""
@@ -997,7 +1050,7 @@ def _empty_model(num, d, unique, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _white_model(params, gaps, with_grad):
     model = _empty_model(params.shape[0], _ZERO, gaps.shape[0], with_grad)
     model[3][0, 0, 0] = params[0]
@@ -1005,7 +1058,7 @@ def _white_model(params, gaps, with_grad):
     return model
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _matern_model(order, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], order + 1, gaps.shape[0],
                                                                          with_grad)  # fmt: skip
@@ -1019,7 +1072,7 @@ def _matern_model(order, params, gaps, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _sho_model(params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], _TWO, gaps.shape[0],
                                                                          with_grad)  # fmt: skip
@@ -1031,7 +1084,7 @@ def _sho_model(params, gaps, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _matern_cosine_model(order, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * (order + 1),
                                                                          gaps.shape[0], with_grad)  # fmt: skip
@@ -1041,7 +1094,7 @@ def _matern_cosine_model(order, params, gaps, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _rbf_model(drift, diffusion, observation, params, gaps, with_grad):
     d = observation.shape[0]
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], d, gaps.shape[0], with_grad)
@@ -1054,7 +1107,7 @@ def _rbf_model(drift, diffusion, observation, params, gaps, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _periodic_family_model(harmonics, quasi, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * harmonics + 1,
                                                                          gaps.shape[0], with_grad)  # fmt: skip
@@ -1120,7 +1173,7 @@ def motion_family_model(motion: int, code: int, nugget: bool, params: np.ndarray
     return _with_motion(motion, noise, params[-1], gaps, float(prior_var), bool(with_grad))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _with_motion(motion, noise, q, gaps, prior_var, with_grad):
     """The motion model of k = ``motion`` states beside a family's noise model (the tuple of
     :func:`family_model`); the parameters are the noise's, then q."""
@@ -1177,7 +1230,7 @@ def _with_motion(motion, noise, q, gaps, prior_var, with_grad):
     return trans, proc, h, r_n.copy(), p0, dtrans, dproc, dr, dp0, varies
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def cpc_cholesky(cpc, m):
     """The Cholesky factor L (m, m) of the correlation matrix with canonical partial correlations ``cpc``
     (in (-1, 1), ordered (1, 0), (2, 0), (2, 1), (3, 0), ...): L[i, j] = cpc_ij sqrt(1 - sum_{q<j} L[i, q]^2),
@@ -1196,7 +1249,7 @@ def cpc_cholesky(cpc, m):
     return chol
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def coregionalisation(params, m):
     """B = D C D (m, m) from params (variance_0..m-1, cpc_odds ...) and dB (m + m(m-1)/2, m, m).
 
@@ -1252,7 +1305,7 @@ def icm_model(code: int, nugget: bool, params: np.ndarray, m: int, gaps: np.ndar
     return _coregionalised(unit, bool(nugget), params, m, gaps, bool(with_grad))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _coregionalised(unit, nugget, params, m, gaps, with_grad):
     """m coregionalised copies of a unit-variance base model (the tuple of :func:`family_model`)."""
     trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = unit
