@@ -285,7 +285,7 @@ def run_case_study(
 
     ``families`` are fitted as given and with a white nugget ("+white"); NUTS is run for the
     exact state-space families among them, or for ``nuts_families`` when given (approximate forms
-    only then: rbf+white takes about 8 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
+    only then: rbf+white takes about 4.5 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
     with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`).
     """
     import warnings
@@ -393,14 +393,21 @@ def format_filtering(rows: Sequence[FilterRow]) -> str:
     return "\n".join(lines)
 
 
-def format_comparison(table) -> str:
-    """A comparison table in Markdown; with PSIS-LOO, its diagnostic column too (how many
-    observations have a Pareto k above the threshold: their LOO estimate is unreliable)."""
-    diagnosed = "diag_elpd" in table.columns
+def format_comparison(table, psis: bool = True) -> str:
+    """A comparison table in Markdown; with PSIS-LOO (``psis``), its diagnostic column too (how many
+    observations have a Pareto k above the threshold: their LOO estimate is unreliable; an ML-II table
+    carries the column, all False, only to match ArviZ's layout). A family fitted through an
+    approximate state-space form says so beside its name."""
+    from gpnoise.kernels.families import COREGIONAL_PREFIX, SCALED_PREFIX, family
+
+    diagnosed = psis and "diag_elpd" in table.columns
     lines = ["| kernel | elpd | elpd_diff | dse | weight |" + (" PSIS diagnostic |" if diagnosed else ""),
              "|---|---:|---:|---:|---:|" + ("---|" if diagnosed else "")]  # fmt: skip
     for name, row in table.iterrows():
-        line = f"| {name} | {row['elpd']:.1f} | {row['elpd_diff']:.1f} | {row['dse']:.1f} | {row['weight']:.3f} |"
+        base = str(name).removeprefix(SCALED_PREFIX).removeprefix(COREGIONAL_PREFIX)  # the same form on each axis
+        approximation = family(base).approximation
+        label = f"{name} (approximation: {approximation})" if approximation else name
+        line = f"| {label} | {row['elpd']:.1f} | {row['elpd_diff']:.1f} | {row['dse']:.1f} | {row['weight']:.3f} |"
         if diagnosed:
             flag = row["diag_elpd"]
             line += f" {flag if isinstance(flag, str) and flag else 'every k below the threshold'} |"

@@ -30,7 +30,8 @@ from gpnoise.html_report import markdown_to_html
 from gpnoise.kernels import Matern32, White
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
-                 "matern32*cosine+white", "scaled:exponential+white", "scaled:exponential*cosine+white")  # fmt: skip
+                 "matern32*cosine+white", "rbf+white", "scaled:exponential+white",
+                 "scaled:exponential*cosine+white")  # fmt: skip
 #: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
 #: took 42 leapfrog steps per draw against nutpie's 10 (fr1_xyz, 2 chains x 600, one run).
 DEMO_SAMPLER = "nutpie"
@@ -337,7 +338,7 @@ def _real_figures(out: Path, study) -> str:
         "",
         "### Kernel comparison (ML-II)",
         "",
-        format_comparison(study.comparison_ml2),
+        format_comparison(study.comparison_ml2, psis=False),
         "",
     ]
     if study.comparison_nuts is not None:

@@ -89,4 +89,10 @@ def test_the_nuts_comparison_reports_pareto_diagnostics_instead_of_hiding_them()
     assert rows[0].endswith("PSIS diagnostic |")
     assert rows[2].endswith("| every k below the threshold |")
     assert rows[3].endswith("| 3 k̂ > 0.70 |")
-    assert "PSIS" not in format_comparison(table.drop(columns="diag_elpd"))  # ML-II tables have none
+    assert "PSIS" not in format_comparison(table.drop(columns="diag_elpd"))
+    assert "PSIS" not in format_comparison(table, psis=False)  # an ML-II table: the column is only ArviZ's layout
+    approximate = format_comparison(table.rename(index={"exponential+white": "scaled:rbf+white"})).splitlines()
+    assert approximate[3].startswith("| scaled:rbf+white (approximation: rbf: [2/9] Pade spectral form) |")
+    assert approximate[2].startswith("| matern32+white |")  # an exact form carries no label
+    exact = format_comparison(table.rename(index={"exponential+white": "dense:rbf+white"})).splitlines()
+    assert exact[3].startswith("| dense:rbf+white |")  # the dense likelihood is exact
