@@ -462,13 +462,18 @@ def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) 
     out = _outputs(size, batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[2])
     with_grad = bool(with_grad)
     threads = min(numba.config.NUMBA_NUM_THREADS, size) if parallel else 1  # the recursion releases the GIL
+    in_threads(lambda s: _run(s, out, batch, with_grad, keep), size, threads)
+    return out
+
+
+def in_threads(task, count: int, threads: int) -> None:
+    """task(s) for s < count, on ``threads`` threads when more than one (for compiled work that releases the GIL)."""
     if threads > 1:
         with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(lambda s: _run(s, out, batch, with_grad, keep), range(size)))
+            list(pool.map(task, range(count)))
     else:
-        for s in range(size):
-            _run(s, out, batch, with_grad, keep)
-    return out
+        for s in range(count):
+            task(s)
 
 
 def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, with_grad):

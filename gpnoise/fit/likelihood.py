@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -28,7 +27,7 @@ from gpnoise._constants import LOG_2PI
 from gpnoise.budget import check_dense
 from gpnoise.errors import DenseLikelihoodWarning, InputError, shown
 from gpnoise.filters.exact import cholesky_with_jitter
-from gpnoise.filters.kalman import Model, kalman, kalman_loglik
+from gpnoise.filters.kalman import Model, in_threads, kalman, kalman_loglik
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family, root_name
@@ -346,13 +345,7 @@ def family_pointwise(code, nugget, draws, index, gaps, gap, z, motion=0, prior_v
 def _each_draw(one, count: int) -> None:
     """one(s) for s < count, in threads when there are many draws: the builders and the core are compiled
     without the GIL, so a posterior's thousands of pointwise likelihoods use every core."""
-    threads = min(numba.config.NUMBA_NUM_THREADS, count // 64)
-    if threads > 1:
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(one, range(count)))
-    else:
-        for s in range(count):
-            one(s)
+    in_threads(one, count, min(numba.config.NUMBA_NUM_THREADS, count // 64))
 
 
 def icm_loglik(code, nugget, params, m, gaps, gap, z, with_grad):

@@ -366,21 +366,17 @@ def series_saturation(f, w):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _chain_link(f, w, delta, minimum, a, q, work):
+def _chain_link(f, w, row_lo, row_hi, delta, minimum, a, q, work):
     """(A, Q)(u) from (A, Q)(u - delta) in place: A <- A A(delta), Q <- A(delta) Q A(delta)^T + Q(delta).
 
     (A(delta), Q(delta)) by their Taylor series for a small step (||F delta|| <= 1/2), summed until every
     term is below 1e-17 of the partial sum or of the entry of (A, Q)(u - delta) it is combined with (whose
     size the result's error is measured against); at least ``minimum`` terms (:func:`series_saturation`).
-    work (7, d, d) is scratch: the link allocates no matrix (it runs once per distinct gap); the products
-    run row by row over contiguous rows and skip F's zeros (the RBF's Schur form is quasi-triangular)."""
+    work (7, d, d) is scratch: the link allocates nothing (it runs once per distinct gap); the products
+    run row by row over contiguous rows and skip F's zeros (F[i, k] != 0 only for row_lo[i] <= k <
+    row_hi[i]; the RBF's Schur form is quasi-triangular)."""
     d = f.shape[0]
     a_step, q_step, term, nxt, g_p, fg, left = work[0], work[1], work[2], work[3], work[4], work[5], work[6]
-    row_lo, row_hi = np.full(d, d), np.zeros(d, dtype=np.int64)  # F[i, k] != 0 only for row_lo[i] <= k < row_hi[i]
-    for i in range(d):
-        for j in range(d):
-            if f[i, j] != 0.0:
-                row_lo[i], row_hi[i] = min(row_lo[i], j), max(row_hi[i], j + 1)
     for i in range(d):
         for j in range(d):
             a_step[i, j] = term[i, j] = 1.0 if i == j else 0.0
@@ -419,27 +415,19 @@ def _chain_link(f, w, delta, minimum, a, q, work):
                     settled = False
         if settled:
             break
-    _product(a_step, q, nxt)  # A(delta) Q(u')
-    _product(a, a_step, fg)  # A(u') A(delta)
+    nxt[:] = 0.0
+    fg[:] = 0.0
+    _mm_add(a_step, q, 1.0, nxt)  # A(delta) Q(u')
+    _mm_add(a, a_step, 1.0, fg)  # A(u') A(delta)
     for i in range(d):
         for j in range(d):
             left[i, j] = a_step[j, i]
             a[i, j] = fg[i, j]
-    _product(nxt, left, q)  # A(delta) Q(u') A(delta)^T
+    q[:] = 0.0
+    _mm_add(nxt, left, 1.0, q)  # A(delta) Q(u') A(delta)^T
     for i in range(d):  # + Q(delta), symmetrised
         for j in range(i + 1):
             q[i, j] = q[j, i] = 0.5 * (q[i, j] + q[j, i]) + q_step[i, j]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _product(x, y, out):
-    """out = x @ y, row by row (each inner loop over a contiguous row of y and out)."""
-    out[:] = 0.0
-    for i in range(x.shape[0]):
-        for k in range(x.shape[1]):
-            x_ik = x[i, k]
-            for j in range(y.shape[1]):
-                out[i, j] += x_ik * y[k, j]
 
 
 #: Chained gaps: a gap within CHAIN_SPREAD of the next smaller one is discretised from it, and a chain
@@ -493,6 +481,11 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
     a = np.eye(d)  # (A, Q) of the previous gap in the order, updated in place along a chain
     q = np.zeros((d, d))
     work = np.empty((7, d, d))
+    row_lo, row_hi = np.full(d, d), np.zeros(d, dtype=np.int64)  # F's non-zero columns, row by row
+    for i in range(d):
+        for j in range(d):
+            if f[i, j] != 0.0:
+                row_lo[i], row_hi[i] = min(row_lo[i], j), max(row_hi[i], j + 1)
     u_prev = -1.0
     links = 0
     for position in range(gaps.shape[0]):
@@ -502,7 +495,7 @@ def discretise_series(drift, diffusion, scale, ddrift, ddiffusion, gaps, a_out, 
         if not with_grad and u_prev >= 0.0 and delta == 0.0:
             pass  # the same gap again
         elif not with_grad and close:
-            _chain_link(f, w, delta, minimum, a, q, work)
+            _chain_link(f, w, row_lo, row_hi, delta, minimum, a, q, work)
             links += 1
         else:
             a, q, da, dq = _full_series(f, w, df, dw, norm, gaps[u], num, with_grad)
