@@ -31,7 +31,20 @@ from gpnoise.kernels import Matern32, White
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
                  "matern32*cosine+white", "rbf+white", "scaled:exponential+white",
-                 "scaled:exponential*cosine+white")  # fmt: skip
+                 "scaled:exponential*cosine+white", "icm:exponential+white")  # fmt: skip
+#: Families the demo's NUTS leaves out, and why (benchmarks/nuts_left_out_fr1.py measures each on fr1_xyz;
+#: ``gpnoise.fit_posterior`` samples any of them).
+NUTS_LEFT_OUT = {
+    "periodic+white": "its period's posterior is multimodal here: the chains settle on different periods and do "
+    "not converge at 4 x (300 + 300), which takes minutes at about 26 times the exponential's gradient cost",
+    "quasiperiodic+white": "it converges, to an unidentified period (the exponential again), but takes about "
+    "5 minutes at 4 x (300 + 300), half the demo's budget",
+    "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
+    "exponential's",
+}
+#: NUTS draws (and as many tuning steps) per chain: 4 x 300 posterior draws keep every family's PSIS-LOO
+#: and r_hat sound on fr1_xyz (rbf+white: ESS >= 788, benchmarks/nuts_rbf_fr1.py) and the demo under 10 minutes.
+DEMO_DRAWS, QUICK_DRAWS = 300, 100
 #: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
 #: took 42 leapfrog steps per draw against nutpie's 10 (fr1_xyz, 2 chains x 600, one run).
 DEMO_SAMPLER = "nutpie"
@@ -170,7 +183,7 @@ def _over_time(out: Path, seeds: int) -> list[str]:
 def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages) -> str:
     from gpnoise.case_study import run_case_study
 
-    draws = 300 if quick else 1000
+    draws = QUICK_DRAWS if quick else DEMO_DRAWS
     stage = f"real data: ML-II and NUTS fits of every family, real-noise filtering ({draws} + {draws} draws)"
     with stages(stage), warnings.catch_warnings():
         warnings.simplefilter("ignore", LengthscaleWarning)
@@ -346,6 +359,8 @@ def _real_figures(out: Path, study) -> str:
             f"### Kernel comparison (NUTS by {DEMO_SAMPLER}, PSIS-LOO over one-step predictive densities)",
             "",
             format_comparison(study.comparison_nuts),
+            "",
+            "Not sampled here: " + "; ".join(f"{name} ({why})" for name, why in NUTS_LEFT_OUT.items()) + ".",
             "",
         ]
         top = str(study.comparison_nuts.index[0])

@@ -137,6 +137,10 @@ def test_ml2_of_the_approximate_rbf_family_agrees_with_the_dense_one():
     assert approx.log_likelihood == pytest.approx(dense.log_likelihood, abs=0.1 * values.size / 1000)
 
 
+def _white_series(size: int) -> np.ndarray:
+    return np.random.default_rng(0).normal(size=(size, 1))
+
+
 @pytest.mark.parametrize(
     "make, message",
     [
@@ -147,6 +151,7 @@ def test_ml2_of_the_approximate_rbf_family_agrees_with_the_dense_one():
         (lambda: Periodic(1.0, 1.0, 0.0), "period must be positive"),
         (lambda: RationalQuadratic(1.0, 1.0, 0.05).state_space(tol=1e-6), "quadrature nodes"),
         (lambda: family("dense:matern32"), "dense likelihood of"),
+        (lambda: gpnoise.fit_ml2(_white_series(200), np.linspace(0.0, 50.0, 200), "periodic"), "finite-rank model"),
     ],
 )
 def test_bad_input_is_refused_in_one_line(make, message):

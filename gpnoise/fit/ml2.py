@@ -294,6 +294,11 @@ def fit_ml2(
     params = dict(zip(fam.param_names, (float(p) for p in best_params), strict=True))
     total, _, log_pred = family_log_likelihood(fam, best_params, original_times, original_values, with_grad=False)
     if not np.isfinite(total):
+        if fam.base == "periodic" and not fam.nugget:  # undamped resonators: a covariance of rank 2 J + 1
+            raise InputError(
+                f"v: {fam.name} without a white term is a finite-rank model (its resonators never "
+                f'decay), degenerate for more than {fam.state_dim} values an axis; use "periodic+white"'
+            )
         raise InputError(f"v: no finite likelihood under {fam.name} for any starting point; check the series")
     times = original_times
     span = float(times[-1] - times[0])

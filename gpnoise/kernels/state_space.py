@@ -314,17 +314,6 @@ def _settled(term, total):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _settled_against(term, partial, reference):
-    """Whether every entry of a series term is below 1e-17 of its partial sum or of ``reference``'s entry."""
-    for i in range(term.shape[0]):
-        for j in range(term.shape[1]):
-            bound = max(abs(partial[i, j]), abs(reference[i, j]))
-            if term[i, j] != 0.0 and abs(term[i, j]) > 1e-17 * bound:
-                return False
-    return True
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
 def series_saturation(f, w):
     """The first series term p that adds no new non-zero to A or Q: the patterns of sum_{j<=p} F^j and
     sum_{j<=p} G_j (G_0 = W, G_j = F G_{j-1} + G_{j-1} F^T) have stopped growing at p.
