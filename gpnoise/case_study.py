@@ -309,8 +309,10 @@ def run_case_study(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LengthscaleWarning)
         for name in names:
+            began = time.perf_counter()
             fits[name] = fit_ml2(values, times, name)
-            say(f"case study: ML-II {name}: log-likelihood {fits[name].log_likelihood:.1f}")
+            say(f"case study: ML-II {name}: log-likelihood {fits[name].log_likelihood:.1f} "
+                f"({time.perf_counter() - began:.1f} s)")  # fmt: skip
     timings["ml2"] = time.perf_counter() - start
     observed = ~np.isnan(values)
     table = table_from_pointwise(
@@ -329,8 +331,10 @@ def run_case_study(
             if not fam.is_state_space or (nuts_families is None and fam.approximation is not None):
                 continue  # by default NUTS only through exact forms (the approximate ones cost minutes each here)
             say(f"case study: NUTS {name} ...")
+            began = time.perf_counter()
             posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
                                              sampler=sampler)  # fmt: skip
+            say(f"case study: NUTS {name}: {time.perf_counter() - began:.1f} s")
         timings["nuts"] = time.perf_counter() - start
         with warnings.catch_warnings():  # not hidden: the table's diag_elpd column counts the high k's
             warnings.filterwarnings("ignore", message="Estimated shape parameter of Pareto", category=UserWarning)

@@ -158,3 +158,24 @@ def test_bad_input_is_refused_in_one_line(make, message):
     with pytest.raises(InputError) as error:
         make()
     assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_ml2_of_a_periodic_family_finds_the_period_away_from_the_acf_guess():
+    # the likelihood has a mode near every period that fits; the scan over periods finds the true one, 6.3 s,
+    # where the ACF's first dip alone (a few seconds of a series whose ACF is shaped by the white part too) need not
+    times = np.sort(np.random.default_rng(21).uniform(0.0, 120.0, 400))
+    values = simulate(Periodic(1.0, 1.0, 6.3) + White(0.3), times, axes=2, seed=22, missing=0.0)
+    fit = gpnoise.fit_ml2(values, times, "periodic+white")
+    assert fit.params["period"] == pytest.approx(6.3, rel=0.02)
+    assert fit.params["gamma"] == pytest.approx(2.0, rel=0.5)  # MacKay's l = 1: gamma = 2 / l^2
+
+
+def test_ml2_of_periodic_white_on_fr1_beats_the_white_limit():
+    # on fr1_xyz the ACF-based start alone sent periodic+white to the white limit (8105.4 nats, variance 1e-12)
+    from gpnoise.data import fr1_xyz_error
+
+    series = fr1_xyz_error()
+    white = gpnoise.fit_ml2(series.error, series.t, "white")
+    periodic = gpnoise.fit_ml2(series.error, series.t, "periodic+white")
+    assert periodic.log_likelihood > white.log_likelihood + 300.0
+    assert periodic.params["variance"] > 1e-3 * periodic.params["white_variance"]

@@ -127,6 +127,7 @@ def _member(
     ds = np.zeros((m, m))
     dgain = np.zeros((size, m))
     dresid = np.zeros((rhs, m))
+    gain_ds = np.zeros((size, m))
     solved = np.zeros((rhs, m))
     for k in range(num_steps):
         u = gap[k]
@@ -320,14 +321,20 @@ def _member(
                             for i in range(count):
                                 total += dgain[row, i] * resid[s, i] + gain[row, i] * dresid[s, i]
                             dmean[s, g, row] += total
-                    for i in range(size):
-                        for j in range(size):
+                    for i in range(size):  # K dS first: the K dS K^T term then costs O(N^2 c), not O(N^2 c^2)
+                        for q2 in range(count):
                             total = 0.0
                             for q in range(count):
-                                total += dgain[i, q] * cross[j, idx[q]] + cross[i, idx[q]] * dgain[j, q]
-                                for q2 in range(count):
-                                    total += gain[i, q] * ds[q, q2] * gain[j, q2]
+                                total += gain[i, q] * ds[q, q2]
+                            gain_ds[i, q2] = total
+                    for i in range(size):
+                        for j in range(i + 1):
+                            total = 0.0
+                            for q in range(count):
+                                total += (dgain[i, q] * cross[j, idx[q]] + cross[i, idx[q]] * dgain[j, q]
+                                          + gain_ds[i, q] * gain[j, q])  # fmt: skip
                             tmp[i, j] = total
+                            tmp[j, i] = total
                     for i in range(size):
                         for j in range(size):
                             dcov[g, i, j] -= 0.5 * (tmp[i, j] + tmp[j, i])

@@ -209,6 +209,58 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
     return [(math.log(ranges[root_name(n)][0]), math.log(ranges[root_name(n)][1])) for n in fam.param_names]
 
 
+#: A periodic family's candidate periods: the PERIOD_PEAKS highest peaks of the series' periodogram and
+#: twice each (a sharp periodic kernel's power can sit in its second harmonic), ranked by the likelihood.
+PERIOD_PEAKS = 8
+#: And PERIOD_GRID log-spaced periods from 4 gaps to the span (broad modes a periodogram ranks low).
+PERIOD_GRID = 24
+#: The periodogram's frequencies: 4 per 1 / span from 1 / span to 1 / (4 gaps), at most this many.
+PERIODOGRAM_SIZE = 4000
+
+
+def _periodogram_peaks(times: np.ndarray, values: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Periods in [low, high] at the highest local maxima of the Lomb-Scargle periodogram summed over axes."""
+    from scipy.signal import lombscargle
+
+    size = int(min(PERIODOGRAM_SIZE, max(16.0, 4.0 * (high / low))))
+    freqs = np.linspace(1.0 / high, 1.0 / low, size)
+    power = np.zeros(size)
+    for axis in range(values.shape[1]):
+        seen = ~np.isnan(values[:, axis])
+        if np.count_nonzero(seen) > 3:
+            y = values[seen, axis] - values[seen, axis].mean()
+            power += lombscargle(times[seen], y, 2.0 * math.pi * freqs)
+    padded = np.concatenate(([-np.inf], power, [-np.inf]))
+    peaks = [k for k in range(size) if padded[k + 1] > padded[k] and padded[k + 1] >= padded[k + 2]]
+    return 1.0 / freqs[sorted(peaks, key=lambda k: -power[k])[:PERIOD_PEAKS]]
+
+
+def _scanned_periods(fam: Family, starts: list[np.ndarray], times: np.ndarray, values: np.ndarray, bounds):
+    """The starts of a periodic family (gamma in its parameters) with their periods set to the best
+    candidates (:data:`PERIOD_PEAKS`, :data:`PERIOD_GRID`) by the likelihood at the first start's other parameters. The
+    likelihood has a mode near every period that fits, and the ACF's guess finds one of them
+    (periodic+white on fr1_xyz: the white limit, 8105 nats, from it alone)."""
+    names = [root_name(name) for name in fam.param_names]
+    if "gamma" not in names or times.size < 8:
+        return starts
+    slot = names.index("period")
+    low = max(4.0 * float(np.median(np.diff(times))), math.exp(bounds[slot][0]))
+    high = min(float(times[-1] - times[0]), math.exp(bounds[slot][1]))
+    peaks = _periodogram_peaks(times, values, low, high)
+    grid = np.exp(np.linspace(math.log(low), math.log(high), PERIOD_GRID))
+    candidates = np.unique(np.concatenate((peaks, 2.0 * peaks[2.0 * peaks <= high], grid, [starts[0][slot]])))
+    scores = []
+    for period in candidates:
+        point = starts[0].copy()
+        point[slot] = period
+        total = family_log_likelihood(fam, point, times, values, with_grad=False)[0]
+        scores.append(total if np.isfinite(total) else -np.inf)
+    out = [start.copy() for start in starts]
+    for start, k in zip(out, np.argsort(scores)[::-1], strict=False):
+        start[slot] = candidates[k]
+    return out
+
+
 def fit_ml2(
     v: object,
     t: object = None,
@@ -269,6 +321,7 @@ def fit_ml2(
     if first_start is not None:
         starts = [first_start / factors, *starts[: max(restarts - 1, 0)]]
     bounds = _bounds(fam, values, times)
+    starts = _scanned_periods(fam, starts, times, values, bounds)
     evaluations = 0
 
     def objective(log_params: np.ndarray) -> tuple[float, np.ndarray]:
