@@ -13,6 +13,7 @@ report); ``report.html`` beside ``report.md`` embeds every figure and opens offl
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -42,9 +43,9 @@ NUTS_LEFT_OUT = {
     "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
     "exponential's",
 }
-#: NUTS draws (and as many tuning steps) per chain: 4 x 300 posterior draws keep every family's PSIS-LOO
-#: and r_hat sound on fr1_xyz (rbf+white: ESS >= 788, benchmarks/nuts_rbf_fr1.py) and the demo under 10 minutes.
-DEMO_DRAWS, QUICK_DRAWS = 300, 100
+#: NUTS draws (and as many tuning steps) per chain: 4 x 200 posterior draws for PSIS-LOO, with the demo's
+#: 10-minute budget in mind; the report gives every posterior's worst r_hat and least bulk ESS.
+DEMO_DRAWS, QUICK_DRAWS = 200, 100
 #: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
 #: took 42 leapfrog steps per draw against nutpie's 10 (fr1_xyz, 2 chains x 600, one run).
 DEMO_SAMPLER = "nutpie"
@@ -360,6 +361,8 @@ def _real_figures(out: Path, study) -> str:
             "",
             format_comparison(study.comparison_nuts),
             "",
+            _convergence(study.posteriors),
+            "",
             "Not sampled here: " + "; ".join(f"{name} ({why})" for name, why in NUTS_LEFT_OUT.items()) + ".",
             "",
         ]
@@ -395,6 +398,20 @@ def _real_figures(out: Path, study) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _convergence(posteriors: dict) -> str:
+    """One sentence: the worst r_hat and the least bulk ESS over every posterior, and whose they are."""
+    import arviz as az
+
+    worst, least = (1.0, ""), (math.inf, "")
+    for name, tree in posteriors.items():
+        summary = az.summary(tree, var_names=list(tree["posterior"].data_vars), round_to="none")
+        worst = max(worst, (float(summary["r_hat"].max()), name))
+        least = min(least, (float(summary["ess_bulk"].min()), name))
+    verdict = "every posterior converged" if worst[0] < 1.01 and least[0] >= 400 else "NOT every posterior converged"
+    return (f"Over all {len(posteriors)} posteriors: worst r_hat {worst[0]:.3f} ({worst[1]}), least bulk ESS "
+            f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < 1.01 and bulk ESS >= 400).")  # fmt: skip
 
 
 def run_demo(
