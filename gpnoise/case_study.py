@@ -269,6 +269,20 @@ def format_model_checks(rows: Sequence[ModelCheck], level: float = 0.05) -> str:
     return "\n".join([*lines, "", verdict])
 
 
+def convergence(tree) -> tuple[float, float]:
+    """(worst r_hat, least bulk ESS) over a posterior's parameters."""
+    import arviz as az
+
+    summary = az.summary(tree, var_names=list(tree["posterior"].data_vars), round_to="none")
+    return float(summary["r_hat"].max()), float(summary["ess_bulk"].min())
+
+
+def converged(tree, max_r_hat: float = 1.01, min_ess: float = 400.0) -> bool:
+    """Whether every parameter's r_hat is below ``max_r_hat`` and its bulk ESS at least ``min_ess``."""
+    r_hat, ess = convergence(tree)
+    return r_hat < max_r_hat and ess >= min_ess
+
+
 def run_case_study(
     path: str | Path | None = None,
     families: Sequence[str] = CASE_FAMILIES,
@@ -280,13 +294,15 @@ def run_case_study(
     report: Callable[[str], None] | None = None,
     nuts_families: Sequence[str] | None = None,
     sampler: str = "pymc",
+    retry_draws: int | None = None,
 ) -> CaseStudy:
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
     ``families`` are fitted as given and with a white nugget ("+white"); NUTS is run for the
     exact state-space families among them, or for ``nuts_families`` when given (approximate forms
     only then: rbf+white takes about 4.5 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
-    with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`).
+    with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`). A posterior that has not
+    converged (:func:`converged`) is sampled again at ``retry_draws`` + ``retry_draws`` when given.
     """
     import warnings
 
@@ -334,6 +350,10 @@ def run_case_study(
             began = time.perf_counter()
             posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
                                              sampler=sampler)  # fmt: skip
+            if retry_draws and not converged(posteriors[name]):
+                say(f"case study: NUTS {name} has not converged: again at {retry_draws} + {retry_draws} draws")
+                posteriors[name] = fit_posterior(values, times, name, draws=retry_draws, tune=retry_draws, chains=4,
+                                                 random_seed=seed, sampler=sampler)  # fmt: skip
             say(f"case study: NUTS {name}: {time.perf_counter() - began:.1f} s")
         timings["nuts"] = time.perf_counter() - start
         with warnings.catch_warnings():  # not hidden: the table's diag_elpd column counts the high k's

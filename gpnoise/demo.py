@@ -13,7 +13,6 @@ report); ``report.html`` beside ``report.md`` embeds every figure and opens offl
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -43,9 +42,10 @@ NUTS_LEFT_OUT = {
     "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
     "exponential's",
 }
-#: NUTS draws (and as many tuning steps) per chain: 4 x 200 posterior draws for PSIS-LOO, with the demo's
-#: 10-minute budget in mind; the report gives every posterior's worst r_hat and least bulk ESS.
-DEMO_DRAWS, QUICK_DRAWS = 200, 100
+#: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind; a posterior
+#: that has not converged (r_hat >= 1.01 or bulk ESS < 400) is sampled again at RETRY_DRAWS (not in --quick).
+#: At 200 + 200 the SHO (bulk ESS 101) and the exponential x cosine (r_hat 1.033) had not converged.
+DEMO_DRAWS, QUICK_DRAWS, RETRY_DRAWS = 300, 100, 1000
 #: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
 #: took 42 leapfrog steps per draw against nutpie's 10 (fr1_xyz, 2 chains x 600, one run).
 DEMO_SAMPLER = "nutpie"
@@ -197,6 +197,7 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
             nuts_families=NUTS_FAMILIES,
             report=stages.say,
             sampler=DEMO_SAMPLER,
+            retry_draws=None if quick else RETRY_DRAWS,
         )
     with stages("real data: figures and tables"):
         text = _real_figures(out, study)
@@ -401,17 +402,20 @@ def _real_figures(out: Path, study) -> str:
 
 
 def _convergence(posteriors: dict) -> str:
-    """One sentence: the worst r_hat and the least bulk ESS over every posterior, and whose they are."""
-    import arviz as az
+    """One sentence: the worst r_hat and the least bulk ESS over every posterior, whose they are, and
+    which posteriors were sampled again for not converging at the first length."""
+    from gpnoise.case_study import convergence
 
-    worst, least = (1.0, ""), (math.inf, "")
-    for name, tree in posteriors.items():
-        summary = az.summary(tree, var_names=list(tree["posterior"].data_vars), round_to="none")
-        worst = max(worst, (float(summary["r_hat"].max()), name))
-        least = min(least, (float(summary["ess_bulk"].min()), name))
+    stats = {name: convergence(tree) for name, tree in posteriors.items()}
+    worst = max((r_hat, name) for name, (r_hat, _) in stats.items())
+    least = min((ess, name) for name, (_, ess) in stats.items())
+    again = [f"{name} ({tree['posterior'].sizes['draw']} draws)" for name, tree in posteriors.items()
+             if tree["posterior"].sizes["draw"] > DEMO_DRAWS]  # fmt: skip
     verdict = "every posterior converged" if worst[0] < 1.01 and least[0] >= 400 else "NOT every posterior converged"
     return (f"Over all {len(posteriors)} posteriors: worst r_hat {worst[0]:.3f} ({worst[1]}), least bulk ESS "
-            f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < 1.01 and bulk ESS >= 400).")  # fmt: skip
+            f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < 1.01 and bulk ESS >= 400)"
+            + (f"; sampled again, longer, for not converging at {DEMO_DRAWS} + {DEMO_DRAWS}: " + ", ".join(again)
+               if again else "") + ".")  # fmt: skip
 
 
 def run_demo(
