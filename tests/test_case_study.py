@@ -96,3 +96,17 @@ def test_the_nuts_comparison_reports_pareto_diagnostics_instead_of_hiding_them()
     assert approximate[2].startswith("| matern32+white |")  # an exact form carries no label
     exact = format_comparison(table.rename(index={"exponential+white": "dense:rbf+white"})).splitlines()
     assert exact[3].startswith("| dense:rbf+white |")  # the dense likelihood is exact
+
+
+def test_converged_needs_agreeing_chains_and_enough_effective_draws():
+    import arviz as az
+
+    from gpnoise.case_study import convergence, converged
+
+    rng = np.random.default_rng(0)
+    agreeing = az.from_dict({"posterior": {"x": rng.normal(size=(4, 500)), "y": rng.normal(size=(4, 500))}})
+    shifted = az.from_dict({"posterior": {"x": rng.normal(size=(4, 500)) + np.arange(4)[:, None]}})
+    sticky = az.from_dict({"posterior": {"x": np.repeat(rng.normal(size=(4, 25)), 20, axis=1)}})  # 25 distinct a chain
+    assert converged(agreeing)
+    assert not converged(shifted) and convergence(shifted)[0] > 1.1
+    assert not converged(sticky) and convergence(sticky)[1] < 400
