@@ -38,7 +38,7 @@ NUTS_LEFT_OUT = {
     "periodic+white": "its period's posterior is multimodal here: the chains settle on different periods and do "
     "not converge at 4 x (300 + 300), which takes minutes at about 26 times the exponential's gradient cost",
     "quasiperiodic+white": "it converges, to an unidentified period (the exponential again), but takes about "
-    "5 minutes at 4 x (300 + 300), half the demo's budget",
+    "5 minutes more at 4 x (300 + 300)",
     "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
     "exponential's",
 }
@@ -412,7 +412,7 @@ def _convergence(posteriors: dict) -> str:
     again = [f"{name} ({tree['posterior'].sizes['draw']} draws)" for name, tree in posteriors.items()
              if tree["posterior"].sizes["draw"] > DEMO_DRAWS]  # fmt: skip
     verdict = "every posterior converged" if worst[0] < 1.01 and least[0] >= 400 else "NOT every posterior converged"
-    return (f"Over all {len(posteriors)} posteriors: worst r_hat {worst[0]:.3f} ({worst[1]}), least bulk ESS "
+    return (f"Over all {len(posteriors)} posteriors: worst r_hat {worst[0]:.4f} ({worst[1]}), least bulk ESS "
             f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < 1.01 and bulk ESS >= 400)"
             + (f"; sampled again, longer, for not converging at {DEMO_DRAWS} + {DEMO_DRAWS}: " + ", ".join(again)
                if again else "") + ".")  # fmt: skip
