@@ -277,10 +277,14 @@ def convergence(tree) -> tuple[float, float]:
     return float(summary["r_hat"].max()), float(summary["ess_bulk"].min())
 
 
-def converged(tree, max_r_hat: float = 1.01, min_ess: float = 400.0) -> bool:
-    """Whether every parameter's r_hat is below ``max_r_hat`` and its bulk ESS at least ``min_ess``."""
+#: A posterior has converged when every r_hat is below MAX_R_HAT and every bulk ESS at least MIN_ESS.
+MAX_R_HAT, MIN_ESS = 1.01, 400.0
+
+
+def converged(tree) -> bool:
+    """Whether every parameter's r_hat is below MAX_R_HAT and its bulk ESS at least MIN_ESS."""
     r_hat, ess = convergence(tree)
-    return r_hat < max_r_hat and ess >= min_ess
+    return r_hat < MAX_R_HAT and ess >= MIN_ESS
 
 
 def run_case_study(

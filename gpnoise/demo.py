@@ -404,16 +404,17 @@ def _real_figures(out: Path, study) -> str:
 def _convergence(posteriors: dict) -> str:
     """One sentence: the worst r_hat and the least bulk ESS over every posterior, whose they are, and
     which posteriors were sampled again for not converging at the first length."""
-    from gpnoise.case_study import convergence
+    from gpnoise.case_study import MAX_R_HAT, MIN_ESS, convergence
 
     stats = {name: convergence(tree) for name, tree in posteriors.items()}
     worst = max((r_hat, name) for name, (r_hat, _) in stats.items())
     least = min((ess, name) for name, (_, ess) in stats.items())
     again = [f"{name} ({tree['posterior'].sizes['draw']} draws)" for name, tree in posteriors.items()
              if tree["posterior"].sizes["draw"] > DEMO_DRAWS]  # fmt: skip
-    verdict = "every posterior converged" if worst[0] < 1.01 and least[0] >= 400 else "NOT every posterior converged"
+    ok = worst[0] < MAX_R_HAT and least[0] >= MIN_ESS
+    verdict = "every posterior converged" if ok else "NOT every posterior converged"
     return (f"Over all {len(posteriors)} posteriors: worst r_hat {worst[0]:.4f} ({worst[1]}), least bulk ESS "
-            f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < 1.01 and bulk ESS >= 400)"
+            f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < {MAX_R_HAT} and bulk ESS >= {MIN_ESS:.0f})"
             + (f"; sampled again, longer, for not converging at {DEMO_DRAWS} + {DEMO_DRAWS}: " + ", ".join(again)
                if again else "") + ".")  # fmt: skip
 

@@ -327,17 +327,15 @@ def _member(
                             for q in range(count):
                                 total += gain[i, q] * ds[q, q2]
                             gain_ds[i, q2] = total
-                    for i in range(size):
+                    for i in range(size):  # the update is symmetric: one triangle, subtracted from both sides
                         for j in range(i + 1):
                             total = 0.0
                             for q in range(count):
                                 total += (dgain[i, q] * cross[j, idx[q]] + cross[i, idx[q]] * dgain[j, q]
                                           + gain_ds[i, q] * gain[j, q])  # fmt: skip
-                            tmp[i, j] = total
-                            tmp[j, i] = total
-                    for i in range(size):
-                        for j in range(size):
-                            dcov[g, i, j] -= 0.5 * (tmp[i, j] + tmp[j, i])
+                            dcov[g, i, j] -= total
+                            if j != i:
+                                dcov[g, j, i] -= total
             for s in range(rhs):
                 for row in range(size):
                     total = 0.0
