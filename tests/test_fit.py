@@ -267,3 +267,56 @@ def test_axes_sharing_a_missing_pattern_share_one_core_member_without_changing_a
         central = (family_log_likelihood(fam, params + step, t, v, False)[0]
                    - family_log_likelihood(fam, params - step, t, v, False)[0]) / (2 * step[i])  # fmt: skip
         assert grad[i] == pytest.approx(central, rel=1e-6, abs=1e-6 * np.max(np.abs(grad * params)) / params[i])
+
+
+def _blas_threads() -> list[int]:
+    import threadpoolctl
+
+    return [info["num_threads"] for info in threadpoolctl.threadpool_info() if info["user_api"] == "blas"]
+
+
+def test_the_optimiser_holds_blas_to_one_thread_and_restores_the_pool_after_the_last_fit(monkeypatch):
+    import threading
+
+    import scipy.optimize
+
+    from gpnoise.fit.optimise import one_blas_thread
+
+    before = _blas_threads()
+    assert before, "no BLAS library loaded"
+    seen = []
+    minimize = scipy.optimize.minimize
+
+    def recording(*args, **kwargs):
+        seen.append(_blas_threads())
+        return minimize(*args, **kwargs)
+
+    monkeypatch.setattr(scipy.optimize, "minimize", recording)
+    times = 0.1 * np.arange(300)
+    values = gpnoise.simulate.noise(Matern32(1.0, 1.5) + White(0.05), times, 1, rng=3)
+    gpnoise.fit_ml2(values, times, "matern32+white")
+    assert seen == [[1] * len(before)] * 3  # three restarts, each on one BLAS thread
+    assert _blas_threads() == before
+    seen.clear()
+    gpnoise.fit_ml2(values[:60], times[:60], "dense:rbf+white", restarts=1)  # a dense fit keeps the pool
+    assert seen == [before]
+    with one_blas_thread():  # counted: the pool comes back when the outer block leaves, not the inner
+        with one_blas_thread():
+            pass
+        assert _blas_threads() == [1] * len(before)
+        with pytest.raises(RuntimeError):
+            with one_blas_thread():
+                raise RuntimeError("inside")
+        assert _blas_threads() == [1] * len(before)
+    assert _blas_threads() == before
+    inside = []
+
+    def in_a_worker():  # OpenBLAS ignores a worker thread's change once its pool runs: nothing is changed there
+        with one_blas_thread():
+            inside.append(_blas_threads())
+
+    worker = threading.Thread(target=in_a_worker)
+    worker.start()
+    worker.join(30)
+    assert inside == [before]
+    assert _blas_threads() == before

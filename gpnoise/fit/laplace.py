@@ -29,6 +29,7 @@ import scipy.optimize
 
 from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
+from gpnoise.fit.optimise import lbfgs
 from gpnoise.fit.posterior import PriorFactory, build_model, posterior_tree
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family, family
@@ -92,7 +93,7 @@ class _Posterior:
         return np.array([float(x) for x in self._natural(*(np.asarray(x) for x in eta))])
 
 
-def _mode(posterior: _Posterior, starts: list[np.ndarray]) -> scipy.optimize.OptimizeResult:
+def _mode(posterior: _Posterior, starts: list[np.ndarray], dense: bool) -> scipy.optimize.OptimizeResult:
     def objective(eta: np.ndarray) -> tuple[float, np.ndarray]:
         logp, grad = posterior(eta)
         if not (np.isfinite(logp) and np.all(np.isfinite(grad))):
@@ -101,7 +102,7 @@ def _mode(posterior: _Posterior, starts: list[np.ndarray]) -> scipy.optimize.Opt
 
     best = None
     for start in starts:
-        result = scipy.optimize.minimize(objective, start, jac=True, method="L-BFGS-B")
+        result = lbfgs(objective, start, dense=dense)
         if best is None or result.fun < best.fun:
             best = result
     if not best.fun < 1e300:
@@ -155,7 +156,7 @@ def fit_map(
         raise InputError(f"jacobian: expected True or False, got {jacobian!r}")
     model = build_model(values, times, fam, priors)
     posterior = _Posterior(model, fam, jacobian=jacobian)
-    best = _mode(posterior, _starts(posterior, model, fam, values, times))
+    best = _mode(posterior, _starts(posterior, model, fam, values, times), not fam.is_state_space)
     theta = posterior.natural(best.x)
     total, _, log_pred = family_log_likelihood(fam, theta, times, values, with_grad=False)
     params = dict(zip(fam.param_names, map(float, theta), strict=True))
@@ -230,7 +231,7 @@ def fit_laplace(
     fam = family(kernel, dims=values.shape[1])
     model = build_model(values, times, fam, priors)
     posterior = _Posterior(model, fam, jacobian=True)
-    best = _mode(posterior, _starts(posterior, model, fam, values, times))
+    best = _mode(posterior, _starts(posterior, model, fam, values, times), not fam.is_state_space)
     covariance = laplace_covariance(negative_hessian(lambda eta: posterior(eta)[1], best.x), fam.param_names)
     eta = rng.multivariate_normal(best.x, covariance, size=(chains, draws), method="eigh")
     theta = np.array([posterior.natural(row) for row in eta.reshape(-1, eta.shape[-1])]).reshape(eta.shape)

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
-import scipy.optimize
 
 from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
+from gpnoise.fit.optimise import lbfgs
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.approximations import periodic_gamma_max
 from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, root_name
@@ -336,7 +336,7 @@ def fit_ml2(
     best = None
     for i, start in enumerate(starts):
         x0 = np.clip(np.log(start), [b[0] for b in bounds], [b[1] for b in bounds])
-        result = scipy.optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds)
+        result = lbfgs(objective, x0, bounds, dense=not fam.is_state_space)
         if report:
             report(f"ml2 {fam.name}: restart {i + 1}/{len(starts)} log-likelihood {-result.fun:.3f}")
         if best is None or result.fun < best.fun:

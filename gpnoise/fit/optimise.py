@@ -1,0 +1,66 @@
+"""L-BFGS-B for the fitting layer, with the BLAS it calls held to one thread.
+
+SciPy's L-BFGS-B (C since SciPy 1.15) calls BLAS on its small history matrices at every iteration.
+OpenBLAS's pool has one thread per core. Each call wakes the pool, and a woken thread that finds its
+core busy costs milliseconds. Measured on 2 cores with 3 parameters: 0.07-0.1 ms per evaluation on
+one thread, against 0.1-10 ms on the default two while the other core was busy
+(``benchmarks/fit_speed.py`` prints what it does to ML-II). The O(T) likelihoods never call BLAS on
+large matrices, so one thread costs them nothing. The dense likelihoods (an O(T^3) Cholesky) keep
+the pool.
+
+The limit applies to the whole process, and OpenBLAS ignores a change of its pool made from any
+thread but the main one once the pool has started (measured with OpenBLAS 0.3.31). So the limit is
+set only from the main thread, and it is counted: the outermost block restores the pool. A fit in a
+worker thread (``fit_many`` on a threaded Dask worker) runs on the pool as it finds it.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
+from functools import cache
+
+import numpy as np
+import scipy.optimize
+
+_depth = [0]  # blocks open in the main thread
+
+
+@cache
+def _controller():
+    """threadpoolctl's view of the loaded BLAS libraries, taken once (it reads every loaded library: a few
+    ms). SciPy's own OpenBLAS, the one L-BFGS-B calls, is loaded by ``import scipy.optimize`` above."""
+    import threadpoolctl
+
+    return threadpoolctl.ThreadpoolController()
+
+
+@contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """BLAS on one thread inside the block (from the main thread; elsewhere, nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    limiter = _controller().limit(limits=1, user_api="blas") if _depth[0] == 0 else None
+    _depth[0] += 1
+    try:
+        yield
+    finally:
+        _depth[0] -= 1
+        if limiter is not None:
+            limiter.restore_original_limits()
+
+
+def lbfgs(
+    objective: Callable[[np.ndarray], tuple[float, np.ndarray]],
+    x0: np.ndarray,
+    bounds: list[tuple[float, float]] | None = None,
+    dense: bool = False,
+) -> scipy.optimize.OptimizeResult:
+    """Minimise ``objective`` (returning the value and its gradient) from x0 (n,) by L-BFGS-B.
+
+    BLAS stays on one thread unless ``dense`` (the objective factorises large matrices itself).
+    """
+    with nullcontext() if dense else one_blas_thread():
+        return scipy.optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds)
