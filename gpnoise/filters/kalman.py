@@ -472,10 +472,18 @@ def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) 
 
 
 def in_threads(task, count: int, threads: int) -> None:
-    """task(s) for s < count, on ``threads`` threads when more than one (for compiled work that releases the GIL)."""
+    """task(s) for s < count, on ``threads`` threads when more than one (for compiled work that releases the GIL).
+
+    Each thread takes one contiguous run of s: a future per member cost more than a small member's filter."""
     if threads > 1:
+        bounds = np.linspace(0, count, threads + 1).astype(np.int64)
+
+        def run(lo: int, hi: int) -> None:
+            for s in range(lo, hi):
+                task(s)
+
         with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(task, range(count)))
+            list(pool.map(run, bounds[:-1], bounds[1:]))
     else:
         for s in range(count):
             task(s)

@@ -11,14 +11,17 @@ import math
 import sys
 import warnings
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass
 from types import MappingProxyType
 
+import numba
 import numpy as np
 
 from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
+from gpnoise.filters.kalman import in_threads
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
-from gpnoise.fit.optimise import lbfgs
+from gpnoise.fit.optimise import lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.approximations import periodic_gamma_max
 from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, root_name
@@ -322,21 +325,29 @@ def fit_ml2(
         starts = [first_start / factors, *starts[: max(restarts - 1, 0)]]
     bounds = _bounds(fam, values, times)
     starts = _scanned_periods(fam, starts, times, values, bounds)
-    evaluations = 0
+    calls = []  # one entry per evaluation (list.append is atomic: restarts run in threads)
 
     def objective(log_params: np.ndarray) -> tuple[float, np.ndarray]:
-        nonlocal evaluations
-        evaluations += 1
+        calls.append(None)
         params = np.exp(log_params)
         total, grad, _ = family_log_likelihood(fam, params, times, values, with_grad=True)
         if not np.isfinite(total):
             return 1e300, np.zeros_like(log_params)
         return -total, -grad * params  # chain rule to log parameters
 
+    results = [None] * len(starts)
+
+    def restart(i: int) -> None:
+        x0 = np.clip(np.log(starts[i]), [b[0] for b in bounds], [b[1] for b in bounds])
+        results[i] = lbfgs(objective, x0, bounds, dense=not fam.is_state_space)
+
+    # The restarts are independent and the O(T) likelihood releases the GIL: one thread per core (a dense
+    # family's Cholesky already uses every core through BLAS).
+    threads = min(numba.config.NUMBA_NUM_THREADS, len(starts)) if fam.is_state_space else 1
+    with one_blas_thread() if fam.is_state_space else nullcontext():  # held from here, the main thread
+        in_threads(restart, len(starts), threads)
     best = None
-    for i, start in enumerate(starts):
-        x0 = np.clip(np.log(start), [b[0] for b in bounds], [b[1] for b in bounds])
-        result = lbfgs(objective, x0, bounds, dense=not fam.is_state_space)
+    for i, result in enumerate(results):
         if report:
             report(f"ml2 {fam.name}: restart {i + 1}/{len(starts)} log-likelihood {-result.fun:.3f}")
         if best is None or result.fun < best.fun:
@@ -371,7 +382,7 @@ def fit_ml2(
         converged=bool(best.success),
         message=str(best.message),
         restarts=len(starts),
-        evaluations=evaluations,
+        evaluations=len(calls),
         log_pred=log_pred,
     )
 
