@@ -11,6 +11,7 @@ import math
 import sys
 import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -19,7 +20,6 @@ import numba
 import numpy as np
 
 from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
-from gpnoise.filters.kalman import in_threads
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.fit.optimise import lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
@@ -345,7 +345,8 @@ def fit_ml2(
     # family's Cholesky already uses every core through BLAS).
     threads = min(numba.config.NUMBA_NUM_THREADS, len(starts)) if fam.is_state_space else 1
     with one_blas_thread() if fam.is_state_space else nullcontext():  # held from here, the main thread
-        in_threads(restart, len(starts), threads)
+        with ThreadPoolExecutor(threads) as pool:  # a future per restart: they differ in length
+            list(pool.map(restart, range(len(starts))))
     best = None
     for i, result in enumerate(results):
         if report:
