@@ -320,3 +320,17 @@ def test_the_optimiser_holds_blas_to_one_thread_and_restores_the_pool_after_the_
     worker.join(30)
     assert inside == [before]
     assert _blas_threads() == before
+
+
+def test_restarts_side_by_side_give_the_fit_of_restarts_one_after_another(monkeypatch):
+    import numba
+
+    times = np.cumsum(np.random.default_rng(5).uniform(0.05, 0.15, 400))
+    values = gpnoise.simulate.noise(Matern32(1.0, 1.5) + White(0.05), times, 2, rng=5)
+    reports = []
+    parallel = gpnoise.fit_ml2(values, times, "matern32+white", restarts=3, progress=reports.append)
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", 1)
+    serial = gpnoise.fit_ml2(values, times, "matern32+white", restarts=3)
+    assert dict(parallel.params) == dict(serial.params)
+    assert (parallel.log_likelihood, parallel.evaluations) == (serial.log_likelihood, serial.evaluations)
+    assert sorted(text.split(":")[1].split()[1] for text in reports) == ["1/3", "2/3", "3/3"]

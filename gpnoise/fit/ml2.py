@@ -340,17 +340,21 @@ def fit_ml2(
     def restart(i: int) -> None:
         x0 = np.clip(np.log(starts[i]), [b[0] for b in bounds], [b[1] for b in bounds])
         results[i] = lbfgs(objective, x0, bounds, dense=not fam.is_state_space)
+        if report:  # as each finishes, so that a long fit shows progress
+            report(f"ml2 {fam.name}: restart {i + 1}/{len(starts)} log-likelihood {-results[i].fun:.3f}")
 
     # The restarts are independent and the O(T) likelihood releases the GIL: one thread per core (a dense
     # family's Cholesky already uses every core through BLAS).
     threads = min(numba.config.NUMBA_NUM_THREADS, len(starts)) if fam.is_state_space else 1
     with one_blas_thread() if fam.is_state_space else nullcontext():  # held from here, the main thread
-        with ThreadPoolExecutor(threads) as pool:  # a future per restart: they differ in length
-            list(pool.map(restart, range(len(starts))))
+        if threads > 1:
+            with ThreadPoolExecutor(threads) as pool:  # a future per restart: they differ in length
+                list(pool.map(restart, range(len(starts))))
+        else:  # in this thread, where warnings point at the caller
+            for i in range(len(starts)):
+                restart(i)
     best = None
-    for i, result in enumerate(results):
-        if report:
-            report(f"ml2 {fam.name}: restart {i + 1}/{len(starts)} log-likelihood {-result.fun:.3f}")
+    for result in results:
         if best is None or result.fun < best.fun:
             best = result
     if fam.system:
