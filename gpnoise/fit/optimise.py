@@ -3,8 +3,7 @@
 SciPy's L-BFGS-B (C since SciPy 1.15) calls BLAS on its small history matrices at every iteration.
 OpenBLAS's pool has one thread per core. Each call wakes the pool, and a woken thread that finds its
 core busy costs milliseconds. Measured on 2 cores with 3 parameters: 0.07-0.1 ms per evaluation on
-one thread, against 0.1-10 ms on the default two while the other core was busy
-(``benchmarks/fit_speed.py`` prints what it does to ML-II). The O(T) likelihoods never call BLAS on
+one thread, against 0.1-10 ms on the default two while the other core was busy. The O(T) likelihoods never call BLAS on
 large matrices, so one thread costs them nothing. The dense likelihoods (an O(T^3) Cholesky) keep
 the pool.
 
