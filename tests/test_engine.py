@@ -247,6 +247,50 @@ def test_core_sensitivities_equal_finite_differences_on_a_random_model(rng):
         assert grad[g] == pytest.approx((up[0] - down[0]) / 2e-6, rel=1e-6)
 
 
+@pytest.mark.parametrize("with_grad", [False, True])
+def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(with_grad):
+    """On one gap class the core stops recomputing covariances once they cycle in floating point; the
+    same model given as two identical classes taken in turn never forms a run, so it recomputes every
+    step. Both must agree exactly: moments, log_pred, gradient, final state, through missing runs on
+    one axis and on both (each leaves and re-enters the steady state) and lone missing entries. The
+    seed gives a cycle of period 2, so the cycle's phases are exercised, not only a fixed point."""
+    from gpnoise.filters.kalman import Model, kalman
+
+    rng = np.random.default_rng(3)
+    size, m, steps = 4, 2, 900
+    h = rng.normal(size=(m, size))
+    b = rng.normal(size=(size, size))
+    a0 = 0.7 * np.eye(size) + 0.04 * rng.normal(size=(size, size))
+    a1 = 0.05 * rng.normal(size=(size, size))
+    q0, q1 = 0.1 * b @ b.T / size + 0.01 * np.eye(size), 0.02 * np.eye(size)
+    r0, r1 = np.diag([0.2, 0.3]), np.diag([0.05, 0.0])
+    p0 = np.eye(size)
+    z = rng.normal(size=(1, steps, m))
+    z[0, 200:260, 1] = np.nan
+    z[0, 400:430] = np.nan
+    z[0, 600 + rng.choice(300, 15, replace=False), 0] = np.nan
+
+    def model(classes):
+        gap = np.concatenate([[-1], np.arange(steps - 1) % classes])
+        stack = lambda x: np.repeat(x[None], classes, axis=0)  # noqa: E731
+        return Model(
+            stack(a0)[None], stack(q0)[None], gap, h[None], r0[None], np.zeros((1, size)), p0[None],
+            np.stack([stack(a1), 0 * stack(a1)])[None], np.stack([stack(q1), stack(q1)])[None],
+            np.stack([0 * r1, r1])[None], np.stack([0.1 * p0, 0 * p0])[None], np.array([True, False]),
+        )  # fmt: skip
+
+    steady, full = (kalman(model(c), z, keep=-1, with_grad=with_grad) for c in (1, 2))
+    for field in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred"):
+        np.testing.assert_array_equal(getattr(steady.result, field), getattr(full.result, field), err_msg=field)
+    for field in ("grad", "final_mean", "final_cov", "predicted_z"):
+        np.testing.assert_array_equal(getattr(steady, field), getattr(full, field), err_msg=field)
+    # the premise: late in each long run the filtered covariance repeats bit for bit, here with period 2
+    cov = steady.result.cov[0]
+    for last in (199, 399, 599):
+        periods = [lag for lag in range(1, 20) if np.array_equal(cov[last], cov[last - lag])]
+        assert periods and periods[0] == 2, (last, periods)
+
+
 def test_repeated_gaps_share_step_classes_and_stay_exact(monkeypatch):
     """Clock-quantised times repeat a few gaps: one class each, bit for bit the per-gap answer."""
     import gpnoise.filters.model as model

@@ -16,6 +16,12 @@ the prior covariance for P parameters, the derivative of every filter quantity i
 along, giving the exact gradient of log p(z) (Gupta & Mehra 1974, "Computational aspects of
 maximum likelihood estimation and reduction in sensitivity function calculations").
 
+On a run of equal gaps with one missing pattern the covariances do not depend on the data and
+converge (the Riccati recursion); in floating point they end in a cycle of a few steps that repeats
+bit for bit. The core recognises the cycle and from then on runs only the means (and their
+sensitivities) with the cycle's stored gains, until the gap or the pattern changes: the steady-state
+Kalman filter, with no tolerance, so the result is the full recursion's to the last bit (tested).
+
 Compiled with numba, explicit loops, no allocation inside the time loop; the recursion
 (:func:`_member`) is the one compiled function, and everything above it is Python, so numba
 compiles it once for every caller. The NumPy steps in
@@ -35,20 +41,25 @@ from numba import njit
 from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
 
+#: Steps of covariance-side results the core keeps for its steady state (see :func:`_member`): the
+#: longest floating-point cycle it can recognise is RING - 1 steps.
+RING = 32
+
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _chol_solve(chol, count, x, row):
-    """x[row, :count] <- S^{-1} x[row, :count] for S = chol chol^T (forward, then backward)."""
+def _chol_solve(chol, slot, count, x, row):
+    """x[slot, row, :count] <- S^{-1} x[slot, row, :count] for S = chol[slot] chol[slot]^T (forward, then
+    backward); chol (RING, m, m) and x (RING, ., m) are ring slots of the core (indexed, not viewed)."""
     for i in range(count):
-        acc = x[row, i]
+        acc = x[slot, row, i]
         for q in range(i):
-            acc -= chol[i, q] * x[row, q]
-        x[row, i] = acc / chol[i, i]
+            acc -= chol[slot, i, q] * x[slot, row, q]
+        x[slot, row, i] = acc / chol[slot, i, i]
     for i in range(count - 1, -1, -1):
-        acc = x[row, i]
+        acc = x[slot, row, i]
         for q in range(i + 1, count):
-            acc -= chol[q, i] * x[row, q]
-        x[row, i] = acc / chol[i, i]
+            acc -= chol[slot, q, i] * x[slot, row, q]
+        x[slot, row, i] = acc / chol[slot, i, i]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -114,23 +125,45 @@ def _member(
     tmp = np.zeros((size, size))
     tmp2 = np.zeros((size, size))
     new_mean = np.zeros(size)
-    cross = np.zeros((size, m))
-    s_full = np.zeros((m, m))
     idx = np.zeros(m, dtype=np.int64)
-    chol = np.zeros((m, m))
-    s_inv = np.zeros((m, m))
-    gain = np.zeros((size, m))
     resid = np.zeros((rhs, m))
     white = np.zeros(m)
     buffer = np.zeros(m)
     cross_gain = np.zeros((size, m))
-    ds = np.zeros((m, m))
-    dgain = np.zeros((size, m))
     dresid = np.zeros((rhs, m))
     gain_ds = np.zeros((size, m))
     solved = np.zeros((rhs, m))
+    # The steady state: on a run of equal gaps and one missing pattern the covariance recursion
+    # settles, within a few time constants, into a floating-point cycle (rounding makes the last bits
+    # repeat with a short period, 1 to about 20 steps). Once the predicted P and dP equal those of p
+    # steps back bit for bit, every covariance, gain and sensitivity repeats exactly with period p, so
+    # only the means run until the gap or the pattern changes. The covariance-side quantities of the
+    # last RING steps live in ring slots (step k in slot k % RING), so a cycle's phases are at hand.
+    cross, gain, dgain = np.empty((RING, size, m)), np.empty((RING, size, m)), np.empty((RING, num, size, m))
+    s_full, chol, s_inv = np.empty((RING, m, m)), np.empty((RING, m, m)), np.empty((RING, m, m))
+    ds, traces, log_dets = np.empty((RING, num, m, m)), np.empty((RING, num)), np.empty(RING)
+    pred_cov, filt_cov = np.empty((RING, size, size)), np.empty((RING, size, size))
+    pred_dcov, filt_dcov = np.empty((RING, num, size, size)), np.empty((RING, num, size, size))
+    prev_u = -2
+    streak = 0  # earlier steps in a row with this step's gap and pattern
+    frozen = False
+    base = period = slot = 0  # the cycle's first step and period; this step's slot
     for k in range(num_steps):
         u = gap[k]
+        count = 0
+        for c in range(m):
+            if not math.isnan(z[0, k, c]):
+                idx[count] = c
+                count += 1
+        same = u >= 0 and u == prev_u
+        if same:  # and the same missing pattern
+            for c in range(m):
+                same = same and math.isnan(z[0, k, c]) == math.isnan(z[0, k - 1, c])
+        prev_u = u
+        streak = streak + 1 if same else 0
+        if frozen and not same:  # leave the cycle from the last step's filtered moments
+            frozen = False
+            _save_moments(filt_cov[slot], filt_dcov[slot], cov, dcov)
         if u >= 0:
             if with_grad:  # derivatives first: they need the moments before the prediction
                 for g in range(num):
@@ -145,6 +178,8 @@ def _member(
                             new_mean[i] = total
                         for i in range(size):
                             dmean[s, g, i] = new_mean[i]
+                    if frozen:
+                        continue
                     for i in range(size):
                         for j in range(size):
                             acc = 0.0
@@ -178,199 +213,246 @@ def _member(
                     new_mean[i] = total
                 for i in range(size):
                     mean[s, i] = new_mean[i]
-            for i in range(size):
-                for j in range(size):
-                    acc = 0.0
-                    for q in range(lo[i], hi[i]):
-                        acc += trans[u, i, q] * cov[q, j]
-                    scratch[i, j] = acc
-            for i in range(size):
-                for j in range(i + 1):
-                    acc = proc[u, i, j]
-                    for q in range(lo[j], hi[j]):
-                        acc += scratch[i, q] * trans[u, j, q]
-                    cov[i, j] = acc
-                    cov[j, i] = acc
+            if not frozen:
+                for i in range(size):
+                    for j in range(size):
+                        acc = 0.0
+                        for q in range(lo[i], hi[i]):
+                            acc += trans[u, i, q] * cov[q, j]
+                        scratch[i, j] = acc
+                for i in range(size):
+                    for j in range(i + 1):
+                        acc = proc[u, i, j]
+                        for q in range(lo[j], hi[j]):
+                            acc += scratch[i, q] * trans[u, j, q]
+                        cov[i, j] = acc
+                        cov[j, i] = acc
+        # repeat: this step's predicted moments are those of p steps back, and so are its gains (in their slot)
+        repeat = frozen
+        for lag in range(1, min(streak, RING - 1) + 1 if not frozen else 0):
+            if _same_moments(cov, dcov, pred_cov[(k - lag) % RING], pred_dcov[(k - lag) % RING]):
+                repeat, base, period = True, k - lag, lag
+                break
+        track = not repeat and k + 1 < num_steps and gap[k + 1] == u and u >= 0
+        if repeat:
+            slot = (base + (k - base) % period) % RING
+        elif track:  # an untracked step's results are never looked up again: it reuses the last slot
+            slot = k % RING
+        if track:
+            _save_moments(cov, dcov, pred_cov[slot], pred_dcov[slot])
         if keep > 0:
-            _store(mean[0], cov, keep, o_pmean[k], o_pcov[k])
-        for i in range(size):  # cross = P H^T
+            _store(mean[0], pred_cov[slot] if frozen else cov, keep, o_pmean[k], o_pcov[k])
+        for s in range(rhs):
+            logp[s, k] = 0.0
+            pos = 0
             for c in range(m):
-                total = 0.0
-                for j in range(size):
-                    total += cov[i, j] * h[c, j]
-                cross[i, c] = total
-        count = 0
-        for c in range(m):
-            for b in range(m):
-                total = r[c, b]
-                for j in range(size):
-                    total += h[c, j] * cross[j, b]
-                s_full[c, b] = total
-            observed = not math.isnan(z[0, k, c])
-            for s in range(rhs):
                 zhat = 0.0
                 for j in range(size):
                     zhat += h[c, j] * mean[s, j]
                 if keep > 0 and s == 0:
                     o_zhat[k, c] = zhat
                     o_innov[k, c] = z[0, k, c] - zhat
-                if observed:
-                    resid[s, count] = z[s, k, c] - zhat
-            if observed:
-                idx[count] = c
-                count += 1
-        for c in range(m):
-            for b in range(c + 1, m):
-                mid = 0.5 * (s_full[c, b] + s_full[b, c])
-                s_full[c, b] = mid
-                s_full[b, c] = mid
+                if pos < count and idx[pos] == c:
+                    resid[s, pos] = z[s, k, c] - zhat
+                    pos += 1
+        if not repeat:
+            for i in range(size):  # cross = P H^T
+                for c in range(m):
+                    total = 0.0
+                    for j in range(size):
+                        total += cov[i, j] * h[c, j]
+                    cross[slot, i, c] = total
+            for c in range(m):
+                for b in range(m):
+                    total = r[c, b]
+                    for j in range(size):
+                        total += h[c, j] * cross[slot, j, b]
+                    s_full[slot, c, b] = total
+            for c in range(m):
+                for b in range(c + 1, m):
+                    mid = 0.5 * (s_full[slot, c, b] + s_full[slot, b, c])
+                    s_full[slot, c, b] = mid
+                    s_full[slot, b, c] = mid
+            if count > 0:
+                for j in range(count):  # Cholesky of the observed block S_oo
+                    total = s_full[slot, idx[j], idx[j]]
+                    for q in range(j):
+                        total -= chol[slot, j, q] * chol[slot, j, q]
+                    if not total > 0.0:
+                        return k + 1
+                    chol[slot, j, j] = math.sqrt(total)
+                    for i in range(j + 1, count):
+                        acc = s_full[slot, idx[i], idx[j]]
+                        for q in range(j):
+                            acc -= chol[slot, i, q] * chol[slot, j, q]
+                        chol[slot, i, j] = acc / chol[slot, j, j]
+                for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
+                    for i in range(count):
+                        gain[slot, row, i] = cross[slot, row, idx[i]]
+                    # np.int64: one compiled version (not one per literal)
+                    _chol_solve(chol, slot, np.int64(count), gain, row)
+                log_det = 0.0
+                for i in range(count):
+                    log_det += 2.0 * math.log(chol[slot, i, i])
+                log_dets[slot] = log_det
+                if with_grad:
+                    for col in range(count):  # S_oo^{-1} (symmetric) row by row
+                        for i in range(count):
+                            s_inv[slot, col, i] = 1.0 if i == col else 0.0
+                        _chol_solve(chol, slot, np.int64(count), s_inv, col)
+                    for g in range(num):
+                        # dS = H_o dP H_o^T + dR_oo
+                        for i in range(count):
+                            for q in range(count):
+                                acc = dr[g, idx[i], idx[q]]
+                                for j in range(size):
+                                    hj = h[idx[i], j]
+                                    if hj != 0.0:
+                                        for l2 in range(size):
+                                            acc += hj * dcov[g, j, l2] * h[idx[q], l2]
+                                ds[slot, g, i, q] = acc
+                        trace = 0.0
+                        for i in range(count):
+                            for q in range(count):
+                                trace += s_inv[slot, i, q] * ds[slot, g, q, i]
+                        traces[slot, g] = trace
+                        for row in range(size):  # dK = (dP H_o^T - K dS) S^-1
+                            for i in range(count):
+                                acc = 0.0
+                                for j in range(size):
+                                    acc += dcov[g, row, j] * h[idx[i], j]
+                                for q in range(count):
+                                    acc -= gain[slot, row, q] * ds[slot, g, q, i]
+                                buffer[i] = acc
+                            for i in range(count):
+                                total = 0.0
+                                for q in range(count):
+                                    total += buffer[q] * s_inv[slot, q, i]
+                                dgain[slot, g, row, i] = total
         if keep > 0:
             for c in range(m):
                 for b in range(m):
-                    o_icov[k, c, b] = s_full[c, b]
-        for s in range(rhs):
-            logp[s, k] = 0.0
+                    o_icov[k, c, b] = s_full[slot, c, b]
         if count > 0:
-            for j in range(count):  # Cholesky of the observed block S_oo
-                total = s_full[idx[j], idx[j]]
-                for q in range(j):
-                    total -= chol[j, q] * chol[j, q]
-                if not total > 0.0:
-                    return k + 1
-                chol[j, j] = math.sqrt(total)
-                for i in range(j + 1, count):
-                    acc = s_full[idx[i], idx[j]]
-                    for q in range(j):
-                        acc -= chol[i, q] * chol[j, q]
-                    chol[i, j] = acc / chol[j, j]
-            for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
-                for i in range(count):
-                    gain[row, i] = cross[row, idx[i]]
-                _chol_solve(chol, np.int64(count), gain, row)  # np.int64: one compiled version (not one per literal)
-            log_det = 0.0
-            for i in range(count):
-                log_det += 2.0 * math.log(chol[i, i])
+            log_det = log_dets[slot]
             for s in range(rhs):
                 quad = 0.0
                 for i in range(count):
                     acc = resid[s, i]
                     for q in range(i):
-                        acc -= chol[i, q] * white[q]
-                    white[i] = acc / chol[i, i]
+                        acc -= chol[slot, i, q] * white[q]
+                    white[i] = acc / chol[slot, i, i]
                     quad += white[i] * white[i]
                 logp[s, k] = -0.5 * (quad + log_det + count * LOG_2PI)
                 quads[s] += quad
             if with_grad:
-                for col in range(count):  # S_oo^{-1} (symmetric) row by row
-                    for i in range(count):
-                        s_inv[col, i] = 1.0 if i == col else 0.0
-                    _chol_solve(chol, np.int64(count), s_inv, col)
                 for s in range(rhs):
                     for i in range(count):
                         total = 0.0
                         for q in range(count):
-                            total += s_inv[i, q] * resid[s, q]
+                            total += s_inv[slot, i, q] * resid[s, q]
                         solved[s, i] = total  # S^{-1} r
                 for g in range(num):
-                    # dS = H_o dP H_o^T + dR_oo, dr = -H_o dmean
-                    for i in range(count):
+                    for i in range(count):  # dr = -H_o dmean
                         for s in range(rhs):
                             acc = 0.0
                             for j in range(size):
                                 acc -= h[idx[i], j] * dmean[s, g, j]
                             dresid[s, i] = acc
-                        for q in range(count):
-                            acc = dr[g, idx[i], idx[q]]
-                            for j in range(size):
-                                hj = h[idx[i], j]
-                                if hj != 0.0:
-                                    for l2 in range(size):
-                                        acc += hj * dcov[g, j, l2] * h[idx[q], l2]
-                            ds[i, q] = acc
                     # d log p = -0.5 (tr(S^-1 dS) + 2 dr^T S^-1 r - r^T S^-1 dS S^-1 r), per series
-                    trace = 0.0
-                    for i in range(count):
-                        for q in range(count):
-                            trace += s_inv[i, q] * ds[q, i]
                     for s in range(rhs):
                         quad_d = 0.0
                         lin = 0.0
                         for i in range(count):
                             lin += dresid[s, i] * solved[s, i]
                             for q in range(count):
-                                quad_d += solved[s, i] * ds[i, q] * solved[s, q]
-                        grad[g] += -0.5 * (trace + 2.0 * lin - quad_d)
-                    # dK = (dP H_o^T - K dS) S^-1
-                    for row in range(size):
-                        for i in range(count):
-                            acc = 0.0
-                            for j in range(size):
-                                acc += dcov[g, row, j] * h[idx[i], j]
-                            for q in range(count):
-                                acc -= gain[row, q] * ds[q, i]
-                            buffer[i] = acc
-                        for i in range(count):
-                            total = 0.0
-                            for q in range(count):
-                                total += buffer[q] * s_inv[q, i]
-                            dgain[row, i] = total
-                    # dmean += dK r + K dr;  dP -= dK S K^T + K dS K^T + K S dK^T, with S K^T = H_o P
-                    for s in range(rhs):
+                                quad_d += solved[s, i] * ds[slot, g, i, q] * solved[s, q]
+                        grad[g] += -0.5 * (traces[slot, g] + 2.0 * lin - quad_d)
+                    for s in range(rhs):  # dmean += dK r + K dr
                         for row in range(size):
                             total = 0.0
                             for i in range(count):
-                                total += dgain[row, i] * resid[s, i] + gain[row, i] * dresid[s, i]
+                                total += dgain[slot, g, row, i] * resid[s, i] + gain[slot, row, i] * dresid[s, i]
                             dmean[s, g, row] += total
-                    for i in range(size):  # K dS first: the K dS K^T term then costs O(N^2 c), not O(N^2 c^2)
-                        for q2 in range(count):
-                            total = 0.0
-                            for q in range(count):
-                                total += gain[i, q] * ds[q, q2]
-                            gain_ds[i, q2] = total
-                    for i in range(size):  # the update is symmetric: one triangle, subtracted from both sides
-                        for j in range(i + 1):
-                            total = 0.0
-                            for q in range(count):
-                                total += (dgain[i, q] * cross[j, idx[q]] + cross[i, idx[q]] * dgain[j, q]
-                                          + gain_ds[i, q] * gain[j, q])  # fmt: skip
-                            dcov[g, i, j] -= total
-                            if j != i:
-                                dcov[g, j, i] -= total
             for s in range(rhs):
                 for row in range(size):
                     total = 0.0
                     for i in range(count):
-                        total += gain[row, i] * resid[s, i]
+                        total += gain[slot, row, i] * resid[s, i]
                     mean[s, row] += total
-            # Joseph form (I - K H_o) P (I - K H_o)^T + K R_oo K^T, associated so that it costs
-            # O(N^2 c), not O(N^3): X = P - K (H_o P) = (I - K H_o) P, then X (I - K H_o)^T =
-            # X - (X H_o^T) K^T. The same product, not the expanded P - K S K^T form.
-            for i in range(size):
-                for j in range(size):
-                    total = cov[i, j]
-                    for q in range(count):
-                        total -= gain[i, q] * cross[j, idx[q]]  # H_o P = (P H_o^T)^T
-                    scratch[i, j] = total
-            for i in range(size):
-                for q in range(count):
-                    total = 0.0
+            if not frozen:
+                if with_grad:
+                    for g in range(num):  # dP -= dK S K^T + K dS K^T + K S dK^T, with S K^T = H_o P
+                        for i in range(size):  # K dS first: the K dS K^T term then costs O(N^2 c), not O(N^2 c^2)
+                            for q2 in range(count):
+                                total = 0.0
+                                for q in range(count):
+                                    total += gain[slot, i, q] * ds[slot, g, q, q2]
+                                gain_ds[i, q2] = total
+                        for i in range(size):  # the update is symmetric: one triangle, subtracted from both sides
+                            for j in range(i + 1):
+                                total = 0.0
+                                for q in range(count):
+                                    total += (dgain[slot, g, i, q] * cross[slot, j, idx[q]]
+                                              + cross[slot, i, idx[q]] * dgain[slot, g, j, q]
+                                              + gain_ds[i, q] * gain[slot, j, q])  # fmt: skip
+                                dcov[g, i, j] -= total
+                                if j != i:
+                                    dcov[g, j, i] -= total
+                # Joseph form (I - K H_o) P (I - K H_o)^T + K R_oo K^T, associated so that it costs
+                # O(N^2 c), not O(N^3): X = P - K (H_o P) = (I - K H_o) P, then X (I - K H_o)^T =
+                # X - (X H_o^T) K^T. The same product, not the expanded P - K S K^T form.
+                for i in range(size):
                     for j in range(size):
-                        total += scratch[i, j] * h[idx[q], j]
-                    for p in range(count):
-                        total -= gain[i, p] * r[idx[p], idx[q]]  # minus K R_oo, folded into one product
-                    cross_gain[i, q] = total
-            for i in range(size):
-                for j in range(size):
-                    total = scratch[i, j]
+                        total = cov[i, j]
+                        for q in range(count):
+                            total -= gain[slot, i, q] * cross[slot, j, idx[q]]  # H_o P = (P H_o^T)^T
+                        scratch[i, j] = total
+                for i in range(size):
                     for q in range(count):
-                        total -= cross_gain[i, q] * gain[j, q]
-                    tmp[i, j] = total
-            for i in range(size):
-                for j in range(size):
-                    cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
+                        total = 0.0
+                        for j in range(size):
+                            total += scratch[i, j] * h[idx[q], j]
+                        for p in range(count):
+                            total -= gain[slot, i, p] * r[idx[p], idx[q]]  # minus K R_oo, folded into one product
+                        cross_gain[i, q] = total
+                for i in range(size):
+                    for j in range(size):
+                        total = scratch[i, j]
+                        for q in range(count):
+                            total -= cross_gain[i, q] * gain[slot, j, q]
+                        tmp[i, j] = total
+                for i in range(size):
+                    for j in range(size):
+                        cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
+        if track:
+            _save_moments(cov, dcov, filt_cov[slot], filt_dcov[slot])
         if keep > 0:
-            _store(mean[0], cov, keep, o_mean[k], o_cov[k])
+            _store(mean[0], filt_cov[slot] if frozen else cov, keep, o_mean[k], o_cov[k])
+        frozen = repeat  # from the next step on, the covariances stand still
     return 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _same_moments(cov, dcov, saved_cov, saved_dcov):
+    """Whether cov (N, N) and dcov (P, N, N) equal the saved ones bit for bit (NaN never does)."""
+    for i in range(cov.shape[0]):
+        for j in range(cov.shape[1]):
+            if cov[i, j] != saved_cov[i, j]:
+                return False
+            for g in range(dcov.shape[0]):
+                if dcov[g, i, j] != saved_dcov[g, i, j]:
+                    return False
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _save_moments(cov, dcov, saved_cov, saved_dcov):
+    for i in range(cov.shape[0]):
+        for j in range(cov.shape[1]):
+            saved_cov[i, j] = cov[i, j]
+            for g in range(dcov.shape[0]):
+                saved_dcov[g, i, j] = dcov[g, i, j]
 
 
 def row_profile(trans: np.ndarray, dtrans: np.ndarray | None = None, varies: np.ndarray | None = None):
