@@ -47,19 +47,18 @@ RING = 32
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _chol_solve(chol, slot, count, x, row):
-    """x[slot, row, :count] <- S^{-1} x[slot, row, :count] for S = chol[slot] chol[slot]^T (forward, then
-    backward); chol (RING, m, m) and x (RING, ., m) are ring slots of the core (indexed, not viewed)."""
+def _chol_solve(chol, count, x, row):
+    """x[row, :count] <- S^{-1} x[row, :count] for S = chol chol^T (forward, then backward)."""
     for i in range(count):
-        acc = x[slot, row, i]
+        acc = x[row, i]
         for q in range(i):
-            acc -= chol[slot, i, q] * x[slot, row, q]
-        x[slot, row, i] = acc / chol[slot, i, i]
+            acc -= chol[i, q] * x[row, q]
+        x[row, i] = acc / chol[i, i]
     for i in range(count - 1, -1, -1):
-        acc = x[slot, row, i]
+        acc = x[row, i]
         for q in range(i + 1, count):
-            acc -= chol[slot, q, i] * x[slot, row, q]
-        x[slot, row, i] = acc / chol[slot, i, i]
+            acc -= chol[q, i] * x[row, q]
+        x[row, i] = acc / chol[i, i]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -139,15 +138,20 @@ def _member(
     # steps back bit for bit, every covariance, gain and sensitivity repeats exactly with period p, so
     # only the means run until the gap or the pattern changes. The covariance-side quantities of the
     # last RING steps live in ring slots (step k in slot k % RING), so a cycle's phases are at hand.
-    cross, gain, dgain = np.empty((RING, size, m)), np.empty((RING, size, m)), np.empty((RING, num, size, m))
-    s_full, chol, s_inv = np.empty((RING, m, m)), np.empty((RING, m, m)), np.empty((RING, m, m))
-    ds, traces, log_dets = np.empty((RING, num, m, m)), np.empty((RING, num)), np.empty(RING)
+    cross, gain, dgain = np.zeros((size, m)), np.zeros((size, m)), np.zeros((num, size, m))
+    s_full, chol, s_inv = np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m))
+    ds, traces, log_det = np.zeros((num, m, m)), np.zeros(num), 0.0
+    r_cross, r_gain, r_dgain = np.empty((RING, size, m)), np.empty((RING, size, m)), np.empty((RING, num, size, m))
+    r_s_full, r_chol, r_s_inv = np.empty((RING, m, m)), np.empty((RING, m, m)), np.empty((RING, m, m))
+    r_ds, r_traces, r_log_det = np.empty((RING, num, m, m)), np.empty((RING, num)), np.empty(RING)
+    loaded = -1  # the ring slot the working gains above hold (-1: none)
     pred_cov, filt_cov = np.empty((RING, size, size)), np.empty((RING, size, size))
     pred_dcov, filt_dcov = np.empty((RING, num, size, size)), np.empty((RING, num, size, size))
     prev_u = -2
     streak = 0  # earlier steps in a row with this step's gap and pattern
     frozen = False
     base = period = slot = 0  # the cycle's first step and period; this step's slot
+    next_look = wait = 1  # look for a cycle when the streak reaches next_look, then wait steps more
     for k in range(num_steps):
         u = gap[k]
         count = 0
@@ -161,9 +165,11 @@ def _member(
                 same = same and math.isnan(z[0, k, c]) == math.isnan(z[0, k - 1, c])
         prev_u = u
         streak = streak + 1 if same else 0
+        if not same:
+            next_look, wait = 1, 1
         if frozen and not same:  # leave the cycle from the last step's filtered moments
             frozen = False
-            _save_moments(filt_cov[slot], filt_dcov[slot], cov, dcov)
+            _load_moments(filt_cov, filt_dcov, slot, cov, dcov)
         if u >= 0:
             if with_grad:  # derivatives first: they need the moments before the prediction
                 for g in range(num):
@@ -229,17 +235,21 @@ def _member(
                         cov[j, i] = acc
         # repeat: this step's predicted moments are those of p steps back, and so are its gains (in their slot)
         repeat = frozen
-        for lag in range(1, min(streak, RING - 1) + 1 if not frozen else 0):
-            if _same_moments(cov, dcov, pred_cov[(k - lag) % RING], pred_dcov[(k - lag) % RING]):
-                repeat, base, period = True, k - lag, lag
-                break
+        if not frozen and streak >= next_look:
+            for lag in range(1, min(streak, RING - 1) + 1):
+                if _same_moments(cov, dcov, pred_cov, pred_dcov, (k - lag) % RING):
+                    repeat, base, period = True, k - lag, lag
+                    break
+            if not repeat:  # look less often while no cycle shows (a slow or long one)
+                wait = min(2 * wait, RING)
+                next_look = streak + wait
         track = not repeat and k + 1 < num_steps and gap[k + 1] == u and u >= 0
         if repeat:
             slot = (base + (k - base) % period) % RING
         elif track:  # an untracked step's results are never looked up again: it reuses the last slot
             slot = k % RING
         if track:
-            _save_moments(cov, dcov, pred_cov[slot], pred_dcov[slot])
+            _save_moments(cov, dcov, pred_cov, pred_dcov, slot)
         if keep > 0:
             _store(mean[0], pred_cov[slot] if frozen else cov, keep, o_pmean[k], o_pcov[k])
         for s in range(rhs):
@@ -261,45 +271,44 @@ def _member(
                     total = 0.0
                     for j in range(size):
                         total += cov[i, j] * h[c, j]
-                    cross[slot, i, c] = total
+                    cross[i, c] = total
             for c in range(m):
                 for b in range(m):
                     total = r[c, b]
                     for j in range(size):
-                        total += h[c, j] * cross[slot, j, b]
-                    s_full[slot, c, b] = total
+                        total += h[c, j] * cross[j, b]
+                    s_full[c, b] = total
             for c in range(m):
                 for b in range(c + 1, m):
-                    mid = 0.5 * (s_full[slot, c, b] + s_full[slot, b, c])
-                    s_full[slot, c, b] = mid
-                    s_full[slot, b, c] = mid
+                    mid = 0.5 * (s_full[c, b] + s_full[b, c])
+                    s_full[c, b] = mid
+                    s_full[b, c] = mid
             if count > 0:
                 for j in range(count):  # Cholesky of the observed block S_oo
-                    total = s_full[slot, idx[j], idx[j]]
+                    total = s_full[idx[j], idx[j]]
                     for q in range(j):
-                        total -= chol[slot, j, q] * chol[slot, j, q]
+                        total -= chol[j, q] * chol[j, q]
                     if not total > 0.0:
                         return k + 1
-                    chol[slot, j, j] = math.sqrt(total)
+                    chol[j, j] = math.sqrt(total)
                     for i in range(j + 1, count):
-                        acc = s_full[slot, idx[i], idx[j]]
+                        acc = s_full[idx[i], idx[j]]
                         for q in range(j):
-                            acc -= chol[slot, i, q] * chol[slot, j, q]
-                        chol[slot, i, j] = acc / chol[slot, j, j]
+                            acc -= chol[i, q] * chol[j, q]
+                        chol[i, j] = acc / chol[j, j]
                 for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
                     for i in range(count):
-                        gain[slot, row, i] = cross[slot, row, idx[i]]
+                        gain[row, i] = cross[row, idx[i]]
                     # np.int64: one compiled version (not one per literal)
-                    _chol_solve(chol, slot, np.int64(count), gain, row)
+                    _chol_solve(chol, np.int64(count), gain, row)
                 log_det = 0.0
                 for i in range(count):
-                    log_det += 2.0 * math.log(chol[slot, i, i])
-                log_dets[slot] = log_det
+                    log_det += 2.0 * math.log(chol[i, i])
                 if with_grad:
                     for col in range(count):  # S_oo^{-1} (symmetric) row by row
                         for i in range(count):
-                            s_inv[slot, col, i] = 1.0 if i == col else 0.0
-                        _chol_solve(chol, slot, np.int64(count), s_inv, col)
+                            s_inv[col, i] = 1.0 if i == col else 0.0
+                        _chol_solve(chol, np.int64(count), s_inv, col)
                     for g in range(num):
                         # dS = H_o dP H_o^T + dR_oo
                         for i in range(count):
@@ -310,38 +319,47 @@ def _member(
                                     if hj != 0.0:
                                         for l2 in range(size):
                                             acc += hj * dcov[g, j, l2] * h[idx[q], l2]
-                                ds[slot, g, i, q] = acc
+                                ds[g, i, q] = acc
                         trace = 0.0
                         for i in range(count):
                             for q in range(count):
-                                trace += s_inv[slot, i, q] * ds[slot, g, q, i]
-                        traces[slot, g] = trace
+                                trace += s_inv[i, q] * ds[g, q, i]
+                        traces[g] = trace
                         for row in range(size):  # dK = (dP H_o^T - K dS) S^-1
                             for i in range(count):
                                 acc = 0.0
                                 for j in range(size):
                                     acc += dcov[g, row, j] * h[idx[i], j]
                                 for q in range(count):
-                                    acc -= gain[slot, row, q] * ds[slot, g, q, i]
+                                    acc -= gain[row, q] * ds[g, q, i]
                                 buffer[i] = acc
                             for i in range(count):
                                 total = 0.0
                                 for q in range(count):
-                                    total += buffer[q] * s_inv[slot, q, i]
-                                dgain[slot, g, row, i] = total
+                                    total += buffer[q] * s_inv[q, i]
+                                dgain[g, row, i] = total
+        if repeat and loaded != slot:  # the cycle's gains for this phase
+            _ring_gains(False, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
+                        r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
+            log_det, loaded = r_log_det[slot], slot
+        elif track:
+            _ring_gains(True, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
+                        r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
+            r_log_det[slot], loaded = log_det, slot
+        elif not repeat:
+            loaded = -1
         if keep > 0:
             for c in range(m):
                 for b in range(m):
-                    o_icov[k, c, b] = s_full[slot, c, b]
+                    o_icov[k, c, b] = s_full[c, b]
         if count > 0:
-            log_det = log_dets[slot]
             for s in range(rhs):
                 quad = 0.0
                 for i in range(count):
                     acc = resid[s, i]
                     for q in range(i):
-                        acc -= chol[slot, i, q] * white[q]
-                    white[i] = acc / chol[slot, i, i]
+                        acc -= chol[i, q] * white[q]
+                    white[i] = acc / chol[i, i]
                     quad += white[i] * white[i]
                 logp[s, k] = -0.5 * (quad + log_det + count * LOG_2PI)
                 quads[s] += quad
@@ -350,7 +368,7 @@ def _member(
                     for i in range(count):
                         total = 0.0
                         for q in range(count):
-                            total += s_inv[slot, i, q] * resid[s, q]
+                            total += s_inv[i, q] * resid[s, q]
                         solved[s, i] = total  # S^{-1} r
                 for g in range(num):
                     for i in range(count):  # dr = -H_o dmean
@@ -366,19 +384,19 @@ def _member(
                         for i in range(count):
                             lin += dresid[s, i] * solved[s, i]
                             for q in range(count):
-                                quad_d += solved[s, i] * ds[slot, g, i, q] * solved[s, q]
-                        grad[g] += -0.5 * (traces[slot, g] + 2.0 * lin - quad_d)
+                                quad_d += solved[s, i] * ds[g, i, q] * solved[s, q]
+                        grad[g] += -0.5 * (traces[g] + 2.0 * lin - quad_d)
                     for s in range(rhs):  # dmean += dK r + K dr
                         for row in range(size):
                             total = 0.0
                             for i in range(count):
-                                total += dgain[slot, g, row, i] * resid[s, i] + gain[slot, row, i] * dresid[s, i]
+                                total += dgain[g, row, i] * resid[s, i] + gain[row, i] * dresid[s, i]
                             dmean[s, g, row] += total
             for s in range(rhs):
                 for row in range(size):
                     total = 0.0
                     for i in range(count):
-                        total += gain[slot, row, i] * resid[s, i]
+                        total += gain[row, i] * resid[s, i]
                     mean[s, row] += total
             if not frozen:
                 if with_grad:
@@ -387,15 +405,15 @@ def _member(
                             for q2 in range(count):
                                 total = 0.0
                                 for q in range(count):
-                                    total += gain[slot, i, q] * ds[slot, g, q, q2]
+                                    total += gain[i, q] * ds[g, q, q2]
                                 gain_ds[i, q2] = total
                         for i in range(size):  # the update is symmetric: one triangle, subtracted from both sides
                             for j in range(i + 1):
                                 total = 0.0
                                 for q in range(count):
-                                    total += (dgain[slot, g, i, q] * cross[slot, j, idx[q]]
-                                              + cross[slot, i, idx[q]] * dgain[slot, g, j, q]
-                                              + gain_ds[i, q] * gain[slot, j, q])  # fmt: skip
+                                    total += (dgain[g, i, q] * cross[j, idx[q]]
+                                              + cross[i, idx[q]] * dgain[g, j, q]
+                                              + gain_ds[i, q] * gain[j, q])  # fmt: skip
                                 dcov[g, i, j] -= total
                                 if j != i:
                                     dcov[g, j, i] -= total
@@ -406,7 +424,7 @@ def _member(
                     for j in range(size):
                         total = cov[i, j]
                         for q in range(count):
-                            total -= gain[slot, i, q] * cross[slot, j, idx[q]]  # H_o P = (P H_o^T)^T
+                            total -= gain[i, q] * cross[j, idx[q]]  # H_o P = (P H_o^T)^T
                         scratch[i, j] = total
                 for i in range(size):
                     for q in range(count):
@@ -414,19 +432,19 @@ def _member(
                         for j in range(size):
                             total += scratch[i, j] * h[idx[q], j]
                         for p in range(count):
-                            total -= gain[slot, i, p] * r[idx[p], idx[q]]  # minus K R_oo, folded into one product
+                            total -= gain[i, p] * r[idx[p], idx[q]]  # minus K R_oo, folded into one product
                         cross_gain[i, q] = total
                 for i in range(size):
                     for j in range(size):
                         total = scratch[i, j]
                         for q in range(count):
-                            total -= cross_gain[i, q] * gain[slot, j, q]
+                            total -= cross_gain[i, q] * gain[j, q]
                         tmp[i, j] = total
                 for i in range(size):
                     for j in range(size):
                         cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
         if track:
-            _save_moments(cov, dcov, filt_cov[slot], filt_dcov[slot])
+            _save_moments(cov, dcov, filt_cov, filt_dcov, slot)
         if keep > 0:
             _store(mean[0], filt_cov[slot] if frozen else cov, keep, o_mean[k], o_cov[k])
         frozen = repeat  # from the next step on, the covariances stand still
@@ -434,25 +452,62 @@ def _member(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _same_moments(cov, dcov, saved_cov, saved_dcov):
-    """Whether cov (N, N) and dcov (P, N, N) equal the saved ones bit for bit (NaN never does)."""
+def _ring_gains(to_ring, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
+                r_s_full, r_chol, r_s_inv, r_ds, r_traces):  # fmt: skip
+    """Copy the core's working gains into ring slot ``slot`` (``to_ring``) or back from it; the ring
+    arrays (RING, ...) are indexed, not sliced (a view per call costs reference counting)."""
+    for a, r in ((cross, r_cross), (gain, r_gain), (s_full, r_s_full), (chol, r_chol), (s_inv, r_s_inv)):
+        for i in range(a.shape[0]):
+            for j in range(a.shape[1]):
+                if to_ring:
+                    r[slot, i, j] = a[i, j]
+                else:
+                    a[i, j] = r[slot, i, j]
+    for a, r in ((dgain, r_dgain), (ds, r_ds)):
+        for g in range(a.shape[0]):
+            for i in range(a.shape[1]):
+                for j in range(a.shape[2]):
+                    if to_ring:
+                        r[slot, g, i, j] = a[g, i, j]
+                    else:
+                        a[g, i, j] = r[slot, g, i, j]
+    for g in range(traces.shape[0]):
+        if to_ring:
+            r_traces[slot, g] = traces[g]
+        else:
+            traces[g] = r_traces[slot, g]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _same_moments(cov, dcov, ring_cov, ring_dcov, slot):
+    """Whether cov (N, N) and dcov (P, N, N) equal ring slot ``slot`` bit for bit (NaN never does).
+    The ring (RING, ...) is indexed, not sliced: a view per call costs reference counting."""
     for i in range(cov.shape[0]):
         for j in range(cov.shape[1]):
-            if cov[i, j] != saved_cov[i, j]:
+            if cov[i, j] != ring_cov[slot, i, j]:
                 return False
             for g in range(dcov.shape[0]):
-                if dcov[g, i, j] != saved_dcov[g, i, j]:
+                if dcov[g, i, j] != ring_dcov[slot, g, i, j]:
                     return False
     return True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _save_moments(cov, dcov, saved_cov, saved_dcov):
+def _save_moments(cov, dcov, ring_cov, ring_dcov, slot):
     for i in range(cov.shape[0]):
         for j in range(cov.shape[1]):
-            saved_cov[i, j] = cov[i, j]
+            ring_cov[slot, i, j] = cov[i, j]
             for g in range(dcov.shape[0]):
-                saved_dcov[g, i, j] = dcov[g, i, j]
+                ring_dcov[slot, g, i, j] = dcov[g, i, j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _load_moments(ring_cov, ring_dcov, slot, cov, dcov):
+    for i in range(cov.shape[0]):
+        for j in range(cov.shape[1]):
+            cov[i, j] = ring_cov[slot, i, j]
+            for g in range(dcov.shape[0]):
+                dcov[g, i, j] = ring_dcov[slot, g, i, j]
 
 
 def row_profile(trans: np.ndarray, dtrans: np.ndarray | None = None, varies: np.ndarray | None = None):
