@@ -42,8 +42,9 @@ from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
 
 #: Steps of covariance-side results the core keeps for its steady state (see :func:`_member`): the
-#: longest floating-point cycle it can recognise is RING - 1 steps.
-RING = 32
+#: longest floating-point cycle it can recognise is RING - 1 steps. Large states keep fewer, so that
+#: the stored covariances and sensitivities stay within RING_BUDGET numbers.
+RING, RING_BUDGET = 32, 1 << 18
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -137,16 +138,17 @@ def _member(
     # repeat with a short period, 1 to about 20 steps). Once the predicted P and dP equal those of p
     # steps back bit for bit, every covariance, gain and sensitivity repeats exactly with period p, so
     # only the means run until the gap or the pattern changes. The covariance-side quantities of the
-    # last RING steps live in ring slots (step k in slot k % RING), so a cycle's phases are at hand.
+    # last ``ring`` steps live in ring slots (step k in slot k % ring), so a cycle's phases are at hand.
+    ring = max(2, min(RING, RING_BUDGET // (size * size * (num + 1) + 1)))
     cross, gain, dgain = np.zeros((size, m)), np.zeros((size, m)), np.zeros((num, size, m))
     s_full, chol, s_inv = np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m))
     ds, traces, log_det = np.zeros((num, m, m)), np.zeros(num), 0.0
-    r_cross, r_gain, r_dgain = np.empty((RING, size, m)), np.empty((RING, size, m)), np.empty((RING, num, size, m))
-    r_s_full, r_chol, r_s_inv = np.empty((RING, m, m)), np.empty((RING, m, m)), np.empty((RING, m, m))
-    r_ds, r_traces, r_log_det = np.empty((RING, num, m, m)), np.empty((RING, num)), np.empty(RING)
+    r_cross, r_gain, r_dgain = np.empty((ring, size, m)), np.empty((ring, size, m)), np.empty((ring, num, size, m))
+    r_s_full, r_chol, r_s_inv = np.empty((ring, m, m)), np.empty((ring, m, m)), np.empty((ring, m, m))
+    r_ds, r_traces, r_log_det = np.empty((ring, num, m, m)), np.empty((ring, num)), np.empty(ring)
     loaded = -1  # the ring slot the working gains above hold (-1: none)
-    pred_cov, filt_cov = np.empty((RING, size, size)), np.empty((RING, size, size))
-    pred_dcov, filt_dcov = np.empty((RING, num, size, size)), np.empty((RING, num, size, size))
+    pred_cov, filt_cov = np.empty((ring, size, size)), np.empty((ring, size, size))
+    pred_dcov, filt_dcov = np.empty((ring, num, size, size)), np.empty((ring, num, size, size))
     prev_u = -2
     streak = 0  # earlier steps in a row with this step's gap and pattern
     frozen = False
@@ -236,18 +238,18 @@ def _member(
         # repeat: this step's predicted moments are those of p steps back, and so are its gains (in their slot)
         repeat = frozen
         if not frozen and streak >= next_look:
-            for lag in range(1, min(streak, RING - 1) + 1):
-                if _same_moments(cov, dcov, pred_cov, pred_dcov, (k - lag) % RING):
+            for lag in range(1, min(streak, ring - 1) + 1):
+                if _same_moments(cov, dcov, pred_cov, pred_dcov, (k - lag) % ring):
                     repeat, base, period = True, k - lag, lag
                     break
             if not repeat:  # look less often while no cycle shows (a slow or long one)
-                wait = min(2 * wait, RING)
+                wait = min(2 * wait, ring)
                 next_look = streak + wait
         track = not repeat and k + 1 < num_steps and gap[k + 1] == u and u >= 0
         if repeat:
-            slot = (base + (k - base) % period) % RING
+            slot = (base + (k - base) % period) % ring
         elif track:  # an untracked step's results are never looked up again: it reuses the last slot
-            slot = k % RING
+            slot = k % ring
         if track:
             _save_moments(cov, dcov, pred_cov, pred_dcov, slot)
         if keep > 0:
@@ -455,7 +457,7 @@ def _member(
 def _ring_gains(to_ring, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
                 r_s_full, r_chol, r_s_inv, r_ds, r_traces):  # fmt: skip
     """Copy the core's working gains into ring slot ``slot`` (``to_ring``) or back from it; the ring
-    arrays (RING, ...) are indexed, not sliced (a view per call costs reference counting)."""
+    arrays (ring, ...) are indexed, not sliced (a view per call costs reference counting)."""
     for a, r in ((cross, r_cross), (gain, r_gain), (s_full, r_s_full), (chol, r_chol), (s_inv, r_s_inv)):
         for i in range(a.shape[0]):
             for j in range(a.shape[1]):
@@ -481,7 +483,7 @@ def _ring_gains(to_ring, slot, cross, gain, dgain, s_full, chol, s_inv, ds, trac
 @njit(cache=True, nogil=True, error_model="numpy")
 def _same_moments(cov, dcov, ring_cov, ring_dcov, slot):
     """Whether cov (N, N) and dcov (P, N, N) equal ring slot ``slot`` bit for bit (NaN never does).
-    The ring (RING, ...) is indexed, not sliced: a view per call costs reference counting."""
+    The ring (ring, ...) is indexed, not sliced: a view per call costs reference counting."""
     for i in range(cov.shape[0]):
         for j in range(cov.shape[1]):
             if cov[i, j] != ring_cov[slot, i, j]:
