@@ -316,6 +316,28 @@ def test_repeated_gaps_share_step_classes_and_stay_exact(monkeypatch):
         np.testing.assert_array_equal(getattr(shared, field), getattr(per_gap, field))
 
 
+def test_a_float_grid_is_one_gap_class_at_any_length_and_jitter_is_not(monkeypatch):
+    """0.1 * arange(T): the gaps differ by the rounding of t, which grows with t (at T = 50,000 they
+    fall into 17 exact values); up to that rounding they are one class, so long regular series get the
+    core's steady state. The merged class moves the likelihood only at rounding level (against one class
+    per gap); gaps jittered by more than the rounding stay distinct."""
+    import gpnoise.filters.model as model
+    from gpnoise.filters.model import step_classes
+
+    t = 0.1 * np.arange(50_000)
+    assert np.unique(np.diff(t)).size > 1 and step_classes(None, t).gaps.size == 1
+    jittered = t + np.random.default_rng(1).uniform(-1e-9, 1e-9, t.size)
+    assert step_classes(None, jittered).gaps.size == t.size - 1
+    kernel = Matern32(1.0, 1.5) + White(0.05)
+    v = gpnoise.simulate.noise(kernel, t, 1, rng=4)
+    merged = gpnoise.log_likelihood(v, t, kernel).total
+    monkeypatch.setattr(model, "GRID_ROUNDING", 0.0)
+    monkeypatch.setattr(model, "SHARED_CLASS_LIMIT", 0)
+    monkeypatch.setattr(model, "SHARED_CLASS_FRACTION", 0.0)
+    assert step_classes(None, t).gaps.size == t.size - 1
+    assert merged == pytest.approx(gpnoise.log_likelihood(v, t, kernel).total, rel=1e-11)
+
+
 def test_block_structured_transitions_equal_the_same_model_in_a_dense_basis(rng):
     """The core skips the zero columns of each transition row (its row profile); a block-diagonal,
     quasi-triangular model must give the log-likelihood, its gradient and the filtered moments of the

@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from gpnoise._constants import DENSE_JITTER, EXACT_GRID_RTOL
+from gpnoise._constants import DENSE_JITTER, EXACT_GRID_RTOL, GRID_ROUNDING
 from gpnoise.filters.kalman import Model
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.families import Family
@@ -54,7 +54,8 @@ class StepClasses(NamedTuple):
 
 
 def step_classes(system: LinearGaussian | ContinuousLinear | None, times: np.ndarray) -> StepClasses:
-    """One class on a regular grid; one per distinct gap when few distinct gaps repeat; else one per gap.
+    """One class on a regular grid (gaps equal up to the times' rounding, :func:`_grid_rtol`); one per
+    distinct gap when few distinct gaps repeat; else one per gap.
 
     Distinct gaps are compared exactly, so sharing a class changes no number; timestamps
     quantised by a clock (or a file's decimals) repeat few gap values, and then the model's
@@ -63,7 +64,7 @@ def step_classes(system: LinearGaussian | ContinuousLinear | None, times: np.nda
     """
     gaps = np.diff(times)
     per_step = isinstance(system, LinearGaussian) and (system.F.ndim == 3 or system.Q.ndim == 3)
-    if gaps.size and not per_step and is_regular(gaps, EXACT_GRID_RTOL):
+    if gaps.size and not per_step and is_regular(gaps, _grid_rtol(times, gaps)):
         return StepClasses(np.array([float(np.mean(gaps))]), np.zeros(gaps.size, dtype=np.int64))
     if isinstance(system, LinearGaussian) and not per_step:
         system.discretise(gaps)  # refuses a constant F on irregular gaps (unless F = I, Q = 0)
@@ -79,6 +80,14 @@ def step_classes(system: LinearGaussian | ContinuousLinear | None, times: np.nda
         if distinct.size <= max(SHARED_CLASS_LIMIT, SHARED_CLASS_FRACTION * gaps.size):
             return StepClasses(distinct, index.astype(np.int64))
     return StepClasses(gaps, np.arange(gaps.size))
+
+
+def _grid_rtol(times: np.ndarray, gaps: np.ndarray) -> float:
+    """How far (relative) a gap may sit from the mean gap on a regular grid: EXACT_GRID_RTOL, or the
+    rounding of the times themselves (each carries up to half an ulp of the largest |t|), if larger."""
+    spacing = float(np.mean(gaps))
+    rounding = GRID_ROUNDING * np.finfo(float).eps * float(np.max(np.abs(times)))
+    return max(EXACT_GRID_RTOL, rounding / spacing) if spacing > 0 else EXACT_GRID_RTOL
 
 
 def series_classes(times: np.ndarray) -> StepClasses:
