@@ -136,23 +136,25 @@ def _member(
     # The steady state: on a run of equal gaps and one missing pattern the covariance recursion
     # settles, within a few time constants, into a floating-point cycle (rounding makes the last bits
     # repeat with a short period, 1 to about 20 steps). Once the predicted P and dP equal those of p
-    # steps back bit for bit, every covariance, gain and sensitivity repeats exactly with period p, so
-    # only the means run until the gap or the pattern changes. The covariance-side quantities of the
-    # last ``ring`` steps live in ring slots (step k in slot k % ring), so a cycle's phases are at hand.
+    # steps back bit for bit (hist_* keep the last ``ring`` steps', step k in slot k % ring), every
+    # covariance, gain and sensitivity repeats exactly with period p: the next p steps run in full
+    # and record their phase's gains and moments (slots 0..p-1), then only the means run until the
+    # gap or the pattern changes.
     ring = max(2, min(RING, RING_BUDGET // (size * size * (num + 1) + 1)))
+    hist_cov, hist_dcov = np.empty((ring, size, size)), np.empty((ring, num, size, size))
     cross, gain, dgain = np.zeros((size, m)), np.zeros((size, m)), np.zeros((num, size, m))
     s_full, chol, s_inv = np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m))
     ds, traces, log_det = np.zeros((num, m, m)), np.zeros(num), 0.0
     r_cross, r_gain, r_dgain = np.empty((ring, size, m)), np.empty((ring, size, m)), np.empty((ring, num, size, m))
     r_s_full, r_chol, r_s_inv = np.empty((ring, m, m)), np.empty((ring, m, m)), np.empty((ring, m, m))
     r_ds, r_traces, r_log_det = np.empty((ring, num, m, m)), np.empty((ring, num)), np.empty(ring)
-    loaded = -1  # the ring slot the working gains above hold (-1: none)
+    loaded = -1  # the phase whose gains the working buffers above hold (-1: none)
     pred_cov, filt_cov = np.empty((ring, size, size)), np.empty((ring, size, size))
     pred_dcov, filt_dcov = np.empty((ring, num, size, size)), np.empty((ring, num, size, size))
     prev_u = -2
     streak = 0  # earlier steps in a row with this step's gap and pattern
     frozen = False
-    base = period = slot = 0  # the cycle's first step and period; this step's slot
+    base, period, phase, record = 0, 1, 0, 0  # the cycle's first step, period, this step's phase; steps to record
     next_look = wait = 1  # look for a cycle when the streak reaches next_look, then wait steps more
     for k in range(num_steps):
         u = gap[k]
@@ -170,8 +172,9 @@ def _member(
         if not same:
             next_look, wait = 1, 1
         if frozen and not same:  # leave the cycle from the last step's filtered moments
-            frozen = False
-            _load_moments(filt_cov, filt_dcov, slot, cov, dcov)
+            _load_moments(filt_cov, filt_dcov, phase, cov, dcov)
+        if not same:
+            frozen, record = False, 0
         if u >= 0:
             if with_grad:  # derivatives first: they need the moments before the prediction
                 for g in range(num):
@@ -235,25 +238,21 @@ def _member(
                             acc += scratch[i, q] * trans[u, j, q]
                         cov[i, j] = acc
                         cov[j, i] = acc
-        # repeat: this step's predicted moments are those of p steps back, and so are its gains (in their slot)
-        repeat = frozen
-        if not frozen and streak >= next_look:
-            for lag in range(1, min(streak, ring - 1) + 1):
-                if _same_moments(cov, dcov, pred_cov, pred_dcov, (k - lag) % ring):
-                    repeat, base, period = True, k - lag, lag
+        if not frozen and record == 0 and streak >= next_look:
+            for lag in range(1, min(streak, ring - 1) + 1):  # this step's predicted moments are lag steps back's
+                if _same_moments(cov, dcov, hist_cov, hist_dcov, (k - lag) % ring):
+                    base, period, record = k, lag, lag
                     break
-            if not repeat:  # look less often while no cycle shows (a slow or long one)
+            if record == 0:  # look less often while no cycle shows (a slow or long one)
                 wait = min(2 * wait, ring)
                 next_look = streak + wait
-        track = not repeat and k + 1 < num_steps and gap[k + 1] == u and u >= 0
-        if repeat:
-            slot = (base + (k - base) % period) % ring
-        elif track:  # an untracked step's results are never looked up again: it reuses the last slot
-            slot = k % ring
-        if track:
-            _save_moments(cov, dcov, pred_cov, pred_dcov, slot)
+        phase = (k - base) % period
+        if not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
+            _save_moments(cov, dcov, hist_cov, hist_dcov, k % ring)
+        if record > 0:
+            _save_moments(cov, dcov, pred_cov, pred_dcov, phase)
         if keep > 0:
-            _store(mean[0], pred_cov[slot] if frozen else cov, keep, o_pmean[k], o_pcov[k])
+            _store(mean[0], pred_cov[phase] if frozen else cov, keep, o_pmean[k], o_pcov[k])
         for s in range(rhs):
             logp[s, k] = 0.0
             pos = 0
@@ -267,7 +266,7 @@ def _member(
                 if pos < count and idx[pos] == c:
                     resid[s, pos] = z[s, k, c] - zhat
                     pos += 1
-        if not repeat:
+        if not frozen:
             for i in range(size):  # cross = P H^T
                 for c in range(m):
                     total = 0.0
@@ -340,15 +339,15 @@ def _member(
                                 for q in range(count):
                                     total += buffer[q] * s_inv[q, i]
                                 dgain[g, row, i] = total
-        if repeat and loaded != slot:  # the cycle's gains for this phase
-            _ring_gains(False, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
+        if frozen and loaded != phase:  # the cycle's gains for this phase
+            _ring_gains(False, phase, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
                         r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
-            log_det, loaded = r_log_det[slot], slot
-        elif track:
-            _ring_gains(True, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
+            log_det, loaded = r_log_det[phase], phase
+        elif record > 0:
+            _ring_gains(True, phase, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
                         r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
-            r_log_det[slot], loaded = log_det, slot
-        elif not repeat:
+            r_log_det[phase], loaded = log_det, phase
+        elif not frozen:
             loaded = -1
         if keep > 0:
             for c in range(m):
@@ -445,11 +444,12 @@ def _member(
                 for i in range(size):
                     for j in range(size):
                         cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
-        if track:
-            _save_moments(cov, dcov, filt_cov, filt_dcov, slot)
+        if record > 0:
+            _save_moments(cov, dcov, filt_cov, filt_dcov, phase)
+            record -= 1
+            frozen = record == 0  # every phase recorded: from the next step on, the covariances stand still
         if keep > 0:
-            _store(mean[0], filt_cov[slot] if frozen else cov, keep, o_mean[k], o_cov[k])
-        frozen = repeat  # from the next step on, the covariances stand still
+            _store(mean[0], filt_cov[phase] if frozen else cov, keep, o_mean[k], o_cov[k])
     return 0
 
 
