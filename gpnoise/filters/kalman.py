@@ -172,7 +172,7 @@ def _member(
         if not same:
             next_look, wait = 1, 1
         if frozen and not same:  # leave the cycle from the last step's filtered moments
-            _load_moments(filt_cov, filt_dcov, phase, cov, dcov)
+            _load_moments(filt_cov, filt_dcov, np.int64(phase), cov, dcov)
         if not same:
             frozen, record = False, 0
         if u >= 0:
@@ -240,7 +240,7 @@ def _member(
                         cov[j, i] = acc
         if not frozen and record == 0 and streak >= next_look:
             for lag in range(1, min(streak, ring - 1) + 1):  # this step's predicted moments are lag steps back's
-                if _same_moments(cov, dcov, hist_cov, hist_dcov, (k - lag) % ring):
+                if _same_moments(cov, dcov, hist_cov, hist_dcov, np.int64((k - lag) % ring)):
                     base, period, record = k, lag, lag
                     break
             if record == 0:  # look less often while no cycle shows (a slow or long one)
@@ -248,9 +248,9 @@ def _member(
                 next_look = streak + wait
         phase = (k - base) % period
         if not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
-            _save_moments(cov, dcov, hist_cov, hist_dcov, k % ring)
+            _save_moments(cov, dcov, hist_cov, hist_dcov, np.int64(k % ring))
         if record > 0:
-            _save_moments(cov, dcov, pred_cov, pred_dcov, phase)
+            _save_moments(cov, dcov, pred_cov, pred_dcov, np.int64(phase))
         if keep > 0:
             _store(mean[0], pred_cov[phase] if frozen else cov, keep, o_pmean[k], o_pcov[k])
         for s in range(rhs):
@@ -339,14 +339,15 @@ def _member(
                                 for q in range(count):
                                     total += buffer[q] * s_inv[q, i]
                                 dgain[g, row, i] = total
-        if frozen and loaded != phase:  # the cycle's gains for this phase
-            _ring_gains(False, phase, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
-                        r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
-            log_det, loaded = r_log_det[phase], phase
-        elif record > 0:
-            _ring_gains(True, phase, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
-                        r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
-            r_log_det[phase], loaded = log_det, phase
+        if record > 0 or (frozen and loaded != phase):  # record this phase's gains, or take them back
+            to_ring = record > 0  # a runtime flag (a literal would compile another version)
+            _ring_gains(to_ring, np.int64(phase), cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain,
+                        r_dgain, r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
+            if to_ring:
+                r_log_det[phase] = log_det
+            else:
+                log_det = r_log_det[phase]
+            loaded = phase
         elif not frozen:
             loaded = -1
         if keep > 0:
@@ -445,7 +446,7 @@ def _member(
                     for j in range(size):
                         cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
         if record > 0:
-            _save_moments(cov, dcov, filt_cov, filt_dcov, phase)
+            _save_moments(cov, dcov, filt_cov, filt_dcov, np.int64(phase))
             record -= 1
             frozen = record == 0  # every phase recorded: from the next step on, the covariances stand still
         if keep > 0:
