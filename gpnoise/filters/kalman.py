@@ -149,8 +149,9 @@ def _member(
     r_s_full, r_chol, r_s_inv = np.empty((ring, m, m)), np.empty((ring, m, m)), np.empty((ring, m, m))
     r_ds, r_traces, r_log_det = np.empty((ring, num, m, m)), np.empty((ring, num)), np.empty(ring)
     loaded = -1  # the phase whose gains the working buffers above hold (-1: none)
-    pred_cov, filt_cov = np.empty((ring, size, size)), np.empty((ring, size, size))
-    pred_dcov, filt_dcov = np.empty((ring, num, size, size)), np.empty((ring, num, size, size))
+    # each phase's filtered moments (to leave the cycle) and predicted covariance (only for output)
+    filt_cov, filt_dcov = np.empty((ring, size, size)), np.empty((ring, num, size, size))
+    pred_cov, no_sens, no_ring_sens = np.empty((ring, size, size)), np.empty((0, size, size)), np.empty((ring, 0, 1, 1))
     prev_u = -2
     streak = 0  # earlier steps in a row with this step's gap and pattern
     frozen = False
@@ -170,11 +171,9 @@ def _member(
         prev_u = u
         streak = streak + 1 if same else 0
         if not same:
-            next_look, wait = 1, 1
-        if frozen and not same:  # leave the cycle from the last step's filtered moments
-            _load_moments(filt_cov, filt_dcov, np.int64(phase), cov, dcov)
-        if not same:
-            frozen, record = False, 0
+            if frozen:  # leave the cycle from the last step's filtered moments
+                _load_moments(filt_cov, filt_dcov, np.int64(phase), cov, dcov)
+            frozen, record, next_look, wait = False, 0, 1, 1
         if u >= 0:
             if with_grad:  # derivatives first: they need the moments before the prediction
                 for g in range(num):
@@ -249,8 +248,8 @@ def _member(
         phase = (k - base) % period
         if not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
             _save_moments(cov, dcov, hist_cov, hist_dcov, np.int64(k % ring))
-        if record > 0:
-            _save_moments(cov, dcov, pred_cov, pred_dcov, np.int64(phase))
+        if record > 0 and keep > 0:
+            _save_moments(cov, no_sens, pred_cov, no_ring_sens, np.int64(phase))
         if keep > 0:
             _store(mean[0], pred_cov[phase] if frozen else cov, keep, o_pmean[k], o_pcov[k])
         for s in range(rhs):
