@@ -63,11 +63,13 @@ def _chol_solve(chol, count, x, row):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _store(mean, cov, keep, out_mean, out_cov):
+def _store(mean, cov, ring, slot, from_ring, keep, out_mean, out_cov, k):
+    """out_mean[k] <- the first series' mean[0, :keep], out_cov[k] <- the leading block of cov, or of
+    ring slot ``slot`` when ``from_ring``. Indexed, not sliced: views made per step cost reference counting."""
     for i in range(keep):
-        out_mean[i] = mean[i]
+        out_mean[k, i] = mean[0, i]
         for j in range(keep):
-            out_cov[i, j] = cov[i, j]
+            out_cov[k, i, j] = ring[slot, i, j] if from_ring else cov[i, j]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -122,7 +124,6 @@ def _member(
     size = cov.shape[0]
     num = dmean.shape[1]
     scratch = np.zeros((size, size))
-    tmp = np.zeros((size, size))
     tmp2 = np.zeros((size, size))
     new_mean = np.zeros(size)
     idx = np.zeros(m, dtype=np.int64)
@@ -251,7 +252,7 @@ def _member(
         if record > 0 and keep > 0:
             _save_moments(cov, no_sens, pred_cov, no_ring_sens, np.int64(phase))
         if keep > 0:
-            _store(mean[0], pred_cov[phase] if frozen else cov, keep, o_pmean[k], o_pcov[k])
+            _store(mean, cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
         for s in range(rhs):
             logp[s, k] = 0.0
             pos = 0
@@ -435,21 +436,21 @@ def _member(
                         for p in range(count):
                             total -= gain[i, p] * r[idx[p], idx[q]]  # minus K R_oo, folded into one product
                         cross_gain[i, q] = total
-                for i in range(size):
-                    for j in range(size):
-                        total = scratch[i, j]
+                for i in range(size):  # symmetrised as it is formed: (X_ij + X_ji) / 2, one triangle
+                    for j in range(i + 1):
+                        upper, lower = scratch[i, j], scratch[j, i]
                         for q in range(count):
-                            total -= cross_gain[i, q] * gain[j, q]
-                        tmp[i, j] = total
-                for i in range(size):
-                    for j in range(size):
-                        cov[i, j] = 0.5 * (tmp[i, j] + tmp[j, i])
+                            upper -= cross_gain[i, q] * gain[j, q]
+                            lower -= cross_gain[j, q] * gain[i, q]
+                        mid = 0.5 * (upper + lower)
+                        cov[i, j] = mid
+                        cov[j, i] = mid
         if record > 0:
             _save_moments(cov, dcov, filt_cov, filt_dcov, np.int64(phase))
             record -= 1
             frozen = record == 0  # every phase recorded: from the next step on, the covariances stand still
         if keep > 0:
-            _store(mean[0], filt_cov[phase] if frozen else cov, keep, o_mean[k], o_cov[k])
+            _store(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
     return 0
 
 

@@ -201,6 +201,10 @@ def nilpotent_parts(n, w, order, dn, dw):
     return powers, gs, dpowers, dgs
 
 
+#: 1 / k for k < 128 (entry 0 unused), a constant of the compiled series below.
+_RECIPROCALS = 1.0 / np.maximum(np.arange(128.0), 1.0)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def gamma_moments(lam, dt, top, out):
     """out[p] = int_0^dt s^p exp(-2 lam s) ds for p = 0..top, accurate for every lam dt >= 0.
@@ -233,8 +237,8 @@ def gamma_moments(lam, dt, top, out):
     term = 1.0
     series = 1.0
     j = 1
-    while term > 1e-17 * series:
-        term *= x / (n + j)
+    while term > 1e-17 * series:  # 1 / (n + j) from a table: a division per term was most of a gap's cost
+        term *= x * (_RECIPROCALS[n + j] if n + j < _RECIPROCALS.size else 1.0 / (n + j))
         series += term
         j += 1
     power = decay * dt ** (top + 1)
