@@ -1,0 +1,113 @@
+"""This checkout's Kalman core against an earlier revision's, paired in one process.
+
+On a host whose speed moves by 2x within minutes, two benchmark runs minutes apart cannot show a
+10-20% change. This script loads the core (``gpnoise/filters/kalman.py``) of revision REV from git
+as a second module, and times the same workloads through this checkout's compiled recursion and
+REV's, alternating call by call; it prints the minimum and median of each and their ratios
+(old / new > 1: this checkout is faster). Everything above the recursion (model building,
+discretisation) is this checkout's in both, so only the core is compared; REV's ``_member`` must
+take the same arguments as this one's.
+
+Workloads, one thread: ``filter_draws``'s core (500 draws x 1000 steps, constant velocity +
+Matern-3/2 + white, moments stored), the public likelihood at T = 100,000 irregular times, and the
+fitting path's value + gradient on the same series.
+
+    NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 uv run --extra test python benchmarks/core_ab.py REV [REPEATS]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from engine import PARAMS, series
+
+import gpnoise
+from gpnoise.filters import kalman
+from gpnoise.filters.model import assemble, family_noise, step_classes
+from gpnoise.fit import family, family_log_likelihood
+from gpnoise.kernels import Matern32, White
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def core_of(revision: str, folder: Path):
+    """REV's compiled recursion, from its kalman.py loaded as a module of its own."""
+    source = subprocess.run(["git", "show", f"{revision}:gpnoise/filters/kalman.py"], cwd=ROOT, check=True,
+                            capture_output=True, text=True).stdout  # fmt: skip
+    path = folder / "kalman_at_revision.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location("kalman_at_revision", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module._member
+
+
+def workloads() -> dict:
+    rng = np.random.default_rng(0)
+    system = gpnoise.constant_velocity(accel_var=0.1)
+    fam = family("matern32+white")
+    draws, steps = 500, 1000
+    params = {
+        "variance": rng.lognormal(np.log(0.5), 0.2, draws),
+        "lengthscale": rng.lognormal(np.log(2.0), 0.2, draws),
+        "white_variance": rng.lognormal(np.log(0.01), 0.2, draws),
+    }
+    times = 0.1 * np.arange(steps)
+    truth = fam.kernel({"variance": 0.5, "lengthscale": 2.0, "white_variance": 0.01})
+    z = gpnoise.simulate.trajectory(system, times, truth, rng=1).z
+    classes = step_classes(system, times)
+    model = assemble(system, classes, [family_noise(dataclasses.replace(fam, axes=0), params, classes)])
+    t, v = series(100_000, 1)
+    kernel = Matern32(PARAMS[0], PARAMS[1]) + White(PARAMS[2])
+    return {
+        "filter_draws core, 500 x 1000": lambda: kalman.kalman(model, z[None], keep=system.state_dim),
+        "public likelihood, T = 1e5": lambda: gpnoise.log_likelihood(v, t, kernel).total,
+        "fitting value + gradient, T = 1e5": lambda: family_log_likelihood("matern32+white", PARAMS, t, v)[0],
+    }
+
+
+def main() -> None:
+    if len(sys.argv) < 2:
+        sys.exit("usage: core_ab.py REV [REPEATS]")
+    revision, repeats = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 9
+    new = kalman._member
+    with tempfile.TemporaryDirectory() as folder:
+        old = core_of(revision, Path(folder))
+        tasks = workloads()
+        for task in tasks.values():  # compile both, and check they agree
+            results = []
+            for core in (new, old):
+                kalman._member = core
+                results.append(task())
+            if not isinstance(results[0], kalman.Moments) and not np.isclose(results[0], results[1], rtol=1e-9):
+                sys.exit(f"the two cores disagree: {results}")
+        seconds = {(name, label): [] for name in tasks for label in ("new", "old")}
+        for _ in range(repeats):
+            for name, task in tasks.items():
+                for label, core in (("new", new), ("old", old)):
+                    kalman._member = core
+                    start = time.perf_counter()
+                    task()
+                    seconds[(name, label)].append(time.perf_counter() - start)
+        kalman._member = new
+    print(f"this checkout's core against {revision}'s, {repeats} alternating calls each, one process")
+    for name in tasks:
+        a, b = seconds[(name, "new")], seconds[(name, "old")]
+        mid_a, mid_b = statistics.median(a), statistics.median(b)
+        print(f"  {name:34s} new {1e3 * min(a):7.1f} ms (median {1e3 * mid_a:7.1f}), "
+              f"old {1e3 * min(b):7.1f} ms (median {1e3 * mid_b:7.1f}): "
+              f"old / new {min(b) / min(a):.2f}x (medians {mid_b / mid_a:.2f}x)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
