@@ -29,12 +29,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
+from draws_vs_filterpy import problem as draws_problem
 from engine import PARAMS, series
 
 import gpnoise
 from gpnoise.filters import kalman
 from gpnoise.filters.model import assemble, family_noise, step_classes
-from gpnoise.fit import family, family_log_likelihood
+from gpnoise.fit import family_log_likelihood
 from gpnoise.kernels import Matern32, White
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -53,18 +54,7 @@ def core_of(revision: str, folder: Path):
 
 
 def workloads() -> dict:
-    rng = np.random.default_rng(0)
-    system = gpnoise.constant_velocity(accel_var=0.1)
-    fam = family("matern32+white")
-    draws, steps = 500, 1000
-    params = {
-        "variance": rng.lognormal(np.log(0.5), 0.2, draws),
-        "lengthscale": rng.lognormal(np.log(2.0), 0.2, draws),
-        "white_variance": rng.lognormal(np.log(0.01), 0.2, draws),
-    }
-    times = 0.1 * np.arange(steps)
-    truth = fam.kernel({"variance": 0.5, "lengthscale": 2.0, "white_variance": 0.01})
-    z = gpnoise.simulate.trajectory(system, times, truth, rng=1).z
+    system, fam, params, times, z = draws_problem()
     classes = step_classes(system, times)
     model = assemble(system, classes, [family_noise(dataclasses.replace(fam, axes=0), params, classes)])
     t, v = series(100_000, 1)

@@ -26,7 +26,8 @@ from gpnoise.posterior import filter_draws
 NUM_DRAWS, NUM_STEPS = 500, 1000
 
 
-def main() -> None:
+def problem():
+    """(system, family, params (S draws each), times (T,), z (T, 1)): the draws filtered here."""
     rng = np.random.default_rng(0)
     system = gpnoise.constant_velocity(accel_var=0.1)
     fam = family("matern32+white")
@@ -37,8 +38,11 @@ def main() -> None:
     }
     times = 0.1 * np.arange(NUM_STEPS)
     truth_kernel = fam.kernel({"variance": 0.5, "lengthscale": 2.0, "white_variance": 0.01})
-    z = gpnoise.simulate.trajectory(system, times, truth_kernel, rng=1).z
+    return system, fam, params, times, gpnoise.simulate.trajectory(system, times, truth_kernel, rng=1).z
 
+
+def main() -> None:
+    system, fam, params, times, z = problem()
     ours = filter_draws(system, z, times, fam, params)
     t_ours = median_seconds(lambda: filter_draws(system, z, times, fam, params))  # after a warm-up call
 
