@@ -237,7 +237,7 @@ def gamma_moments(lam, dt, top, out):
     term = 1.0
     series = 1.0
     j = 1
-    while term > 1e-17 * series:  # 1 / (n + j) from a table: a division per term was most of a gap's cost
+    while term > 1e-17 * series:  # 1 / (n + j) from a table: a multiply, not a division, per term in this chain
         term *= x * (_RECIPROCALS[n + j] if n + j < _RECIPROCALS.size else 1.0 / (n + j))
         series += term
         j += 1
