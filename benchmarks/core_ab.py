@@ -79,8 +79,9 @@ def main() -> None:
             for core in (new, old):
                 kalman._member = core
                 results.append(task())
-            if not isinstance(results[0], kalman.Moments) and not np.isclose(results[0], results[1], rtol=1e-9):
-                sys.exit(f"the two cores disagree: {results}")
+            values = [r.result.mean if isinstance(r, kalman.Moments) else r for r in results]
+            if not np.allclose(values[0], values[1], rtol=1e-9, atol=0.0):
+                sys.exit("the two cores disagree")
         seconds = {(name, label): [] for name in tasks for label in ("new", "old")}
         for _ in range(repeats):
             for name, task in tasks.items():
