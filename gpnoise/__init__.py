@@ -29,6 +29,7 @@ __version__ = "0.1.0"
 
 _LAZY = {
     "fit_posterior": "gpnoise.fit.posterior",
+    "pool_chains": "gpnoise.fit.posterior",
     "fit_map": "gpnoise.fit.laplace",
     "fit_laplace": "gpnoise.fit.laplace",
     "compare": "gpnoise.comparison",
@@ -73,6 +74,7 @@ __all__ = [
     "interop",
     "kernels",
     "log_likelihood",
+    "pool_chains",
     "random_walk",
     "simulate",
     "smooth",

@@ -287,6 +287,48 @@ def converged(tree) -> bool:
     return r_hat < MAX_R_HAT and ess >= MIN_ESS
 
 
+#: Chains are added in multiples of this (the machine's two cores each run one at a time), ESS_MARGIN
+#: over MIN_ESS, because an ESS estimated from a few hundred draws a chain is itself uncertain.
+CHAIN_STEP, ESS_MARGIN = 2, 1.2
+
+
+def extra_chains(tree, allowed: int) -> int:
+    """How many chains to add to a posterior that has not converged, at most ``allowed`` (0: give up).
+
+    The bulk ESS grows with the number of chains, so a posterior of C chains and ESS e needs about
+    C (ESS_MARGIN MIN_ESS / e - 1) more; at least four (or all that are allowed), which also gives r_hat,
+    the chains' agreement, more chains to compare when only r_hat failed. Rounded up to CHAIN_STEP.
+    """
+    if allowed < CHAIN_STEP:
+        return 0
+    chains = tree["posterior"].sizes["chain"]
+    ess = max(convergence(tree)[1], 1.0)
+    wanted = max(math.ceil(chains * (ESS_MARGIN * MIN_ESS / ess - 1.0)), 4)
+    wanted = CHAIN_STEP * math.ceil(wanted / CHAIN_STEP)
+    return min(wanted, CHAIN_STEP * (allowed // CHAIN_STEP))
+
+
+def sample_until_converged(values, times, name: str, draws: int, tune: int, seed: int, sampler: str,
+                           retry_chains: int, say: Callable[[str], None] = lambda text: None, first=None):  # fmt: skip
+    """NUTS on four chains of ``draws`` + ``tune`` (or the run ``first``, when given); while the posterior has
+    not converged (:func:`converged`), more chains of the same length (:func:`extra_chains`, up to
+    ``retry_chains`` in all, seeds ``seed`` + 1, + 2, ...) pooled with those before
+    (:func:`gpnoise.pool_chains`). Returns the pooled DataTree, converged or not."""
+    from gpnoise.fit.posterior import fit_posterior, pool_chains
+
+    if first is None:
+        first = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed, sampler=sampler)
+    runs = [first]
+    tree, added = first, 0
+    while not converged(tree) and (more := extra_chains(tree, retry_chains - added)):
+        r_hat, ess = convergence(tree)
+        say(f"case study: NUTS {name} has not converged (r_hat {r_hat:.4f}, bulk ESS {ess:.0f}): {more} more chains")
+        runs.append(fit_posterior(values, times, name, draws=draws, tune=tune, chains=more,
+                                  random_seed=seed + len(runs), sampler=sampler))  # fmt: skip
+        tree, added = pool_chains(runs), added + more
+    return tree
+
+
 def run_case_study(
     path: str | Path | None = None,
     families: Sequence[str] = CASE_FAMILIES,
@@ -298,7 +340,7 @@ def run_case_study(
     report: Callable[[str], None] | None = None,
     nuts_families: Sequence[str] | None = None,
     sampler: str = "pymc",
-    retry_draws: int | None = None,
+    retry_chains: int = 0,
 ) -> CaseStudy:
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
@@ -306,7 +348,8 @@ def run_case_study(
     exact state-space families among them, or for ``nuts_families`` when given (approximate forms
     only then: rbf+white takes about 4.5 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
     with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`). A posterior that has not
-    converged (:func:`converged`) is sampled again at ``retry_draws`` + ``retry_draws`` when given.
+    converged (:func:`converged`) gets up to ``retry_chains`` more chains of the same length, pooled with
+    its first four (:func:`extra_chains` sizes each addition from the bulk ESS so far).
     """
     import warnings
 
@@ -343,8 +386,6 @@ def run_case_study(
     if nuts:
         import arviz as az
 
-        from gpnoise.fit.posterior import fit_posterior
-
         start = time.perf_counter()
         for name in nuts_families or names:
             fam = family(name, dims=values.shape[1])
@@ -352,12 +393,8 @@ def run_case_study(
                 continue  # by default NUTS only through exact forms (the approximate ones cost minutes each here)
             say(f"case study: NUTS {name} ...")
             began = time.perf_counter()
-            posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
-                                             sampler=sampler)  # fmt: skip
-            if retry_draws and not converged(posteriors[name]):
-                say(f"case study: NUTS {name} has not converged: again at {retry_draws} + {retry_draws} draws")
-                posteriors[name] = fit_posterior(values, times, name, draws=retry_draws, tune=retry_draws, chains=4,
-                                                 random_seed=seed, sampler=sampler)  # fmt: skip
+            posteriors[name] = sample_until_converged(values, times, name, draws, tune, seed, sampler, retry_chains,
+                                                      say)  # fmt: skip
             say(f"case study: NUTS {name}: {time.perf_counter() - began:.1f} s")
         timings["nuts"] = time.perf_counter() - start
         with warnings.catch_warnings():  # not hidden: the table's diag_elpd column counts the high k's

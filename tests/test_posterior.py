@@ -163,3 +163,90 @@ def test_sample_nuts_falls_back_only_for_a_nuts_rs_panic(series, monkeypatch):
     monkeypatch.setattr(pm, "sample", interrupted)
     with pytest.raises(KeyboardInterrupt):
         sample_nuts(model, 2, 1, 1, **options)
+
+
+def _synthetic_run(chains: int, draws: int, rho: float, seed: int, values=None):
+    """A DataTree shaped like fit_posterior's, whose chains are AR(1) with coefficient rho (about
+    chains x draws (1 - rho) / (1 + rho) effective draws) around one mean: a run that has sampled."""
+    rng = np.random.default_rng(seed)
+    noise = rng.normal(size=(chains, draws))
+    x = np.empty_like(noise)
+    x[:, 0] = noise[:, 0]
+    for k in range(1, draws):
+        x[:, k] = rho * x[:, k - 1] + np.sqrt(1.0 - rho**2) * noise[:, k]
+    values = np.arange(6.0).reshape(3, 2) if values is None else values
+    coords = {"chain": np.arange(chains), "draw": np.arange(draws)}
+    import xarray as xr
+
+    tree = xr.DataTree.from_dict({
+        "posterior": xr.Dataset({"variance": (("chain", "draw"), np.exp(x))}, coords=coords),
+        "sample_stats": xr.Dataset({"diverging": (("chain", "draw"), np.zeros((chains, draws), bool))}, coords=coords),
+        "log_likelihood": xr.Dataset({"v": (("chain", "draw", "time", "axis"), rng.normal(size=(chains, draws, 3, 2)))},
+                                     coords=coords),
+        "observed_data": xr.Dataset({"v": (("time", "axis"), values)}),
+    })  # fmt: skip
+    tree.attrs["gpnoise_family"] = "exponential"
+    return tree
+
+
+def test_pooled_chains_keep_every_draw_and_add_their_effective_draws():
+    first, second = _synthetic_run(4, 2000, 0.8, 1), _synthetic_run(6, 2000, 0.8, 2)
+    pooled = gpnoise.pool_chains([first, second])
+    assert pooled["posterior"].sizes == {"chain": 10, "draw": 2000}
+    np.testing.assert_array_equal(pooled["posterior"]["chain"].values, np.arange(10))
+    for group in ("posterior", "sample_stats", "log_likelihood"):
+        name = next(iter(first[group].data_vars))
+        np.testing.assert_array_equal(pooled[group][name].values[:4], first[group][name].values)
+        np.testing.assert_array_equal(pooled[group][name].values[4:], second[group][name].values)
+    np.testing.assert_array_equal(pooled["observed_data"]["v"].values, first["observed_data"]["v"].values)
+    assert pooled.attrs["gpnoise_pooled_runs"] == 2 and pooled.attrs["gpnoise_family"] == "exponential"
+
+    def ess(tree):
+        return float(az.ess(tree["posterior"].to_dataset())["variance"])
+
+    # AR(1) at 0.8: 1/9 of the draws are effective, so about 889 and 1333, and 2222 pooled.
+    assert ess(first) == pytest.approx(4 * 2000 / 9, rel=0.2) and ess(second) == pytest.approx(6 * 2000 / 9, rel=0.2)
+    assert ess(pooled) == pytest.approx(ess(first) + ess(second), rel=0.15)
+    assert np.isfinite(az.loo(pooled).elpd)
+
+
+def test_pool_chains_refuses_runs_that_are_not_of_one_model_and_data():
+    first = _synthetic_run(4, 50, 0.5, 1)
+    with pytest.raises(InputError, match="pool_chains: expected at least one posterior"):
+        gpnoise.pool_chains([])
+    with pytest.raises(InputError, match="posterior 1 has 40 draws a chain, the first 50"):
+        gpnoise.pool_chains([first, _synthetic_run(4, 40, 0.5, 2)])
+    other = _synthetic_run(4, 50, 0.5, 2)
+    other.attrs["gpnoise_family"] = "matern32"
+    with pytest.raises(InputError, match="posterior 1 is of 'matern32', the first of 'exponential'"):
+        gpnoise.pool_chains([first, other])
+    with pytest.raises(InputError, match="posterior 1 was fitted to other data than the first"):
+        gpnoise.pool_chains([first, _synthetic_run(4, 50, 0.5, 2, values=np.ones((3, 2)))])
+
+
+def test_extra_chains_are_sized_from_the_bulk_ess():
+    from gpnoise.case_study import MIN_ESS, convergence, extra_chains
+
+    slow = _synthetic_run(4, 300, 0.9, 3)  # about 4 x 300 / 19 = 63 effective draws
+    ess = convergence(slow)[1]
+    assert ess < MIN_ESS / 4
+    # 4 (1.2 x 400 / ess - 1) chains, rounded up to even, within what is allowed.
+    assert extra_chains(slow, 100) == 2 * np.ceil(2 * (1.2 * MIN_ESS / ess - 1.0))
+    assert extra_chains(slow, 12) == 12 and extra_chains(slow, 7) == 6 and extra_chains(slow, 1) == 0
+    assert extra_chains(_synthetic_run(4, 300, 0.0, 3), 100) == 4  # ESS enough (an r_hat failure): four more
+
+
+def test_sample_until_converged_pools_more_chains_until_its_allowance(series):
+    from gpnoise.case_study import converged, sample_until_converged
+
+    times, values = series
+    said = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # 20 draws a chain cannot reach a bulk ESS of 400 with 4 + 4 chains: two runs, then it stops.
+        tree = sample_until_converged(values, times, "exponential", 20, 20, 5, "nutpie", 4, said.append)
+    assert tree["posterior"].sizes == {"chain": 8, "draw": 20} and tree.attrs["gpnoise_pooled_runs"] == 2
+    assert not converged(tree)
+    assert len(said) == 1 and said[0].startswith("case study: NUTS exponential has not converged (r_hat ")
+    assert said[0].endswith(": 4 more chains")
+    assert tree["log_likelihood"]["v"].sizes["chain"] == 8

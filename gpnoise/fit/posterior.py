@@ -36,7 +36,7 @@ from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, root_nam
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
-           "prior_settings", "sample_nuts"]  # fmt: skip
+           "pool_chains", "prior_settings", "sample_nuts"]  # fmt: skip
 
 PriorFactory = Callable[[str], object]
 
@@ -288,6 +288,53 @@ def fit_posterior(
     if fam.system:
         tree.attrs["gpnoise_system"] = fam.system
     return tree
+
+
+def pool_chains(trees) -> xr.DataTree:
+    """One posterior from independent NUTS runs of one model on the same data: their chains side by side.
+
+    After warm-up every chain of every run samples the same posterior, whatever its run's adapted step
+    size and mass matrix, so the runs together are one larger set of chains: r_hat compares all of them
+    and the bulk ESS adds up. A run that has not converged for too few effective draws can so be
+    extended by a second run of more chains, keeping the first run's draws (``gpnoise.case_study``).
+
+    Parameters
+    ----------
+    trees : sequence of DataTrees from :func:`fit_posterior` with the same family, number of draws and
+        observed data
+
+    Returns
+    -------
+    xarray.DataTree
+        Every group with a ``chain`` dimension concatenated along it (chains renumbered 0..C-1, C the
+        runs' chains together), the other groups and the attributes from the first run, and the attribute
+        ``gpnoise_pooled_runs`` (how many runs).
+    """
+    trees = list(trees)
+    if not trees:
+        raise InputError("pool_chains: expected at least one posterior, got none")
+    first = trees[0]
+    for index, tree in enumerate(trees[1:], start=1):
+        if tree.attrs.get("gpnoise_family") != first.attrs.get("gpnoise_family"):
+            raise InputError(f"pool_chains: posterior {index} is of {tree.attrs.get('gpnoise_family')!r}, "
+                             f"the first of {first.attrs.get('gpnoise_family')!r}")  # fmt: skip
+        draws, first_draws = tree["posterior"].sizes["draw"], first["posterior"].sizes["draw"]
+        if draws != first_draws:
+            raise InputError(f"pool_chains: posterior {index} has {draws} draws a chain, the first {first_draws} "
+                             "(pooled chains share a length)")  # fmt: skip
+        if not tree["observed_data"].to_dataset().equals(first["observed_data"].to_dataset()):
+            raise InputError(f"pool_chains: posterior {index} was fitted to other data than the first")
+    groups = {}
+    for name, group in first.children.items():
+        data = group.to_dataset()
+        if "chain" in data.dims:
+            data = xr.concat([tree[name].to_dataset() for tree in trees], dim="chain", join="outer",
+                             combine_attrs="override")  # fmt: skip
+            data = data.assign_coords(chain=np.arange(data.sizes["chain"]))
+        groups[name] = data
+    pooled = xr.DataTree.from_dict(groups)
+    pooled.attrs = {**first.attrs, "gpnoise_pooled_runs": len(trees)}
+    return pooled
 
 
 def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, progressbar: bool = False,
