@@ -287,46 +287,58 @@ def converged(tree) -> bool:
     return r_hat < MAX_R_HAT and ess >= MIN_ESS
 
 
-#: Chains are added in multiples of this (the machine's two cores each run one at a time), ESS_MARGIN
-#: over MIN_ESS, because an ESS estimated from a few hundred draws a chain is itself uncertain.
-CHAIN_STEP, ESS_MARGIN = 2, 1.2
+#: A retry's chains: NUTS_CHAINS; the per-chain bulk ESS a retry aims at is CHAIN_ESS_MARGIN times the
+#: MIN_ESS / NUTS_CHAINS that convergence asks for, because an ESS estimated from a few hundred draws a chain is
+#: itself uncertain (exponential+white on fr1_xyz: 164, 259 and 310 at 4 x (300 + 300) with seeds 0, 1, 2).
+NUTS_CHAINS, CHAIN_ESS_MARGIN = 4, 1.5
 
 
-def extra_chains(tree, allowed: int) -> int:
-    """How many chains to add to a posterior that has not converged, at most ``allowed`` (0: give up).
+def next_run(tree, max_draws: int) -> int | None:
+    """Draws a chain for the next run of a posterior that has not converged, or None (give up).
 
-    The bulk ESS grows with the number of chains, so a posterior of C chains and ESS e needs about
-    C (ESS_MARGIN MIN_ESS / e - 1) more; at least four (or all that are allowed), which also gives r_hat,
-    the chains' agreement, more chains to compare when only r_hat failed. Rounded up to CHAIN_STEP.
+    r_hat compares the chains' own spread with their means' spread, and a chain of n draws with
+    autocorrelation time tau has a mean about tau / n as uncertain: split r_hat is near 1 + tau / n, about
+    1 + 1 / (ESS per chain). Below 100 effective draws a chain, r_hat cannot reach 1.01 however many chains
+    are added: the chains must be longer, sized from the per-chain ESS so far (at most ``max_draws``; a run
+    at ``max_draws`` already gives up). With enough per chain and r_hat still high (its noise, or a chain
+    apart), NUTS_CHAINS more chains of the same length are pooled with these: the same draws a chain.
     """
-    if allowed < CHAIN_STEP:
-        return 0
-    chains = tree["posterior"].sizes["chain"]
-    ess = max(convergence(tree)[1], 1.0)
-    wanted = max(math.ceil(chains * (ESS_MARGIN * MIN_ESS / ess - 1.0)), 4)
-    wanted = CHAIN_STEP * math.ceil(wanted / CHAIN_STEP)
-    return min(wanted, CHAIN_STEP * (allowed // CHAIN_STEP))
+    chains, draws = tree["posterior"].sizes["chain"], tree["posterior"].sizes["draw"]
+    per_chain = max(convergence(tree)[1], 1.0) / chains
+    wanted = CHAIN_ESS_MARGIN * MIN_ESS / NUTS_CHAINS
+    if per_chain >= wanted:
+        return draws
+    if draws >= max_draws:
+        return None
+    return min(100 * math.ceil(draws * wanted / per_chain / 100), max_draws)
 
 
 def sample_until_converged(values, times, name: str, draws: int, tune: int, seed: int, sampler: str,
-                           retry_chains: int, say: Callable[[str], None] = lambda text: None, first=None):  # fmt: skip
-    """NUTS on four chains of ``draws`` + ``tune`` (or the run ``first``, when given); while the posterior has
-    not converged (:func:`converged`), more chains of the same length (:func:`extra_chains`, up to
-    ``retry_chains`` in all, seeds ``seed`` + 1, + 2, ...) pooled with those before
-    (:func:`gpnoise.pool_chains`). Returns the pooled DataTree, converged or not."""
+                           retries: int, max_draws: int, say: Callable[[str], None] = lambda text: None,
+                           first=None):  # fmt: skip
+    """NUTS on NUTS_CHAINS chains of ``tune`` + ``draws`` (or the run ``first``, when given), and, while the
+    posterior has not converged (:func:`converged`), up to ``retries`` more runs of NUTS_CHAINS chains
+    (seeds ``seed`` + 1, + 2, ...) as :func:`next_run` sizes them: a longer run replaces the posterior, one
+    of the same length is pooled with it (:func:`gpnoise.pool_chains`). Returns the DataTree, converged or not.
+    """
     from gpnoise.fit.posterior import fit_posterior, pool_chains
 
     if first is None:
-        first = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed, sampler=sampler)
+        first = fit_posterior(values, times, name, draws=draws, tune=tune, chains=NUTS_CHAINS, random_seed=seed,
+                              sampler=sampler)  # fmt: skip
     runs = [first]
-    tree, added = first, 0
-    while not converged(tree) and (more := extra_chains(tree, retry_chains - added)):
+    for attempt in range(1, retries + 1):
+        tree = pool_chains(runs)
+        if converged(tree) or (length := next_run(tree, max_draws)) is None:
+            break
         r_hat, ess = convergence(tree)
-        say(f"case study: NUTS {name} has not converged (r_hat {r_hat:.4f}, bulk ESS {ess:.0f}): {more} more chains")
-        runs.append(fit_posterior(values, times, name, draws=draws, tune=tune, chains=more,
-                                  random_seed=seed + len(runs), sampler=sampler))  # fmt: skip
-        tree, added = pool_chains(runs), added + more
-    return tree
+        same = length == tree["posterior"].sizes["draw"]
+        say(f"case study: NUTS {name} has not converged (r_hat {r_hat:.4f}, bulk ESS {ess:.0f}): "
+            + (f"{NUTS_CHAINS} more chains" if same else f"again at {tune} + {length} draws"))  # fmt: skip
+        run = fit_posterior(values, times, name, draws=length, tune=tune, chains=NUTS_CHAINS,
+                            random_seed=seed + attempt, sampler=sampler)  # fmt: skip
+        runs = [*runs, run] if same else [run]
+    return pool_chains(runs)
 
 
 def run_case_study(
@@ -340,7 +352,8 @@ def run_case_study(
     report: Callable[[str], None] | None = None,
     nuts_families: Sequence[str] | None = None,
     sampler: str = "pymc",
-    retry_chains: int = 0,
+    retries: int = 0,
+    max_draws: int = 2000,
 ) -> CaseStudy:
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
@@ -348,8 +361,8 @@ def run_case_study(
     exact state-space families among them, or for ``nuts_families`` when given (approximate forms
     only then: rbf+white takes about 4.5 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
     with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`). A posterior that has not
-    converged (:func:`converged`) gets up to ``retry_chains`` more chains of the same length, pooled with
-    its first four (:func:`extra_chains` sizes each addition from the bulk ESS so far).
+    converged (:func:`converged`) is sampled up to ``retries`` more times, longer (at most ``max_draws`` a
+    chain) or with more chains, as :func:`next_run` decides from its ESS (:func:`sample_until_converged`).
     """
     import warnings
 
@@ -393,8 +406,8 @@ def run_case_study(
                 continue  # by default NUTS only through exact forms (the approximate ones cost minutes each here)
             say(f"case study: NUTS {name} ...")
             began = time.perf_counter()
-            posteriors[name] = sample_until_converged(values, times, name, draws, tune, seed, sampler, retry_chains,
-                                                      say)  # fmt: skip
+            posteriors[name] = sample_until_converged(values, times, name, draws, tune, seed, sampler, retries,
+                                                      max_draws, say)  # fmt: skip
             say(f"case study: NUTS {name}: {time.perf_counter() - began:.1f} s")
         timings["nuts"] = time.perf_counter() - start
         with warnings.catch_warnings():  # not hidden: the table's diag_elpd column counts the high k's

@@ -42,12 +42,12 @@ NUTS_LEFT_OUT = {
     "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
     "exponential's",
 }
-#: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind; a posterior
-#: that has not converged (r_hat >= 1.01 or bulk ESS < 400) gets up to RETRY_CHAINS more chains of that length,
-#: pooled with its first four (not in --quick). At 300 + 300, 4 chains, six of the ten had not: bulk ESS 164 to
-#: 364, or r_hat 1.010 to 1.014 at ESS 707 and 1151 (benchmarks/nuts_first_runs_fr1.py prints them). A
-#: second run of 1000 + 1000, the previous way, cost about 3 times the first; these cost one or two.
-DEMO_DRAWS, QUICK_DRAWS, RETRY_CHAINS = 300, 100, 12
+#: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind. A posterior that
+#: has not converged (r_hat >= 1.01 or bulk ESS < 400) is sampled up to RETRIES more times (not in --quick):
+#: longer, sized from its ESS per chain (at most MAX_DRAWS), or with four more chains pooled with it when its
+#: chains were long enough (gpnoise.case_study.next_run). At 300 + 300 six of the ten had not converged
+#: (benchmarks/nuts_retry_fr1.py prints them); a flat second run of 1000 + 1000 cost about 3 times the first.
+DEMO_DRAWS, QUICK_DRAWS, RETRIES, MAX_DRAWS = 300, 100, 2, 2000
 #: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
 #: took 42 leapfrog steps per draw against nutpie's 10 (fr1_xyz, 2 chains x 600, one run).
 DEMO_SAMPLER = "nutpie"
@@ -199,7 +199,8 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
             nuts_families=NUTS_FAMILIES,
             report=stages.say,
             sampler=DEMO_SAMPLER,
-            retry_chains=0 if quick else RETRY_CHAINS,
+            retries=0 if quick else RETRIES,
+            max_draws=MAX_DRAWS,
         )
     with stages("real data: figures and tables"):
         text = _real_figures(out, study)
@@ -411,14 +412,15 @@ def _convergence(posteriors: dict) -> str:
     stats = {name: convergence(tree) for name, tree in posteriors.items()}
     worst = max((r_hat, name) for name, (r_hat, _) in stats.items())
     least = min((ess, name) for name, (_, ess) in stats.items())
-    again = [f"{name} ({tree['posterior'].sizes['chain']} chains)" for name, tree in posteriors.items()
-             if tree.attrs.get("gpnoise_pooled_runs", 1) > 1]  # fmt: skip
+    again = [f"{name} ({tree['posterior'].sizes['chain']} x {tree['posterior'].sizes['draw']})"
+             for name, tree in posteriors.items()
+             if tree["posterior"].sizes["chain"] > 4 or tree["posterior"].sizes["draw"] > DEMO_DRAWS]  # fmt: skip
     ok = worst[0] < MAX_R_HAT and least[0] >= MIN_ESS
     verdict = "every posterior converged" if ok else "NOT every posterior converged"
     return (f"Over all {len(posteriors)} posteriors: worst r_hat {worst[0]:.4f} ({worst[1]}), least bulk ESS "
             f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < {MAX_R_HAT} and bulk ESS >= {MIN_ESS:.0f})"
-            + (f"; given more chains of {DEMO_DRAWS} + {DEMO_DRAWS}, pooled with the first four, for not "
-               "converging with four: " + ", ".join(again) if again else "") + ".")  # fmt: skip
+            + (f"; sampled again, longer or with more chains (chains x draws), for not converging at 4 x "
+               f"({DEMO_DRAWS} + {DEMO_DRAWS}): " + ", ".join(again) if again else "") + ".")  # fmt: skip
 
 
 def run_demo(

@@ -224,29 +224,34 @@ def test_pool_chains_refuses_runs_that_are_not_of_one_model_and_data():
         gpnoise.pool_chains([first, _synthetic_run(4, 50, 0.5, 2, values=np.ones((3, 2)))])
 
 
-def test_extra_chains_are_sized_from_the_bulk_ess():
-    from gpnoise.case_study import MIN_ESS, convergence, extra_chains
+def test_a_retry_lengthens_short_chains_and_pools_more_chains_of_a_long_enough_length():
+    from gpnoise.case_study import MIN_ESS, convergence, next_run
 
-    slow = _synthetic_run(4, 300, 0.9, 3)  # about 4 x 300 / 19 = 63 effective draws
-    ess = convergence(slow)[1]
-    assert ess < MIN_ESS / 4
-    # 4 (1.2 x 400 / ess - 1) chains, rounded up to even, within what is allowed.
-    assert extra_chains(slow, 100) == 2 * np.ceil(2 * (1.2 * MIN_ESS / ess - 1.0))
-    assert extra_chains(slow, 12) == 12 and extra_chains(slow, 7) == 6 and extra_chains(slow, 1) == 0
-    assert extra_chains(_synthetic_run(4, 300, 0.0, 3), 100) == 4  # ESS enough (an r_hat failure): four more
+    slow = _synthetic_run(4, 300, 0.9, 3)  # about 300 / 19 = 16 effective draws a chain
+    per_chain = convergence(slow)[1] / 4
+    assert per_chain < MIN_ESS / 4
+    # Sized to 1.5 x 100 effective draws a chain, in hundreds, at most max_draws; at max_draws it gives up.
+    assert next_run(slow, 10**6) == 100 * np.ceil(300 * 1.5 * MIN_ESS / 4 / per_chain / 100)
+    assert next_run(slow, 2000) == 2000 and next_run(slow, 300) is None
+    assert next_run(_synthetic_run(4, 300, 0.0, 3), 2000) == 300  # ESS enough a chain (an r_hat failure): pool
 
 
-def test_sample_until_converged_pools_more_chains_until_its_allowance(series):
-    from gpnoise.case_study import converged, sample_until_converged
+def test_sample_until_converged_retries_longer_until_converged_or_at_its_limits(series):
+    from gpnoise.case_study import converged, convergence, sample_until_converged
 
     times, values = series
     said = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        # 20 draws a chain cannot reach a bulk ESS of 400 with 4 + 4 chains: two runs, then it stops.
-        tree = sample_until_converged(values, times, "exponential", 20, 20, 5, "nutpie", 4, said.append)
-    assert tree["posterior"].sizes == {"chain": 8, "draw": 20} and tree.attrs["gpnoise_pooled_runs"] == 2
-    assert not converged(tree)
-    assert len(said) == 1 and said[0].startswith("case study: NUTS exponential has not converged (r_hat ")
-    assert said[0].endswith(": 4 more chains")
-    assert tree["log_likelihood"]["v"].sizes["chain"] == 8
+        # 100 draws a chain (about 86 effective here): longer runs until it converges.
+        tree = sample_until_converged(values, times, "exponential", 100, 100, 5, "nutpie", 2, 2000, said.append)
+        assert converged(tree) and tree["posterior"].sizes["chain"] == 4 and tree["posterior"].sizes["draw"] > 100
+        assert 1 <= len(said) <= 2 and all(text.startswith("case study: NUTS exponential has not converged (r_hat ")
+                                           and ": again at 100 + " in text for text in said)  # fmt: skip
+        assert tree["log_likelihood"]["v"].sizes["draw"] == tree["posterior"].sizes["draw"]
+        # 20 draws a chain at most 60: one longer run, still far too short a chain, and then it gives up.
+        said.clear()
+        tree = sample_until_converged(values, times, "exponential", 20, 20, 5, "nutpie", 2, 60, said.append)
+    assert not converged(tree) and convergence(tree)[1] / 4 < 150
+    assert len(said) == 1 and said[0].endswith(": again at 20 + 60 draws")
+    assert tree["posterior"].sizes["chain"] == 4 and tree["posterior"].sizes["draw"] == 60
