@@ -26,6 +26,7 @@ def test_readme_python_blocks_run():
         namespace["seasonal"].approximation.error <= 1e-2 and "resonators" in namespace["seasonal"].approximation.method
     )
     assert namespace["draws"].mean.shape == (1200, 500, 2)  # 4 chains x 300 draws of the posterior
+    assert namespace["pooled"]["posterior"].sizes == {"chain": 8, "draw": 300}
     assert namespace["mix"].mean.shape == (500, 2)
     assert set(namespace["dataset"].dims) >= {"chain", "draw", "time", "state"}
     assert set(namespace["ml_field"].params) == {"variance", "accel_var"}
