@@ -269,78 +269,6 @@ def format_model_checks(rows: Sequence[ModelCheck], level: float = 0.05) -> str:
     return "\n".join([*lines, "", verdict])
 
 
-def convergence(tree) -> tuple[float, float]:
-    """(worst r_hat, least bulk ESS) over a posterior's parameters."""
-    import arviz as az
-
-    summary = az.summary(tree, var_names=list(tree["posterior"].data_vars), round_to="none")
-    return float(summary["r_hat"].max()), float(summary["ess_bulk"].min())
-
-
-#: A posterior has converged when every r_hat is below MAX_R_HAT and every bulk ESS at least MIN_ESS.
-MAX_R_HAT, MIN_ESS = 1.01, 400.0
-
-
-def converged(tree) -> bool:
-    """Whether every parameter's r_hat is below MAX_R_HAT and its bulk ESS at least MIN_ESS."""
-    r_hat, ess = convergence(tree)
-    return r_hat < MAX_R_HAT and ess >= MIN_ESS
-
-
-#: A retry's chains: NUTS_CHAINS; the per-chain bulk ESS a retry aims at is CHAIN_ESS_MARGIN times the
-#: MIN_ESS / NUTS_CHAINS that convergence asks for, because an ESS estimated from a few hundred draws a chain is
-#: itself uncertain (exponential+white on fr1_xyz: 164, 259 and 310 at 4 x (300 + 300) with seeds 0, 1, 2).
-NUTS_CHAINS, CHAIN_ESS_MARGIN = 4, 1.5
-
-
-def next_run(tree, max_draws: int) -> int | None:
-    """Draws a chain for the next run of a posterior that has not converged, or None (give up).
-
-    r_hat compares the chains' own spread with their means' spread, and a chain of n draws with
-    autocorrelation time tau has a mean about tau / n as uncertain: split r_hat is near 1 + tau / n, about
-    1 + 1 / (ESS per chain). Below 100 effective draws a chain, r_hat cannot reach 1.01 however many chains
-    are added: the chains must be longer, sized from the per-chain ESS so far (at most ``max_draws``; a run
-    at ``max_draws`` already gives up). With enough per chain and r_hat still high (its noise, or a chain
-    apart), NUTS_CHAINS more chains of the same length are pooled with these: the same draws a chain.
-    """
-    chains, draws = tree["posterior"].sizes["chain"], tree["posterior"].sizes["draw"]
-    per_chain = max(convergence(tree)[1], 1.0) / chains
-    wanted = CHAIN_ESS_MARGIN * MIN_ESS / NUTS_CHAINS
-    if per_chain >= wanted:
-        return draws
-    if draws >= max_draws:
-        return None
-    return min(100 * math.ceil(draws * wanted / per_chain / 100), max_draws)
-
-
-def sample_until_converged(values, times, name: str, draws: int, tune: int, seed: int, sampler: str,
-                           retries: int, max_draws: int, say: Callable[[str], None] = lambda text: None,
-                           first=None):  # fmt: skip
-    """NUTS on NUTS_CHAINS chains of ``tune`` + ``draws`` (or the run ``first``, when given), and, while the
-    posterior has not converged (:func:`converged`), up to ``retries`` more runs of NUTS_CHAINS chains
-    (seeds ``seed`` + 1, + 2, ...) as :func:`next_run` sizes them: a longer run replaces the posterior, one
-    of the same length is pooled with it (:func:`gpnoise.pool_chains`). Returns the DataTree, converged or not.
-    """
-    from gpnoise.fit.posterior import fit_posterior, pool_chains
-
-    if first is None:
-        first = fit_posterior(values, times, name, draws=draws, tune=tune, chains=NUTS_CHAINS, random_seed=seed,
-                              sampler=sampler)  # fmt: skip
-    runs = [first]
-    for attempt in range(1, retries + 1):
-        tree = pool_chains(runs)
-        if converged(tree) or (length := next_run(tree, max_draws)) is None:
-            break
-        r_hat, ess = convergence(tree)
-        same = length == tree["posterior"].sizes["draw"]
-        say(f"case study: NUTS {name} has not converged (r_hat {r_hat:.4f}, bulk ESS {ess:.0f}): "
-            + (f"{NUTS_CHAINS} more chains" if same else f"again at {tune} + {length} draws"))  # fmt: skip
-        run = fit_posterior(values, times, name, draws=length, tune=tune, chains=NUTS_CHAINS,
-                            random_seed=seed + attempt, sampler=sampler)  # fmt: skip
-        runs = [*runs, run] if same else [run]
-    return pool_chains(runs)
-
-
 def run_case_study(
     path: str | Path | None = None,
     families: Sequence[str] = CASE_FAMILIES,
@@ -361,8 +289,8 @@ def run_case_study(
     exact state-space families among them, or for ``nuts_families`` when given (approximate forms
     only then: rbf+white takes about 4.5 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
     with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`). A posterior that has not
-    converged (:func:`converged`) is sampled up to ``retries`` more times, longer (at most ``max_draws`` a
-    chain) or with more chains, as :func:`next_run` decides from its ESS (:func:`sample_until_converged`).
+    converged is sampled up to ``retries`` more times, longer (at most ``max_draws`` a chain) or with more
+    chains (see :func:`gpnoise.fit_posterior`).
     """
     import warnings
 
@@ -399,6 +327,8 @@ def run_case_study(
     if nuts:
         import arviz as az
 
+        from gpnoise.fit.posterior import fit_posterior
+
         start = time.perf_counter()
         for name in nuts_families or names:
             fam = family(name, dims=values.shape[1])
@@ -406,8 +336,9 @@ def run_case_study(
                 continue  # by default NUTS only through exact forms (the approximate ones cost minutes each here)
             say(f"case study: NUTS {name} ...")
             began = time.perf_counter()
-            posteriors[name] = sample_until_converged(values, times, name, draws, tune, seed, sampler, retries,
-                                                      max_draws, say)  # fmt: skip
+            posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,
+                                             sampler=sampler, retries=retries, max_draws=max_draws,
+                                             report=lambda text: say(f"case study: {text}"))  # fmt: skip
             say(f"case study: NUTS {name}: {time.perf_counter() - began:.1f} s")
         timings["nuts"] = time.perf_counter() - start
         with warnings.catch_warnings():  # not hidden: the table's diag_elpd column counts the high k's

@@ -45,7 +45,7 @@ NUTS_LEFT_OUT = {
 #: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind. A posterior that
 #: has not converged (r_hat >= 1.01 or bulk ESS < 400) is sampled up to RETRIES more times (not in --quick):
 #: longer, sized from its ESS per chain (at most MAX_DRAWS), or with four more chains pooled with it when its
-#: chains were long enough (gpnoise.case_study.next_run). At 300 + 300 six of the ten had not converged
+#: chains were long enough (gpnoise.fit_posterior's retries). At 300 + 300 six of the ten had not converged
 #: (benchmarks/nuts_retry_fr1.py prints them); a flat second run of 1000 + 1000 cost about 3 times the first.
 DEMO_DRAWS, QUICK_DRAWS, RETRIES, MAX_DRAWS = 300, 100, 2, 2000
 #: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
@@ -407,7 +407,7 @@ def _real_figures(out: Path, study) -> str:
 def _convergence(posteriors: dict) -> str:
     """One sentence: the worst r_hat and the least bulk ESS over every posterior, whose they are, and
     which posteriors were sampled again for not converging at the first length."""
-    from gpnoise.case_study import MAX_R_HAT, MIN_ESS, convergence
+    from gpnoise.fit.convergence import MAX_R_HAT, MIN_ESS, convergence
 
     stats = {name: convergence(tree) for name, tree in posteriors.items()}
     worst = max((r_hat, name) for name, (r_hat, _) in stats.items())

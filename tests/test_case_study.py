@@ -101,7 +101,7 @@ def test_the_nuts_comparison_reports_pareto_diagnostics_instead_of_hiding_them()
 def test_converged_needs_agreeing_chains_and_enough_effective_draws():
     import arviz as az
 
-    from gpnoise.case_study import converged, convergence
+    from gpnoise.fit.convergence import converged, convergence
 
     rng = np.random.default_rng(0)
     agreeing = az.from_dict({"posterior": {"x": rng.normal(size=(4, 500)), "y": rng.normal(size=(4, 500))}})

@@ -225,33 +225,71 @@ def test_pool_chains_refuses_runs_that_are_not_of_one_model_and_data():
 
 
 def test_a_retry_lengthens_short_chains_and_pools_more_chains_of_a_long_enough_length():
-    from gpnoise.case_study import MIN_ESS, convergence, next_run
+    from gpnoise.fit.convergence import MIN_ESS, convergence, next_run
 
     slow = _synthetic_run(4, 300, 0.9, 3)  # about 300 / 19 = 16 effective draws a chain
     per_chain = convergence(slow)[1] / 4
     assert per_chain < MIN_ESS / 4
     # Sized to 1.5 x 100 effective draws a chain, in hundreds, at most max_draws; at max_draws it gives up.
-    assert next_run(slow, 10**6) == 100 * np.ceil(300 * 1.5 * MIN_ESS / 4 / per_chain / 100)
-    assert next_run(slow, 2000) == 2000 and next_run(slow, 300) is None
-    assert next_run(_synthetic_run(4, 300, 0.0, 3), 2000) == 300  # ESS enough a chain (an r_hat failure): pool
+    assert next_run(slow, 4, 10**6) == 100 * np.ceil(300 * 1.5 * MIN_ESS / 4 / per_chain / 100)
+    assert next_run(slow, 4, 2000) == 2000 and next_run(slow, 4, 300) is None
+    assert next_run(_synthetic_run(4, 300, 0.0, 3), 4, 2000) == 300  # ESS enough a chain (an r_hat failure): pool
+    # Two chains a run: r_hat's 150 effective draws a chain are there, the ESS's 300 a chain are not: pool more.
+    pair = _synthetic_run(2, 2000, 0.8, 3)  # about 222 a chain
+    assert 150 <= convergence(pair)[1] / 2 < 300 and next_run(pair, 2, 10**6) == 2000
+    # Too short for r_hat with two chains a run: sized to 1.5 x 200 a chain.
+    short = _synthetic_run(2, 300, 0.9, 3)
+    assert next_run(short, 2, 10**6) == 100 * np.ceil(300 * 1.5 * MIN_ESS / 2 / (convergence(short)[1] / 2) / 100)
 
 
-def test_sample_until_converged_retries_longer_until_converged_or_at_its_limits(series):
-    from gpnoise.case_study import converged, convergence, sample_until_converged
+def test_fit_posterior_retries_longer_until_converged_or_at_its_limits(series):
+    from gpnoise.fit.convergence import converged, convergence
 
     times, values = series
     said = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         # 100 draws a chain (about 86 effective here): longer runs until it converges.
-        tree = sample_until_converged(values, times, "exponential", 100, 100, 5, "nutpie", 2, 2000, said.append)
+        tree = fit_posterior(values, times, "exponential", draws=100, tune=100, random_seed=5, sampler="nutpie",
+                             retries=2, report=said.append)  # fmt: skip
         assert converged(tree) and tree["posterior"].sizes["chain"] == 4 and tree["posterior"].sizes["draw"] > 100
-        assert 1 <= len(said) <= 2 and all(text.startswith("case study: NUTS exponential has not converged (r_hat ")
+        assert 1 <= len(said) <= 2 and all(text.startswith("NUTS exponential has not converged (r_hat ")
                                            and ": again at 100 + " in text for text in said)  # fmt: skip
         assert tree["log_likelihood"]["v"].sizes["draw"] == tree["posterior"].sizes["draw"]
         # 20 draws a chain at most 60: one longer run, still far too short a chain, and then it gives up.
         said.clear()
-        tree = sample_until_converged(values, times, "exponential", 20, 20, 5, "nutpie", 2, 60, said.append)
+        tree = fit_posterior(values, times, "exponential", draws=20, tune=20, random_seed=5, sampler="nutpie",
+                             retries=2, max_draws=60, report=said.append)  # fmt: skip
     assert not converged(tree) and convergence(tree)[1] / 4 < 150
     assert len(said) == 1 and said[0].endswith(": again at 20 + 60 draws")
     assert tree["posterior"].sizes["chain"] == 4 and tree["posterior"].sizes["draw"] == 60
+
+
+def test_fit_posterior_pools_more_chains_when_only_r_hat_failed(series, monkeypatch):
+    import gpnoise.fit.posterior as posterior_module
+
+    times, values = series
+    # As if r_hat failed with long enough chains: one retry of as many chains, pooled with the first.
+    monkeypatch.setattr(posterior_module, "converged", lambda tree: False)
+    monkeypatch.setattr(posterior_module, "next_run", lambda tree, chains, max_draws: tree["posterior"].sizes["draw"])
+    said = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tree = fit_posterior(values, times, "exponential", draws=50, tune=50, chains=2, random_seed=5, sampler="nutpie",
+                             retries=1, report=said.append)  # fmt: skip
+        alone = fit_posterior(values, times, "exponential", draws=50, tune=50, chains=2, random_seed=5,
+                              sampler="nutpie")  # fmt: skip
+    assert len(said) == 1 and said[0].endswith(": 2 more chains")
+    assert tree["posterior"].sizes == {"chain": 4, "draw": 50} and tree.attrs["gpnoise_pooled_runs"] == 2
+    np.testing.assert_array_equal(tree["posterior"]["lengthscale"].values[:2], alone["posterior"]["lengthscale"].values)
+    for group in ("sample_stats", "log_likelihood"):
+        assert tree[group].sizes["chain"] == 4
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [({"retries": -1}, "retries: expected an integer >= 0, got -1"),
+                                                 ({"max_draws": 0}, "max_draws: expected an integer >= 1, got 0"),
+                                                 ({"retries": True}, "retries: expected an integer >= 0")])  # fmt: skip
+def test_fit_posterior_rejects_bad_retry_settings(series, kwargs, message):
+    times, values = series
+    with pytest.raises(InputError, match=message):
+        fit_posterior(values, times, "exponential", **kwargs)

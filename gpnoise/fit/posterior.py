@@ -22,6 +22,7 @@ import pymc as pm
 import xarray as xr
 
 from gpnoise.errors import InputError, SamplerFallbackWarning, shown
+from gpnoise.fit.convergence import converged, convergence, next_run
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
     check_series,
@@ -230,6 +231,9 @@ def fit_posterior(
     system: str | None = None,
     axes: str | None = None,
     adaptation: str = "low_rank",
+    retries: int = 0,
+    max_draws: int = 2000,
+    report: Callable[[str], None] | None = None,
 ):
     """Sample the posterior over a kernel family's hyperparameters with NUTS.
 
@@ -257,6 +261,13 @@ def fit_posterior(
         together (see :func:`gpnoise.fit_ml2`)
     axes : "shared" (default) or "scaled": one variance and white variance per axis, shape
         parameters shared (see :func:`gpnoise.fit_ml2`); their priors centre on each axis' scale
+    retries : while the posterior has not converged (every r_hat < 1.01 and bulk ESS >= 400,
+        :mod:`gpnoise.fit.convergence`), sample again up to this many times, with seeds ``random_seed`` + 1,
+        + 2, ...: longer when the chains have too few effective draws each (sized from the ESS per chain, at
+        most ``max_draws``), which replaces the posterior, or with ``chains`` more chains of the same length,
+        pooled with it (:func:`pool_chains`), when only r_hat failed (:func:`gpnoise.fit.convergence.next_run`).
+        The result is returned converged or not: check it (:func:`gpnoise.fit.convergence.converged`).
+    report : called with one line for each retry (why, and how it samples again)
 
     Returns
     -------
@@ -270,9 +281,33 @@ def fit_posterior(
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
     if adaptation not in ("low_rank", "diag"):
         raise InputError(f"adaptation: expected 'low_rank' or 'diag', got {shown(adaptation)}")
+    for name, value, least in (("retries", retries, 0), ("max_draws", max_draws, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise InputError(f"{name}: expected an integer >= {least}, got {shown(value)}")
     values, times = check_series(v, t, system)
     fam = family(kernel, system, axes, dims=values.shape[1])
     model = build_model(values, times, fam, priors)
+    runs = [_sample_once(model, fam, values, times, draws, tune, chains, random_seed, sampler, adaptation,
+                         progressbar, cores)]  # fmt: skip
+    for attempt in range(1, retries + 1):
+        tree = pool_chains(runs)
+        if converged(tree) or (length := next_run(tree, chains, max_draws)) is None:
+            break
+        r_hat, ess = convergence(tree)
+        same = length == tree["posterior"].sizes["draw"]
+        if report is not None:
+            report(f"NUTS {fam.label} has not converged (r_hat {r_hat:.4f}, bulk ESS {ess:.0f}): "
+                   + (f"{chains} more chains" if same else f"again at {tune} + {length} draws"))  # fmt: skip
+        seed = None if random_seed is None else random_seed + attempt
+        run = _sample_once(model, fam, values, times, length, tune, chains, seed, sampler, adaptation, progressbar,
+                           cores)  # fmt: skip
+        runs = [*runs, run] if same else [run]
+    return runs[0] if len(runs) == 1 else pool_chains(runs)
+
+
+def _sample_once(model, fam: Family, values, times, draws, tune, chains, random_seed, sampler, adaptation,
+                 progressbar, cores):  # fmt: skip
+    """One NUTS run of ``model`` with the likelihood groups added (the DataTree :func:`fit_posterior` returns)."""
     # nutpie's low-rank mass matrix follows the strong correlations of these posteriors (log variance
     # against log lengthscale, noise against motion): about half the leapfrog steps of a diagonal one.
     # Its larger steps diverge more often at the edge of a barely determined white variance (118 of
@@ -295,8 +330,8 @@ def pool_chains(trees) -> xr.DataTree:
 
     After warm-up every chain of every run samples the same posterior, whatever its run's adapted step
     size and mass matrix, so the runs together are one larger set of chains: r_hat compares all of them
-    and the bulk ESS adds up. A run that has not converged for too few effective draws can so be
-    extended by a second run of more chains, keeping the first run's draws (``gpnoise.case_study``).
+    and the bulk ESS adds up. A run whose chains were long enough but whose r_hat is still high can so be
+    given more chains, keeping its draws (:func:`fit_posterior`'s ``retries``).
 
     Parameters
     ----------
