@@ -542,3 +542,128 @@ def test_series_saturation_counts_the_terms_a_structured_drift_needs():
     assert series_saturation(-np.eye(n) + 0.1, np.eye(n)) == 2  # full after term 1; term 2 adds nothing
     upper = np.triu(np.ones((n, n)))
     assert series_saturation(upper, np.eye(n)) == 2  # A upper triangular after term 1, Q full after term 1
+
+
+# --- the gradient by reverse mode -------------------------------------------------------------
+
+
+def _random_sensitivity_problem(rng, size, m, steps, classes, num, regular=False):
+    """kalman_loglik's inputs for a random model whose matrices move linearly with ``num`` parameters
+    (A's with the first half only), irregular gap classes with a few steps without a transition,
+    partial missing entries, and a prior mean that moves too."""
+
+    def psd(scale, n=size):
+        b = rng.normal(size=(n, n))
+        return scale * b @ b.T / n
+
+    h = rng.normal(size=(m, size))
+    trans = 0.9 * np.eye(size) + 0.08 * rng.normal(size=(classes, size, size))
+    proc = np.stack([psd(0.1) + 1e-3 * np.eye(size) for _ in range(classes)])
+    r = psd(0.2, m) + 0.05 * np.eye(m)
+    p0 = psd(1.0) + np.eye(size)
+    varies = np.arange(num) < (num + 1) // 2
+    dtrans = np.where(varies[:, None, None, None], 0.05 * rng.normal(size=(num, classes, size, size)), 0.0)
+    dproc = np.stack([np.stack([psd(0.05) for _ in range(classes)]) for _ in range(num)])
+    dr = np.stack([psd(0.05, m) for _ in range(num)])
+    dp0 = np.stack([psd(0.2) for _ in range(num)])
+    dmean0 = 0.1 * rng.normal(size=(1, num, size))
+    gap = np.zeros(steps, dtype=np.int64) if regular else rng.integers(0, classes, steps)
+    if not regular:
+        gap[rng.uniform(size=steps) < 0.1] = -1  # no transition into these steps
+    z = rng.normal(size=(1, steps, m))
+    z[0, rng.uniform(size=(steps, m)) < 0.25] = np.nan
+    return [np.zeros((1, size)), p0, trans, proc, gap, h, r, z, dmean0, dp0, dtrans, dproc, dr, varies]
+
+
+def _loglik(problem, with_grad, adjoint):
+    """kalman_loglik on copies of ``problem``, its gradient by reverse mode or by forward sensitivities."""
+    import gpnoise.filters.kalman as core
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(core, "reverse_mode", lambda *args: adjoint)
+        return core.kalman_loglik(*[np.array(a, copy=True) for a in problem], with_grad)
+
+
+@settings(max_examples=40, deadline=None)
+@given(size=st.integers(1, 6), m=st.integers(1, 3), steps=st.integers(1, 30), classes=st.integers(1, 4),
+       num=st.integers(1, 6), seed=st.integers(0, 2**31))  # fmt: skip
+def test_reverse_mode_gradient_equals_the_forward_sensitivities(size, m, steps, classes, num, seed):
+    """The adjoint sweep and the forward sensitivities differentiate the same recursion: equal to
+    rounding on random models (state 1-6, 1-3 axes, missing entries, steps without a transition,
+    parameters in A, Q, R, the prior mean and covariance), with the same log-likelihood."""
+    problem = _random_sensitivity_problem(np.random.default_rng(seed), size, m, steps, classes, num)
+    failed_f, logp_f, grad_f, quads_f = _loglik(problem, True, False)
+    failed_a, logp_a, grad_a, quads_a = _loglik(problem, True, True)
+    assert failed_f == failed_a == 0
+    np.testing.assert_array_equal(logp_a, logp_f)
+    np.testing.assert_allclose(quads_a, quads_f, rtol=1e-13)
+    np.testing.assert_allclose(grad_a, grad_f, rtol=1e-9, atol=1e-9 * max(1.0, np.abs(grad_f).max()))
+
+
+def test_reverse_mode_gradient_equals_finite_differences(rng):
+    """Anchored outside the core: central differences of the value along each parameter's direction."""
+    size, m, steps, classes, num = 5, 3, 60, 4, 5
+    problem = _random_sensitivity_problem(rng, size, m, steps, classes, num)
+    grad = _loglik(problem, True, True)[2]
+    mean, p0, trans, proc, gap, h, r, z, dmean0, dp0, dtrans, dproc, dr, varies = problem
+    for g in range(num):
+
+        def shifted(eps, g=g):
+            moved = [mean + eps * dmean0[:, g], p0 + eps * dp0[g], trans + eps * dtrans[g], proc + eps * dproc[g],
+                     gap, h, r + eps * dr[g], z, dmean0, dp0, dtrans, dproc, dr, varies]  # fmt: skip
+            return _loglik(moved, False, True)[1].sum()
+
+        assert grad[g] == pytest.approx((shifted(1e-6) - shifted(-1e-6)) / 2e-6, rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize("with_missing", [False, True])
+def test_reverse_mode_through_the_steady_state(with_missing):
+    """On one gap class the forward run stops recomputing covariances; the stored moments it hands the
+    adjoint sweep must still be every step's, so the gradient equals the forward sensitivities'."""
+    rng = np.random.default_rng(5)
+    problem = _random_sensitivity_problem(rng, 4, 2, 800, 1, 4, regular=True)
+    if not with_missing:
+        problem[7] = rng.normal(size=problem[7].shape)
+    grad_f = _loglik(problem, True, False)[2]
+    grad_a = _loglik(problem, True, True)[2]
+    np.testing.assert_allclose(grad_a, grad_f, rtol=1e-9, atol=1e-9 * np.abs(grad_f).max())
+
+
+@pytest.mark.parametrize("name, axes", [("icm:exponential+white", 3), ("icm:sho+white", 3),
+                                        ("scaled:sho+white", 3), ("periodic+white", 1)])  # fmt: skip
+def test_family_gradients_by_reverse_mode_equal_the_forward_sensitivities(name, axes, monkeypatch):
+    """The families whose one-series gradients take the reverse mode (many parameters, or a large
+    state), on the fr1_xyz error, at the priors' medians (off the optimum); the sweep is counted, so
+    the comparison cannot be of the forward sensitivities with themselves."""
+    import gpnoise.filters.kalman as core
+    from gpnoise.data import fr1_xyz_error
+    from gpnoise.fit.posterior import prior_settings
+
+    series = fr1_xyz_error()
+    values, times = series.error[:300, :axes], series.t[:300]
+    fam = gpnoise.fit.family(name, dims=axes)
+    params = np.exp([prior_settings(fam, values, times)[p][0] for p in fam.param_names])
+    sweeps = []
+    adjoint = core._adjoint
+    monkeypatch.setattr(core, "_adjoint", lambda *args: sweeps.append(1) or adjoint(*args))
+    monkeypatch.setattr(core, "reverse_mode", lambda *args: False)
+    value_f, grad_f, _ = gpnoise.fit.family_log_likelihood(fam, params, times, values, with_grad=True)
+    assert not sweeps
+    monkeypatch.setattr(core, "reverse_mode", lambda *args: True)
+    value_a, grad_a, _ = gpnoise.fit.family_log_likelihood(fam, params, times, values, with_grad=True)
+    assert sweeps
+    assert np.isfinite(value_f) and value_a == value_f
+    np.testing.assert_allclose(grad_a, grad_f, rtol=1e-8, atol=1e-8 * np.abs(grad_f).max())
+
+
+def test_the_reverse_mode_is_taken_where_it_is_the_faster():
+    """One series, enough parameters, room for the stored moments, and gaps that change (on runs of
+    equal gaps the forward sensitivities ride the steady state)."""
+    from gpnoise.filters.kalman import ADJOINT_BUDGET, ADJOINT_MIN_PARAMS, reverse_mode
+
+    irregular, regular = np.arange(1000), np.zeros(1000, dtype=np.int64)
+    assert reverse_mode(1, ADJOINT_MIN_PARAMS, irregular, 3)
+    assert not reverse_mode(1, ADJOINT_MIN_PARAMS, regular, 3)
+    assert not reverse_mode(3, ADJOINT_MIN_PARAMS, irregular, 3)
+    assert not reverse_mode(1, ADJOINT_MIN_PARAMS - 1, irregular, 3)
+    assert not reverse_mode(1, ADJOINT_MIN_PARAMS, irregular, int(np.sqrt(ADJOINT_BUDGET / 1000)) + 1)

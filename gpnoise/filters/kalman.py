@@ -14,7 +14,10 @@ also for a singular R (noise with no white part), and the one-step log predictiv
 log p(z_k | z_<k). Optionally, forward sensitivities: given dA, dQ, dR and the derivative of
 the prior covariance for P parameters, the derivative of every filter quantity is carried
 along, giving the exact gradient of log p(z) (Gupta & Mehra 1974, "Computational aspects of
-maximum likelihood estimation and reduction in sensitivity function calculations").
+maximum likelihood estimation and reduction in sensitivity function calculations"). For one series
+with several parameters the likelihood takes the reverse mode instead (:func:`_adjoint`): the forward
+run stores its moments, one backward sweep gives the adjoints of every A, Q, R and the prior, and
+their contraction with the same derivatives gives the gradient at a cost that does not grow with P.
 
 On a run of equal gaps with one missing pattern the covariances do not depend on the data and
 converge (the Riccati recursion); in floating point they end in a cycle of a few steps that repeats
@@ -45,6 +48,10 @@ from gpnoise.filters.result import FilterResult
 #: longest floating-point cycle it can recognise is RING - 1 steps. Large states keep fewer, so that
 #: the stored covariances and sensitivities stay within RING_BUDGET numbers.
 RING, RING_BUDGET = 32, 1 << 18
+#: The likelihood's gradient by reverse mode (:func:`_adjoint`) for one series with at least
+#: ADJOINT_MIN_PARAMS parameters, while its stored moments (2 T N^2 numbers) stay within ADJOINT_BUDGET
+#: numbers a copy; otherwise by forward sensitivities in :func:`_member`, whose cost grows with P.
+ADJOINT_MIN_PARAMS, ADJOINT_BUDGET = 3, 1 << 23
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -455,6 +462,172 @@ def _member(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _adjoint(mean0, cov0, trans, proc, gap, h, z, dmean0, dcov0, dtrans, dproc, dr, varies, lo, hi, f_mean, f_cov,
+             p_cov, innov, icov, grad):  # fmt: skip
+    """Reverse mode of :func:`_member` for one series: grad (P,) += d log p(z) / d theta, from the moments
+    a forward run without sensitivities stored (keep = N), in one backward sweep whatever P.
+
+    The forward sensitivities cost O(P) covariance recursions; this costs about two, then a contraction
+    with the model's derivatives per distinct gap (Giles 2008, "An extended collection of matrix derivative
+    results for forward and reverse mode AD"; the Kalman filter's adjoint as in Sarkka & Svensson 2023,
+    "Bayesian filtering and smoothing", 2nd ed., sec. 16.3). Per step, with C = P- H_o^T, K = C S^-1,
+    w = S^-1 r and the adjoints mb, Pb of the filtered mean and covariance (zero after the last step):
+
+        v = K^T mb,   Sb = -S^-1 / 2 - v w^T + K^T Pb K + w w^T / 2,   Cb = mb w^T - 2 Pb K,
+        mb- = mb + H_o^T (w - v),   Pb- = sym(Pb + Cb H_o + H_o^T Sb H_o),   Rb_oo += Sb,
+
+    and through the prediction x- = A x, P- = A P A^T + Q: Ab += mb- x^T + 2 Pb- A P, Qb += Pb-,
+    mb = A^T mb-, Pb = A^T Pb- A. The Joseph update's derivative equals the standard form's at the
+    optimal gain, which these equations differentiate. mean0 (N,), cov0 (N, N): the state before step 0's
+    transition (the core's inputs); dmean0 (P, N), dcov0 (P, N, N) their derivatives; f_mean, f_cov
+    (T, N[, N]) the filtered and p_cov (T, N, N) the predicted moments, innov (T, m), icov (T, m, m) the
+    forward run's innovations and their covariances; z (1, T, m) gives the missing pattern.
+    """
+    num_steps, m = z.shape[1], z.shape[2]
+    size = cov0.shape[0]
+    num = grad.shape[0]
+    bar_a, bar_q = np.zeros((trans.shape[0], size, size)), np.zeros((trans.shape[0], size, size))
+    bar_r = np.zeros((m, m))
+    bar_m, bar_p = np.zeros(size), np.zeros((size, size))
+    new_m, scratch, pred_bar = np.zeros(size), np.zeros((size, size)), np.zeros((size, size))
+    idx = np.zeros(m, dtype=np.int64)
+    chol, s_inv, s_bar = np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m))
+    cross, gain, g_bar, c_bar = np.zeros((size, m)), np.zeros((size, m)), np.zeros((size, m)), np.zeros((size, m))
+    w, v, s_h = np.zeros(m), np.zeros(m), np.zeros((m, size))
+    for k in range(num_steps - 1, -1, -1):
+        count = 0
+        for c in range(m):
+            if not math.isnan(z[0, k, c]):
+                idx[count] = c
+                count += 1
+        if count > 0:
+            for j in range(count):  # the forward run's S_oo, factorised again
+                total = icov[k, idx[j], idx[j]]
+                for q in range(j):
+                    total -= chol[j, q] * chol[j, q]
+                chol[j, j] = math.sqrt(total)
+                for i in range(j + 1, count):
+                    acc = icov[k, idx[i], idx[j]]
+                    for q in range(j):
+                        acc -= chol[i, q] * chol[j, q]
+                    chol[i, j] = acc / chol[j, j]
+            for col in range(count):
+                for i in range(count):
+                    s_inv[col, i] = 1.0 if i == col else 0.0
+                _chol_solve(chol, np.int64(count), s_inv, col)
+            for i in range(size):  # C = P- H_o^T
+                for a in range(count):
+                    total = 0.0
+                    for j in range(size):
+                        total += p_cov[k, i, j] * h[idx[a], j]
+                    cross[i, a] = total
+            for i in range(size):  # K = C S^-1
+                for a in range(count):
+                    total = 0.0
+                    for b in range(count):
+                        total += cross[i, b] * s_inv[b, a]
+                    gain[i, a] = total
+            for a in range(count):
+                total = 0.0
+                for b in range(count):
+                    total += s_inv[a, b] * innov[k, idx[b]]
+                w[a] = total
+                total = 0.0
+                for i in range(size):
+                    total += gain[i, a] * bar_m[i]
+                v[a] = total
+            for i in range(size):  # Pb K, and Cb = mb w^T - 2 Pb K
+                for a in range(count):
+                    total = 0.0
+                    for j in range(size):
+                        total += bar_p[i, j] * gain[j, a]
+                    g_bar[i, a] = total
+                    c_bar[i, a] = bar_m[i] * w[a] - 2.0 * total
+            for a in range(count):
+                for b in range(count):
+                    total = -0.5 * s_inv[a, b] - v[a] * w[b] + 0.5 * w[a] * w[b]
+                    for i in range(size):
+                        total += gain[i, a] * g_bar[i, b]
+                    s_bar[a, b] = total
+                    bar_r[idx[a], idx[b]] += total
+            for j in range(size):
+                total = 0.0
+                for a in range(count):
+                    total += h[idx[a], j] * (w[a] - v[a])
+                bar_m[j] += total
+            for a in range(count):  # Sb H_o
+                for j in range(size):
+                    total = 0.0
+                    for b in range(count):
+                        total += s_bar[a, b] * h[idx[b], j]
+                    s_h[a, j] = total
+            for i in range(size):
+                for j in range(size):
+                    total = bar_p[i, j]
+                    for a in range(count):
+                        total += c_bar[i, a] * h[idx[a], j] + h[idx[a], i] * s_h[a, j]
+                    scratch[i, j] = total
+            for i in range(size):
+                for j in range(i + 1):
+                    mid = 0.5 * (scratch[i, j] + scratch[j, i])
+                    bar_p[i, j] = mid
+                    bar_p[j, i] = mid
+        u = gap[k]
+        if u < 0:  # no transition into step k: the moments pass through
+            continue
+        for i in range(size):
+            for j in range(size):
+                bar_q[u, i, j] += bar_p[i, j]
+                scratch[i, j] = 0.0
+        for q in range(size):  # X = Pb- A over A's non-zero columns
+            for j in range(lo[q], hi[q]):
+                a_qj = trans[u, q, j]
+                for i in range(size):
+                    scratch[i, j] += bar_p[i, q] * a_qj
+        for i in range(size):  # Ab += mb- x^T + 2 X P, on row i's profile (where dA can be non-zero)
+            for j in range(lo[i], hi[i]):
+                total = 0.0
+                for q in range(size):
+                    prev = f_cov[k - 1, q, j] if k > 0 else cov0[q, j]
+                    total += scratch[i, q] * prev
+                prev_m = f_mean[k - 1, j] if k > 0 else mean0[j]
+                bar_a[u, i, j] += bar_m[i] * prev_m + 2.0 * total
+        for j in range(size):
+            new_m[j] = 0.0
+            for l2 in range(size):
+                pred_bar[j, l2] = 0.0
+        for i in range(size):  # mb = A^T mb-, Pb = A^T X
+            for j in range(lo[i], hi[i]):
+                a_ij = trans[u, i, j]
+                new_m[j] += a_ij * bar_m[i]
+                for l2 in range(size):
+                    pred_bar[j, l2] += a_ij * scratch[i, l2]
+        for i in range(size):
+            bar_m[i] = new_m[i]
+            for j in range(i + 1):
+                mid = 0.5 * (pred_bar[i, j] + pred_bar[j, i])
+                bar_p[i, j] = mid
+                bar_p[j, i] = mid
+    for g in range(num):
+        total = 0.0
+        for i in range(size):
+            total += bar_m[i] * dmean0[g, i]
+            for j in range(size):
+                total += bar_p[i, j] * dcov0[g, i, j]
+        for a in range(m):
+            for b in range(m):
+                total += bar_r[a, b] * dr[g, a, b]
+        for u in range(trans.shape[0]):
+            for i in range(size):
+                for j in range(size):
+                    total += bar_q[u, i, j] * dproc[g, u, i, j]
+                if varies[g]:
+                    for j in range(lo[i], hi[i]):
+                        total += bar_a[u, i, j] * dtrans[g, u, i, j]
+        grad[g] += total
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _ring_gains(to_ring, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
                 r_s_full, r_chol, r_s_inv, r_ds, r_traces):  # fmt: skip
     """Copy the core's working gains into ring slot ``slot`` (``to_ring``) or back from it; the ring
@@ -629,22 +802,52 @@ def in_threads(task, count: int, threads: int) -> None:
             task(s)
 
 
+def reverse_mode(rhs: int, num: int, gap: np.ndarray, size: int) -> bool:
+    """Whether :func:`kalman_loglik` takes the gradient by reverse mode: one series (R series share the
+    forward sensitivities' covariance side, not the adjoints'), at least ADJOINT_MIN_PARAMS parameters,
+    stored moments within ADJOINT_BUDGET, and gaps that mostly change from step to step: on runs of equal
+    gaps the forward run's steady state leaves the forward sensitivities only the means to carry, which a
+    backward sweep (its adjoints depend on the data) cannot do (benchmarks/gradient_modes.py: 2-2.5 times
+    slower on a regular grid, 1.6-2.2 times faster on fr1_xyz's irregular times with 10 parameters)."""
+    steps = gap.shape[0]
+    if rhs != 1 or num < ADJOINT_MIN_PARAMS or steps * size * size > ADJOINT_BUDGET:
+        return False
+    return 2 * int(np.count_nonzero(gap[1:] == gap[:-1])) < steps
+
+
 def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, with_grad):
     """The core for a likelihood: one member (R series through one model, as :func:`_member`), no
     moments stored. mean (R, N), cov (N, N), dmean (R, P, N), dcov (P, N, N) are overwritten.
 
     Returns (failed, log_pred (R, T), grad (P,), quads (R,)); failed is 0 or k + 1 where step k's
-    innovation covariance was not positive definite; quads as :func:`_member`. Python over the
+    innovation covariance was not positive definite; quads as :func:`_member`. The gradient of one
+    series (R = 1) with at least ADJOINT_MIN_PARAMS parameters comes from the reverse mode
+    (:func:`_adjoint`, when :func:`reverse_mode` says so); otherwise from forward sensitivities,
+    which share the covariance side over R series. Python over the
     compiled recursion: a compiled wrapper was 7% faster per step here and cost one more compile of
     the recursion.
     """
     rhs, steps, m = z.shape
+    size, num = cov.shape[0], dmean.shape[1]
     logp = np.zeros((rhs, steps))
-    grad = np.zeros(dmean.shape[1])
+    grad = np.zeros(num)
     quads = np.zeros(rhs)
+    lo, hi = row_profile(trans, dtrans if with_grad else None, varies)
+    if with_grad and reverse_mode(rhs, num, gap, size):
+        mean0, cov0 = mean[0].copy(), cov.copy()
+        f_mean, p_mean = np.zeros((steps, size)), np.zeros((steps, size))
+        f_cov, p_cov = np.zeros((steps, size, size)), np.zeros((steps, size, size))
+        innov, zhat, icov = np.zeros((steps, m)), np.zeros((steps, m)), np.zeros((steps, m, m))
+        no_dmean, no_dcov, no_sens = np.zeros((rhs, 0, size)), np.zeros((0, size, size)), np.zeros((0, *trans.shape))
+        failed = _member(mean, cov, trans, proc, gap, h, r, z, no_dmean, no_dcov, no_sens, no_sens,
+                         np.zeros((0, m, m)), np.zeros(0, np.bool_), lo, hi, False, size, logp, np.zeros(0), quads,
+                         f_mean, f_cov, p_mean, p_cov, innov, icov, zhat)  # fmt: skip
+        if failed == 0:
+            _adjoint(mean0, cov0, trans, proc, gap, h, z, dmean[0], dcov, dtrans, dproc, dr, varies, lo, hi, f_mean,
+                     f_cov, p_cov, innov, icov, grad)  # fmt: skip
+        return failed, logp, grad, quads
     none2, none3 = np.zeros((0, 0)), np.zeros((0, 0, 0))
     none_m2, none_m3 = np.zeros((0, m)), np.zeros((0, m, m))
-    lo, hi = row_profile(trans, dtrans if with_grad else None, varies)
     failed = _member(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dproc, dr, varies, lo, hi,
                      bool(with_grad), 0, logp, grad, quads, none2, none3, none2, none3, none_m2, none_m3,
                      none_m2)  # fmt: skip
