@@ -61,7 +61,8 @@ def main() -> None:
         times = np.cumsum(rng.uniform(0.05, 0.15, 100_000)) if grid == "irregular" else 0.1 * np.arange(100_000)
         for name, params in (("matern32+white", [1.3, 1.7, 0.02]), ("sho+white", [1.0, 2.0, 3.0, 0.02])):
             fam = family(name)
-            values = gpnoise.simulate.noise(fam.kernel(dict(zip(fam.param_names, params))), times, 1, rng=rng)
+            kernel = fam.kernel(dict(zip(fam.param_names, params, strict=True)))
+            values = gpnoise.simulate.noise(kernel, times, 1, rng=rng)
             cases.append((f"T=1e5 {grid} {name}", fam, np.array(params), times, values))
     print(f"{'case':44s} {'params':>6s} {'value ms':>9s} {'fwd ms':>8s} {'rev ms':>8s} {'fwd/val':>7s} "
           f"{'rev/val':>7s} {'fwd/rev':>7s} picked")  # fmt: skip
