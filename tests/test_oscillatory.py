@@ -268,3 +268,22 @@ def test_bad_oscillatory_input_is_refused():
         family("matern32*cosine").kernel({"variance": 1.0, "lengthscale": 1.0, "period": 0.0})
     with pytest.raises(InputError, match="unknown kernel family"):
         family("sho*cosine")
+
+
+@pytest.mark.parametrize("w0, quality", [(1.0, 0.3), (2.0, 0.5), (2.0, 0.5000001), (0.7, 2.0), (5.0, 30.0),
+                                         (1.0, 2**-0.5), (3.0, 0.05)])  # fmt: skip
+def test_sho_w0_derivative_by_time_rescaling_equals_a_complex_step(w0, quality):
+    """dA/dw0 and dQ/dw0 come from A and Q themselves (the SHO in units of 1 / w0); a complex step
+    through the closed form is the reference, from overdamped to ringing and at critical damping."""
+    from gpnoise.kernels.state_space import SHO_SERIES_TERMS, discretise_sho, sho_unit_step
+
+    gaps = np.array([1e-6, 1e-3, 0.03, 0.3, 1.0, 3.0, 10.0, 100.0])
+    size = gaps.size
+    a, q, da, dq = np.zeros((size, 2, 2)), np.zeros((size, 2, 2)), np.zeros((3, size, 2, 2)), np.zeros((3, size, 2, 2))
+    discretise_sho(1.3, w0, quality, gaps, a, q, da, dq, True)
+    trans, proc = np.empty((2, 2), complex), np.empty((2, 2), complex)
+    for u, dt in enumerate(gaps):
+        sho_unit_step(w0 + 1e-20j * w0, quality + 0j, dt, trans, proc, np.empty(SHO_SERIES_TERMS + 1, complex))
+        ref_a, ref_q = trans.imag / (1e-20 * w0), 1.3 * proc.imag / (1e-20 * w0)
+        np.testing.assert_allclose(da[1, u], ref_a, rtol=0, atol=1e-12 * np.abs(ref_a).max(), err_msg=str(dt))
+        np.testing.assert_allclose(dq[1, u], ref_q, rtol=0, atol=1e-12 * np.abs(ref_q).max(), err_msg=str(dt))

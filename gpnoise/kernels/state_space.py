@@ -697,8 +697,9 @@ def sho_unit_step(w0, quality, dt, trans, proc, moments):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, with_grad):
-    """The SHO's A, Q per gap with derivatives in (variance, w0, Q) by complex steps of 1e-20 relative
-    (exact to rounding: no difference is taken). Shapes as :func:`discretise_series` (P = 3)."""
+    """The SHO's A, Q per gap with derivatives in (variance, w0, Q): Q's by a complex step of 1e-20
+    relative (exact to rounding: no difference is taken), w0's from the same A and Q by the time
+    rescaling (below), so one complex evaluation a gap. Shapes as :func:`discretise_series` (P = 3)."""
     if not with_grad:  # the same closed form in real arithmetic
         real_trans, real_proc = np.empty((2, 2)), np.empty((2, 2))
         real_moments = np.empty(SHO_SERIES_TERMS + 1)
@@ -711,22 +712,33 @@ def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, wi
     trans = np.empty((2, 2), dtype=np.complex128)
     proc = np.empty((2, 2), dtype=np.complex128)
     moments = np.empty(SHO_SERIES_TERMS + 1, dtype=np.complex128)
+    a, qn, move = np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2))
+    diffusion = 2.0 * w0**3 / quality  # W[1, 1] / variance
     for u in range(gaps.shape[0]):
         dt = gaps[u]
-        sho_unit_step(w0 + 1j * step * w0, quality + 0j, dt, trans, proc, moments)
-        for i in range(2):
-            for j in range(2):
-                a_out[u, i, j] = trans[i, j].real
-                q_out[u, i, j] = variance * proc[i, j].real
-                da_out[0, u, i, j] = 0.0
-                dq_out[0, u, i, j] = proc[i, j].real
-                da_out[1, u, i, j] = trans[i, j].imag / (step * w0)
-                dq_out[1, u, i, j] = variance * proc[i, j].imag / (step * w0)
         sho_unit_step(w0 + 0j, quality + 1j * step * quality, dt, trans, proc, moments)
         for i in range(2):
             for j in range(2):
+                a[i, j], qn[i, j] = trans[i, j].real, proc[i, j].real
+                a_out[u, i, j] = a[i, j]
+                q_out[u, i, j] = variance * qn[i, j]
+                da_out[0, u, i, j] = 0.0
+                dq_out[0, u, i, j] = qn[i, j]
                 da_out[2, u, i, j] = trans[i, j].imag / (step * quality)
                 dq_out[2, u, i, j] = variance * proc[i, j].imag / (step * quality)
+        # w0 by the time rescaling x = T y, T = diag(1, w0), y a unit-frequency SHO in u = w0 t:
+        # A = T A_1(w0 dt) T^-1 and Q = variance T Q_1(w0 dt) T give, with E = diag(0, 1 / w0),
+        # dA/dw0 = E A - A E + (dt / w0) F A and dQ/dw0 = E Q + Q E + (dt / w0) A W A^T (dQ_1/du = A_1 W_1 A_1^T).
+        rate = dt / w0
+        for j in range(2):  # F A, F = [[0, 1], [-w0^2, -w0 / Q]]
+            move[0, j] = a[1, j]
+            move[1, j] = -w0 * w0 * a[0, j] - w0 / quality * a[1, j]
+        for i in range(2):
+            for j in range(2):
+                da = rate * move[i, j] + ((a[i, j] if i == 1 else 0.0) - (a[i, j] if j == 1 else 0.0)) / w0
+                dq = rate * diffusion * a[i, 1] * a[j, 1] + qn[i, j] * ((i == 1) + (j == 1)) / w0
+                da_out[1, u, i, j] = da
+                dq_out[1, u, i, j] = variance * dq
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
