@@ -10,7 +10,8 @@ take the same arguments as this one's.
 
 Workloads, one thread: ``filter_draws``'s core (500 draws x 1000 steps, constant velocity +
 Matern-3/2 + white, moments stored), the public likelihood at T = 100,000 irregular times, and the
-fitting path's value + gradient on the same series.
+fitting path's value + gradient on the same series. The order alternates (new first, then old first):
+with new always first, this checkout against its own revision printed 0.93-0.94x on the likelihoods.
 
     NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 uv run --extra test python benchmarks/core_ab.py REV [REPEATS]
 """
@@ -83,9 +84,10 @@ def main() -> None:
             if not np.allclose(values[0], values[1], rtol=1e-9, atol=0.0):
                 sys.exit("the two cores disagree")
         seconds = {(name, label): [] for name in tasks for label in ("new", "old")}
-        for _ in range(repeats):
+        for repeat in range(repeats):
             for name, task in tasks.items():
-                for label, core in (("new", new), ("old", old)):
+                pair = (("new", new), ("old", old))
+                for label, core in pair if repeat % 2 == 0 else pair[::-1]:  # ABBA: neither always goes first
                     kalman._member = core
                     start = time.perf_counter()
                     task()
