@@ -468,9 +468,9 @@ def _adjoint(mean0, cov0, trans, proc, gap, h, z, dmean0, dcov0, dtrans, dproc, 
     a forward run without sensitivities stored (keep = N), in one backward sweep whatever P.
 
     The forward sensitivities cost O(P) covariance recursions; this costs about two, then a contraction
-    with the model's derivatives per distinct gap (Giles 2008, "An extended collection of matrix derivative
-    results for forward and reverse mode AD"; the Kalman filter's adjoint as in Sarkka & Svensson 2023,
-    "Bayesian filtering and smoothing", 2nd ed., sec. 16.3). Per step, with C = P- H_o^T, K = C S^-1,
+    with the model's derivatives per distinct gap (the matrix adjoints as in Giles 2008, "An extended
+    collection of matrix derivative results for forward and reverse mode algorithmic differentiation"),
+    derived here step by step and tested against the forward sensitivities. Per step, with C = P- H_o^T, K = C S^-1,
     w = S^-1 r and the adjoints mb, Pb of the filtered mean and covariance (zero after the last step):
 
         v = K^T mb,   Sb = -S^-1 / 2 - v w^T + K^T Pb K + w w^T / 2,   Cb = mb w^T - 2 Pb K,
