@@ -462,7 +462,7 @@ def _member(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _adjoint(mean0, cov0, trans, proc, gap, h, z, dmean0, dcov0, dtrans, dproc, dr, varies, lo, hi, f_mean, f_cov,
+def _adjoint(mean0, cov0, trans, gap, h, z, dmean0, dcov0, dtrans, dproc, dr, varies, lo, hi, f_mean, f_cov,
              p_cov, innov, icov, grad):  # fmt: skip
     """Reverse mode of :func:`_member` for one series: grad (P,) += d log p(z) / d theta, from the moments
     a forward run without sensitivities stored (keep = N), in one backward sweep whatever P.
@@ -843,7 +843,7 @@ def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dpr
                          np.zeros((0, m, m)), np.zeros(0, np.bool_), lo, hi, False, size, logp, np.zeros(0), quads,
                          f_mean, f_cov, p_mean, p_cov, innov, icov, zhat)  # fmt: skip
         if failed == 0:
-            _adjoint(mean0, cov0, trans, proc, gap, h, z, dmean[0], dcov, dtrans, dproc, dr, varies, lo, hi, f_mean,
+            _adjoint(mean0, cov0, trans, gap, h, z, dmean[0], dcov, dtrans, dproc, dr, varies, lo, hi, f_mean,
                      f_cov, p_cov, innov, icov, grad)  # fmt: skip
         return failed, logp, grad, quads
     none2, none3 = np.zeros((0, 0)), np.zeros((0, 0, 0))
