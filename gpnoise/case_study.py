@@ -407,14 +407,13 @@ def format_comparison(table, psis: bool = True) -> str:
     observations have a Pareto k above the threshold: their LOO estimate is unreliable; an ML-II table
     carries the column, all False, only to match ArviZ's layout). A family fitted through an
     approximate state-space form says so beside its name."""
-    from gpnoise.kernels.families import COREGIONAL_PREFIX, SCALED_PREFIX, family
+    from gpnoise.kernels.families import approximation_of
 
     diagnosed = psis and "diag_elpd" in table.columns
     lines = ["| kernel | elpd | elpd_diff | dse | weight |" + (" PSIS diagnostic |" if diagnosed else ""),
              "|---|---:|---:|---:|---:|" + ("---|" if diagnosed else "")]  # fmt: skip
     for name, row in table.iterrows():
-        base = str(name).removeprefix(SCALED_PREFIX).removeprefix(COREGIONAL_PREFIX)  # the same form on each axis
-        approximation = family(base).approximation
+        approximation = approximation_of(name)
         label = f"{name} (approximation: {approximation})" if approximation else name
         line = f"| {label} | {row['elpd']:.1f} | {row['elpd_diff']:.1f} | {row['dse']:.1f} | {row['weight']:.3f} |"
         if diagnosed:

@@ -57,7 +57,8 @@ REAL_FAMILIES = ("white", "exponential", "matern32", "matern52", "sho", "exponen
 CHECK_FAMILIES = ("exponential+white", "matern32+white", "sho+white", "exponential*cosine+white",
                   "matern32*cosine+white", "scaled:exponential+white", "scaled:sho+white",
                   "scaled:exponential*cosine+white", "icm:exponential+white",
-                  "icm:exponential*cosine+white")  # fmt: skip
+                  "icm:exponential*cosine+white", "lmc:exponential+exponential+white",
+                  "lmc:exponential+sho+white")  # fmt: skip
 
 
 class Stages:
@@ -228,7 +229,9 @@ def _checks_section(data, num_draws: int) -> str:
         f"The error's ACF dips below zero, deepest at {' / '.join(f'{s:.2f}' for s in dip_s)} s (x / y / z), which "
         "no Matern can do; the SHO and the Matern x cosine kernels can. Its scale differs by axis too (rms "
         f"{' / '.join(f'{r:.1f}' for r in rms_mm)} mm), which the "
-        "scaled models (\"scaled:\": one variance and white variance per axis, the shape shared) follow. "
+        "scaled models (\"scaled:\": one variance and white variance per axis, the shape shared) follow; the "
+        "coregionalised ones correlate the axes too (\"icm:\": one covariance B across the axes; \"lmc:\": two "
+        "latent kernels, each with its own B_q). "
         "Each family below is fitted by ML-II on the whole series (log p, and per "
         f"observed value), checked by the plug-in predictive ACF check over 80 lags ({num_draws} simulated "
         "series; p near 0 rejects), and used by the exact filter on the held-out half (noise fitted on the first).",

@@ -134,7 +134,8 @@ def _numba_family_loglik(op, node=None, **kwargs):
             warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
             return generate_fallback_impl(op, node, **kwargs)
     fam = op.family
-    nugget, motion, index = fam.nugget, fam.motion, fam.axis_index()
+    nugget, motion = fam.nugget, fam.motion
+    index = None if fam.coregional else fam.axis_index()  # the coregionalised model filters its axes jointly
     scaling = scaling_for(fam, op.times, op.values)  # the same units as family_log_likelihood
     factors, offset = scaling.factors(fam), scaling.log_offset
     if fam.coregional:
@@ -144,7 +145,7 @@ def _numba_family_loglik(op, node=None, **kwargs):
 
     def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
         if fam.coregional:  # the joint filter over the axes
-            total, grad, _ = icm_loglik(code, nugget, params / factors, fam.axes, gaps, gap, z, True)
+            total, grad, _ = icm_loglik(fam.codes, nugget, params / factors, fam.axes, gaps, gap, z, True)
         else:
             total, grad, _ = family_loglik_axes(code, nugget, params / factors, index, gaps, gap, z, True, motion,
                                                 MOTION_PRIOR_VAR)  # fmt: skip

@@ -9,7 +9,7 @@ import numpy as np
 from gpnoise._arrays import as_float_array
 from gpnoise.errors import InputError
 from gpnoise.filters.exact import cholesky_with_jitter
-from gpnoise.kernels import Coregional, Kernel
+from gpnoise.kernels import LMC, Coregional, Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system, per_step
 from gpnoise.validation import check_integer, check_kernels, check_rng, check_times
 
@@ -69,7 +69,8 @@ def noise(kernel: Kernel, t: np.ndarray, axes: int = 1, rng: np.random.Generator
 
 
 def coregional_noise(model: Coregional, t: np.ndarray, rng: np.random.Generator | int | None = None) -> np.ndarray:
-    """Draw an m-axis noise series with covariance B k(tau) + diag(white) delta(tau) at times t.
+    """Draw an m-axis noise series with covariance B k(tau) + diag(white) delta(tau) at times t (of an
+    :class:`gpnoise.kernels.LMC`, the sum of its terms' independent draws).
 
     v_t = R s_t + sqrt(white) e_t with R R^T = B and s m independent unit-variance copies of k
     (:func:`noise`), so cov(v_t, v_u) = R k(t - u) I R^T = B k(t - u): exact, and O(T m^2) when k
@@ -79,8 +80,11 @@ def coregional_noise(model: Coregional, t: np.ndarray, rng: np.random.Generator 
     -------
     ndarray, shape (T, m)
     """
+    if isinstance(model, LMC):  # independent latent terms: their draws add
+        rng = check_rng(rng)
+        return sum(coregional_noise(term, t, rng) for term in model.terms)
     if not isinstance(model, Coregional):
-        raise InputError(f"model: expected a gpnoise Coregional, got {model!r}")
+        raise InputError(f"model: expected a gpnoise Coregional or LMC, got {model!r}")
     rng = check_rng(rng)
     copies = noise(model.kernel, t, model.axes, rng)
     return copies @ _psd_sqrt(model.B).T + np.sqrt(model.white) * rng.standard_normal(copies.shape)

@@ -50,15 +50,17 @@ def check_times(t: object, num_steps: int) -> np.ndarray:
 
 def check_kernels(noise: object, measurement_dim: int) -> list[Kernel]:
     """One kernel per measurement axis: a single kernel is shared (independent draws per axis); a
-    :class:`gpnoise.kernels.Coregional` covers every axis at once (a list of that one)."""
-    from gpnoise.kernels.coregional import Coregional
+    :class:`gpnoise.kernels.Coregional` or :class:`gpnoise.kernels.LMC` covers every axis at once (a list of
+    that one)."""
+    from gpnoise.kernels.coregional import LMC, Coregional
 
     if isinstance(noise, Kernel):
         return [noise] * measurement_dim
-    if isinstance(noise, Coregional):
+    if isinstance(noise, (Coregional, LMC)):
         if noise.axes != measurement_dim:
             raise InputError(
-                f"noise: the Coregional noise has {noise.axes} axes; the measurements have {measurement_dim}"
+                f"noise: the {type(noise).__name__} noise has {noise.axes} axes; the measurements have "
+                f"{measurement_dim}"
             )
         return [noise]
     if isinstance(noise, Sequence) and not isinstance(noise, str):

@@ -21,6 +21,9 @@ def test_readme_python_blocks_run():
     assert namespace["ringing"].log_likelihood > namespace["damped"].log_likelihood + 100  # "hundreds of nats"
     assert {"variance_0", "variance_1", "lengthscale"} <= set(namespace["per_axis"].params)
     np.testing.assert_allclose(namespace["icm_b"], namespace["b"], rtol=0.3)  # 400 points recover B
+    assert namespace["lmc"].kernel.axes == 2 and len(namespace["lmc"].kernel.terms) == 2
+    assert namespace["lmc"].log_likelihood > namespace["one_kernel"].log_likelihood + 20
+    assert abs(namespace["lmc"].params["k1_w0"] / 8.0 - 1.0) < 0.15  # the simulated ringing, not an alias
     assert namespace["form"].approximation.order == 9 and namespace["form"].approximation.error <= 1e-4
     assert (
         namespace["seasonal"].approximation.error <= 1e-2 and "resonators" in namespace["seasonal"].approximation.method

@@ -96,10 +96,10 @@ def series_classes(times: np.ndarray) -> StepClasses:
 
 
 def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
-    """The exact discretisation of a kernel's state-space form (S = 1); a Coregional's joint block."""
-    from gpnoise.kernels.coregional import Coregional
+    """The exact discretisation of a kernel's state-space form (S = 1); a Coregional's or LMC's joint block."""
+    from gpnoise.kernels.coregional import LMC, Coregional
 
-    if isinstance(kernel, Coregional):
+    if isinstance(kernel, (Coregional, LMC)):
         return coregional_noise(kernel, classes)
     form = kernel.state_space()
     transition, process_cov = form.transition(classes.gaps)
@@ -115,7 +115,26 @@ def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
 def coregional_noise(noise, classes: StepClasses) -> NoiseBlock:
     """The joint noise block of m correlated axes (:class:`gpnoise.kernels.Coregional`, S = 1): in the
     state (L (x) I) s, A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1, observation I (x) h (m, m d),
-    white_variance the measurement covariance (1, m, m) = B w + diag(white), w the kernel's white part."""
+    white_variance the measurement covariance (1, m, m) = B w + diag(white), w the kernel's white part.
+    An :class:`gpnoise.kernels.LMC` stacks its terms' blocks: A, Q, P_inf block diagonal, the
+    observations side by side (m, sum_q m d_q), the white covariances summed."""
+    if len(noise.terms) > 1:
+        parts = [coregional_noise(term, classes) for term in noise.terms]
+        size = sum(part.observation.shape[1] for part in parts)
+        unique = classes.gaps.size
+        transition, process_cov = np.zeros((2, 1, unique, size, size))
+        initial = np.zeros((1, size, size))
+        start = 0
+        for part in parts:
+            block = slice(start, start + part.observation.shape[1])
+            transition[0, :, block, block] = part.transition[0]
+            process_cov[0, :, block, block] = part.process_cov[0]
+            initial[0, block, block] = part.initial_cov[0]
+            start = block.stop
+        observation = np.hstack([part.observation for part in parts])
+        white = sum(part.white_variance for part in parts)
+        return NoiseBlock(transition, process_cov, initial, observation, white)
+    noise = noise.terms[0]
     form = noise.kernel.state_space()
     a1, q1 = form.transition(classes.gaps)
     eye = np.eye(noise.axes)

@@ -529,10 +529,10 @@ def _coregional_log_likelihood(fam: Family, params: np.ndarray, times, values, w
     """The coregionalised family (its own units): total and gradient from the joint filter, log_pred
     (T, m) the sequential conditionals log p(v_{t,a} | v_{t,<a}, v_<t) (:func:`icm_pointwise`)."""
     gaps, gap, z = coregional_inputs(times, values)
-    pointwise = icm_pointwise(fam.code, fam.nugget, params[None], fam.axes, gaps, gap, z)[0]
+    pointwise = icm_pointwise(fam.codes, fam.nugget, params[None], fam.axes, gaps, gap, z)[0]
     grad = np.zeros(params.size)
     if with_grad:
-        total, grad, _ = icm_loglik(fam.code, fam.nugget, params, fam.axes, gaps, gap, z, True)
+        total, grad, _ = icm_loglik(fam.codes, fam.nugget, params, fam.axes, gaps, gap, z, True)
     else:
         total = float(pointwise.sum())
     if not np.isfinite(total):

@@ -24,7 +24,7 @@ from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_
 from gpnoise.fit.optimise import lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.approximations import periodic_gamma_max
-from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, root_name
+from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, latent_of, root_name
 from gpnoise.kernels.state_space import DEFAULT_TOL, PERIODIC_HARMONICS
 from gpnoise.series import acf
 
@@ -146,8 +146,11 @@ def per_name(fam: Family, shared: dict, values: np.ndarray) -> np.ndarray:
     odds = sample_cpc_odds(values) if fam.coregional else {}
     out = []
     for name in fam.param_names:
-        axis = axis_of(name)
-        value = odds[name] if name in odds else shared[root_name(name)]
+        axis, root, latent = axis_of(name), root_name(name), latent_of(name)
+        own = name.partition("_")[2] if latent is not None else name
+        value = odds[own] if own in odds else shared[root]
+        if latent is not None:  # an LMC: the latents share the variance, their timescales a decade apart
+            value *= {"variance": 1.0 / len(fam.latents), "lengthscale": 10.0**latent}.get(root, 1.0)
         out.append(value * (ratios[axis] if axis is not None else 1.0))
     return np.array(out)
 
@@ -212,6 +215,8 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
     return [(math.log(ranges[root_name(n)][0]), math.log(ranges[root_name(n)][1])) for n in fam.param_names]
 
 
+#: The scanned starts an LMC with an oscillating latent adds to its own (the best candidates').
+LATENT_SCANS = 2
 #: A periodic family's candidate periods: the PERIOD_PEAKS highest peaks of the series' periodogram and
 #: twice each (a sharp periodic kernel's power can sit in its second harmonic), ranked by the likelihood.
 PERIOD_PEAKS = 8
@@ -242,26 +247,40 @@ def _scanned_periods(fam: Family, starts: list[np.ndarray], times: np.ndarray, v
     """The starts of a periodic family (gamma in its parameters) with their periods set to the best
     candidates (:data:`PERIOD_PEAKS`, :data:`PERIOD_GRID`) by the likelihood at the first start's other parameters. The
     likelihood has a mode near every period that fits, and the ACF's guess finds one of them
-    (periodic+white on fr1_xyz: the white limit, 8105 nats, from it alone)."""
+    (periodic+white on fr1_xyz: the white limit, 8105 nats, from it alone). An LMC's first oscillating
+    latent (its period or w0 = 2 pi / period) is scanned the same way: the pooled ACF's dip, which sets the
+    other families' start, is the sum of every latent's and need not show the oscillating one; its
+    :data:`LATENT_SCANS` best candidates are added to the starts (from the first one), not put in their place."""
     names = [root_name(name) for name in fam.param_names]
-    if "gamma" not in names or times.size < 8:
+    if times.size < 8:
         return starts
-    slot = names.index("period")
-    low = max(4.0 * float(np.median(np.diff(times))), math.exp(bounds[slot][0]))
-    high = min(float(times[-1] - times[0]), math.exp(bounds[slot][1]))
+    if "gamma" in names:
+        slot = names.index("period")
+    elif fam.latents and {"period", "w0"} & set(names):
+        slot = next(k for k, name in enumerate(names) if name in ("period", "w0"))
+    else:
+        return starts
+    frequency = names[slot] == "w0"  # scanned as periods, set as 2 pi / period
+    edges = [2.0 * math.pi / math.exp(bounds[slot][1]), 2.0 * math.pi / math.exp(bounds[slot][0])] if frequency \
+        else [math.exp(bounds[slot][0]), math.exp(bounds[slot][1])]  # fmt: skip
+    low = max(4.0 * float(np.median(np.diff(times))), edges[0])
+    high = min(float(times[-1] - times[0]), edges[1])
     peaks = _periodogram_peaks(times, values, low, high)
     grid = np.exp(np.linspace(math.log(low), math.log(high), PERIOD_GRID))
-    candidates = np.unique(np.concatenate((peaks, 2.0 * peaks[2.0 * peaks <= high], grid, [starts[0][slot]])))
+    first = 2.0 * math.pi / starts[0][slot] if frequency else starts[0][slot]
+    candidates = np.unique(np.concatenate((peaks, 2.0 * peaks[2.0 * peaks <= high], grid, [first])))
+    if frequency:
+        candidates = 2.0 * math.pi / candidates
     scores = []
     for period in candidates:
         point = starts[0].copy()
         point[slot] = period
         total = family_log_likelihood(fam, point, times, values, with_grad=False)[0]
         scores.append(total if np.isfinite(total) else -np.inf)
-    out = [start.copy() for start in starts]
+    out = [start.copy() for start in (starts if not fam.latents else starts[:1] * LATENT_SCANS)]
     for start, k in zip(out, np.argsort(scores)[::-1], strict=False):
         start[slot] = candidates[k]
-    return out
+    return out if not fam.latents else [*starts, *out]  # the LMC keeps its ACF starts beside the scan's
 
 
 def fit_ml2(

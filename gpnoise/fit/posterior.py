@@ -33,7 +33,7 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
 )
-from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, root_name
+from gpnoise.kernels.families import CPC_ROOT, LATENT_ROOT, Family, axis_of, family, root_name
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -102,7 +102,8 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         for name, (mu, sigma) in prior_settings(fam, values, times).items()
     }
     if fam.coregional:
-        priors.update(lkj_priors(fam.axes))
+        for latent in range(len(fam.latents)) if fam.latents else (None,):
+            priors.update(lkj_priors(fam.axes, prefix="" if latent is None else f"{LATENT_ROOT}{latent}_"))
     return priors
 
 
@@ -110,10 +111,11 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
 LKJ_ETA = 2.0
 
 
-def lkj_priors(m: int, eta: float = LKJ_ETA) -> dict[str, PriorFactory]:
+def lkj_priors(m: int, eta: float = LKJ_ETA, prefix: str = "") -> dict[str, PriorFactory]:
     """An LKJ(eta) prior on the correlation matrix, through its canonical partial correlations: z_ij
     (level j + 1 of the vine) has (z + 1) / 2 ~ Beta(b, b) with b = eta + (m - 2 - j) / 2, independent
-    (Lewandowski, Kurowicka & Joe 2009, sec. 3.2), so the odds x = (1 + z) / (1 - z) = u / (1 - u), u ~ Beta."""
+    (Lewandowski, Kurowicka & Joe 2009, sec. 3.2), so the odds x = (1 + z) / (1 - z) = u / (1 - u), u ~ Beta.
+    ``prefix`` names an LMC latent's parameters ("k1_"): each latent's B_q gets its own LKJ prior."""
     out = {}
     for i in range(1, m):
         for j in range(i):
@@ -123,7 +125,7 @@ def lkj_priors(m: int, eta: float = LKJ_ETA) -> dict[str, PriorFactory]:
                 u = pm.Beta(f"{label}_beta", alpha=shape, beta=shape)
                 return pm.Deterministic(label, u / (1.0 - u))
 
-            out[f"{CPC_ROOT}_{i}_{j}"] = factory
+            out[f"{prefix}{CPC_ROOT}_{i}_{j}"] = factory
     return out
 
 
@@ -202,7 +204,7 @@ def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray],
         scaling = scaling_for(fam, times, values)
         flat = np.ascontiguousarray(flat / scaling.factors(fam))
         gaps, gap, z = coregional_inputs(scaling.times, scaling.values)
-        out = icm_pointwise(fam.code, fam.nugget, flat, fam.axes, gaps, gap, z)
+        out = icm_pointwise(fam.codes, fam.nugget, flat, fam.axes, gaps, gap, z)
         out = np.where(scaling.observed, out - math.log(scaling.value_scale), 0.0)
     elif fam.is_state_space:  # each draw one compiled call, in the series' own units
         scaling = scaling_for(fam, times, values)

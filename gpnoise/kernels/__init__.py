@@ -7,7 +7,7 @@ True
 """
 
 from gpnoise.kernels.base import Kernel, Product, Scaled, Sum
-from gpnoise.kernels.coregional import Coregional
+from gpnoise.kernels.coregional import LMC, Coregional
 from gpnoise.kernels.state_space import StateSpaceForm
 from gpnoise.kernels.stationary import (
     RBF,
@@ -36,6 +36,7 @@ KERNEL_FAMILIES: dict[str, type[Kernel]] = {
 
 __all__ = [
     "KERNEL_FAMILIES",
+    "LMC",
     "RBF",
     "SHO",
     "Coregional",

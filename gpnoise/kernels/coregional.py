@@ -6,6 +6,11 @@ v = (L (x) h) s for m independent copies s of the kernel's state; in the state (
 model is A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1, H = I (x) h (Alvarez, Rosasco &
 Lawrence 2012, "Kernels for vector-valued functions", sec. 4.1; its state-space form by stacking,
 Sarkka & Solin 2019, ch. 12).
+
+The linear model of coregionalisation (LMC, the same paper, sec. 4.2) sums such terms with their own
+kernels: K(tau) = sum_q B_q k_q(tau) + diag(white) delta(tau), v = sum_q (L_q (x) h_q) s_q for
+independent latent states s_q; its state stacks the terms' states (``Coregional(k1, B1) + Coregional(k2,
+B2)``), so the axes may share a slow and a fast (or an oscillating) component in different proportions.
 """
 
 from __future__ import annotations
@@ -78,5 +83,72 @@ class Coregional:
         t = np.asarray(t, dtype=float).ravel()
         return np.kron(self.kernel.gram(t), self.B) + np.kron(np.eye(t.size), np.diag(self.white))
 
+    @property
+    def terms(self) -> tuple[Coregional, ...]:
+        """The model as a sum of ICM terms (this one)."""
+        return (self,)
+
+    def __add__(self, other: Coregional | LMC) -> LMC:
+        if not isinstance(other, (Coregional, LMC)):
+            return NotImplemented
+        return LMC((*self.terms, *other.terms))
+
     def __repr__(self) -> str:
-        return f"Coregional({self.kernel!r}, B={np.array2string(self.B, precision=3)}, white={self.white})"
+        b = np.array2string(self.B, precision=3, max_line_width=10**6)  # one line
+        return f"Coregional({self.kernel!r}, B={b}, white={self.white})"
+
+
+@dataclass(frozen=True, eq=False)
+class LMC:
+    """m axes of noise with covariance sum_q B_q k_q(tau) + diag(white) delta(tau), for ``gpnoise.filter``:
+    the linear model of coregionalisation, a sum of :class:`Coregional` terms (``term1 + term2``).
+
+    Attributes
+    ----------
+    terms : tuple of Coregional
+        The latent components, each with its own kernel k_q and covariance B_q (m, m) across the axes;
+        their white variances add.
+    """
+
+    terms: tuple[Coregional, ...]
+
+    def __post_init__(self) -> None:
+        terms = tuple(self.terms) if isinstance(self.terms, (list, tuple)) else (self.terms,)
+        if not terms or not all(isinstance(term, Coregional) for term in terms):
+            kinds = ", ".join(type(term).__name__ for term in terms) or "none"
+            raise InputError(f"LMC: terms must be one or more gpnoise Coregional terms, got {kinds}")
+        if len({term.axes for term in terms}) > 1:
+            axes = ", ".join(str(term.axes) for term in terms)
+            raise InputError(f"LMC: every term must cover the same axes; got terms of {axes} axes")
+        object.__setattr__(self, "terms", terms)
+
+    @property
+    def axes(self) -> int:
+        """m, the number of axes."""
+        return self.terms[0].axes
+
+    @property
+    def white(self) -> np.ndarray:
+        """(m,) the independent white variances of the terms, summed."""
+        return read_only(np.sum([term.white for term in self.terms], axis=0))
+
+    def split_white(self) -> tuple[float, LMC]:
+        """(the smallest white variance of an axis, the model): whether every axis has a white part."""
+        diagonal = sum(term.white + term.kernel.split_white()[0] * np.diag(term.B) for term in self.terms)
+        return float(np.min(diagonal)), self
+
+    def __add__(self, other: Coregional | LMC) -> LMC:
+        if not isinstance(other, (Coregional, LMC)):
+            return NotImplemented
+        return LMC((*self.terms, *other.terms))
+
+    def __call__(self, tau) -> np.ndarray:
+        """K(tau), shape (*tau.shape, m, m)."""
+        return sum(term(tau) for term in self.terms)
+
+    def gram(self, t: np.ndarray) -> np.ndarray:
+        """The (T m) x (T m) covariance of v.ravel() (time-major: index t m + a) at times t."""
+        return sum(term.gram(t) for term in self.terms)
+
+    def __repr__(self) -> str:
+        return " + ".join(repr(term) for term in self.terms)

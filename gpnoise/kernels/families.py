@@ -9,7 +9,9 @@ The RBF, periodic and quasi-periodic families' O(T) likelihoods are approximatio
 ``gamma`` (the periodic kernel exp(-gamma sin^2(pi tau / period)); MacKay's lengthscale is
 sqrt(2 / gamma)), ``w0`` and ``Q`` (the SHO's
 undamped angular frequency and quality factor, as in celerite2; its S0 = variance / (w0 Q)), and
-``white_variance`` (the nugget); the "white" family has only ``variance``.
+``white_variance`` (the nugget); the "white" family has only ``variance``. Prefixes: "scaled:" (per-axis
+variances), "icm:" (axes correlated through one B) and "lmc:<base>+<base>" (several latent kernels, each
+with its own B_q; see :func:`family`).
 """
 
 from __future__ import annotations
@@ -125,9 +127,12 @@ class Family:
     name : str
         The canonical name, e.g. "matern32+white".
     base : str or None
-        Base kernel name; None for pure white noise.
+        Base kernel name; None for pure white noise (the first latent kernel of an LMC).
     nugget : bool
         Whether a White term is added.
+    latents : tuple of str
+        The linear model of coregionalisation's latent base kernels ("lmc:<base>+<base>[+white]"), in
+        order; empty for every other family.
     """
 
     name: str
@@ -137,12 +142,16 @@ class Family:
     axes: int = 0
     dense: bool = False
     coregional: bool = False
+    latents: tuple[str, ...] = ()
 
     @property
     def approximation(self) -> str | None:
         """How the O(T) likelihood approximates the kernel (None: exact, or the dense likelihood)."""
         if self.base is None or self.dense:
             return None
+        if self.latents:
+            labels = [f"{base}: {BASES[base].approximation}" for base in self.latents if BASES[base].approximation]
+            return "; ".join(labels) or None
         label = BASES[self.base].approximation
         return None if label is None else f"{self.base}: {label}"
 
@@ -158,6 +167,8 @@ class Family:
     def noise_names(self) -> tuple[str, ...]:
         """The noise model's hyperparameter names: with ``axes`` = m > 0 (the scaled model) the
         variances are per axis, ``variance_0 .. variance_{m-1}`` (and ``white_variance_a``)."""
+        if self.latents:
+            return self._lmc_names()
         names = []
         for name in self.base_noise_names:
             names += [f"{name}_{a}" for a in range(self.axes)] if self.axes and name in PER_AXIS else [name]
@@ -165,16 +176,41 @@ class Family:
                 names += [f"{CPC_ROOT}_{i}_{j}" for i in range(1, self.axes) for j in range(i)]
         return tuple(names)
 
-    def coregionalisation(self, params: dict) -> np.ndarray:
-        """B (m, m) of the coregionalised model: the colored part's covariance across the axes at lag 0,
-        B = D C D with D = diag(sqrt(variance_a)) and C the correlation matrix of the canonical partial
-        correlations z = (x - 1) / (x + 1) of the ``cpc_odds_i_j`` parameters x."""
+    def _lmc_names(self) -> tuple[str, ...]:
+        """k{q}_variance_a, k{q}_cpc_odds_i_j and k{q}_<shape> for each latent q, then white_variance_a."""
+        names = []
+        for q, base in enumerate(self.latents):
+            names += [f"{LATENT_ROOT}{q}_variance_{a}" for a in range(self.axes)]
+            names += [f"{LATENT_ROOT}{q}_{CPC_ROOT}_{i}_{j}" for i in range(1, self.axes) for j in range(i)]
+            names += [f"{LATENT_ROOT}{q}_{name}" for name in BASES[base].names[1:]]
+        return (*names, *([f"white_variance_{a}" for a in range(self.axes)] if self.nugget else []))
+
+    @property
+    def codes(self) -> tuple[int, ...]:
+        """The compiled models' codes of the coregionalised model's latent kernels (one for the ICM)."""
+        return tuple(BASES[base].code for base in self.latents) if self.latents else (self.code,)
+
+    def latent_params(self, params: dict, latent: int) -> dict:
+        """The parameters of latent ``latent`` of an LMC without its prefix ("k1_w0" -> "w0"); of the ICM,
+        its parameters as they are (latent 0)."""
+        if not self.latents:
+            return params
+        prefix = f"{LATENT_ROOT}{latent}_"
+        return {name.removeprefix(prefix): value for name, value in params.items() if name.startswith(prefix)}
+
+    def coregionalisation(self, params: dict, latent: int = 0) -> np.ndarray:
+        """B (m, m) of the coregionalised model (of latent ``latent`` of an LMC): the colored part's
+        covariance across the axes at lag 0, B = D C D with D = diag(sqrt(variance_a)) and C the
+        correlation matrix of the canonical partial correlations z = (x - 1) / (x + 1) of the
+        ``cpc_odds_i_j`` parameters x."""
         from gpnoise.kernels.state_space import coregionalisation
 
         if not self.coregional:
             raise InputError(f"kernel: {self.name} is not a coregionalised family")
-        names = [name for name in self.noise_names if name.startswith(("variance_", CPC_ROOT))]
-        return coregionalisation(np.array([float(params[name]) for name in names]), self.axes)[0]
+        own = self.latent_params(params, latent)
+        names = [f"variance_{a}" for a in range(self.axes)]
+        names += [f"{CPC_ROOT}_{i}_{j}" for i in range(1, self.axes) for j in range(i)]
+        return coregionalisation(np.array([float(own[name]) for name in names]), self.axes)[0]
 
     @property
     def scaled(self) -> bool:
@@ -226,13 +262,22 @@ class Family:
 
     @property
     def state_dim(self) -> int:
-        """States per axis of the noise model (0 for white or a dense family)."""
-        return code_shape(self.code)[0] if self.is_state_space else 0
+        """States per axis of the noise model (0 for white or a dense family; an LMC's latents summed)."""
+        return sum(code_shape(code)[0] for code in self.codes) if self.is_state_space else 0
 
     def covariance(self, params: dict, lags: np.ndarray, axis: int = 0) -> np.ndarray:
         """k(lag) of ``axis`` for S draws at once: params of shape (S,), lags (L,) -> (S, L), white part at lag 0."""
-        params = self.axis_params(params, axis)
         tau = np.abs(np.asarray(lags, dtype=float))[None, :]
+        if self.latents:  # axis a's marginal: sum_q B_q[a, a] rho_q
+            colored = 0.0
+            for q, name in enumerate(self.latents):
+                own = self.latent_params(params, q)
+                base = BASES[name]
+                shape = {n: own[f"variance_{axis}"] if n == "variance" else own[n] for n in base.names}
+                colored = colored + base.covariance(tau, **{n: value[:, None] for n, value in shape.items()})
+            white = params[f"white_variance_{axis}"][:, None] if self.nugget else None
+            return colored + (White.covariance(tau, white) if self.nugget else 0.0)
+        params = self.axis_params(params, axis)
         if self.base is None:
             return White.covariance(tau, params["variance"][:, None])
         base = BASES[self.base]
@@ -243,12 +288,18 @@ class Family:
         """The kernel with the given hyperparameters; for the scaled model, a list of one per axis; for
         the coregionalised one, a :class:`gpnoise.kernels.Coregional` over all axes."""
         if self.coregional:
-            from gpnoise.kernels.coregional import Coregional
+            from gpnoise.kernels.coregional import LMC, Coregional
 
-            spec = BASES[self.base]
-            unit = spec.kernel(**{name: 1.0 if name == "variance" else params[name] for name in spec.names})
+            missing = [name for name in self.noise_names if name not in params]
+            if missing:
+                raise InputError(f"params: family {self.name!r} needs {', '.join(missing)}")
             white = [params[f"white_variance_{a}"] for a in range(self.axes)] if self.nugget else None
-            return Coregional(unit, self.coregionalisation(params), white)
+            terms = []
+            for q, name in enumerate(self.latents or (self.base,)):
+                spec, own = BASES[name], self.latent_params(params, q)
+                unit = spec.kernel(**{n: 1.0 if n == "variance" else own[n] for n in spec.names})
+                terms.append(Coregional(unit, self.coregionalisation(params, q), white if q == 0 else None))
+            return LMC(tuple(terms)) if self.latents else terms[0]
         return [self.kernel(params, a) for a in range(self.axes)] if self.axes else self.kernel(params)
 
     def kernel(self, params: dict[str, float], axis: int = 0) -> Kernel:
@@ -256,6 +307,16 @@ class Family:
         missing = [name for name in self.noise_names if name not in params]
         if missing:
             raise InputError(f"params: family {self.name!r} needs {', '.join(missing)}")
+        if self.latents:  # axis a's marginal kernel: sum_q B_q[a, a] k_q
+            parts = []
+            for q, name in enumerate(self.latents):
+                spec, own = BASES[name], self.latent_params(params, q)
+                parts.append(spec.kernel(**{n: own[f"variance_{axis}"] if n == "variance" else own[n]
+                                            for n in spec.names}))  # fmt: skip
+            total = parts[0]
+            for part in parts[1:]:
+                total = total + part
+            return total + White(variance=params[f"white_variance_{axis}"]) if self.nugget else total
         params = self.axis_params(params, axis)
         if self.base is None:
             return White(variance=params["variance"])
@@ -272,10 +333,25 @@ SCALED_PREFIX = "scaled:"
 #: The coregionalised model (intrinsic coregionalisation, ICM) and its correlation parameters.
 COREGIONAL_PREFIX = "icm:"
 CPC_ROOT = "cpc_odds"
+#: The linear model of coregionalisation (LMC): latent kernels "lmc:<base>+<base>[+...][+white]", each with
+#: its own B_q; the latents' parameters carry the prefix "k<q>_" ("k0_variance_1", "k1_lengthscale").
+LMC_PREFIX = "lmc:"
+LATENT_ROOT = "k"
+#: Most latent kernels an LMC may have (each adds m(m+1)/2 + its shape parameters and m d_q states).
+MAX_LATENTS = 4
+
+
+def latent_of(name: str) -> int | None:
+    """The latent kernel of an LMC parameter ("k1_w0" -> 1); None for any other."""
+    head, sep, _ = name.partition("_")
+    return int(head[1:]) if sep and head[:1] == LATENT_ROOT and head[1:].isdigit() else None
 
 
 def root_name(name: str) -> str:
-    """A parameter's name without its axis: "variance_2" -> "variance", "cpc_odds_2_1" -> "cpc_odds"."""
+    """A parameter's name without its axis or latent: "variance_2" -> "variance", "cpc_odds_2_1" ->
+    "cpc_odds", "k1_variance_0" -> "variance"."""
+    if latent_of(name) is not None:
+        name = name.partition("_")[2]
     if name.startswith(CPC_ROOT + "_"):
         return CPC_ROOT
     head, _, tail = name.rpartition("_")
@@ -285,6 +361,7 @@ def root_name(name: str) -> str:
 def axis_of(name: str) -> int | None:
     """The axis of a scaled model's per-axis parameter ("variance_2" -> 2); None for a shared one."""
     root = root_name(name)
+    name = name.partition("_")[2] if latent_of(name) is not None else name
     return int(name.rpartition("_")[2]) if root != name and root != CPC_ROOT else None
 
 
@@ -298,7 +375,10 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
     (the default, the paper's isotropic model) shares everything. "icm:<family>" correlates the axes
     (intrinsic coregionalisation): K(tau) = B rho(tau) + diag(white_variance_a) delta(tau), B = D C D
     from ``variance_a`` and the correlation's canonical partial correlations (``cpc_odds_i_j``, see
-    :meth:`Family.coregionalisation`).
+    :meth:`Family.coregionalisation`). "lmc:<base>+<base>[+white]" (for example "lmc:exponential+sho+white")
+    is the linear model of coregionalisation, sum_q B_q rho_q(tau) + diag(white_variance_a) delta(tau):
+    2 to :data:`MAX_LATENTS` state-space latent kernels, each with its own B_q; latent q's parameters carry
+    the prefix "k<q>_" ("k0_variance_1", "k0_cpc_odds_1_0", "k1_w0").
     """
     if system is not None and system not in MOTIONS:
         raise InputError(f"system: expected one of {', '.join(MOTIONS)}, got {system!r}")
@@ -312,6 +392,8 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
             raise InputError(f"kernel: {fam.name} was built for {fam.axes} axes; the series has {dims}")
         return fam
     text = str(name).strip().lower().replace(" ", "")
+    if text.startswith(LMC_PREFIX):
+        return _lmc_family(name, text, system, dims)
     if text.startswith(COREGIONAL_PREFIX):
         if dims is None or dims < 2:
             raise InputError(f"kernel: the coregionalised model {name!r} needs a series of at least 2 axes")
@@ -349,3 +431,30 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
     if system is not None and not fam.is_state_space:
         raise InputError(f"kernel: fitting from measurements needs a state-space family; {fam.name} has none")
     return fam
+
+
+def _lmc_family(name, text: str, system: str | None, dims: int | None) -> Family:
+    """ "lmc:<base>+<base>[+...][+white]": each base a state-space colored kernel, at least two."""
+    if dims is None or dims < 2:
+        raise InputError(f"kernel: the coregionalised model {name!r} needs a series of at least 2 axes")
+    if system is not None:
+        raise InputError(f"kernel: {name!r}: coregionalised noise is fitted from noise series, not measurements")
+    parts = text.removeprefix(LMC_PREFIX).split("+")
+    nugget = parts[-1] == "white"
+    latents = [ALIASES.get(part, part) for part in (parts[:-1] if nugget else parts)]
+    wrong = [part for part in latents if part not in BASES or BASES[part].code is None]
+    if wrong or not 2 <= len(latents) <= MAX_LATENTS:
+        known = ", ".join(sorted(base for base, spec in BASES.items() if spec.code is not None))
+        raise InputError(f"kernel: {name!r}: an LMC needs 2 to {MAX_LATENTS} state-space latent kernels joined by "
+                         f"'+' (then optionally '+white'), from {known}")  # fmt: skip
+    canonical = LMC_PREFIX + "+".join(latents) + ("+white" if nugget else "")
+    return Family(canonical, latents[0], nugget, None, int(dims), False, True, tuple(latents))
+
+
+def approximation_of(name: str) -> str | None:
+    """How the O(T) likelihood of the family ``name`` approximates its kernel (:attr:`Family.approximation`),
+    whatever its prefix: the scaled and coregionalised models use the same form on each axis."""
+    text = str(name).strip().lower()
+    if text.startswith(LMC_PREFIX):
+        return family(text, dims=2).approximation
+    return family(text.removeprefix(SCALED_PREFIX).removeprefix(COREGIONAL_PREFIX)).approximation

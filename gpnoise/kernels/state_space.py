@@ -1284,23 +1284,60 @@ def coregionalisation(params, m):
     return b, db
 
 
-def icm_model(code: int, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray, with_grad: bool):
+def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray, with_grad: bool):
     """The intrinsic coregionalisation model K(tau) = B rho(tau) + diag(white) delta(tau) of m axes, with
-    sensitivities: rho the unit-variance base kernel of ``code`` (:func:`family_model`).
+    sensitivities: rho the unit-variance base kernel of ``codes`` (one code, :func:`family_model`); with
+    several codes, the linear model of coregionalisation sum_q B_q rho_q(tau) + diag(white) delta(tau).
 
-    params = (variance_0..m-1, cpc_odds (m(m-1)/2), the base's shape parameters, white_variance_0..m-1
-    when ``nugget``). With v = (L (x) h) s for m independent unit copies s of the base state and B = L L^T,
-    the state (L (x) I) s has A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1 and H = I (x) h: B enters
-    only covariances, so the core's sensitivities (no derivative of H) give the exact gradient.
-    Shapes as :func:`family_model` with N = m d states and m measurement axes.
+    params = (variance_0..m-1, cpc_odds (m(m-1)/2), the base's shape parameters) for each latent kernel,
+    then white_variance_0..m-1 when ``nugget``. With v = (L (x) h) s for m independent unit copies s of
+    the base state and B = L L^T, the state (L (x) I) s has A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x)
+    P_1 and H = I (x) h: B enters only covariances, so the core's sensitivities (no derivative of H) give
+    the exact gradient. The LMC stacks the latents' states (A, Q, P_inf block diagonal, H side by side).
+    Shapes as :func:`family_model` with N = m sum_q d_q states and m measurement axes.
     """
     params = np.ascontiguousarray(params, dtype=float)
+    codes = (int(codes),) if np.ndim(codes) == 0 else tuple(int(code) for code in codes)
     pairs = m * (m - 1) // 2
-    base = code_shape(code)[1]
-    shape = np.ones(base)
-    shape[1:] = params[m + pairs : m + pairs + base - 1]
-    unit = family_model(code, False, shape, gaps, with_grad)
-    return _coregionalised(unit, bool(nugget), params, m, gaps, bool(with_grad))
+    models, start = [], 0
+    for code in codes:
+        base = code_shape(code)[1]
+        count = m + pairs + base - 1
+        shape = np.ones(base)
+        shape[1:] = params[start + m + pairs : start + count]
+        unit = family_model(code, False, shape, gaps, with_grad)
+        own = params[start : start + count] if len(codes) > 1 else params
+        models.append(_coregionalised(unit, bool(nugget) and len(codes) == 1, own, m, gaps, bool(with_grad)))
+        start += count
+    return models[0] if len(codes) == 1 else _stacked(models, bool(nugget), params, m, bool(with_grad))
+
+
+def _stacked(models, nugget: bool, params: np.ndarray, m: int, with_grad: bool):
+    """The LMC's model from its latents' coregionalised models (each with its own parameters, in order):
+    block-diagonal A, Q, P_inf and their sensitivities, H side by side, R the trailing white variances."""
+    sizes = [model[0].shape[-1] for model in models]
+    size, num, unique = sum(sizes), params.shape[0], models[0][0].shape[1]
+    trans, proc = np.zeros((2, 1, unique, size, size))
+    dtrans, dproc = np.zeros((2, 1, num, unique if with_grad else 0, size, size))
+    h = np.zeros((1, m, size))
+    r, dr = np.zeros((1, m, m)), np.zeros((1, num, m, m))
+    p0, dp0 = np.zeros((1, size, size)), np.zeros((1, num, size, size))
+    varies = np.zeros(num, dtype=np.bool_)
+    state, first = 0, 0
+    for model, width in zip(models, sizes, strict=True):
+        block, own = slice(state, state + width), slice(first, first + model[9].shape[0])
+        trans[0, :, block, block], proc[0, :, block, block] = model[0][0], model[1][0]
+        h[0, :, block], p0[0, block, block] = model[2][0], model[4][0]
+        dp0[0, own, block, block] = model[8][0]
+        if with_grad:
+            dtrans[0, own, :, block, block], dproc[0, own, :, block, block] = model[5][0], model[6][0]
+        varies[own] = model[9]
+        state, first = block.stop, own.stop
+    if nugget:
+        for a in range(m):
+            r[0, a, a] = params[first + a]
+            dr[0, first + a, a, a] = 1.0
+    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
