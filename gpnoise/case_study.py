@@ -217,7 +217,7 @@ def model_checks(
     """
     import warnings
 
-    from gpnoise.errors import LengthscaleWarning
+    from gpnoise.errors import AliasingWarning, LengthscaleWarning
     from gpnoise.fit.checks import acf_check
     from gpnoise.fit.ml2 import fit_ml2
 
@@ -227,6 +227,7 @@ def model_checks(
     rows = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LengthscaleWarning)
+        warnings.simplefilter("ignore", AliasingWarning)  # reported beside the table (:func:`aliased_fits`)
         for name in families:
             fit = fit_ml2(series.error, series.t, name)
             check = acf_check(fit, series.error, series.t, max_lag=max_lag, num_draws=num_draws, rng=seed)
@@ -235,6 +236,17 @@ def model_checks(
                                    check.p_value,
                                    scores.rmse_mm, scores.nees, scores.coverage95))  # fmt: skip
     return rows
+
+
+def aliased_fits(rows: Sequence[ModelCheck], times: np.ndarray) -> list[str]:
+    """The fits whose oscillation is above the Nyquist frequency pi / gap of the median gap of ``times``
+    (:class:`gpnoise.errors.AliasingWarning`), each as "family param f rad/s"."""
+    from gpnoise.fit.ml2 import oscillation_frequencies
+
+    nyquist = math.pi / float(np.median(np.diff(times)))
+    return [f"{row.family} {name} {frequency:.0f} rad/s" for row in rows
+            for name, frequency in oscillation_frequencies(family(row.family, dims=3), row.params).items()
+            if frequency > nyquist]  # fmt: skip
 
 
 def correlation_trough(row: ModelCheck, max_lag_s: float = 10.0) -> float:

@@ -23,7 +23,7 @@ import numpy as np
 
 from gpnoise import diagnostics, plot, simulate
 from gpnoise._io import replace_atomically, write_atomically
-from gpnoise.errors import InputError, LengthscaleWarning
+from gpnoise.errors import AliasingWarning, InputError, LengthscaleWarning
 from gpnoise.experiments import PAPER_FILTERS, format_table, paper_example, paper_system
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.html_report import markdown_to_html
@@ -41,6 +41,9 @@ NUTS_LEFT_OUT = {
     "5 minutes more at 4 x (300 + 300)",
     "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
     "exponential's",
+    "lmc:exponential+exponential+white": "the linear model of coregionalisation (checked by ML-II below) converges "
+    "but takes 284 s at 4 x (300 + 300), 476 s with an SHO latent (benchmarks/fr1_coregional.py --nuts): a state "
+    "of 6 or 9 and 17 or 18 parameters, against the ICM's 3 and 10",
 }
 #: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind. A posterior that
 #: has not converged (r_hat >= 1.01 or bulk ESS < 400) is sampled up to RETRIES more times (not in --quick):
@@ -191,6 +194,7 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
     stage = f"real data: ML-II and NUTS fits of every family, real-noise filtering ({draws} + {draws} draws)"
     with stages(stage), warnings.catch_warnings():
         warnings.simplefilter("ignore", LengthscaleWarning)
+        warnings.simplefilter("ignore", AliasingWarning)  # the checks section names the aliased fits
         study = run_case_study(
             data,
             families=REAL_FAMILIES,
@@ -213,7 +217,7 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
 
 def _checks_section(data, num_draws: int) -> str:
     from gpnoise import data as gpnoise_data
-    from gpnoise.case_study import acf_dips, correlation_trough, format_model_checks, model_checks
+    from gpnoise.case_study import acf_dips, aliased_fits, correlation_trough, format_model_checks, model_checks
 
     rows = model_checks(data, CHECK_FAMILIES, num_draws=num_draws)
     by_name = {row.family: row for row in rows}
@@ -223,6 +227,11 @@ def _checks_section(data, num_draws: int) -> str:
     data_min, dip_s = acf_dips(series)
     troughs = [f"{row.family} {correlation_trough(row):+.3f}" for row in rows]
     rms_mm = 1e3 * np.sqrt(np.nanmean(series.error**2, axis=0))
+    aliased = aliased_fits(rows, series.t)
+    nyquist = np.pi / float(np.median(np.diff(series.t)))
+    alias_note = (f" Fits that oscillate above the Nyquist frequency of the median gap ({nyquist:.0f} rad/s), "
+                  f"told apart from their aliases only by the times' jitter: {', '.join(aliased)}."
+                  if aliased else "")  # fmt: skip
     return "\n".join([
         "### Oscillatory kernels, the ACF check and the filter's calibration (ML-II)",
         "",
@@ -240,7 +249,7 @@ def _checks_section(data, num_draws: int) -> str:
         "",
         f"Log-likelihood against exponential+white: {gains} nats. The deepest correlation each fit reaches "
         f"(its colored part, lags to 10 s): {', '.join(troughs)}; the data's ACF reaches "
-        f"{' / '.join(f'{value:+.2f}' for value in data_min)} (x / y / z, 80 lags).",
+        f"{' / '.join(f'{value:+.2f}' for value in data_min)} (x / y / z, 80 lags).{alias_note}",
         "",
     ])  # fmt: skip
 

@@ -17,6 +17,11 @@ class LengthscaleWarning(UserWarning):
     """A fitted lengthscale ran past the data span: the series looks like drift, not noise."""
 
 
+class AliasingWarning(UserWarning):
+    """A fitted oscillation is faster than the median sampling gap resolves (above pi / gap): on a nearly
+    regular grid an alias below that frequency explains the data almost as well."""
+
+
 class IdentifiabilityWarning(UserWarning):
     """The likelihood barely separates two parameters (noise against motion, fitted from measurements)."""
 

@@ -199,3 +199,30 @@ def test_bad_input_is_refused_in_one_line(make, message):
     with pytest.raises(InputError) as error:
         make()
     assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_an_oscillation_above_the_nyquist_frequency_is_flagged():
+    """On a regular grid (gap 0.05 s, Nyquist 62.8 rad/s) ML-II may pick an alias of a ringing at 8 rad/s;
+    fit_ml2 says so. The frequencies are those of the oscillating parts only (an overdamped SHO has none)."""
+    from gpnoise.errors import AliasingWarning
+    from gpnoise.fit.ml2 import _warn_if_aliased, oscillation_frequencies
+
+    fam = family("lmc:exponential+sho+white", dims=2)
+    assert oscillation_frequencies(fam, {"k0_lengthscale": 1.0, "k1_w0": 10.0, "k1_Q": 0.4}) == {}
+    ringing = oscillation_frequencies(fam, {"k0_lengthscale": 1.0, "k1_w0": 10.0, "k1_Q": 2.0})
+    assert ringing == {"k1_w0": pytest.approx(10.0 * np.sqrt(1 - 1 / 16))}
+    grid = 0.05 * np.arange(10)
+    with pytest.warns(AliasingWarning, match="k1_w0 gives an oscillation at 70"):
+        _warn_if_aliased(fam, {"k1_w0": 70.0, "k1_Q": 50.0}, grid)
+    _warn_if_aliased(fam, {"k1_w0": 60.0, "k1_Q": 50.0}, grid)  # below pi / 0.05: silent (warnings are errors)
+    assert oscillation_frequencies(family("matern32*cosine"), {"period": 0.5}) == {"period": pytest.approx(4 * np.pi)}
+    b = np.array([[2e-4, 3e-5], [3e-5, 1e-4]])
+    noise = Coregional(Exponential(1.0, 0.5), b, [1e-5, 1e-5]) + Coregional(SHO(S0=1 / 16, w0=8.0, Q=2.0), B2[:2, :2])
+    times = 0.05 * np.arange(400)
+    values = gpnoise.simulate.coregional_noise(noise, times, rng=5)
+    with pytest.warns(AliasingWarning, match="Nyquist frequency 62.8"):
+        fit = gpnoise.fit_ml2(values, times, "lmc:exponential+sho+white")
+    assert fit.params["k1_w0"] > np.pi / 0.05  # an alias of the ringing at 8 rad/s ...
+    truth = lmc_params(fam.name, [b, B2[:2, :2]], [{"lengthscale": 0.5}, {"w0": 8.0, "Q": 2.0}], [1e-5, 1e-5])
+    simulated = family_log_likelihood(fam, np.array(list(truth.values())), times, values, False)[0]
+    assert fit.log_likelihood > simulated  # ... that these regular times favour over the simulated parameters

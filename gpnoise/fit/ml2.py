@@ -19,7 +19,7 @@ from types import MappingProxyType
 import numba
 import numpy as np
 
-from gpnoise.errors import IdentifiabilityWarning, InputError, LengthscaleWarning
+from gpnoise.errors import AliasingWarning, IdentifiabilityWarning, InputError, LengthscaleWarning
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.fit.optimise import lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
@@ -390,13 +390,15 @@ def fit_ml2(
         raise InputError(f"v: no finite likelihood under {fam.name} for any starting point; check the series")
     times = original_times
     span = float(times[-1] - times[0])
-    if "lengthscale" in params and params["lengthscale"] > span:
-        warnings.warn(
-            f"fit_ml2: {fam.name} lengthscale {params['lengthscale']:.3g} exceeds the data span {span:.3g}: "
-            "the series looks like drift, not noise",
-            LengthscaleWarning,
-            stacklevel=2,
-        )
+    for name, value in params.items():
+        if root_name(name) == "lengthscale" and value > span:
+            warnings.warn(
+                f"fit_ml2: {fam.name} {name} {value:.3g} exceeds the data span {span:.3g}: "
+                "the series looks like drift, not noise",
+                LengthscaleWarning,
+                stacklevel=2,
+            )
+    _warn_if_aliased(fam, params, times)
     log_pred.flags.writeable = False
     return ML2Result(
         family=fam.label,
@@ -426,6 +428,39 @@ def laplace_log_cov(objective: Callable, log_params: np.ndarray, step: float = 1
     except np.linalg.LinAlgError:
         return None
     return np.linalg.inv(hessian)
+
+
+def oscillation_frequencies(fam: Family, params: dict) -> dict[str, float]:
+    """The angular frequency (rad per time unit) of each oscillating part of a fit, by the parameter that
+    sets it: an underdamped SHO's w0 sqrt(1 - 1 / (4 Q^2)) (Q > 1/2), a cosine's or periodic kernel's
+    2 pi / period (its fundamental)."""
+    out = {}
+    for name, value in params.items():
+        root = root_name(name)
+        if root == "period":
+            out[name] = 2.0 * math.pi / value
+        elif root == "w0":
+            quality = params[name.removesuffix("w0") + "Q"]
+            if quality > 0.5:
+                out[name] = value * math.sqrt(1.0 - 0.25 / quality**2)
+    return out
+
+
+def _warn_if_aliased(fam: Family, params: dict, times: np.ndarray) -> None:
+    """Warn (:class:`AliasingWarning`) when a fitted oscillation is above the Nyquist frequency pi / gap of
+    the median gap: only the times' jitter tells it from its aliases, so the fit may have chosen one."""
+    if times.size < 3:
+        return
+    nyquist = math.pi / float(np.median(np.diff(times)))
+    for name, frequency in oscillation_frequencies(fam, params).items():
+        if frequency > nyquist:
+            warnings.warn(
+                f"fit_ml2: {fam.name} {name} gives an oscillation at {frequency:.3g} rad per time unit, above the "
+                f"Nyquist frequency {nyquist:.3g} of the median gap: an alias below it fits these times almost "
+                "as well",
+                AliasingWarning,
+                stacklevel=3,
+            )
 
 
 def _warn_if_ridge(objective: Callable, log_params: np.ndarray, fam: Family) -> None:
