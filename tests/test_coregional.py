@@ -90,10 +90,10 @@ def test_diagonal_b_gives_back_the_independent_scaled_model_exactly():
     np.testing.assert_allclose(icm[2], independent[2], rtol=1e-9, atol=1e-12)
 
 
-def test_filter_with_coregional_noise_equals_the_dense_gaussian_conditional():
-    """A random walk in 3 axes measured through ICM noise: log p(z) and E[x_T | z] against the dense joint."""
+def assert_filter_equals_the_dense_conditional(noise) -> None:
+    """A random walk in 3 axes measured through ``noise`` (Coregional or LMC): log p(z) and E[x_T | z] of the
+    augmented filter against the dense Gaussian joint of motion and noise."""
     times = np.cumsum(np.random.default_rng(5).uniform(0.05, 0.2, 60))
-    noise = Coregional(Exponential(1.0, 0.6), B3, [1e-5, 2e-5, 5e-6])
     q, prior = 1e-4, 1e-2
     system = gpnoise.random_walk(position_var=q, dims=3, prior_var=prior)
     rng = np.random.default_rng(6)
@@ -110,6 +110,10 @@ def test_filter_with_coregional_noise_equals_the_dense_gaussian_conditional():
     last = slice(3 * 59, 3 * 60)
     mean = motion[last][:, observed] @ np.linalg.solve(gram[np.ix_(observed, observed)], y[observed])
     np.testing.assert_allclose(result.mean[-1], mean, rtol=1e-7, atol=1e-12)
+
+
+def test_filter_with_coregional_noise_equals_the_dense_gaussian_conditional():
+    assert_filter_equals_the_dense_conditional(Coregional(Exponential(1.0, 0.6), B3, [1e-5, 2e-5, 5e-6]))
 
 
 def test_filter_draws_of_the_coregionalised_family_equal_filters_with_their_coregional_noise():
@@ -157,11 +161,15 @@ def test_nuts_with_the_lkj_prior_covers_the_correlation():
 
 
 def test_simulated_coregional_noise_has_the_model_covariance():
-    """coregional_noise mixes independent copies of the base kernel: over many draws the empirical
-    (T m) x (T m) covariance matches the Gram matrix within five Monte Carlo standard errors."""
+    """coregional_noise mixes independent copies of the base kernel."""
+    assert_simulation_has_the_gram(Coregional(Exponential(1.0, 0.5) + White(0.1), B3 / 1e-4, [0.2, 0.0, 0.05]), 14)
+
+
+def assert_simulation_has_the_gram(noise, seed: int) -> None:
+    """Over many draws of ``noise`` (Coregional or LMC) the empirical (T m) x (T m) covariance matches the Gram
+    matrix within five Monte Carlo standard errors."""
     times = np.array([0.0, 0.3, 0.5, 1.2])
-    noise = Coregional(Exponential(1.0, 0.5) + White(0.1), B3 / 1e-4, [0.2, 0.0, 0.05])
-    rng = np.random.default_rng(14)
+    rng = np.random.default_rng(seed)
     count = 6000
     draws = np.stack([gpnoise.simulate.coregional_noise(noise, times, rng).ravel() for _ in range(count)])
     gram = noise.gram(times)

@@ -11,7 +11,14 @@ from gpnoise.fit.likelihood import family_log_likelihood
 from gpnoise.kernels import LMC, SHO, Coregional, Exponential, Matern32
 from gpnoise.kernels.families import family, latent_of, root_name
 from tests.conftest import family_central_differences
-from tests.test_coregional import B3, correlated_series, dense_log_likelihood, odds_of
+from tests.test_coregional import (
+    B3,
+    assert_filter_equals_the_dense_conditional,
+    assert_simulation_has_the_gram,
+    correlated_series,
+    dense_log_likelihood,
+    odds_of,
+)
 
 #: A second latent's covariance across the axes, correlated differently from B3 (which is negative in x-z).
 B2 = np.array([[1.0e-4, -4.0e-5, 2.0e-5], [-4.0e-5, 9.0e-5, 1.0e-5], [2.0e-5, 1.0e-5, 6.0e-5]])
@@ -75,25 +82,7 @@ def test_an_lmc_of_one_kernel_twice_is_the_icm_with_the_summed_b():
 
 
 def test_filter_with_lmc_noise_equals_the_dense_gaussian_conditional():
-    """A random walk in 3 axes measured through LMC noise: log p(z) and E[x_T | z] against the dense joint."""
-    times = np.cumsum(np.random.default_rng(5).uniform(0.05, 0.2, 60))
-    noise = CASES[0][-1]
-    q, prior = 1e-4, 1e-2
-    system = gpnoise.random_walk(position_var=q, dims=3, prior_var=prior)
-    rng = np.random.default_rng(6)
-    path = np.cumsum(np.sqrt(q * np.diff(times, prepend=times[0]))[:, None] * rng.normal(size=(60, 3)), axis=0)
-    z = path + correlated_series(noise, times, seed=7, missing=0.0)
-    z[10, 1] = z[30, 2] = np.nan
-    result = gpnoise.filter(system, z, times, noise=noise, method="augmented")
-    elapsed = np.minimum.outer(times, times) - times[0]
-    motion = np.kron(prior + q * elapsed, np.eye(3))  # x_0 ~ N(0, prior I), independent increments
-    gram = motion + noise.gram(times)
-    assert result.log_likelihood == pytest.approx(dense_log_likelihood(gram, z), rel=1e-9)
-    y = z.ravel()
-    observed = ~np.isnan(y)
-    last = slice(3 * 59, 3 * 60)
-    mean = motion[last][:, observed] @ np.linalg.solve(gram[np.ix_(observed, observed)], y[observed])
-    np.testing.assert_allclose(result.mean[-1], mean, rtol=1e-7, atol=1e-12)
+    assert_filter_equals_the_dense_conditional(CASES[0][-1])
 
 
 def test_filter_draws_of_the_lmc_family_equal_filters_with_their_lmc_noise():
@@ -114,18 +103,9 @@ def test_filter_draws_of_the_lmc_family_equal_filters_with_their_lmc_noise():
 
 
 def test_simulated_lmc_noise_has_the_model_covariance():
-    """The sum of the terms' independent draws: over many draws the empirical (T m) x (T m) covariance
-    matches the Gram matrix within five Monte Carlo standard errors."""
-    times = np.array([0.0, 0.3, 0.5, 1.2])
+    """The sum of the terms' independent draws."""
     noise = Coregional(Exponential(1.0, 0.2), B3 / 1e-4, [0.2, 0.0, 0.05]) + Coregional(Matern32(1.0, 3.0), B2 / 1e-4)
-    rng = np.random.default_rng(16)
-    count = 6000
-    draws = np.stack([gpnoise.simulate.coregional_noise(noise, times, rng).ravel() for _ in range(count)])
-    gram = noise.gram(times)
-    empirical = draws.T @ draws / count
-    standard_error = np.sqrt((np.outer(np.diag(gram), np.diag(gram)) + gram**2) / count)
-    assert np.max(np.abs(empirical - gram) / standard_error) < 5.0
-    assert np.max(np.abs(gram)) > 10 * np.max(standard_error)  # the check is sharp, not trivially loose
+    assert_simulation_has_the_gram(noise, 16)
 
 
 def test_ml2_separates_a_slow_and_a_fast_latent_and_beats_the_icm():
