@@ -42,7 +42,7 @@ NUTS_LEFT_OUT = {
     "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
     "exponential's",
     "lmc:exponential+exponential+white": "the linear model of coregionalisation (checked by ML-II below) converges "
-    "but takes 284 s at 4 x (300 + 300), 476 s with an SHO latent (benchmarks/fr1_coregional.py --nuts): a state "
+    "but takes 422 s at 4 x (300 + 300), 585 s with an SHO latent (benchmarks/fr1_coregional.py --nuts): a state "
     "of 6 or 9 and 17 or 18 parameters, against the ICM's 3 and 10",
 }
 #: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind. A posterior that
