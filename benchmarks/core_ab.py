@@ -5,8 +5,9 @@ On a host whose speed moves by 2x within minutes, two benchmark runs minutes apa
 as a second module, and times the same workloads through this checkout's compiled recursion and
 REV's, alternating call by call; it prints the minimum and median of each and their ratios
 (old / new > 1: this checkout is faster). Everything above the recursion (model building,
-discretisation) is this checkout's in both, so only the core is compared; REV's ``_member`` must
-take the same arguments as this one's.
+discretisation) is this checkout's in both, so only the core is compared; REV's recursion must
+take the same arguments as this one's. A revision with ``recursion_for`` (versions of the recursion
+compiled for fixed sizes) is timed through it, an older one through its one ``_member``.
 
 Workloads, one thread: ``filter_draws``'s core (500 draws x 1000 steps, constant velocity +
 Matern-3/2 + white, moments stored), the public likelihood at T = 100,000 irregular times, and the
@@ -43,7 +44,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def core_of(revision: str, folder: Path):
-    """REV's compiled recursion, from its kalman.py loaded as a module of its own."""
+    """REV's choice of compiled recursion (rhs, m, size) -> function, from its kalman.py loaded as a module
+    of its own."""
     source = subprocess.run(["git", "show", f"{revision}:gpnoise/filters/kalman.py"], cwd=ROOT, check=True,
                             capture_output=True, text=True).stdout  # fmt: skip
     path = folder / "kalman_at_revision.py"
@@ -51,7 +53,9 @@ def core_of(revision: str, folder: Path):
     spec = importlib.util.spec_from_file_location("kalman_at_revision", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module._member
+    if hasattr(module, "recursion_for"):
+        return module.recursion_for
+    return lambda *shape: module._member
 
 
 def workloads() -> dict:
@@ -71,14 +75,14 @@ def main() -> None:
     if len(sys.argv) < 2:
         sys.exit("usage: core_ab.py REV [REPEATS]")
     revision, repeats = sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 9
-    new = kalman._member
+    new = kalman.recursion_for
     with tempfile.TemporaryDirectory() as folder:
         old = core_of(revision, Path(folder))
         tasks = workloads()
         for task in tasks.values():  # compile both, and check they agree
             results = []
             for core in (new, old):
-                kalman._member = core
+                kalman.recursion_for = core
                 results.append(task())
             values = [r.result.mean if isinstance(r, kalman.Moments) else r for r in results]
             if not np.allclose(values[0], values[1], rtol=1e-9, atol=0.0):
@@ -88,11 +92,11 @@ def main() -> None:
             for name, task in tasks.items():
                 pair = (("new", new), ("old", old))
                 for label, core in pair if repeat % 2 == 0 else pair[::-1]:  # ABBA: neither always goes first
-                    kalman._member = core
+                    kalman.recursion_for = core
                     start = time.perf_counter()
                     task()
                     seconds[(name, label)].append(time.perf_counter() - start)
-        kalman._member = new
+        kalman.recursion_for = new
     print(f"this checkout's core against {revision}'s, {repeats} alternating calls each, one process")
     for name in tasks:
         a, b = seconds[(name, "new")], seconds[(name, "old")]

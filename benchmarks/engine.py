@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_seconds
+from _timing import interleaved_medians
 
 import gpnoise
 from gpnoise.fit import family_log_likelihood
@@ -57,9 +57,13 @@ def against_celerite2() -> None:
     def fitting(with_grad: bool):
         return family_log_likelihood("matern32+white", PARAMS, times, values, with_grad=with_grad)[0]
 
-    t_peer, t_public = median_seconds(peer), median_seconds(public)
-    t_value, t_grad = median_seconds(lambda: fitting(False)), median_seconds(lambda: fitting(True))
-    print("1. Matern-3/2 + white log-likelihood, T = 100,000 irregular times, one thread")
+    runs = {"peer": peer, "public": public, "value": lambda: fitting(False), "grad": lambda: fitting(True)}
+    medians = interleaved_medians(runs)
+    t_peer, t_public, t_value, t_grad = (medians[name] for name in runs)
+    print(
+        "1. Matern-3/2 + white log-likelihood, T = 100,000 irregular times, one thread (medians of 15 interleaved "
+        "rounds)"
+    )
     print(f"   celerite2 compute + log_likelihood : {1e3 * t_peer:7.1f} ms   value {peer():.6f}")
     print(f"   gpnoise.log_likelihood             : {1e3 * t_public:7.1f} ms   value {public():.6f}")
     print(f"   family_log_likelihood, value       : {1e3 * t_value:7.1f} ms")

@@ -57,3 +57,16 @@ def decode_text(path: Path, data: bytes) -> str:
 def read_text(path: Path) -> str:
     """A file's text, or an InputError that names the file and says why in one line."""
     return decode_text(path, read_bytes(path))
+
+
+def median_gap(times: np.ndarray) -> float:
+    """The median of the gaps between sorted times (T,), 1.0 for fewer than two: np.median's value, by
+    one partition (np.median partitions twice and checks for NaN, 3x the time at 10^5 gaps, and a
+    likelihood evaluation standardises its series with it)."""
+    if times.size < 2:
+        return 1.0
+    gaps = np.diff(times)
+    half = gaps.size // 2
+    part = np.partition(gaps, half)
+    upper = float(part[half])
+    return upper if gaps.size % 2 else 0.5 * (float(part[:half].max()) + upper)

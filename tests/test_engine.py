@@ -667,3 +667,57 @@ def test_the_reverse_mode_is_taken_where_it_is_the_faster():
     assert not reverse_mode(3, ADJOINT_MIN_PARAMS, irregular, 3)
     assert not reverse_mode(1, ADJOINT_MIN_PARAMS - 1, irregular, 3)
     assert not reverse_mode(1, ADJOINT_MIN_PARAMS, irregular, int(np.sqrt(ADJOINT_BUDGET / 1000)) + 1)
+
+
+# --- the recursion's versions for fixed sizes -------------------------------------------------
+
+
+@settings(max_examples=40, deadline=None)
+@given(size=st.integers(1, 6), rhs=st.integers(1, 3), steps=st.integers(1, 40), num=st.integers(1, 4),
+       regular=st.booleans(), with_grad=st.booleans(), seed=st.integers(0, 2**31))  # fmt: skip
+def test_the_fixed_size_versions_equal_the_general_recursion(size, rhs, steps, num, regular, with_grad, seed):
+    """recursion_for's versions (one axis, one series, 1-4 states: loops unrolled by the compiler) give the
+    general version's numbers bit for bit on random scalar-measurement models: R series sharing one missing
+    pattern, steps without a transition, sensitivities, the steady state of a regular grid, stored moments."""
+    import gpnoise.filters.kalman as core
+
+    rng = np.random.default_rng(seed)
+    _, p0, trans, proc, gap, h, r, z, dmean0, dp0, dtrans, dproc, dr, varies = _random_sensitivity_problem(
+        rng, size, 1, steps, 2, num, regular
+    )
+    series = np.repeat(z, rhs, axis=0)
+    series[1:] += rng.normal(size=series[1:].shape)  # other values, the first series' missing pattern
+    lo, hi = core.row_profile(trans, dtrans, varies)
+    chosen = core.recursion_for(rhs, 1, size)
+    assert chosen is not core._member  # a version of its own for scalar measurements
+    results = []
+    for recursion in (chosen, core._member):
+        outputs = [np.zeros((rhs, steps)), np.zeros(num), np.zeros(rhs), np.zeros((steps, size)),
+                   np.zeros((steps, size, size)), np.zeros((steps, size)), np.zeros((steps, size, size)),
+                   np.zeros((steps, 1)), np.zeros((steps, 1, 1)), np.zeros((steps, 1))]  # fmt: skip
+        state = [np.zeros((rhs, size)), p0.copy(), np.repeat(dmean0, rhs, axis=0), dp0.copy()]
+        failed = recursion(state[0], state[1], trans, proc, gap, h, r, series, state[2], state[3], dtrans, dproc, dr,
+                           varies, lo, hi, with_grad, size, *outputs)  # fmt: skip
+        results.append([failed, *state, *outputs])
+    for fixed, general in zip(*results, strict=True):
+        np.testing.assert_array_equal(fixed, general)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_the_fixed_order_discretisations_equal_the_general_loop(order, rng):
+    """A Matern block's closed form compiled for its order equals the loop that reads the order from the
+    arrays, value and sensitivities, bit for bit."""
+    from gpnoise.kernels import state_space as ss
+
+    lam, n, w, _, dlam, dn, dw, _ = ss.matern_params(order - 1, 1.3, 0.7)
+    powers, gs, dpowers, dgs = ss.nilpotent_parts(n, w, order, dn, dw)
+    gaps = np.concatenate([[0.0, 1e-6], rng.uniform(0.0, 5.0, 30)])
+    runs = []
+    for discretise in (ss.discretise_nilpotent, ss._nilpotent_any):
+        out = [np.zeros((gaps.size, order, order)) for _ in range(2)]
+        out += [np.zeros((dlam.size, gaps.size, order, order)) for _ in range(2)]
+        discretise(lam, powers, gs, dlam, dpowers, dgs, gaps, *out, True)
+        runs.append(out)
+    for fixed, general in zip(*runs, strict=True):
+        np.testing.assert_array_equal(fixed, general)
+    assert np.all(runs[0][0][2:] != 0.0)  # the arrays were written

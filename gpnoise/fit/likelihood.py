@@ -22,7 +22,7 @@ import numba
 import numpy as np
 import scipy.linalg
 
-from gpnoise._arrays import read_only
+from gpnoise._arrays import median_gap, read_only
 from gpnoise._constants import LOG_2PI
 from gpnoise.budget import check_dense
 from gpnoise.errors import DenseLikelihoodWarning, InputError, shown
@@ -444,18 +444,20 @@ def standardise(times: np.ndarray, values: np.ndarray, centre: bool = False) -> 
     observed = ~np.isnan(values)
     if centre:
         values = values - np.nanmean(values, axis=0)
-    largest = float(np.max(np.abs(values[observed])))
+    seen = values[observed]
+    largest = float(np.max(np.abs(seen)))
     if largest == 0.0:
         raise InputError(f"{label}: every observed value is {'constant' if centre else 'zero'}; there is nothing "
                          "to fit")  # fmt: skip
-    rms = largest * math.sqrt(float(np.mean((values[observed] / largest) ** 2)))
+    seen /= largest
+    rms = largest * math.sqrt(float(np.dot(seen, seen)) / seen.size)
     value_scale = _power_of_two(rms)
     if not VALUE_SCALE_RANGE[0] <= value_scale <= VALUE_SCALE_RANGE[1]:
         raise InputError(
             f"{label}: the series' scale (RMS {rms:.3g}) puts its variance near {rms:.3g}^2, outside double precision "
             "(about 1e-308 to 1e308); express it in other units (e.g. metres instead of kilometres)"
         )
-    time_scale = _power_of_two(float(np.median(np.diff(times)))) if times.size > 1 else 1.0
+    time_scale = _power_of_two(median_gap(times))
     return Scaling(values / value_scale, times / time_scale, value_scale, time_scale, observed)
 
 

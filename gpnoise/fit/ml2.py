@@ -19,6 +19,7 @@ from types import MappingProxyType
 import numba
 import numpy as np
 
+from gpnoise._arrays import median_gap
 from gpnoise.errors import AliasingWarning, IdentifiabilityWarning, InputError, LengthscaleWarning
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
 from gpnoise.fit.optimise import lbfgs, one_blas_thread
@@ -78,7 +79,7 @@ def _pooled_acf(values: np.ndarray, min_steps: int) -> np.ndarray | None:
 
 def _autocorrelation_time(values: np.ndarray, times: np.ndarray) -> float:
     """Time at which the pooled sample autocorrelation first drops below 1/e (a lengthscale guess)."""
-    spacing = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    spacing = median_gap(times)
     pooled = _pooled_acf(values, 3)
     if pooled is None:
         return spacing
@@ -89,7 +90,7 @@ def _autocorrelation_time(values: np.ndarray, times: np.ndarray) -> float:
 def motion_guesses(fam: Family, values: np.ndarray, times: np.ndarray) -> tuple[float, float]:
     """(noise variance, motion q) guesses from measurements: half the variance of first differences
     (what white-ish noise contributes to them), and the variance of k-th differences over gap^(2k - 1)."""
-    gap = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    gap = median_gap(times)
     first = np.diff(values, axis=0)
     variance = 0.5 * float(np.nanvar(first)) if np.isfinite(np.nanvar(first)) else 1.0
     kth = np.diff(values, n=fam.motion, axis=0)
@@ -99,7 +100,7 @@ def motion_guesses(fam: Family, values: np.ndarray, times: np.ndarray) -> tuple[
 
 def _oscillation_period(values: np.ndarray, times: np.ndarray, tau: float) -> float:
     """Twice the lag of the pooled sample ACF's deepest dip below zero (a period guess; 4 tau if none)."""
-    spacing = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    spacing = median_gap(times)
     pooled = _pooled_acf(values, 4)
     if pooled is None:
         return 4.0 * tau
@@ -168,7 +169,7 @@ def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts
     variance = float(np.nanvar(values)) or 1.0
     if fam.system:
         variance, q = motion_guesses(fam, values, times)
-        tau = 3.0 * (float(np.median(np.diff(times))) if times.size > 1 else 1.0)
+        tau = 3.0 * median_gap(times)
     else:
         tau = _autocorrelation_time(values, times)
     # 1, 1/5, 5, 1/25, 25, ...: as many starts as asked for, spread over decades of lengthscale
@@ -263,7 +264,7 @@ def _scanned_periods(fam: Family, starts: list[np.ndarray], times: np.ndarray, v
     frequency = names[slot] == "w0"  # scanned as periods, set as 2 pi / period
     edges = [2.0 * math.pi / math.exp(bounds[slot][1]), 2.0 * math.pi / math.exp(bounds[slot][0])] if frequency \
         else [math.exp(bounds[slot][0]), math.exp(bounds[slot][1])]  # fmt: skip
-    low = max(4.0 * float(np.median(np.diff(times))), edges[0])
+    low = max(4.0 * median_gap(times), edges[0])
     high = min(float(times[-1] - times[0]), edges[1])
     peaks = _periodogram_peaks(times, values, low, high)
     grid = np.exp(np.linspace(math.log(low), math.log(high), PERIOD_GRID))
@@ -451,7 +452,7 @@ def _warn_if_aliased(fam: Family, params: dict, times: np.ndarray) -> None:
     the median gap: only the times' jitter tells it from its aliases, so the fit may have chosen one."""
     if times.size < 3:
         return
-    nyquist = math.pi / float(np.median(np.diff(times)))
+    nyquist = math.pi / median_gap(times)
     for name, frequency in oscillation_frequencies(fam, params).items():
         if frequency > nyquist:
             warnings.warn(

@@ -21,6 +21,7 @@ import numpy as np
 import pymc as pm
 import xarray as xr
 
+from gpnoise._arrays import median_gap
 from gpnoise.errors import InputError, SamplerFallbackWarning, shown
 from gpnoise.fit.convergence import converged, convergence, next_run
 from gpnoise.fit.likelihood import (
@@ -52,7 +53,7 @@ def prior_settings(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         variance, q = motion_guesses(fam, values, times)
         motion = {fam.param_names[-1]: (math.log(q), 3.0)}
     span = float(times[-1] - times[0]) or 1.0
-    gap = float(np.median(np.diff(times))) if times.size > 1 else 1.0
+    gap = median_gap(times)
     log_ratio = max(math.log(span / gap), 1.0)
     settings = {
         "variance": (math.log(variance), 2.0),

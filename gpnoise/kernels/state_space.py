@@ -213,7 +213,7 @@ def gamma_moments(lam, dt, top, out):
     S_{p+1}(x): every term positive. While x < p + 2, S is summed (for the top p) and recurred
     down, S_n = 1 + x S_{n+1} / (n + 1), adding positive terms; otherwise
     gamma_p = p! / (2 lam)^{p+1} (1 - e^{-x} sum_{k<=p} x^k / k!), whose bracket is at least
-    about 1/2, so nothing cancels.
+    about 1/2, so nothing cancels. Returns exp(-lam dt), the block's decay over the gap.
     """
     x = 2.0 * lam * dt
     half = math.exp(-lam * dt)
@@ -232,7 +232,7 @@ def gamma_moments(lam, dt, top, out):
         partial += term
         out[p] = factorial * power * (1.0 - decay * partial)
     if split > top:
-        return
+        return half
     n = top + 1
     term = 1.0
     series = 1.0
@@ -241,11 +241,69 @@ def gamma_moments(lam, dt, top, out):
         term *= x * (_RECIPROCALS[n + j] if n + j < _RECIPROCALS.size else 1.0 / (n + j))
         series += term
         j += 1
-    power = decay * dt ** (top + 1)
+    power = decay * dt
+    for _ in range(top):  # dt^(top + 1) by products: pow costs more than a few multiplies
+        power *= dt
     for p in range(top, split - 1, -1):
-        out[p] = power / (p + 1) * series
-        series = 1.0 + x * series / (p + 1)
+        inverse = _RECIPROCALS[p + 1] if p + 1 < _RECIPROCALS.size else 1.0 / (p + 1)
+        out[p] = power * inverse * series
+        series = 1.0 + x * series * inverse
         power /= dt
+    return half
+
+
+def _nilpotent_source(fixed_order: int):
+    """:func:`discretise_nilpotent`'s loop, compiled once per ``fixed_order`` (0: the order read from
+    ``powers``): the closure's value is a constant to numba, so the small loops of a Matern block of
+    order 1-3 unroll (1.4x faster for Matern-3/2 at 10^5 gaps)."""
+
+    def nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad):
+        order, d = powers.shape[0], powers.shape[1]
+        if fixed_order:
+            order = d = fixed_order  # a Matern block's size is its nilpotency index
+        num_g = 2 * order - 1
+        gam = np.zeros(num_g + 1)
+        dt_powers = np.zeros(order)
+        for u in range(gaps.shape[0]):
+            dt = gaps[u]
+            decay = gamma_moments(lam, dt, num_g, gam)
+            step = 1.0
+            for k in range(order):
+                dt_powers[k] = step
+                step *= dt
+            for i in range(d):
+                for j in range(d):
+                    total = 0.0
+                    for k in range(order):
+                        total += dt_powers[k] * powers[k, i, j]
+                    a_out[u, i, j] = decay * total
+                    q = 0.0
+                    for p in range(num_g):
+                        q += gam[p] * gs[p, i, j]
+                    q_out[u, i, j] = q
+            for i in range(d):  # exact symmetry
+                for j in range(i + 1, d):
+                    mid = 0.5 * (q_out[u, i, j] + q_out[u, j, i])
+                    q_out[u, i, j] = mid
+                    q_out[u, j, i] = mid
+            if with_grad:
+                for g in range(dlam.shape[0]):
+                    for i in range(d):
+                        for j in range(d):
+                            total = 0.0
+                            for k in range(order):
+                                total += dt_powers[k] * dpowers[g, k, i, j]
+                            da_out[g, u, i, j] = decay * total - dlam[g] * dt * a_out[u, i, j]
+                            dq = 0.0
+                            for p in range(num_g):
+                                dq += gam[p] * dgs[g, p, i, j] - 2.0 * dlam[g] * gam[p + 1] * gs[p, i, j]
+                            dq_out[g, u, i, j] = dq
+
+    return njit(cache=True, nogil=True, error_model="numpy")(nilpotent)
+
+
+_NILPOTENT = tuple(_nilpotent_source(order) for order in range(4))
+_nilpotent_any, _nilpotent_1, _nilpotent_2, _nilpotent_3 = _NILPOTENT
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -254,44 +312,15 @@ def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out
 
     Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad).
     """
-    order, d = powers.shape[0], powers.shape[1]
-    num_g = gs.shape[0]
-    gam = np.zeros(num_g + 1)
-    for u in range(gaps.shape[0]):
-        dt = gaps[u]
-        gamma_moments(lam, dt, num_g, gam)
-        decay = math.exp(-lam * dt)
-        for i in range(d):
-            for j in range(d):
-                total = 0.0
-                step = 1.0
-                for k in range(order):
-                    total += step * powers[k, i, j]
-                    step *= dt
-                a_out[u, i, j] = decay * total
-                q = 0.0
-                for p in range(num_g):
-                    q += gam[p] * gs[p, i, j]
-                q_out[u, i, j] = q
-        for i in range(d):  # exact symmetry
-            for j in range(i + 1, d):
-                mid = 0.5 * (q_out[u, i, j] + q_out[u, j, i])
-                q_out[u, i, j] = mid
-                q_out[u, j, i] = mid
-        if with_grad:
-            for g in range(dlam.shape[0]):
-                for i in range(d):
-                    for j in range(d):
-                        total = 0.0
-                        step = 1.0
-                        for k in range(order):
-                            total += step * dpowers[g, k, i, j]
-                            step *= dt
-                        da_out[g, u, i, j] = decay * total - dlam[g] * dt * a_out[u, i, j]
-                        dq = 0.0
-                        for p in range(num_g):
-                            dq += gam[p] * dgs[g, p, i, j] - 2.0 * dlam[g] * gam[p + 1] * gs[p, i, j]
-                        dq_out[g, u, i, j] = dq
+    order = powers.shape[0]
+    if order != powers.shape[1] or order > 3:
+        _nilpotent_any(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
+    elif order == 1:
+        _nilpotent_1(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
+    elif order == 2:
+        _nilpotent_2(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
+    else:
+        _nilpotent_3(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1030,11 +1059,15 @@ def code_shape(code: int) -> tuple[int, int]:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _empty_model(num, d, unique, with_grad):
+def _empty_model(num, d, unique, with_grad, written=False):
     """Zeroed model arrays for a family of ``num`` parameters and state dimension d (shapes as
-    :func:`family_model`)."""
-    trans = np.zeros((1, unique, d, d))
-    proc = np.zeros((1, unique, d, d))
+    :func:`family_model`); with ``written`` the transitions and process covariances are left
+    uninitialised, for a builder that writes each of their entries (zeroing 10^5 gaps costs a twentieth
+    of a likelihood). Their derivatives stay zeroed: a parameter that does not enter them reads zeros."""
+    if written:
+        trans, proc = np.empty((1, unique, d, d)), np.empty((1, unique, d, d))
+    else:
+        trans, proc = np.zeros((1, unique, d, d)), np.zeros((1, unique, d, d))
     dtrans = np.zeros((1, num, unique if with_grad else 0, d, d))
     dproc = np.zeros((1, num, unique if with_grad else 0, d, d))
     h = np.zeros((1, 1, d))
@@ -1059,7 +1092,7 @@ def _white_model(params, gaps, with_grad):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _matern_model(order, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], order + 1, gaps.shape[0],
-                                                                         with_grad)  # fmt: skip
+                                                                         with_grad, True)  # fmt: skip
     lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
     powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
     discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
