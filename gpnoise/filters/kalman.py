@@ -269,7 +269,8 @@ def _recursion(series: int, axes: int, states: int):
                 if record == 0:  # look less often while no cycle shows (a slow or long one)
                     wait = min(2 * wait, ring)
                     next_look = streak + wait
-            phase = (k - base) % period
+            if frozen or record > 0:  # only a cycle's steps read the phase (an integer division a step otherwise)
+                phase = (k - base) % period
             if not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
                 _save_moments(cov, dcov, hist_cov, hist_dcov, np.int64(k % ring))
             if record > 0 and keep > 0:
