@@ -516,7 +516,8 @@ def family_log_likelihood(
     params = np.asarray(params, dtype=float)
     scaling = scaling_for(fam, times, values)
     factors = scaling.factors(fam)
-    total, grad, log_pred = _family_log_likelihood(fam, params / factors, scaling.times, scaling.values, with_grad)
+    total, grad, log_pred = standardised_log_likelihood(fam, params / factors, scaling.times, scaling.values,
+                                                        with_grad)  # fmt: skip
     log_pred = np.where(scaling.observed, log_pred - math.log(scaling.value_scale), 0.0)
     return total - scaling.log_offset, grad / factors, log_pred
 
@@ -542,8 +543,12 @@ def _coregional_log_likelihood(fam: Family, params: np.ndarray, times, values, w
     return float(total), grad, np.where(np.isnan(values), 0.0, pointwise)
 
 
-def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, values: np.ndarray, with_grad: bool):
-    """:func:`family_log_likelihood` on a series in its own units."""
+def standardised_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, values: np.ndarray,
+                                with_grad: bool, inputs: tuple | None = None):  # fmt: skip
+    """:func:`family_log_likelihood` on a series already in its own units (:func:`standardise`: RMS 1,
+    median gap 1, where standardising again changes nothing), for an optimiser's repeated calls.
+    ``inputs``: :func:`series_inputs` of (times, values), computed once by the caller (a state-space,
+    not coregionalised family); None computes them."""
     code = fam.code
     log_pred = np.zeros(values.shape)
     grad = np.zeros(params.size)
@@ -566,7 +571,7 @@ def _family_log_likelihood(fam: Family, params: np.ndarray, times: np.ndarray, v
             log_pred[np.ix_(rows, axes)] = block
             grad[list(row)] += axis_grad
         return float(log_pred.sum()), grad, log_pred
-    gaps, gap, z = series_inputs(times, values)
+    gaps, gap, z = series_inputs(times, values) if inputs is None else inputs
     total, grad, log_pred = family_loglik_axes(code, fam.nugget, params, fam.axis_index(), gaps, gap, z, with_grad,
                                                fam.motion, MOTION_PRIOR_VAR)  # fmt: skip
     return float(total), grad, log_pred.T

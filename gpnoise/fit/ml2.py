@@ -21,7 +21,13 @@ import numpy as np
 
 from gpnoise._arrays import median_gap
 from gpnoise.errors import AliasingWarning, IdentifiabilityWarning, InputError, LengthscaleWarning
-from gpnoise.fit.likelihood import check_series, family_log_likelihood, scaling_for
+from gpnoise.fit.likelihood import (
+    check_series,
+    family_log_likelihood,
+    scaling_for,
+    series_inputs,
+    standardised_log_likelihood,
+)
 from gpnoise.fit.optimise import lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
 from gpnoise.kernels.approximations import periodic_gamma_max
@@ -346,11 +352,13 @@ def fit_ml2(
     bounds = _bounds(fam, values, times)
     starts = _scanned_periods(fam, starts, times, values, bounds)
     calls = []  # one entry per evaluation (list.append is atomic: restarts run in threads)
+    # the series is in its own units: each evaluation skips standardising it again and its gap classes
+    inputs = series_inputs(times, values) if fam.is_state_space and not fam.coregional else None
 
     def objective(log_params: np.ndarray) -> tuple[float, np.ndarray]:
         calls.append(None)
         params = np.exp(log_params)
-        total, grad, _ = family_log_likelihood(fam, params, times, values, with_grad=True)
+        total, grad, _ = standardised_log_likelihood(fam, params, times, values, True, inputs)
         if not np.isfinite(total):
             return 1e300, np.zeros_like(log_params)
         return -total, -grad * params  # chain rule to log parameters
