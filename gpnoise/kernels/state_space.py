@@ -150,6 +150,8 @@ def _mmt_add(a, b, out):
 #: numba compile a separate version for the constant.
 _ZERO = np.int64(0)
 _TWO = np.int64(2)
+#: _empty_model's ``written`` flag, as numpy scalars: a Python bool literal would compile a version per value.
+_WRITTEN, _ZEROED = np.bool_(True), np.bool_(False)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1059,7 +1061,7 @@ def code_shape(code: int) -> tuple[int, int]:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _empty_model(num, d, unique, with_grad, written=False):
+def _empty_model(num, d, unique, with_grad, written):
     """Zeroed model arrays for a family of ``num`` parameters and state dimension d (shapes as
     :func:`family_model`); with ``written`` the transitions and process covariances are left
     uninitialised, for a builder that writes each of their entries (zeroing 10^5 gaps costs a twentieth
@@ -1083,7 +1085,7 @@ def _empty_model(num, d, unique, with_grad, written=False):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _white_model(params, gaps, with_grad):
-    model = _empty_model(params.shape[0], _ZERO, gaps.shape[0], with_grad)
+    model = _empty_model(params.shape[0], _ZERO, gaps.shape[0], with_grad, _ZEROED)
     model[3][0, 0, 0] = params[0]
     model[7][0, 0, 0, 0] = 1.0
     return model
@@ -1092,7 +1094,7 @@ def _white_model(params, gaps, with_grad):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _matern_model(order, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], order + 1, gaps.shape[0],
-                                                                         with_grad, True)  # fmt: skip
+                                                                         with_grad, _WRITTEN)  # fmt: skip
     lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
     powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
     discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
@@ -1106,7 +1108,7 @@ def _matern_model(order, params, gaps, with_grad):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _sho_model(params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], _TWO, gaps.shape[0],
-                                                                         with_grad)  # fmt: skip
+                                                                         with_grad, _ZEROED)  # fmt: skip
     _, _, p, _, _, dp = sho_params(params[0], params[1], params[2])
     discretise_sho(params[0], params[1], params[2], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
     _place2(p0[0], p, _ZERO, _ZERO, 1.0)
@@ -1118,7 +1120,7 @@ def _sho_model(params, gaps, with_grad):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _matern_cosine_model(order, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * (order + 1),
-                                                                         gaps.shape[0], with_grad)  # fmt: skip
+                                                                         gaps.shape[0], with_grad, _ZEROED)  # fmt: skip
     _matern_cosine(order, params[0], params[1], params[2], gaps, trans[0], proc[0], p0[0], dtrans[0], dproc[0],
                    dp0[0], with_grad)  # fmt: skip
     varies[1] = varies[2] = True
@@ -1128,7 +1130,8 @@ def _matern_cosine_model(order, params, gaps, with_grad):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _rbf_model(drift, diffusion, observation, params, gaps, with_grad):
     d = observation.shape[0]
-    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], d, gaps.shape[0], with_grad)
+    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], d, gaps.shape[0], with_grad,
+                                                                         _ZEROED)  # fmt: skip
     unit_scaled_model(drift, diffusion, params[0], params[1], gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad)
     for i in range(d):
         p0[0, i, i] = params[0]
@@ -1141,7 +1144,7 @@ def _rbf_model(drift, diffusion, observation, params, gaps, with_grad):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _periodic_family_model(harmonics, quasi, params, gaps, with_grad):
     trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], 2 * harmonics + 1,
-                                                                         gaps.shape[0], with_grad)  # fmt: skip
+                                                                         gaps.shape[0], with_grad, _ZEROED)  # fmt: skip
     decay = params[3] if quasi else np.inf
     periodic_model(harmonics, params[0], params[1], params[2], decay, gaps, trans[0], proc[0], h[0, 0], p0[0],
                    dtrans[0], dproc[0], dp0[0], with_grad)  # fmt: skip
