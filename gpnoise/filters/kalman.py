@@ -27,9 +27,9 @@ Kalman filter, with no tolerance, so the result is the full recursion's to the l
 
 Compiled with numba, explicit loops, no allocation inside the time loop; the recursion
 (:func:`_recursion`) is the one compiled function, and everything above it is Python, so numba
-compiles it for every caller at once: twice from the one source, a general version and one for a
-single series of one axis, whose loops over series and axes the compiler removes (see
-:func:`recursion_for`). The NumPy steps in
+compiles it for every caller at once: from the one source, a general version and versions for
+scalar measurements (one series or several, 1-4 states), whose small loops the compiler unrolls
+(see :func:`recursion_for`). The NumPy steps in
 :mod:`gpnoise.filters.steps` are its reference; the dense exact filter is the oracle.
 """
 
@@ -784,11 +784,11 @@ def _outputs(size, rhs, num_steps, m, keep, num):
     )
 
 
-def _run(s: int, out: tuple, batch: tuple, with_grad: bool, keep: int) -> None:
-    """Member s of the batch through the compiled recursion, its results into row s of ``out``."""
+def _run(s: int, out: tuple, batch: tuple, with_grad: bool, keep: int, recursion) -> None:
+    """Member s of the batch through the compiled ``recursion``, its results into row s of ``out``."""
     mean, cov, trans, proc, gap, h, r, z, model_of, z_of, dmean, dcov, dtrans, dproc, dr, varies, lo, hi = batch
     mo, zo = model_of[s], z_of[s]
-    out[2][s] = recursion_for(mean.shape[1], z.shape[2], cov.shape[1])(
+    out[2][s] = recursion(
         mean[s], cov[s], trans[mo], proc[mo], gap, h[mo], r[mo], z[zo : zo + mean.shape[1]],
         dmean[s], dcov[s], dtrans[mo], dproc[mo], dr[mo], varies, lo, hi, with_grad, keep,
         out[0][s], out[1][s], np.zeros(mean.shape[1]), out[3][s], out[4][s], out[5][s], out[6][s], out[7][s],
@@ -816,7 +816,8 @@ def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) 
     out = _outputs(size, batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[2])
     with_grad = bool(with_grad)
     threads = min(numba.config.NUMBA_NUM_THREADS, size) if parallel else 1  # the recursion releases the GIL
-    in_threads(lambda s: _run(s, out, batch, with_grad, keep), size, threads)
+    recursion = recursion_for(batch[0].shape[1], batch[7].shape[2], batch[1].shape[1])  # one version for all members
+    in_threads(lambda s: _run(s, out, batch, with_grad, keep, recursion), size, threads)
     return out
 
 
