@@ -123,23 +123,40 @@ def test_compiled_functions_have_one_version_per_argument_type():
 
 _EVERY_BUILDER = """
 import sys, numpy as np
+from numba.core.caching import NullCache
 from numba.core.registry import CPUDispatcher
+import gpnoise
+from gpnoise.filters import kalman
 from gpnoise.kernels import state_space as ss
 for code in range(-1, ss.QUASIPERIODIC_CODE + 1):
     params = np.full(ss.code_shape(code)[1] + 1, 0.7)
     for with_grad in (False, True):
         assert np.isfinite(ss.family_model(code, True, params, np.array([0.3, 1.1]), with_grad)[1]).all()
-for name, value in vars(ss).items():
-    if isinstance(value, CPUDispatcher):
-        for signature in value.signatures:
-            if "Literal" in str(signature):
-                print(f"{name}{signature}")
+gpnoise.log_likelihood(np.ones((3, 2)), None, gpnoise.kernels.Matern32(1.0, 1.0) + gpnoise.kernels.White(0.1))
+cached = {}
+for module in [value for key, value in list(sys.modules.items()) if key.startswith("gpnoise")]:
+    for name, value in vars(module).items():
+        if isinstance(value, CPUDispatcher):
+            for signature in value.signatures:
+                if "Literal" in str(signature):
+                    print(f"{name}{signature}")
+            if not isinstance(value._cache, NullCache):
+                cached[name] = value
+versions = [*ss._NILPOTENT, *(kalman._recursion(*shape) for shape in ((0, 0, 0), (1, 1, 2), (0, 1, 0)))]
+for name, value in [*cached.items(), *((f.py_func.__qualname__, f) for f in versions)]:
+    if len(value.signatures) > 1:  # versions of one cached function share one index (see compiled_version)
+        print(f"{name} cached with {len(value.signatures)} signatures")
+bases = [f._cache._impl.filename_base for f in versions]
+if len(set(bases)) != len(bases):
+    print("versions sharing cache files:", bases)
 """
 
 
 def test_every_family_builder_compiles_one_version_from_a_cold_cache(tmp_path):
     # A cached caller does not recompile its callees, so the literal-constant check above only sees
-    # what this process compiled; here every builder compiles from an empty numba cache.
+    # what this process compiled; here every builder compiles from an empty numba cache. No function
+    # cached on disk has two signatures, and the recursion's and the Matern blocks' versions have cache
+    # files of their own: versions sharing one index can be crossed by two processes compiling at once.
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
     run = subprocess.run([sys.executable, "-c", _EVERY_BUILDER], env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]

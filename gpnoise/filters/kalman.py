@@ -44,6 +44,7 @@ import numba
 import numpy as np
 from numba import njit
 
+from gpnoise._compiled import compiled_version
 from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
 
@@ -477,7 +478,7 @@ def _recursion(series: int, axes: int, states: int):
                 _store(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
         return 0
 
-    return njit(cache=True, nogil=True, error_model="numpy")(_member)
+    return compiled_version(_member, f"r{series}_m{axes}_n{states}")
 
 
 #: The general version: any counts (the online filter's step calls it from compiled code).
