@@ -57,19 +57,27 @@ def against_celerite2() -> None:
     def fitting(with_grad: bool):
         return family_log_likelihood("matern32+white", PARAMS, times, values, with_grad=with_grad)[0]
 
-    runs = {"peer": peer, "public": public, "value": lambda: fitting(False), "grad": lambda: fitting(True)}
+    # Two groups: a gradient call allocates and frees about 40 MB of sensitivities and stored moments, and
+    # the C library then returns memory to the system, so whichever call follows it pays page faults (2-3 ms
+    # at T = 10^5 here); the ratios against celerite2 are timed among calls that leave the heap as they found
+    # it, and the gradient against the value in a group of its own.
+    runs = {"peer": peer, "public": public, "value": lambda: fitting(False)}
     medians = interleaved_medians(runs)
-    t_peer, t_public, t_value, t_grad = (medians[name] for name in runs)
+    t_peer, t_public, t_value = (medians[name] for name in runs)
+    pair = interleaved_medians({"value": lambda: fitting(False), "grad": lambda: fitting(True)})
     print(
         "1. Matern-3/2 + white log-likelihood, T = 100,000 irregular times, one thread (medians of 15 interleaved "
-        "rounds)"
+        "rounds; the gradient in a second group with the value)"
     )
     print(f"   celerite2 compute + log_likelihood : {1e3 * t_peer:7.1f} ms   value {peer():.6f}")
     print(f"   gpnoise.log_likelihood             : {1e3 * t_public:7.1f} ms   value {public():.6f}")
     print(f"   family_log_likelihood, value       : {1e3 * t_value:7.1f} ms")
-    print(f"   family_log_likelihood, + gradient  : {1e3 * t_grad:7.1f} ms")
+    t_grad, t_again = pair["grad"], pair["value"]
+    print(
+        f"   family_log_likelihood, + gradient  : {1e3 * t_grad:7.1f} ms (second group; value {1e3 * t_again:.1f} ms)"
+    )
     print(f"   ratio gpnoise / celerite2: public {t_public / t_peer:.2f}x, fitting path {t_value / t_peer:.2f}x")
-    print(f"   ratio value + gradient / value alone: {t_grad / t_value:.2f}x")
+    print(f"   ratio value + gradient / value alone: {t_grad / t_again:.2f}x (interleaved with each other)")
 
 
 def long_series() -> None:

@@ -67,6 +67,6 @@ def median_gap(times: np.ndarray) -> float:
         return 1.0
     gaps = np.diff(times)
     half = gaps.size // 2
-    part = np.partition(gaps, half)
-    upper = float(part[half])
-    return upper if gaps.size % 2 else 0.5 * (float(part[:half].max()) + upper)
+    gaps.partition(half)  # in place: the gaps are this function's own
+    upper = float(gaps[half])
+    return upper if gaps.size % 2 else 0.5 * (float(gaps[:half].max()) + upper)

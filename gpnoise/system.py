@@ -136,7 +136,9 @@ def is_regular(gaps: np.ndarray, rtol: float = REGULAR_GRID_RTOL) -> bool:
     if gaps.size == 0:
         return True
     spacing = float(np.mean(gaps))
-    return bool(np.max(np.abs(gaps - spacing)) <= rtol * spacing)
+    # max |gap - mean| is at the largest or the smallest gap (rounding a difference is monotone): two
+    # reductions, no temporary arrays, the same number
+    return bool(max(float(np.max(gaps)) - spacing, spacing - float(np.min(gaps))) <= rtol * spacing)
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,8 @@ def check_times(t: object, num_steps: int) -> np.ndarray:
         raise InputError(f"t: expected {num_steps} times (one per row of z), got {times.size}")
     if not np.all(np.isfinite(times)):
         raise InputError("t: contains NaN or infinite times")
-    bad = np.flatnonzero(np.diff(times) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
+    if np.any(times[1:] <= times[:-1]):  # where, only on failure
+        i = int(np.flatnonzero(times[1:] <= times[:-1])[0]) + 1
         raise InputError(
             f"t: times must be strictly increasing; t[{i}] = {shown(times[i])} "
             f"follows t[{i - 1}] = {shown(times[i - 1])}"

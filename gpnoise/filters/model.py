@@ -86,7 +86,8 @@ def _grid_rtol(times: np.ndarray, gaps: np.ndarray) -> float:
     """How far (relative) a gap may sit from the mean gap on a regular grid: EXACT_GRID_RTOL, or the
     rounding of the times themselves (each carries up to half an ulp of the largest |t|), if larger."""
     spacing = float(np.mean(gaps))
-    rounding = GRID_ROUNDING * np.finfo(float).eps * float(np.max(np.abs(times)))
+    largest = max(abs(float(times[0])), abs(float(times[-1])))  # the times increase
+    rounding = GRID_ROUNDING * np.finfo(float).eps * largest
     return max(EXACT_GRID_RTOL, rounding / spacing) if spacing > 0 else EXACT_GRID_RTOL
 
 

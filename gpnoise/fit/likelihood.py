@@ -148,6 +148,9 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     classes = series_classes(times)
     for k in dict.fromkeys(kernels):  # axes sharing a kernel run as one batch
         axes = [axis for axis, other in enumerate(kernels) if other is k]
+        if k.has_state_space and len(axes) == values.shape[1]:  # one batch of every axis: no copies
+            log_pred = _state_space_axes(k, classes, values)
+            continue
         if k.has_state_space:
             log_pred[:, axes] = _state_space_axes(k, classes, values[:, axes])
             continue
@@ -289,16 +292,20 @@ def _axes_loglik(model, gap, z, with_grad):
     patterns = np.isnan(z).reshape(z.shape[0], -1)
     groups: dict[bytes, list[int]] = {}
     for axis in range(z.shape[0]):
-        groups.setdefault(patterns[axis].tobytes(), []).append(axis)
+        groups.setdefault(patterns[axis].tobytes() if z.shape[0] > 1 else b"", []).append(axis)
     for axes in groups.values():
+        series = np.ascontiguousarray(z) if len(axes) == z.shape[0] else z[axes]  # one group: no copy
         failed, logp, grad_group, quads = kalman_loglik(np.zeros((len(axes), d)), p0[0].copy(), trans[0], proc[0],
-                                                        gap, h[0], r[0], z[axes], np.zeros((len(axes), num, d)),
+                                                        gap, h[0], r[0], series, np.zeros((len(axes), num, d)),
                                                         dp0[0].copy(), np.ascontiguousarray(dtrans[0]),
                                                         np.ascontiguousarray(dproc[0]), np.ascontiguousarray(dr[0]),
                                                         np.ascontiguousarray(varies), with_grad)  # fmt: skip
         if failed != 0:
             return -np.inf, np.zeros(num), log_pred, 0.0, 0
-        log_pred[axes] = logp
+        if len(axes) == z.shape[0]:
+            log_pred = logp
+        else:
+            log_pred[axes] = logp
         grad += grad_group
         quad += float(quads.sum())
     return float(log_pred.sum()), grad, log_pred, quad, int(np.count_nonzero(~patterns))
@@ -445,7 +452,7 @@ def standardise(times: np.ndarray, values: np.ndarray, centre: bool = False) -> 
     if centre:
         values = values - np.nanmean(values, axis=0)
     seen = values[observed]
-    largest = float(np.max(np.abs(seen)))
+    largest = max(float(seen.max()), -float(seen.min()))  # max |v| without a temporary array
     if largest == 0.0:
         raise InputError(f"{label}: every observed value is {'constant' if centre else 'zero'}; there is nothing "
                          "to fit")  # fmt: skip
@@ -490,7 +497,7 @@ def measurement_system(fam: Family, times: np.ndarray, z: np.ndarray) -> Continu
 def series_inputs(times: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(class gaps (U,), gap index (T,), z (m, T, 1)) for :func:`family_loglik`."""
     classes = series_classes(times)
-    gap = np.concatenate([[-1], classes.index]).astype(np.int64)
+    gap = np.concatenate([[-1], classes.index]).astype(np.int64, copy=False)
     return classes.gaps, gap, np.ascontiguousarray(values.T, dtype=float)[:, :, None]
 
 
@@ -518,7 +525,8 @@ def family_log_likelihood(
     factors = scaling.factors(fam)
     total, grad, log_pred = standardised_log_likelihood(fam, params / factors, scaling.times, scaling.values,
                                                         with_grad)  # fmt: skip
-    log_pred = np.where(scaling.observed, log_pred - math.log(scaling.value_scale), 0.0)
+    log_pred = log_pred - math.log(scaling.value_scale)
+    log_pred[~scaling.observed] = 0.0
     return total - scaling.log_offset, grad / factors, log_pred
 
 
