@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 
 def compiled_version(function, version: str):
@@ -16,3 +18,20 @@ def compiled_version(function, version: str):
     """
     function.__qualname__ = f"{function.__qualname__.replace('.<locals>.', '_')}_{version}"
     return njit(cache=True, nogil=True, error_model="numpy")(function)
+
+
+@intrinsic
+def local_zeros(typingctx, count):
+    """A pointer to ``count`` (a compile-time constant) zeroed float64 on the compiled function's stack:
+    with numba.carray, a small fixed-size array that LLVM can keep in registers, unlike a heap array."""
+    if not isinstance(count, types.IntegerLiteral):
+        return None
+    size = max(count.literal_value, 1)
+
+    def codegen(context, builder, signature, args):
+        element = context.get_value_type(types.float64)
+        pointer = cgutils.alloca_once(builder, element, size=size)
+        cgutils.memset(builder, pointer, context.get_constant(types.intp, 8 * size), 0)
+        return pointer
+
+    return types.CPointer(types.float64)(count), codegen

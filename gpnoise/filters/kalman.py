@@ -44,7 +44,7 @@ import numba
 import numpy as np
 from numba import njit
 
-from gpnoise._compiled import compiled_version
+from gpnoise._compiled import compiled_version, local_zeros
 from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
 
@@ -83,16 +83,31 @@ def _store(mean, cov, ring, slot, from_ring, keep, out_mean, out_cov, k):
             out_cov[k, i, j] = ring[slot, i, j] if from_ring else cov[i, j]
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _copy_state(mean, cov, out_mean, out_cov):
+    """out_mean (R, N), out_cov (N, N) <- mean, cov: a stack-held state back to the caller's arrays."""
+    for i in range(cov.shape[0]):
+        for j in range(cov.shape[1]):
+            out_cov[i, j] = cov[i, j]
+        for s in range(mean.shape[0]):
+            out_mean[s, i] = mean[s, i]
+
+
 @functools.cache
 def _recursion(series: int, axes: int, states: int):
     """The recursion's source, compiled for fixed counts of series, axes and states (0: read from the
     data): a closure's values are constants to numba, so with a small fixed count the compiler unrolls
     those loops and keeps the small matrices' entries in registers. :func:`recursion_for` picks the
-    version; each is compiled on first use and cached on disk like the rest."""
+    version; each is compiled on first use and cached on disk like the rest. With every count fixed, the
+    state and the small working matrices are arrays on the stack (:func:`gpnoise._compiled.local_zeros`),
+    which the compiler knows alias nothing: the state is copied in and, on return, back out."""
+    local = bool(series and axes and states)
+    n_n, n_m, m_m = states * states, states * axes, axes * axes
+    r_m, r_n = series * axes, series * states
 
     def _member(
-        mean,
-        cov,
+        mean_in,
+        cov_in,
         trans,
         proc,
         gap,
@@ -138,7 +153,7 @@ def _recursion(series: int, axes: int, states: int):
         coordinates of the first series are stored.
         """
         rhs, num_steps, m = z.shape
-        size = cov.shape[0]
+        size = cov_in.shape[0]
         num = dmean.shape[1]
         if series:  # compile-time constants: the compiler unrolls the loops they bound
             rhs = series
@@ -146,14 +161,37 @@ def _recursion(series: int, axes: int, states: int):
             m = axes
         if states:
             size = states
-        scratch = np.zeros((size, size))
-        tmp2 = np.zeros((size, size))
-        new_mean = np.zeros(size)
+        if local:
+            mean = numba.carray(local_zeros(r_n), (series, states))
+            cov = numba.carray(local_zeros(n_n), (states, states))
+            for i in range(size):
+                for j in range(size):
+                    cov[i, j] = cov_in[i, j]
+                for s in range(rhs):
+                    mean[s, i] = mean_in[s, i]
+            scratch = numba.carray(local_zeros(n_n), (states, states))
+            tmp2 = numba.carray(local_zeros(n_n), (states, states))
+            new_mean = numba.carray(local_zeros(states), (states,))
+            resid = numba.carray(local_zeros(r_m), (series, axes))
+            white = numba.carray(local_zeros(axes), (axes,))
+            cross_gain = numba.carray(local_zeros(n_m), (states, axes))
+            cross = numba.carray(local_zeros(n_m), (states, axes))
+            gain = numba.carray(local_zeros(n_m), (states, axes))
+            s_full = numba.carray(local_zeros(m_m), (axes, axes))
+            chol = numba.carray(local_zeros(m_m), (axes, axes))
+            s_inv = numba.carray(local_zeros(m_m), (axes, axes))
+        else:
+            mean, cov = mean_in, cov_in
+            scratch = np.zeros((size, size))
+            tmp2 = np.zeros((size, size))
+            new_mean = np.zeros(size)
+            resid = np.zeros((rhs, m))
+            white = np.zeros(m)
+            cross_gain = np.zeros((size, m))
+            cross, gain = np.zeros((size, m)), np.zeros((size, m))
+            s_full, chol, s_inv = np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m))
         idx = np.zeros(m, dtype=np.int64)
-        resid = np.zeros((rhs, m))
-        white = np.zeros(m)
         buffer = np.zeros(m)
-        cross_gain = np.zeros((size, m))
         dresid = np.zeros((rhs, m))
         gain_ds = np.zeros((size, m))
         solved = np.zeros((rhs, m))
@@ -166,8 +204,7 @@ def _recursion(series: int, axes: int, states: int):
         # gap or the pattern changes.
         ring = max(2, min(RING, RING_BUDGET // (size * size * (num + 1) + 1)))
         hist_cov, hist_dcov = np.empty((ring, size, size)), np.empty((ring, num, size, size))
-        cross, gain, dgain = np.zeros((size, m)), np.zeros((size, m)), np.zeros((num, size, m))
-        s_full, chol, s_inv = np.zeros((m, m)), np.zeros((m, m)), np.zeros((m, m))
+        dgain = np.zeros((num, size, m))
         ds, traces, log_det = np.zeros((num, m, m)), np.zeros(num), 0.0
         r_cross, r_gain, r_dgain = np.empty((ring, size, m)), np.empty((ring, size, m)), np.empty((ring, num, size, m))
         r_s_full, r_chol, r_s_inv = np.empty((ring, m, m)), np.empty((ring, m, m)), np.empty((ring, m, m))
@@ -315,6 +352,8 @@ def _recursion(series: int, axes: int, states: int):
                         for q in range(j):
                             total -= chol[j, q] * chol[j, q]
                         if not total > 0.0:
+                            if local:
+                                _copy_state(mean, cov, mean_in, cov_in)
                             return k + 1
                         chol[j, j] = math.sqrt(total)
                         for i in range(j + 1, count):
@@ -481,6 +520,8 @@ def _recursion(series: int, axes: int, states: int):
                 frozen = record == 0  # every phase recorded: from the next step on, the covariances stand still
             if keep > 0:
                 _store(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+        if local:
+            _copy_state(mean, cov, mean_in, cov_in)
         return 0
 
     return compiled_version(_member, f"r{series}_m{axes}_n{states}")
