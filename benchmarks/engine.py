@@ -57,10 +57,10 @@ def against_celerite2() -> None:
     def fitting(with_grad: bool):
         return family_log_likelihood("matern32+white", PARAMS, times, values, with_grad=with_grad)[0]
 
-    # Two groups: a gradient call allocates and frees about 40 MB of sensitivities and stored moments, and
-    # the C library then returns memory to the system, so whichever call follows it pays page faults (2-3 ms
-    # at T = 10^5 here); the ratios against celerite2 are timed among calls that leave the heap as they found
-    # it, and the gradient against the value in a group of its own.
+    # Two groups: a gradient call allocates and frees several times the value's memory (sensitivities, stored
+    # moments); when the C library returned it to the system, whichever call followed paid page faults (2-3 ms
+    # at T = 10^5 here, before the model's arrays became one block). The ratios against celerite2 are timed
+    # among calls of like footprint, and the gradient against the value in a group of its own.
     runs = {"peer": peer, "public": public, "value": lambda: fitting(False)}
     medians = interleaved_medians(runs)
     t_peer, t_public, t_value = (medians[name] for name in runs)

@@ -361,16 +361,11 @@ def _recursion(series: int, axes: int, states: int):
                             for q in range(j):
                                 acc -= chol[i, q] * chol[j, q]
                             chol[i, j] = acc / chol[j, j]
-                    if count == 1:  # K = P h / s: one multiply by 1 / s, not two divisions after the square root
-                        inverse = 1.0 / s_full[idx[0], idx[0]]
-                        for row in range(size):
-                            gain[row, 0] = cross[row, idx[0]] * inverse
-                    else:
-                        for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
-                            for i in range(count):
-                                gain[row, i] = cross[row, idx[i]]
-                            # np.int64: one compiled version (not one per literal)
-                            _chol_solve(chol, np.int64(count), gain, row)
+                    for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
+                        for i in range(count):
+                            gain[row, i] = cross[row, idx[i]]
+                        # np.int64: one compiled version (not one per literal)
+                        _chol_solve(chol, np.int64(count), gain, row)
                     log_det = 0.0
                     for i in range(count):
                         log_det += 2.0 * math.log(chol[i, i])

@@ -1101,13 +1101,21 @@ def _empty_model(num, d, unique, with_grad, written):
     """Zeroed model arrays for a family of ``num`` parameters and state dimension d (shapes as
     :func:`family_model`); with ``written`` the transitions and process covariances are left
     uninitialised, for a builder that writes each of their entries (zeroing 10^5 gaps costs a twentieth
-    of a likelihood). Their derivatives stay zeroed: a parameter that does not enter them reads zeros."""
-    if written:
-        trans, proc = np.empty((1, unique, d, d)), np.empty((1, unique, d, d))
-    else:
-        trans, proc = np.zeros((1, unique, d, d)), np.zeros((1, unique, d, d))
-    dtrans = np.zeros((1, num, unique if with_grad else 0, d, d))
-    dproc = np.zeros((1, num, unique if with_grad else 0, d, d))
+    of a likelihood). Their derivatives stay zeroed: a parameter that does not enter them reads zeros.
+
+    The four per-gap arrays are views of one block: one allocation, not four. At 10^5 gaps a gradient's
+    arrays are about 25 MB; in four pieces the C library returned them to the system after each evaluation,
+    and the next one paid about 6,000 page faults, a third of its time here (glibc keeps freed memory for
+    reuse only up to about twice the largest block it has released)."""
+    step = unique * d * d
+    sens = num * (unique if with_grad else 0) * d * d
+    block = np.empty(2 * step + 2 * sens)
+    for i in range(0 if not written else 2 * step, block.size):  # element loops: see _place2
+        block[i] = 0.0
+    trans = block[:step].reshape((1, unique, d, d))
+    proc = block[step : 2 * step].reshape((1, unique, d, d))
+    dtrans = block[2 * step : 2 * step + sens].reshape((1, num, unique if with_grad else 0, d, d))
+    dproc = block[2 * step + sens :].reshape((1, num, unique if with_grad else 0, d, d))
     h = np.zeros((1, 1, d))
     if d:
         h[0, 0, 0] = 1.0
@@ -1608,8 +1616,7 @@ def discretise(
         part = slice(block.start, block.stop)
         size = block.stop - block.start
         w = np.array(diffusion[part, part], dtype=float)  # a writable copy: one compiled version
-        a = np.empty((gaps.size, size, size))
-        q = np.empty((gaps.size, size, size))
+        a, q = np.empty((2, gaps.size, size, size))  # one allocation (see _empty_model)
         empty = np.zeros((0, gaps.size, size, size))
         if block.order == -1:  # the SHO: w0 and Q from its drift, the variance from P_inf
             w0 = math.sqrt(-drift[block.start + 1, block.start])
