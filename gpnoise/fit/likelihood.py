@@ -186,25 +186,28 @@ def dense_log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kern
 
 
 def _dense_unit_gram(fam: Family, params: np.ndarray, tau: np.ndarray):
-    """Unit-variance base Gram and its derivatives in (lengthscale[, alpha])."""
+    """Unit-variance base Gram and its derivatives in (lengthscale[, alpha]); tau (T, T) is overwritten."""
     lengthscale = params[1]
+    square = np.square(tau, out=tau)
     if fam.base == "rbf":
-        unit = np.exp(-0.5 * (tau / lengthscale) ** 2)
-        return unit, [unit * tau**2 / lengthscale**3]
+        unit = np.exp(square * (-0.5 / lengthscale**2))
+        return unit, [unit * square * (1.0 / lengthscale**3)]
     alpha = params[2]
-    u = tau**2 / (2.0 * alpha * lengthscale**2)
-    unit = (1.0 + u) ** (-alpha)
-    d_lengthscale = unit * tau**2 / (lengthscale**3 * (1.0 + u))
-    d_alpha = unit * (-np.log1p(u) + u / (1.0 + u))
+    u = np.multiply(square, 1.0 / (2.0 * alpha * lengthscale**2), out=square)
+    log_base = np.log1p(u)
+    unit = np.exp(log_base * -alpha)
+    fraction = u / (1.0 + u)  # u / (1 + u), both derivatives use it
+    d_lengthscale = unit * fraction * (2.0 * alpha / lengthscale)
+    d_alpha = unit * (fraction - log_base)
     return unit, [d_lengthscale, d_alpha]
 
 
 def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: np.ndarray, with_grad: bool):
     """Dense log p and gradient for axes that share one observation mask: ys (T_obs, a).
 
-    One Cholesky serves every axis (same times, same kernel):
-    d log p / d theta = 0.5 sum_a alpha_a^T dK alpha_a - (a / 2) tr(K^{-1} dK)
-    (Rasmussen & Williams eq. 5.9).
+    One Cholesky serves every axis (same times, same kernel), and one weight matrix every parameter:
+    d log p / d theta = 0.5 sum(W * dK), W = sum_a alpha_a alpha_a^T - a K^{-1}, alpha_a = K^{-1} y_a
+    (Rasmussen & Williams eq. 5.9); K^{-1} from the factor by LAPACK's potri.
     """
     tau = np.abs(times[:, None] - times[None, :])
     unit, d_units = _dense_unit_gram(fam, params, tau)
@@ -213,18 +216,23 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
     white = params[-1] if fam.nugget else 0.0
     gram[np.diag_indices_from(gram)] += white
     chol = cholesky_with_jitter(gram)
-    whitened = scipy.linalg.solve_triangular(chol, ys, lower=True)  # (T_obs, a)
+    whitened = scipy.linalg.solve_triangular(chol, ys, lower=True, check_finite=False)  # (T_obs, a)
     log_pred = -0.5 * whitened**2 - np.log(np.diag(chol))[:, None] - 0.5 * LOG_2PI
     grad = np.zeros(len(fam.param_names))
     if with_grad:
-        alpha = scipy.linalg.cho_solve((chol, True), ys)  # (T_obs, a)
-        inverse = scipy.linalg.cho_solve((chol, True), np.eye(times.size))
-        count = ys.shape[1]
-        derivatives = [unit, *[variance * d for d in d_units]]
-        for i, dk in enumerate(derivatives):
-            grad[i] = 0.5 * np.sum(alpha * (dk @ alpha)) - 0.5 * count * np.sum(inverse * dk)
+        alpha = scipy.linalg.solve_triangular(chol, whitened, lower=True, trans="T", check_finite=False)
+        inverse, info = scipy.linalg.lapack.dpotri(chol, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"potri failed: info {info}")
+        inverse = np.tril(inverse)
+        inverse += np.tril(inverse, -1).T
+        weight = alpha @ alpha.T
+        weight -= ys.shape[1] * inverse
+        grad[0] = 0.5 * np.vdot(weight, unit)
+        for i, d_unit in enumerate(d_units, start=1):
+            grad[i] = 0.5 * variance * np.vdot(weight, d_unit)
         if fam.nugget:
-            grad[-1] = 0.5 * np.sum(alpha**2) - 0.5 * count * np.trace(inverse)
+            grad[-1] = 0.5 * np.trace(weight)
     return log_pred, grad
 
 
