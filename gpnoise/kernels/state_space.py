@@ -1373,58 +1373,61 @@ def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray,
     then white_variance_0..m-1 when ``nugget``. With v = (L (x) h) s for m independent unit copies s of
     the base state and B = L L^T, the state (L (x) I) s has A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x)
     P_1 and H = I (x) h: B enters only covariances, so the core's sensitivities (no derivative of H) give
-    the exact gradient. The LMC stacks the latents' states (A, Q, P_inf block diagonal, H side by side).
+    the exact gradient. The LMC stacks the latents' states (A, Q, P_inf block diagonal, H side by side),
+    each latent written straight into its block of the one set of arrays.
     Shapes as :func:`family_model` with N = m sum_q d_q states and m measurement axes.
     """
     params = np.ascontiguousarray(params, dtype=float)
     codes = (int(codes),) if np.ndim(codes) == 0 else tuple(int(code) for code in codes)
     pairs = m * (m - 1) // 2
-    models, start = [], 0
+    size = m * sum(code_shape(code)[0] for code in codes)
+    out = _coregional_arrays(params.shape[0], size, m, gaps.shape[0], bool(with_grad))
+    start, state = 0, 0
     for code in codes:
         base = code_shape(code)[1]
         count = m + pairs + base - 1
         shape = np.ones(base)
         shape[1:] = params[start + m + pairs : start + count]
         unit = family_model(code, False, shape, gaps, with_grad)
-        own = params[start : start + count] if len(codes) > 1 else params
-        models.append(_coregionalised(unit, bool(nugget) and len(codes) == 1, own, m, gaps, bool(with_grad)))
-        start += count
-    return models[0] if len(codes) == 1 else _stacked(models, bool(nugget), params, m, bool(with_grad))
-
-
-def _stacked(models, nugget: bool, params: np.ndarray, m: int, with_grad: bool):
-    """The LMC's model from its latents' coregionalised models (each with its own parameters, in order):
-    block-diagonal A, Q, P_inf and their sensitivities, H side by side, R the trailing white variances."""
-    sizes = [model[0].shape[-1] for model in models]
-    size, num, unique = sum(sizes), params.shape[0], models[0][0].shape[1]
-    trans, proc = np.zeros((2, 1, unique, size, size))
-    dtrans, dproc = np.zeros((2, 1, num, unique if with_grad else 0, size, size))
-    h = np.zeros((1, m, size))
-    r, dr = np.zeros((1, m, m)), np.zeros((1, num, m, m))
-    p0, dp0 = np.zeros((1, size, size)), np.zeros((1, num, size, size))
-    varies = np.zeros(num, dtype=np.bool_)
-    state, first = 0, 0
-    for model, width in zip(models, sizes, strict=True):
-        block, own = slice(state, state + width), slice(first, first + model[9].shape[0])
-        trans[0, :, block, block], proc[0, :, block, block] = model[0][0], model[1][0]
-        h[0, :, block], p0[0, block, block] = model[2][0], model[4][0]
-        dp0[0, own, block, block] = model[8][0]
-        if with_grad:
-            dtrans[0, own, :, block, block], dproc[0, own, :, block, block] = model[5][0], model[6][0]
-        varies[own] = model[9]
-        state, first = block.stop, own.stop
+        _coregionalise_into(unit, params[start : start + count], m, gaps, bool(with_grad), out, state, start)
+        start, state = start + count, state + m * code_shape(code)[0]
     if nugget:
+        r, dr = out[3], out[7]
         for a in range(m):
-            r[0, a, a] = params[first + a]
-            dr[0, first + a, a, a] = 1.0
+            r[0, a, a] = params[start + a]
+            dr[0, start + a, a, a] = 1.0
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _coregional_arrays(num, size, m, unique, with_grad):
+    """Zeroed model arrays (shapes as :func:`family_model`) of a coregionalised model: ``size`` states,
+    m measurement axes, ``num`` parameters; the four per-gap arrays in one block (see :func:`_empty_model`)."""
+    step = unique * size * size
+    sens = num * (unique if with_grad else 0) * size * size
+    block = np.empty(2 * step + 2 * sens)
+    for i in range(block.size):  # element loops: see _place2
+        block[i] = 0.0
+    trans = block[:step].reshape((1, unique, size, size))
+    proc = block[step : 2 * step].reshape((1, unique, size, size))
+    dtrans = block[2 * step : 2 * step + sens].reshape((1, num, unique if with_grad else 0, size, size))
+    dproc = block[2 * step + sens :].reshape((1, num, unique if with_grad else 0, size, size))
+    h = np.zeros((1, m, size))
+    r = np.zeros((1, m, m))
+    dr = np.zeros((1, num, m, m))
+    p0 = np.zeros((1, size, size))
+    dp0 = np.zeros((1, num, size, size))
+    varies = np.zeros(num, dtype=np.bool_)
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _coregionalised(unit, nugget, params, m, gaps, with_grad):
-    """m coregionalised copies of a unit-variance base model (the tuple of :func:`family_model`)."""
+def _coregionalise_into(unit, params, m, gaps, with_grad, out, state, first):
+    """Write m coregionalised copies of a unit-variance base model (the tuple of :func:`family_model`) into
+    the model ``out`` (:func:`_coregional_arrays`): states [state, state + m d), parameters from ``first``
+    on, ``params`` their values (variance_0..m-1, cpc_odds, the base's shape parameters)."""
     trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = unit
-    num = params.shape[0]
+    trans, proc, h, _, p0, dtrans, dproc, _, dp0, varies = out
     pairs = m * (m - 1) // 2
     d = p1.shape[1]
     base = varies1.shape[0]
@@ -1439,43 +1442,29 @@ def _coregionalised(unit, nugget, params, m, gaps, with_grad):
                             dtrans1[0, g, u, i, j] = 0.0
                             dproc1[0, g, u, i, j] = 0.0
     b, db = coregionalisation(params, m)
-    size = m * d
-    unique = gaps.shape[0]
-    trans = np.zeros((1, unique, size, size))
-    proc = np.zeros((1, unique, size, size))
-    dtrans = np.zeros((1, num, unique if with_grad else 0, size, size))
-    dproc = np.zeros((1, num, unique if with_grad else 0, size, size))
-    h = np.zeros((1, m, size))
-    r = np.zeros((1, m, m))
-    dr = np.zeros((1, num, m, m))
-    p0 = np.zeros((1, size, size))
-    dp0 = np.zeros((1, num, size, size))
-    varies = np.zeros(num, dtype=np.bool_)
-    first_shape = m + pairs
+    shape0 = first + m + pairs  # the first shape parameter's slot
     for a in range(m):
         for c in range(m):
-            _place3(proc[0], proc1[0], a * d, c * d, b[a, c])
-            _place2(p0[0], p1[0], a * d, c * d, b[a, c])
+            row, col = state + a * d, state + c * d
+            _place3(proc[0], proc1[0], row, col, b[a, c])
+            _place2(p0[0], p1[0], row, col, b[a, c])
             for g in range(m + pairs):
-                _place2(dp0[0, g], p1[0], a * d, c * d, db[g, a, c])
+                _place2(dp0[0, first + g], p1[0], row, col, db[g, a, c])
                 if with_grad:
-                    _place3(dproc[0, g], proc1[0], a * d, c * d, db[g, a, c])
+                    _place3(dproc[0, first + g], proc1[0], row, col, db[g, a, c])
             for j in range(base - 1):
-                _place2(dp0[0, first_shape + j], dp1[0, 1 + j], a * d, c * d, b[a, c])
+                _place2(dp0[0, shape0 + j], dp1[0, 1 + j], row, col, b[a, c])
                 if with_grad:
-                    _place3(dproc[0, first_shape + j], dproc1[0, 1 + j], a * d, c * d, b[a, c])
-        _place3(trans[0], trans1[0], a * d, a * d, 1.0)
+                    _place3(dproc[0, shape0 + j], dproc1[0, 1 + j], row, col, b[a, c])
+        row = state + a * d
+        _place3(trans[0], trans1[0], row, row, 1.0)
         for i in range(d):
-            h[0, a, a * d + i] = h1[0, 0, i]
+            h[0, a, row + i] = h1[0, 0, i]
         if with_grad:
             for j in range(base - 1):
-                _place3(dtrans[0, first_shape + j], dtrans1[0, 1 + j], a * d, a * d, 1.0)
-        if nugget:
-            r[0, a, a] = params[first_shape + base - 1 + a]
-            dr[0, first_shape + base - 1 + a, a, a] = 1.0
+                _place3(dtrans[0, shape0 + j], dtrans1[0, 1 + j], row, row, 1.0)
     for j in range(base - 1):
-        varies[first_shape + j] = varies1[1 + j]
-    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+        varies[shape0 + j] = varies1[1 + j]
 
 
 @dataclass(frozen=True)
