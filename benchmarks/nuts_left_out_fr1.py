@@ -1,11 +1,14 @@
 """The families the demo's NUTS comparison leaves out, measured on the fr1_xyz error (786 x 3).
 
 1. periodic+white and quasiperiodic+white by nutpie at the demo's 4 chains x (300 + 300), compile
-   included: wall time, r_hat and bulk ESS (converged: every r_hat <= 1.01 and bulk ESS >= 400).
-2. One log-likelihood value + gradient at each family's ML-II point, beside exponential+white (the
-   cheapest sampled family) and the dense rational quadratic (it has no O(T) fitting form).
+   included: wall time, r_hat and bulk ESS (converged: every r_hat <= 1.01 and bulk ESS >= 400), and each
+   chain's period.
+2. One log-likelihood value + gradient at each family's ML-II point, as NUTS evaluates it (the coregionalised
+   models by their joint filter alone), beside exponential+white (the cheapest sampled family), the ICM (the
+   coregionalised model the demo samples) and the dense rational quadratic (it has no O(T) fitting form).
 
-Run: ``uv run --extra test python benchmarks/nuts_left_out_fr1.py`` (about 15 minutes on 2 cores).
+Run: ``uv run --extra test python benchmarks/nuts_left_out_fr1.py [--costs]`` (about 15 minutes on 2 cores;
+``--costs``: the second table alone, about a minute).
 """
 
 from __future__ import annotations
@@ -13,17 +16,39 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import time
 import warnings
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from nuts_rbf_fr1 import CHAINS, _gradient_seconds, _run
 
 import gpnoise
 from gpnoise.data import fr1_xyz_error
+from gpnoise.fit.optimise import one_blas_thread
 
 SAMPLED = ("periodic+white", "quasiperiodic+white")
-COSTED = ("exponential+white", "periodic+white", "quasiperiodic+white", "rationalquadratic+white")
+COSTED = ("exponential+white", "icm:exponential+white", "periodic+white", "quasiperiodic+white",
+          "rationalquadratic+white", "lmc:exponential+exponential+white", "lmc:exponential+sho+white")  # fmt: skip
+
+
+def _coregional_gradient_seconds(series, name: str, point: dict[str, float], repeats: int = 5) -> float:
+    """Median wall time of the joint filter's value + gradient (what NUTS calls for a coregionalised model)."""
+    from gpnoise.fit.likelihood import coregional_inputs, icm_loglik, scaling_for
+
+    fam = gpnoise.fit.family(name, dims=series.error.shape[1])
+    scaling = scaling_for(fam, series.t, series.error)
+    params = np.array([point[key] for key in fam.param_names]) / scaling.factors(fam)
+    gaps, gap, z = coregional_inputs(scaling.times, scaling.values)
+    icm_loglik(fam.codes, fam.nugget, params, fam.axes, gaps, gap, z, True)  # compile
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        icm_loglik(fam.codes, fam.nugget, params, fam.axes, gaps, gap, z, True)
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
 
 
 def main() -> None:
@@ -31,12 +56,20 @@ def main() -> None:
 
     logging.getLogger("pymc").setLevel(logging.WARNING)
     series = fr1_xyz_error()
-    print(f"fr1_xyz ({series.error.shape[0]} x {series.error.shape[1]}), {CHAINS} chains, {os.cpu_count()} cores, "
-          "compile included; converged: every r_hat <= 1.01 and bulk ESS >= 400")  # fmt: skip
-    print("| family | sampler | tune + draws | wall (s) | verdict | divergences | posterior |")
-    print("|---|---|---|---:|---|---:|---|")
-    for name in SAMPLED:
-        _run(series, name, "nutpie", 300, 300)
+    sampled = () if "--costs" in sys.argv[1:] else SAMPLED
+    if sampled:
+        print(f"fr1_xyz ({series.error.shape[0]} x {series.error.shape[1]}), {CHAINS} chains, {os.cpu_count()} cores, "
+              "compile included; converged: every r_hat <= 1.01 and bulk ESS >= 400")  # fmt: skip
+        print("| family | sampler | tune + draws | wall (s) | verdict | divergences | posterior |")
+        print("|---|---|---|---:|---|---:|---|")
+    periods = []
+    for name in sampled:
+        tree, _, _ = _run(series, name, "nutpie", 300, 300)
+        period = tree["posterior"]["period"]
+        means, spreads = period.mean("draw").values, period.std("draw").values
+        periods.append(f"{name}: " + ", ".join(f"{m:.3g} +- {s:.2g}" for m, s in zip(means, spreads, strict=True)))
+    if periods:  # one mode per chain is a multimodal posterior the chains did not cross
+        print("\nEach chain's period (s), mean +- sd over its draws:\n" + "\n".join(periods))
     print("\n| family | value + gradient at the ML-II point (ms) | against exponential+white |")
     print("|---|---:|---:|")
     base = None
@@ -44,10 +77,22 @@ def main() -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fit = gpnoise.fit_ml2(series.error, series.t, name)
-        seconds = _gradient_seconds(series, name, dict(fit.params))
+        fam = gpnoise.fit.family(name, dims=3)
+        timer = _coregional_gradient_seconds if fam.coregional else _gradient_seconds
+        seconds = timer(series, name, dict(fit.params))
         base = base or seconds
-        print(f"| {name}{' (dense)' if not gpnoise.fit.family(name).is_state_space else ''} | {1e3 * seconds:.1f} "
-              f"| {seconds / base:.0f}x |", flush=True)  # fmt: skip
+        print(f"| {name}{'' if fam.is_state_space else ' (dense)'} | {1e3 * seconds:.1f} | {seconds / base:.0f}x |",
+              flush=True)  # fmt: skip
+        if not fam.is_state_space:  # NUTS runs its chains with one BLAS thread each (sample_nuts)
+            rounds = [[], []]
+            for _ in range(5):  # interleaved: the host's speed drifts
+                rounds[0].append(_gradient_seconds(series, name, dict(fit.params), repeats=3))
+                with one_blas_thread():
+                    rounds[1].append(_gradient_seconds(series, name, dict(fit.params), repeats=3))
+            default, single = (float(np.median(times)) for times in rounds)
+            print(f"| {name} (dense), one BLAS thread against the default ({os.cpu_count()} cores), interleaved "
+                  f"| {1e3 * single:.1f} against {1e3 * default:.1f} | {default / single:.2f}x faster |",
+                  flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ import pymc as pm  # a hard dependency: a broken install fails here, it does not
 import pytensor
 import pytensor.tensor as pt
 import pytest
+import threadpoolctl
 
 import gpnoise
 from gpnoise import InputError
@@ -163,6 +164,29 @@ def test_sample_nuts_falls_back_only_for_a_nuts_rs_panic(series, monkeypatch):
     monkeypatch.setattr(pm, "sample", interrupted)
     with pytest.raises(KeyboardInterrupt):
         sample_nuts(model, 2, 1, 1, **options)
+
+
+def test_parallel_chains_sample_with_one_blas_thread(series, monkeypatch):
+    """Chains in parallel each get one BLAS thread (a dense likelihood's Cholesky per chain would otherwise
+    oversubscribe the cores); one chain keeps the default, and the default is back afterwards."""
+    controller = threadpoolctl.ThreadpoolController()
+    seen = []
+
+    def blas_threads() -> int:
+        return max(info["num_threads"] for info in threadpoolctl.threadpool_info() if info["user_api"] == "blas")
+
+    def fake_sample(**kwargs):
+        seen.append((kwargs["cores"], blas_threads()))
+        return az.from_dict({"posterior": {"variance": np.ones((1, 2))}})
+
+    times, values = series
+    model = build_model(values, times, "matern32")
+    with controller.limit(limits=2, user_api="blas"):  # as on a 2-core machine, whatever this one has
+        monkeypatch.setattr(pm, "sample", fake_sample)
+        sample_nuts(model, 2, 1, 2, cores=2)
+        sample_nuts(model, 2, 1, 1, cores=1)
+        after = blas_threads()
+    assert seen == [(2, 1), (1, 2)] and after == 2
 
 
 def _synthetic_run(chains: int, draws: int, rho: float, seed: int, values=None):

@@ -16,6 +16,7 @@ import math
 import os
 import warnings
 from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 
 import numpy as np
 import pymc as pm
@@ -34,6 +35,7 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
 )
+from gpnoise.fit.optimise import one_blas_thread
 from gpnoise.kernels.families import CPC_ROOT, LATENT_ROOT, Family, axis_of, family, root_name
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
@@ -384,7 +386,11 @@ def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, pro
             raise InputError(f"{name}: expected a positive integer, got {shown(value)}")
     settings = dict(draws=draws, tune=tune, chains=chains, cores=cores or min(chains, os.cpu_count() or 1),
                     random_seed=random_seed, progressbar=progressbar, compute_convergence_checks=False)  # fmt: skip
-    with model:
+    # Parallel chains are the parallelism: BLAS threads on top of them (a dense likelihood's Cholesky, one
+    # per chain) oversubscribe the cores. On fr1_xyz (786 points, 2 cores) the dense rational quadratic's
+    # gradient alone was 1.4x faster on one BLAS thread than on the default two
+    # (benchmarks/nuts_left_out_fr1.py --costs).
+    with model, one_blas_thread() if settings["cores"] > 1 else nullcontext():
         try:
             return pm.sample(**settings, **options)
         except BaseException as error:  # nuts-rs panics surface as pyo3's PanicException, a BaseException
