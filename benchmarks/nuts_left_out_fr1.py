@@ -1,13 +1,13 @@
 """The families the demo's NUTS comparison leaves out, measured on the fr1_xyz error (786 x 3).
 
-1. periodic+white and quasiperiodic+white by nutpie at the demo's 4 chains x (300 + 300), compile
-   included: wall time, r_hat and bulk ESS (converged: every r_hat <= 1.01 and bulk ESS >= 400), and each
-   chain's period.
+1. periodic+white, quasiperiodic+white and rationalquadratic+white (dense) by nutpie at the demo's 4 chains
+   x (300 + 300), compile included: wall time, r_hat and bulk ESS (converged: every r_hat <= 1.01 and bulk
+   ESS >= 400), and each chain's period.
 2. One log-likelihood value + gradient at each family's ML-II point, as NUTS evaluates it (the coregionalised
    models by their joint filter alone), beside exponential+white (the cheapest sampled family), the ICM (the
    coregionalised model the demo samples) and the dense rational quadratic (it has no O(T) fitting form).
 
-Run: ``uv run --extra test python benchmarks/nuts_left_out_fr1.py [--costs]`` (about 15 minutes on 2 cores;
+Run: ``uv run --extra test python benchmarks/nuts_left_out_fr1.py [--costs]`` (about 25 minutes on 2 cores;
 ``--costs``: the second table alone, about a minute).
 """
 
@@ -29,7 +29,7 @@ import gpnoise
 from gpnoise.data import fr1_xyz_error
 from gpnoise.fit.optimise import one_blas_thread
 
-SAMPLED = ("periodic+white", "quasiperiodic+white")
+SAMPLED = ("periodic+white", "quasiperiodic+white", "rationalquadratic+white")
 COSTED = ("exponential+white", "icm:exponential+white", "periodic+white", "quasiperiodic+white",
           "rationalquadratic+white", "lmc:exponential+exponential+white", "lmc:exponential+sho+white")  # fmt: skip
 
@@ -65,6 +65,8 @@ def main() -> None:
     periods = []
     for name in sampled:
         tree, _, _ = _run(series, name, "nutpie", 300, 300)
+        if "period" not in tree["posterior"]:
+            continue
         period = tree["posterior"]["period"]
         means, spreads = period.mean("draw").values, period.std("draw").values
         periods.append(f"{name}: " + ", ".join(f"{m:.3g} +- {s:.2g}" for m, s in zip(means, spreads, strict=True)))

@@ -35,15 +35,17 @@ NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+w
 #: Families the demo's NUTS leaves out, and why (benchmarks/nuts_left_out_fr1.py measures each on fr1_xyz;
 #: ``gpnoise.fit_posterior`` samples any of them).
 NUTS_LEFT_OUT = {
-    "periodic+white": "its period's posterior is multimodal here: the chains settle on different periods and do "
-    "not converge at 4 x (300 + 300), which takes minutes at about 26 times the exponential's gradient cost",
-    "quasiperiodic+white": "it converges, to an unidentified period (the exponential again), but takes about "
-    "5 minutes more at 4 x (300 + 300)",
-    "rationalquadratic+white": "no O(T) fitting form: its dense likelihood's gradient costs hundreds of times the "
-    "exponential's",
-    "lmc:exponential+exponential+white": "the linear model of coregionalisation (checked by ML-II below) converges "
-    "but takes 422 s at 4 x (300 + 300), 585 s with an SHO latent (benchmarks/fr1_coregional.py --nuts): a state "
-    "of 6 or 9 and 17 or 18 parameters, against the ICM's 3 and 10",
+    "periodic+white": "its period's posterior is a comb of separated modes: at 4 x (300 + 300) each chain settles on "
+    "a period of its own (3.92, 2.24, 0.853 and 3.39 s) and r_hat is 2.85; that run takes 161 s, at 28 times the "
+    "exponential's gradient cost",
+    "quasiperiodic+white": "its period is unidentified here (15 +- 31 s: the exponential again), and 4 x (300 + 300) "
+    "takes 402 s without converging (the white variance's bulk ESS 119)",
+    "rationalquadratic+white": "no O(T) fitting form: through its dense likelihood (127 times the exponential's "
+    "gradient cost) the posterior converges, in 865 s at 4 x (300 + 300)",
+    "lmc:exponential+exponential+white": "the linear model of coregionalisation (checked by ML-II below) takes 422 s "
+    "at 4 x (300 + 300) and falls short of converging (least bulk ESS 307); with an SHO latent it converges, in "
+    "585 s (benchmarks/fr1_coregional.py --nuts): a state of 6 or 9 and 17 or 18 parameters, against the ICM's 3 "
+    "and 10",
 }
 #: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind. A posterior that
 #: has not converged (r_hat >= 1.01 or bulk ESS < 400) is sampled up to RETRIES more times (not in --quick):
