@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -29,6 +30,74 @@ def _simulation_times(t: object) -> np.ndarray:
     return check_times(times, times.size)
 
 
+def _normals_per_draw(kernel: Kernel, steps: int, axes: int) -> int:
+    """How many standard normals one draw of :func:`noise` takes from its generator (T = ``steps`` times)."""
+    if not kernel.has_state_space:
+        return steps * axes
+    return steps * kernel.state_space().dim * axes + steps * axes  # initial state, T - 1 steps, white part
+
+
+def _noise_from_normals(kernel: Kernel, times: np.ndarray, axes: int, normals: np.ndarray) -> np.ndarray:
+    """S series of :func:`noise` from their standard normals, shape (S, n) (n :func:`_normals_per_draw`,
+    each row in the order :func:`noise` draws them): shape (S, T, axes).
+
+    The discretisation and the square roots are computed once for all S, and the state recursion runs
+    once over (S, d, axes) states: S draws of one kernel cost about one draw's Python loop."""
+    num, steps = normals.shape[0], times.size
+    if not kernel.has_state_space:
+        chol = cholesky_with_jitter(kernel.gram(times))
+        return chol @ normals.reshape(num, steps, axes)
+    form = kernel.state_space()
+    dim = form.dim
+    transition, process_cov = form.transition(np.diff(times))
+    initial, shocks, white = np.split(normals, [dim * axes, steps * dim * axes], axis=1)
+    # every step's process noise at once: roots[k] z_k for each draw, shape (S, T - 1, d, axes)
+    increments = _psd_sqrt(process_cov) @ shocks.reshape(num, steps - 1, dim, axes)
+    state = _psd_sqrt(form.stationary_cov) @ initial.reshape(num, dim, axes)
+    colored = np.empty((num, steps, axes))
+    colored[:, 0] = form.observation @ state
+    for k in range(1, steps):
+        state = transition[k - 1] @ state + increments[:, k - 1]
+        colored[:, k] = form.observation @ state
+    return colored + np.sqrt(form.white_variance) * white.reshape(num, steps, axes)
+
+
+def noise_draws(
+    kernel: Kernel, t: np.ndarray, num: int, axes: int = 1, rng: np.random.Generator | int | None = None
+) -> np.ndarray:
+    """``num`` independent noise series of one kernel: shape (num, T, axes).
+
+    The same numbers as ``np.stack([noise(kernel, t, axes, rng) for _ in range(num)])`` with the same
+    generator (the same normals, in the same order), in about the time of one series: a predictive
+    check's few hundred series under one fitted kernel (:func:`gpnoise.fit.checks.acf_check`).
+    """
+    rng = check_rng(rng)
+    times = _simulation_times(t)
+    axes, num = check_integer("axes", axes), check_integer("num", num)
+    if not isinstance(kernel, Kernel):
+        raise InputError(f"kernel: expected a gpnoise Kernel, got {kernel!r}")
+    normals = rng.standard_normal((num, _normals_per_draw(kernel, times.size, axes)))
+    return _noise_from_normals(kernel, times, axes, normals)
+
+
+def axes_noise_draws(
+    kernels: Sequence[Kernel], t: np.ndarray, num: int, rng: np.random.Generator | int | None = None
+) -> np.ndarray:
+    """``num`` series of independent axes, axis a under ``kernels[a]`` (per-axis scales): shape
+    (num, T, len(kernels)), the numbers of ``noise(kernels[a], t, 1, rng)`` for a = 0, 1, ... in turn,
+    one series after another, in about the time of one series per axis."""
+    rng = check_rng(rng)
+    times = _simulation_times(t)
+    num = check_integer("num", num)
+    kernels = list(kernels)
+    if not kernels or not all(isinstance(kernel, Kernel) for kernel in kernels):
+        raise InputError(f"kernels: expected a non-empty sequence of gpnoise Kernels, got {kernels!r}")
+    sizes = [_normals_per_draw(kernel, times.size, 1) for kernel in kernels]
+    parts = np.split(rng.standard_normal((num, sum(sizes))), np.cumsum(sizes)[:-1], axis=1)
+    series = [_noise_from_normals(kernel, times, 1, part) for kernel, part in zip(kernels, parts, strict=True)]
+    return np.concatenate(series, axis=2)
+
+
 def noise(kernel: Kernel, t: np.ndarray, axes: int = 1, rng: np.random.Generator | int | None = None) -> np.ndarray:
     """Draw a noise series v with independent axes, each ~ GP(0, kernel), at times t.
 
@@ -47,25 +116,7 @@ def noise(kernel: Kernel, t: np.ndarray, axes: int = 1, rng: np.random.Generator
     -------
     ndarray, shape (T, axes)
     """
-    rng = check_rng(rng)
-    times = _simulation_times(t)
-    axes = check_integer("axes", axes)
-    if not isinstance(kernel, Kernel):
-        raise InputError(f"kernel: expected a gpnoise Kernel, got {kernel!r}")
-    num_steps = times.size
-    if not kernel.has_state_space:
-        chol = cholesky_with_jitter(kernel.gram(times))
-        return chol @ rng.standard_normal((num_steps, axes))
-    form = kernel.state_space()
-    transition, process_cov = form.transition(np.diff(times))
-    roots = _psd_sqrt(process_cov)
-    state = _psd_sqrt(form.stationary_cov) @ rng.standard_normal((form.dim, axes))
-    colored = np.empty((num_steps, axes))
-    for k in range(num_steps):
-        if k > 0:
-            state = transition[k - 1] @ state + roots[k - 1] @ rng.standard_normal((form.dim, axes))
-        colored[k] = form.observation @ state
-    return colored + np.sqrt(form.white_variance) * rng.standard_normal((num_steps, axes))
+    return noise_draws(kernel, t, 1, axes, rng)[0]
 
 
 def coregional_noise(model: Coregional, t: np.ndarray, rng: np.random.Generator | int | None = None) -> np.ndarray:
@@ -80,14 +131,39 @@ def coregional_noise(model: Coregional, t: np.ndarray, rng: np.random.Generator 
     -------
     ndarray, shape (T, m)
     """
-    if isinstance(model, LMC):  # independent latent terms: their draws add
-        rng = check_rng(rng)
-        return sum(coregional_noise(term, t, rng) for term in model.terms)
-    if not isinstance(model, Coregional):
+    return coregional_noise_draws(model, t, 1, rng)[0]
+
+
+def _coregional_normals_per_draw(model: Coregional | LMC, steps: int) -> int:
+    """How many standard normals one draw of :func:`coregional_noise` takes (T = ``steps`` times)."""
+    if isinstance(model, LMC):
+        return sum(_coregional_normals_per_draw(term, steps) for term in model.terms)
+    return _normals_per_draw(model.kernel, steps, model.axes) + steps * model.axes
+
+
+def _coregional_from_normals(model: Coregional | LMC, times: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """S series of :func:`coregional_noise` from their normals, shape (S, n), each row in its order: (S, T, m)."""
+    if isinstance(model, LMC):  # independent latent terms, drawn one after the other: their draws add
+        sizes = [_coregional_normals_per_draw(term, times.size) for term in model.terms]
+        parts = np.split(normals, np.cumsum(sizes)[:-1], axis=1)
+        return sum(_coregional_from_normals(term, times, part) for term, part in zip(model.terms, parts, strict=True))
+    copies_normals, white = np.split(normals, [_normals_per_draw(model.kernel, times.size, model.axes)], axis=1)
+    copies = _noise_from_normals(model.kernel, times, model.axes, copies_normals)
+    return copies @ _psd_sqrt(model.B).T + np.sqrt(model.white) * white.reshape(copies.shape)
+
+
+def coregional_noise_draws(
+    model: Coregional | LMC, t: np.ndarray, num: int, rng: np.random.Generator | int | None = None
+) -> np.ndarray:
+    """``num`` independent series of one coregionalised model: shape (num, T, m), the same numbers as
+    stacking ``num`` calls of :func:`coregional_noise` with the same generator, in about the time of one."""
+    if not isinstance(model, (Coregional, LMC)):
         raise InputError(f"model: expected a gpnoise Coregional or LMC, got {model!r}")
     rng = check_rng(rng)
-    copies = noise(model.kernel, t, model.axes, rng)
-    return copies @ _psd_sqrt(model.B).T + np.sqrt(model.white) * rng.standard_normal(copies.shape)
+    times = _simulation_times(t)
+    num = check_integer("num", num)
+    normals = rng.standard_normal((num, _coregional_normals_per_draw(model, times.size)))
+    return _coregional_from_normals(model, times, normals)
 
 
 class Trajectory(NamedTuple):

@@ -80,12 +80,24 @@ def simulate_from_fit(
     chosen = family(kernel, dims=axes) if kernel is not None else None
     fam, draws = _draws_from(source, chosen, num_draws, rng, axes)
     times = np.asarray(t, dtype=float)
+    if all(params == draws[0] for params in draws[1:]):  # a plug-in fit: every series under one kernel
+        return _one_kernel_draws(fam, draws[0], times, axes, len(draws), rng)
     if fam.coregional:  # the axes drawn jointly, mixed from independent copies of the base kernel
         return np.stack([simulate.coregional_noise(fam.kernels(params), times, rng) for params in draws])
     if fam.scaled:  # one kernel per axis
-        return np.stack([np.column_stack([simulate.noise(fam.kernel(params, a), times, 1, rng)[:, 0]
-                                          for a in range(axes)]) for params in draws])  # fmt: skip
+        return np.stack([simulate.axes_noise_draws([fam.kernel(params, a) for a in range(axes)], times, 1, rng)[0]
+                         for params in draws])  # fmt: skip
     return np.stack([simulate.noise(fam.kernel(params), times, axes, rng) for params in draws])
+
+
+def _one_kernel_draws(fam: Family, params: Mapping[str, float], times, axes: int, num: int, rng) -> np.ndarray:
+    """``num`` series under one parameter set: the numbers of the loops of :func:`simulate_from_fit`, one
+    draw after another, with each recursion run once over all of them (simulate's ``*_draws``)."""
+    if fam.coregional:
+        return simulate.coregional_noise_draws(fam.kernels(params), times, num, rng)
+    if fam.scaled:
+        return simulate.axes_noise_draws([fam.kernel(params, a) for a in range(axes)], times, num, rng)
+    return simulate.noise_draws(fam.kernel(params), times, num, axes, rng)
 
 
 def acf_check(
