@@ -317,3 +317,76 @@ def test_fit_posterior_rejects_bad_retry_settings(series, kwargs, message):
     times, values = series
     with pytest.raises(InputError, match=message):
         fit_posterior(values, times, "exponential", **kwargs)
+
+
+def test_a_compiled_nutpie_model_samples_the_chains_pymc_sample_does(series):
+    """sample_nuts on a model compiled once gives the chains pymc.sample(nuts_sampler="nutpie") gives."""
+    from gpnoise.fit.posterior import compile_nutpie
+
+    times, values = series
+    model = build_model(values, times, "exponential")
+    options = {"nuts_sampler": "nutpie", "nuts": {"adaptation": "low_rank", "target_accept": 0.9}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        through_pymc = sample_nuts(model, 30, 30, 2, random_seed=4, **options)
+        compiled = compile_nutpie(model)
+        direct = [sample_nuts(model, 30, 30, 2, random_seed=seed, compiled=compiled, **options) for seed in (4, 5)]
+    for name in ("variance", "lengthscale"):
+        np.testing.assert_array_equal(direct[0]["posterior"][name].values, through_pymc["posterior"][name].values)
+        assert not np.array_equal(direct[1]["posterior"][name].values, direct[0]["posterior"][name].values)
+    assert direct[0]["sample_stats"].to_dataset().equals(through_pymc["sample_stats"].to_dataset())
+    assert direct[0]["posterior"].attrs["tuning_steps"] == 30
+    with pytest.raises(InputError, match="compiled: a nutpie model is sampled with nuts_sampler 'nutpie', not None"):
+        sample_nuts(model, 30, 30, 2, compiled=compiled)
+
+
+def test_fit_posterior_compiles_once_and_scores_only_the_draws_it_keeps(series, monkeypatch):
+    """A retry samples the one compiled model again, and the pointwise likelihood is computed once, for the
+    posterior returned (not for the shorter run a longer one replaced): the same values as its reference."""
+    import nutpie
+
+    import gpnoise.fit.posterior as posterior_module
+
+    compiles, scored = [], []
+    compile_pymc_model, pointwise = nutpie.compile_pymc_model, posterior_module.pointwise_log_likelihood
+    monkeypatch.setattr(nutpie, "compile_pymc_model", lambda *a, **k: compiles.append(1) or compile_pymc_model(*a, **k))
+    monkeypatch.setattr(posterior_module, "pointwise_log_likelihood",
+                        lambda fam, draws, *rest: scored.append(next(iter(draws.values())).shape)
+                        or pointwise(fam, draws, *rest))  # fmt: skip
+    times, values = series
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        tree = fit_posterior(values, times, "exponential", draws=20, tune=20, random_seed=5, sampler="nutpie",
+                             retries=1, max_draws=60)  # fmt: skip
+    assert len(compiles) == 1 and scored == [(4, 60)] and tree["posterior"].sizes["draw"] == 60
+    draws = {name: tree["posterior"][name].values for name in ("variance", "lengthscale")}
+    expected = pointwise("exponential", draws, times, values)
+    rows, cols = np.nonzero(~np.isnan(values))
+    np.testing.assert_array_equal(tree["log_likelihood"]["v"].values, expected[..., rows, cols])
+
+
+def test_a_compiled_model_falls_back_to_the_diagonal_adaptation_too(series, monkeypatch):
+    import nutpie
+
+    from gpnoise.fit.posterior import compile_nutpie
+
+    class PanicException(BaseException):  # the name pyo3 gives a Rust panic
+        pass
+
+    times, values = series
+    model = build_model(values, times, "exponential")
+    compiled = compile_nutpie(model)
+    sample, calls = nutpie.sample, []
+
+    def panicking(*args, **kwargs):
+        calls.append(kwargs["adaptation"])
+        if kwargs["adaptation"] == "low_rank":
+            raise PanicException("Poisoned sampler state mutex")
+        return sample(*args, **kwargs)
+
+    monkeypatch.setattr(nutpie, "sample", panicking)
+    options = {"nuts_sampler": "nutpie", "nuts": {"adaptation": "low_rank", "target_accept": 0.9}}
+    with pytest.warns(SamplerFallbackWarning, match="low_rank mass-matrix adaptation aborted .Poisoned sampler"):
+        tree = sample_nuts(model, 10, 10, 1, random_seed=1, compiled=compiled, **options)
+    assert calls == ["low_rank", "diag"] and tree.attrs["gpnoise_nuts_adaptation"].startswith("diag")
+    assert tree["posterior"].sizes == {"chain": 1, "draw": 10}

@@ -292,7 +292,9 @@ def fit_posterior(
     values, times = check_series(v, t, system)
     fam = family(kernel, system, axes, dims=values.shape[1])
     model = build_model(values, times, fam, priors)
-    runs = [_sample_once(model, fam, values, times, draws, tune, chains, random_seed, sampler, adaptation,
+    # one compilation for every run (nutpie's takes about 3-5 s a model here, a retry's sampling often less)
+    compiled = compile_nutpie(model) if sampler == "nutpie" else None
+    runs = [_sample_once(model, compiled, fam, values, times, draws, tune, chains, random_seed, sampler, adaptation,
                          progressbar, cores)]  # fmt: skip
     for attempt in range(1, retries + 1):
         tree = pool_chains(runs)
@@ -304,25 +306,38 @@ def fit_posterior(
             report(f"NUTS {fam.label} has not converged (r_hat {r_hat:.4f}, bulk ESS {ess:.0f}): "
                    + (f"{chains} more chains" if same else f"again at {tune} + {length} draws"))  # fmt: skip
         seed = None if random_seed is None else random_seed + attempt
-        run = _sample_once(model, fam, values, times, length, tune, chains, seed, sampler, adaptation, progressbar,
-                           cores)  # fmt: skip
+        run = _sample_once(model, compiled, fam, values, times, length, tune, chains, seed, sampler, adaptation,
+                           progressbar, cores)  # fmt: skip
         runs = [*runs, run] if same else [run]
-    return runs[0] if len(runs) == 1 else pool_chains(runs)
+    tree = runs[0] if len(runs) == 1 else pool_chains(runs)
+    # the pointwise likelihood once, of the draws kept (not of a shorter run that a longer one replaced)
+    posterior = tree["posterior"].to_dataset()
+    samples = {name: posterior[name].values for name in fam.param_names}
+    chain_coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values}
+    tree["log_likelihood"], tree["observed_data"] = _likelihood_groups(fam, samples, chain_coords, times, values)
+    return tree
 
 
-def _sample_once(model, fam: Family, values, times, draws, tune, chains, random_seed, sampler, adaptation,
+def compile_nutpie(model):
+    """``model`` compiled for nutpie (as ``pymc.sample(nuts_sampler="nutpie")`` compiles it on each call),
+    to be sampled any number of times by :func:`sample_nuts`."""
+    import nutpie
+
+    return nutpie.compile_pymc_model(model, backend="numba")
+
+
+def _sample_once(model, compiled, fam: Family, values, times, draws, tune, chains, random_seed, sampler, adaptation,
                  progressbar, cores):  # fmt: skip
-    """One NUTS run of ``model`` with the likelihood groups added (the DataTree :func:`fit_posterior` returns)."""
+    """One NUTS run of ``model`` (``compiled`` for nutpie, or None), with the family's attributes and the
+    observed values (the likelihood groups are added once, to the posterior :func:`fit_posterior` keeps)."""
     # nutpie's low-rank mass matrix follows the strong correlations of these posteriors (log variance
     # against log lengthscale, noise against motion): about half the leapfrog steps of a diagonal one.
     # Its larger steps diverge more often at the edge of a barely determined white variance (118 of
     # 4000 draws on fr1_xyz measurements at 0.8, 20 at 0.9), hence the higher acceptance target.
     options = {"nuts": {"adaptation": adaptation, "target_accept": 0.9}} if sampler == "nutpie" else {}
-    tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, nuts_sampler=sampler, **options)
-    posterior = tree["posterior"].to_dataset()
-    samples = {name: posterior[name].values for name in fam.param_names}
-    chain_coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values}
-    tree["log_likelihood"], tree["observed_data"] = _likelihood_groups(fam, samples, chain_coords, times, values)
+    tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, nuts_sampler=sampler,
+                       compiled=compiled, **options)  # fmt: skip
+    tree["observed_data"] = _observed_group(times, values)
     tree.attrs["gpnoise_family"] = fam.name
     tree.attrs["gpnoise_method"] = "nuts"
     if fam.system:
@@ -378,21 +393,35 @@ def pool_chains(trees) -> xr.DataTree:
 
 
 def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, progressbar: bool = False,
-                cores: int | None = None, **options):  # fmt: skip
+                cores: int | None = None, compiled=None, **options):  # fmt: skip
     """``pymc.sample`` on ``model`` with the package's checks and defaults (chains in parallel on up to
-    ``cores`` processes, no convergence warnings: the callers report r_hat and ESS themselves)."""
+    ``cores`` processes, no convergence warnings: the callers report r_hat and ESS themselves).
+
+    ``compiled`` (:func:`compile_nutpie` of ``model``, with ``nuts_sampler="nutpie"``) is sampled by nutpie
+    without compiling again, with the seed ``pymc.sample`` would give it: the same chains as
+    ``pymc.sample(nuts_sampler="nutpie")``, whose compilation is what a retry would otherwise repeat."""
     for name, value in (("draws", draws), ("tune", tune), ("chains", chains)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name == "tune" else 1):
             raise InputError(f"{name}: expected a positive integer, got {shown(value)}")
     settings = dict(draws=draws, tune=tune, chains=chains, cores=cores or min(chains, os.cpu_count() or 1),
                     random_seed=random_seed, progressbar=progressbar, compute_convergence_checks=False)  # fmt: skip
+    if compiled is not None and options.get("nuts_sampler") != "nutpie":
+        raise InputError(f"compiled: a nutpie model is sampled with nuts_sampler 'nutpie', not "
+                         f"{options.get('nuts_sampler')!r}")  # fmt: skip
+
+    def run(**given):  # one run, compiled by pymc.sample or given compiled
+        if compiled is None:
+            return pm.sample(**settings, **given)
+        return _sample_compiled(model, compiled, settings, **given)
+
     # Parallel chains are the parallelism: BLAS threads on top of them (a dense likelihood's Cholesky, one
     # per chain) oversubscribe the cores. On fr1_xyz (786 points, 2 cores) the dense rational quadratic's
     # gradient alone was 1.4x faster on one BLAS thread than on the default two
     # (benchmarks/nuts_left_out_fr1.py --costs).
-    with model, one_blas_thread() if settings["cores"] > 1 else nullcontext():
+    # (pymc.sample limits BLAS to ``cores`` threads itself, so a compiled model's one core gets one too.)
+    with model, one_blas_thread() if settings["cores"] > 1 or compiled is not None else nullcontext():
         try:
-            return pm.sample(**settings, **options)
+            return run(**options)
         except BaseException as error:  # nuts-rs panics surface as pyo3's PanicException, a BaseException
             nuts = options.get("nuts", {})
             if type(error).__name__ != "PanicException" or nuts.get("adaptation", "diag") == "diag":
@@ -406,9 +435,28 @@ def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, pro
                 SamplerFallbackWarning,
                 stacklevel=3,
             )
-            tree = pm.sample(**settings, **{**options, "nuts": {**nuts, "adaptation": "diag"}})
+            tree = run(**{**options, "nuts": {**nuts, "adaptation": "diag"}})
             tree.attrs["gpnoise_nuts_adaptation"] = "diag (after a low-rank failure)"
             return tree
+
+
+def _sample_compiled(model, compiled, settings: dict, nuts_sampler: str = "nutpie", nuts: Mapping | None = None):
+    """nutpie's NUTS on a compiled model as ``pymc.sample`` runs it (its seed, its ``tune >= 1``, its groups)."""
+    import time
+
+    import nutpie
+    from pymc.backends.arviz import patch_nutpie_idata
+    from pymc.util import get_random_generator
+
+    chains = settings["chains"]
+    seeds = [rng.integers(2**30) for rng in get_random_generator(settings["random_seed"]).spawn(chains)]
+    start = time.time()
+    tree = nutpie.sample(compiled, draws=settings["draws"], tune=max(settings["tune"], 1), chains=chains,
+                         cores=min(settings["cores"], chains), seed=int(seeds[0]), save_warmup=False,
+                         store_unconstrained=False, progress_bar=bool(settings["progressbar"]),
+                         **dict(nuts or {}))  # fmt: skip
+    patch_nutpie_idata(tree, model, sampling_time=time.time() - start)
+    return tree
 
 
 def _first_line(error: BaseException) -> str:
@@ -418,21 +466,23 @@ def _first_line(error: BaseException) -> str:
 def _likelihood_groups(fam: Family, samples: Mapping[str, np.ndarray], chain_coords: dict, times, values):
     """The log_likelihood (one-step predictive densities per draw) and observed_data groups."""
     pointwise = pointwise_log_likelihood(fam, samples, times, values)
+    observed = _observed_group(times, values)
+    if np.isnan(values).any():  # missing cells carry no likelihood term; PSIS needs them absent, not zero
+        rows, cols = np.nonzero(~np.isnan(values))
+        return xr.Dataset({"v": (("chain", "draw", "obs"), pointwise[..., rows, cols])},
+                          coords={**chain_coords, **observed.coords}), observed  # fmt: skip
+    return xr.Dataset({"v": (("chain", "draw", "time", "axis"), pointwise)},
+                      coords={**chain_coords, **observed.coords}), observed  # fmt: skip
+
+
+def _observed_group(times, values) -> xr.Dataset:
+    """The observed_data group: v (time, axis), or over the observed cells only (obs) when some are missing."""
     axis = np.arange(values.shape[1])
-    observed = ~np.isnan(values)
-    if observed.all():
-        coords = {"time": times, "axis": axis}
-        log_likelihood = xr.Dataset(
-            {"v": (("chain", "draw", "time", "axis"), pointwise)}, coords={**chain_coords, **coords}
-        )
-        return log_likelihood, xr.Dataset({"v": (("time", "axis"), values)}, coords=coords)
-    # Missing cells carry no likelihood term; PSIS needs them absent, not zero.
-    rows, cols = np.nonzero(observed)
+    if not np.isnan(values).any():
+        return xr.Dataset({"v": (("time", "axis"), values)}, coords={"time": times, "axis": axis})
+    rows, cols = np.nonzero(~np.isnan(values))
     coords = {"time": ("obs", times[rows]), "axis": ("obs", axis[cols])}
-    log_likelihood = xr.Dataset(
-        {"v": (("chain", "draw", "obs"), pointwise[..., rows, cols])}, coords={**chain_coords, **coords}
-    )
-    return log_likelihood, xr.Dataset({"v": (("obs",), values[rows, cols])}, coords=coords)
+    return xr.Dataset({"v": (("obs",), values[rows, cols])}, coords=coords)
 
 
 def posterior_tree(fam: Family, samples: Mapping[str, np.ndarray], times, values):
