@@ -24,7 +24,7 @@ import numpy as np
 from gpnoise import diagnostics, plot, simulate
 from gpnoise._io import replace_atomically, write_atomically
 from gpnoise.errors import AliasingWarning, InputError, LengthscaleWarning
-from gpnoise.experiments import PAPER_FILTERS, format_table, paper_example, paper_system
+from gpnoise.experiments import PAPER_FILTERS, FilterScores, format_table, paper_example_scores, paper_system
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.html_report import markdown_to_html
 from gpnoise.kernels import Matern32, White
@@ -104,12 +104,13 @@ def _save(figure, out: Path, name: str) -> str:
 def simulated_section(out: Path, seeds: int, stages: Stages) -> str:
     with stages("simulated: the noise's ACF and one run of every filter"):
         lines = _one_run_figures(out)
+    scores = {}
     for title, moving in (("Constant scalar (the paper's example)", False), ("Constant-velocity target", True)):
         with stages(f"simulated: {title.lower()}, {seeds} seeds"):
-            rows = paper_example(seeds=range(seeds), moving=moving)
-        lines += [f"### {title}, {seeds} seeds", "", format_table(rows), ""]
-    with stages(f"simulated: NEES and MSE over time, {seeds} seeds"):
-        lines += _over_time(out, seeds)
+            scores[moving] = paper_example_scores(seeds=range(seeds), moving=moving)
+        lines += [f"### {title}, {seeds} seeds", "", format_table(scores[moving].rows()), ""]
+    with stages(f"simulated: NEES and MSE over time, {seeds} seeds (the paper's example's runs)"):
+        lines += _over_time(out, scores[False])
     return "\n".join(lines)
 
 
@@ -156,16 +157,11 @@ def _one_run_figures(out: Path) -> list[str]:
     return lines
 
 
-def _over_time(out: Path, seeds: int) -> list[str]:
-    kernel, system, times = Matern32(variance=1.0, lengthscale=5.0), paper_system(), np.arange(100.0)
-    nees = {label: np.zeros(100) for label, _, _ in PAPER_FILTERS}
-    mse = {label: np.zeros(100) for label, _, _ in PAPER_FILTERS}
-    for seed in range(seeds):
-        run = simulate.trajectory(system, times, kernel, rng=seed)
-        for label, method, window in PAPER_FILTERS:
-            result = run_filter(system, run.z, times, noise=kernel, method=method, window=window)
-            nees[label] += diagnostics.nees(result, run.states) / seeds
-            mse[label] += (result.mean[:, 0] - run.states[:, 0]) ** 2 / seeds
+def _over_time(out: Path, scores: FilterScores) -> list[str]:
+    """The paper's example's NEES and MSE at each step, averaged over its runs (``scores``)."""
+    nees = {label: scores.nees[label].mean(axis=0) for label in scores.labels}
+    mse = {label: scores.sq_err[label].mean(axis=0) for label in scores.labels}
+    seeds = scores.nees[scores.labels[0]].shape[0]
     figure, axes = _figure(1, 2, (13.0, 3.8))
     plot.plot_nees(nees, 1, ax=axes[0, 0], band=diagnostics.chi2_band(1, seeds))
     axes[0, 0].set_title(f"mean NEES over {seeds} runs (1 when calibrated)")

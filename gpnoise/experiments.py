@@ -16,6 +16,7 @@ import numpy as np
 
 from gpnoise import diagnostics, simulate
 from gpnoise.filters.api import filter as run_filter
+from gpnoise.filters.paper import paper_filters
 from gpnoise.kernels import Kernel, Matern32
 from gpnoise.kernels.families import family
 from gpnoise.system import LinearGaussian, constant_velocity
@@ -60,6 +61,70 @@ class ComparisonRow:
     coverage95: float
 
 
+@dataclass(frozen=True)
+class FilterScores:
+    """Every filter's scores on each simulated run, step by step (position coordinate 0).
+
+    Attributes
+    ----------
+    labels : tuple of the filters' labels, in table order
+    sq_err : dict label -> ndarray (S, T)    squared error of the estimate, per run and step
+    sq_gap : dict label -> ndarray (S, T)    squared difference from the exact filter's estimate
+    nees : dict label -> ndarray (S, T)      NEES of the full state (n for a calibrated filter)
+    covered : dict label -> ndarray (S, T)   whether the truth lies in the 95% band
+    """
+
+    labels: tuple[str, ...]
+    sq_err: dict
+    sq_gap: dict
+    nees: dict
+    covered: dict
+
+    def rows(self) -> list[ComparisonRow]:
+        """Each filter's scores averaged over runs and steps, in table order."""
+        return [ComparisonRow(label=label, rmse=float(np.sqrt(np.mean(self.sq_err[label]))),
+                              rms_from_exact=float(np.sqrt(np.mean(self.sq_gap[label]))),
+                              nees=float(np.mean(self.nees[label])), coverage95=float(np.mean(self.covered[label])))
+                for label in self.labels]  # fmt: skip
+
+
+def score_filters(
+    system: LinearGaussian,
+    noise_kernel: Kernel,
+    seeds: Iterable[int],
+    num_steps: int = 100,
+    filters: Sequence[tuple[str, str, int | None]] = PAPER_FILTERS,
+) -> FilterScores:
+    """Simulate one run per seed and score every filter on it, step by step (:class:`FilterScores`).
+
+    The paper's filter runs once over all the runs (:func:`gpnoise.filters.paper.paper_filters`, the
+    same numbers as one run at a time); the others run one run at a time."""
+    times = np.arange(num_steps, dtype=float)
+    runs = [simulate.trajectory(system, times, noise_kernel, rng=seed) for seed in seeds]
+    zs = np.stack([run.z for run in runs])
+    kernels = [noise_kernel] * zs.shape[2]
+    exact = [run_filter(system, run.z, times, noise=noise_kernel, method="augmented") for run in runs]
+    scores = {name: {} for name in ("sq_err", "sq_gap", "nees", "covered")}
+    for label, method, window in filters:
+        if method in ("paper", "paper_conditioned"):
+            results = paper_filters(system, zs, times, kernels, window, 1 if method == "paper" else -1)
+        elif method == "augmented":
+            results = exact
+        else:
+            results = [run_filter(system, run.z, times, noise=noise_kernel, method=method, window=window)
+                       for run in runs]  # fmt: skip
+        per_run = [_run_scores(*each) for each in zip(results, runs, exact, strict=True)]
+        for name, values in zip(scores, zip(*per_run, strict=True), strict=True):
+            scores[name][label] = np.array(values)
+    return FilterScores(labels=tuple(label for label, _, _ in filters), **scores)
+
+
+def _run_scores(result, run, exact) -> tuple[np.ndarray, ...]:
+    """(squared error, squared gap to the exact filter, NEES, 95% covered) of one run, each (T,)."""
+    return ((result.mean[:, 0] - run.states[:, 0]) ** 2, (result.mean[:, 0] - exact.mean[:, 0]) ** 2,
+            diagnostics.nees(result, run.states), diagnostics.coverage(result, run.states, 0.95)[0])  # fmt: skip
+
+
 def compare_filters(
     system: LinearGaussian,
     noise_kernel: Kernel,
@@ -68,36 +133,18 @@ def compare_filters(
     filters: Sequence[tuple[str, str, int | None]] = PAPER_FILTERS,
 ) -> list[ComparisonRow]:
     """Simulate one run per seed and score every filter on it; position is coordinate 0."""
-    times = np.arange(num_steps, dtype=float)
-    sq_err = {label: [] for label, _, _ in filters}
-    sq_gap = {label: [] for label, _, _ in filters}
-    nees = {label: [] for label, _, _ in filters}
-    covered = {label: [] for label, _, _ in filters}
-    for seed in seeds:
-        run = simulate.trajectory(system, times, noise_kernel, rng=seed)
-        exact = run_filter(system, run.z, times, noise=noise_kernel, method="augmented")
-        for label, method, window in filters:
-            result = run_filter(system, run.z, times, noise=noise_kernel, method=method, window=window)
-            sq_err[label].append((result.mean[:, 0] - run.states[:, 0]) ** 2)
-            sq_gap[label].append((result.mean[:, 0] - exact.mean[:, 0]) ** 2)
-            nees[label].append(diagnostics.nees(result, run.states))
-            covered[label].append(diagnostics.coverage(result, run.states, 0.95)[0])
-    return [
-        ComparisonRow(
-            label=label,
-            rmse=float(np.sqrt(np.mean(sq_err[label]))),
-            rms_from_exact=float(np.sqrt(np.mean(sq_gap[label]))),
-            nees=float(np.mean(nees[label])),
-            coverage95=float(np.mean(covered[label])),
-        )
-        for label, _, _ in filters
-    ]
+    return score_filters(system, noise_kernel, seeds, num_steps, filters).rows()
+
+
+def paper_example_scores(seeds: Iterable[int] = range(200), num_steps: int = 100, moving: bool = False) -> FilterScores:
+    """The paper's example (or its moving-target variant): every filter's scores on each run."""
+    system = moving_system() if moving else paper_system()
+    return score_filters(system, Matern32(variance=1.0, lengthscale=5.0), seeds, num_steps)
 
 
 def paper_example(seeds: Iterable[int] = range(200), num_steps: int = 100, moving: bool = False) -> list[ComparisonRow]:
     """The paper's example (or its moving-target variant) scored over many seeds."""
-    system = moving_system() if moving else paper_system()
-    return compare_filters(system, Matern32(variance=1.0, lengthscale=5.0), seeds, num_steps)
+    return paper_example_scores(seeds, num_steps, moving).rows()
 
 
 def format_table(rows: Sequence[ComparisonRow]) -> str:

@@ -116,3 +116,39 @@ def test_the_paper_filter_ends_less_accurate_than_the_white_filter():
             squared[method] += (result.mean[-1, 0] - run.states[-1, 0]) ** 2
     assert squared["paper"] > 1.5 * squared["kalman"]
     assert squared["paper_conditioned"] > 1.5 * squared["kalman"]
+
+
+def test_the_scores_are_each_runs_filters_and_the_paper_filter_batches_the_runs():
+    """score_filters' per-run scores are those of gpnoise.filter on each run, the paper's filter batched over
+    the runs included (a 2-axis constant-velocity target with one missing entry shared by every run)."""
+    from gpnoise.experiments import PAPER_FILTERS, score_filters
+    from gpnoise.filters.paper import paper_filters
+
+    system = moving_system()
+    scores = score_filters(system, KERNEL, seeds=range(4), num_steps=40)
+    times = np.arange(40, dtype=float)
+    for seed in range(4):
+        run = gpnoise.simulate.trajectory(system, times, KERNEL, rng=seed)
+        exact = gpnoise.filter(system, run.z, times, noise=KERNEL, method="augmented")
+        for label, method, window in PAPER_FILTERS:
+            result = gpnoise.filter(system, run.z, times, noise=KERNEL, method=method, window=window)
+            np.testing.assert_allclose(scores.sq_err[label][seed], (result.mean[:, 0] - run.states[:, 0]) ** 2,
+                                       rtol=1e-12, atol=1e-15)  # fmt: skip
+            np.testing.assert_allclose(scores.sq_gap[label][seed], (result.mean[:, 0] - exact.mean[:, 0]) ** 2,
+                                       rtol=1e-9, atol=1e-15)  # fmt: skip
+            np.testing.assert_allclose(scores.nees[label][seed], diagnostics.nees(result, run.states), rtol=1e-12)
+    assert [row.label for row in scores.rows()] == [label for label, _, _ in PAPER_FILTERS]
+    two_axes = gpnoise.system.LinearGaussian(F=np.eye(2), H=np.eye(2), Q=1e-3 * np.eye(2), x0=[0.0, 0.0], P0=np.eye(2))
+    zs = np.stack([gpnoise.simulate.trajectory(two_axes, times, [KERNEL, KERNEL], rng=s).z for s in range(3)])
+    zs[:, 5, 1] = np.nan
+    for window, sign in ((None, 1), (4, -1)):
+        batched = paper_filters(two_axes, zs, times, [KERNEL, KERNEL], window, sign)
+        method = "paper" if sign > 0 else "paper_conditioned"
+        for z, result in zip(zs, batched, strict=True):
+            alone = gpnoise.filter(two_axes, z, times, noise=[KERNEL, KERNEL], method=method, window=window)
+            np.testing.assert_allclose(result.mean, alone.mean, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(result.cov, alone.cov, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(result.log_pred, alone.log_pred, rtol=1e-12)
+    zs[0, 7, 0] = np.nan
+    with pytest.raises(gpnoise.InputError, match="z: expected 3 series with one missing pattern"):
+        paper_filters(two_axes, zs, times, [KERNEL, KERNEL], None, 1)

@@ -102,9 +102,23 @@ def paper_filter(
     sign: int = 1,
 ) -> FilterResult:
     """The Theorem-1 filter for one kernel per axis; see :func:`paper_batch`."""
-    moments = paper_batch(system, z, times, lambda lags, axis: kernels[axis](lags)[None], window, 1, sign)
+    return paper_filters(system, np.asarray(z)[None], times, kernels, window, sign)[0]
+
+
+def paper_filters(
+    system: LinearGaussian | ContinuousLinear,
+    zs: np.ndarray,
+    times: np.ndarray,
+    kernels: list[Kernel],
+    window: int | None,
+    sign: int = 1,
+) -> list[FilterResult]:
+    """The Theorem-1 filter on S measurement series zs (S, T, m) with one missing pattern, under one
+    kernel per axis: one result per series, from one recursion over all of them (:func:`paper_batch`)."""
+    zs = np.asarray(zs, dtype=float)
+    moments = paper_batch(system, zs, times, lambda lags, axis: kernels[axis](lags)[None], window, zs.shape[0], sign)
     method = "paper" if sign > 0 else "paper_conditioned"
-    return replace(moments.result.member(0), method=method)
+    return [replace(moments.result.member(s), method=method) for s in range(zs.shape[0])]
 
 
 def paper_batch(
@@ -116,12 +130,16 @@ def paper_batch(
     size: int,
     sign: int = 1,
 ) -> Moments:
-    """The Theorem-1 filter over z (T, m) for S noise models, window N (None: all), L_t's sign.
+    """The Theorem-1 filter over z (T, m) for S noise models, window N (None: all), L_t's sign;
+    or over S series z (S, T, m), member s filtering z[s] under noise model s (one missing pattern).
 
     The window is counted in time steps: at step t it holds the observed entries of the
     N - 1 previous steps (a missing entry leaves its slot empty).
     """
-    num_steps, m = z.shape
+    num_steps, m = z.shape[-2:]
+    missing = np.isnan(z) if z.ndim == 2 else np.isnan(z[0])
+    if z.ndim == 3 and (z.shape[0] != size or not np.array_equal(np.isnan(z), np.broadcast_to(missing, z.shape))):
+        raise InputError(f"z: expected {size} series with one missing pattern, got shape {z.shape} and other patterns")
     n = system.state_dim
     F, Q = per_step(system, times)
     H = system.H
@@ -152,7 +170,8 @@ def paper_batch(
         noise_part = k_zero[:, :, None] * np.eye(m) + sign * explained  # L_t - H P^- H^T
         zhat = predicted_z + np.einsum("spm,sp->sm", solved_cross, solved_residual)
         hph = H @ cov @ H.T
-        step = update(mean, cov, z[k], H, noise_part, zhat)
+        z_k = z[k] if z.ndim == 2 else z[:, k]  # (m,) shared or (S, m)
+        step = update(mean, cov, z_k, H, noise_part, zhat)
         mean, cov = step.mean, step.cov
         out["mean"][:, k], out["cov"][:, k], out_z[:, k] = mean, cov, zhat
         out["innovation"][:, k], out["innovation_cov"][:, k], out["log_pred"][:, k] = (
@@ -162,7 +181,7 @@ def paper_batch(
         )
         if window == 1:
             continue
-        observed = np.flatnonzero(~np.isnan(z[k]))
+        observed = np.flatnonzero(~missing[k])
         if observed.size:
             # New entries: cross-covariance with the window is C_t^T, so the factor's new rows
             # are the solve above and its new diagonal block the Schur complement of Var(Z):
@@ -182,7 +201,7 @@ def paper_batch(
             chol = grown
             entry_step = np.concatenate([entry_step, np.full(observed.size, k)])
             entry_axis = np.concatenate([entry_axis, observed])
-            residuals = np.concatenate([residuals, z[k, observed] - predicted_z[:, observed]], axis=1)
+            residuals = np.concatenate([residuals, z_k[..., observed] - predicted_z[:, observed]], axis=1)
         entries_per_step.append(observed.size)
         if window is not None and len(entries_per_step) > window - 1:
             q = entries_per_step.popleft()

@@ -67,7 +67,8 @@ def update(
     ----------
     mean : (..., n) predicted mean.
     cov : (..., n, n) predicted covariance.
-    z : (m,) measurement, NaN where missing (shared by the batch).
+    z : (m,) measurement shared by the batch, or (..., m) one per member, NaN where missing (one pattern
+        for the whole batch).
     measurement : (m, n) or (..., m, n) H.
     measurement_cov : (m, m) or (..., m, m) R (may be singular).
     predicted_z : (..., m), optional
@@ -84,7 +85,7 @@ def update(
     cross = cov @ np.swapaxes(H, -1, -2)  # P H^T, (..., n, m)
     innovation_cov = symmetrize(H @ cross + measurement_cov)
     innovation = z - predicted_z
-    observed = ~np.isnan(z)
+    observed = ~np.isnan(z.reshape(-1, z.shape[-1])[0])  # the batch's one pattern
     if not np.any(observed):
         return Update(mean, cov, innovation, innovation_cov, np.zeros(mean.shape[:-1]))
     idx = np.flatnonzero(observed)
