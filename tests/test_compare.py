@@ -132,6 +132,11 @@ for code in range(-1, ss.QUASIPERIODIC_CODE + 1):
     params = np.full(ss.code_shape(code)[1] + 1, 0.7)
     for with_grad in (False, True):
         assert np.isfinite(ss.family_model(code, True, params, np.array([0.3, 1.1]), with_grad)[1]).all()
+for codes in ((0,), (0, ss.SHO_CODE)):  # the coregionalised builders (ICM, LMC) on two axes
+    size = sum(2 + 1 + ss.code_shape(code)[1] - 1 for code in codes) + 2
+    for with_grad in (False, True):
+        out = ss.icm_model(codes, True, np.full(size, 0.7), 2, np.array([0.3, 1.1]), with_grad)
+        assert np.isfinite(out[1]).all()
 gpnoise.log_likelihood(np.ones((3, 2)), None, gpnoise.kernels.Matern32(1.0, 1.0) + gpnoise.kernels.White(0.1))
 cached = {}
 for module in [value for key, value in list(sys.modules.items()) if key.startswith("gpnoise")]:

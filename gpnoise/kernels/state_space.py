@@ -1097,6 +1097,23 @@ def code_shape(code: int) -> tuple[int, int]:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _gap_arrays(num, d, unique, with_grad, written):
+    """The four per-gap arrays of a model, (1, U, d, d) transitions and process covariances and their
+    (1, P, U, d, d) sensitivities (U = 0 without ``with_grad``), as views of one zeroed block (the
+    transitions and process covariances left uninitialised when ``written``): see :func:`_empty_model`."""
+    step = unique * d * d
+    sens = num * (unique if with_grad else 0) * d * d
+    block = np.empty(2 * step + 2 * sens)
+    for i in range(0 if not written else 2 * step, block.size):  # element loops: see _place2
+        block[i] = 0.0
+    trans = block[:step].reshape((1, unique, d, d))
+    proc = block[step : 2 * step].reshape((1, unique, d, d))
+    dtrans = block[2 * step : 2 * step + sens].reshape((1, num, unique if with_grad else 0, d, d))
+    dproc = block[2 * step + sens :].reshape((1, num, unique if with_grad else 0, d, d))
+    return trans, proc, dtrans, dproc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _empty_model(num, d, unique, with_grad, written):
     """Zeroed model arrays for a family of ``num`` parameters and state dimension d (shapes as
     :func:`family_model`); with ``written`` the transitions and process covariances are left
@@ -1107,15 +1124,7 @@ def _empty_model(num, d, unique, with_grad, written):
     arrays are about 25 MB; in four pieces the C library returned them to the system after each evaluation,
     and the next one paid about 6,000 page faults, a third of its time here (glibc keeps freed memory for
     reuse only up to about twice the largest block it has released)."""
-    step = unique * d * d
-    sens = num * (unique if with_grad else 0) * d * d
-    block = np.empty(2 * step + 2 * sens)
-    for i in range(0 if not written else 2 * step, block.size):  # element loops: see _place2
-        block[i] = 0.0
-    trans = block[:step].reshape((1, unique, d, d))
-    proc = block[step : 2 * step].reshape((1, unique, d, d))
-    dtrans = block[2 * step : 2 * step + sens].reshape((1, num, unique if with_grad else 0, d, d))
-    dproc = block[2 * step + sens :].reshape((1, num, unique if with_grad else 0, d, d))
+    trans, proc, dtrans, dproc = _gap_arrays(num, d, unique, with_grad, written)
     h = np.zeros((1, 1, d))
     if d:
         h[0, 0, 0] = 1.0
@@ -1403,15 +1412,7 @@ def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray,
 def _coregional_arrays(num, size, m, unique, with_grad):
     """Zeroed model arrays (shapes as :func:`family_model`) of a coregionalised model: ``size`` states,
     m measurement axes, ``num`` parameters; the four per-gap arrays in one block (see :func:`_empty_model`)."""
-    step = unique * size * size
-    sens = num * (unique if with_grad else 0) * size * size
-    block = np.empty(2 * step + 2 * sens)
-    for i in range(block.size):  # element loops: see _place2
-        block[i] = 0.0
-    trans = block[:step].reshape((1, unique, size, size))
-    proc = block[step : 2 * step].reshape((1, unique, size, size))
-    dtrans = block[2 * step : 2 * step + sens].reshape((1, num, unique if with_grad else 0, size, size))
-    dproc = block[2 * step + sens :].reshape((1, num, unique if with_grad else 0, size, size))
+    trans, proc, dtrans, dproc = _gap_arrays(num, size, unique, with_grad, _ZEROED)
     h = np.zeros((1, m, size))
     r = np.zeros((1, m, m))
     dr = np.zeros((1, num, m, m))
