@@ -17,6 +17,7 @@ def test_readme_python_blocks_run():
     for block in blocks:
         exec(compile(block, str(README), "exec"), namespace)
     assert namespace["exact"].mean.shape == (500, 2)
+    assert namespace["replicas"].shape == (200, 600, 2)
     assert namespace["smoothed"].mean.shape == (500, 2)
     assert namespace["ringing"].log_likelihood > namespace["damped"].log_likelihood + 100  # "hundreds of nats"
     assert {"variance_0", "variance_1", "lengthscale"} <= set(namespace["per_axis"].params)
