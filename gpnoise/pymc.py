@@ -48,7 +48,7 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
 )
-from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.families import Family, beyond_limits, family, upper_limits
 
 
 def noise_loglike(
@@ -111,6 +111,9 @@ class FamilyLogLikelihood(Op):
         return Apply(self, [params], [pt.dscalar(), pt.dvector()])
 
     def perform(self, node, inputs, outputs):
+        if beyond_limits(self.family, inputs[0]) is not None:  # outside the O(T) form: no density there
+            outputs[0][0], outputs[1][0] = np.asarray(-np.inf), np.zeros(len(inputs[0]))
+            return
         total, grad, _ = family_log_likelihood(self.family, inputs[0], self.times, self.values, with_grad=True)
         finite = bool(np.isfinite(total) and np.all(np.isfinite(grad)))
         outputs[0][0] = np.asarray(total if finite else -np.inf)
@@ -143,7 +146,11 @@ def _numba_family_loglik(op, node=None, **kwargs):
     else:
         gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
+    limits = [(fam.param_names.index(name), limit) for name, limit in upper_limits(fam).items()]
+
     def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
+        if any(params[index] > limit * (1.0 + 1e-9) for index, limit in limits):  # as beyond_limits
+            return -np.inf, np.zeros(params.shape[0])
         if fam.coregional:  # the joint filter over the axes
             total, grad, _ = icm_loglik(fam.codes, nugget, params / factors, fam.axes, gaps, gap, z, True)
         else:

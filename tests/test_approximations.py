@@ -179,3 +179,52 @@ def test_ml2_of_periodic_white_on_fr1_beats_the_white_limit():
     periodic = gpnoise.fit_ml2(series.error, series.t, "periodic+white")
     assert periodic.log_likelihood > white.log_likelihood + 300.0
     assert periodic.params["variance"] > 1e-3 * periodic.params["white_variance"]
+
+
+def test_the_periodic_gamma_limit_is_where_the_fitting_form_leaves_its_budget():
+    from gpnoise.kernels.approximations import periodic_form
+    from gpnoise.kernels.families import periodic_gamma_limit
+    from gpnoise.kernels.state_space import DEFAULT_TOL, PERIODIC_HARMONICS
+
+    limit = periodic_gamma_limit()
+    lags = np.linspace(0.0, 3.0, 601)  # three periods of 1
+
+    def error(gamma):  # the fitting form's covariance by scipy's expm against the kernel
+        form = periodic_form(1.0, gamma, 1.0, PERIODIC_HARMONICS)
+        return np.max(np.abs(covariance_by_expm(form, lags) - np.exp(-gamma * np.sin(np.pi * lags) ** 2)))
+
+    assert error(limit) <= DEFAULT_TOL < error(1.05 * limit)
+
+
+def test_every_fitting_path_keeps_a_periodic_gamma_below_the_limit():
+    import pymc as pm
+
+    from gpnoise.fit.posterior import build_model, default_priors
+    from gpnoise.kernels.families import periodic_gamma_limit
+    from gpnoise.pymc import FamilyLogLikelihood
+
+    limit = periodic_gamma_limit()
+    fam = family("periodic+white")
+    times = np.cumsum(np.random.default_rng(11).uniform(0.05, 0.15, 120))
+    values = simulate(fam.kernel({"variance": 1.0, "gamma": 1.5, "period": 1.3, "white_variance": 0.05}), times, 1, 12)
+    inside, outside = np.array([1.0, 0.99 * limit, 1.3, 0.05]), np.array([1.0, 1.2 * limit, 1.3, 0.05])
+    assert np.isfinite(family_log_likelihood(fam, inside, times, values)[0])
+    with pytest.raises(InputError, match=r"params: gamma = .* exceeds 5\.4.*resonators") as error:
+        family_log_likelihood(fam, outside, times, values)
+    assert "\n" not in str(error.value)
+    # the default prior has no mass beyond the limit (a truncated LogNormal, its density renormalised)
+    with pm.Model():
+        gamma = default_priors(fam, values, times)["gamma"]("gamma")
+        draws = pm.draw(gamma, 4000, random_seed=13)
+    assert draws.max() <= limit and draws.min() > 0.0
+    # the PyMC Op, in Python and compiled by the numba backend (what nutpie samples): -inf beyond, the value inside
+    import pytensor
+    import pytensor.tensor as pt
+
+    x = pt.dvector("x")
+    total = FamilyLogLikelihood(fam, times, values)(x)[0]
+    expected = family_log_likelihood(fam, inside, times, values)[0]
+    for mode in ("FAST_COMPILE", "NUMBA"):
+        evaluate = pytensor.function([x], total, mode=mode)
+        assert evaluate(outside) == -np.inf and float(evaluate(inside)) == pytest.approx(expected, rel=1e-12)
+    assert np.isfinite(build_model(values, times, fam).compile_logp()(build_model(values, times, fam).initial_point()))

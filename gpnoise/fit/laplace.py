@@ -111,19 +111,27 @@ def _mode(posterior: _Posterior, starts: list[np.ndarray], dense: bool) -> scipy
 
 
 def _starts(posterior: _Posterior, model, fam: Family, values: np.ndarray, times: np.ndarray) -> list[np.ndarray]:
-    """The priors' initial point, and the ML-II optimum when the transforms are logarithms."""
-    starts = [posterior.start]
-    if all(var.name.endswith("_log__") for var in posterior.value_vars):
-        import warnings
+    """The priors' initial point, and the ML-II optimum mapped through each prior's transform (log, or the
+    interval of a truncated periodic gamma), when it lies within the priors' support."""
+    import warnings
 
-        from gpnoise.errors import LengthscaleWarning
-        from gpnoise.fit.ml2 import fit_ml2
+    import pytensor.tensor as pt
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", LengthscaleWarning)  # a degenerate ML-II start is still a start
-            ml2 = fit_ml2(values, times, fam, restarts=1)
-        starts.append(np.log([ml2.params[name] for name in fam.param_names]))
-    return starts
+    from gpnoise.errors import LengthscaleWarning
+    from gpnoise.fit.ml2 import fit_ml2
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LengthscaleWarning)  # a degenerate ML-II start is still a start
+        ml2 = fit_ml2(values, times, fam, restarts=1)
+    start = []
+    for name in fam.param_names:
+        rv, value = model[name], ml2.params[name]
+        transform = model.rvs_to_transforms.get(rv)
+        start.append(
+            value if transform is None else float(transform.forward(pt.as_tensor(value), *rv.owner.inputs).eval())
+        )
+    start = np.array(start)
+    return [posterior.start, start] if np.all(np.isfinite(start)) else [posterior.start]
 
 
 def fit_map(

@@ -30,7 +30,7 @@ from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.filters.kalman import Model, in_threads, kalman, kalman_loglik
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import Family, family, root_name
+from gpnoise.kernels.families import Family, beyond_limits, family, root_name
 from gpnoise.kernels.state_space import family_model, icm_model, motion_family_model
 from gpnoise.system import ContinuousLinear, constant_acceleration, constant_velocity, random_walk
 from gpnoise.validation import check_kernels, check_measurements, check_times
@@ -529,6 +529,8 @@ def family_log_likelihood(
     """
     fam = family(fam, dims=values.shape[1])
     params = np.asarray(params, dtype=float)
+    if (beyond := beyond_limits(fam, params)) is not None:
+        raise InputError(f"params: {beyond}")
     scaling = scaling_for(fam, times, values)
     factors = scaling.factors(fam)
     total, grad, log_pred = standardised_log_likelihood(fam, params / factors, scaling.times, scaling.values,

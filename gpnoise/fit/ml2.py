@@ -30,9 +30,7 @@ from gpnoise.fit.likelihood import (
 )
 from gpnoise.fit.optimise import lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.approximations import periodic_gamma_max
-from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, latent_of, root_name
-from gpnoise.kernels.state_space import DEFAULT_TOL, PERIODIC_HARMONICS
+from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, latent_of, periodic_gamma_limit, root_name
 from gpnoise.series import acf
 
 
@@ -218,7 +216,7 @@ def _bounds(fam: Family, values: np.ndarray, times: np.ndarray) -> list[tuple[fl
         "white_variance": (variance * 1e-12, variance * 1e2),
     }
     if any(root_name(name) == "gamma" for name in fam.param_names):  # where the resonators hold (periodic)
-        ranges["gamma"] = (1e-2, periodic_gamma_max(PERIODIC_HARMONICS, DEFAULT_TOL))
+        ranges["gamma"] = (1e-2, periodic_gamma_limit())
     return [(math.log(ranges[root_name(n)][0]), math.log(ranges[root_name(n)][1])) for n in fam.param_names]
 
 

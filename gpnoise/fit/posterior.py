@@ -36,7 +36,7 @@ from gpnoise.fit.likelihood import (
     series_inputs,
 )
 from gpnoise.fit.optimise import one_blas_thread
-from gpnoise.kernels.families import CPC_ROOT, LATENT_ROOT, Family, axis_of, family, root_name
+from gpnoise.kernels.families import CPC_ROOT, LATENT_ROOT, Family, axis_of, family, root_name, upper_limits
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -94,7 +94,8 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
     - cpc_odds_i_j (coregionalised): an LKJ(2) prior on the correlation matrix (:func:`lkj_priors`);
       MAP and Laplace use LogNormal(0, 1) on the odds (a normal prior on 2 atanh of each partial correlation).
     - alpha (rational quadratic): median 1, sigma 1; gamma (periodic, exp(-gamma sin^2)): median 1
-      (MacKay lengthscale 1.4), sigma 1.
+      (MacKay lengthscale 1.4), sigma 1, truncated at :func:`gpnoise.kernels.families.periodic_gamma_limit`
+      (5.44: beyond it the family's 7 resonators leave their 1e-4 error budget, and the likelihood is -inf).
     - period (Matern x cosine): as the lengthscale; w0 (SHO) as 2 pi / period; Q (SHO): median 1,
       sigma 1.5 (95% between 0.05, heavily damped, and 19, ringing).
     - From measurements (a family with a system): "the sample variance" is half the variance of
@@ -104,6 +105,11 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         name: (lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma))
         for name, (mu, sigma) in prior_settings(fam, values, times).items()
     }
+    for name, limit in upper_limits(fam).items():  # a periodic gamma: no mass where the O(T) form fails
+        mu, sigma = prior_settings(fam, values, times)[name]
+        priors[name] = lambda label, mu=mu, sigma=sigma, limit=limit: pm.Truncated(
+            label, pm.LogNormal.dist(mu=mu, sigma=sigma), lower=0.0, upper=limit
+        )
     if fam.coregional:
         for latent in range(len(fam.latents)) if fam.latents else (None,):
             priors.update(lkj_priors(fam.axes, prefix="" if latent is None else f"{LATENT_ROOT}{latent}_"))

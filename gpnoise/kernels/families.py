@@ -17,6 +17,7 @@ with its own B_q; see :func:`family`).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cache
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from gpnoise.kernels import (
     White,
 )
 from gpnoise.kernels.state_space import (
+    DEFAULT_TOL,
     EXP_COSINE_CODE,
     MATERN32_COSINE_CODE,
     MOTIONS,
@@ -345,6 +347,34 @@ def latent_of(name: str) -> int | None:
     """The latent kernel of an LMC parameter ("k1_w0" -> 1); None for any other."""
     head, sep, _ = name.partition("_")
     return int(head[1:]) if sep and head[:1] == LATENT_ROOT and head[1:].isdigit() else None
+
+
+@cache
+def periodic_gamma_limit() -> float:
+    """The largest gamma a periodic family takes: where its PERIODIC_HARMONICS resonators stay within the
+    default tolerance of the kernel (their error grows with gamma, whose sharper peaks need more harmonics).
+    ML-II bounds gamma by it, the default prior is truncated at it, and a likelihood beyond it is refused."""
+    from gpnoise.kernels.approximations import periodic_gamma_max
+
+    return periodic_gamma_max(PERIODIC_HARMONICS, DEFAULT_TOL)
+
+
+def upper_limits(fam: Family) -> dict[str, float]:
+    """Parameters of ``fam`` whose O(T) form holds only below a value, by name: a periodic gamma's
+    :func:`periodic_gamma_limit` (empty for every other family, and for a dense one)."""
+    if fam.dense:
+        return {}
+    return {name: periodic_gamma_limit() for name in fam.param_names if root_name(name) == "gamma"}
+
+
+def beyond_limits(fam: Family, params: np.ndarray) -> str | None:
+    """Why ``params`` (natural scale, in ``fam.param_names`` order) lie outside the family's O(T) form, or None."""
+    for name, limit in upper_limits(fam).items():
+        value = float(params[fam.param_names.index(name)])
+        if value > limit * (1.0 + 1e-9):  # ML-II's bound, exp(log(limit)), may round up by an ulp
+            return (f"{name} = {value:.4g} exceeds {limit:.4g}, beyond which the {PERIODIC_HARMONICS} resonators "
+                    f"of the periodic family's O(T) form leave its {DEFAULT_TOL:g} error budget")  # fmt: skip
+    return None
 
 
 def root_name(name: str) -> str:
