@@ -30,6 +30,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "fit_posterior": "gpnoise.fit.posterior",
     "pool_chains": "gpnoise.fit.posterior",
+    "stack_chains": "gpnoise.fit.stacking",
     "fit_map": "gpnoise.fit.laplace",
     "fit_laplace": "gpnoise.fit.laplace",
     "compare": "gpnoise.comparison",
@@ -78,4 +79,5 @@ __all__ = [
     "random_walk",
     "simulate",
     "smooth",
+    "stack_chains",
 ]

@@ -34,6 +34,10 @@ class SamplerFallbackWarning(UserWarning):
     """The requested sampler setting failed and the fit was sampled again with a safer one."""
 
 
+class LooReliabilityWarning(UserWarning):
+    """PSIS-LOO's importance weights are unreliable at some observations (Pareto k above ArviZ's threshold)."""
+
+
 def shown(value: object) -> str:
     """A value as a message shows it: numpy scalars as plain numbers (1e+16, not np.float64(1e+16))."""
     import numpy as np
