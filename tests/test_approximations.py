@@ -217,6 +217,21 @@ def test_every_fitting_path_keeps_a_periodic_gamma_below_the_limit():
         gamma = default_priors(fam, values, times)["gamma"]("gamma")
         draws = pm.draw(gamma, 4000, random_seed=13)
     assert draws.max() <= limit and draws.min() > 0.0
+    # and so has a calibration prior fitted to gamma draws near the limit
+    import xarray as xr
+
+    from gpnoise.fit.posterior import calibration_priors
+
+    near = xr.DataTree.from_dict(
+        {
+            "posterior": xr.Dataset(
+                {"gamma": (("chain", "draw"), np.full((1, 50), 5.0) * np.exp(np.linspace(-0.3, 0.3, 50)))}
+            )
+        }
+    )
+    with pm.Model():
+        calibrated = pm.draw(calibration_priors(near, widen=2.0)["gamma"]("gamma"), 4000, random_seed=14)
+    assert calibrated.max() <= limit and np.mean(calibrated > 0.9 * limit) > 0.1
     # the PyMC Op, in Python and compiled by the numba backend (what nutpie samples): -inf beyond, the value inside
     import pytensor
     import pytensor.tensor as pt

@@ -36,7 +36,16 @@ from gpnoise.fit.likelihood import (
     series_inputs,
 )
 from gpnoise.fit.optimise import one_blas_thread
-from gpnoise.kernels.families import CPC_ROOT, LATENT_ROOT, Family, axis_of, family, root_name, upper_limits
+from gpnoise.kernels.families import (
+    CPC_ROOT,
+    LATENT_ROOT,
+    Family,
+    axis_of,
+    family,
+    periodic_gamma_limit,
+    root_name,
+    upper_limits,
+)
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -106,10 +115,7 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
         for name, (mu, sigma) in prior_settings(fam, values, times).items()
     }
     for name, limit in upper_limits(fam).items():  # a periodic gamma: no mass where the O(T) form fails
-        mu, sigma = prior_settings(fam, values, times)[name]
-        priors[name] = lambda label, mu=mu, sigma=sigma, limit=limit: pm.Truncated(
-            label, pm.LogNormal.dist(mu=mu, sigma=sigma), lower=0.0, upper=limit
-        )
+        priors[name] = _truncated_log_normal(*prior_settings(fam, values, times)[name], limit)
     if fam.coregional:
         for latent in range(len(fam.latents)) if fam.latents else (None,):
             priors.update(lkj_priors(fam.axes, prefix="" if latent is None else f"{LATENT_ROOT}{latent}_"))
@@ -142,7 +148,8 @@ def calibration_priors(tree, names: tuple[str, ...] | None = None, widen: float 
     """Priors fitted to an earlier posterior: "calibrate once (with ground truth), deploy anywhere".
 
     Each parameter of ``tree``'s posterior (or those in ``names``) gets LogNormal(mu, widen x sigma)
-    with mu and sigma the mean and standard deviation of its log draws (log-normal by moments).
+    with mu and sigma the mean and standard deviation of its log draws (log-normal by moments); a periodic
+    gamma's is truncated as its default prior is.
     ``widen`` > 1 allows for the field differing from the calibration run.
     """
     if not (hasattr(tree, "children") and "posterior" in tree.children):
@@ -160,8 +167,16 @@ def calibration_priors(tree, names: tuple[str, ...] | None = None, widen: float 
             raise InputError(f"priors: the calibration posterior's {name} needs at least 2 positive, finite draws")
         logs = np.log(draws)
         mu, sigma = float(logs.mean()), max(float(logs.std()), 1e-6) * float(widen)
-        out[name] = lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma)
+        if root_name(name) == "gamma":  # a periodic gamma, truncated where the family's form holds
+            out[name] = _truncated_log_normal(mu, sigma, periodic_gamma_limit())
+        else:
+            out[name] = lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma)
     return out
+
+
+def _truncated_log_normal(mu: float, sigma: float, limit: float) -> PriorFactory:
+    """LogNormal(mu, sigma) truncated above at ``limit`` (PyMC samples it through an interval transform)."""
+    return lambda label: pm.Truncated(label, pm.LogNormal.dist(mu=mu, sigma=sigma), lower=0.0, upper=limit)
 
 
 def build_model(
