@@ -138,6 +138,7 @@ def test_a_real_run_stacks_and_its_draws_filter():
         warnings.simplefilter("always")
         stacking = gpnoise.stack_chains(tree)
     # any Pareto k above the threshold gives one warning that counts them, nothing from arviz
+    assert stacking.chain_bad_k.dtype == np.int64
     assert [type(w.message) for w in caught] == ([LooReliabilityWarning] if stacking.chain_bad_k.any() else [])
     # one mode: both chains predict alike, so the stacked score is within a nat of each chain's
     assert np.all(np.abs(stacking.elpd - stacking.chain_elpd) < 1.0) and np.all(stacking.chain_r_hat < 1.2)

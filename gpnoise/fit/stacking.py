@@ -72,7 +72,8 @@ class ChainStacking:
     Attributes
     ----------
     weights : ndarray, shape (chains,)
-        Stacking weights, summing to 1.
+        Stacking weights, summing to 1. Chains that found the same mode predict alike, so how they share
+        its weight is arbitrary (the mixture is the same).
     elpd, se : float
         The stacked predictive's leave-one-out score, sum_i log sum_k w_k exp(l_ik), and its standard error
         sqrt(n var_i): at least the best chain's own (weight 1 on it is one of the candidates).
@@ -103,8 +104,9 @@ class ChainStacking:
     tree: xr.DataTree
 
     def __post_init__(self) -> None:
-        for name in ("weights", "pointwise", "chain_elpd", "chain_r_hat", "chain_bad_k"):
+        for name in ("weights", "pointwise", "chain_elpd", "chain_r_hat"):
             object.__setattr__(self, name, read_only(getattr(self, name)))
+        object.__setattr__(self, "chain_bad_k", read_only(self.chain_bad_k, dtype=np.int64))
 
 
 def stack_chains(tree: xr.DataTree) -> ChainStacking:
