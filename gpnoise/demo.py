@@ -36,11 +36,13 @@ NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+w
 #: ``gpnoise.fit_posterior`` samples any of them).
 NUTS_LEFT_OUT = {
     "periodic+white": "its period's posterior is a comb of separated modes: at 4 x (300 + 300) each chain settles on "
-    "a period of its own (3.92, 2.24, 0.853 and 3.39 s) and r_hat is 2.85; that run takes 161 s, at 28 times the "
-    "exponential's gradient cost",
-    "quasiperiodic+white": "its period is unidentified here (15 +- 31 s: the exponential again), and 4 x (300 + 300) "
-    "takes 402 s without converging (the white variance's bulk ESS 119)",
-    "rationalquadratic+white": "no O(T) fitting form: through its dense likelihood (127 times the exponential's "
+    "a period of its own (3.92, 2.24, 1.50 and 3.92 s) and r_hat is 2.10; that run takes 122 s, at 30 times the "
+    "exponential's gradient cost. Stacked by gpnoise.stack_chains its chains score 8399 nats, 1760 below "
+    "exponential+white's NUTS score on the same data",
+    "quasiperiodic+white": "its period is unidentified here (the chains overlap, at 16.8 +- 23, 7.44 +- 10, 14.2 +- 16 "
+    "and 28.6 +- 99 s: the exponential again), and 4 x (300 + 300) takes 401 s without converging (gamma's r_hat "
+    "1.14, the white variance's bulk ESS 39)",
+    "rationalquadratic+white": "no O(T) fitting form: through its dense likelihood (206 times the exponential's "
     "gradient cost) the posterior converges, in 865 s at 4 x (300 + 300)",
     "lmc:exponential+exponential+white": "the linear model of coregionalisation (checked by ML-II below) takes 422 s "
     "at 4 x (300 + 300) and falls short of converging (least bulk ESS 307); with an SHO latent it converges, in "

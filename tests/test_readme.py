@@ -31,6 +31,11 @@ def test_readme_python_blocks_run():
     )
     assert namespace["draws"].mean.shape == (1200, 500, 2)  # 4 chains x 300 draws of the posterior
     assert namespace["pooled"]["posterior"].sizes == {"chain": 8, "draw": 300}
+    assert (
+        namespace["stacked"].weights.shape == (4,)
+        and namespace["stacked"].elpd >= namespace["stacked"].chain_elpd.max()
+    )
+    assert namespace["mixed"].mean.shape == (300, 600, 1)  # the stacked draws, one chain of 300
     assert namespace["mix"].mean.shape == (500, 2)
     assert set(namespace["dataset"].dims) >= {"chain", "draw", "time", "state"}
     assert set(namespace["ml_field"].params) == {"variance", "accel_var"}
