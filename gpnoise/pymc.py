@@ -146,10 +146,10 @@ def _numba_family_loglik(op, node=None, **kwargs):
     else:
         gaps, gap, z = series_inputs(scaling.times, scaling.values)
 
-    limits = [(fam.param_names.index(name), limit) for name, limit in upper_limits(fam).items()]
+    limited = bool(upper_limits(fam))  # a periodic gamma: checked on each call, as family_log_likelihood does
 
     def evaluate(params: np.ndarray) -> tuple[float, np.ndarray]:
-        if any(params[index] > limit * (1.0 + 1e-9) for index, limit in limits):  # as beyond_limits
+        if limited and beyond_limits(fam, params) is not None:
             return -np.inf, np.zeros(params.shape[0])
         if fam.coregional:  # the joint filter over the axes
             total, grad, _ = icm_loglik(fam.codes, nugget, params / factors, fam.axes, gaps, gap, z, True)

@@ -7,7 +7,10 @@ how well each predicts the data instead (Yao, Vehtari & Gelman 2022, "Stacking f
 computations: the curse and blessing of multimodal posteriors", JMLR 23(79)): with l_ik the PSIS-LOO
 log predictive density of observation i under chain k alone, the weights w on the simplex maximise
 
-    sum_i log sum_k w_k exp(l_ik)                                        (Yao et al. 2018, eq. 4)
+    sum_i log sum_k w_k exp(l_ik)
+
+(the leave-one-out stacking of Yao, Vehtari, Simpson & Gelman 2018, "Using stacking to average Bayesian
+predictive distributions", with the chains as the candidates).
 
 The result is a predictive distribution, not the posterior: the chains' modes are weighted by their
 leave-one-out fit, not by their posterior mass, and each chain is only checked for converging within its

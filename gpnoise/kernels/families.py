@@ -367,11 +367,15 @@ def upper_limits(fam: Family) -> dict[str, float]:
     return {name: periodic_gamma_limit() for name in fam.param_names if root_name(name) == "gamma"}
 
 
+#: Relative slack above an upper limit: ML-II's bound, exp(log(limit)), may round up by an ulp.
+LIMIT_SLACK = 1e-9
+
+
 def beyond_limits(fam: Family, params: np.ndarray) -> str | None:
     """Why ``params`` (natural scale, in ``fam.param_names`` order) lie outside the family's O(T) form, or None."""
     for name, limit in upper_limits(fam).items():
         value = float(params[fam.param_names.index(name)])
-        if value > limit * (1.0 + 1e-9):  # ML-II's bound, exp(log(limit)), may round up by an ulp
+        if value > limit * (1.0 + LIMIT_SLACK):
             return (f"{name} = {value:.4g} exceeds {limit:.4g}, beyond which the {PERIODIC_HARMONICS} resonators "
                     f"of the periodic family's O(T) form leave its {DEFAULT_TOL:g} error budget")  # fmt: skip
     return None
