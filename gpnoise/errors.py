@@ -34,6 +34,11 @@ class SamplerFallbackWarning(UserWarning):
     """The requested sampler setting failed and the fit was sampled again with a safer one."""
 
 
+class ConvergenceWarning(UserWarning):
+    """A NUTS posterior has not converged (some r_hat >= 1.01 or bulk ESS < 400): its summaries and PSIS-LOO
+    are not yet to be trusted (:mod:`gpnoise.fit.convergence`)."""
+
+
 class LooReliabilityWarning(UserWarning):
     """PSIS-LOO's importance weights are unreliable at some observations (Pareto k above ArviZ's threshold)."""
 

@@ -10,30 +10,41 @@ where (m_k, s_k) are the single-fit default prior's settings (:func:`gpnoise.fit
 averaged over the runs (m_k) and the widest over the runs (s_k). Every run's series enters through
 :func:`gpnoise.pymc.noise_loglike`, the O(T) likelihood of the single Kalman core.
 
+A periodic family's gamma holds its O(T) form only below a limit
+(:func:`gpnoise.kernels.families.periodic_gamma_limit`), so its population lives on the log-odds of
+gamma / limit instead, logit(gamma_r / limit) = mu + sigma eps_r with mu centred on the log-odds of the
+prior's median: well below the limit that is the log scale shifted by log(limit), and no run's gamma,
+nor a new run's, reaches the limit (the single-fit prior is truncated there too).
+
 ``pooling="none"`` gives each run the single-fit prior LogNormal(m_k, s_k) independently;
 ``pooling="complete"`` gives all runs one theta with that prior. The three share the layout of
 their ``log_likelihood`` group (one-step predictive terms of every observed cell of every run),
 so ``arviz.compare({"partial": ..., "none": ..., "complete": ...})`` ranks them by PSIS-LOO.
 
-The noise model of a *new* run is the population predictive: theta_new = exp(mu + sigma eps_new),
-one eps_new per posterior draw. :func:`new_run` returns it as a DataTree that
-:func:`gpnoise.filter_draws` accepts (and ``filter_draws`` accepts the population DataTree itself).
+The noise model of a *new* run is the population predictive: theta_new = exp(mu + sigma eps_new)
+(a periodic gamma's limit * sigmoid(mu + sigma eps_new)), one eps_new per posterior draw.
+:func:`new_run` returns it as a DataTree that :func:`gpnoise.filter_draws` accepts (and ``filter_draws``
+accepts the population DataTree itself).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Mapping
 
 import numpy as np
 import pymc as pm
 import pytensor.tensor as pt
+import scipy.special
+import scipy.stats
 import xarray as xr
 
 from gpnoise.batch import load_items
-from gpnoise.errors import InputError
+from gpnoise.errors import ConvergenceWarning, InputError
+from gpnoise.fit.convergence import unconverged
 from gpnoise.fit.posterior import pointwise_log_likelihood, prior_settings, sample_nuts
-from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.families import Family, family, upper_limits
 from gpnoise.pymc import noise_loglike
 
 POOLINGS = ("partial", "none", "complete")
@@ -51,23 +62,41 @@ def population_settings(fam: Family, runs: list) -> dict[str, tuple[float, float
 def build_population_model(runs: list, fam: Family, pooling: str = "partial", population_scale: float = 1.0):
     """The PyMC model of :func:`fit_population` over loaded runs (each with name, t, v)."""
     settings = population_settings(fam, runs)
+    limits = upper_limits(fam)
     names = [run.name for run in runs]
     with pm.Model(coords={"run": names}) as model:
         per_run = {}
         for key, (centre, spread) in settings.items():
+            limit = limits.get(key)
             if pooling == "partial":
-                mu = pm.Normal(f"mu_{key}", mu=centre, sigma=spread)
+                mu = pm.Normal(f"mu_{key}", mu=centre if limit is None else log_odds(centre, limit), sigma=spread)
                 sigma = pm.HalfNormal(f"sigma_{key}", sigma=population_scale)
                 eps = pm.Normal(f"eps_{key}", 0.0, 1.0, dims="run")
-                per_run[key] = pm.Deterministic(key, pt.exp(mu + sigma * eps), dims="run")
+                level = mu + sigma * eps
+                value = pt.exp(level) if limit is None else limit * pt.sigmoid(level)
+                per_run[key] = pm.Deterministic(key, value, dims="run")
             elif pooling == "none":
-                per_run[key] = pm.LogNormal(key, mu=centre, sigma=spread, dims="run")
+                per_run[key] = _log_normal(key, centre, spread, limit, dims="run")
             else:
-                shared = pm.LogNormal(f"{key}_shared", mu=centre, sigma=spread)
+                shared = _log_normal(f"{key}_shared", centre, spread, limit)
                 per_run[key] = pm.Deterministic(key, pt.stack([shared] * len(runs)), dims="run")
         for index, run in enumerate(runs):
             noise_loglike(f"loglik_{index}", run.v, run.t, fam, **{key: per_run[key][index] for key in per_run})
     return model
+
+
+def log_odds(centre: float, limit: float) -> float:
+    """The log-odds of exp(centre) / limit, the population centre of a parameter bounded by ``limit`` (a median
+    at or above the limit is taken as half of it: the default prior's gamma median, 1, is 0.18 of it)."""
+    fraction = min(math.exp(centre) / limit, 0.5)
+    return math.log(fraction / (1.0 - fraction))
+
+
+def _log_normal(label: str, centre: float, spread: float, limit: float | None, **dims):
+    """LogNormal(centre, spread), truncated above at ``limit`` unless None."""
+    if limit is None:
+        return pm.LogNormal(label, mu=centre, sigma=spread, **dims)
+    return pm.Truncated(label, pm.LogNormal.dist(mu=centre, sigma=spread), lower=0.0, upper=limit, **dims)
 
 
 def fit_population(
@@ -100,7 +129,8 @@ def fit_population(
     xarray.DataTree
         ``posterior``: per-run parameters (chain, draw, run) under the family's names; with
         partial pooling also mu_<name>, sigma_<name> (chain, draw) and eps_<name>.
-        ``population``: mu_<name>, sigma_<name> (partial pooling only).
+        ``population``: mu_<name>, sigma_<name> (partial pooling only; a periodic gamma's on the log-odds
+        of gamma / limit, see the module's docstring).
         ``new_run``: the predictive parameters of a new run (chain, draw), see :func:`new_run`.
         ``log_likelihood``: v (chain, draw, obs), the one-step predictive terms of every observed
         cell, with coordinates run, time and axis; ``observed_data``: v (obs,); ``sample_stats``.
@@ -117,6 +147,8 @@ def fit_population(
         raise InputError(f"items: {bad[0].error}")
     model = build_population_model(runs, fam, pooling, float(population_scale))
     tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, target_accept=target_accept)
+    if (why := unconverged(tree, f"{fam.name} population ({pooling} pooling)")) is not None:
+        warnings.warn(why, ConvergenceWarning, stacklevel=2)
     posterior = tree["posterior"].to_dataset()
     rng = np.random.default_rng(None if random_seed is None else random_seed + 1)
     predictive = _new_run_draws(posterior, fam, pooling, population_settings(fam, runs), rng)
@@ -132,13 +164,18 @@ def fit_population(
 def _new_run_draws(posterior: xr.Dataset, fam: Family, pooling: str, settings: Mapping, rng) -> xr.Dataset:
     """theta of a new run, one per posterior draw (chain, draw)."""
     shape = (posterior.sizes["chain"], posterior.sizes["draw"])
+    limits = upper_limits(fam)
     out = {}
     for key in fam.param_names:
+        limit = limits.get(key)
         if pooling == "partial":
             mu, sigma = posterior[f"mu_{key}"].values, posterior[f"sigma_{key}"].values
-            value = np.exp(mu + sigma * rng.standard_normal(shape))
-        elif pooling == "none":  # no population: a new run has only the prior
-            value = np.exp(settings[key][0] + settings[key][1] * rng.standard_normal(shape))
+            level = mu + sigma * rng.standard_normal(shape)
+            value = np.exp(level) if limit is None else limit * scipy.special.expit(level)
+        elif pooling == "none":  # no population: a new run has only the prior (truncated by inversion)
+            centre, spread = settings[key]
+            top = 1.0 if limit is None else scipy.stats.norm.cdf((math.log(limit) - centre) / spread)
+            value = np.exp(centre + spread * scipy.stats.norm.ppf(top * rng.uniform(size=shape)))
         else:
             value = posterior[f"{key}_shared"].values
         out[key] = (("chain", "draw"), value)

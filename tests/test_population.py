@@ -144,3 +144,49 @@ def test_fit_population_rejects_bad_input():
         fit_population([], "exponential")
     with pytest.raises(InputError, match=r"expected the DataTree of gpnoise\.fit_population"):
         new_run(fit_posterior(runs[0][2], runs[0][1], "exponential", draws=20, tune=20, chains=1))
+
+
+@pytest.mark.parametrize("pooling", ["partial", "none", "complete"])
+def test_a_periodic_gamma_stays_below_its_limit_in_the_population_and_a_new_run(pooling):
+    from gpnoise.batch import load_items
+    from gpnoise.kernels.families import periodic_gamma_limit
+    from gpnoise.population import _new_run_draws, build_population_model, log_odds
+
+    limit = periodic_gamma_limit()
+    times = 0.1 * np.arange(60)
+    runs = load_items([(f"run{k}", times, np.sin(times + k)) for k in range(3)])
+    fam = gpnoise.fit.family("periodic+white")
+    # A wide population (scale 3 on the log-odds) puts plenty of mass near the limit, none beyond it.
+    model = build_population_model(runs, fam, pooling, population_scale=3.0)
+    draws = pm.draw(model["gamma"], draws=4000, random_seed=1)
+    assert draws.shape == (4000, 3) and np.all(draws > 0) and np.all(draws < limit)
+    assert np.quantile(draws, 0.99) > 0.5 * limit
+    # The other parameters keep their log-normal prior: the variance's log median is the settings' centre.
+    settings = population_settings(fam, runs)
+    centre, spread = settings["variance"]
+    variances = np.log(pm.draw(model["variance"], draws=4000, random_seed=2))
+    if pooling != "partial":
+        # within 4 standard errors of a sample median, sqrt(pi / 2) spread / sqrt(n)
+        assert np.median(variances) == pytest.approx(centre, abs=4 * math.sqrt(math.pi / 2) * spread / math.sqrt(4000))
+    # A new run's predictive stays below the limit too, from posterior-like population draws.
+    rng = np.random.default_rng(3)
+    shape = (2, 500)
+    posterior = {"gamma_shared": rng.uniform(0.1, limit, shape)}
+    for key in fam.param_names:
+        posterior[f"mu_{key}"] = rng.normal(log_odds(settings[key][0], limit) if key == "gamma" else 0.0, 2.0, shape)
+        posterior[f"sigma_{key}"] = np.abs(rng.normal(0.0, 3.0, shape))
+        posterior[f"{key}_shared"] = posterior.get(f"{key}_shared", rng.uniform(0.1, 1.0, shape))
+    import xarray as xr
+
+    data = xr.Dataset({name: (("chain", "draw"), value) for name, value in posterior.items()},
+                      coords={"chain": [0, 1], "draw": np.arange(500)})  # fmt: skip
+    predictive = _new_run_draws(data, fam, pooling, settings, np.random.default_rng(4))["gamma"].values
+    assert predictive.shape == shape and np.all(predictive > 0) and np.all(predictive < limit)
+
+
+def test_log_odds_is_the_log_scale_shifted_by_the_limit_well_below_it():
+    from gpnoise.population import log_odds
+
+    assert log_odds(math.log(0.01), 10.0) == pytest.approx(math.log(0.001) - math.log(0.999), rel=1e-14)
+    assert log_odds(math.log(0.01), 10.0) == pytest.approx(math.log(0.01) - math.log(10.0), abs=2e-3)
+    assert log_odds(math.log(50.0), 10.0) == 0.0  # a median beyond the limit: half of it

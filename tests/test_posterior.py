@@ -11,10 +11,11 @@ import pytensor
 import pytensor.tensor as pt
 import pytest
 import threadpoolctl
+import xarray as xr
 
 import gpnoise
 from gpnoise import InputError
-from gpnoise.errors import SamplerFallbackWarning
+from gpnoise.errors import ConvergenceWarning, SamplerFallbackWarning
 from gpnoise.fit import family, family_log_likelihood
 from gpnoise.fit.posterior import FamilyLogLikelihood, build_model, fit_posterior, sample_nuts
 from gpnoise.kernels import Matern32, White
@@ -200,8 +201,6 @@ def _synthetic_run(chains: int, draws: int, rho: float, seed: int, values=None):
         x[:, k] = rho * x[:, k - 1] + np.sqrt(1.0 - rho**2) * noise[:, k]
     values = np.arange(6.0).reshape(3, 2) if values is None else values
     coords = {"chain": np.arange(chains), "draw": np.arange(draws)}
-    import xarray as xr
-
     tree = xr.DataTree.from_dict({
         "posterior": xr.Dataset({"variance": (("chain", "draw"), np.exp(x))}, coords=coords),
         "sample_stats": xr.Dataset({"diverging": (("chain", "draw"), np.zeros((chains, draws), bool))}, coords=coords),
@@ -271,22 +270,58 @@ def test_fit_posterior_retries_longer_until_converged_or_at_its_limits(series):
 
     times, values = series
     said = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         # 100 draws a chain (about 86 effective here): longer runs until it converges.
         tree = fit_posterior(values, times, "exponential", draws=100, tune=100, random_seed=5, sampler="nutpie",
                              retries=2, report=said.append)  # fmt: skip
-        assert converged(tree) and tree["posterior"].sizes["chain"] == 4 and tree["posterior"].sizes["draw"] > 100
-        assert 1 <= len(said) <= 2 and all(text.startswith("NUTS exponential has not converged (r_hat ")
-                                           and ": again at 100 + " in text for text in said)  # fmt: skip
-        assert tree["log_likelihood"]["v"].sizes["draw"] == tree["posterior"].sizes["draw"]
-        # 20 draws a chain at most 60: one longer run, still far too short a chain, and then it gives up.
-        said.clear()
+    assert converged(tree) and tree["posterior"].sizes["chain"] == 4 and tree["posterior"].sizes["draw"] > 100
+    assert not [w for w in caught if issubclass(w.category, ConvergenceWarning)]  # converged: no warning
+    assert 1 <= len(said) <= 2 and all(text.startswith("NUTS exponential has not converged (r_hat ")
+                                       and ": again at 100 + " in text for text in said)  # fmt: skip
+    assert tree["log_likelihood"]["v"].sizes["draw"] == tree["posterior"].sizes["draw"]
+    # 20 draws a chain at most 60: one longer run, still far too short a chain, and then it gives up, saying so.
+    said.clear()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         tree = fit_posterior(values, times, "exponential", draws=20, tune=20, random_seed=5, sampler="nutpie",
                              retries=2, max_draws=60, report=said.append)  # fmt: skip
     assert not converged(tree) and convergence(tree)[1] / 4 < 150
     assert len(said) == 1 and said[0].endswith(": again at 20 + 60 draws")
     assert tree["posterior"].sizes["chain"] == 4 and tree["posterior"].sizes["draw"] == 60
+    (warned,) = [str(w.message) for w in caught if issubclass(w.category, ConvergenceWarning)]
+    assert warned.startswith("NUTS exponential has not converged over 4 x 60 draws: r_hat ") and "\n" not in warned
+    assert warned.endswith("sample longer (draws, or retries) before trusting its summaries or its PSIS-LOO")
+
+
+def test_unconverged_names_the_worst_parameters_and_separate_modes():
+    from gpnoise.fit.convergence import MIN_ESS, SEPARATE_R_HAT, convergence, unconverged
+
+    assert unconverged(_synthetic_run(4, 1000, 0.0, 1), "exponential") is None  # independent draws: converged
+    slow = _synthetic_run(4, 300, 0.9, 3)
+    r_hat, ess = convergence(slow)
+    assert ess < MIN_ESS
+    assert unconverged(slow, "exponential") == (
+        f"NUTS exponential has not converged over 4 x 300 draws: r_hat {r_hat:.3f} (variance), bulk ESS {ess:.0f} "
+        "(variance); converged means r_hat < 1.01 and bulk ESS >= 400; sample longer (draws, or retries) before "
+        "trusting its summaries or its PSIS-LOO")  # fmt: skip
+    # Chains that each mix around means 3 apart: separate modes, for stack_chains (not longer runs).
+    apart = _synthetic_run(4, 300, 0.0, 4)
+    shift = xr.DataArray(np.exp(3.0 * np.arange(4.0)), dims="chain")
+    apart["posterior"]["variance"] = apart["posterior"]["variance"] * shift
+    why = unconverged(apart, "periodic+white")
+    assert convergence(apart)[0] >= SEPARATE_R_HAT
+    assert why.endswith("but not with the others: they sit in separate modes, which longer runs do not mix; weight "
+                        "them with gpnoise.stack_chains")  # fmt: skip
+    # A chain that drifts does not agree with itself: sample longer, not stacking.
+    drifting = _synthetic_run(4, 300, 0.0, 5)
+    trend = xr.DataArray(np.exp(np.linspace(0.0, 6.0, 300)), dims="draw")
+    drifting["posterior"]["variance"] = drifting["posterior"]["variance"] * trend
+    # One chain has no r_hat, so it has not converged, whatever its ESS.
+    one = unconverged(_synthetic_run(1, 4000, 0.0, 6), "exponential")
+    assert one.startswith("NUTS exponential has not converged over 1 x 4000 draws: no r_hat (one chain), bulk ESS ")
+    assert unconverged(drifting, "exponential").endswith("sample longer (draws, or retries) before trusting its "
+                                                         "summaries or its PSIS-LOO")  # fmt: skip
 
 
 def test_fit_posterior_pools_more_chains_when_only_r_hat_failed(series, monkeypatch):

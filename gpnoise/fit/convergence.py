@@ -14,6 +14,10 @@ import math
 
 #: Converged: every r_hat below MAX_R_HAT and every bulk ESS at least MIN_ESS.
 MAX_R_HAT, MIN_ESS = 1.01, 400.0
+#: Chains with an r_hat across them of at least SEPARATE_R_HAT while each agrees with itself (the r_hat of its two
+#: halves below SEPARATE_R_HAT) sit in separate modes, which longer runs do not mix (periodic+white on fr1_xyz:
+#: r_hat 2.10 across four chains, 1.007-1.053 within each); :func:`gpnoise.stack_chains` weights such chains.
+SEPARATE_R_HAT = 1.1
 #: A longer retry aims at CHAIN_ESS_MARGIN times the effective draws a chain that r_hat (1 / (MAX_R_HAT - 1))
 #: and the bulk ESS (MIN_ESS / chains) ask for, because an ESS estimated from a few hundred draws a chain is
 #: itself uncertain (exponential+white on fr1_xyz: 164, 259 and 310 at 4 x (300 + 300) with seeds 0, 1, 2).
@@ -32,6 +36,38 @@ def converged(tree) -> bool:
     """Whether every parameter's r_hat is below MAX_R_HAT and its bulk ESS at least MIN_ESS."""
     r_hat, ess = convergence(tree)
     return r_hat < MAX_R_HAT and ess >= MIN_ESS
+
+
+def unconverged(tree, label: str) -> str | None:
+    """Why a NUTS posterior has not converged, in one line, or None when it has (:func:`converged`).
+
+    The line names the worst r_hat and the least bulk ESS with their parameters, the run's chains x draws, and
+    what to do: when the chains each agree with themselves (:func:`gpnoise.fit.stacking.within_chain_r_hat`
+    below SEPARATE_R_HAT) but not with each other (r_hat at least SEPARATE_R_HAT), they sit in separate modes
+    and :func:`gpnoise.stack_chains` weights them; otherwise sample longer.
+    """
+    import arviz as az
+
+    from gpnoise.fit.stacking import within_chain_r_hat
+
+    posterior = tree["posterior"]
+    summary = az.summary(tree, var_names=list(posterior.data_vars), round_to="none")
+    r_hat, ess = summary["r_hat"], summary["ess_bulk"]
+    defined = bool(r_hat.notna().any())  # one chain: no r_hat at all (and so not converged)
+    if defined and float(r_hat.max()) < MAX_R_HAT and float(ess.min()) >= MIN_ESS:
+        return None
+    chains, draws = posterior.sizes["chain"], posterior.sizes["draw"]
+    worst = f"r_hat {float(r_hat.max()):.3f} ({r_hat.idxmax()})" if defined else "no r_hat (one chain)"
+    line = (f"NUTS {label} has not converged over {chains} x {draws} draws: {worst}, bulk ESS {float(ess.min()):.0f} "
+            f"({ess.idxmin()}); converged means r_hat < {MAX_R_HAT} and bulk ESS >= {MIN_ESS:.0f}")  # fmt: skip
+    if defined and chains >= 2 and draws >= 4 and float(r_hat.max()) >= SEPARATE_R_HAT:
+        data = posterior.to_dataset()
+        own = max(within_chain_r_hat(data.isel(chain=[chain])) for chain in range(chains))
+        if own < SEPARATE_R_HAT:
+            return (f"{line}; each chain agrees with itself (r_hat of its halves at most {own:.3f}) but not with the "
+                    "others: they sit in separate modes, which longer runs do not mix; weight them with "
+                    "gpnoise.stack_chains")  # fmt: skip
+    return f"{line}; sample longer (draws, or retries) before trusting its summaries or its PSIS-LOO"
 
 
 def next_run(tree, chains: int, max_draws: int) -> int | None:

@@ -23,8 +23,8 @@ import pymc as pm
 import xarray as xr
 
 from gpnoise._arrays import median_gap
-from gpnoise.errors import InputError, SamplerFallbackWarning, shown
-from gpnoise.fit.convergence import converged, convergence, next_run
+from gpnoise.errors import ConvergenceWarning, InputError, SamplerFallbackWarning, shown
+from gpnoise.fit.convergence import converged, convergence, next_run, unconverged
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
     check_series,
@@ -292,7 +292,9 @@ def fit_posterior(
         + 2, ...: longer when the chains have too few effective draws each (sized from the ESS per chain, at
         most ``max_draws``), which replaces the posterior, or with ``chains`` more chains of the same length,
         pooled with it (:func:`pool_chains`), when only r_hat failed (:func:`gpnoise.fit.convergence.next_run`).
-        The result is returned converged or not: check it (:func:`gpnoise.fit.convergence.converged`).
+        The result is returned converged or not; when not, a ConvergenceWarning says why in one line
+        (:func:`gpnoise.fit.convergence.unconverged`: the worst r_hat and least bulk ESS, and whether the
+        chains sit in separate modes, for :func:`gpnoise.stack_chains`).
     report : called with one line for each retry (why, and how it samples again)
 
     Returns
@@ -331,6 +333,8 @@ def fit_posterior(
                            progressbar, cores)  # fmt: skip
         runs = [*runs, run] if same else [run]
     tree = runs[0] if len(runs) == 1 else pool_chains(runs)
+    if (why := unconverged(tree, fam.label)) is not None:
+        warnings.warn(why, ConvergenceWarning, stacklevel=2)
     # the pointwise likelihood once, of the draws kept (not of a shorter run that a longer one replaced)
     posterior = tree["posterior"].to_dataset()
     samples = {name: posterior[name].values for name in fam.param_names}
@@ -400,17 +404,25 @@ def pool_chains(trees) -> xr.DataTree:
                              "(pooled chains share a length)")  # fmt: skip
         if not tree["observed_data"].to_dataset().equals(first["observed_data"].to_dataset()):
             raise InputError(f"pool_chains: posterior {index} was fitted to other data than the first")
+
+    def side_by_side(name: str, data: xr.Dataset) -> xr.Dataset:
+        data = xr.concat([tree[name].to_dataset() for tree in trees], dim="chain", join="outer",
+                         combine_attrs="override")  # fmt: skip
+        return data.assign_coords(chain=np.arange(data.sizes["chain"]))
+
+    return map_chain_groups(first, side_by_side, gpnoise_pooled_runs=len(trees))
+
+
+def map_chain_groups(tree: xr.DataTree, transform: Callable[[str, xr.Dataset], xr.Dataset], **attrs) -> xr.DataTree:
+    """A DataTree of ``tree``'s groups, each group with a ``chain`` dimension replaced by ``transform(name, data)``
+    and the others as they are; the attributes ``tree``'s, updated by ``attrs``."""
     groups = {}
-    for name, group in first.children.items():
+    for name, group in tree.children.items():
         data = group.to_dataset()
-        if "chain" in data.dims:
-            data = xr.concat([tree[name].to_dataset() for tree in trees], dim="chain", join="outer",
-                             combine_attrs="override")  # fmt: skip
-            data = data.assign_coords(chain=np.arange(data.sizes["chain"]))
-        groups[name] = data
-    pooled = xr.DataTree.from_dict(groups)
-    pooled.attrs = {**first.attrs, "gpnoise_pooled_runs": len(trees)}
-    return pooled
+        groups[name] = transform(name, data) if "chain" in data.dims else data
+    out = xr.DataTree.from_dict(groups)
+    out.attrs = {**tree.attrs, **attrs}
+    return out
 
 
 def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, progressbar: bool = False,

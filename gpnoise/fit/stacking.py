@@ -30,6 +30,7 @@ import xarray as xr
 
 from gpnoise._arrays import read_only
 from gpnoise.errors import InputError, LooReliabilityWarning
+from gpnoise.fit.posterior import map_chain_groups
 
 #: The stacked tree's attribute naming what it is (a predictive mixture of chains, not a posterior).
 STACKED_ATTR = "gpnoise_stacked_chains"
@@ -163,26 +164,20 @@ def within_chain_r_hat(posterior: xr.Dataset) -> float:
     half = posterior.sizes["draw"] // 2
     if half < 2:
         raise InputError(f"stack_chains: a chain needs at least 4 draws, got {posterior.sizes['draw']}")
-    halves = xr.concat([posterior.isel(chain=0, draw=slice(0, half)),
-                        posterior.isel(chain=0, draw=slice(half, 2 * half)).assign_coords(draw=np.arange(half))],
-                       dim="chain")  # fmt: skip
-    halves = halves.assign_coords(chain=[0, 1], draw=np.arange(half))
+    parts = [posterior.isel(chain=0, draw=slice(start, start + half)).assign_coords(draw=np.arange(half))
+             for start in (0, half)]  # fmt: skip
+    halves = xr.concat(parts, dim="chain").assign_coords(chain=[0, 1])
     return float(max(float(value.max()) for value in az.rhat(halves).data_vars.values()))
 
 
 def _select(tree: xr.DataTree, chains: list[int], draws: np.ndarray | None = None) -> xr.DataTree:
     """The groups with a chain dimension, restricted to ``chains`` (and ``draws`` of them), the others as they are."""
-    groups = {}
-    for name, group in tree.children.items():
-        data = group.to_dataset()
-        if "chain" in data.dims:
-            data = data.isel(chain=chains)
-            if draws is not None:
-                data = data.isel(draw=draws)
-        groups[name] = data
-    selected = xr.DataTree.from_dict(groups)
-    selected.attrs = dict(tree.attrs)
-    return selected
+
+    def restrict(name: str, data: xr.Dataset) -> xr.Dataset:
+        data = data.isel(chain=chains)
+        return data if draws is None else data.isel(draw=draws)
+
+    return map_chain_groups(tree, restrict)
 
 
 def stacked_counts(weights: np.ndarray, total: int) -> np.ndarray:
@@ -202,15 +197,11 @@ def _stacked_tree(tree: xr.DataTree, weights: np.ndarray, draws: int) -> xr.Data
         if count:
             picks = np.unique(np.linspace(0, draws - 1, count).round().astype(np.int64))
             parts.append(_select(tree, [chain], picks))
-    groups = {}
-    for name, group in tree.children.items():
-        data = group.to_dataset()
-        if "chain" in data.dims:
-            # each part relabelled chain 0 first, or concat would align the chains' labels instead
-            data = xr.concat([part[name].to_dataset().assign_coords(chain=[0]) for part in parts], dim="draw",
-                             combine_attrs="override")  # fmt: skip
-            data = data.assign_coords(draw=np.arange(data.sizes["draw"]))
-        groups[name] = data
-    stacked = xr.DataTree.from_dict(groups)
-    stacked.attrs = {**tree.attrs, STACKED_ATTR: [float(w) for w in weights]}
-    return stacked
+
+    def one_chain(name: str, data: xr.Dataset) -> xr.Dataset:
+        # each part relabelled chain 0 first, or concat would align the chains' labels instead
+        data = xr.concat([part[name].to_dataset().assign_coords(chain=[0]) for part in parts], dim="draw",
+                         combine_attrs="override")  # fmt: skip
+        return data.assign_coords(draw=np.arange(data.sizes["draw"]))
+
+    return map_chain_groups(tree, one_chain, **{STACKED_ATTR: [float(w) for w in weights]})
