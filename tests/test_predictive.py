@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import scipy.stats
@@ -66,3 +68,17 @@ def test_loo_pit_replicates_are_calibrated_for_the_right_model():
     assert scipy.stats.kstest(too_wide.ravel(), "uniform").pvalue < 1e-6  # a wrong model is seen
     with pytest.raises(InputError, match="without missing cells"):
         with_one_step_predictive(tree, np.where(t[:, None] < 1, np.nan, v), t)
+
+
+@pytest.mark.parametrize("name", ["icm:exponential+white", "lmc:exponential+exponential+white"])
+def test_loo_pit_replicates_refuse_a_model_that_correlates_the_axes(name):
+    # Its log_likelihood holds log p(v_t,a | v_t,<a, v_<t): each axis' marginal predictive is not that.
+    t = 0.1 * np.arange(50)
+    v = gpnoise.simulate.noise(Exponential(1.0, 1.0) + White(0.1), t, axes=2, rng=1)
+    fam = family(name, dims=2)
+    samples = {key: np.full((1, 4), 0.5 + 0.1 * index) for index, key in enumerate(fam.param_names)}
+    tree = posterior_tree(fam, samples, t, v)
+    assert np.isfinite(tree["log_likelihood"]["v"].values).all()
+    expected = f"tree: {name} correlates the axes, and its log_likelihood holds the sequential conditionals"
+    with pytest.raises(InputError, match=re.escape(expected)):
+        with_one_step_predictive(tree, v, t)

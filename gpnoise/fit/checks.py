@@ -133,7 +133,9 @@ def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
     v_rep[s, t] ~ N(mean_t(theta_s), variance_t(theta_s)) given the observed v_<t: the
     predictive whose log density is the tree's ``log_likelihood``, so that ``arviz.loo_pit`` /
     ``arviz.plot_loo_pit`` check its calibration (PIT values near uniform for a right model).
-    Needs a complete series (no missing cells) and a family with a state-space form.
+    Needs a complete series (no missing cells) and a family with a state-space form whose axes are
+    independent given the parameters (shared or scaled; not icm: or lmc:, whose terms are conditionals
+    across the axes too).
     """
     if not (hasattr(tree, "children") and "posterior" in tree.children and "gpnoise_family" in tree.attrs):
         raise InputError("tree: expected a fit_posterior DataTree")
@@ -143,6 +145,10 @@ def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
     if tree["observed_data"]["v"].shape != values.shape:
         raise InputError(f"v: shape {values.shape} is not the fitted series' {tree['observed_data']['v'].shape}")
     fam, rng = family(tree.attrs["gpnoise_family"], dims=values.shape[1]), np.random.default_rng(rng)
+    if fam.coregional:  # each axis' marginal predictive would not be the conditional its log_likelihood holds
+        raise InputError(f"tree: {fam.name} correlates the axes, and its log_likelihood holds the sequential "
+                         "conditionals log p(v_t,a | v_t,<a, v_<t); replicates from those are not built, so LOO-PIT "
+                         "cannot check it here (gpnoise.fit.checks.acf_check checks it)")  # fmt: skip
     posterior = tree["posterior"]
     chains, draws = posterior.sizes["chain"], posterior.sizes["draw"]
     replicates = np.empty((chains, draws, *values.shape))
