@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.stats
 
 import gpnoise
 from gpnoise import InputError
-from gpnoise.fit.checks import with_one_step_predictive
+from gpnoise.fit.checks import coregional_one_step, with_one_step_predictive
 from gpnoise.fit.likelihood import one_step_predictive
 from gpnoise.fit.posterior import posterior_tree
 from gpnoise.kernels import RBF, Exponential, Matern32, Matern52, White
@@ -70,15 +69,51 @@ def test_loo_pit_replicates_are_calibrated_for_the_right_model():
         with_one_step_predictive(tree, np.where(t[:, None] < 1, np.nan, v), t)
 
 
-@pytest.mark.parametrize("name", ["icm:exponential+white", "lmc:exponential+exponential+white"])
-def test_loo_pit_replicates_refuse_a_model_that_correlates_the_axes(name):
-    # Its log_likelihood holds log p(v_t,a | v_t,<a, v_<t): each axis' marginal predictive is not that.
-    t = 0.1 * np.arange(50)
-    v = gpnoise.simulate.noise(Exponential(1.0, 1.0) + White(0.1), t, axes=2, rng=1)
-    fam = family(name, dims=2)
-    samples = {key: np.full((1, 4), 0.5 + 0.1 * index) for index, key in enumerate(fam.param_names)}
+@pytest.mark.parametrize("name", ["icm:exponential+white", "lmc:exponential+matern32+white", "icm:sho+white"])
+def test_coregional_one_step_is_the_dense_sequential_conditional(name):
+    # Cell (t, a) given every cell before it in time-major order: from the Cholesky factor of the full
+    # (T m) x (T m) covariance, variance L_ii^2 and mean v_i - L_ii (L^-1 v)_i.
+    rng = np.random.default_rng(7)
+    t = np.cumsum(rng.uniform(0.05, 0.3, 40))
+    fam = family(name, dims=3)
+    params = {key: float(rng.uniform(0.3, 1.5)) for key in fam.param_names}
+    params = {key: 1e-6 * value if "variance" in key else value for key, value in params.items()}  # micro-units
+    kernel = fam.kernels(params)
+    v = gpnoise.simulate.coregional_noise(kernel, t, np.random.default_rng(8))
+    factor = np.linalg.cholesky(kernel.gram(t))
+    flat = v.ravel()
+    scale = np.diag(factor)
+    expected_mean = (flat - scale * scipy.linalg.solve_triangular(factor, flat, lower=True)).reshape(v.shape)
+    mean, variance = coregional_one_step(fam, params, t, v)
+    np.testing.assert_allclose(variance, (scale**2).reshape(v.shape), rtol=1e-9)
+    np.testing.assert_allclose(mean, expected_mean, rtol=1e-8, atol=1e-9 * np.abs(v).max())
+    # their log densities are the model's log_likelihood terms
+    tree = posterior_tree(fam, {key: np.full((1, 1), value) for key, value in params.items()}, t, v)
+    np.testing.assert_allclose(scipy.stats.norm.logpdf(v, mean, np.sqrt(variance)),
+                               tree["log_likelihood"]["v"].values[0, 0], rtol=1e-10)  # fmt: skip
+
+
+def test_loo_pit_replicates_of_a_coregionalised_model_are_calibrated_and_not_the_marginal():
+    t = 0.1 * np.arange(300)
+    fam = family("icm:exponential+white", dims=2)
+    truth = {
+        "variance_0": 1.0,
+        "variance_1": 1.0,
+        "cpc_odds_1_0": 19.0,
+        "lengthscale": 1.0,
+        "white_variance_0": 0.05,
+        "white_variance_1": 0.05,
+    }  # fmt: skip  (correlation 0.9)
+    v = gpnoise.simulate.coregional_noise(fam.kernels(truth), t, np.random.default_rng(1))
+    samples = {key: np.full((2, 40), value) for key, value in truth.items()}
     tree = posterior_tree(fam, samples, t, v)
-    assert np.isfinite(tree["log_likelihood"]["v"].values).all()
-    expected = f"tree: {name} correlates the axes, and its log_likelihood holds the sequential conditionals"
-    with pytest.raises(InputError, match=re.escape(expected)):
-        with_one_step_predictive(tree, v, t)
+    replicates = with_one_step_predictive(tree, v, t, rng=3)["posterior_predictive"]["v"].values
+    pit = np.mean(replicates < v, axis=(0, 1))
+    assert scipy.stats.kstest(pit.ravel(), "uniform").pvalue > 0.01
+    # the second axis' replicates are conditioned on the first at the same step: their spread is that
+    # conditional's, about 0.7 of the axis' own one-step predictive (which ignores the first axis)
+    spread = replicates.std(axis=(0, 1))
+    marginal = np.sqrt(one_step_predictive(v[:, [1]], t, fam.kernel(truth, 1))[1][:, 0])
+    conditional = np.sqrt(coregional_one_step(fam, truth, t, v)[1][:, 1])
+    assert np.median(spread[:, 1] / marginal) == pytest.approx(np.median(conditional / marginal), rel=0.05)
+    assert np.median(conditional / marginal) < 0.8

@@ -14,8 +14,10 @@ import numpy as np
 
 from gpnoise import simulate
 from gpnoise.errors import InputError
-from gpnoise.fit.likelihood import check_series, one_step_predictive
+from gpnoise.filters.kalman import Model, kalman
+from gpnoise.fit.likelihood import check_series, coregional_inputs, one_step_predictive, scaling_for
 from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.state_space import icm_model
 from gpnoise.series import acf
 
 
@@ -133,9 +135,9 @@ def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
     v_rep[s, t] ~ N(mean_t(theta_s), variance_t(theta_s)) given the observed v_<t: the
     predictive whose log density is the tree's ``log_likelihood``, so that ``arviz.loo_pit`` /
     ``arviz.plot_loo_pit`` check its calibration (PIT values near uniform for a right model).
-    Needs a complete series (no missing cells) and a family with a state-space form whose axes are
-    independent given the parameters (shared or scaled; not icm: or lmc:, whose terms are conditionals
-    across the axes too).
+    Needs a complete series (no missing cells) and a family with a state-space form. For a model that
+    correlates the axes (icm:, lmc:) the predictive of cell (t, a) is also conditioned on the axes before a
+    at step t, as its log_likelihood is (:func:`coregional_one_step`).
     """
     if not (hasattr(tree, "children") and "posterior" in tree.children and "gpnoise_family" in tree.attrs):
         raise InputError("tree: expected a fit_posterior DataTree")
@@ -145,17 +147,15 @@ def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
     if tree["observed_data"]["v"].shape != values.shape:
         raise InputError(f"v: shape {values.shape} is not the fitted series' {tree['observed_data']['v'].shape}")
     fam, rng = family(tree.attrs["gpnoise_family"], dims=values.shape[1]), np.random.default_rng(rng)
-    if fam.coregional:  # each axis' marginal predictive would not be the conditional its log_likelihood holds
-        raise InputError(f"tree: {fam.name} correlates the axes, and its log_likelihood holds the sequential "
-                         "conditionals log p(v_t,a | v_t,<a, v_<t); replicates from those are not built, so LOO-PIT "
-                         "cannot check it here (gpnoise.fit.checks.acf_check checks it)")  # fmt: skip
     posterior = tree["posterior"]
     chains, draws = posterior.sizes["chain"], posterior.sizes["draw"]
     replicates = np.empty((chains, draws, *values.shape))
     for c in range(chains):
         for d in range(draws):
             params = {name: float(posterior[name].values[c, d]) for name in fam.param_names}
-            if fam.scaled:  # each axis under its own kernel
+            if fam.coregional:  # the sequential conditionals its log_likelihood holds, not each axis' marginal
+                mean, variance = coregional_one_step(fam, params, times, values)
+            elif fam.scaled:  # each axis under its own kernel
                 parts = [one_step_predictive(values[:, [a]], times, fam.kernel(params, a)) for a in range(fam.axes)]
                 mean, variance = (np.column_stack([part[k][:, 0] for part in parts]) for k in (0, 1))
             else:
@@ -169,6 +169,34 @@ def with_one_step_predictive(tree, v: object, t: object = None, rng=None):
     out = tree.copy()
     out["posterior_predictive"] = xr.DataTree(group)
     return out
+
+
+def coregional_one_step(fam: Family, params: Mapping[str, float], t: np.ndarray, v: np.ndarray):
+    """The one-step predictive of a coregionalised model (icm:, lmc:) cell by cell: mean, variance (T, m) of
+    v_t,a given v_<t and v_t,<a, the sequential conditionals whose log densities its log_likelihood holds
+    (:func:`gpnoise.fit.likelihood.icm_pointwise`). ``v`` (T, m) complete; ``params`` by name.
+
+    The joint filter gives each step's predictive N(mu_t, S_t) over its m axes; with S_t = L_t L_t^T and
+    w_t = L_t^-1 (v_t - mu_t), axis a given the axes before it has variance L_t[a, a]^2 and mean
+    v_t,a - L_t[a, a] w_t,a. Computed in the series' own units (:func:`gpnoise.fit.likelihood.standardise`).
+    """
+    scaling = scaling_for(fam, t, v)
+    scaled = np.array([float(params[name]) for name in fam.param_names]) / scaling.factors(fam)
+    gaps, gap, z = coregional_inputs(scaling.times, scaling.values)
+    transition, process_cov, measurement, measurement_cov, prior_cov = icm_model(fam.codes, fam.nugget, scaled,
+                                                                                 fam.axes, gaps, False)[:5]  # fmt: skip
+    model = Model(transition, process_cov, gap, measurement, measurement_cov, np.zeros((1, prior_cov.shape[1])),
+                  prior_cov)  # fmt: skip
+    moments = kalman(model, z, keep=1)
+    if moments.failed[0]:
+        raise InputError(f"params: the {fam.name} innovation covariance is not positive definite at step "
+                         f"{int(moments.failed[0]) - 1}")  # fmt: skip
+    mu, cov = moments.predicted_z[0], moments.result.innovation_cov[0]
+    factor = np.linalg.cholesky(cov)
+    whitened = np.linalg.solve(factor, (scaling.values - mu)[..., None])[..., 0]
+    scale = np.diagonal(factor, axis1=1, axis2=2)
+    mean = scaling.values - scale * whitened
+    return mean * scaling.value_scale, scale**2 * scaling.value_scale**2
 
 
 def log_correlation(tree, names: Sequence[str] | None = None):
