@@ -325,6 +325,8 @@ def filter_draws(
         if method.startswith("paper"):
             raise InputError(f"method: {method} does not propagate motion draws; use 'augmented', 'ar' or 'kalman'")
         system, scale = measurement_system(fam, times, z), flat[fam.param_names[-1]]
+    if fam.coregional and method != "augmented":  # the others' per-axis noise would drop the cross-axis terms
+        raise InputError(f"method: coregionalised noise propagates through 'augmented', not {method!r}")
     if method == "augmented" and not fam.is_state_space:
         raise InputError(f"kernel: {fam.name} has no exact state-space form; use method='ar' or 'paper'")
     size = chain.size
@@ -357,8 +359,6 @@ def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, 
         return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags, axis), window, size, sign)
     classes = step_classes(system, times)
     if fam.coregional:  # one joint block over the axes per draw
-        if method != "augmented":
-            raise InputError(f"method: coregionalised noise propagates through 'augmented', not {method!r}")
         joint = [coregional_noise(fam.kernels({name: float(values[s]) for name, values in chunk.items()}), classes)
                  for s in range(size)]  # fmt: skip
         block = NoiseBlock(*(np.concatenate([getattr(b, name) for b in joint]) for name in NoiseBlock._fields[:3]),

@@ -131,6 +131,10 @@ def test_filter_draws_of_the_coregionalised_family_equal_filters_with_their_core
         single = gpnoise.filter(system, z, times, noise=noise)
         np.testing.assert_allclose(out.result.mean[s], single.mean, rtol=1e-9, atol=1e-12)
         assert out.result.log_likelihood[s] == pytest.approx(single.log_likelihood, rel=1e-10)
+    # The other methods filter each axis' noise alone: refused, not answered without the cross-axis terms.
+    for method, extra in (("kalman", {}), ("ar", {"window": 3}), ("paper", {"window": 3})):
+        with pytest.raises(InputError, match=f"coregionalised noise propagates through 'augmented', not '{method}'"):
+            gpnoise.filter_draws(system, z, times, "icm:matern32+white", draws, method=method, **extra)
 
 
 def test_ml2_recovers_the_cross_axis_correlation_and_beats_the_scaled_model():
