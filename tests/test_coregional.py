@@ -77,6 +77,43 @@ def test_joint_likelihood_equals_the_dense_tm_by_tm_reference(name, b, shape, wh
         assert grad[i] == pytest.approx(numeric[i], rel=1e-5, abs=1e-3 * np.max(np.abs(grad)) * 1e-3)
 
 
+@pytest.mark.parametrize("name, b, shape, white, kernel", CASES)
+def test_log_likelihood_takes_coregional_noise_cell_by_cell(name, b, shape, white, kernel):
+    # gpnoise.log_likelihood of a Coregional kernel: each observed cell's sequential conditional, equal to the
+    # dense (T m) x (T m) Cholesky's and to the family's pointwise terms; the whole its joint log density.
+    noise = Coregional(kernel, b, white)
+    times = np.cumsum(np.random.default_rng(3).uniform(0.02, 0.08, 120))
+    values = correlated_series(noise, times, seed=4)
+    ours = gpnoise.log_likelihood(values, times, noise)
+    dense = gpnoise.fit.likelihood.dense_log_likelihood(values, times, noise)
+    np.testing.assert_allclose(ours.log_pred, dense.log_pred, rtol=1e-8, atol=1e-10)
+    assert ours.total == pytest.approx(dense_log_likelihood(noise.gram(times), values), rel=1e-10)
+    assert np.all(ours.log_pred[np.isnan(values)] == 0.0)
+    params = icm_params(name, b, shape, white)
+    _, _, family_terms = family_log_likelihood(name, np.array(list(params.values())), times, values, with_grad=False)
+    np.testing.assert_allclose(ours.log_pred, family_terms, rtol=1e-9, atol=1e-10)
+
+
+def test_log_likelihood_takes_lmc_noise_and_the_map_kernel_of_a_coregionalised_fit():
+    from gpnoise.fit.laplace import fit_laplace, fit_map
+    from gpnoise.kernels import SHO
+
+    times = np.cumsum(np.random.default_rng(5).uniform(0.02, 0.08, 100))
+    lmc = Coregional(Exponential(1.0, 0.4), B3[:2, :2], [1e-5, 2e-5]) + Coregional(SHO(1.0, 6.0, 3.0), B3[1:, 1:])
+    values = correlated_series(lmc, times, seed=6)
+    ours = gpnoise.log_likelihood(values, times, lmc)
+    dense = gpnoise.fit.likelihood.dense_log_likelihood(values, times, lmc)
+    np.testing.assert_allclose(ours.log_pred, dense.log_pred, rtol=1e-8, atol=1e-10)
+    # MAP and Laplace of the ICM (its LKJ partial correlations are Beta variables, the odds their functions):
+    # the mode's kernel is the Coregional over both axes, whose likelihood is the one reported.
+    mode = fit_map(values, times, "icm:exponential+white")
+    assert isinstance(mode.kernel, Coregional) and mode.kernel.axes == 2
+    assert gpnoise.log_likelihood(values, times, mode.kernel).total == pytest.approx(mode.log_likelihood, rel=1e-10)
+    tree = fit_laplace(values, times, "icm:exponential+white", draws=50, chains=2, random_seed=1)
+    assert tree["posterior"]["cpc_odds_1_0"].shape == (2, 50) and np.all(tree["posterior"]["cpc_odds_1_0"] > 0)
+    assert "cpc_odds_1_0_beta_logodds__" in tree["laplace"]["param"].values
+
+
 def test_diagonal_b_gives_back_the_independent_scaled_model_exactly():
     times = np.cumsum(np.random.default_rng(3).uniform(0.02, 0.08, 200))
     b = np.diag(np.diag(B3))

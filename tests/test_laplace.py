@@ -143,3 +143,12 @@ def test_the_unconstrained_mode_is_the_laplace_centre(series):
     assert natural.params["white_variance"] < mode.params["white_variance"]  # the LogNormal's density mode
     with pytest.raises(InputError, match="jacobian"):
         fit_map(v[:150], t[:150], "matern32+white", jacobian="yes")
+
+
+def test_the_map_kernel_of_the_scaled_model_covers_every_axis(series):
+    t, v = series
+    scaled = v[:200] * np.array([1.0, 3.0])  # the second axis three times the first
+    mode = fit_map(scaled, t[:200], "scaled:matern32+white")
+    assert isinstance(mode.kernel, list) and len(mode.kernel) == 2
+    assert mode.kernel[1](0.0) / mode.kernel[0](0.0) == pytest.approx(9.0, rel=0.3)
+    assert gpnoise.log_likelihood(scaled, t[:200], mode.kernel).total == pytest.approx(mode.log_likelihood, rel=1e-10)

@@ -31,8 +31,7 @@ from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.fit.optimise import lbfgs
 from gpnoise.fit.posterior import PriorFactory, build_model, posterior_tree
-from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import Family, family
+from gpnoise.kernels.families import CPC_ROOT, Family, family, root_name
 from gpnoise.validation import check_integer, check_rng
 
 #: Relative step of the central differences of the exact gradient (on the unconstrained scale).
@@ -50,7 +49,8 @@ class MAPResult:
     log_posterior : float              log p(v | params) + log p(params), up to the evidence (with the
                                        log-Jacobian of the transform when ``jacobian=True``)
     log_likelihood : float             log p(v | params)
-    kernel : Kernel
+    kernel : Kernel, list of Kernel    the kernel at the mode: one per axis for the scaled model, a
+             or Coregional / LMC       Coregional or LMC over every axis for the coregionalised ones
     converged : bool                   whether L-BFGS-B reported success
     message : str
     log_pred : ndarray, shape (T, m)   one-step predictive log densities at the mode
@@ -60,7 +60,7 @@ class MAPResult:
     params: MappingProxyType
     log_posterior: float
     log_likelihood: float
-    kernel: Kernel
+    kernel: object
     converged: bool
     message: str
     log_pred: np.ndarray
@@ -73,7 +73,7 @@ class _Posterior:
         import pytensor
 
         outputs = {var.name: var for var in model.unobserved_value_vars}
-        self.value_vars = [model.rvs_to_values[model[name]] for name in fam.param_names]
+        self.value_vars = [model.rvs_to_values[free_variable(model, name)[0]] for name in fam.param_names]
         logp = model.logp(jacobian=jacobian)
         grads = pytensor.gradient.grad(logp, self.value_vars)
         # The Python linker: the graph is a few scalar priors and the one likelihood Op (compiled
@@ -91,6 +91,20 @@ class _Posterior:
 
     def natural(self, eta: np.ndarray) -> np.ndarray:
         return np.array([float(x) for x in self._natural(*(np.asarray(x) for x in eta))])
+
+
+def free_variable(model, name: str):
+    """(the free random variable of parameter ``name``, the map from the parameter's value to that variable's):
+    the parameter itself, or for a coregionalised model's ``cpc_odds`` under its LKJ prior the Beta variable
+    u with odds x = u / (1 - u) (:func:`gpnoise.fit.posterior.lkj_priors`), so u = x / (1 + x)."""
+    rv = model[name]
+    if rv in model.free_RVs:
+        return rv, lambda value: value
+    beta = f"{name}_beta"
+    if root_name(name) == CPC_ROOT and beta in model.named_vars and model[beta] in model.free_RVs:
+        return model[beta], lambda value: value / (1.0 + value)
+    raise InputError(f"priors: the mode needs one free random variable per parameter; {name}'s prior is a "
+                     "function of other variables")  # fmt: skip
 
 
 def _mode(posterior: _Posterior, starts: list[np.ndarray], dense: bool) -> scipy.optimize.OptimizeResult:
@@ -125,7 +139,8 @@ def _starts(posterior: _Posterior, model, fam: Family, values: np.ndarray, times
         ml2 = fit_ml2(values, times, fam, restarts=1)
     start = []
     for name in fam.param_names:
-        rv, value = model[name], ml2.params[name]
+        rv, to_free = free_variable(model, name)
+        value = to_free(ml2.params[name])
         transform = model.rvs_to_transforms.get(rv)
         start.append(
             value if transform is None else float(transform.forward(pt.as_tensor(value), *rv.owner.inputs).eval())
@@ -174,7 +189,7 @@ def fit_map(
         params=MappingProxyType(params),
         log_posterior=-float(best.fun),
         log_likelihood=float(total),
-        kernel=fam.kernel(params),
+        kernel=fam.kernels(params),  # all the axes (fam.kernel(params) is axis 0's alone)
         converged=bool(best.success),
         message=str(best.message),
         log_pred=log_pred,

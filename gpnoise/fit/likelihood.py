@@ -118,6 +118,31 @@ def _series_moments(kernel: Kernel, classes: StepClasses, columns: np.ndarray, k
     return kalman(model, z, np.zeros(columns.shape[1], np.int64), np.arange(columns.shape[1]), keep=keep)
 
 
+def _coregional_cells(noise, classes: StepClasses, values: np.ndarray) -> np.ndarray:
+    """log p(v_t,a | v_t,<a, v_<t) (T, m) under Coregional or LMC noise, 0 at a missing cell: the joint block
+    (:func:`gpnoise.filters.model.coregional_noise`) with each step split into m sub-steps a zero gap apart
+    (A = I, Q = 0), sub-step a observing axis a alone, as :func:`icm_pointwise` does for the families."""
+    from gpnoise.filters.model import coregional_noise
+
+    block = coregional_noise(noise, classes)
+    steps, m = values.shape
+    size = block.observation.shape[1]
+    transition = np.concatenate([block.transition, np.eye(size)[None, None]], axis=1)
+    process_cov = np.concatenate([block.process_cov, np.zeros((1, 1, size, size))], axis=1)
+    gap = np.full((steps, m), classes.gaps.size, dtype=np.int64)  # the zero gap's class, appended
+    gap[:, 0] = np.concatenate([[-1], classes.index])
+    cells = np.full((steps, m, m), np.nan)
+    cells[:, np.arange(m), np.arange(m)] = values
+    model = Model(transition, process_cov, gap.ravel(), block.observation[None], block.white_variance,
+                  np.zeros((1, size)), block.initial_cov)  # fmt: skip
+    moments = kalman(model, cells.reshape(1, steps * m, m))
+    if moments.failed[0]:
+        step = (int(moments.failed[0]) - 1) // m
+        raise InputError(f"kernel: the innovation covariance is not positive definite at step {step}; the "
+                         "coregional noise needs a white part on every axis")  # fmt: skip
+    return moments.result.log_pred[0].reshape(steps, m)
+
+
 def _dense_axis(kernel: Kernel, times: np.ndarray, y: np.ndarray) -> np.ndarray:
     observed = np.flatnonzero(~np.isnan(y))
     chol = cholesky_with_jitter(kernel.gram(times[observed]))
@@ -134,18 +159,25 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     ----------
     v : array_like, shape (T, m) or (T,)
     t : array_like, shape (T,), optional (default 0..T-1)
-    kernel : Kernel or list of m Kernels
+    kernel : Kernel, list of m Kernels, or a :class:`gpnoise.kernels.Coregional` or
+        :class:`gpnoise.kernels.LMC` over the m axes (its log_pred then the sequential conditionals
+        log p(v_t,a | v_t,<a, v_<t), as :func:`icm_pointwise` gives a coregionalised family's)
 
     Returns
     -------
     Likelihood
     """
+    from gpnoise.kernels.coregional import LMC, Coregional
+
     values, times = check_series(v, t)
     if kernel is None:
         raise InputError("kernel: a Kernel is required")
     kernels = check_kernels(kernel, values.shape[1])
     log_pred = np.zeros(values.shape)
     classes = series_classes(times)
+    if isinstance(kernel, (Coregional, LMC)):
+        log_pred = _coregional_cells(kernel, classes, values)
+        kernels = []
     for k in dict.fromkeys(kernels):  # axes sharing a kernel run as one batch
         axes = [axis for axis, other in enumerate(kernels) if other is k]
         if k.has_state_space and len(axes) == values.shape[1]:  # one batch of every axis: no copies
@@ -175,9 +207,20 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
 
 
 def dense_log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | None = None) -> Likelihood:
-    """The dense Cholesky reference for :func:`log_likelihood`, for any kernel."""
+    """The dense Cholesky reference for :func:`log_likelihood`, for any kernel (a Coregional or LMC one over the
+    (T m) x (T m) covariance of its observed cells, time-major, so that log_pred holds the same conditionals)."""
+    from gpnoise.kernels.coregional import LMC, Coregional
+
     values, times = check_series(v, t)
     kernels = check_kernels(kernel, values.shape[1])
+    if isinstance(kernel, (Coregional, LMC)):
+        observed = ~np.isnan(values).ravel()
+        factor = np.linalg.cholesky(kernel.gram(times)[np.ix_(observed, observed)])
+        whitened = scipy.linalg.solve_triangular(factor, values.ravel()[observed], lower=True)
+        cells = np.zeros(values.size)
+        cells[observed] = -0.5 * (whitened**2 + LOG_2PI) - np.log(np.diag(factor))
+        log_pred = cells.reshape(values.shape)
+        return Likelihood(float(np.sum(log_pred)), log_pred)
     log_pred = np.column_stack([_dense_axis(k, times, values[:, a]) for a, k in enumerate(kernels)])
     return Likelihood(float(np.sum(log_pred)), log_pred)
 
