@@ -96,6 +96,7 @@ class CaseStudy:
     posteriors: dict = field(default_factory=dict)
     comparison_nuts: object = None
     filtering: list[FilterRow] = field(default_factory=list)
+    filtering_posterior: object = None
     accel_var: float = math.nan
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -382,6 +383,7 @@ def run_case_study(
         posteriors=posteriors,
         comparison_nuts=nuts_table,
         filtering=filtering,
+        filtering_posterior=posterior,
         accel_var=accel_var,
         timings=timings,
     )
@@ -460,7 +462,8 @@ class FieldFit:
     NUTS from z with the default priors (no calibration); the reference fitted on the field
     half's own noise series. warnings: what fit_ml2 said from z alone. correlation:
     corr(log variance, log accel_var) in the calibrated field posterior. divergences: of
-    the two field NUTS runs (calibrated, default). posterior, uncalibrated: their DataTrees.
+    the two field NUTS runs (calibrated, default). posterior, uncalibrated: their DataTrees; calibration: the
+    calibration half's posterior (the DataTree its prior comes from).
     """
 
     family: str
@@ -473,6 +476,7 @@ class FieldFit:
     divergences: tuple[int, int]
     posterior: object
     uncalibrated: object
+    calibration: object = None
 
 
 def field_fit(
@@ -562,7 +566,7 @@ def field_fit(
     divergences = tuple(int(tree["sample_stats"]["diverging"].sum()) for tree in (field, default))
     return FieldFit(fam_name, cut, series.t.size - cut, widen, rows,
                     [f"{type(w.message).__name__}: {w.message}" for w in caught],
-                    float(np.corrcoef(log_var, log_q)[0, 1]), divergences, field, default)  # fmt: skip
+                    float(np.corrcoef(log_var, log_q)[0, 1]), divergences, field, default, calibration)  # fmt: skip
 
 
 def format_field(fit: FieldFit) -> str:

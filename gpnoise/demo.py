@@ -289,6 +289,15 @@ def _field_section(out: Path, series, draws: int) -> str:
         + f"; the default-prior posterior {default_verdict} ({default.coverage95:.0%}, {fit.divergences[1]} "
         f"divergences). With the calibration prior the coverage is {calibrated.coverage95:.0%}.",
         "",
+        " ".join(
+            _posterior_verdict(label, tree)
+            for label, tree in (
+                ("The calibration posterior (the noise series of the first half)", fit.calibration),
+                ("The field posterior with the calibration prior", fit.posterior),
+                ("With the default priors", fit.uncalibrated),
+            )
+        ),
+        "",
         f"![Noise variance against accel_var in the field posteriors]({name})",
         "",
         f"Posterior correlation of log variance and log accel_var with the calibration prior: {fit.correlation:+.2f}. "
@@ -413,7 +422,23 @@ def _real_figures(out: Path, study) -> str:
         "No filter removes much error here, but only the GP-aware filters report honest uncertainty.",
         "",
     ]
+    if study.filtering_posterior is not None:
+        lines[-1:-1] = [_posterior_verdict("The posterior mixture's draws: NUTS of "
+                                           f"{study.filtering_posterior.attrs['gpnoise_family']} on the first half",
+                                           study.filtering_posterior), ""]  # fmt: skip
     return "\n".join(lines)
+
+
+def _posterior_verdict(label: str, tree) -> str:
+    """One sentence: a posterior's chains x draws, worst r_hat and least bulk ESS, and whether it converged."""
+    from gpnoise.fit.convergence import MAX_R_HAT, MIN_ESS, convergence
+
+    r_hat, ess = convergence(tree)
+    chains, draws = tree["posterior"].sizes["chain"], tree["posterior"].sizes["draw"]
+    verdict = ("converged" if r_hat < MAX_R_HAT and ess >= MIN_ESS else
+               f"NOT converged (r_hat < {MAX_R_HAT}, bulk ESS >= {MIN_ESS:.0f}): not sampled again here, to keep the "
+               "demo within its 10 minutes, so read its rows as indicative")  # fmt: skip
+    return f"{label}, {chains} x {draws} draws: worst r_hat {r_hat:.3f}, least bulk ESS {ess:.0f}; {verdict}."
 
 
 def _convergence(posteriors: dict) -> str:

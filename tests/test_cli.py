@@ -38,6 +38,12 @@ def test_demo_with_real_data(tmp_path, monkeypatch):
     for label in ("| ML-II from z alone |", "| NUTS from z, calibration prior |", "| NUTS from z, default priors |",
                   "| reference: noise series (truth) + ML accel_var |"):  # fmt: skip
         assert label in report
+    # Every posterior the report draws on states its convergence; at --quick's 100 + 100 some have not converged.
+    for opening in ("The posterior mixture's draws: NUTS of ", "The calibration posterior (the noise series of the "
+                    "first half), 4 x 100 draws: worst r_hat ", "The field posterior with the calibration prior, 4 x "
+                    "100 draws", "With the default priors, 4 x 100 draws"):  # fmt: skip
+        assert opening in report
+    assert "NOT converged (r_hat < 1.01, bulk ESS >= 400): not sampled again here" in report
     _check_report(tmp_path / "out")  # report.html embeds the real-data figures and tables too
 
 
