@@ -171,7 +171,7 @@ def lfo_ml2(
     pointwise : ndarray, shape (T - L, m), NaN where v is missing
     """
     values, times = check_series(v, t)
-    fam = family(kernel)
+    fam = family(kernel, dims=values.shape[1])  # the scaled and coregionalised models need the axes
     num_steps = values.shape[0]
     first = min_observations if min_observations is not None else max(num_steps // 2, 10)
     if not 2 <= first < num_steps:

@@ -65,6 +65,19 @@ def test_exact_lfo_for_ml2_prefers_the_correlated_model(series):
         np.testing.assert_allclose(once[i - 100], upto - before, rtol=1e-8)
 
 
+@pytest.mark.parametrize("name", ["scaled:matern32+white", "icm:matern32+white"])
+def test_exact_lfo_takes_the_scaled_and_coregionalised_models(series, name):
+    # It refused them before ("needs the number of axes"). With one fit, each cell's score is that fit's
+    # one-step term there, from the dense reference (for the ICM, over the (T m) x (T m) covariance).
+    from gpnoise.fit import dense_log_likelihood
+
+    times, values = series
+    _, once = lfo_ml2(values[:110], times[:110], name, min_observations=100, refit_every=1000)
+    kernel = gpnoise.fit_ml2(values[:100], times[:100], name).kernel
+    reference = dense_log_likelihood(values[:110], times[:110], kernel).log_pred[100:]
+    np.testing.assert_allclose(once, reference, rtol=1e-8)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [

@@ -152,3 +152,14 @@ def test_the_map_kernel_of_the_scaled_model_covers_every_axis(series):
     assert isinstance(mode.kernel, list) and len(mode.kernel) == 2
     assert mode.kernel[1](0.0) / mode.kernel[0](0.0) == pytest.approx(9.0, rel=0.3)
     assert gpnoise.log_likelihood(scaled, t[:200], mode.kernel).total == pytest.approx(mode.log_likelihood, rel=1e-10)
+
+
+def test_the_acf_check_takes_the_mode_as_a_plug_in_point(series):
+    from gpnoise.fit.checks import _draws_from, acf_check
+
+    t, v = series
+    mode = fit_map(v[:200], t[:200], "matern32+white")
+    fam, draws = _draws_from(mode, None, 3, np.random.default_rng(0), dims=2)
+    assert fam.name == "matern32+white" and draws == [dict(mode.params)] * 3
+    check = acf_check(mode, v[:200], t[:200], max_lag=5, num_draws=20, rng=1)
+    assert check.p_value.shape == (2,) and np.all((check.p_value >= 0) & (check.p_value <= 1))

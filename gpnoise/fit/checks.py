@@ -50,10 +50,12 @@ class ACFCheck:
 
 
 def _draws_from(source: object, fam: Family | None, num_draws: int, rng: np.random.Generator, dims: int | None = None):
-    """(family, list of parameter dicts) from a DataTree, an ML2Result or explicit draws."""
+    """(family, list of parameter dicts) from a DataTree, an ML2Result or MAPResult (a plug-in point) or explicit
+    draws."""
+    from gpnoise.fit.laplace import MAPResult
     from gpnoise.fit.ml2 import ML2Result
 
-    if isinstance(source, ML2Result):
+    if isinstance(source, (ML2Result, MAPResult)):
         return family(source.family, dims=dims), [dict(source.params)] * num_draws
     if hasattr(source, "children") and "posterior" in source.children:  # a fit_posterior DataTree
         fam = fam or family(source.attrs.get("gpnoise_family", ""), dims=dims)
@@ -67,7 +69,7 @@ def _draws_from(source: object, fam: Family | None, num_draws: int, rng: np.rand
         size = next(iter(arrays.values())).size
         picks = rng.choice(size, size=num_draws, replace=size < num_draws)
         return fam, [{name: float(arrays[name][i]) for name in fam.param_names} for i in picks]
-    raise InputError("source: expected a fit_posterior DataTree, an ML2Result or a dict of draws")
+    raise InputError("source: expected a fit_posterior DataTree, an ML2Result, a MAPResult or a dict of draws")
 
 
 def simulate_from_fit(
@@ -75,7 +77,7 @@ def simulate_from_fit(
 ) -> np.ndarray:
     """Noise series drawn from a fitted model: shape (S, T, axes), one parameter draw per series.
 
-    ``source`` is a fit_posterior DataTree (posterior predictive), an ML2Result (plug-in),
+    ``source`` is a fit_posterior DataTree (posterior predictive), an ML2Result or a MAPResult (plug-in),
     or a dict of parameter draws with ``kernel`` naming the family.
     """
     rng = np.random.default_rng(rng)
