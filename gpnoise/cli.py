@@ -368,17 +368,18 @@ def _filter_system(settings: dict, times, axes: int, first):
     return system, [f"x{i}" for i in range(system.state_dim)]
 
 
-def _noise_kernel(settings: dict):
-    """The noise kernel from [noise]: ``kernel`` and exactly the family's parameters."""
+def _noise_kernel(settings: dict, dims: int):
+    """The noise kernel from [noise]: ``kernel`` and exactly the family's parameters, over ``dims`` axes (a list
+    of one kernel per axis for a scaled family, a Coregional or LMC for a coregionalised one)."""
     from gpnoise.kernels.families import family
 
-    fam = family(settings.get("kernel", "matern32+white"))
+    fam = family(settings.get("kernel", "matern32+white"), dims=dims)
     _check_keys(f"noise (kernel {fam.name})", settings, ("kernel", *fam.param_names))
     missing = [name for name in fam.param_names if name not in settings]
     if missing:
         raise InputError(f"noise: kernel {fam.name} needs {', '.join(fam.param_names)} (missing {', '.join(missing)})")
     params = {name: _number_setting("noise", name, settings[name]) for name in fam.param_names}
-    return fam, fam.kernel(params)
+    return fam, fam.kernels(params)
 
 
 def _filter(args: argparse.Namespace) -> int:
@@ -410,7 +411,7 @@ def _filter(args: argparse.Namespace) -> int:
         raise InputError(f"filter: method must be one of {', '.join(FILTER_METHODS)}, got {method!r}")
     window = args.window if args.window is not None else filter_settings.get("window")
     series = read_noise_csv(args.file)
-    fam, kernel = _noise_kernel(noise_settings)
+    fam, kernel = _noise_kernel(noise_settings, series.v.shape[1])
     # The state starts at the first observed value of each axis (zero for an axis never observed).
     first = np.array([column[~np.isnan(column)][0] if np.any(~np.isnan(column)) else 0.0 for column in series.v.T])
     system, names = _filter_system(system_settings, series.t, series.v.shape[1], first)

@@ -326,6 +326,39 @@ def test_a_long_filter_run_shows_progress_and_writes_the_same_rows(tmp_path, mon
     assert (tmp_path / "pieces.csv").read_text() == (tmp_path / "whole.csv").read_text()
 
 
+@pytest.mark.parametrize(
+    ("kernel", "params"),
+    [("icm:matern32+white", {"variance_0": 0.01, "variance_1": 0.02, "cpc_odds_1_0": 3.0, "lengthscale": 0.5,
+                             "white_variance_0": 1e-4, "white_variance_1": 2e-4}),
+     ("scaled:matern32+white", {"variance_0": 0.01, "variance_1": 0.02, "lengthscale": 0.5,
+                                "white_variance_0": 1e-4, "white_variance_1": 2e-4})],
+)  # fmt: skip
+def test_the_filter_command_takes_scaled_and_coregionalised_noise(tmp_path, monkeypatch, capsys, kernel, params):
+    # Both were refused: the family was parsed without the series' axes, and a Coregional kernel in one piece
+    # was passed on as a list of kernels.
+    import numpy as np
+
+    import gpnoise
+    from gpnoise.filters import api
+    from gpnoise.kernels.families import family
+
+    t, z, _, _ = _measurement_csv(tmp_path)
+    args = ["filter", str(tmp_path / "z.csv"), "--kernel", kernel, "--model", "random_walk"]
+    args += [item for name, value in params.items() for item in ("--param", f"{name}={value}")]
+    assert main([*args, "-o", str(tmp_path / "whole.csv")]) == 0
+    said = capsys.readouterr().err
+    monkeypatch.setattr(api, "CHUNK_STEPS", 50)
+    assert main([*args, "-o", str(tmp_path / "pieces.csv")]) == 0
+    assert (tmp_path / "pieces.csv").read_text() == (tmp_path / "whole.csv").read_text()
+    noise = family(kernel, dims=2).kernels(params)
+    first = np.array([z[0, 0], z[0, 1]])
+    system = gpnoise.LinearGaussian(F=np.eye(2), H=np.eye(2), Q=np.zeros((2, 2)), x0=first, P0=np.eye(2))
+    expected = gpnoise.filter(system, z, t, noise=noise)
+    assert f"log-likelihood {expected.log_likelihood:.3f}" in said
+    table = np.loadtxt(tmp_path / "whole.csv", delimiter=",", skiprows=1)
+    np.testing.assert_allclose(table[:, 1:3], expected.mean, rtol=1e-9, atol=1e-12)
+
+
 @pytest.mark.parametrize("command", ["demo", "fit", "compare", "noise", "filter"])
 def test_every_subcommand_help_has_an_example(command):
     done = run_cli(command, "--help")

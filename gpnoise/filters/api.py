@@ -175,7 +175,8 @@ def filter_chunks(
     system, z, times, kernels = _checked(system, z, t, noise)
     window = check_window(method, window)
     if method not in ("augmented", "kalman", "ar") or times.size <= chunk:
-        yield 0, filter(system, z, times, kernels, method, window)
+        # the noise as given: a Coregional or LMC one is one kernel over every axis, not a list of them
+        yield 0, filter(system, z, times, noise, method, window)
         return
     prior = None
     for start in range(0, times.size, chunk):
