@@ -140,11 +140,17 @@ def fit_population(
         raise InputError(f"pooling: expected one of {', '.join(POOLINGS)}, got {pooling!r}")
     if not (isinstance(population_scale, (int, float)) and 0 < population_scale < np.inf):
         raise InputError(f"population_scale: expected a positive number, got {population_scale!r}")
-    fam = family(kernel)
     runs = load_items(items)
     bad = [run for run in runs if run.error]
     if bad:
         raise InputError(f"items: {bad[0].error}")
+    axes = {run.v.shape[1] for run in runs}
+    if len(axes) > 1:
+        raise InputError(f"items: the runs have {', '.join(map(str, sorted(axes)))} axes; a population shares one")
+    fam = family(kernel, dims=axes.pop())  # a scaled family's per-axis variances need the axes
+    if fam.coregional:
+        raise InputError(f"kernel: {fam.name}: the coregionalised models are not pooled across runs here (their "
+                         "LKJ correlation has no log-normal population); pool a shared or scaled: family")  # fmt: skip
     model = build_population_model(runs, fam, pooling, float(population_scale))
     tree = sample_nuts(model, draws, tune, chains, random_seed, progressbar, cores, target_accept=target_accept)
     if (why := unconverged(tree, f"{fam.name} population ({pooling} pooling)")) is not None:

@@ -190,3 +190,17 @@ def test_log_odds_is_the_log_scale_shifted_by_the_limit_well_below_it():
     assert log_odds(math.log(0.01), 10.0) == pytest.approx(math.log(0.001) - math.log(0.999), rel=1e-14)
     assert log_odds(math.log(0.01), 10.0) == pytest.approx(math.log(0.01) - math.log(10.0), abs=2e-3)
     assert log_odds(math.log(50.0), 10.0) == 0.0  # a median beyond the limit: half of it
+
+
+def test_a_scaled_family_is_pooled_per_axis_and_a_coregionalised_one_is_refused():
+    times = 0.5 * np.arange(80)
+    rng = np.random.default_rng(3)
+    runs = [(f"run{k}", times, rng.normal(size=(80, 2)) * np.array([1.0, 3.0])) for k in range(2)]
+    tree = fit_population(runs, "scaled:exponential+white", draws=30, tune=30, chains=2, random_seed=1)
+    for name in ("variance_0", "variance_1", "white_variance_1", "lengthscale"):
+        assert tree["posterior"][name].shape == (2, 30, 2) and f"mu_{name}" in tree["population"]
+    assert tree["log_likelihood"]["v"].shape == (2, 30, 2 * 80 * 2)
+    with pytest.raises(InputError, match="the coregionalised models are not pooled across runs here"):
+        fit_population(runs, "icm:exponential+white")
+    with pytest.raises(InputError, match="items: the runs have 1, 2 axes; a population shares one"):
+        fit_population([*runs, ("one", times, rng.normal(size=80))], "exponential")
