@@ -30,7 +30,7 @@ import scipy.optimize
 from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.fit.optimise import lbfgs
-from gpnoise.fit.posterior import PriorFactory, build_model, posterior_tree
+from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, posterior_tree
 from gpnoise.kernels.families import CPC_ROOT, Family, family, root_name
 from gpnoise.validation import check_integer, check_rng
 
@@ -100,7 +100,7 @@ def free_variable(model, name: str):
     rv = model[name]
     if rv in model.free_RVs:
         return rv, lambda value: value
-    beta = f"{name}_beta"
+    beta = f"{name}{LKJ_BETA_SUFFIX}"
     if root_name(name) == CPC_ROOT and beta in model.named_vars and model[beta] in model.free_RVs:
         return model[beta], lambda value: value / (1.0 + value)
     raise InputError(f"priors: the mode needs one free random variable per parameter; {name}'s prior is a "

@@ -124,18 +124,16 @@ def _coregional_cells(noise, classes: StepClasses, values: np.ndarray) -> np.nda
     (A = I, Q = 0), sub-step a observing axis a alone, as :func:`icm_pointwise` does for the families."""
     from gpnoise.filters.model import coregional_noise
 
-    block = coregional_noise(noise, classes)
     steps, m = values.shape
+    _, gap, cells = sequential_substeps(classes.gaps, np.concatenate([[-1], classes.index]), values)
+    block = coregional_noise(noise, classes)
     size = block.observation.shape[1]
+    # the zero gap's class, appended exactly (A = I, Q = 0; a form's own transition at 0 is so only to rounding)
     transition = np.concatenate([block.transition, np.eye(size)[None, None]], axis=1)
     process_cov = np.concatenate([block.process_cov, np.zeros((1, 1, size, size))], axis=1)
-    gap = np.full((steps, m), classes.gaps.size, dtype=np.int64)  # the zero gap's class, appended
-    gap[:, 0] = np.concatenate([[-1], classes.index])
-    cells = np.full((steps, m, m), np.nan)
-    cells[:, np.arange(m), np.arange(m)] = values
-    model = Model(transition, process_cov, gap.ravel(), block.observation[None], block.white_variance,
-                  np.zeros((1, size)), block.initial_cov)  # fmt: skip
-    moments = kalman(model, cells.reshape(1, steps * m, m))
+    model = Model(transition, process_cov, gap, block.observation[None], block.white_variance, np.zeros((1, size)),
+                  block.initial_cov)  # fmt: skip
+    moments = kalman(model, cells)
     if moments.failed[0]:
         step = (int(moments.failed[0]) - 1) // m
         raise InputError(f"kernel: the innovation covariance is not positive definite at step {step}; the "
@@ -420,6 +418,18 @@ def icm_loglik(code, nugget, params, m, gaps, gap, z, with_grad):
     return total, grad, log_pred[0]
 
 
+def sequential_substeps(gaps: np.ndarray, gap: np.ndarray, z: np.ndarray):
+    """Each step of z (T, m) split into m sub-steps a zero gap apart, sub-step a observing axis a alone, so that
+    the core's one-step densities are the sequential conditionals log p(z_t,a | z_t,<a, z_<t): the class gaps
+    (U + 1,) with the zero gap last (A = I, Q = 0), the gap index (T m,) and the sub-steps' z (1, T m, m)."""
+    steps, m = z.shape
+    sub_gap = np.full((steps, m), gaps.shape[0], dtype=np.int64)
+    sub_gap[:, 0] = gap
+    sub_z = np.full((steps, m, m), np.nan)
+    sub_z[:, np.arange(m), np.arange(m)] = z
+    return np.concatenate((gaps, np.zeros(1))), sub_gap.reshape(steps * m), sub_z.reshape(1, steps * m, m)
+
+
 def icm_pointwise(code, nugget, draws, m, gaps, gap, z):
     """log p(z_{t,a} | z_{t,<a}, z_<t) for S draws (S, P): shape (S, T, m), -inf rows where impossible.
 
@@ -428,13 +438,7 @@ def icm_pointwise(code, nugget, draws, m, gaps, gap, z):
     and, for independent axes, equal the per-axis densities of the shared and scaled models, so
     pointwise comparisons (PSIS-LOO) use the same units for every model."""
     steps = z.shape[1]
-    sub_gaps = np.concatenate((gaps, np.zeros(1)))
-    sub_gap = np.full((steps, m), gaps.shape[0], dtype=np.int64)
-    sub_gap[:, 0] = gap
-    sub_z = np.full((steps, m, m), np.nan)
-    axes = np.arange(m)
-    sub_z[:, axes, axes] = z[0]
-    sub_gap, sub_z = sub_gap.reshape(steps * m), sub_z.reshape(1, steps * m, m)
+    sub_gaps, sub_gap, sub_z = sequential_substeps(gaps, gap, z[0])
     out = np.empty((draws.shape[0], steps, m))
 
     def one(s: int) -> None:

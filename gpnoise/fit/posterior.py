@@ -124,6 +124,8 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
 
 #: The LKJ prior's shape on the coregionalised model's correlation matrix (2: mildly towards independence).
 LKJ_ETA = 2.0
+#: The suffix of each partial correlation's free Beta variable ("cpc_odds_1_0" is a function of "cpc_odds_1_0_beta").
+LKJ_BETA_SUFFIX = "_beta"
 
 
 def lkj_priors(m: int, eta: float = LKJ_ETA, prefix: str = "") -> dict[str, PriorFactory]:
@@ -137,7 +139,7 @@ def lkj_priors(m: int, eta: float = LKJ_ETA, prefix: str = "") -> dict[str, Prio
             shape = eta + (m - 2 - j) / 2.0
 
             def factory(label, shape=shape):
-                u = pm.Beta(f"{label}_beta", alpha=shape, beta=shape)
+                u = pm.Beta(f"{label}{LKJ_BETA_SUFFIX}", alpha=shape, beta=shape)
                 return pm.Deterministic(label, u / (1.0 - u))
 
             out[f"{prefix}{CPC_ROOT}_{i}_{j}"] = factory
