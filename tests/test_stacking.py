@@ -13,7 +13,7 @@ import xarray as xr
 import gpnoise
 from gpnoise import InputError
 from gpnoise.errors import LooReliabilityWarning
-from gpnoise.fit.stacking import stacked_counts, stacking_weights, within_chain_r_hat
+from gpnoise.fit.stacking import best_mixture, stacked_counts, stacking_weights, within_chain_r_hat
 
 
 def _multimodal_run(seed: int, chains: int = 4, draws: int = 200, cells: int = 60) -> xr.DataTree:
@@ -60,7 +60,7 @@ def test_weights_match_arviz_stacking_of_the_chains_as_models(seed):
     for k in range(4):
         assert stacking.chain_elpd[k] == pytest.approx(table.loc[f"chain {k}", "elpd"], rel=1e-12)
     # the stacked score is its pointwise mixture, and no worse than the best chain's
-    assert stacking.elpd == pytest.approx(stacking.pointwise.sum()) and stacking.elpd >= stacking.chain_elpd.max()
+    assert stacking.elpd == stacking.pointwise.sum() and stacking.elpd >= stacking.chain_elpd.max()
     assert stacking.se == pytest.approx(np.sqrt(60 * np.var(stacking.pointwise)))
 
 
@@ -92,6 +92,22 @@ def test_a_chain_that_predicts_every_point_best_takes_all_the_weight():
     density = np.column_stack([np.full(50, -1.0), np.full(50, -3.0), np.full(50, -2.0)])
     np.testing.assert_allclose(stacking_weights(density), [1.0, 0.0, 0.0], atol=1e-6)
     np.testing.assert_array_equal(stacking_weights(density[:, :1]), [1.0])
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_stacked_score_is_never_below_a_lone_candidate_exactly(seed):
+    # one candidate close to dominant, as a periodic run's best chain is: the optimiser stops a hair away from
+    # its vertex, and the guarantee must hold exactly, not within the optimiser's tolerance
+    rng = np.random.default_rng(seed)
+    count, size = int(rng.integers(2, 5)), int(rng.integers(30, 300))
+    density = rng.normal(-1.0, 0.3, size=(size, 1)) + rng.normal(0.0, 0.01, size=(size, count))
+    density[:, 1:] -= rng.uniform(0.0, 0.5, count - 1)[None, :]
+    weights, mixture = best_mixture(density)
+    score = float(np.ascontiguousarray(mixture).sum())
+    assert all(score >= float(np.ascontiguousarray(density[:, k]).sum()) for k in range(count))
+    assert weights.sum() == pytest.approx(1.0, abs=1e-12) and np.all(weights >= 0.0)
+    # the pointwise mixture is the one those weights give
+    np.testing.assert_allclose(mixture, np.log(np.exp(density) @ weights), rtol=1e-12)
 
 
 def test_stacked_counts_sum_to_the_total_and_follow_the_weights():

@@ -148,12 +148,33 @@ def stack_chains(tree: xr.DataTree) -> ChainStacking:
                       "observations of the chains (in order): their scores, and the weights, are less reliable "
                       "there; longer chains help", LooReliabilityWarning, stacklevel=2)  # fmt: skip
     density = np.column_stack(pointwise)  # (n, chains)
+    weights, stacked = best_mixture(density)
+    chain_elpd = np.array([_score(density[:, k]) for k in range(chains)])
+    se = float(np.sqrt(stacked.size * np.var(stacked)))
+    return ChainStacking(weights, _score(stacked), se, stacked, chain_elpd, np.array(r_hat),
+                         np.array(bad_k), _stacked_tree(tree, weights, draws))  # fmt: skip
+
+
+def best_mixture(log_density: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The stacking weights (K,) and the mixture's pointwise log density (n,), never scoring below a lone column.
+
+    The optimiser's answer is compared with the K one-hot weights (each candidate alone), whose pointwise
+    densities are the columns themselves, and the best score is kept: so the stacked score is at least every
+    candidate's own, exactly, and not only up to the optimiser's tolerance.
+    """
+    density = np.asarray(log_density, dtype=float)
     weights = stacking_weights(density)
     with np.errstate(divide="ignore"):  # a weight of 0 adds nothing
-        stacked = scipy.special.logsumexp(density, axis=1, b=weights[None, :])
-    se = float(np.sqrt(stacked.size * np.var(stacked)))
-    return ChainStacking(weights, float(stacked.sum()), se, stacked, np.array(elpd), np.array(r_hat),
-                         np.array(bad_k), _stacked_tree(tree, weights, draws))  # fmt: skip
+        mixture = scipy.special.logsumexp(density, axis=1, b=weights[None, :])
+    best = int(np.argmax([_score(density[:, k]) for k in range(density.shape[1])]))
+    if _score(density[:, best]) >= _score(mixture):
+        weights, mixture = np.eye(density.shape[1])[best], np.ascontiguousarray(density[:, best])
+    return weights, mixture
+
+
+def _score(pointwise: np.ndarray) -> float:
+    """The sum of pointwise log densities, always over a contiguous copy so equal terms sum to equal floats."""
+    return float(np.ascontiguousarray(pointwise, dtype=float).sum())
 
 
 def within_chain_r_hat(posterior: xr.Dataset) -> float:
