@@ -24,6 +24,14 @@ def _same_file(a: Path, b: Path) -> bool:
         return a.resolve() == b.resolve()
 
 
+def check_path(name: str, value: object) -> Path:
+    """``value`` as a Path: a non-empty str or os.PathLike (not bytes, None or a number); InputError otherwise."""
+    if isinstance(value, str) or (isinstance(value, os.PathLike) and isinstance(os.fspath(value), str)):
+        if str(value):
+            return Path(value)
+    raise InputError(f"{name}: expected a file path (a str or pathlib.Path), got {type(value).__name__} {value!r}")
+
+
 def refuse_clobbering(output: str | os.PathLike, inputs: Iterable[str | os.PathLike | None], flag: str) -> Path:
     """``output`` as a Path; InputError when it names (or links to) any of ``inputs``."""
     target = Path(output)

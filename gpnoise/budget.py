@@ -143,3 +143,29 @@ def check_dense(what: str, points: int, copies: int = 3) -> None:
         points**3 / 3,
         "use a state-space family (exponential, matern32, matern52, each +white) or subsample the series",
     )
+
+
+def check_simulation(what: str, steps: int, axes: int, num: int, dim: int | None) -> None:
+    """Simulating ``num`` series of ``axes`` axes at ``steps`` times: a state-space form of dimension ``dim``
+    (its normals, per-step roots and states), or a dense Gram matrix and its Cholesky factor (``dim`` None)."""
+    series = float(num) * steps * axes
+    if dim is None:
+        require(
+            f"{what} at T = {steps} times (dense: no state-space form)",
+            8.0 * (3.0 * float(steps) ** 2 + 2.0 * series),
+            float(steps) ** 3 / 3 + float(steps) ** 2 * num * axes,
+            "simulate fewer times, or use a kernel with a state-space form (Matern, SHO, their sums and products)",
+        )
+    else:
+        require(
+            f"{what}: {num} series x {steps} times x {axes} axes (state {dim})",
+            8.0 * (series * (3.0 * dim + 3.0) + 3.0 * steps * dim * dim),
+            series * dim * (2.0 * dim + 4.0),
+            "simulate fewer series, times or axes at once",
+        )
+
+
+def check_state(what: str, state_dim: int) -> None:
+    """A model whose state has ``state_dim`` entries: its (n, n) covariances (a few copies) must fit."""
+    require(f"{what} with a state of {state_dim} entries", 8.0 * 4.0 * float(state_dim) ** 2,
+            float(state_dim) ** 3, "use fewer dimensions")  # fmt: skip

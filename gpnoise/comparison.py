@@ -29,6 +29,7 @@ from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.fit.ml2 import fit_ml2
 from gpnoise.kernels.families import family
+from gpnoise.validation import check_keywords
 
 #: Columns of the comparison table, as ``arviz.compare`` returns them.
 COLUMNS = ["rank", "elpd_diff", "dse", "p_worse", "diag_diff", "diag_elpd", "p", "elpd", "se", "weight"]
@@ -72,6 +73,28 @@ def table_from_pointwise(pointwise: dict[str, np.ndarray], num_params: dict[str,
     return table[COLUMNS]
 
 
+def _fit_map():
+    from gpnoise.fit.laplace import fit_map
+
+    return fit_map
+
+
+def _fit_laplace():
+    from gpnoise.fit.laplace import fit_laplace
+
+    return fit_laplace
+
+
+def _fit_posterior():
+    from gpnoise.fit.posterior import fit_posterior
+
+    return fit_posterior
+
+
+#: The fit each comparison method runs per family (imported when used: PyMC is slow to import).
+_COMPARE_FITTERS = {"ml2": lambda: fit_ml2, "map": _fit_map, "laplace": _fit_laplace, "nuts": _fit_posterior}
+
+
 def compare(
     v: object,
     t: object = None,
@@ -112,6 +135,8 @@ def compare(
         raise InputError(
             f"kernels: expected a list of family names such as ['white', 'matern32+white'], got {kernels!r}"
         )
+    fitter = _COMPARE_FITTERS[method]()
+    check_keywords("compare", fit_kwargs, fitter, passed_on=("v", "t", "kernel", "progress", "system", "axes"))
     families = [family(name, system, axes, dims=values.shape[1]) for name in kernels]
     if len({f.name for f in families}) != len(families):
         raise InputError("kernels: each family may appear once")
@@ -120,11 +145,9 @@ def compare(
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
     observed = ~np.isnan(values)
     if method in ("ml2", "map"):
-        if method == "map":
-            from gpnoise.fit.laplace import fit_map
         pointwise, num_params = {}, {}
         for fam in families:
-            fit = (fit_ml2 if method == "ml2" else fit_map)(values, times, fam, **fit_kwargs)
+            fit = fitter(values, times, fam, **fit_kwargs)
             if report:
                 report(f"compare: {fam.name} {method} log-likelihood {fit.log_likelihood:.2f}")
             pointwise[fam.name] = fit.log_pred[observed]
@@ -133,14 +156,11 @@ def compare(
     if method in ("nuts", "laplace"):
         import arviz as az
 
-        from gpnoise.fit.laplace import fit_laplace
-        from gpnoise.fit.posterior import fit_posterior
-
         trees = {}
         for fam in families:
             if report:
                 report(f"compare: {'sampling' if method == 'nuts' else 'Laplace at the mode of'} {fam.name} ...")
-            trees[fam.name] = (fit_posterior if method == "nuts" else fit_laplace)(values, times, fam, **fit_kwargs)
+            trees[fam.name] = fitter(values, times, fam, **fit_kwargs)
         try:
             table = az.compare(trees, round_to="none")
         except (ValueError, IndexError, ZeroDivisionError) as error:

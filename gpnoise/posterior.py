@@ -42,7 +42,7 @@ from gpnoise.fit.likelihood import measurement_system
 from gpnoise.kernels.families import Family, family
 from gpnoise.kernels.state_space import MOTIONS
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
-from gpnoise.validation import check_choice, check_measurements, check_times, regular_spacing
+from gpnoise.validation import check_choice, check_integer, check_measurements, check_rng, check_times, regular_spacing
 
 DRAW_METHODS = ("augmented", "ar", "paper", "paper_conditioned", "kalman")
 
@@ -208,6 +208,10 @@ def _draws_from_params(params: object, fam: Family, num_draws: int | None, rng) 
         missing = [name for name in fam.param_names if name not in params]
         if missing:
             raise InputError(f"params: family {fam.name} needs {', '.join(missing)}")
+        unknown = sorted(str(name) for name in params if name not in fam.param_names)
+        if unknown:
+            raise InputError(f"params: family {fam.name} has no parameter {', '.join(unknown)} (it has "
+                             f"{', '.join(fam.param_names)})")  # fmt: skip
         flat = {name: np.atleast_1d(np.asarray(params[name], dtype=float)).ravel() for name in fam.param_names}
         sizes = {values.size for values in flat.values()}
         if len(sizes) != 1:
@@ -220,10 +224,9 @@ def _draws_from_params(params: object, fam: Family, num_draws: int | None, rng) 
         if not np.all(np.isfinite(values) & (values > 0)):
             raise InputError(f"params: {name} must be positive and finite in every draw")
     if num_draws is not None:
-        if not isinstance(num_draws, int) or num_draws < 1:
-            raise InputError(f"num_draws: expected a positive integer, got {num_draws!r}")
+        num_draws = check_integer("num_draws", num_draws)
         total = chain.size
-        picks = np.sort(np.random.default_rng(rng).choice(total, size=min(num_draws, total), replace=False))
+        picks = np.sort(check_rng(rng, "random_seed").choice(total, size=min(num_draws, total), replace=False))
         flat = {name: values[picks] for name, values in flat.items()}
         chain, draw = chain[picks], draw[picks]
     return flat, chain, draw
@@ -304,6 +307,8 @@ def filter_draws(
     threads; "paper" runs its batched NumPy recursion over all draws of a chunk at once.
     """
     check_choice("method", method, DRAW_METHODS)
+    chunk_size = None if chunk_size is None else check_integer("chunk_size", chunk_size)
+    check_rng(random_seed, "random_seed")
     if params is None:
         raise InputError("params: give a dict of draws or a fit_posterior DataTree")
     try:  # the scaled model's axes, read before z is checked (a ragged z is refused by that check)

@@ -8,6 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise._arrays import as_float_array
+from gpnoise.budget import check_simulation
 from gpnoise.errors import InputError
 from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.kernels import LMC, Coregional, Kernel
@@ -76,8 +77,13 @@ def noise_draws(
     axes, num = check_integer("axes", axes), check_integer("num", num)
     if not isinstance(kernel, Kernel):
         raise InputError(f"kernel: expected a gpnoise Kernel, got {kernel!r}")
+    _check_cost("simulating noise", kernel, times.size, axes, num)
     normals = rng.standard_normal((num, _normals_per_draw(kernel, times.size, axes)))
     return _noise_from_normals(kernel, times, axes, normals)
+
+
+def _check_cost(what: str, kernel: Kernel, steps: int, axes: int, num: int) -> None:
+    check_simulation(what, steps, axes, num, kernel.state_space().dim if kernel.has_state_space else None)
 
 
 def axes_noise_draws(
@@ -92,6 +98,8 @@ def axes_noise_draws(
     kernels = list(kernels)
     if not kernels or not all(isinstance(kernel, Kernel) for kernel in kernels):
         raise InputError(f"kernels: expected a non-empty sequence of gpnoise Kernels, got {kernels!r}")
+    for kernel in kernels:
+        _check_cost("simulating noise", kernel, times.size, len(kernels), num)
     sizes = [_normals_per_draw(kernel, times.size, 1) for kernel in kernels]
     parts = np.split(rng.standard_normal((num, sum(sizes))), np.cumsum(sizes)[:-1], axis=1)
     series = [_noise_from_normals(kernel, times, 1, part) for kernel, part in zip(kernels, parts, strict=True)]
@@ -162,6 +170,8 @@ def coregional_noise_draws(
     rng = check_rng(rng)
     times = _simulation_times(t)
     num = check_integer("num", num)
+    for term in model.terms if isinstance(model, LMC) else (model,):
+        _check_cost("simulating coregionalised noise", term.kernel, times.size, model.axes, num)
     normals = rng.standard_normal((num, _coregional_normals_per_draw(model, times.size)))
     return _coregional_from_normals(model, times, normals)
 
@@ -187,6 +197,10 @@ def trajectory(
     num_steps = times.size
     system = check_system(system)
     kernels = check_kernels(noise_kernel, system.measurement_dim)
+    check_simulation("simulating the states", num_steps, 1, 1, system.state_dim)
+    for kernel in kernels:
+        if isinstance(kernel, Kernel):
+            _check_cost("simulating noise", kernel, num_steps, 1, 1)
     F, Q = per_step(system, times)
     roots = _psd_sqrt(Q)
     states = np.empty((num_steps, system.state_dim))

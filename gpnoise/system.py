@@ -8,6 +8,7 @@ import numpy as np
 
 from gpnoise._arrays import as_float_array, read_only
 from gpnoise._constants import REGULAR_GRID_RTOL
+from gpnoise.budget import check_state
 from gpnoise.errors import InputError
 from gpnoise.kernels.state_space import Block, discretise
 from gpnoise.validation import check_integer, check_number
@@ -232,6 +233,7 @@ def _kinematic(order: int, intensity: float, dims: int, prior_var: float, name: 
     intensity = check_number(name, intensity, 0.0, None, inclusive=True)
     prior_var = check_number("prior_var", prior_var, 0.0)
     dims = check_integer("dims", dims)
+    check_state(f"a {order}-derivative motion model over {dims} axes", order * dims)
     eye, unit = np.eye(dims), np.eye(order)
     system = ContinuousLinear(
         A=np.kron(eye, np.eye(order, k=1)),

@@ -97,16 +97,15 @@ def check_integer(name: str, value: object, minimum: int = 1) -> int:
     return int(value)
 
 
-def check_rng(rng: object) -> np.random.Generator:
-    """A NumPy Generator from a seed, a Generator or None; InputError for anything else."""
+def check_rng(rng: object, name: str = "rng") -> np.random.Generator:
+    """A NumPy Generator from a seed, a Generator or None; InputError naming ``name`` for anything else."""
+    message = f"{name}: expected a seed (a non-negative integer) or a numpy Generator, got "
     if isinstance(rng, bool):
-        raise InputError(f"rng: expected a seed (a non-negative integer) or a numpy Generator, got {rng!r}")
+        raise InputError(message + repr(rng))
     try:
         return np.random.default_rng(rng)
     except (TypeError, ValueError):
-        raise InputError(
-            f"rng: expected a seed (a non-negative integer) or a numpy Generator, got {shown(rng)}"
-        ) from None
+        raise InputError(message + shown(rng)) from None
 
 
 def check_number(name: str, value: object, low: float | None = None, high: float | None = None,
@@ -123,3 +122,17 @@ def check_number(name: str, value: object, low: float | None = None, high: float
         )
         raise InputError(f"{name}: expected a finite number in {bounds}{']' if inclusive else ')'}, got {shown(value)}")
     return number
+
+
+def check_keywords(caller: str, keywords: dict, target: object, passed_on: Sequence[str] = ()) -> None:
+    """InputError naming ``caller`` when ``keywords`` (its ``**kwargs``) holds a name that ``target``, the function
+    they are passed on to, does not take; ``passed_on`` are the names the caller sets itself (not the user's)."""
+    import inspect
+
+    accepted = [name for name, parameter in inspect.signature(target).parameters.items()
+                if parameter.kind in (parameter.KEYWORD_ONLY, parameter.POSITIONAL_OR_KEYWORD)
+                and name not in passed_on]  # fmt: skip
+    unknown = sorted(set(keywords) - set(accepted))
+    if unknown:
+        raise InputError(f"{caller}: unknown keyword argument(s) {', '.join(unknown)} (it passes on "
+                         f"{', '.join(accepted)} to {target.__name__})")  # fmt: skip

@@ -18,8 +18,8 @@ from typing import IO, NamedTuple
 
 import numpy as np
 
-from gpnoise._arrays import decode_text, read_bytes
-from gpnoise._io import write_atomically
+from gpnoise._arrays import as_float_array, decode_text, read_bytes
+from gpnoise._io import check_path, write_atomically
 from gpnoise.errors import InputError
 
 #: Rows per chunk when writing (bounds the memory of the text being formatted).
@@ -110,7 +110,7 @@ def _fast_table(data: bytes, width: int, time_index: int) -> np.ndarray | None:
 
 def read_noise_csv(path: str | Path) -> NoiseSeries:
     """Read a noise series CSV (header ``t,<axis>,...``); InputError naming file and line."""
-    path = Path(path)
+    path = check_path("path", path)
     text = decode_text(path, read_bytes(path))
     lines = text.splitlines()
     header_line = next((i + 1 for i, line in enumerate(lines) if line.strip(" \t,")), None)
@@ -177,11 +177,47 @@ def format_rows(rows: np.ndarray) -> str:
     return sink.getvalue().to_pybytes().decode("ascii")
 
 
-def write_noise_csv(path: str | Path, t: np.ndarray, v: np.ndarray, axes: tuple[str, ...] = ("x", "y", "z")) -> None:
-    """Write ``t,<axes>`` rows atomically; NaN becomes an empty cell."""
-    t = np.asarray(t, dtype=float).ravel()
-    v = np.asarray(v, dtype=float).reshape(len(t), -1)
-    axes = tuple(axes)[: v.shape[1]] if len(axes) >= v.shape[1] else tuple(f"v{i}" for i in range(v.shape[1]))
+def write_noise_csv(path: str | Path, t: np.ndarray, v: np.ndarray, axes: Sequence[str] | None = None) -> None:
+    """Write ``t,<axes>`` rows atomically; NaN becomes an empty cell.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV to write (replaced only once complete).
+    t : array_like, shape (T,)
+        Strictly increasing finite times.
+    v : array_like, shape (T, m) or (T,)
+        Values, NaN for missing (no infinities).
+    axes : sequence of m str, optional
+        Column names; default x, y, z for up to three axes, else v0, v1, ...
+
+    Raises
+    ------
+    InputError
+        For anything :func:`read_noise_csv` would refuse to read back.
+    """
+    path = check_path("path", path)
+    t = as_float_array("t", t)
+    if t.ndim != 1 or t.size < 2:
+        raise InputError(f"t: expected shape (T,) with T >= 2, got shape {t.shape}")
+    v = as_float_array("v", v)
+    v = v[:, None] if v.ndim == 1 else v
+    if v.ndim != 2 or v.shape[0] != t.size or v.shape[1] < 1:
+        raise InputError(f"v: expected shape ({t.size}, m) or ({t.size},) to match t, got shape {np.shape(v)}")
     if not np.all(np.isfinite(t)) or np.any(np.isinf(v)):
         raise InputError("write_noise_csv: times must be finite and values finite or NaN (missing)")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise InputError(f"t: times must be strictly increasing; t[{i}] = {float(t[i])!r} follows t[{i - 1}] = {float(t[i - 1])!r}")
+    m = v.shape[1]
+    if axes is None:
+        axes = ("x", "y", "z")[:m] if m <= 3 else tuple(f"v{i}" for i in range(m))
+    if isinstance(axes, str) or not isinstance(axes, Sequence) or len(axes) != m:
+        raise InputError(f"axes: expected {m} column names (one per column of v), got {axes!r}")
+    axes = tuple(axes)
+    if not all(isinstance(name, str) and name.strip() == name and name and not set(name) & set(',"\r\n')
+               for name in axes):  # fmt: skip
+        raise InputError(f"axes: each name must be non-empty text without commas, quotes or line breaks, got {axes!r}")
+    check_header(path, ["t", *axes])
     write_table(path, ("t", *axes), [np.column_stack([t, v])])

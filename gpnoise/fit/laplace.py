@@ -28,7 +28,7 @@ import numpy as np
 import scipy.optimize
 
 from gpnoise.errors import InputError
-from gpnoise.fit.likelihood import check_series, family_log_likelihood
+from gpnoise.fit.likelihood import check_series, family_log_likelihood, fitted_kernels
 from gpnoise.fit.optimise import lbfgs
 from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, posterior_tree
 from gpnoise.kernels.families import CPC_ROOT, Family, family, root_name
@@ -189,7 +189,7 @@ def fit_map(
         params=MappingProxyType(params),
         log_posterior=-float(best.fun),
         log_likelihood=float(total),
-        kernel=fam.kernels(params),  # all the axes (fam.kernel(params) is axis 0's alone)
+        kernel=fitted_kernels(fam, params),  # all the axes (fam.kernel(params) is axis 0's alone)
         converged=bool(best.success),
         message=str(best.message),
         log_pred=log_pred,

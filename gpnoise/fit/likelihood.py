@@ -16,6 +16,7 @@ import dataclasses
 import math
 import warnings
 from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import NamedTuple
 
 import numba
@@ -449,6 +450,11 @@ def icm_pointwise(code, nugget, draws, m, gaps, gap, z):
     return out
 
 
+#: Each parameter's unit as (power of the value scale, power of the time scale): see :meth:`Scaling.factors`.
+PARAMETER_UNITS = {"variance": (2, 0), "white_variance": (2, 0), "lengthscale": (0, 1), "alpha": (0, 0),
+                   "gamma": (0, 0), "cpc_odds": (0, 0), "period": (0, 1), "w0": (0, -1), "Q": (0, 0),
+                   "position_var": (2, -1), "accel_var": (2, -3), "jerk_var": (2, -5)}  # fmt: skip
+
 #: Series RMS values whose square (a variance) is a normal double with room for the fit's bounds.
 VALUE_SCALE_RANGE = (1e-150, 1e150)
 
@@ -473,13 +479,22 @@ class Scaling(NamedTuple):
 
         A motion model's q is the spectral density of white noise in the k-th derivative of
         position: units value^2 / time^(2k - 1) (m^2/s for a random walk, m^2/s^3 for an acceleration).
+        Both scales are powers of two, so each unit is one too, formed from its exponent: InputError when a
+        parameter's unit at these scales is beyond double precision (times in nanoseconds for a jerk density).
         """
-        square = self.value_scale**2
-        units = {"variance": square, "white_variance": square, "lengthscale": self.time_scale, "alpha": 1.0,
-                 "gamma": 1.0, "cpc_odds": 1.0, "period": self.time_scale, "w0": 1.0 / self.time_scale, "Q": 1.0,
-                 "position_var": square / self.time_scale, "accel_var": square / self.time_scale**3,
-                 "jerk_var": square / self.time_scale**5}  # fmt: skip
-        return np.array([units[root_name(name)] for name in fam.param_names])
+        value_exponent, time_exponent = math.frexp(self.value_scale)[1] - 1, math.frexp(self.time_scale)[1] - 1
+        out = np.empty(len(fam.param_names))
+        for i, name in enumerate(fam.param_names):
+            value_power, time_power = PARAMETER_UNITS[root_name(name)]
+            exponent = value_power * value_exponent + time_power * time_exponent
+            if not -1022 <= exponent <= 1023:
+                raise InputError(
+                    f"t: at this time scale (median gap {self.time_scale:.3g}) and value scale (RMS about "
+                    f"{self.value_scale:.3g}) the parameter {name} of {fam.name} is outside double precision; "
+                    "express the times in other units (e.g. seconds instead of nanoseconds)"
+                )
+            out[i] = math.ldexp(1.0, exponent)
+        return out
 
     @property
     def log_offset(self) -> float:
@@ -521,6 +536,18 @@ def standardise(times: np.ndarray, values: np.ndarray, centre: bool = False) -> 
         )
     time_scale = _power_of_two(median_gap(times))
     return Scaling(values / value_scale, times / time_scale, value_scale, time_scale, observed)
+
+
+def fitted_kernels(fam: Family, params: Mapping[str, float]):
+    """``fam.kernels(params)`` for a fit's result: a parameter the fit found in the data's own units but which a
+    kernel object cannot hold (a lengthscale of 1e-301 s) is refused naming the times' units, not the kernel."""
+    try:
+        return fam.kernels(params)
+    except InputError as error:
+        raise InputError(
+            f"t: the fitted {fam.name} is outside what a kernel object holds in these time units ({error}); "
+            "express t in other units (the fit itself is unit-free)"
+        ) from None
 
 
 def scaling_for(fam: Family, times: np.ndarray, values: np.ndarray) -> Scaling:

@@ -24,6 +24,7 @@ from gpnoise.errors import AliasingWarning, IdentifiabilityWarning, InputError, 
 from gpnoise.fit.likelihood import (
     check_series,
     family_log_likelihood,
+    fitted_kernels,
     scaling_for,
     series_inputs,
     standardised_log_likelihood,
@@ -158,6 +159,11 @@ def per_name(fam: Family, shared: dict, values: np.ndarray) -> np.ndarray:
             value *= {"variance": 1.0 / len(fam.latents), "lengthscale": 10.0**latent}.get(root, 1.0)
         out.append(value * (ratios[axis] if axis is not None else 1.0))
     return np.array(out)
+
+
+#: The most ML-II starting points: restart i starts the lengthscale at 5^(+-ceil(i/2)) times its guess, and past
+#: 5^12 (about 2.4e8) every start lies beyond the optimiser's bounds (a few data spans) and is clipped to them.
+MAX_RESTARTS = 25
 
 
 def starting_points(fam: Family, values: np.ndarray, times: np.ndarray, restarts: int) -> list[np.ndarray]:
@@ -335,8 +341,9 @@ def fit_ml2(
     if system is not None or axes is not None:
         fam = family(fam, system, axes, dims=values.shape[1])
         first_start = None if system is not None or fam.scaled else first_start
-    if not isinstance(restarts, int) or restarts < 1:
-        raise InputError(f"restarts: expected an integer >= 1, got {restarts!r}")
+    if isinstance(restarts, bool) or not isinstance(restarts, int) or not 1 <= restarts <= MAX_RESTARTS:
+        raise InputError(f"restarts: expected an integer from 1 to {MAX_RESTARTS} (the starts spread the lengthscale "
+                         f"over 5^-12 .. 5^12 of its first guess; more only repeat the bounds), got {restarts!r}")
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
     original_values, original_times = values, times
     # Optimise in the series' own units (RMS 1, median gap 1): the objective is then O(T), not
@@ -411,7 +418,7 @@ def fit_ml2(
         family=fam.label,
         params=MappingProxyType(params),
         log_likelihood=total,
-        kernel=fam.kernels(params),
+        kernel=fitted_kernels(fam, params),
         converged=bool(best.success),
         message=str(best.message),
         restarts=len(starts),

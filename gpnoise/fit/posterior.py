@@ -210,9 +210,15 @@ def build_model(
         if not priors:  # a tree of another model: it would calibrate nothing
             raise InputError(f"priors: the calibration posterior has none of {fam.label}'s parameters "
                              f"({', '.join(fam.param_names)})")  # fmt: skip
+    if priors is not None and not isinstance(priors, Mapping):
+        raise InputError("priors: expected a dict from parameter name to a function name -> PyMC variable, or the "
+                         f"DataTree of an earlier fit, got {type(priors).__name__}")  # fmt: skip
     for name, factory in (priors or {}).items():
         if name not in fam.param_names:
             raise InputError(f"priors: {fam.label} has no parameter {name!r} (it has {', '.join(fam.param_names)})")
+        if not callable(factory):
+            raise InputError(f"priors: {name} must be a function name -> PyMC variable (e.g. lambda name: "
+                             f"pm.LogNormal(name, 0, 1)), got {type(factory).__name__} {factory!r}")  # fmt: skip
         chosen[name] = factory
     coords = {"time": times, "axis": np.arange(values.shape[1])}
     with pm.Model(coords=coords) as model:

@@ -37,6 +37,13 @@ def check_positive(owner: str, name: str, value: object) -> float:
     return number
 
 
+def check_kernel_parts(owner: str, parts: dict[str, object]) -> None:
+    """InputError naming the first of ``parts`` (argument name -> value) that is not a Kernel."""
+    for name, part in parts.items():
+        if not isinstance(part, Kernel):
+            raise InputError(f"{owner}: {name} must be a Kernel, got {type(part).__name__} {shown(part)}")
+
+
 class Kernel:
     """A stationary covariance function k(tau).
 
@@ -142,8 +149,14 @@ class Sum(Kernel):
     terms: tuple[Kernel, ...]
 
     def __post_init__(self) -> None:
+        if isinstance(self.terms, (str, bytes, Kernel)) or not hasattr(self.terms, "__iter__"):
+            raise InputError(f"Sum: terms must be a sequence of Kernels, got {shown(self.terms)}")
+        terms = tuple(self.terms)
+        if not terms:
+            raise InputError("Sum: needs at least one term, got none")
+        check_kernel_parts("Sum", {f"terms[{i}]": term for i, term in enumerate(terms)})
         flat: list[Kernel] = []
-        for term in self.terms:
+        for term in terms:
             flat.extend(term.terms if isinstance(term, Sum) else (term,))
         object.__setattr__(self, "terms", tuple(flat))
 
@@ -177,6 +190,7 @@ class Scaled(Kernel):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scale", check_positive("Scaled", "scale", self.scale))
+        check_kernel_parts("Scaled", {"base": self.base})
 
     def __repr__(self) -> str:
         base = f"({self.base!r})" if isinstance(self.base, Sum) else repr(self.base)
@@ -213,6 +227,9 @@ class Product(Kernel):
 
     left: Kernel
     right: Kernel
+
+    def __post_init__(self) -> None:
+        check_kernel_parts("Product", {"left": self.left, "right": self.right})
 
     def __repr__(self) -> str:
         return f"({self.left!r}) * ({self.right!r})"

@@ -285,6 +285,10 @@ def gamma_moments(lam, dt, top, out):
     return half
 
 
+#: lam dt beyond which exp(-lam dt) underflows to exactly 0 (it does from about 745.2 on).
+SATURATED_DECAY = 750.0
+
+
 def _nilpotent_source(fixed_order: int):
     """:func:`discretise_nilpotent`'s loop, compiled once per ``fixed_order`` (0: the order read from
     ``powers``): the closure's value is a constant to numba, so the small loops of a Matern block of
@@ -299,7 +303,9 @@ def _nilpotent_source(fixed_order: int):
         dt_powers = np.zeros(order)
         top = num_g if with_grad else num_g - 1  # the gradient's d gamma_p / d lambda reads gamma_{p+1}
         for u in range(gaps.shape[0]):
-            dt = gaps[u]
+            # past lam dt = 750, exp(-lam dt) is exactly 0 in double precision and so are A and every gamma's
+            # decaying part: the gap changes nothing more, and capping it keeps dt^k and the partial sums finite
+            dt = min(gaps[u], SATURATED_DECAY / lam)
             decay = gamma_moments(lam, dt, top, gam)
             step = 1.0
             for k in range(order):
