@@ -9,10 +9,18 @@ import numpy as np
 from gpnoise.errors import InputError
 
 
+def _holds_bool(value: list | tuple) -> bool:
+    """Whether a nested list or tuple holds a Python or NumPy boolean anywhere."""
+    return any(_holds_bool(item) if isinstance(item, (list, tuple)) else isinstance(item, (bool, np.bool_))
+               for item in value)  # fmt: skip
+
+
 def as_float_array(name: str, value: object) -> np.ndarray:
     """``value`` as a new float array; InputError naming ``name`` for text, ragged or non-numeric input."""
     if value is None:
         raise InputError(f"{name}: expected numbers, got None")
+    if isinstance(value, (list, tuple)) and _holds_bool(value):  # [[True, 0]] would become the integer 1
+        raise InputError(f"{name}: expected real numbers, got a boolean (true / false) among them")
     try:
         array = np.asarray(value)
     except (TypeError, ValueError) as error:  # ragged nested lists

@@ -203,11 +203,18 @@ def read_results(path: str | os.PathLike) -> list[dict]:
     target = Path(path)
     if not target.exists():
         return []
-    with open(target, newline="") as stream:
-        reader = csv.DictReader(stream)
-        if reader.fieldnames is None or not {"item", "kernel", "error"} <= set(reader.fieldnames):
-            raise InputError(f"-o: {path} exists but is not a fit-many table (no item, kernel, error columns)")
-        return list(reader)
+    not_table = InputError(f"-o: {path} exists but is not a fit-many table (no item, kernel, error columns); "
+                           "choose another output or remove it")  # fmt: skip
+    try:
+        with open(target, newline="", encoding="utf-8") as stream:
+            reader = csv.DictReader(stream)
+            if reader.fieldnames is None or not {"item", "kernel", "error"} <= set(reader.fieldnames):
+                raise not_table
+            return list(reader)
+    except (UnicodeDecodeError, csv.Error):  # binary bytes, a NUL, a broken quote: not a table this wrote
+        raise not_table from None
+    except OSError as error:
+        raise InputError(f"-o: cannot read {path}: {error.strerror or error}") from None
 
 
 def _write_results(path: str | os.PathLike, rows: list[dict], columns: list[str]) -> None:

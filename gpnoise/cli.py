@@ -48,7 +48,7 @@ def _demo(args: argparse.Namespace) -> int:
     from gpnoise.demo import run_demo
 
     if not args.no_real:
-        _quiet_sampler_logs()
+        _quiet_sampler_logs(args.command)
     start = time.perf_counter()
     report = run_demo(
         args.out,
@@ -70,14 +70,13 @@ def _fit(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from gpnoise.data import read_noise_csv
     from gpnoise.kernels.families import family
 
     if args.out and args.method not in ("nuts", "laplace"):
         raise InputError("--out: saving a posterior needs --method nuts or laplace")
     if args.out:
         refuse_clobbering(args.out, [args.file], "--out")
-    series = read_noise_csv(args.file)
+    series = _observed_series(args.file, every_column=True)
     fam = family(args.kernel, args.system, args.axes, dims=series.v.shape[1])
     if args.prior and args.method == "ml2":
         raise InputError("--prior: ML-II has no prior; use --method map, laplace or nuts")
@@ -146,7 +145,7 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
 
     from gpnoise.fit.posterior import fit_posterior
 
-    _quiet_sampler_logs()
+    _quiet_sampler_logs(args.command)
     say(f"gpnoise fit: sampling {fam.name}, {args.chains} chains x ({args.tune} tune + {args.draws} draws) ...")
     start = time.perf_counter()
     tree = fit_posterior(
@@ -169,6 +168,24 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
     }
 
 
+def _observed_series(path: str, every_column: bool):
+    """The noise CSV at ``path``; InputError when no cell is observed, or (``every_column``, for a fit) when a
+    column is empty, naming it."""
+    import numpy as np
+
+    from gpnoise.data import read_noise_csv
+
+    series = read_noise_csv(path)
+    observed = ~np.isnan(series.v)
+    if not observed.any():
+        task = "fit" if every_column else "filter"
+        raise InputError(f"{path}: no observed value in any column; there is nothing to {task}")
+    empty = [name for name, seen in zip(series.axes, observed.any(axis=0), strict=True) if not seen]
+    if every_column and empty:
+        raise InputError(f"{path}: column {empty[0]!r} has no observed value; drop it before fitting")
+    return series
+
+
 def _load_prior(path: str):
     """The DataTree of an earlier fit (``gpnoise fit --out``), whose posterior becomes the prior."""
     import xarray as xr
@@ -178,19 +195,28 @@ def _load_prior(path: str):
     try:
         tree = xr.open_datatree(path)
     except (OSError, ValueError) as error:
-        raise InputError(f"--prior: {path} is not a posterior NetCDF file ({' '.join(str(error).split())})") from None
+        reason = " ".join(str(error).split()).split(". ")[0][:160]  # xarray's first sentence, not its advice
+        raise InputError(f"--prior: {path} is not a posterior NetCDF file ({reason})") from None
     if "posterior" not in tree.children:
         raise InputError(f"--prior: {path} has no posterior group (write it with gpnoise fit --method nuts --out)")
     return tree.load()
 
 
-def _quiet_sampler_logs() -> None:
-    """PyMC logs each run's set-up at INFO on stderr; the commands print their own progress instead."""
+def _quiet_sampler_logs(command: str) -> None:
+    """PyMC logs each run's set-up at INFO on stderr; the commands print their own progress instead, and PyMC's
+    warnings (a short trace, divergences) as one prefixed line each, like the package's own."""
     import logging
 
     import pymc  # noqa: F401  (importing it sets its logger's level, so ours goes after)
 
-    logging.getLogger("pymc").setLevel(logging.WARNING)
+    class OneLine(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            print(f"gpnoise {command}: warning: {record.getMessage().splitlines()[0]}", file=sys.stderr)
+
+    logger = logging.getLogger("pymc")
+    logger.setLevel(logging.WARNING)
+    logger.handlers = [OneLine()]
+    logger.propagate = False
 
 
 def _finite_or_none(value: object) -> float | None:
@@ -221,13 +247,12 @@ def _compare(args: argparse.Namespace) -> int:
     import math
 
     from gpnoise.comparison import compare
-    from gpnoise.data import read_noise_csv
 
-    series = read_noise_csv(args.file)
+    series = _observed_series(args.file, every_column=True)
     names = [name.strip() for name in args.kernels.split(",") if name.strip()]
     kwargs = {}
     if args.method == "nuts":
-        _quiet_sampler_logs()
+        _quiet_sampler_logs(args.command)
         kwargs = {"draws": args.draws, "tune": args.tune, "chains": args.chains, "random_seed": args.seed}
     elif args.method == "laplace":
         kwargs = {"draws": args.draws, "chains": args.chains, "random_seed": args.seed}
@@ -344,7 +369,7 @@ def _filter_system(settings: dict, times, axes: int, first):
     from gpnoise.system import LinearGaussian, constant_velocity, random_walk
 
     model = settings.get("model", "constant_velocity")
-    if model not in SYSTEM_KEYS:
+    if not isinstance(model, str) or model not in SYSTEM_KEYS:
         raise InputError(f"system: unknown model {model!r} (expected constant_velocity, random_walk or matrices)")
     _check_keys(f"system (model {model})", settings, ("model", *SYSTEM_KEYS[model]))
     where = "system"
@@ -385,7 +410,6 @@ def _noise_kernel(settings: dict, dims: int):
 def _filter(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from gpnoise.data import read_noise_csv
     from gpnoise.data.noise_csv import write_table
     from gpnoise.filters.api import filter_chunks
 
@@ -410,7 +434,7 @@ def _filter(args: argparse.Namespace) -> int:
     if method not in FILTER_METHODS:
         raise InputError(f"filter: method must be one of {', '.join(FILTER_METHODS)}, got {method!r}")
     window = args.window if args.window is not None else filter_settings.get("window")
-    series = read_noise_csv(args.file)
+    series = _observed_series(args.file, every_column=False)
     fam, kernel = _noise_kernel(noise_settings, series.v.shape[1])
     # The state starts at the first observed value of each axis (zero for an axis never observed).
     first = np.array([column[~np.isnan(column)][0] if np.any(~np.isnan(column)) else 0.0 for column in series.v.T])

@@ -209,7 +209,8 @@ def write_noise_csv(path: str | Path, t: np.ndarray, v: np.ndarray, axes: Sequen
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0]) + 1
-        raise InputError(f"t: times must be strictly increasing; t[{i}] = {float(t[i])!r} follows t[{i - 1}] = {float(t[i - 1])!r}")
+        raise InputError(f"t: times must be strictly increasing; t[{i}] = {float(t[i])!r} follows "
+                         f"t[{i - 1}] = {float(t[i - 1])!r}")  # fmt: skip
     m = v.shape[1]
     if axes is None:
         axes = ("x", "y", "z")[:m] if m <= 3 else tuple(f"v{i}" for i in range(m))

@@ -53,13 +53,15 @@ def unconverged(tree, label: str) -> str | None:
     posterior = tree["posterior"]
     summary = az.summary(tree, var_names=list(posterior.data_vars), round_to="none")
     r_hat, ess = summary["r_hat"], summary["ess_bulk"]
-    defined = bool(r_hat.notna().any())  # one chain: no r_hat at all (and so not converged)
+    defined = bool(r_hat.notna().any())  # one chain (or too few draws): no r_hat at all, and so not converged
     if defined and float(r_hat.max()) < MAX_R_HAT and float(ess.min()) >= MIN_ESS:
         return None
     chains, draws = posterior.sizes["chain"], posterior.sizes["draw"]
-    worst = f"r_hat {float(r_hat.max()):.3f} ({r_hat.idxmax()})" if defined else "no r_hat (one chain)"
-    line = (f"NUTS {label} has not converged over {chains} x {draws} draws: {worst}, bulk ESS {float(ess.min()):.0f} "
-            f"({ess.idxmin()}); converged means r_hat < {MAX_R_HAT} and bulk ESS >= {MIN_ESS:.0f}")  # fmt: skip
+    worst = f"r_hat {float(r_hat.max()):.3f} ({r_hat.idxmax()})" if defined else (
+        "no r_hat (one chain)" if chains < 2 else "no r_hat (too few draws)")  # fmt: skip
+    least = f"bulk ESS {float(ess.min()):.0f} ({ess.idxmin()})" if ess.notna().any() else "no bulk ESS (too few draws)"
+    line = (f"NUTS {label} has not converged over {chains} x {draws} draws: {worst}, {least}; converged means "
+            f"r_hat < {MAX_R_HAT} and bulk ESS >= {MIN_ESS:.0f}")  # fmt: skip
     if defined and chains >= 2 and draws >= 4 and float(r_hat.max()) >= SEPARATE_R_HAT:
         data = posterior.to_dataset()
         own = max(within_chain_r_hat(data.isel(chain=[chain])) for chain in range(chains))

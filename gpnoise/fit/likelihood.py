@@ -15,8 +15,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from dataclasses import dataclass
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numba
@@ -63,9 +63,11 @@ class Likelihood:
         object.__setattr__(self, "log_pred", read_only(self.log_pred))
 
 
-def check_series(v: object, t: object = None, system: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def check_series(v: object, t: object = None, system: str | None = None,
+                 fit: bool = True) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """A noise series as (v (T, m), t (T,)) with the package's checks, naming ``v`` and ``t``
-    (``z`` when a ``system`` makes them measurements)."""
+    (``z`` when a ``system`` makes them measurements). A ``fit`` also needs every axis observed somewhere: an
+    axis with no value would only add a parameter nothing constrains (a scaled variance) or NaN summaries."""
     label = "z" if system else "v"
     try:
         values = check_measurements(v)
@@ -73,6 +75,10 @@ def check_series(v: object, t: object = None, system: str | None = None) -> tupl
         raise InputError(str(error).replace("z:", f"{label}:", 1)) from None
     if np.all(np.isnan(values)):
         raise InputError(f"{label}: every value is missing")
+    empty = np.flatnonzero(np.all(np.isnan(values), axis=0))
+    if fit and empty.size:
+        raise InputError(f"{label}: axis {int(empty[0])} (counting from 0) has no observed value; drop it before "
+                         "fitting")  # fmt: skip
     return values, check_times(t, values.shape[0])
 
 
@@ -91,7 +97,7 @@ def one_step_predictive(v: object, t: object = None, kernel: Kernel | None = Non
     (the predicted observation and the innovation variance); the terms whose log densities sum
     to :func:`log_likelihood`. A missing v_t still has its predictive (from v_<t).
     """
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, fit=False)
     if not isinstance(kernel, Kernel):
         raise InputError(f"kernel: expected a gpnoise kernel, got {shown(kernel)}")
     if not kernel.has_state_space:  # its log densities must sum to log_likelihood's, which is dense here
@@ -168,7 +174,7 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     """
     from gpnoise.kernels.coregional import LMC, Coregional
 
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, fit=False)
     if kernel is None:
         raise InputError("kernel: a Kernel is required")
     kernels = check_kernels(kernel, values.shape[1])
@@ -210,7 +216,7 @@ def dense_log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kern
     (T m) x (T m) covariance of its observed cells, time-major, so that log_pred holds the same conditionals)."""
     from gpnoise.kernels.coregional import LMC, Coregional
 
-    values, times = check_series(v, t)
+    values, times = check_series(v, t, fit=False)
     kernels = check_kernels(kernel, values.shape[1])
     if isinstance(kernel, (Coregional, LMC)):
         observed = ~np.isnan(values).ravel()

@@ -342,8 +342,10 @@ def fit_ml2(
         fam = family(fam, system, axes, dims=values.shape[1])
         first_start = None if system is not None or fam.scaled else first_start
     if isinstance(restarts, bool) or not isinstance(restarts, int) or not 1 <= restarts <= MAX_RESTARTS:
-        raise InputError(f"restarts: expected an integer from 1 to {MAX_RESTARTS} (the starts spread the lengthscale "
-                         f"over 5^-12 .. 5^12 of its first guess; more only repeat the bounds), got {restarts!r}")
+        raise InputError(
+            f"restarts: expected an integer from 1 to {MAX_RESTARTS} (the starts spread the lengthscale "
+            f"over 5^-12 .. 5^12 of its first guess; more only repeat the bounds), got {restarts!r}"
+        )
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
     original_values, original_times = values, times
     # Optimise in the series' own units (RMS 1, median gap 1): the objective is then O(T), not

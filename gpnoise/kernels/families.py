@@ -425,7 +425,10 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
         if fam.axes and dims is not None and dims != fam.axes:
             raise InputError(f"kernel: {fam.name} was built for {fam.axes} axes; the series has {dims}")
         return fam
-    text = str(name).strip().lower().replace(" ", "")
+    if not isinstance(name, str):
+        raise InputError(f"kernel: expected a family name such as 'matern32+white', got {type(name).__name__} {name!r}")
+    text = name.strip().lower().replace(" ", "")
+    _check_prefixes(name, text)
     if text.startswith(LMC_PREFIX):
         return _lmc_family(name, text, system, dims)
     if text.startswith(COREGIONAL_PREFIX):
@@ -465,6 +468,18 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
     if system is not None and not fam.is_state_space:
         raise InputError(f"kernel: fitting from measurements needs a state-space family; {fam.name} has none")
     return fam
+
+
+def _check_prefixes(name: str, text: str) -> None:
+    """InputError for a name whose axis prefixes (scaled:, icm:, lmc:) repeat, combine or stand inside it, or whose
+    dense: repeats: each is one choice, made once, before the family."""
+    axis_prefixes = [prefix for prefix in (SCALED_PREFIX, COREGIONAL_PREFIX, LMC_PREFIX)
+                     for _ in range(text.count(prefix))]  # fmt: skip
+    if len(axis_prefixes) > 1 or (axis_prefixes and not text.removeprefix(DENSE_PREFIX).startswith(axis_prefixes[0])):
+        raise InputError(f"kernel: {name!r} repeats or combines the axis prefixes scaled:, icm:, lmc:; give at most "
+                         "one, once, before the family (e.g. 'icm:matern32+white')")  # fmt: skip
+    if text.count(DENSE_PREFIX) > 1:
+        raise InputError(f"kernel: {name!r} repeats {DENSE_PREFIX!r}; give it once")
 
 
 def _lmc_family(name, text: str, system: str | None, dims: int | None) -> Family:

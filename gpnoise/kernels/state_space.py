@@ -305,7 +305,9 @@ def _nilpotent_source(fixed_order: int):
         for u in range(gaps.shape[0]):
             # past lam dt = 750, exp(-lam dt) is exactly 0 in double precision and so are A and every gamma's
             # decaying part: the gap changes nothing more, and capping it keeps dt^k and the partial sums finite
-            dt = min(gaps[u], SATURATED_DECAY / lam)
+            dt = gaps[u]
+            if lam * dt > SATURATED_DECAY:  # never for a kinematic block (lam 0, or -0.0)
+                dt = SATURATED_DECAY / lam
             decay = gamma_moments(lam, dt, top, gam)
             step = 1.0
             for k in range(order):
