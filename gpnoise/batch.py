@@ -198,6 +198,14 @@ def _client_for(client: object):
                      f"got {client!r}")  # fmt: skip
 
 
+def kernel_names(kernels: Sequence[str] | str, system: str | None = None) -> list[str]:
+    """The canonical family names of a fit-many list (or one comma-separated string); InputError for a bad one."""
+    names = [name.strip() for name in kernels.split(",")] if isinstance(kernels, str) else list(kernels)
+    if not names or not all(names):
+        raise InputError(f"kernels: expected comma-separated family names, got {kernels!r}")
+    return [family(name, system).name for name in names]
+
+
 def read_results(path: str | os.PathLike) -> list[dict]:
     """Rows of an earlier fit_many output (strings as written); [] when the file does not exist."""
     target = Path(path)
@@ -282,10 +290,7 @@ def fit_many(
 
     if method not in BATCH_METHODS:
         raise InputError(f"method: expected one of {', '.join(BATCH_METHODS)}, got {method!r}")
-    names = [name.strip() for name in kernels.split(",")] if isinstance(kernels, str) else list(kernels)
-    if not names:
-        raise InputError("kernels: no kernel families given")
-    names = [family(name, system).name for name in names]
+    names = kernel_names(kernels, system)
     for label, value in (("draws", draws), ("tune", tune), ("chains", chains)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if label == "tune" else 1):
             raise InputError(f"{label}: expected a positive integer, got {value!r}")

@@ -169,3 +169,12 @@ def check_state(what: str, state_dim: int) -> None:
     """A model whose state has ``state_dim`` entries: its (n, n) covariances (a few copies) must fit."""
     require(f"{what} with a state of {state_dim} entries", 8.0 * 4.0 * float(state_dim) ** 2,
             float(state_dim) ** 3, "use fewer dimensions")  # fmt: skip
+
+
+def check_draws(what: str, chains: int, draws: int, params: int, cells: int) -> None:
+    """A posterior of ``chains`` x ``draws`` draws of ``params`` parameters, with its pointwise log-likelihood
+    over ``cells`` observed cells (the log_likelihood group that PSIS-LOO reads): both must fit in memory."""
+    total = float(chains) * float(draws)
+    require(f"{what} of {chains} chains x {draws} draws ({params} parameters, {cells} cells each)",
+            8.0 * total * (3.0 * params + 2.0 * cells), total * cells * 50.0,
+            "take fewer draws or chains")  # fmt: skip

@@ -87,7 +87,7 @@ def _fit(args: argparse.Namespace) -> int:
         from gpnoise.fit.ml2 import fit_ml2
 
         if args.method == "ml2":
-            fit = fit_ml2(series.v, series.t, fam, restarts=args.restarts, progress=True)
+            fit = fit_ml2(series.v, series.t, fam, restarts=args.restarts, progress=not args.json)
         else:
             fit = fit_map(series.v, series.t, fam, priors=args.priors)
         payload = {"kernel": fam.name, "method": args.method, "params": dict(fit.params),
@@ -439,7 +439,7 @@ def _filter(args: argparse.Namespace) -> int:
     # The state starts at the first observed value of each axis (zero for an axis never observed).
     first = np.array([column[~np.isnan(column)][0] if np.any(~np.isnan(column)) else 0.0 for column in series.v.T])
     system, names = _filter_system(system_settings, series.t, series.v.shape[1], first)
-    header = ["t", *names, *(f"cov[{names[i]},{names[j]}]" for i in range(len(names)) for j in range(i, len(names)))]
+    header = ["t", *names, *(f"cov_{names[i]}_{names[j]}" for i in range(len(names)) for j in range(i, len(names)))]
     upper = np.triu_indices(len(names))
     total, began = 0.0, time.perf_counter()
 
@@ -623,7 +623,8 @@ def build_parser() -> argparse.ArgumentParser:
         "are missing). The system and noise model come from flags or a TOML/JSON file with sections "
         "[system] (model = constant_velocity | random_walk | matrices, accel_var, position_var, velocity_var, "
         "process_var, or F/H/Q/x0/P0), [noise] (kernel and its parameters) and [filter] (method, window); "
-        "flags override the file. Writes t, the state means and the upper triangle of each covariance.\n\n"
+        "flags override the file. Writes t, the state means and the upper triangle of each covariance (columns "
+        "cov_<a>_<b>).\n\n"
         "examples:\n"
         "  gpnoise filter z.csv --kernel exponential+white --param variance=6e-5 --param lengthscale=0.4 "
         "--param white_variance=1e-6 --accel-var 0.06 -o estimates.csv\n"
@@ -688,10 +689,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _fit_many(args: argparse.Namespace) -> int:
-    from gpnoise.batch import fit_many, items_from_patterns
+    from gpnoise.batch import fit_many, items_from_patterns, kernel_names, read_results
 
     paths = items_from_patterns(args.patterns)
     output = refuse_clobbering(args.output, paths, "-o")
+    if output.exists() and not output.is_file():  # a device or a FIFO: no table to resume from or to rewrite
+        raise InputError(f"-o: {args.output} is not a regular file; fit-many rewrites its table after every fit and "
+                         "resumes from it, so give a file name")  # fmt: skip
+    read_results(output)  # a file that is not a table of ours is refused before the banner and any fit
     start = time.perf_counter()
     width = 30
 
@@ -701,8 +706,8 @@ def _fit_many(args: argparse.Namespace) -> int:
         print(f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {row['item']} {row['kernel']}: {status}",
               file=sys.stderr)  # fmt: skip
 
-    print(f"gpnoise fit-many: {len(paths)} files x {len(args.kernels.split(','))} families on {args.scheduler}",
-          file=sys.stderr)  # fmt: skip
+    families = kernel_names(args.kernels, args.system)  # a bad name is then the only line printed
+    print(f"gpnoise fit-many: {len(paths)} files x {len(families)} families on {args.scheduler}", file=sys.stderr)
     table = fit_many(paths, args.kernels, method=args.method, client=args.scheduler, output=output,
                      random_seed=0 if args.seed is None else args.seed, draws=args.draws, tune=args.tune,
                      chains=args.chains, progress=progress, system=args.system)  # fmt: skip

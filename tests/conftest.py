@@ -98,6 +98,14 @@ def rng():
     return np.random.default_rng(20261213)
 
 
+def pytest_collection_modifyitems(config, items):
+    """A test marked short_chains samples chains too short to converge on purpose: its ConvergenceWarning is
+    expected there, and only there (everywhere else an unconverged posterior fails the test)."""
+    for item in items:
+        if item.get_closest_marker("short_chains"):
+            item.add_marker(pytest.mark.filterwarnings("ignore::gpnoise.errors.ConvergenceWarning"))
+
+
 def pytest_sessionfinish(session, exitstatus):
     """Under CI a skipped test is a failed one: a missing oracle or dataset must not pass silently."""
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")

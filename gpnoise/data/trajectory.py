@@ -26,6 +26,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise._arrays import read_text
+from gpnoise._io import check_path
 from gpnoise.errors import InputError, shown
 
 FORMATS = ("tum", "kitti", "euroc", "csv")
@@ -179,8 +180,10 @@ def read_csv_trajectory(path: str | Path) -> Trajectory:
 
 def read_trajectory(path: str | Path, format: str = "tum", times: str | Path | None = None) -> Trajectory:  # noqa: A002
     """Read a trajectory in one of :data:`FORMATS`; ``times`` is the KITTI times file."""
-    if format not in FORMATS:
+    if not isinstance(format, str) or format not in FORMATS:
         raise InputError(f"format: expected one of {', '.join(FORMATS)}, got {format!r}")
+    path = check_path("path", path)
+    times = None if times is None else check_path("times", times)
     if times is not None and format != "kitti":
         raise InputError(f"times: a separate times file is only for the kitti format, not {format!r}")
     if format == "tum":

@@ -27,6 +27,7 @@ from types import MappingProxyType
 import numpy as np
 import scipy.optimize
 
+from gpnoise.budget import check_draws
 from gpnoise.errors import InputError
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, fitted_kernels
 from gpnoise.fit.optimise import lbfgs
@@ -252,6 +253,7 @@ def fit_laplace(
     rng = check_rng(random_seed)
     values, times = check_series(v, t)
     fam = family(kernel, dims=values.shape[1])
+    check_draws("the Laplace posterior", chains, draws, len(fam.param_names), values.size)
     model = build_model(values, times, fam, priors)
     posterior = _Posterior(model, fam, jacobian=True)
     best = _mode(posterior, _starts(posterior, model, fam, values, times), not fam.is_state_space)

@@ -204,9 +204,14 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     bad = np.flatnonzero(~np.isfinite(log_pred).all(axis=1))
     if bad.size:
         step = int(bad[0])
+        seen = np.abs(values[step][~np.isnan(values[step])])
+        largest = f"largest |v| there {float(seen.max()):.3g}" if seen.size else "v missing there"
+        gaps = np.diff(times)
         raise InputError(
-            f"v: log p(v_{step} | v_<{step}) is not finite (t = {float(times[step]):.6g}, largest |v| there "
-            f"{float(np.nanmax(np.abs(values[step]))):.3g}): the value or the kernel is beyond floating-point range"
+            f"v: log p(v_{step} | v_<{step}) is not finite (t = {float(times[step]):.6g}, {largest}; time gaps "
+            f"{float(gaps.min()) if gaps.size else 0.0:.3g} to {float(gaps.max()) if gaps.size else 0.0:.3g}): the "
+            "values, the kernel's parameters against these gaps (a lengthscale far from them, no white part), or "
+            "the time units are beyond floating-point range"
         )
     return Likelihood(float(np.sum(log_pred)), log_pred)
 

@@ -23,6 +23,7 @@ import pymc as pm
 import xarray as xr
 
 from gpnoise._arrays import median_gap
+from gpnoise.budget import check_draws
 from gpnoise.errors import ConvergenceWarning, InputError, SamplerFallbackWarning, shown
 from gpnoise.fit.convergence import converged, convergence, next_run, unconverged
 from gpnoise.fit.likelihood import (
@@ -322,6 +323,9 @@ def fit_posterior(
             raise InputError(f"{name}: expected an integer >= {least}, got {shown(value)}")
     values, times = check_series(v, t, system)
     fam = family(kernel, system, axes, dims=values.shape[1])
+    # the most a run and its retries may keep: every retry pooled, or one retry at max_draws
+    longest = max(draws * (retries + 1), max_draws if retries else draws)
+    check_draws("the NUTS posterior", chains, longest, len(fam.param_names), values.size)
     model = build_model(values, times, fam, priors)
     # one compilation for every run (nutpie's takes about 3-5 s a model here, a retry's sampling often less)
     compiled = compile_nutpie(model) if sampler == "nutpie" else None
