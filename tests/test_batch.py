@@ -61,6 +61,7 @@ def test_ml2_on_cluster_equals_serial_loop(cluster):
     assert list(table["item"]) == [name for name, _, _ in items for _ in KERNELS]
 
 
+@pytest.mark.short_chains
 def test_nuts_on_cluster_equals_serial_loop(cluster):
     items = _series(2, 150, seed=4)
     settings = {"draws": 100, "tune": 100, "chains": 2}

@@ -37,6 +37,7 @@ def test_ml2_table_ranks_the_generating_family_over_white_and_exponential(series
     assert (table["dse"].iloc[1:] > 0).all()
 
 
+@pytest.mark.short_chains
 def test_nuts_table_comes_from_arviz_compare(series):
     times, values = series
     table = gpnoise.compare(

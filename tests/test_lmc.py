@@ -130,6 +130,7 @@ def test_ml2_separates_a_slow_and_a_fast_latent_and_beats_the_icm():
     assert table.index[0] == "lmc:exponential+exponential+white"
 
 
+@pytest.mark.short_chains
 def test_nuts_gives_each_latent_its_own_lkj_prior():
     times = np.cumsum(np.random.default_rng(10).uniform(0.05, 0.1, 600))
     noise = Coregional(Exponential(1.0, 0.1), np.array([[1.0, 0.7], [0.7, 1.0]]), [0.01, 0.01]) + Coregional(

@@ -4,8 +4,6 @@ Cholesky, gradients, ML-II, NUTS, comparison and the filters against their exact
 
 from __future__ import annotations
 
-import warnings
-
 import mpmath as mp
 import numpy as np
 import pytest
@@ -241,15 +239,15 @@ def test_ml2_reaches_celerite2s_optimum():
     assert fit.params["Q"] == pytest.approx(truth[2], rel=0.35) and fit.params["w0"] == pytest.approx(truth[1], rel=0.1)
 
 
+@pytest.mark.short_chains
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded, use of fork:DeprecationWarning")
 def test_nuts_and_compare_prefer_the_oscillator_on_oscillating_noise():
     import arviz as az
 
     fam, truth, times, values = simulated("sho+white", size=250, axes=2, seed=21)
     trees = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # a few divergences in 2 x 300 draws are not the subject here
-        for name in ("exponential+white", "sho+white"):
-            trees[name] = gpnoise.fit_posterior(values, times, name, draws=300, tune=300, chains=2, random_seed=4)
+    for name in ("exponential+white", "sho+white"):
+        trees[name] = gpnoise.fit_posterior(values, times, name, draws=300, tune=300, chains=2, random_seed=4)
     table = az.compare(trees, round_to="none")
     worse = table.loc["exponential+white"]
     assert table.index[0] == "sho+white" and abs(worse["elpd_diff"]) > 3 * worse["dse"]

@@ -18,6 +18,10 @@ from gpnoise.fit.posterior import fit_posterior, prior_settings
 from gpnoise.population import fit_population, new_run, population_settings, simulate_runs
 from gpnoise.pymc import noise_loglike
 
+#: The population fits sample 2 chains of a few hundred draws (a two-core suite): short by design, so the
+#: ConvergenceWarning they give is expected here (the hierarchical runs' recovery is what these tests check).
+pytestmark = pytest.mark.short_chains
+
 #: The population the runs are drawn from (log scale): mean and scale of log variance, log lengthscale.
 TRUE_MU = {"variance": math.log(1.0), "lengthscale": math.log(2.0)}
 TRUE_SIGMA = {"variance": 0.5, "lengthscale": 0.3}

@@ -53,6 +53,7 @@ def test_compiled_op_matches_python_perform_and_gradient(series, name):
             np.testing.assert_allclose(got_grad, reference_grad, rtol=1e-9, atol=1e-10)
 
 
+@pytest.mark.short_chains
 def test_posterior_run_has_arviz_groups_and_recovers_truth(series):
     times, values = series
     tree = fit_posterior(values, times, "matern32+white", draws=300, tune=300, chains=2, random_seed=4)
@@ -324,6 +325,7 @@ def test_unconverged_names_the_worst_parameters_and_separate_modes():
                                                          "summaries or its PSIS-LOO")  # fmt: skip
 
 
+@pytest.mark.short_chains
 def test_fit_posterior_pools_more_chains_when_only_r_hat_failed(series, monkeypatch):
     import gpnoise.fit.posterior as posterior_module
 
@@ -332,12 +334,10 @@ def test_fit_posterior_pools_more_chains_when_only_r_hat_failed(series, monkeypa
     monkeypatch.setattr(posterior_module, "converged", lambda tree: False)
     monkeypatch.setattr(posterior_module, "next_run", lambda tree, chains, max_draws: tree["posterior"].sizes["draw"])
     said = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        tree = fit_posterior(values, times, "exponential", draws=50, tune=50, chains=2, random_seed=5, sampler="nutpie",
-                             retries=1, report=said.append)  # fmt: skip
-        alone = fit_posterior(values, times, "exponential", draws=50, tune=50, chains=2, random_seed=5,
-                              sampler="nutpie")  # fmt: skip
+    tree = fit_posterior(values, times, "exponential", draws=50, tune=50, chains=2, random_seed=5, sampler="nutpie",
+                         retries=1, report=said.append)  # fmt: skip
+    alone = fit_posterior(values, times, "exponential", draws=50, tune=50, chains=2, random_seed=5,
+                          sampler="nutpie")  # fmt: skip
     assert len(said) == 1 and said[0].endswith(": 2 more chains")
     assert tree["posterior"].sizes == {"chain": 4, "draw": 50} and tree.attrs["gpnoise_pooled_runs"] == 2
     np.testing.assert_array_equal(tree["posterior"]["lengthscale"].values[:2], alone["posterior"]["lengthscale"].values)
@@ -361,11 +361,9 @@ def test_a_compiled_nutpie_model_samples_the_chains_pymc_sample_does(series):
     times, values = series
     model = build_model(values, times, "exponential")
     options = {"nuts_sampler": "nutpie", "nuts": {"adaptation": "low_rank", "target_accept": 0.9}}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        through_pymc = sample_nuts(model, 30, 30, 2, random_seed=4, **options)
-        compiled = compile_nutpie(model)
-        direct = [sample_nuts(model, 30, 30, 2, random_seed=seed, compiled=compiled, **options) for seed in (4, 5)]
+    through_pymc = sample_nuts(model, 30, 30, 2, random_seed=4, **options)
+    compiled = compile_nutpie(model)
+    direct = [sample_nuts(model, 30, 30, 2, random_seed=seed, compiled=compiled, **options) for seed in (4, 5)]
     for name in ("variance", "lengthscale"):
         np.testing.assert_array_equal(direct[0]["posterior"][name].values, through_pymc["posterior"][name].values)
         assert not np.array_equal(direct[1]["posterior"][name].values, direct[0]["posterior"][name].values)
@@ -375,6 +373,7 @@ def test_a_compiled_nutpie_model_samples_the_chains_pymc_sample_does(series):
         sample_nuts(model, 30, 30, 2, compiled=compiled)
 
 
+@pytest.mark.short_chains
 def test_fit_posterior_compiles_once_and_scores_only_the_draws_it_keeps(series, monkeypatch):
     """A retry samples the one compiled model again, and the pointwise likelihood is computed once, for the
     posterior returned (not for the shorter run a longer one replaced): the same values as its reference."""
@@ -389,10 +388,8 @@ def test_fit_posterior_compiles_once_and_scores_only_the_draws_it_keeps(series, 
                         lambda fam, draws, *rest: scored.append(next(iter(draws.values())).shape)
                         or pointwise(fam, draws, *rest))  # fmt: skip
     times, values = series
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        tree = fit_posterior(values, times, "exponential", draws=20, tune=20, random_seed=5, sampler="nutpie",
-                             retries=1, max_draws=60)  # fmt: skip
+    tree = fit_posterior(values, times, "exponential", draws=20, tune=20, random_seed=5, sampler="nutpie",
+                         retries=1, max_draws=60)  # fmt: skip
     assert len(compiles) == 1 and scored == [(4, 60)] and tree["posterior"].sizes["draw"] == 60
     draws = {name: tree["posterior"][name].values for name in ("variance", "lengthscale")}
     expected = pointwise("exponential", draws, times, values)

@@ -527,7 +527,7 @@ def test_the_cli_never_tracebacks_never_writes_nonsense_never_touches_inputs(tmp
     else:
         args += ["--restarts", "1", "--json"]
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("always")  # shown as the command line shows a user its warnings, one line each
         code, printed, err = _cli(args, capsys)
     assert source.read_bytes() == before
     assert "Traceback" not in err
@@ -568,7 +568,7 @@ def test_random_configs_give_an_answer_or_one_line(tmp_path, capsys, config):
     out = tmp_path / "out.csv"
     out.unlink(missing_ok=True)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("always")  # shown as the command line shows a user its warnings, one line each
         code, _, err = _cli(["filter", path, "--config", cfg, "-o", out], capsys)
     assert "Traceback" not in err
     if code:

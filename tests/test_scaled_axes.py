@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import warnings
 
 import numpy as np
 import pytest
@@ -77,23 +76,21 @@ def test_ml2_recovers_per_axis_scales_and_beats_the_shared_model():
 def test_fr1_xyz_per_axis_scales_raise_the_likelihood():
     """The issue's measurement: exponential kernel, shared lengthscale, ML in-sample on fr1_xyz."""
     series = gpnoise.data.fr1_xyz_error()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        shared = gpnoise.fit_ml2(series.error, series.t, "exponential")
-        scaled = gpnoise.fit_ml2(series.error, series.t, "exponential", axes="scaled")
+    shared = gpnoise.fit_ml2(series.error, series.t, "exponential")
+    scaled = gpnoise.fit_ml2(series.error, series.t, "exponential", axes="scaled")
     assert shared.log_likelihood == pytest.approx(10161.0, abs=1.0)
     assert scaled.log_likelihood == pytest.approx(10386.0, abs=1.0)
 
 
+@pytest.mark.short_chains
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded, use of fork:DeprecationWarning")
 def test_posterior_filter_draws_and_compare_run_the_scaled_model():
     import arviz as az
 
     fam, params, times, values = scaled_series(size=200, seed=5)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        tree = gpnoise.fit_posterior(values, times, "exponential+white", axes="scaled", draws=300, tune=300,
-                                     chains=2, random_seed=2)  # fmt: skip
-        table = gpnoise.compare(values, times, ["exponential+white", "scaled:exponential+white"])
+    tree = gpnoise.fit_posterior(values, times, "exponential+white", axes="scaled", draws=300, tune=300,
+                                 chains=2, random_seed=2)  # fmt: skip
+    table = gpnoise.compare(values, times, ["exponential+white", "scaled:exponential+white"])
     assert tree.attrs["gpnoise_family"] == "scaled:exponential+white"
     for axis in range(3):
         draws = np.asarray(tree["posterior"][f"variance_{axis}"].values).ravel()

@@ -49,10 +49,8 @@ def _per_chain(tree: xr.DataTree, chain: int) -> xr.DataTree:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_weights_match_arviz_stacking_of_the_chains_as_models(seed):
     tree = _multimodal_run(seed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # arviz's Pareto-k and selection notes on synthetic draws
-        stacking = gpnoise.stack_chains(tree)
-        table = az.compare({f"chain {k}": _per_chain(tree, k) for k in range(4)}, method="stacking", round_to="none")
+    stacking = gpnoise.stack_chains(tree)
+    table = az.compare({f"chain {k}": _per_chain(tree, k) for k in range(4)}, method="stacking", round_to="none")
     expected = np.array([table.loc[f"chain {k}", "weight"] for k in range(4)])
     np.testing.assert_allclose(stacking.weights, expected, atol=2e-3)
     assert stacking.weights.sum() == pytest.approx(1.0, abs=1e-12)
@@ -118,9 +116,7 @@ def test_stacked_counts_sum_to_the_total_and_follow_the_weights():
 
 def test_the_stacked_tree_takes_each_chains_share_of_its_draws():
     tree = _multimodal_run(3)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        stacking = gpnoise.stack_chains(tree)
+    stacking = gpnoise.stack_chains(tree)
     stacked = stacking.tree
     assert stacked["posterior"].sizes == {"chain": 1, "draw": 200}
     assert stacked.attrs["gpnoise_stacked_chains"] == pytest.approx(list(stacking.weights))
@@ -145,6 +141,7 @@ def test_within_chain_r_hat_flags_a_chain_that_drifts():
     assert within_chain_r_hat(steady) < 1.01 < 1.1 < within_chain_r_hat(drifting)
 
 
+@pytest.mark.short_chains
 def test_a_real_run_stacks_and_its_draws_filter():
     times = np.cumsum(np.random.default_rng(5).uniform(0.3, 0.7, 120))
     values = gpnoise.simulate.noise(gpnoise.kernels.Exponential(1.0, 2.0), times, 1, rng=6)
