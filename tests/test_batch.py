@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import signal
 
+import arviz as az
 import numpy as np
 import pandas as pd
 import pytest
@@ -48,7 +49,7 @@ def test_ml2_on_cluster_equals_serial_loop(cluster):
     with Client(cluster) as client:
         table = fit_many(items, KERNELS, client=client)
     serial = fit_many(items, KERNELS, client="serial")
-    pd.testing.assert_frame_equal(_numbers(table), _numbers(serial))
+    pd.testing.assert_frame_equal(_numbers(table), _numbers(serial), check_exact=True)  # to the last bit
     # and the serial loop is the plain one: fit_ml2 per item x family
     for (name, t, v), kernel in [(item, kernel) for item in items for kernel in KERNELS]:
         row = table[(table["item"] == name) & (table["kernel"] == kernel)].iloc[0]
@@ -67,13 +68,17 @@ def test_nuts_on_cluster_equals_serial_loop(cluster):
     settings = {"draws": 100, "tune": 100, "chains": 2}
     table = fit_many(items, ["exponential+white"], method="nuts", client=cluster.scheduler_address, **settings)
     serial = fit_many(items, ["exponential+white"], method="nuts", client="serial", **settings)
-    pd.testing.assert_frame_equal(_numbers(table), _numbers(serial))
+    pd.testing.assert_frame_equal(_numbers(table), _numbers(serial), check_exact=True)  # to the last bit
     name, t, v = items[1]
     tree = fit_posterior(v, t, "exponential+white", random_seed=task_seed(0, name, "exponential+white"), cores=1,
                          **settings)  # fmt: skip
     row = table.iloc[1]
     assert row["variance"] == float(tree["posterior"]["variance"].mean())
-    assert np.isfinite(row["elpd_loo"]) and row["elpd_loo_se"] > 0 and row["r_hat_max"] > 0.9
+    # each diagnostic is ArviZ's on the same posterior (an independent computation of the row's numbers)
+    assert row["elpd_loo"] == float(az.loo(tree).elpd) and row["elpd_loo_se"] == float(az.loo(tree).se)
+    summary = az.summary(tree, round_to="none")  # ArviZ's table, not the functions the row was computed with
+    assert row["r_hat_max"] == pytest.approx(float(summary["r_hat"].max()), rel=1e-12)
+    assert row["ess_bulk_min"] == pytest.approx(float(summary["ess_bulk"].min()), rel=1e-12)
     assert row["divergences"] == int(tree["sample_stats"]["diverging"].sum())
 
 
@@ -97,7 +102,9 @@ def test_a_killed_worker_loses_no_item(cluster):
     assert killed, "no worker was busy to kill"
     assert before[killed[0]] not in after.values()  # that process is gone; the nanny started another
     assert (table["error"] == "").all()
-    pd.testing.assert_frame_equal(_numbers(table), _numbers(fit_many(items, KERNELS, client="serial")))
+    pd.testing.assert_frame_equal(
+        _numbers(table), _numbers(fit_many(items, KERNELS, client="serial")), check_exact=True
+    )
 
 
 def test_bad_files_give_error_rows_and_a_rerun_resumes(tmp_path, cluster):

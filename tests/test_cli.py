@@ -106,18 +106,24 @@ def noise_csv(tmp_path_factory):
 def test_fit_ml2_json(noise_csv):
     import json
 
+    import gpnoise
+    from gpnoise.data import read_noise_csv
+
     done = run_cli("fit", str(noise_csv), "--kernel", "matern32+white", "--json")
     assert done.returncode == 0, done.stderr
     payload = json.loads(done.stdout)
     assert payload["kernel"] == "matern32+white" and payload["method"] == "ml2"
-    assert set(payload["params"]) == {"variance", "lengthscale", "white_variance"}
-    assert payload["log_likelihood"] > 0
-    assert "restart 1/3" in done.stderr  # progress
+    # the library's fit of the same file, number for number (JSON keeps a double's shortest round-trip decimal)
+    series = read_noise_csv(noise_csv)
+    fit = gpnoise.fit_ml2(series.v, series.t, "matern32+white")
+    assert payload["params"] == dict(fit.params) and payload["log_likelihood"] == fit.log_likelihood
+    assert "restart" not in done.stderr  # --json: the one JSON object and nothing else
 
 
 def test_fit_nuts_json_with_diagnostics_and_saved_posterior(noise_csv, tmp_path):
     import json
 
+    import arviz as az
     import xarray as xr
 
     out = tmp_path / "post.nc"
@@ -127,10 +133,16 @@ def test_fit_nuts_json_with_diagnostics_and_saved_posterior(noise_csv, tmp_path)
     assert "Initializing NUTS" not in done.stderr  # PyMC's set-up chatter is not the command's output
     payload = json.loads(done.stdout)
     assert set(payload["diagnostics"]) == {"r_hat", "ess_bulk", "divergences"}
-    assert payload["diagnostics"]["divergences"] >= 0
-    assert set(payload["diagnostics"]["r_hat"]) == {"variance", "lengthscale", "white_variance"}
     tree = xr.open_datatree(out)
     assert tree["log_likelihood"]["v"].shape == (2, 150, 200, 2)
+    # the printed summary is the saved posterior's, by ArviZ
+    names = ("variance", "lengthscale", "white_variance")
+    assert payload["diagnostics"]["divergences"] == int(tree["sample_stats"]["diverging"].sum())
+    rhat, ess = az.rhat(tree), az.ess(tree)
+    for name in names:
+        assert payload["params"][name] == float(tree["posterior"][name].mean())
+        assert payload["diagnostics"]["r_hat"][name] == pytest.approx(float(rhat[name]), rel=1e-12)
+        assert payload["diagnostics"]["ess_bulk"][name] == pytest.approx(float(ess[name]), rel=1e-12)
 
 
 def test_compare_json_best_first(noise_csv):

@@ -92,7 +92,9 @@ def test_moving_target_exact_filter_is_calibrated():
     assert rows["paper full"].nees > rows["kalman (white)"].nees  # as printed: no longer the less overconfident
 
 
-def test_stored_paper_example_regenerates(tmp_path):
+def test_stored_paper_example_regenerates_as_pinned(tmp_path):
+    """A regression pin, not an oracle: data/paper_example.csv was written by this package, so this only says the
+    simulation has not changed (its correctness is tested against dense draws in test_simulate.py)."""
     from pathlib import Path
 
     from gpnoise.experiments import write_paper_example_csv

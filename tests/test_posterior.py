@@ -110,11 +110,12 @@ def test_fit_posterior_rejects_bad_settings(series, kwargs, message):
         fit_posterior(values, times, "matern32", **kwargs)
 
 
-def test_nutpie_low_rank_failure_on_fr1_is_resampled_with_the_diagonal_adaptation():
-    # The reproducer: on the real fr1_xyz error, matern32, 4 chains on 2 cores, nuts-rs's low-rank
-    # adaptation hands a chain a point near exp(+-100) and aborts the run with a Rust panic. The fit must
-    # come back (warning, not a PanicException) with the posterior PyMC's sampler finds
-    # (benchmarks/fit_speed.py: variance 5.0e-5, lengthscale 0.0774).
+def test_nutpie_on_fr1_gives_pymcs_posterior_whichever_adaptation_ran():
+    # On the real fr1_xyz error (matern32, 4 chains on 2 cores) nuts-rs's low-rank adaptation has aborted runs
+    # with a Rust panic. Whether it does on this machine or not, the fit comes back (a warning, never a
+    # PanicException) with the posterior PyMC's sampler finds (benchmarks/fit_speed.py: variance 5.0e-5,
+    # lengthscale 0.0774), and says which adaptation it used. That the fallback itself runs, warns and is
+    # reported is tested on a forced panic (test_sample_nuts_falls_back_only_for_a_nuts_rs_panic).
     from gpnoise.data import fr1_xyz_error
 
     series = fr1_xyz_error()
@@ -123,6 +124,7 @@ def test_nutpie_low_rank_failure_on_fr1_is_resampled_with_the_diagonal_adaptatio
         tree = fit_posterior(series.error, series.t, "matern32", draws=1000, tune=1000, chains=4, cores=2,
                              random_seed=1, sampler="nutpie")  # fmt: skip
     fallbacks = [w for w in caught if issubclass(w.category, SamplerFallbackWarning)]
+    assert len(fallbacks) <= 1  # one fallback at most, and the tree says so exactly when it happened
     assert tree.attrs.get("gpnoise_nuts_adaptation", "low_rank").startswith("diag") == bool(fallbacks)
     posterior = tree["posterior"]
     assert posterior.sizes["chain"] == 4 and np.all(np.isfinite(posterior["variance"].values))
