@@ -23,11 +23,13 @@ import numpy as np
 
 from gpnoise import diagnostics, plot, simulate
 from gpnoise._io import replace_atomically, write_atomically
+from gpnoise.budget import FLOPS, require
 from gpnoise.errors import AliasingWarning, InputError, LengthscaleWarning
 from gpnoise.experiments import PAPER_FILTERS, FilterScores, format_table, paper_example_scores, paper_system
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.html_report import markdown_to_html
 from gpnoise.kernels import Matern32, White
+from gpnoise.validation import check_integer
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
                  "matern32*cosine+white", "rbf+white", "scaled:exponential+white",
@@ -460,6 +462,10 @@ def _convergence(posteriors: dict) -> str:
                f"({DEMO_DRAWS} + {DEMO_DRAWS}): " + ", ".join(again) if again else "") + ".")  # fmt: skip
 
 
+#: Memory (bytes) and time (s) of one simulated run per scenario in the demo's simulated section (measured order).
+SEED_BYTES, SEED_SECONDS = 256.0 * 2**10, 0.06
+
+
 def run_demo(
     out: str | Path,
     data: str | Path | None = None,
@@ -475,6 +481,11 @@ def run_demo(
     matplotlib.use("Agg")  # files only; no display needed
     from gpnoise.data import find_dataset
 
+    seeds = check_integer("seeds", seeds)
+    # the simulated section holds every run's moments of every filter, both scenarios (about 256 KiB a run),
+    # and takes about 0.06 s a run: a size that does not fit is refused before anything runs
+    require(f"the demo's simulated section with {seeds} runs per scenario", SEED_BYTES * seeds,
+            SEED_SECONDS * FLOPS * seeds, "give fewer --seeds (100 is the paper's)")  # fmt: skip
     if data is not None and real:
         find_dataset(path=data)  # a wrong --data path fails now, not after the simulated part
     out = Path(out)

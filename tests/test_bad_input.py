@@ -22,6 +22,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+import pymc  # noqa: F401  (imported before any fuzzer: importing it raises the recursion limit, which hypothesis flags)
 import pytest
 import scipy.stats
 from hypothesis import HealthCheck, given, settings
@@ -215,6 +216,7 @@ def test_cli_cases_are_one_line_exit_2(tmp_path, capsys, series):
         (["filter", good, *white, "-o", tmp_path / "nodir" / "o.csv"], "does not exist"),
         (["fit", good, "--method", "map", "--prior", notnc], "is not a posterior NetCDF file"),
         (["fit", huge, "--kernel", "matern32", "--json"], "t: the fitted matern32 is outside"),
+        (["demo", "--out", tmp_path / "demo", "--seeds", "99999999999999999999"], "give fewer --seeds"),
     ]  # fmt: skip
     for args, fragment in cases:
         code, _, err = _cli(args, capsys)
@@ -530,11 +532,10 @@ def test_every_subcommand_answers_bad_values_in_one_line(tmp_path_factory, capsy
     positional = {"fit": [series], "compare": [series], "filter": [series, "-o", output], "fit-many": [series, "-o",
                   output], "noise": [folder / "missing.txt", series, "-o", output], "demo": ["--out", output],
                   "notebooks": [folder / "missing.ipynb"]}[command]  # fmt: skip
-    if command == "demo" and flag != "--seeds":
-        positional = [*positional, "--seeds", "0"]  # keep it from running: another flag is bad as well
+    trailing = ["--seeds", "0"] if command == "demo" else []  # argparse keeps the last: the demo never runs
     if command == "fit-many" and flag != "--scheduler":
         positional = [*positional, "--scheduler", "serial"]  # no Dask cluster for each example
-    code, _, err = _cli([command, *positional, flag, value], capsys)
+    code, _, err = _cli([command, *positional, flag, value, *trailing], capsys)
     assert "Traceback" not in err
     if command == "fit-many" and code == 1:  # its rows failed one by one: each named, then one closing error line
         assert err.strip().splitlines()[-1].startswith("gpnoise fit-many: error: "), err
