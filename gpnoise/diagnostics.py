@@ -70,7 +70,7 @@ def chi2_band(dof: int, count: int, level: float = 0.95) -> tuple[float, float]:
     """
     dof, count = check_integer("dof", dof), check_integer("count", count)
     level = check_number("level", level, 0.0, 1.0)
-    low, high = scipy.stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], df=dof * count)
+    low, high = scipy.stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], df=float(dof) * float(count))
     return float(low / count), float(high / count)
 
 

@@ -40,12 +40,15 @@ import scipy.special
 import scipy.stats
 import xarray as xr
 
+from gpnoise._arrays import as_float_array
 from gpnoise.batch import load_items
+from gpnoise.budget import check_simulation
 from gpnoise.errors import ConvergenceWarning, InputError
 from gpnoise.fit.convergence import unconverged
 from gpnoise.fit.posterior import pointwise_log_likelihood, prior_settings, sample_nuts
 from gpnoise.kernels.families import Family, family, upper_limits
 from gpnoise.pymc import noise_loglike
+from gpnoise.validation import check_integer, check_rng
 
 POOLINGS = ("partial", "none", "complete")
 
@@ -216,7 +219,11 @@ def simulate_runs(kernel: str | Family, mu: Mapping[str, float], sigma: Mapping[
     from gpnoise.simulate import noise
 
     fam = family(kernel)
-    generator = np.random.default_rng(rng)
+    count, axes = check_integer("count", count), check_integer("axes", axes)
+    generator = check_rng(rng)
+    times = as_float_array("times", times).ravel()
+    # every run is kept: their size is checked before the first is drawn
+    check_simulation("simulating runs", times.size, axes, count, max(fam.state_dim, 1) if fam.is_state_space else None)
     runs = []
     for index in range(count):
         theta = {key: math.exp(mu[key] + sigma[key] * generator.standard_normal()) for key in fam.param_names}

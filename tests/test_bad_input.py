@@ -331,7 +331,18 @@ COUNT_SLOTS = {
     "filter_draws num_draws": lambda n: _draws(num_draws=n),
     "fit_laplace draws": lambda n: gpnoise.fit_laplace(Z[:30], T[:30], "white", draws=n, chains=1),
     "fit_laplace chains": lambda n: gpnoise.fit_laplace(Z[:30], T[:30], "white", draws=5, chains=n),
+    "simulate_runs count": lambda n: _runs(n),
+    "chi2_band count": lambda n: np.array(gpnoise.diagnostics.chi2_band(2, n, 0.95)),
+    "acf max_lag": lambda n: gpnoise.series.acf(Z[:30], max_lag=n),
 }
+
+
+def _runs(count):
+    from gpnoise.population import simulate_runs
+
+    runs = simulate_runs("exponential", {"variance": 0.0, "lengthscale": 0.0}, {"variance": 0.1, "lengthscale": 0.1},
+                         count, T[:20], rng=1)  # fmt: skip
+    return np.stack([v for _, _, v in runs])
 
 
 @settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
