@@ -22,6 +22,7 @@ def test_demo_without_real_data_writes_figures_and_a_report(tmp_path, capsys):
     assert "exact (augmented)" in capsys.readouterr().out
 
 
+@pytest.mark.short_chains
 def test_demo_with_real_data(tmp_path, monkeypatch):
     monkeypatch.delenv("GPNOISE_DATA", raising=False)  # the embedded copy, as on a fresh install
     assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "2", "--quick"]) == 0

@@ -183,7 +183,7 @@ def test_ml2_warns_when_the_lengthscale_outruns_the_data():
         ({"kernel": "matern33"}, "unknown kernel family 'matern33'"),
         ({"kernel": "matern32+rbf"}, "unknown kernel family"),
         ({"kernel": Matern32() * Exponential()}, "cannot fit"),
-        ({"restarts": 0}, "restarts: expected an integer >= 1"),
+        ({"restarts": 0}, "restarts: expected an integer from 1 to 25"),
     ],
 )
 def test_ml2_rejects_bad_input(kwargs, message):

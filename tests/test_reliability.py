@@ -260,6 +260,7 @@ def test_series_whose_variance_is_not_a_double_are_refused_with_the_reason(serie
     _one_line_error(code, err, "outside double precision")
 
 
+@pytest.mark.short_chains
 def test_fit_json_with_one_chain_is_valid_json(series_csv, capsys):
     code, out, err = _cli(
         ["fit", series_csv, "--kernel", "matern32+white", "--method", "nuts", "--json",
