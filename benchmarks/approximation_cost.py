@@ -54,7 +54,7 @@ def main() -> None:
     print(f"\nT = {STEPS} irregular times, one axis, one thread; microseconds per step (median of 5)")
     print("| family | state | value | value + gradient | dense value, T = 2000 (s) |")
     print("|---|---:|---:|---:|---:|")
-    from gpnoise.kernels.families import family
+    from gpnoise.families import family
 
     for name, params in FAMILIES.items():
         point = np.array(list(params.values()))

@@ -22,12 +22,12 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _timing import interleaved_medians
 
 import gpnoise
-from gpnoise.case_study import fr1_xyz_error
-from gpnoise.experiments import paper_system
+from gpnoise.apps.case_study import fr1_xyz_error
+from gpnoise.apps.experiments import paper_system
+from gpnoise.families import family
 from gpnoise.filters.paper import paper_filters
 from gpnoise.fit.checks import simulate_from_fit
 from gpnoise.kernels import Matern32
-from gpnoise.kernels.families import family
 
 FAMILIES = ("exponential+white", "scaled:sho+white", "icm:exponential+white", "lmc:exponential+exponential+white",
             "rbf+white")  # fmt: skip

@@ -55,7 +55,7 @@ def run(args: list[str]) -> tuple[float, float]:
     """Wall seconds and peak resident GiB of one `gpnoise` child process."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "gpnoise.cli", *args], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", "gpnoise.apps.cli", *args], capture_output=True, text=True)
     seconds = time.perf_counter() - start
     if done.returncode:
         raise SystemExit(f"gpnoise {' '.join(args)} failed: {done.stderr.strip()}")

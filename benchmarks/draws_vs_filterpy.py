@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import gpnoise
 from gpnoise.filters.model import assemble, kernel_noise, step_classes
 from gpnoise.fit import family
-from gpnoise.posterior import filter_draws
+from gpnoise.propagation import filter_draws
 
 NUM_DRAWS, NUM_STEPS = 500, 1000
 ROUNDS = 5

@@ -3,7 +3,7 @@
 The first half of the sequence is the calibration run (ground truth available: the noise series
 v = estimate - truth); the second half is the "field" run, where only the measurements z (the
 SLAM estimate) are used to fit. Constant-velocity motion, exponential + white noise
-(gpnoise.case_study.field_fit). Prints, for each fit, the fitted noise variance and accel_var
+(gpnoise.apps.case_study.field_fit). Prints, for each fit, the fitted noise variance and accel_var
 and the filter's position RMSE, NEES and 95% coverage of the truth on the field half:
 
 1. ML-II from the field measurements alone (no truth anywhere), with its warning;
@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import logging
 
-from gpnoise.case_study import field_fit, format_field
+from gpnoise.apps.case_study import field_fit, format_field
 
 
 def main() -> None:

@@ -23,8 +23,8 @@ from _timing import median_seconds
 
 import gpnoise
 from gpnoise.data.datasets import fr1_xyz_error
+from gpnoise.families import family
 from gpnoise.fit.likelihood import MOTION_PRIOR_VAR, family_loglik, scaling_for, series_inputs
-from gpnoise.kernels.families import family
 
 TARGET_SECONDS = 60.0
 

@@ -20,7 +20,7 @@ import numpy as np
 import gpnoise
 from gpnoise.data import fr1_xyz_error
 from gpnoise.errors import LengthscaleWarning
-from gpnoise.kernels.families import family
+from gpnoise.families import family
 
 
 def main() -> None:

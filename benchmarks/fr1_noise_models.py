@@ -5,7 +5,7 @@ coregionalised (``icm:``, the axes correlated through B):
 the ML-II log-likelihood on the whole error series and per observed value, the fitted parameters and
 the deepest correlation the fitted kernel reaches (against the data's ACF minimum), the plug-in predictive
 ACF check's p-value per axis (80 lags, 400 simulated series), and the exact filter's position
-RMSE, NEES and 95% coverage on the held-out half (:func:`gpnoise.case_study.model_checks`).
+RMSE, NEES and 95% coverage on the held-out half (:func:`gpnoise.apps.case_study.model_checks`).
 
 Run: ``uv run --extra test python benchmarks/fr1_noise_models.py``.
 """
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 
-from gpnoise.case_study import acf_dips, correlation_trough, format_model_checks, model_checks
+from gpnoise.apps.case_study import acf_dips, correlation_trough, format_model_checks, model_checks
 from gpnoise.data import fr1_xyz_error
 
 FAMILIES = ("exponential+white", "matern32+white", "sho+white", "exponential*cosine+white", "matern32*cosine+white")

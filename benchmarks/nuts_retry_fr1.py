@@ -21,8 +21,8 @@ import re
 import time
 import warnings
 
+from gpnoise.apps.demo import DEMO_DRAWS, DEMO_SAMPLER, MAX_DRAWS, NUTS_FAMILIES, RETRIES
 from gpnoise.data import fr1_xyz_error
-from gpnoise.demo import DEMO_DRAWS, DEMO_SAMPLER, MAX_DRAWS, NUTS_FAMILIES, RETRIES
 from gpnoise.fit.convergence import converged, convergence
 from gpnoise.fit.posterior import fit_posterior
 

@@ -20,8 +20,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _timing import median_seconds
 
 import gpnoise
+from gpnoise.families import family
 from gpnoise.fit import family_log_likelihood
-from gpnoise.kernels.families import family
 
 STEPS = 100_000
 CASES = {

@@ -1,6 +1,6 @@
 """Calibration of the ML-II plug-in against the posterior mixture, by training length.
 
-Not a speed benchmark: the experiment behind the README's table (gpnoise.experiments).
+Not a speed benchmark: the experiment behind the README's table (gpnoise.apps.experiments).
 Takes a few minutes (one NUTS fit per seed and training length).
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 import time
 
-from gpnoise.experiments import format_plugin_table, plugin_vs_posterior
+from gpnoise.apps.experiments import format_plugin_table, plugin_vs_posterior
 
 
 def main() -> None:

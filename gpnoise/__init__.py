@@ -16,7 +16,7 @@ from gpnoise.filters import METHODS, FilterResult, SmootherResult, filter, smoot
 from gpnoise.fit import log_likelihood
 from gpnoise.fit.ml2 import ML2Result, fit_ml2
 from gpnoise.online import OnlineFilter
-from gpnoise.posterior import DrawsResult, filter_draws
+from gpnoise.propagation import DrawsResult, filter_draws
 from gpnoise.system import (
     ContinuousLinear,
     LinearGaussian,

@@ -30,8 +30,8 @@ import numpy as np
 from gpnoise._io import write_atomically
 from gpnoise.data.noise_csv import read_noise_csv
 from gpnoise.errors import InputError
+from gpnoise.families.registry import family
 from gpnoise.fit.likelihood import check_series
-from gpnoise.kernels.families import family
 
 #: What fit_many can run per task.
 BATCH_METHODS = ("ml2", "nuts")

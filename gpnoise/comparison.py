@@ -26,9 +26,9 @@ import pandas as pd
 import scipy.stats
 
 from gpnoise.errors import InputError
+from gpnoise.families.registry import family
 from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.fit.ml2 import fit_ml2
-from gpnoise.kernels.families import family
 from gpnoise.validation import check_keywords
 
 #: Columns of the comparison table, as ``arviz.compare`` returns them.

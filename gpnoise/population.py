@@ -11,7 +11,7 @@ averaged over the runs (m_k) and the widest over the runs (s_k). Every run's ser
 :func:`gpnoise.pymc.noise_loglike`, the O(T) likelihood of the single Kalman core.
 
 A periodic family's gamma holds its O(T) form only below a limit
-(:func:`gpnoise.kernels.families.periodic_gamma_limit`), so its population lives on the log-odds of
+(:func:`gpnoise.families.periodic_gamma_limit`), so its population lives on the log-odds of
 gamma / limit instead, logit(gamma_r / limit) = mu + sigma eps_r with mu centred on the log-odds of the
 prior's median: well below the limit that is the log scale shifted by log(limit), and no run's gamma,
 nor a new run's, reaches the limit (the single-fit prior is truncated there too).
@@ -44,9 +44,9 @@ from gpnoise._arrays import as_float_array
 from gpnoise.batch import load_items
 from gpnoise.budget import check_simulation
 from gpnoise.errors import ConvergenceWarning, InputError
+from gpnoise.families.registry import Family, family, upper_limits
 from gpnoise.fit.convergence import unconverged
 from gpnoise.fit.posterior import pointwise_log_likelihood, prior_settings, sample_nuts
-from gpnoise.kernels.families import Family, family, upper_limits
 from gpnoise.pymc import noise_loglike
 from gpnoise.validation import check_integer, check_rng
 

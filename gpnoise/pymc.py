@@ -38,6 +38,7 @@ from pytensor.link.numba.dispatch import numba_funcify
 from pytensor.link.numba.dispatch.basic import generate_fallback_impl
 
 from gpnoise.errors import InputError
+from gpnoise.families.registry import Family, beyond_limits, family, upper_limits
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
     check_series,
@@ -48,7 +49,6 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
 )
-from gpnoise.kernels.families import Family, beyond_limits, family, upper_limits
 
 
 def noise_loglike(

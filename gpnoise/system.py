@@ -10,7 +10,7 @@ from gpnoise._arrays import as_float_array, read_only
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.budget import check_state
 from gpnoise.errors import InputError
-from gpnoise.kernels.state_space import Block, discretise
+from gpnoise.statespace.form import Block, discretise
 from gpnoise.validation import check_integer, check_number
 
 

@@ -7,9 +7,9 @@ import scipy.linalg
 
 import gpnoise
 from gpnoise.errors import InputError
+from gpnoise.families import family
 from gpnoise.fit.likelihood import dense_log_likelihood, family_log_likelihood
 from gpnoise.kernels import RBF, Exponential, Matern32, Periodic, RationalQuadratic, White
-from gpnoise.kernels.families import family
 from tests.conftest import family_central_differences
 
 KERNELS = {
@@ -182,9 +182,9 @@ def test_ml2_of_periodic_white_on_fr1_beats_the_white_limit():
 
 
 def test_the_periodic_gamma_limit_is_where_the_fitting_form_leaves_its_budget():
-    from gpnoise.kernels.approximations import periodic_form
-    from gpnoise.kernels.families import periodic_gamma_limit
-    from gpnoise.kernels.state_space import DEFAULT_TOL, PERIODIC_HARMONICS
+    from gpnoise.families.builders import PERIODIC_HARMONICS
+    from gpnoise.families.registry import periodic_gamma_limit
+    from gpnoise.statespace.approximations import DEFAULT_TOL, periodic_form
 
     limit = periodic_gamma_limit()
     lags = np.linspace(0.0, 3.0, 601)  # three periods of 1
@@ -199,8 +199,8 @@ def test_the_periodic_gamma_limit_is_where_the_fitting_form_leaves_its_budget():
 def test_every_fitting_path_keeps_a_periodic_gamma_below_the_limit():
     import pymc as pm
 
+    from gpnoise.families.registry import periodic_gamma_limit
     from gpnoise.fit.posterior import build_model, default_priors
-    from gpnoise.kernels.families import periodic_gamma_limit
     from gpnoise.pymc import FamilyLogLikelihood
 
     limit = periodic_gamma_limit()

@@ -29,12 +29,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import gpnoise
-from gpnoise.cli import main
+from gpnoise.apps.cli import main
 from gpnoise.data import read_noise_csv, write_noise_csv
 from gpnoise.errors import CostWarning, InputError, LengthscaleWarning
+from gpnoise.families import family
 from gpnoise.kernels import RBF, Exponential, Matern32, Matern52, White
 from gpnoise.kernels.base import Product, Scaled, Sum
-from gpnoise.kernels.families import family
 
 #: Every fuzzer's examples times this (1 in the suite; more for an exploratory run).
 SCALE = int(os.environ.get("GPNOISE_FUZZ_SCALE", "1"))

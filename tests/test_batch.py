@@ -12,8 +12,8 @@ import pytest
 from distributed import Client, LocalCluster
 
 from gpnoise import InputError, fit_ml2
+from gpnoise.apps.cli import main
 from gpnoise.batch import fit_many, read_results, task_seed
-from gpnoise.cli import main
 from gpnoise.data.noise_csv import write_noise_csv
 from gpnoise.fit.posterior import fit_posterior
 from gpnoise.kernels import Exponential, White

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import gpnoise
-from gpnoise.case_study import format_comparison, physical_units, run_case_study
+from gpnoise.apps.case_study import format_comparison, physical_units, run_case_study
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +60,7 @@ def test_constant_velocity_with_irregular_gaps():
 
 
 def test_model_checks_nest_the_oscillators_and_state_the_acf_verdict():
-    from gpnoise.case_study import format_model_checks, model_checks
+    from gpnoise.apps.case_study import format_model_checks, model_checks
 
     names = ("exponential+white", "matern32+white", "sho+white", "exponential*cosine+white", "matern32*cosine+white")
     rows = {row.family: row for row in model_checks(families=names, num_draws=40)}

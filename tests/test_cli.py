@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from gpnoise.cli import main
+from gpnoise.apps.cli import main
 from tests.test_html_report import _check_report
 
 
@@ -56,7 +56,9 @@ def test_demo_with_a_wrong_data_path_is_a_one_line_error(tmp_path):
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "gpnoise.cli", *args], capture_output=True, text=True, check=False)
+    return subprocess.run(
+        [sys.executable, "-m", "gpnoise.apps.cli", *args], capture_output=True, text=True, check=False
+    )
 
 
 @pytest.mark.parametrize(
@@ -352,8 +354,8 @@ def test_the_filter_command_takes_scaled_and_coregionalised_noise(tmp_path, monk
     import numpy as np
 
     import gpnoise
+    from gpnoise.families import family
     from gpnoise.filters import api
-    from gpnoise.kernels.families import family
 
     t, z, _, _ = _measurement_csv(tmp_path)
     args = ["filter", str(tmp_path / "z.csv"), "--kernel", kernel, "--model", "random_walk"]

@@ -12,10 +12,10 @@ import pytest
 import gpnoise
 from gpnoise import InputError
 from gpnoise.comparison import COLUMNS, lfo_ml2
+from gpnoise.families import family
 from gpnoise.fit.likelihood import family_log_likelihood
 from gpnoise.fit.posterior import pointwise_log_likelihood
 from gpnoise.kernels import Matern32, White
-from gpnoise.kernels.families import family
 
 
 @pytest.fixture(scope="module")
@@ -141,15 +141,16 @@ from numba.core.caching import NullCache
 from numba.core.registry import CPUDispatcher
 import gpnoise
 from gpnoise.filters import kalman
-from gpnoise.kernels import state_space as ss
-for code in range(-1, ss.QUASIPERIODIC_CODE + 1):
-    params = np.full(ss.code_shape(code)[1] + 1, 0.7)
+from gpnoise.families.registry import builders, coregional
+from gpnoise.statespace import matern
+for code in range(-1, builders.QUASIPERIODIC_CODE + 1):
+    params = np.full(builders.code_shape(code)[1] + 1, 0.7)
     for with_grad in (False, True):
-        assert np.isfinite(ss.family_model(code, True, params, np.array([0.3, 1.1]), with_grad)[1]).all()
-for codes in ((0,), (0, ss.SHO_CODE)):  # the coregionalised builders (ICM, LMC) on two axes
-    size = sum(2 + 1 + ss.code_shape(code)[1] - 1 for code in codes) + 2
+        assert np.isfinite(builders.family_model(code, True, params, np.array([0.3, 1.1]), with_grad)[1]).all()
+for codes in ((0,), (0, builders.SHO_CODE)):  # the coregionalised builders (ICM, LMC) on two axes
+    size = sum(2 + 1 + builders.code_shape(code)[1] - 1 for code in codes) + 2
     for with_grad in (False, True):
-        out = ss.icm_model(codes, True, np.full(size, 0.7), 2, np.array([0.3, 1.1]), with_grad)
+        out = coregional.icm_model(codes, True, np.full(size, 0.7), 2, np.array([0.3, 1.1]), with_grad)
         assert np.isfinite(out[1]).all()
 gpnoise.log_likelihood(np.ones((3, 2)), None, gpnoise.kernels.Matern32(1.0, 1.0) + gpnoise.kernels.White(0.1))
 cached = {}
@@ -161,7 +162,7 @@ for module in [value for key, value in list(sys.modules.items()) if key.startswi
                     print(f"{name}{signature}")
             if not isinstance(value._cache, NullCache):
                 cached[name] = value
-versions = [*ss._NILPOTENT, *(kalman._recursion(*shape) for shape in ((0, 0, 0), (1, 1, 2), (0, 1, 0)))]
+versions = [*matern.NILPOTENT, *(kalman._recursion(*shape) for shape in ((0, 0, 0), (1, 1, 2), (0, 1, 0)))]
 for name, value in [*cached.items(), *((f.py_func.__qualname__, f) for f in versions)]:
     if len(value.signatures) > 1:  # versions of one cached function share one index (see compiled_version)
         print(f"{name} cached with {len(value.signatures)} signatures")

@@ -6,9 +6,9 @@ import pytest
 
 import gpnoise
 from gpnoise.errors import InputError
+from gpnoise.families import family
 from gpnoise.fit.likelihood import family_log_likelihood
 from gpnoise.kernels import Coregional, Exponential, Matern32, White
-from gpnoise.kernels.families import family
 from tests.conftest import family_central_differences
 
 B3 = np.array([[2.0e-4, 3.0e-5, -5.0e-5], [3.0e-5, 1.2e-4, -1.0e-5], [-5.0e-5, -1.0e-5, 4.0e-5]])

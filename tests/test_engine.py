@@ -421,8 +421,8 @@ def test_variance_gradient_from_the_scaling_identity_equals_the_full_sensitiviti
     """family_loglik takes d/d variance from sum_v theta_v dL/dtheta_v = -(n_obs - sum q) / 2 and runs
     the core with one sensitivity fewer; for every family code, with missing entries on one axis, it
     must equal the gradient of the core carrying every sensitivity."""
+    from gpnoise.families.builders import code_shape, family_model
     from gpnoise.fit.likelihood import _axes_loglik, family_loglik
-    from gpnoise.kernels.state_space import code_shape, family_model
 
     steps = 150
     times = np.cumsum(rng.uniform(0.05, 0.3, steps))
@@ -453,10 +453,12 @@ def test_compiled_builders_and_core_release_the_gil():
     of sampling, 76 s with the GIL released); every compiled function of the engine releases it."""
     from numba.core.registry import CPUDispatcher
 
+    from gpnoise.families.registry import builders, coregional, motion
     from gpnoise.filters import kalman, paper
-    from gpnoise.kernels import state_space
+    from gpnoise.statespace import approximations, linalg, matern, oscillators, series
 
-    compiled = [(module.__name__, name, value) for module in (state_space, kalman, paper)
+    engine = (linalg, matern, series, oscillators, approximations, builders, motion, coregional, kalman, paper)
+    compiled = [(module.__name__, name, value) for module in engine
                 for name, value in vars(module).items() if isinstance(value, CPUDispatcher)]  # fmt: skip
     assert len(compiled) > 30
     holding = [f"{module}.{name}" for module, name, value in compiled if not value.targetoptions.get("nogil")]
@@ -489,10 +491,11 @@ def test_chained_series_equals_the_series_of_each_gap(drift_kind, rng):
     the full series of that gap alone: A to 1e-13 of max(|A|, 1) and Q to 1e-13 of sqrt(Q_ii Q_jj)."""
     import scipy.linalg
 
-    from gpnoise.kernels.state_space import _RBF_F, _RBF_W, discretise_series
+    from gpnoise.families.builders import RBF_F, RBF_W
+    from gpnoise.statespace.series import discretise_series
 
     if drift_kind == "rbf":
-        drift, diffusion = _RBF_F, _RBF_W
+        drift, diffusion = RBF_F, RBF_W
     elif drift_kind == "companion":  # (d/dt + 1)^5 x = white noise: Q's entries span many decades
         coeffs = np.poly(-np.ones(5))[::-1]
         drift = np.zeros((5, 5))
@@ -530,7 +533,7 @@ def test_chained_series_equals_the_series_of_each_gap(drift_kind, rng):
 
 
 def test_series_saturation_counts_the_terms_a_structured_drift_needs():
-    from gpnoise.kernels.state_space import series_saturation
+    from gpnoise.statespace.series import series_saturation
 
     n = 5
     companion = np.diag(np.ones(n - 1), 1)
@@ -707,13 +710,13 @@ def test_the_fixed_size_versions_equal_the_general_recursion(size, rhs, steps, n
 def test_the_fixed_order_discretisations_equal_the_general_loop(order, rng):
     """A Matern block's closed form compiled for its order equals the loop that reads the order from the
     arrays, value and sensitivities, bit for bit."""
-    from gpnoise.kernels import state_space as ss
+    from gpnoise.statespace import matern as ss
 
     lam, n, w, _, dlam, dn, dw, _ = ss.matern_params(order - 1, 1.3, 0.7)
     powers, gs, dpowers, dgs = ss.nilpotent_parts(n, w, order, dn, dw)
     gaps = np.concatenate([[0.0, 1e-6], rng.uniform(0.0, 5.0, 30)])
     runs = []
-    for discretise in (ss.discretise_nilpotent, ss._nilpotent_any):
+    for discretise in (ss.discretise_nilpotent, ss.nilpotent_any):
         out = [np.zeros((gaps.size, order, order)) for _ in range(2)]
         out += [np.zeros((dlam.size, gaps.size, order, order)) for _ in range(2)]
         discretise(lam, powers, gs, dlam, dpowers, dgs, gaps, *out, True)

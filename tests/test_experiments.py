@@ -8,7 +8,7 @@ import scipy.stats
 
 import gpnoise
 from gpnoise import diagnostics
-from gpnoise.experiments import compare_filters, moving_system, paper_system
+from gpnoise.apps.experiments import compare_filters, moving_system, paper_system
 from gpnoise.kernels import Matern32
 
 KERNEL = Matern32(variance=1.0, lengthscale=5.0)
@@ -97,7 +97,7 @@ def test_stored_paper_example_regenerates_as_pinned(tmp_path):
     simulation has not changed (its correctness is tested against dense draws in test_simulate.py)."""
     from pathlib import Path
 
-    from gpnoise.experiments import write_paper_example_csv
+    from gpnoise.apps.experiments import write_paper_example_csv
 
     stored = Path(__file__).resolve().parents[1] / "data" / "paper_example.csv"
     write_paper_example_csv(tmp_path / "again.csv")
@@ -123,7 +123,7 @@ def test_the_paper_filter_ends_less_accurate_than_the_white_filter():
 def test_the_scores_are_each_runs_filters_and_the_paper_filter_batches_the_runs():
     """score_filters' per-run scores are those of gpnoise.filter on each run, the paper's filter batched over
     the runs included (a 2-axis constant-velocity target with one missing entry shared by every run)."""
-    from gpnoise.experiments import PAPER_FILTERS, score_filters
+    from gpnoise.apps.experiments import PAPER_FILTERS, score_filters
     from gpnoise.filters.paper import paper_filters
 
     system = moving_system()

@@ -11,9 +11,9 @@ import matplotlib.image
 import numpy as np
 import pytest
 
-from gpnoise.cli import main
+from gpnoise.apps.cli import main
+from gpnoise.apps.report import markdown_to_html
 from gpnoise.errors import InputError
-from gpnoise.html_report import markdown_to_html
 
 
 class _Page(HTMLParser):

@@ -11,7 +11,7 @@ import pymc as pm
 import pytest
 
 import gpnoise
-from gpnoise.cli import main
+from gpnoise.apps.cli import main
 from gpnoise.data import write_noise_csv
 from gpnoise.errors import InputError
 from gpnoise.fit.laplace import fit_laplace, fit_map, laplace_covariance, negative_hessian

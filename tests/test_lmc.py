@@ -7,9 +7,9 @@ import pytest
 
 import gpnoise
 from gpnoise.errors import InputError
+from gpnoise.families.registry import family, latent_of, root_name
 from gpnoise.fit.likelihood import family_log_likelihood
 from gpnoise.kernels import LMC, SHO, Coregional, Exponential, Matern32
-from gpnoise.kernels.families import family, latent_of, root_name
 from tests.conftest import family_central_differences
 from tests.test_coregional import (
     B3,

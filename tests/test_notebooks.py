@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from gpnoise.cli import main
-from gpnoise.notebooks import render, warnings_in
+from gpnoise.apps.cli import main
+from gpnoise.apps.notebooks import render, warnings_in
 
 nbformat = pytest.importorskip("nbformat")
 

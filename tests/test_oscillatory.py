@@ -10,10 +10,10 @@ import pytest
 
 import gpnoise
 from gpnoise import InputError
+from gpnoise.families import family
+from gpnoise.families.builders import family_model
 from gpnoise.fit.likelihood import dense_log_likelihood, family_log_likelihood, log_likelihood
 from gpnoise.kernels import SHO, Cosine, Exponential, Matern32, White
-from gpnoise.kernels.families import family
-from gpnoise.kernels.state_space import family_model
 from tests.conftest import EXACT_RTOL
 
 RATIOS = (1e-6, 1e-4, 1e-2, 1.0, 1e2, 1e3)
@@ -273,7 +273,7 @@ def test_bad_oscillatory_input_is_refused():
 def test_sho_w0_derivative_by_time_rescaling_equals_a_complex_step(w0, quality):
     """dA/dw0 and dQ/dw0 come from A and Q themselves (the SHO in units of 1 / w0); a complex step
     through the closed form is the reference, from overdamped to ringing and at critical damping."""
-    from gpnoise.kernels.state_space import SHO_SERIES_TERMS, discretise_sho, sho_unit_step
+    from gpnoise.statespace.oscillators import SHO_SERIES_TERMS, discretise_sho, sho_unit_step
 
     gaps = np.array([1e-6, 1e-3, 0.03, 0.3, 1.0, 3.0, 10.0, 100.0])
     size = gaps.size

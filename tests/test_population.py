@@ -153,7 +153,7 @@ def test_fit_population_rejects_bad_input():
 @pytest.mark.parametrize("pooling", ["partial", "none", "complete"])
 def test_a_periodic_gamma_stays_below_its_limit_in_the_population_and_a_new_run(pooling):
     from gpnoise.batch import load_items
-    from gpnoise.kernels.families import periodic_gamma_limit
+    from gpnoise.families.registry import periodic_gamma_limit
     from gpnoise.population import _new_run_draws, build_population_model, log_odds
 
     limit = periodic_gamma_limit()

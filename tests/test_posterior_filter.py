@@ -9,7 +9,7 @@ import gpnoise
 from gpnoise import InputError, diagnostics
 from gpnoise.filters.result import FIELDS
 from gpnoise.fit import family
-from gpnoise.posterior import filter_draws
+from gpnoise.propagation import filter_draws
 from gpnoise.system import LinearGaussian
 
 FAMILIES = ["white", "exponential", "matern32+white", "matern52"]

@@ -9,11 +9,11 @@ import scipy.stats
 
 import gpnoise
 from gpnoise import InputError
+from gpnoise.families import family
 from gpnoise.fit.checks import coregional_one_step, with_one_step_predictive
 from gpnoise.fit.likelihood import one_step_predictive
 from gpnoise.fit.posterior import posterior_tree
 from gpnoise.kernels import RBF, Exponential, Matern32, Matern52, White
-from gpnoise.kernels.families import family
 
 
 @pytest.mark.parametrize("kernel", [Matern32(1.0, 2.0) + White(0.05), Exponential(0.5, 0.3), Matern52(2.0, 1.0)])

@@ -23,7 +23,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import gpnoise
-from gpnoise.cli import main
+from gpnoise.apps.cli import main
 from gpnoise.data import read_noise_csv, write_noise_csv
 from gpnoise.errors import CostWarning, DenseLikelihoodWarning, InputError, LengthscaleWarning
 from gpnoise.filters.api import filter_chunks
@@ -123,7 +123,7 @@ def test_a_write_that_fails_half_way_leaves_the_previous_file(series_csv, tmp_pa
 
     args = ["filter", str(series_csv), "--kernel", "white", "--param", "variance=1e-2", "-o", str(out)]
     done = subprocess.run(
-        [sys.executable, "-m", "gpnoise.cli", *args], capture_output=True, text=True, preexec_fn=limit, check=False
+        [sys.executable, "-m", "gpnoise.apps.cli", *args], capture_output=True, text=True, preexec_fn=limit, check=False
     )
     _one_line_error(done.returncode, done.stderr, "the previous file is unchanged")
     assert out.read_text() == previous

@@ -12,8 +12,8 @@ import pytest
 
 import gpnoise
 from gpnoise import InputError
+from gpnoise.families import family
 from gpnoise.fit.likelihood import dense_log_likelihood, family_log_likelihood, log_likelihood
-from gpnoise.kernels.families import family
 from tests.conftest import EXACT_RTOL
 
 TRUTH = {"variance_0": 4.0, "variance_1": 1.0, "variance_2": 0.05, "lengthscale": 0.8,
@@ -132,7 +132,7 @@ def test_cli_fits_the_scaled_model(tmp_path):
     _, _, times, values = scaled_series(size=200, seed=8)
     path = tmp_path / "noise.csv"
     write_noise_csv(path, times, values, ("x", "y", "z"))
-    done = subprocess.run([sys.executable, "-m", "gpnoise.cli", "fit", str(path), "--kernel", "exponential+white",
+    done = subprocess.run([sys.executable, "-m", "gpnoise.apps.cli", "fit", str(path), "--kernel", "exponential+white",
                            "--axes", "scaled", "--json"], capture_output=True, text=True, check=False)  # fmt: skip
     assert done.returncode == 0, done.stderr
     payload = json.loads(done.stdout)

@@ -7,10 +7,10 @@ import pytest
 
 import gpnoise
 from gpnoise.errors import InputError
+from gpnoise.families import family
 from gpnoise.fit.checks import simulate_from_fit
 from gpnoise.fit.ml2 import fit_ml2
 from gpnoise.kernels import LMC, SHO, Coregional, Exponential, Matern32, White
-from gpnoise.kernels.families import family
 
 B3 = np.array([[2.0, 0.3, -0.5], [0.3, 1.2, -0.1], [-0.5, -0.1, 0.4]])
 TIMES = np.cumsum(np.random.default_rng(3).uniform(0.02, 0.05, 120))

@@ -19,16 +19,16 @@ import xarray as xr
 
 import gpnoise
 from gpnoise import InputError
+from gpnoise.apps.cli import main
+from gpnoise.apps.plot import plot_pair
 from gpnoise.batch import fit_many
-from gpnoise.cli import main
 from gpnoise.data.noise_csv import write_noise_csv
 from gpnoise.errors import IdentifiabilityWarning
+from gpnoise.families import family
 from gpnoise.fit.checks import log_correlation
 from gpnoise.fit.likelihood import MOTION_PRIOR_VAR, family_log_likelihood, family_loglik, scaling_for, series_inputs
 from gpnoise.fit.posterior import build_model, calibration_priors, fit_posterior
 from gpnoise.kernels import Exponential, White
-from gpnoise.kernels.families import family
-from gpnoise.plot import plot_pair
 from gpnoise.pymc import noise_loglike
 
 MOTIONS = {"random_walk": (gpnoise.random_walk, 1), "constant_velocity": (gpnoise.constant_velocity, 2),

@@ -19,10 +19,10 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise._constants import DENSE_JITTER, EXACT_GRID_RTOL, GRID_ROUNDING
+from gpnoise.families.builders import family_model
+from gpnoise.families.registry import Family
 from gpnoise.filters.kalman import Model
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import Family
-from gpnoise.kernels.state_space import family_model
 from gpnoise.system import ContinuousLinear, LinearGaussian, is_regular
 
 #: Gaps sampled to decide whether sharing step classes pays; share when the distinct gaps number

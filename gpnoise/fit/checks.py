@@ -14,10 +14,10 @@ import numpy as np
 
 from gpnoise import simulate
 from gpnoise.errors import InputError
+from gpnoise.families.coregional import icm_model
+from gpnoise.families.registry import Family, family
 from gpnoise.filters.kalman import Model, kalman
 from gpnoise.fit.likelihood import check_series, coregional_inputs, one_step_predictive, scaling_for
-from gpnoise.kernels.families import Family, family
-from gpnoise.kernels.state_space import icm_model
 from gpnoise.series import acf
 
 

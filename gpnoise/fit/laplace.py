@@ -29,10 +29,10 @@ import scipy.optimize
 
 from gpnoise.budget import check_draws
 from gpnoise.errors import InputError
+from gpnoise.families.registry import CPC_ROOT, Family, family, root_name
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, fitted_kernels
 from gpnoise.fit.optimise import lbfgs
 from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, posterior_tree
-from gpnoise.kernels.families import CPC_ROOT, Family, family, root_name
 from gpnoise.validation import check_integer, check_rng
 
 #: Relative step of the central differences of the exact gradient (on the unconstrained scale).

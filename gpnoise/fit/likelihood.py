@@ -27,12 +27,14 @@ from gpnoise._arrays import median_gap, read_only
 from gpnoise._constants import LOG_2PI
 from gpnoise.budget import check_dense
 from gpnoise.errors import DenseLikelihoodWarning, InputError, shown
+from gpnoise.families.builders import family_model
+from gpnoise.families.coregional import icm_model
+from gpnoise.families.motion import motion_family_model
+from gpnoise.families.registry import Family, beyond_limits, family, root_name
 from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.filters.kalman import Model, in_threads, kalman, kalman_loglik
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import Family, beyond_limits, family, root_name
-from gpnoise.kernels.state_space import family_model, icm_model, motion_family_model
 from gpnoise.system import ContinuousLinear, constant_acceleration, constant_velocity, random_walk
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
@@ -295,7 +297,7 @@ def family_loglik(code, nugget, params, gaps, gap, z, with_grad, motion=0, prior
 
     With ``motion`` = k > 0 each axis is a measurement: a motion model of k states (position and
     k - 1 derivatives, prior N(0, prior_var I)) seen in position through the family's noise, and
-    params end with the motion's q (:func:`gpnoise.kernels.state_space.motion_family_model`).
+    params end with the motion's q (:func:`gpnoise.families.motion.motion_family_model`).
 
     Python over compiled calls, the family's model builder and the core's recursion (about 20
     microseconds of dispatch each): numba compiles each family's builder alone and the recursion once.

@@ -21,6 +21,7 @@ import numpy as np
 
 from gpnoise._arrays import median_gap
 from gpnoise.errors import AliasingWarning, IdentifiabilityWarning, InputError, LengthscaleWarning
+from gpnoise.families.registry import CPC_ROOT, Family, axis_of, family, latent_of, periodic_gamma_limit, root_name
 from gpnoise.fit.likelihood import (
     check_series,
     family_log_likelihood,
@@ -31,7 +32,6 @@ from gpnoise.fit.likelihood import (
 )
 from gpnoise.fit.optimise import lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
-from gpnoise.kernels.families import CPC_ROOT, Family, axis_of, family, latent_of, periodic_gamma_limit, root_name
 from gpnoise.series import acf
 
 
@@ -506,8 +506,8 @@ def _resolve(kernel: str | Family | Kernel, dims: int) -> tuple[Family, np.ndarr
     """The family of ``kernel`` and, for a Kernel instance, its parameters as a starting point."""
     if not isinstance(kernel, Kernel):
         return family(kernel, dims=dims), None
+    from gpnoise.families.registry import ALIASES, BASES
     from gpnoise.kernels import SHO, Sum, White
-    from gpnoise.kernels.families import ALIASES, BASES
 
     terms = kernel.terms if isinstance(kernel, Sum) else (kernel,)
     whites = [term for term in terms if isinstance(term, White)]

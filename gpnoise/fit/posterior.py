@@ -25,6 +25,16 @@ import xarray as xr
 from gpnoise._arrays import median_gap
 from gpnoise.budget import check_draws
 from gpnoise.errors import ConvergenceWarning, InputError, SamplerFallbackWarning, shown
+from gpnoise.families.registry import (
+    CPC_ROOT,
+    LATENT_ROOT,
+    Family,
+    axis_of,
+    family,
+    periodic_gamma_limit,
+    root_name,
+    upper_limits,
+)
 from gpnoise.fit.convergence import converged, convergence, next_run, unconverged
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
@@ -37,16 +47,6 @@ from gpnoise.fit.likelihood import (
     series_inputs,
 )
 from gpnoise.fit.optimise import one_blas_thread
-from gpnoise.kernels.families import (
-    CPC_ROOT,
-    LATENT_ROOT,
-    Family,
-    axis_of,
-    family,
-    periodic_gamma_limit,
-    root_name,
-    upper_limits,
-)
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -104,7 +104,7 @@ def default_priors(fam: Family, values: np.ndarray, times: np.ndarray) -> dict[s
     - cpc_odds_i_j (coregionalised): an LKJ(2) prior on the correlation matrix (:func:`lkj_priors`);
       MAP and Laplace use LogNormal(0, 1) on the odds (a normal prior on 2 atanh of each partial correlation).
     - alpha (rational quadratic): median 1, sigma 1; gamma (periodic, exp(-gamma sin^2)): median 1
-      (MacKay lengthscale 1.4), sigma 1, truncated at :func:`gpnoise.kernels.families.periodic_gamma_limit`
+      (MacKay lengthscale 1.4), sigma 1, truncated at :func:`gpnoise.families.periodic_gamma_limit`
       (5.44: beyond it the family's 7 resonators leave their 1e-4 error budget, and the likelihood is -inf).
     - period (Matern x cosine): as the lengthscale; w0 (SHO) as 2 pi / period; Q (SHO): median 1,
       sigma 1.5 (95% between 0.05, heavily damped, and 19, ringing).

@@ -8,7 +8,6 @@ True
 
 from gpnoise.kernels.base import Kernel, Product, Scaled, Sum
 from gpnoise.kernels.coregional import LMC, Coregional
-from gpnoise.kernels.state_space import StateSpaceForm
 from gpnoise.kernels.stationary import (
     RBF,
     SHO,
@@ -20,6 +19,7 @@ from gpnoise.kernels.stationary import (
     RationalQuadratic,
     White,
 )
+from gpnoise.statespace.form import StateSpaceForm
 
 #: Kernel families by the names the command line and the fitting layer use.
 KERNEL_FAMILIES: dict[str, type[Kernel]] = {

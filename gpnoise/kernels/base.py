@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from gpnoise.errors import InputError, shown
-from gpnoise.kernels.state_space import StateSpaceForm, block_diagonal, kronecker
+from gpnoise.statespace.form import StateSpaceForm, block_diagonal, kronecker
 
 #: Parameter magnitudes a kernel accepts: beyond them a discretisation's powers (lambda^5 for
 #: Matern-5/2) leave double precision. Variances as any double variance; lengthscales and
@@ -80,7 +80,7 @@ class Kernel:
         """The state-space form: the exact one when the kernel has it (``tol`` is then unused), else an
         approximation within ``tol`` (default 1e-4) of max |k_form(tau) - k(tau)| / k(0), labelled
         in ``form.approximation`` with its order and measured error (RBF, periodic, rational quadratic,
-        and sums and products with them: :mod:`gpnoise.kernels.approximations`).
+        and sums and products with them: :mod:`gpnoise.statespace.approximations`).
 
         Kernels are immutable and forms read-only, so a form is built once per distinct kernel
         (building a sum's costs about 0.3 ms, which an online filter would pay on every new gap).
@@ -89,7 +89,7 @@ class Kernel:
             return _cached_form(self)
         except NotImplementedError:
             pass
-        from gpnoise.kernels.approximations import check_tol
+        from gpnoise.statespace.approximations import check_tol
 
         try:
             return _cached_approximation(self, check_tol(tol))
@@ -137,7 +137,7 @@ def _cached_form(kernel: Kernel) -> StateSpaceForm:
 
 @lru_cache(maxsize=256)
 def _cached_approximation(kernel: Kernel, tol: float) -> StateSpaceForm:
-    from gpnoise.kernels.approximations import measured
+    from gpnoise.statespace.approximations import measured
 
     return measured(kernel._approximate_form(tol), kernel)
 

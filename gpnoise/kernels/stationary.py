@@ -13,7 +13,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from gpnoise.kernels.base import Kernel, check_positive
-from gpnoise.kernels.state_space import Block, StateSpaceForm, general_form, matern_form, sho_params
+from gpnoise.statespace.form import Block, StateSpaceForm, general_form, matern_form
+from gpnoise.statespace.oscillators import sho_params
 
 
 @dataclass(frozen=True)
@@ -133,7 +134,7 @@ class RBF(_Leaf):
         return variance * np.exp(-0.5 * (tau / lengthscale) ** 2)
 
     def _approximate_form(self, tol: float) -> StateSpaceForm:
-        from gpnoise.kernels.approximations import approximate_rbf
+        from gpnoise.statespace.approximations import approximate_rbf
 
         return approximate_rbf(self, tol)
 
@@ -156,7 +157,7 @@ class Periodic(_Leaf):
         return variance * np.exp(-2.0 * np.sin(np.pi * tau / period) ** 2 / lengthscale**2)
 
     def _approximate_form(self, tol: float) -> StateSpaceForm:
-        from gpnoise.kernels.approximations import approximate_periodic
+        from gpnoise.statespace.approximations import approximate_periodic
 
         return approximate_periodic(self, tol)
 
@@ -175,7 +176,7 @@ class RationalQuadratic(_Leaf):
         return variance * (1.0 + tau**2 / (2.0 * alpha * lengthscale**2)) ** (-alpha)
 
     def _approximate_form(self, tol: float) -> StateSpaceForm:
-        from gpnoise.kernels.approximations import approximate_rational_quadratic
+        from gpnoise.statespace.approximations import approximate_rational_quadratic
 
         return approximate_rational_quadratic(self, tol)
 

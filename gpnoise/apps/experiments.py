@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from gpnoise import diagnostics, simulate
+from gpnoise.families.registry import family
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.filters.paper import paper_filters
 from gpnoise.kernels import Kernel, Matern32
-from gpnoise.kernels.families import family
 from gpnoise.system import LinearGaussian, constant_velocity
 
 #: (label, method, window) for the comparison tables.
@@ -198,7 +198,7 @@ def plugin_vs_posterior(
     """
     import time
 
-    from gpnoise.posterior import filter_draws
+    from gpnoise.propagation import filter_draws
 
     truth = {"variance": 1.0, "lengthscale": 2.0, "white_variance": 0.05}
     fam = "matern32+white"

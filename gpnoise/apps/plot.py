@@ -208,7 +208,7 @@ def plot_pair(tree, x: str = "variance", y: str | None = None, ax=None, max_poin
         system = tree.attrs.get("gpnoise_system")
         if not system:
             raise InputError("y: name the second parameter (this posterior has no motion model)")
-        from gpnoise.kernels.state_space import MOTIONS
+        from gpnoise.families.motion import MOTIONS
 
         y = MOTIONS[system][1]
     for name in (x, y):

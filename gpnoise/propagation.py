@@ -25,6 +25,8 @@ import scipy.special
 
 from gpnoise._arrays import as_float_array, read_only
 from gpnoise.errors import InputError
+from gpnoise.families.motion import MOTIONS
+from gpnoise.families.registry import Family, family
 from gpnoise.filters.api import check_finite, check_window
 from gpnoise.filters.kalman import Moments, kalman
 from gpnoise.filters.model import (
@@ -39,8 +41,6 @@ from gpnoise.filters.model import (
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.fit.likelihood import measurement_system
-from gpnoise.kernels.families import Family, family
-from gpnoise.kernels.state_space import MOTIONS
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_integer, check_measurements, check_rng, check_times, regular_spacing
 

@@ -26,9 +26,9 @@ import scipy.optimize
 
 from gpnoise import simulate
 from gpnoise.data import ErrorSeries, fr1_xyz_error
+from gpnoise.families.registry import family
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.fit.ml2 import ML2Result
-from gpnoise.kernels.families import family
 from gpnoise.series import acf, white_noise_band
 from gpnoise.system import LinearGaussian, constant_velocity
 
@@ -159,7 +159,7 @@ def real_noise_filtering(
 ) -> tuple[list[FilterRow], float]:
     """Fit the noise on the first part, filter the rest with every method; position scores."""
     from gpnoise.fit.ml2 import fit_ml2
-    from gpnoise.posterior import filter_draws
+    from gpnoise.propagation import filter_draws
 
     cut = int(split * series.t.size)
     train_t, test_t = series.t[:cut], series.t[cut:]
@@ -421,7 +421,7 @@ def format_comparison(table, psis: bool = True) -> str:
     observations have a Pareto k above the threshold: their LOO estimate is unreliable; an ML-II table
     carries the column, all False, only to match ArviZ's layout). A family fitted through an
     approximate state-space form says so beside its name."""
-    from gpnoise.kernels.families import approximation_of
+    from gpnoise.families.registry import approximation_of
 
     diagnosed = psis and "diag_elpd" in table.columns
     lines = ["| kernel | elpd | elpd_diff | dse | weight |" + (" PSIS diagnostic |" if diagnosed else ""),
@@ -502,7 +502,7 @@ def field_fit(
 
     from gpnoise.fit.ml2 import fit_ml2
     from gpnoise.fit.posterior import calibration_priors, fit_posterior
-    from gpnoise.posterior import filter_draws
+    from gpnoise.propagation import filter_draws
 
     say = report or (lambda text: None)
     series = series if series is not None else fr1_xyz_error()

@@ -22,6 +22,18 @@ from functools import cache
 import numpy as np
 
 from gpnoise.errors import InputError
+from gpnoise.families.builders import (
+    EXP_COSINE_CODE,
+    MATERN32_COSINE_CODE,
+    PERIODIC_CODE,
+    PERIODIC_HARMONICS,
+    QUASIPERIODIC_CODE,
+    RBF_CODE,
+    RBF_FIT_ORDER,
+    SHO_CODE,
+    code_shape,
+)
+from gpnoise.families.motion import MOTIONS
 from gpnoise.kernels import (
     RBF,
     SHO,
@@ -34,20 +46,8 @@ from gpnoise.kernels import (
     RationalQuadratic,
     White,
 )
-from gpnoise.kernels.state_space import (
-    DEFAULT_TOL,
-    EXP_COSINE_CODE,
-    MATERN32_COSINE_CODE,
-    MOTIONS,
-    PERIODIC_CODE,
-    PERIODIC_HARMONICS,
-    QUASIPERIODIC_CODE,
-    RBF_CODE,
-    RBF_FIT_ORDER,
-    SHO_CODE,
-    code_shape,
-)
 from gpnoise.kernels.stationary import sho_covariance
+from gpnoise.statespace.approximations import DEFAULT_TOL
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class Base:
     """A base kernel of the fitting families.
 
     names: its parameters in the fitting order; code: the compiled O(T) model's code
-    (:func:`gpnoise.kernels.state_space.family_model`), None for a dense likelihood; kernel:
+    (:func:`gpnoise.families.builders.family_model`), None for a dense likelihood; kernel:
     builds the Kernel from the named parameters; covariance: k(tau) with array parameters.
     """
 
@@ -205,7 +205,7 @@ class Family:
         covariance across the axes at lag 0, B = D C D with D = diag(sqrt(variance_a)) and C the
         correlation matrix of the canonical partial correlations z = (x - 1) / (x + 1) of the
         ``cpc_odds_i_j`` parameters x."""
-        from gpnoise.kernels.state_space import coregionalisation
+        from gpnoise.families.coregional import coregionalisation
 
         if not self.coregional:
             raise InputError(f"kernel: {self.name} is not a coregionalised family")
@@ -253,7 +253,7 @@ class Family:
     @property
     def code(self) -> int | None:
         """The compiled O(T) model's code: -1 white, 0..2 Matern-1/2..5/2, 3 SHO, 4 and 5 Matern-1/2 and
-        -3/2 times cosine (:func:`gpnoise.kernels.state_space.family_model`); None for a dense likelihood."""
+        -3/2 times cosine (:func:`gpnoise.families.builders.family_model`); None for a dense likelihood."""
         if self.base is None:
             return -1
         return None if self.dense else BASES[self.base].code
@@ -354,7 +354,7 @@ def periodic_gamma_limit() -> float:
     """The largest gamma a periodic family takes: where its PERIODIC_HARMONICS resonators stay within the
     default tolerance of the kernel (their error grows with gamma, whose sharper peaks need more harmonics).
     ML-II bounds gamma by it, the default prior is truncated at it, and a likelihood beyond it is refused."""
-    from gpnoise.kernels.approximations import periodic_gamma_max
+    from gpnoise.statespace.approximations import periodic_gamma_max
 
     return periodic_gamma_max(PERIODIC_HARMONICS, DEFAULT_TOL)
 

@@ -21,13 +21,14 @@ from pathlib import Path
 
 import numpy as np
 
-from gpnoise import diagnostics, plot, simulate
+from gpnoise import diagnostics, simulate
 from gpnoise._io import replace_atomically, write_atomically
+from gpnoise.apps import plot
+from gpnoise.apps.experiments import PAPER_FILTERS, FilterScores, format_table, paper_example_scores, paper_system
+from gpnoise.apps.report import markdown_to_html
 from gpnoise.budget import FLOPS, require
 from gpnoise.errors import AliasingWarning, InputError, LengthscaleWarning
-from gpnoise.experiments import PAPER_FILTERS, FilterScores, format_table, paper_example_scores, paper_system
 from gpnoise.filters.api import filter as run_filter
-from gpnoise.html_report import markdown_to_html
 from gpnoise.kernels import Matern32, White
 from gpnoise.validation import check_integer
 
@@ -190,7 +191,7 @@ def _over_time(out: Path, scores: FilterScores) -> list[str]:
 
 
 def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages) -> str:
-    from gpnoise.case_study import run_case_study
+    from gpnoise.apps.case_study import run_case_study
 
     draws = QUICK_DRAWS if quick else DEMO_DRAWS
     stage = f"real data: ML-II and NUTS fits of every family, real-noise filtering ({draws} + {draws} draws)"
@@ -219,7 +220,7 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
 
 def _checks_section(data, num_draws: int) -> str:
     from gpnoise import data as gpnoise_data
-    from gpnoise.case_study import acf_dips, aliased_fits, correlation_trough, format_model_checks, model_checks
+    from gpnoise.apps.case_study import acf_dips, aliased_fits, correlation_trough, format_model_checks, model_checks
 
     rows = model_checks(data, CHECK_FAMILIES, num_draws=num_draws)
     by_name = {row.family: row for row in rows}
@@ -257,7 +258,7 @@ def _checks_section(data, num_draws: int) -> str:
 
 
 def _field_section(out: Path, series, draws: int) -> str:
-    from gpnoise.case_study import field_fit, format_field
+    from gpnoise.apps.case_study import field_fit, format_field
 
     fit = field_fit(series, draws=draws, tune=draws)
     figure, axes = _figure(1, 2, (10.0, 3.8))
@@ -312,7 +313,7 @@ def _field_section(out: Path, series, draws: int) -> str:
 def _real_figures(out: Path, study) -> str:
     import arviz as az
 
-    from gpnoise.case_study import format_comparison, format_filtering, format_units
+    from gpnoise.apps.case_study import format_comparison, format_filtering, format_units
 
     series = study.error
     median_dt = float(np.median(np.diff(series.t)))

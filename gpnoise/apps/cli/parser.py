@@ -1,0 +1,250 @@
+"""The command line's parser: the subcommands, their options and help."""
+
+from __future__ import annotations
+
+import argparse
+
+from gpnoise.apps.cli import commands
+
+__all__ = ["DESCRIPTION", "build_parser"]
+
+
+DESCRIPTION = """Kalman filtering with Gaussian-process measurement noise.
+
+examples:
+  gpnoise demo --out gpnoise-demo                      the paper's example with every filter, as a report
+  gpnoise fit noise.csv --kernel matern32+white        ML-II fit of a noise series (CSV: t,x,y,...)
+  gpnoise fit noise.csv --method nuts --out post.nc    full posterior with NUTS, saved for ArviZ
+  gpnoise compare noise.csv --kernels white,matern32   which kernel family predicts the noise best
+  gpnoise fit-many 'runs/*.csv' --kernels a,b -o results.csv   every run x family, on Dask
+  gpnoise noise est.txt ref.txt -o noise.csv           position error of an estimate against ground truth
+  gpnoise notebooks notebooks/*.ipynb --out html       run the teaching notebooks, write HTML copies
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (exit code 2); subcommand parsers inherit it."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _max_dt(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return value
+
+
+def _sampler_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--draws", type=_positive_int, default=1000, help="NUTS draws per chain (default 1000)")
+    parser.add_argument("--tune", type=_positive_int, default=1000, help="NUTS tuning steps per chain (default 1000)")
+    parser.add_argument(
+        "--chains", type=_positive_int, default=4, help="NUTS chains (default 4, as ArviZ's r_hat needs)"
+    )
+    parser.add_argument("--seed", type=int, default=None, help="random seed for the sampler")
+
+
+def _system_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--system",
+        choices=("random_walk", "constant_velocity", "constant_acceleration"),
+        help="the file holds measurements of this motion model (per axis), not a noise series: fit the noise "
+        "and the motion's intensity (position_var / accel_var / jerk_var) together",
+    )
+
+
+def _axes_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--axes",
+        choices=("shared", "scaled"),
+        default="shared",
+        help="shared: the axes share every parameter (default); scaled: one variance and white variance per "
+        "axis, the shape parameters shared (also as a family name: scaled:exponential+white)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="gpnoise", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    subcommands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    demo = subcommands.add_parser(
+        "demo",
+        help="the whole story: the paper's example and the real SLAM case, as figures and a report",
+        description="Run the paper's simulated example with every filter, then the real SLAM case study on "
+        "TUM fr1_xyz (embedded in the package; --data or GPNOISE_DATA name another copy): ACF, noise-model and "
+        "kernel-comparison figures, NUTS posteriors, real-noise filtering. Writes PNG figures and report.md "
+        "into --out.\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n  gpnoise demo --out quick --quick --seeds 20",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    demo.add_argument("--out", default="gpnoise-demo", help="output directory (default: gpnoise-demo)")
+    demo.add_argument("--seeds", type=_positive_int, default=100, help="simulated runs per scenario (default: 100)")
+    demo.add_argument("--data", help="directory of the TUM fr1_xyz files (groundtruth.txt, rgbdslam.txt)")
+    demo.add_argument("--quick", action="store_true", help="shorter NUTS runs (300 + 300 draws)")
+    demo.add_argument("--no-real", action="store_true", help="skip the real-data case study")
+    demo.set_defaults(run=commands.demo_command)
+
+    fit = subcommands.add_parser(
+        "fit",
+        help="fit a kernel to a noise series (ML-II or NUTS posterior)",
+        description="Fit a GP kernel family to a noise series CSV (header: a time column 't' and one "
+        "column per axis; empty cells are missing). Axes share the hyperparameters.\n\nexamples:\n"
+        "  gpnoise fit noise.csv --kernel matern32+white\n"
+        "  gpnoise fit noise.csv --kernel matern32+white --method nuts --json --out post.nc",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    fit.add_argument("file", help="noise series CSV")
+    fit.add_argument(
+        "--kernel",
+        default="matern32",
+        help="family: white, exponential, matern32, matern52, sho, exponential*cosine, matern32*cosine, rbf, "
+        "rationalquadratic, each optionally +white (default matern32)",
+    )
+    _axes_option(fit)
+    fit.add_argument(
+        "--method",
+        choices=("ml2", "map", "laplace", "nuts"),
+        default="ml2",
+        help="ML-II, the posterior mode (map), a Laplace posterior at it, or NUTS (default ml2)",
+    )
+    fit.add_argument("--restarts", type=_positive_int, default=3, help="ML-II starting points (default 3)")
+    _system_option(fit)
+    fit.add_argument(
+        "--prior",
+        help="posterior NetCDF of an earlier fit (gpnoise fit --out): its shared parameters' priors "
+        "(log-normal by moments); map, laplace or nuts",
+    )
+    _sampler_options(fit)
+    fit.add_argument("--json", action="store_true", help="print one JSON object")
+    fit.add_argument("--out", help="save the posterior DataTree as NetCDF (nuts or laplace)")
+    fit.set_defaults(run=commands.fit_command)
+
+    comp = subcommands.add_parser(
+        "compare",
+        help="compare kernel families by one-step predictive accuracy",
+        description="Fit each kernel family and rank them by the expected log predictive density of "
+        "one-step-ahead predictions (see gpnoise.comparison for the leave-future-out caveat).\n\nexample:\n"
+        "  gpnoise compare noise.csv --kernels white,exponential+white,matern32+white --json",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    comp.add_argument("file", help="noise series CSV")
+    comp.add_argument(
+        "--kernels",
+        default="white,exponential+white,matern32+white,matern52+white",
+        help="comma-separated families (default white,exponential+white,matern32+white,matern52+white)",
+    )
+    comp.add_argument(
+        "--method",
+        choices=("ml2", "map", "laplace", "nuts"),
+        default="ml2",
+        help="plug-in at ML-II or the MAP, or PSIS-LOO over Laplace or NUTS draws (default ml2)",
+    )
+    _sampler_options(comp)
+    _system_option(comp)
+    _axes_option(comp)
+    comp.add_argument("--json", action="store_true", help="print the table as JSON, best first")
+    comp.set_defaults(run=commands.compare_command)
+
+    noise = subcommands.add_parser(
+        "noise",
+        help="extract the position-error series of an estimate against a reference trajectory",
+        description="Associate estimate and reference poses by timestamp, align rigidly (Umeyama) and "
+        "write the position error (estimate minus reference) as a noise series CSV t,x,y,z.\n\n"
+        "formats: tum (t x y z qx qy qz qw), kitti (3x4 poses; times via --times), euroc (ground-truth "
+        "CSV, ns), csv (header t,x,y,z)\n\nexample:\n"
+        "  gpnoise noise rgbdslam.txt groundtruth.txt --format tum -o noise.csv",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    noise.add_argument("estimate", help="estimated trajectory")
+    noise.add_argument("reference", help="reference (ground-truth) trajectory")
+    noise.add_argument("--format", default="tum", choices=("tum", "kitti", "euroc", "csv"), help="estimate format")
+    noise.add_argument("--reference-format", choices=("tum", "kitti", "euroc", "csv"), help="default: --format")
+    noise.add_argument("--times", help="times file for a kitti estimate")
+    noise.add_argument("--reference-times", help="times file for a kitti reference")
+    noise.add_argument("--max-dt", type=_max_dt, default=0.02, help="association tolerance in s (default 0.02)")
+    noise.add_argument("--align", choices=("se3", "sim3", "none"), default="se3", help="alignment (default se3)")
+    noise.add_argument("-o", "--output", required=True, help="output CSV (t,x,y,z)")
+    noise.set_defaults(run=commands.noise_command)
+
+    filt = subcommands.add_parser(
+        "filter",
+        help="filter a measurement CSV with a GP noise model, writing estimates and covariances",
+        description="Run a filter on measurements (CSV: a time column 't' and one column per axis; empty cells "
+        "are missing). The system and noise model come from flags or a TOML/JSON file with sections "
+        "[system] (model = constant_velocity | random_walk | matrices, accel_var, position_var, velocity_var, "
+        "process_var, or F/H/Q/x0/P0), [noise] (kernel and its parameters) and [filter] (method, window); "
+        "flags override the file. Writes t, the state means and the upper triangle of each covariance (columns "
+        "cov_<a>_<b>).\n\n"
+        "examples:\n"
+        "  gpnoise filter z.csv --kernel exponential+white --param variance=6e-5 --param lengthscale=0.4 "
+        "--param white_variance=1e-6 --accel-var 0.06 -o estimates.csv\n"
+        "  gpnoise filter z.csv --config model.toml --method paper --window 5 -o estimates.csv",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    filt.add_argument("file", help="measurement CSV (t, one column per axis)")
+    filt.add_argument("--config", help="TOML or JSON file with [system], [noise], [filter]")
+    filt.add_argument("--model", choices=("constant_velocity", "random_walk", "matrices"), help="system model")
+    filt.add_argument("--accel-var", type=float, help="constant-velocity process noise density")
+    filt.add_argument("--kernel", help="noise family, e.g. matern32+white (default matern32+white)")
+    filt.add_argument("--param", action="append", help="noise parameter name=value (repeatable)")
+    filt.add_argument(
+        "--method", choices=("augmented", "exact", "kalman", "paper", "paper_conditioned", "ar"), help="filter method"
+    )
+    filt.add_argument("--window", type=_positive_int, help="window N for paper / ar")
+    filt.add_argument("-o", "--output", required=True, help="output CSV")
+    filt.set_defaults(run=commands.filter_command)
+    many = subcommands.add_parser(
+        "fit-many",
+        help="fit kernel families to many noise series in parallel on Dask, one table row per file x family",
+        description="Fit every family to every noise-series CSV on a Dask cluster (the dask extra) and write one "
+        "row per file x family to -o: the parameters, log_likelihood, elpd_loo (nuts), diagnostics, wall time and "
+        "error. A file that cannot be read or fitted gets an error row; the others complete. The output is "
+        "rewritten after every finished fit, and a rerun skips the rows already there without an error.\n\n"
+        "examples:\n  gpnoise fit-many 'runs/*.csv' --kernels exponential+white,matern32+white -o results.csv\n"
+        "  gpnoise fit-many 'runs/*.csv' --kernels matern32+white --method nuts --scheduler tcp://10.0.0.5:8786 "
+        "-o results.csv",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    many.add_argument("patterns", nargs="+", help="noise CSV files or quoted glob patterns")
+    many.add_argument(
+        "--kernels",
+        default="exponential+white,matern32+white",
+        help="comma-separated families (default exponential+white,matern32+white)",
+    )
+    many.add_argument("--method", choices=("ml2", "nuts"), default="ml2", help="ML-II or NUTS (default ml2)")
+    many.add_argument(
+        "--scheduler",
+        default="local",
+        help="local (one worker per core), local:N (N workers), a scheduler address such as tcp://host:8786, "
+        "or serial (this process, no Dask) (default local)",
+    )
+    _sampler_options(many)
+    _system_option(many)
+    many.add_argument("-o", "--output", required=True, help="results CSV (resumed if it exists)")
+    many.set_defaults(run=commands.fit_many_command)
+
+    books = subcommands.add_parser(
+        "notebooks",
+        help="run notebooks and write executed HTML copies, for reading without Jupyter",
+        description="Execute each notebook in a fresh kernel and write <name>.html into --out (figures embedded). "
+        "With no paths, every notebooks/*.ipynb under the current directory. Needs the notebooks extra.\n\n"
+        "examples:\n  gpnoise notebooks --out html\n  gpnoise notebooks notebooks/01_*.ipynb --out html --quick",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    books.add_argument("paths", nargs="*", help="notebook files (default: notebooks/*.ipynb)")
+    books.add_argument("--out", default="notebooks-html", help="output directory (default: notebooks-html)")
+    books.add_argument("--quick", action="store_true", help="the small settings the test suite uses")
+    books.set_defaults(run=commands.notebooks_command)
+    return parser
