@@ -19,6 +19,19 @@ import warnings
 
 from gpnoise.errors import CostWarning, InputError
 
+__all__ = [
+    "FLOPS",
+    "MEMORY_FRACTION",
+    "WARN_SECONDS",
+    "available_memory",
+    "check_cost",
+    "check_dense",
+    "check_draws",
+    "check_simulation",
+    "check_state",
+    "require",
+]
+
 #: Estimated floating-point operations per second of one core (measured order on this
 #: project's 2-core machines; the estimates only decide when to warn).
 FLOPS = 2e9

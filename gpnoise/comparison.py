@@ -31,6 +31,8 @@ from gpnoise.fit.likelihood import check_series, family_log_likelihood
 from gpnoise.fit.ml2 import fit_ml2
 from gpnoise.validation import check_keywords
 
+__all__ = ["COLUMNS", "COMPARE_METHODS", "DEFAULT_FAMILIES", "compare", "lfo_ml2", "table_from_pointwise"]
+
 #: Columns of the comparison table, as ``arviz.compare`` returns them.
 COLUMNS = ["rank", "elpd_diff", "dse", "p_worse", "diag_diff", "diag_elpd", "p", "elpd", "se", "weight"]
 DEFAULT_FAMILIES = ("white", "exponential+white", "matern32+white", "matern52+white")

@@ -1,5 +1,18 @@
 """The one error type gpnoise raises for bad input."""
 
+__all__ = [
+    "AliasingWarning",
+    "ConvergenceWarning",
+    "CostWarning",
+    "DenseLikelihoodWarning",
+    "IdentifiabilityWarning",
+    "InputError",
+    "LengthscaleWarning",
+    "LooReliabilityWarning",
+    "SamplerFallbackWarning",
+    "shown",
+]
+
 
 class InputError(ValueError):
     """Bad input: the message is one line that names the argument and what was wrong.

@@ -23,6 +23,8 @@ from gpnoise.kernels import Kernel, White
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_kernels, check_number
 
+__all__ = ["from_filterpy", "to_filterpy"]
+
 
 def _filterpy():
     try:

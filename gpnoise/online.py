@@ -25,6 +25,8 @@ from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_kernels, check_measurements, check_number
 
+__all__ = ["CACHED_GAPS", "OnlineFilter"]
+
 #: Distinct gaps whose one-step models are kept (a regular or clock-quantised stream repeats few).
 CACHED_GAPS = 256
 
@@ -106,7 +108,7 @@ class OnlineFilter:
 
     def _gap(self, t: float) -> float:
         gap = t - self.t
-        if isinstance(self._system, LinearGaussian) and not self._system._time_invariant:
+        if isinstance(self._system, LinearGaussian) and not self._system.time_invariant:
             if self._step_size is None:
                 self._step_size = gap
             elif abs(gap - self._step_size) > REGULAR_GRID_RTOL * self._step_size:

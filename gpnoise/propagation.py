@@ -33,7 +33,7 @@ from gpnoise.filters.model import (
     NoiseBlock,
     ar_noise,
     assemble,
-    coregional_noise,
+    coregional_block,
     family_noise,
     step_classes,
     white_noise,
@@ -43,6 +43,8 @@ from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.fit.likelihood import measurement_system
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_integer, check_measurements, check_rng, check_times, regular_spacing
+
+__all__ = ["CHUNK_BYTES", "DRAW_METHODS", "DrawsResult", "filter_draws"]
 
 DRAW_METHODS = ("augmented", "ar", "paper", "paper_conditioned", "kalman")
 
@@ -364,7 +366,7 @@ def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, 
         return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags, axis), window, size, sign)
     classes = step_classes(system, times)
     if fam.coregional:  # one joint block over the axes per draw
-        joint = [coregional_noise(fam.kernels({name: float(values[s]) for name, values in chunk.items()}), classes)
+        joint = [coregional_block(fam.kernels({name: float(values[s]) for name, values in chunk.items()}), classes)
                  for s in range(size)]  # fmt: skip
         block = NoiseBlock(*(np.concatenate([getattr(b, name) for b in joint]) for name in NoiseBlock._fields[:3]),
                            joint[0].observation, np.concatenate([b.white_variance for b in joint]))  # fmt: skip

@@ -50,6 +50,8 @@ from gpnoise.fit.likelihood import (
     series_inputs,
 )
 
+__all__ = ["FamilyLogLikelihood", "noise_loglike"]
+
 
 def noise_loglike(
     name: str, v: object, t: object = None, kernel: str | Family = "matern32", system: str | None = None, **params

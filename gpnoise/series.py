@@ -8,6 +8,8 @@ import scipy.stats
 from gpnoise._arrays import as_float_array
 from gpnoise.errors import InputError
 
+__all__ = ["acf", "white_noise_band"]
+
 
 def acf(v: np.ndarray, max_lag: int = 30) -> np.ndarray:
     """Sample autocorrelation per axis, NaN-aware: shape (max_lag + 1, m), row 0 = 1.

@@ -9,11 +9,21 @@ import numpy as np
 
 from gpnoise._arrays import as_float_array
 from gpnoise.budget import check_simulation
+from gpnoise.dense import cholesky_with_jitter
 from gpnoise.errors import InputError
-from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.kernels import LMC, Coregional, Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system, per_step
 from gpnoise.validation import check_integer, check_kernels, check_rng, check_times
+
+__all__ = [
+    "SimulatedRun",
+    "axes_noise_draws",
+    "coregional_noise",
+    "coregional_noise_draws",
+    "noise",
+    "noise_draws",
+    "trajectory",
+]
 
 
 def _psd_sqrt(cov: np.ndarray) -> np.ndarray:
@@ -176,7 +186,7 @@ def coregional_noise_draws(
     return _coregional_from_normals(model, times, normals)
 
 
-class Trajectory(NamedTuple):
+class SimulatedRun(NamedTuple):
     """A simulated run: times (T,), states (T, n), noise (T, m), measurements z = H x + v (T, m)."""
 
     t: np.ndarray
@@ -190,7 +200,7 @@ def trajectory(
     t: np.ndarray,
     noise_kernel: Kernel | list[Kernel],
     rng: np.random.Generator | int | None = None,
-) -> Trajectory:
+) -> SimulatedRun:
     """Simulate x_0 ~ N(x0, P0), x_{k+1} = F_k x_k + w_k, z_k = H x_k + v_k with GP noise v."""
     rng = check_rng(rng)
     times = _simulation_times(t)
@@ -208,4 +218,4 @@ def trajectory(
     for k in range(1, num_steps):
         states[k] = F[k - 1] @ states[k - 1] + roots[k - 1] @ rng.standard_normal(system.state_dim)
     v = np.column_stack([noise(kernel, times, 1, rng)[:, 0] for kernel in kernels])
-    return Trajectory(times, states, v, states @ system.H.T + v)
+    return SimulatedRun(times, states, v, states @ system.H.T + v)

@@ -13,6 +13,17 @@ from gpnoise.errors import InputError
 from gpnoise.statespace.form import Block, discretise
 from gpnoise.validation import check_integer, check_number
 
+__all__ = [
+    "ContinuousLinear",
+    "LinearGaussian",
+    "check_system",
+    "constant_acceleration",
+    "constant_velocity",
+    "is_regular",
+    "per_step",
+    "random_walk",
+]
+
 
 def _as_matrix_stack(name: str, value: object, rows: int | None, cols: int | None) -> np.ndarray:
     array = as_float_array(name, value)
@@ -101,7 +112,7 @@ class LinearGaussian:
         return int(self.H.shape[0])
 
     @property
-    def _time_invariant(self) -> bool:
+    def time_invariant(self) -> bool:
         """F = I and Q = 0: the same model for any gap (a constant state)."""
         return self.F.ndim == 2 and np.array_equal(self.F, np.eye(self.state_dim)) and not np.any(self.Q)
 
@@ -122,7 +133,7 @@ class LinearGaussian:
                     )
             shape = (steps, self.state_dim, self.state_dim)
             return np.broadcast_to(self.F, shape), np.broadcast_to(self.Q, shape), np.arange(steps)
-        if steps and not self._time_invariant and not is_regular(gaps):
+        if steps and not self.time_invariant and not is_regular(gaps):
             low, high = float(gaps.min()), float(gaps.max())
             raise InputError(
                 f"t: the times are irregular (gaps from {low:.6g} to {high:.6g}) but the system has one constant "

@@ -22,6 +22,8 @@ from pathlib import Path
 from gpnoise._io import write_atomically
 from gpnoise.errors import InputError
 
+__all__ = ["INLINE_BACKEND", "Rendered", "execute", "render", "to_html", "warnings_in"]
+
 #: What the kernel's environment gets while a notebook runs.
 INLINE_BACKEND = "module://matplotlib_inline.backend_inline"
 

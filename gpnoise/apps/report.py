@@ -17,6 +17,8 @@ from pathlib import Path
 
 from gpnoise.errors import InputError
 
+__all__ = ["STYLE", "markdown_to_html"]
+
 _IMAGE = re.compile(r"^!\[(?P<alt>[^\]]*)\]\((?P<src>[^)\s]+)\)$")
 _HEADING = re.compile(r"^(?P<hashes>#{1,6})\s+(?P<text>.+)$")
 _RULE_CELL = re.compile(r"^:?-{3,}:?$")

@@ -15,6 +15,8 @@ from pathlib import Path
 from gpnoise.data.trajectory import ErrorSeries, position_error, read_tum
 from gpnoise.errors import InputError
 
+__all__ = ["FR1_XYZ", "find_dataset", "fr1_xyz_error"]
+
 FR1_XYZ = "tum_fr1_xyz"
 _FR1_FILES = ("groundtruth.txt", "rgbdslam.txt")
 

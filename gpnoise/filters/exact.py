@@ -18,25 +18,13 @@ one-step predictive densities.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 
-from gpnoise._constants import DENSE_JITTER, LOG_2PI
+from gpnoise.dense import cholesky_with_jitter, lower_solve, sequential_log_densities
 from gpnoise.filters.result import FilterResult, SmootherResult
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, per_step
 
-
-def cholesky_with_jitter(matrix: np.ndarray) -> np.ndarray:
-    """Lower Cholesky factor; retries with a relative diagonal jitter if it fails."""
-    try:
-        return np.linalg.cholesky(matrix)
-    except np.linalg.LinAlgError:
-        scale = DENSE_JITTER * max(float(np.max(np.diag(matrix))), 1e-300)
-        return np.linalg.cholesky(matrix + scale * np.eye(matrix.shape[0]))
-
-
-def _lower_solve(chol: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    return scipy.linalg.solve_triangular(chol, rhs, lower=True, check_finite=False)
+__all__ = ["exact_filter", "exact_smoother", "joint_moments", "state_moments"]
 
 
 def state_moments(system: LinearGaussian | ContinuousLinear, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -95,12 +83,12 @@ def exact_filter(system: LinearGaussian, z: np.ndarray, times: np.ndarray, kerne
     observed = ~np.isnan(z)
     obs = np.flatnonzero(observed.ravel())
     chol = cholesky_with_jitter(cov_zz[np.ix_(obs, obs)])
-    white = _lower_solve(chol, z.ravel()[obs] - mean_z[obs]) if obs.size else np.zeros(0)
-    b_x = _lower_solve(chol, cov_xz[:, obs].T) if obs.size else np.zeros((0, num_steps * n))
-    b_z = _lower_solve(chol, cov_zz[obs, :]) if obs.size else np.zeros((0, num_steps * m))
+    white = lower_solve(chol, z.ravel()[obs] - mean_z[obs]) if obs.size else np.zeros(0)
+    b_x = lower_solve(chol, cov_xz[:, obs].T) if obs.size else np.zeros((0, num_steps * n))
+    b_z = lower_solve(chol, cov_zz[obs, :]) if obs.size else np.zeros((0, num_steps * m))
     through, before = _prefix_counts(observed)
     # Per-observation log density terms, summed per time for log p(z_t | z_<t).
-    terms = -0.5 * white**2 - np.log(np.diag(chol)) - 0.5 * LOG_2PI
+    terms = sequential_log_densities(chol, white)
     time_of_obs = obs // m
     log_pred = np.bincount(time_of_obs, weights=terms, minlength=num_steps) if obs.size else np.zeros(num_steps)
 
@@ -138,8 +126,8 @@ def exact_smoother(system: LinearGaussian, z: np.ndarray, times: np.ndarray, ker
     mean_x, mean_z, cov_xx, cov_xz, cov_zz = joint_moments(system, times, kernels)
     obs = np.flatnonzero(~np.isnan(z.ravel()))
     chol = cholesky_with_jitter(cov_zz[np.ix_(obs, obs)])
-    white = _lower_solve(chol, z.ravel()[obs] - mean_z[obs])
-    b_x = _lower_solve(chol, cov_xz[:, obs].T)
+    white = lower_solve(chol, z.ravel()[obs] - mean_z[obs])
+    b_x = lower_solve(chol, cov_xz[:, obs].T)
     mean = (mean_x + b_x.T @ white).reshape(num_steps, n)
     full_cov = (cov_xx - b_x.T @ b_x).reshape(num_steps, n, num_steps, n)
     cov = np.array([0.5 * (full_cov[k, :, k] + full_cov[k, :, k].T) for k in range(num_steps)])

@@ -48,6 +48,20 @@ from gpnoise._compiled import compiled_version, local_zeros
 from gpnoise._constants import LOG_2PI
 from gpnoise.filters.result import FilterResult
 
+__all__ = [
+    "FIXED_STATES",
+    "Model",
+    "Moments",
+    "in_threads",
+    "kalman",
+    "kalman_loglik",
+    "kalman_step",
+    "recursion_for",
+    "reverse_mode",
+    "row_profile",
+    "run_batch",
+]
+
 #: Steps of covariance-side results the core keeps for its steady state (see :func:`_member`): the
 #: longest floating-point cycle it can recognise is RING - 1 steps. Large states keep fewer, so that
 #: the stored covariances and sensitivities stay within RING_BUDGET numbers.

@@ -25,6 +25,23 @@ from gpnoise.filters.kalman import Model
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, is_regular
 
+__all__ = [
+    "CLASS_SAMPLE",
+    "SHARED_CLASS_FRACTION",
+    "SHARED_CLASS_LIMIT",
+    "NoiseBlock",
+    "StepClasses",
+    "ar_noise",
+    "assemble",
+    "coregional_block",
+    "family_noise",
+    "kernel_noise",
+    "one_step_model",
+    "series_classes",
+    "step_classes",
+    "white_noise",
+]
+
 #: Gaps sampled to decide whether sharing step classes pays; share when the distinct gaps number
 #: at most this fraction of the gaps (or SHARED_CLASS_LIMIT).
 CLASS_SAMPLE = 1000
@@ -101,7 +118,7 @@ def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
     from gpnoise.kernels.coregional import LMC, Coregional
 
     if isinstance(kernel, (Coregional, LMC)):
-        return coregional_noise(kernel, classes)
+        return coregional_block(kernel, classes)
     form = kernel.state_space()
     transition, process_cov = form.transition(classes.gaps)
     return NoiseBlock(
@@ -113,14 +130,14 @@ def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
     )
 
 
-def coregional_noise(noise, classes: StepClasses) -> NoiseBlock:
+def coregional_block(noise, classes: StepClasses) -> NoiseBlock:
     """The joint noise block of m correlated axes (:class:`gpnoise.kernels.Coregional`, S = 1): in the
     state (L (x) I) s, A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1, observation I (x) h (m, m d),
     white_variance the measurement covariance (1, m, m) = B w + diag(white), w the kernel's white part.
     An :class:`gpnoise.kernels.LMC` stacks its terms' blocks: A, Q, P_inf block diagonal, the
     observations side by side (m, sum_q m d_q), the white covariances summed."""
     if len(noise.terms) > 1:
-        parts = [coregional_noise(term, classes) for term in noise.terms]
+        parts = [coregional_block(term, classes) for term in noise.terms]
         size = sum(part.observation.shape[1] for part in parts)
         unique = classes.gaps.size
         transition, process_cov = np.zeros((2, 1, unique, size, size))

@@ -45,6 +45,8 @@ from gpnoise.filters.steps import predict, update
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, per_step
 
+__all__ = ["Autocov", "cholesky_update", "paper_batch", "paper_filter", "paper_filters"]
+
 #: autocov(lags (L,), axis) -> (S, L): each draw's noise covariance on one axis, white part at lag 0.
 Autocov = Callable[[np.ndarray, int], np.ndarray]
 

@@ -8,6 +8,8 @@ import numpy as np
 
 from gpnoise._arrays import read_only
 
+__all__ = ["FIELDS", "FilterResult", "SmootherResult"]
+
 #: The per-step arrays of a FilterResult, in order.
 FIELDS = ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred")
 

@@ -14,6 +14,8 @@ import numpy as np
 from gpnoise._constants import LOG_2PI
 from gpnoise.errors import InputError
 
+__all__ = ["Update", "gaussian_logpdf_chol", "predict", "rts", "symmetrize", "update"]
+
 
 def symmetrize(cov: np.ndarray) -> np.ndarray:
     """(P + P^T) / 2 over the last two axes: removes round-off asymmetry."""

@@ -20,6 +20,15 @@ from gpnoise.filters.kalman import Model, kalman
 from gpnoise.fit.likelihood import check_series, coregional_inputs, one_step_predictive, scaling_for
 from gpnoise.series import acf
 
+__all__ = [
+    "ACFCheck",
+    "acf_check",
+    "coregional_one_step",
+    "log_correlation",
+    "simulate_from_fit",
+    "with_one_step_predictive",
+]
+
 
 @dataclass(frozen=True)
 class ACFCheck:

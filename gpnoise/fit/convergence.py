@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+__all__ = ["CHAIN_ESS_MARGIN", "SEPARATE_R_HAT", "converged", "convergence", "next_run", "unconverged"]
+
 #: Converged: every r_hat below MAX_R_HAT and every bulk ESS at least MIN_ESS.
 MAX_R_HAT, MIN_ESS = 1.01, 400.0
 #: Chains with an r_hat across them of at least SEPARATE_R_HAT while each agrees with itself (the r_hat of its two

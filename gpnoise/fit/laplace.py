@@ -35,6 +35,16 @@ from gpnoise.fit.optimise import lbfgs
 from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, posterior_tree
 from gpnoise.validation import check_integer, check_rng
 
+__all__ = [
+    "HESSIAN_STEP",
+    "MAPResult",
+    "fit_laplace",
+    "fit_map",
+    "free_variable",
+    "laplace_covariance",
+    "negative_hessian",
+]
+
 #: Relative step of the central differences of the exact gradient (on the unconstrained scale).
 HESSIAN_STEP = 1e-4
 

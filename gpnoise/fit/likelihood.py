@@ -24,19 +24,46 @@ import numpy as np
 import scipy.linalg
 
 from gpnoise._arrays import median_gap, read_only
-from gpnoise._constants import LOG_2PI
 from gpnoise.budget import check_dense
+from gpnoise.dense import cholesky_with_jitter, sequential_log_densities
 from gpnoise.errors import DenseLikelihoodWarning, InputError, shown
 from gpnoise.families.builders import family_model
 from gpnoise.families.coregional import icm_model
 from gpnoise.families.motion import motion_family_model
 from gpnoise.families.registry import Family, beyond_limits, family, root_name
-from gpnoise.filters.exact import cholesky_with_jitter
 from gpnoise.filters.kalman import Model, in_threads, kalman, kalman_loglik
 from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, constant_acceleration, constant_velocity, random_walk
 from gpnoise.validation import check_kernels, check_measurements, check_times
+
+__all__ = [
+    "DENSE_WARN_POINTS",
+    "MOTION_MAKERS",
+    "MOTION_PRIOR_VAR",
+    "PARAMETER_UNITS",
+    "VALUE_SCALE_RANGE",
+    "Likelihood",
+    "Scaling",
+    "check_series",
+    "coregional_inputs",
+    "dense_log_likelihood",
+    "family_log_likelihood",
+    "family_loglik",
+    "family_loglik_axes",
+    "family_pointwise",
+    "fitted_kernels",
+    "icm_loglik",
+    "icm_pointwise",
+    "log_likelihood",
+    "measurement_system",
+    "one_step_predictive",
+    "scaling_for",
+    "sequential_substeps",
+    "series_inputs",
+    "standardise",
+    "standardised_log_likelihood",
+]
 
 #: The public motion models by the name a measurement family's ``system`` carries.
 MOTION_MAKERS = {"random_walk": random_walk, "constant_velocity": constant_velocity,
@@ -129,13 +156,13 @@ def _series_moments(kernel: Kernel, classes: StepClasses, columns: np.ndarray, k
 
 def _coregional_cells(noise, classes: StepClasses, values: np.ndarray) -> np.ndarray:
     """log p(v_t,a | v_t,<a, v_<t) (T, m) under Coregional or LMC noise, 0 at a missing cell: the joint block
-    (:func:`gpnoise.filters.model.coregional_noise`) with each step split into m sub-steps a zero gap apart
+    (:func:`gpnoise.filters.model.coregional_block`) with each step split into m sub-steps a zero gap apart
     (A = I, Q = 0), sub-step a observing axis a alone, as :func:`icm_pointwise` does for the families."""
-    from gpnoise.filters.model import coregional_noise
+    from gpnoise.filters.model import coregional_block
 
     steps, m = values.shape
     _, gap, cells = sequential_substeps(classes.gaps, np.concatenate([[-1], classes.index]), values)
-    block = coregional_noise(noise, classes)
+    block = coregional_block(noise, classes)
     size = block.observation.shape[1]
     # the zero gap's class, appended exactly (A = I, Q = 0; a form's own transition at 0 is so only to rounding)
     transition = np.concatenate([block.transition, np.eye(size)[None, None]], axis=1)
@@ -155,7 +182,7 @@ def _dense_axis(kernel: Kernel, times: np.ndarray, y: np.ndarray) -> np.ndarray:
     chol = cholesky_with_jitter(kernel.gram(times[observed]))
     white = scipy.linalg.solve_triangular(chol, y[observed], lower=True)
     log_pred = np.zeros(y.size)
-    log_pred[observed] = -0.5 * white**2 - np.log(np.diag(chol)) - 0.5 * LOG_2PI
+    log_pred[observed] = sequential_log_densities(chol, white)
     return log_pred
 
 
@@ -230,7 +257,7 @@ def dense_log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kern
         factor = np.linalg.cholesky(kernel.gram(times)[np.ix_(observed, observed)])
         whitened = scipy.linalg.solve_triangular(factor, values.ravel()[observed], lower=True)
         cells = np.zeros(values.size)
-        cells[observed] = -0.5 * (whitened**2 + LOG_2PI) - np.log(np.diag(factor))
+        cells[observed] = sequential_log_densities(factor, whitened)
         log_pred = cells.reshape(values.shape)
         return Likelihood(float(np.sum(log_pred)), log_pred)
     log_pred = np.column_stack([_dense_axis(k, times, values[:, a]) for a, k in enumerate(kernels)])
@@ -272,7 +299,7 @@ def _dense_family_axes(fam: Family, params: np.ndarray, times: np.ndarray, ys: n
     gram[np.diag_indices_from(gram)] += white
     chol = cholesky_with_jitter(gram)
     whitened = scipy.linalg.solve_triangular(chol, ys, lower=True, check_finite=False)  # (T_obs, a)
-    log_pred = -0.5 * whitened**2 - np.log(np.diag(chol))[:, None] - 0.5 * LOG_2PI
+    log_pred = sequential_log_densities(chol, whitened)
     grad = np.zeros(len(fam.param_names))
     if with_grad:
         alpha = scipy.linalg.solve_triangular(chol, whitened, lower=True, trans="T", check_finite=False)

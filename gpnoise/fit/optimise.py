@@ -23,6 +23,8 @@ from functools import cache
 import numpy as np
 import scipy.optimize
 
+__all__ = ["lbfgs", "one_blas_thread"]
+
 _depth = [0]  # blocks open in the main thread
 
 

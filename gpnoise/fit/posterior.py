@@ -47,6 +47,7 @@ from gpnoise.fit.likelihood import (
     series_inputs,
 )
 from gpnoise.fit.optimise import one_blas_thread
+from gpnoise.fit.trees import map_chain_groups
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
@@ -423,18 +424,6 @@ def pool_chains(trees) -> xr.DataTree:
         return data.assign_coords(chain=np.arange(data.sizes["chain"]))
 
     return map_chain_groups(first, side_by_side, gpnoise_pooled_runs=len(trees))
-
-
-def map_chain_groups(tree: xr.DataTree, transform: Callable[[str, xr.Dataset], xr.Dataset], **attrs) -> xr.DataTree:
-    """A DataTree of ``tree``'s groups, each group with a ``chain`` dimension replaced by ``transform(name, data)``
-    and the others as they are; the attributes ``tree``'s, updated by ``attrs``."""
-    groups = {}
-    for name, group in tree.children.items():
-        data = group.to_dataset()
-        groups[name] = transform(name, data) if "chain" in data.dims else data
-    out = xr.DataTree.from_dict(groups)
-    out.attrs = {**tree.attrs, **attrs}
-    return out
 
 
 def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, progressbar: bool = False,

@@ -30,7 +30,17 @@ import xarray as xr
 
 from gpnoise._arrays import read_only
 from gpnoise.errors import InputError, LooReliabilityWarning
-from gpnoise.fit.posterior import map_chain_groups
+from gpnoise.fit.trees import map_chain_groups
+
+__all__ = [
+    "STACKED_ATTR",
+    "ChainStacking",
+    "best_mixture",
+    "stack_chains",
+    "stacked_counts",
+    "stacking_weights",
+    "within_chain_r_hat",
+]
 
 #: The stacked tree's attribute naming what it is (a predictive mixture of chains, not a posterior).
 STACKED_ATTR = "gpnoise_stacked_chains"

@@ -14,6 +14,17 @@ import numpy as np
 from gpnoise.errors import InputError, shown
 from gpnoise.statespace.form import StateSpaceForm, block_diagonal, kronecker
 
+__all__ = [
+    "DEFAULT_RANGE",
+    "PARAMETER_RANGE",
+    "Kernel",
+    "Product",
+    "Scaled",
+    "Sum",
+    "check_kernel_parts",
+    "check_positive",
+]
+
 #: Parameter magnitudes a kernel accepts: beyond them a discretisation's powers (lambda^5 for
 #: Matern-5/2) leave double precision. Variances as any double variance; lengthscales and
 #: the rest within 1e-100 .. 1e100 of the time unit.

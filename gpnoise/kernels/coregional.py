@@ -23,6 +23,8 @@ from gpnoise._arrays import read_only
 from gpnoise.errors import InputError
 from gpnoise.kernels.base import Kernel, check_positive
 
+__all__ = ["LMC", "Coregional"]
+
 
 @dataclass(frozen=True, eq=False)
 class Coregional:

@@ -16,6 +16,19 @@ from gpnoise.kernels.base import Kernel, check_positive
 from gpnoise.statespace.form import Block, StateSpaceForm, general_form, matern_form
 from gpnoise.statespace.oscillators import sho_params
 
+__all__ = [
+    "RBF",
+    "SHO",
+    "Cosine",
+    "Exponential",
+    "Matern32",
+    "Matern52",
+    "Periodic",
+    "RationalQuadratic",
+    "White",
+    "sho_covariance",
+]
+
 
 @dataclass(frozen=True)
 class _Leaf(Kernel):
