@@ -2,7 +2,7 @@
 
 :class:`OnlineFilter` keeps the augmented state [x; s_1; ...; s_m] (the system's state and
 each axis's noise state) and advances it through the one Kalman core's compiled step
-(:func:`gpnoise.filters.kalman.kalman_step`) on a one-step model: ``predict(t)`` discretises the
+(:func:`gpnoise.filters.recursion.kalman_step`) on a one-step model: ``predict(t)`` discretises the
 system and the noise exactly on the gap since the last time, ``update(z)`` conditions on a
 measurement (NaN entries are missing). Run over a series it gives exactly the rows of
 :func:`gpnoise.filter` with ``method="augmented"``.
@@ -19,8 +19,8 @@ from gpnoise._arrays import as_float_array
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.filters.api import raise_if_failed
-from gpnoise.filters.kalman import kalman_step
 from gpnoise.filters.model import one_step_model
+from gpnoise.filters.recursion import kalman_step
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_kernels, check_measurements, check_number
@@ -51,7 +51,7 @@ class OnlineFilter:
     innovation_cov : ndarray (m, m)
     log_likelihood : float       sum of log p(z_k | z_<k) over the updates so far
 
-    Each step is one call of the compiled core's step (:func:`gpnoise.filters.kalman.kalman_step`)
+    Each step is one call of the compiled core's step (:func:`gpnoise.filters.recursion.kalman_step`)
     on the one-step model of its gap, discretised exactly once per distinct gap and cached
     (the last ``CACHED_GAPS``): a regular or clock-quantised stream pays the discretisation once.
     """

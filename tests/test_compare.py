@@ -140,7 +140,7 @@ import sys, numpy as np
 from numba.core.caching import NullCache
 from numba.core.registry import CPUDispatcher
 import gpnoise
-from gpnoise.filters import kalman
+from gpnoise.filters import recursion
 from gpnoise.families.registry import builders, coregional
 from gpnoise.statespace import matern
 for code in range(-1, builders.QUASIPERIODIC_CODE + 1):
@@ -162,7 +162,7 @@ for module in [value for key, value in list(sys.modules.items()) if key.startswi
                     print(f"{name}{signature}")
             if not isinstance(value._cache, NullCache):
                 cached[name] = value
-versions = [*matern.NILPOTENT, *(kalman._recursion(*shape) for shape in ((0, 0, 0), (1, 1, 2), (0, 1, 0)))]
+versions = [*matern.NILPOTENT, *(recursion.compiled_recursion(*shape) for shape in ((0, 0, 0), (1, 1, 2), (0, 1, 0)))]
 for name, value in [*cached.items(), *((f.py_func.__qualname__, f) for f in versions)]:
     if len(value.signatures) > 1:  # versions of one cached function share one index (see compiled_version)
         print(f"{name} cached with {len(value.signatures)} signatures")

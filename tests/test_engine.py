@@ -342,7 +342,8 @@ def test_block_structured_transitions_equal_the_same_model_in_a_dense_basis(rng)
     """The core skips the zero columns of each transition row (its row profile); a block-diagonal,
     quasi-triangular model must give the log-likelihood, its gradient and the filtered moments of the
     same model after a random change of basis (dense transitions, nothing to skip)."""
-    from gpnoise.filters.kalman import Model, kalman, row_profile
+    from gpnoise.filters.kalman import Model, kalman
+    from gpnoise.filters.reverse import row_profile
 
     size, m, steps, classes = 6, 2, 60, 5
     blocks = [slice(0, 2), slice(2, 3), slice(3, 6)]
@@ -385,7 +386,7 @@ def test_block_structured_transitions_equal_the_same_model_in_a_dense_basis(rng)
 
 
 def test_all_zero_transition_rows_get_an_empty_profile():
-    from gpnoise.filters.kalman import row_profile
+    from gpnoise.filters.reverse import row_profile
 
     trans = np.zeros((3, 4, 4))
     trans[:, 1, 2] = 1.0
@@ -400,7 +401,7 @@ def test_row_profile_equals_the_union_of_every_matrix_pattern(rng):
     """row_profile reads only the columns outside each row's current range and stops a row at full
     width; on random sparse stacks it must equal the plain union of non-zero patterns, with and
     without the ``varies`` mask (a parameter that does not move A is not read by the core)."""
-    from gpnoise.filters.kalman import row_profile
+    from gpnoise.filters.reverse import row_profile
 
     for _ in range(60):
         n, count, params = int(rng.integers(1, 8)), int(rng.integers(1, 5)), int(rng.integers(1, 4))
@@ -454,10 +455,23 @@ def test_compiled_builders_and_core_release_the_gil():
     from numba.core.registry import CPUDispatcher
 
     from gpnoise.families.registry import builders, coregional, motion
-    from gpnoise.filters import kalman, paper
+    from gpnoise.filters import kalman, paper, recursion, reverse
     from gpnoise.statespace import approximations, linalg, matern, oscillators, series
 
-    engine = (linalg, matern, series, oscillators, approximations, builders, motion, coregional, kalman, paper)
+    engine = (
+        linalg,
+        matern,
+        series,
+        oscillators,
+        approximations,
+        builders,
+        motion,
+        coregional,
+        recursion,
+        reverse,
+        kalman,
+        paper,
+    )
     compiled = [(module.__name__, name, value) for module in engine
                 for name, value in vars(module).items() if isinstance(value, CPUDispatcher)]  # fmt: skip
     assert len(compiled) > 30
@@ -662,7 +676,7 @@ def test_family_gradients_by_reverse_mode_equal_the_forward_sensitivities(name, 
 def test_the_reverse_mode_is_taken_where_it_is_the_faster():
     """One series, enough parameters, room for the stored moments, and gaps that change (on runs of
     equal gaps the forward sensitivities ride the steady state)."""
-    from gpnoise.filters.kalman import ADJOINT_BUDGET, ADJOINT_MIN_PARAMS, reverse_mode
+    from gpnoise.filters.reverse import ADJOINT_BUDGET, ADJOINT_MIN_PARAMS, reverse_mode
 
     irregular, regular = np.arange(1000), np.zeros(1000, dtype=np.int64)
     assert reverse_mode(1, ADJOINT_MIN_PARAMS, irregular, 3)

@@ -19,4 +19,3 @@ def map_chain_groups(tree: xr.DataTree, transform: Callable[[str, xr.Dataset], x
     out = xr.DataTree.from_dict(groups)
     out.attrs = {**tree.attrs, **attrs}
     return out
-
