@@ -141,7 +141,7 @@ from numba.core.caching import NullCache
 from numba.core.registry import CPUDispatcher
 import gpnoise
 from gpnoise.filters import recursion
-from gpnoise.families.registry import builders, coregional
+from gpnoise.families import builders, coregional
 from gpnoise.statespace import matern
 for code in range(-1, builders.QUASIPERIODIC_CODE + 1):
     params = np.full(builders.code_shape(code)[1] + 1, 0.7)

@@ -454,7 +454,7 @@ def test_compiled_builders_and_core_release_the_gil():
     of sampling, 76 s with the GIL released); every compiled function of the engine releases it."""
     from numba.core.registry import CPUDispatcher
 
-    from gpnoise.families.registry import builders, coregional, motion
+    from gpnoise.families import builders, coregional, motion
     from gpnoise.filters import kalman, paper, recursion, reverse
     from gpnoise.statespace import approximations, linalg, matern, oscillators, series
 
