@@ -10,6 +10,7 @@ from gpnoise._arrays import as_float_array, read_only
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.budget import check_state
 from gpnoise.errors import InputError
+from gpnoise.families.motion import MOTIONS
 from gpnoise.statespace.form import Block, discretise
 from gpnoise.validation import check_integer, check_number
 
@@ -20,6 +21,7 @@ __all__ = [
     "constant_acceleration",
     "constant_velocity",
     "is_regular",
+    "motion_model",
     "per_step",
     "random_walk",
 ]
@@ -238,10 +240,24 @@ def check_system(system: object) -> LinearGaussian | ContinuousLinear:
     return system
 
 
-def _kinematic(order: int, intensity: float, dims: int, prior_var: float, name: str, dt) -> ContinuousLinear:
-    """Per axis, the state (position, velocity, ...) of ``order`` derivatives driven by white noise;
-    the discrete system for a step (or per-step stacks) when ``dt`` is given."""
-    intensity = check_number(name, intensity, 0.0, None, inclusive=True)
+def motion_model(
+    name: str, intensity: float = 1.0, dims: int = 1, prior_var: float = 1e2, dt: float | np.ndarray | None = None
+) -> ContinuousLinear | LinearGaussian:
+    """The motion model ``name`` of :data:`gpnoise.families.motion.MOTIONS` (the one table of them): per axis the
+    state (position and its first k - 1 derivatives) driven by white noise of spectral density ``intensity`` in
+    the k-th derivative, measured in position; prior N(0, ``prior_var`` I). Without ``dt`` a ContinuousLinear
+    (discretised exactly on the actual gaps); with a step ``dt`` (or T - 1 gaps) the discrete system.
+
+    Examples
+    --------
+    >>> from gpnoise.system import motion_model
+    >>> motion_model("constant_velocity", 0.5, dims=2).state_dim
+    4
+    """
+    if not isinstance(name, str) or name not in MOTIONS:
+        raise InputError(f"system: expected one of {', '.join(MOTIONS)}, got {name!r}")
+    order, parameter = MOTIONS[name]
+    intensity = check_number(parameter, intensity, 0.0, None, inclusive=True)
     prior_var = check_number("prior_var", prior_var, 0.0)
     dims = check_integer("dims", dims)
     check_state(f"a {order}-derivative motion model over {dims} axes", order * dims)
@@ -264,7 +280,7 @@ def random_walk(
 
     Q = position_var dt. With ``dt`` the discrete system for that step (or per-step stacks).
     """
-    return _kinematic(1, position_var, dims, prior_var, "position_var", dt)
+    return motion_model("random_walk", position_var, dims, prior_var, dt)
 
 
 def constant_velocity(
@@ -279,11 +295,11 @@ def constant_velocity(
     ``dt`` (or an array of T - 1 gaps) the discrete LinearGaussian. Prior: zero mean,
     covariance ``prior_var`` I.
     """
-    return _kinematic(2, accel_var, dims, prior_var, "accel_var", dt)
+    return motion_model("constant_velocity", accel_var, dims, prior_var, dt)
 
 
 def constant_acceleration(
     dt: float | np.ndarray | None = None, jerk_var: float = 1.0, dims: int = 1, prior_var: float = 1e2
 ) -> ContinuousLinear | LinearGaussian:
     """Constant-acceleration model (position, velocity, acceleration) driven by white jerk."""
-    return _kinematic(3, jerk_var, dims, prior_var, "jerk_var", dt)
+    return motion_model("constant_acceleration", jerk_var, dims, prior_var, dt)

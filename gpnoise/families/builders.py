@@ -4,6 +4,8 @@ likelihood that consumes them compiles once for every family.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -25,10 +27,33 @@ __all__ = [
     "RBF_W",
     "SHO_CODE",
     "ZEROED",
+    "NoiseArrays",
     "code_shape",
     "family_model",
     "gap_arrays",
 ]
+
+
+class NoiseArrays(NamedTuple):
+    """The noise model a compiled builder returns, for M = 1 model of N states and m measurement axes with P
+    parameters: the record between the builders and the Kalman core (:func:`gpnoise.filters.model.noise_model`).
+
+    transition, process_cov : (1, U, N, N) per step class;  measurement : (1, m, N);  measurement_cov :
+    (1, m, m);  prior_cov : (1, N, N) (the stationary covariance);  d_transition, d_process_cov :
+    (1, P, U, N, N);  d_measurement_cov : (1, P, m, m);  d_prior_cov : (1, P, N, N);  transition_varies :
+    (P,) bool, whether parameter p moves the transitions. The sensitivities are zero-sized without a gradient.
+    """
+
+    transition: np.ndarray
+    process_cov: np.ndarray
+    measurement: np.ndarray
+    measurement_cov: np.ndarray
+    prior_cov: np.ndarray
+    d_transition: np.ndarray
+    d_process_cov: np.ndarray
+    d_measurement_cov: np.ndarray
+    d_prior_cov: np.ndarray
+    transition_varies: np.ndarray
 
 
 #: _empty_model's ``written`` flag, as numpy scalars: a Python bool literal would compile a version per value.
@@ -193,7 +218,7 @@ def _periodic_family_model(harmonics, quasi, params, gaps, with_grad):
     return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
 
 
-def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, with_grad: bool):
+def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, with_grad: bool) -> NoiseArrays:
     """The noise model of a fitting family with its sensitivities in ``params``.
 
     ``code``: -1 white (params (variance,)); 0..2 Matern-(code + 1/2) (variance, lengthscale); 3 the
@@ -201,9 +226,7 @@ def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, 
     forms 6 RBF (variance, lengthscale), 7 periodic (variance, gamma, period), 8 quasi-periodic (variance,
     gamma, period, lengthscale); each followed by white_variance when ``nugget``.
 
-    Returns transition, process_cov (1, U, d, d), measurement (1, 1, d), measurement_cov
-    (1, 1, 1), prior_cov (1, d, d) and d_transition, d_process_cov (1, P, U, d, d),
-    d_measurement_cov (1, P, 1, 1), d_prior_cov (1, P, d, d), transition_varies (P,).
+    Returns the :class:`NoiseArrays` of the family's d states and one measurement axis (m = 1).
     """
     params = np.ascontiguousarray(params, dtype=float)
     with_grad = bool(with_grad)
@@ -219,7 +242,8 @@ def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, 
         model = _rbf_model(RBF_F, RBF_W, RBF_H, params, gaps, with_grad)
     else:
         model = _periodic_family_model(PERIODIC_HARMONICS, code == QUASIPERIODIC_CODE, params, gaps, with_grad)
+    model = NoiseArrays(*model)
     if nugget:  # the white part: R = white_variance, its parameter the last
-        model[3][0, 0, 0] = params[-1]
-        model[7][0, -1, 0, 0] = 1.0
+        model.measurement_cov[0, 0, 0] = params[-1]
+        model.d_measurement_cov[0, -1, 0, 0] = 1.0
     return model

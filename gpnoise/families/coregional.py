@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from gpnoise.families.builders import ZEROED, code_shape, family_model, gap_arrays
+from gpnoise.families.builders import ZEROED, NoiseArrays, code_shape, family_model, gap_arrays
 from gpnoise.statespace.linalg import place2, place3
 
 __all__ = ["coregionalisation", "cpc_cholesky", "icm_model"]
@@ -67,7 +67,7 @@ def coregionalisation(params, m):
     return b, db
 
 
-def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray, with_grad: bool):
+def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray, with_grad: bool) -> NoiseArrays:
     """The intrinsic coregionalisation model K(tau) = B rho(tau) + diag(white) delta(tau) of m axes, with
     sensitivities: rho the unit-variance base kernel of ``codes`` (one code, :func:`family_model`); with
     several codes, the linear model of coregionalisation sum_q B_q rho_q(tau) + diag(white) delta(tau).
@@ -78,7 +78,7 @@ def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray,
     P_1 and H = I (x) h: B enters only covariances, so the core's sensitivities (no derivative of H) give
     the exact gradient. The LMC stacks the latents' states (A, Q, P_inf block diagonal, H side by side),
     each latent written straight into its block of the one set of arrays.
-    Shapes as :func:`family_model` with N = m sum_q d_q states and m measurement axes.
+    The :class:`~gpnoise.families.builders.NoiseArrays` of N = m sum_q d_q states and m measurement axes.
     """
     params = np.ascontiguousarray(params, dtype=float)
     codes = (int(codes),) if np.ndim(codes) == 0 else tuple(int(code) for code in codes)
@@ -92,13 +92,13 @@ def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray,
         shape = np.ones(base)
         shape[1:] = params[start + m + pairs : start + count]
         unit = family_model(code, False, shape, gaps, with_grad)
-        _coregionalise_into(unit, params[start : start + count], m, gaps, bool(with_grad), out, state, start)
+        _coregionalise_into(tuple(unit), params[start : start + count], m, gaps, bool(with_grad), out, state, start)
         start, state = start + count, state + m * code_shape(code)[0]
+    out = NoiseArrays(*out)
     if nugget:
-        r, dr = out[3], out[7]
         for a in range(m):
-            r[0, a, a] = params[start + a]
-            dr[0, start + a, a, a] = 1.0
+            out.measurement_cov[0, a, a] = params[start + a]
+            out.d_measurement_cov[0, start + a, a, a] = 1.0
     return out
 
 

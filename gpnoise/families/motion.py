@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from gpnoise.families.builders import family_model
+from gpnoise.families.builders import NoiseArrays, family_model
 from gpnoise.statespace.linalg import ZERO, place2, place3
 from gpnoise.statespace.matern import discretise_nilpotent, nilpotent_parts
 
@@ -19,7 +19,7 @@ MOTIONS = {"random_walk": (1, "position_var"), "constant_velocity": (2, "accel_v
 
 
 def motion_family_model(motion: int, code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray,
-                        prior_var: float, with_grad: bool):  # fmt: skip
+                        prior_var: float, with_grad: bool) -> NoiseArrays:  # fmt: skip
     """One axis of a motion model measured in position through a family's noise, with sensitivities.
 
     The state is [position, its first ``motion - 1`` derivatives, the noise state]; the motion block
@@ -30,7 +30,7 @@ def motion_family_model(motion: int, code: int, nugget: bool, params: np.ndarray
     """
     params = np.ascontiguousarray(params, dtype=float)
     noise = family_model(code, nugget, params[:-1], gaps, with_grad)
-    return _with_motion(motion, noise, params[-1], gaps, float(prior_var), bool(with_grad))
+    return NoiseArrays(*_with_motion(motion, tuple(noise), params[-1], gaps, float(prior_var), bool(with_grad)))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

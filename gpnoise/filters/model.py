@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 
 from gpnoise._constants import DENSE_JITTER, EXACT_GRID_RTOL, GRID_ROUNDING
-from gpnoise.families.builders import family_model
+from gpnoise.families.builders import NoiseArrays, family_model
 from gpnoise.families.registry import Family
 from gpnoise.filters.kalman import Model
 from gpnoise.kernels import Kernel
@@ -36,6 +36,7 @@ __all__ = [
     "coregional_block",
     "family_noise",
     "kernel_noise",
+    "noise_model",
     "one_step_model",
     "series_classes",
     "step_classes",
@@ -128,6 +129,20 @@ def kernel_noise(kernel: Kernel, classes: StepClasses) -> NoiseBlock:
         np.array(form.observation),
         np.array([form.white_variance]),
     )
+
+
+def noise_model(block: NoiseBlock | NoiseArrays, gap: np.ndarray) -> Model:
+    """The core's :class:`~gpnoise.filters.kalman.Model` of one noise process observed alone (S = 1, prior mean
+    zero): a :class:`NoiseBlock` (one axis, or the joint block of m axes) or a compiled builder's
+    :class:`~gpnoise.families.builders.NoiseArrays` (its sensitivities dropped). ``gap`` (T,) the class of each
+    step's gap, -1 at the first step."""
+    if isinstance(block, NoiseArrays):
+        return Model(block.transition, block.process_cov, gap, block.measurement, block.measurement_cov,
+                     np.zeros((1, block.prior_cov.shape[-1])), block.prior_cov)  # fmt: skip
+    size = block.transition.shape[-1]
+    axes = 1 if block.observation.ndim == 1 else block.observation.shape[0]
+    return Model(block.transition, block.process_cov, gap, block.observation.reshape(1, axes, size),
+                 block.white_variance.reshape(1, axes, axes), np.zeros((1, size)), block.initial_cov)  # fmt: skip
 
 
 def coregional_block(noise, classes: StepClasses) -> NoiseBlock:

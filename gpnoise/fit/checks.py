@@ -16,7 +16,8 @@ from gpnoise import simulate
 from gpnoise.errors import InputError
 from gpnoise.families.coregional import icm_model
 from gpnoise.families.registry import Family, family
-from gpnoise.filters.kalman import Model, kalman
+from gpnoise.filters.kalman import kalman
+from gpnoise.filters.model import noise_model
 from gpnoise.fit.likelihood import check_series, coregional_inputs, one_step_predictive, scaling_for
 from gpnoise.series import acf
 
@@ -194,10 +195,7 @@ def coregional_one_step(fam: Family, params: Mapping[str, float], t: np.ndarray,
     scaling = scaling_for(fam, t, v)
     scaled = np.array([float(params[name]) for name in fam.param_names]) / scaling.factors(fam)
     gaps, gap, z = coregional_inputs(scaling.times, scaling.values)
-    transition, process_cov, measurement, measurement_cov, prior_cov = icm_model(fam.codes, fam.nugget, scaled,
-                                                                                 fam.axes, gaps, False)[:5]  # fmt: skip
-    model = Model(transition, process_cov, gap, measurement, measurement_cov, np.zeros((1, prior_cov.shape[1])),
-                  prior_cov)  # fmt: skip
+    model = noise_model(icm_model(fam.codes, fam.nugget, scaled, fam.axes, gaps, False), gap)
     moments = kalman(model, z, keep=1)
     if moments.failed[0]:
         raise InputError(f"params: the {fam.name} innovation covariance is not positive definite at step "

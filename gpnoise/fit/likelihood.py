@@ -31,15 +31,14 @@ from gpnoise.families.builders import family_model
 from gpnoise.families.coregional import icm_model
 from gpnoise.families.motion import motion_family_model
 from gpnoise.families.registry import Family, beyond_limits, family, root_name
-from gpnoise.filters.kalman import Model, in_threads, kalman, kalman_loglik
-from gpnoise.filters.model import StepClasses, kernel_noise, series_classes
+from gpnoise.filters.kalman import in_threads, kalman, kalman_loglik
+from gpnoise.filters.model import StepClasses, kernel_noise, noise_model, series_classes
 from gpnoise.kernels import Kernel
-from gpnoise.system import ContinuousLinear, constant_acceleration, constant_velocity, random_walk
+from gpnoise.system import ContinuousLinear, motion_model
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
 __all__ = [
     "DENSE_WARN_POINTS",
-    "MOTION_MAKERS",
     "MOTION_PRIOR_VAR",
     "PARAMETER_UNITS",
     "VALUE_SCALE_RANGE",
@@ -64,10 +63,6 @@ __all__ = [
     "standardise",
     "standardised_log_likelihood",
 ]
-
-#: The public motion models by the name a measurement family's ``system`` carries.
-MOTION_MAKERS = {"random_walk": random_walk, "constant_velocity": constant_velocity,
-                 "constant_acceleration": constant_acceleration}  # fmt: skip
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
 DENSE_WARN_POINTS = 3000
@@ -139,17 +134,7 @@ def one_step_predictive(v: object, t: object = None, kernel: Kernel | None = Non
 
 def _series_moments(kernel: Kernel, classes: StepClasses, columns: np.ndarray, keep: int):
     """The core over the axes (T, a) of a noise series sharing one state-space kernel."""
-    block = kernel_noise(kernel, classes)
-    d = block.observation.size
-    model = Model(
-        block.transition,
-        block.process_cov,
-        np.concatenate([[-1], classes.index]),
-        block.observation.reshape(1, 1, d),
-        block.white_variance.reshape(1, 1, 1),
-        np.zeros((1, d)),
-        block.initial_cov,
-    )
+    model = noise_model(kernel_noise(kernel, classes), np.concatenate([[-1], classes.index]))
     z = np.ascontiguousarray(columns.T)[:, :, None]
     return kalman(model, z, np.zeros(columns.shape[1], np.int64), np.arange(columns.shape[1]), keep=keep)
 
@@ -167,8 +152,7 @@ def _coregional_cells(noise, classes: StepClasses, values: np.ndarray) -> np.nda
     # the zero gap's class, appended exactly (A = I, Q = 0; a form's own transition at 0 is so only to rounding)
     transition = np.concatenate([block.transition, np.eye(size)[None, None]], axis=1)
     process_cov = np.concatenate([block.process_cov, np.zeros((1, 1, size, size))], axis=1)
-    model = Model(transition, process_cov, gap, block.observation[None], block.white_variance, np.zeros((1, size)),
-                  block.initial_cov)  # fmt: skip
+    model = noise_model(block._replace(transition=transition, process_cov=process_cov), gap)
     moments = kalman(model, cells)
     if moments.failed[0]:
         step = (int(moments.failed[0]) - 1) // m
@@ -612,7 +596,7 @@ def measurement_system(fam: Family, times: np.ndarray, z: np.ndarray) -> Continu
     prior = MOTION_PRIOR_VAR * scaling.value_scale**2 / scaling.time_scale ** (2.0 * np.arange(k))
     mean = np.zeros((m, k))
     mean[:, 0] = np.nanmean(z, axis=0)
-    motion = MOTION_MAKERS[fam.system](**{fam.param_names[-1]: 1.0, "dims": m})
+    motion = motion_model(fam.system, 1.0, m)
     return dataclasses.replace(motion, x0=mean.ravel(), P0=np.diag(np.tile(prior, m)))
 
 

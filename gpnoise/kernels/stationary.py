@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from gpnoise.kernels.base import Kernel, check_positive
-from gpnoise.statespace.form import Block, StateSpaceForm, general_form, matern_form
+from gpnoise.statespace.form import Block, StateSpaceForm, matern_form
 from gpnoise.statespace.oscillators import sho_params
 
 __all__ = [
@@ -268,5 +268,8 @@ class Cosine(_Leaf):
         return np.cos(2.0 * np.pi * tau / period)
 
     def _state_space(self) -> StateSpaceForm:
-        omega = 2.0 * math.pi / self.period
-        return general_form(np.array([[0.0, -omega], [omega, 0.0]]), np.zeros((2, 2)), np.eye(2), np.array([1.0, 0.0]))
+        omega = 2.0 * math.pi / self.period  # a rotating block: its closed form, exactly R(omega dt)
+        drift = np.array([[0.0, -omega], [omega, 0.0]])
+        return StateSpaceForm(
+            drift, np.zeros((2, 2)), np.eye(2), np.array([1.0, 0.0]), 0.0, (Block(0, 2, 0.0, 1, omega),)
+        )

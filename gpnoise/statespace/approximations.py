@@ -28,7 +28,7 @@ from numba import njit
 from gpnoise.errors import InputError
 from gpnoise.statespace.form import Approximation, Block, StateSpaceForm, block_diagonal
 from gpnoise.statespace.linalg import ZERO, mm, mmt, place2, place3
-from gpnoise.statespace.oscillators import expm1_neg
+from gpnoise.statespace.oscillators import expm1_neg, rotate_into
 from gpnoise.statespace.series import discretise_series
 
 __all__ = [
@@ -220,42 +220,42 @@ def periodic_model(harmonics, variance, gamma, period, lengthscale, gaps, trans,
             p0[first + c, first + c] = variance * weights[j]
             dp0[0, first + c, first + c] = weights[j]
             dp0[1, first + c, first + c] = 0.5 * variance * dweights[j]
+    envelope = np.ones((gaps.shape[0], 1, 1))  # each coordinate's factor: an OU process, or constant
+    spread = np.zeros((gaps.shape[0], 1, 1))
+    for k in range(gaps.shape[0]):
+        if decays:
+            envelope[k, 0, 0] = math.exp(-gaps[k] / lengthscale)
+            spread[k, 0, 0] = expm1_neg(2.0 * gaps[k] / lengthscale)  # 1 - e^{-2 dt / l}
+        trans[k, 0, 0] = envelope[k, 0, 0]
+        proc[k, 0, 0] = variance * weights[0] * spread[k, 0, 0]
+    for j in range(1, harmonics + 1):  # each resonator a rotating block, as the filter's forms discretise it
+        block = slice(2 * j - 1, 2 * j + 1)
+        rotate_into(envelope, variance * weights[j] * spread, j * omega, gaps, trans[:, block, block],
+                    proc[:, block, block])  # fmt: skip
+    if not with_grad:
+        return
     for k in range(gaps.shape[0]):
         dt = gaps[k]
-        envelope = math.exp(-dt / lengthscale) if decays else 1.0
-        spread = expm1_neg(2.0 * dt / lengthscale) if decays else 0.0  # 1 - e^{-2 dt / l}
         dspread = -2.0 * dt / lengthscale**2 * math.exp(-2.0 * dt / lengthscale) if decays else 0.0
         for j in range(harmonics + 1):
             first = 0 if j == 0 else 2 * j - 1
             size = 1 if j == 0 else 2
-            cos, sin = math.cos(j * omega * dt), math.sin(j * omega * dt)
-            if size == 1:
-                trans[k, first, first] = envelope
-            else:
-                trans[k, first, first], trans[k, first, first + 1] = envelope * cos, -envelope * sin
-                trans[k, first + 1, first], trans[k, first + 1, first + 1] = envelope * sin, envelope * cos
+            rate = -j * omega * dt / period  # d (j omega dt) / d period
             for c in range(size):
-                proc[k, first + c, first + c] = variance * weights[j] * spread
-            if with_grad:
-                rate = -j * omega * dt / period  # d (j omega dt) / d period
-                for c in range(size):
-                    dproc[0, k, first + c, first + c] = weights[j] * spread
-                    dproc[1, k, first + c, first + c] = 0.5 * variance * dweights[j] * spread
-                    if decays:
-                        dproc[3, k, first + c, first + c] = variance * weights[j] * dspread
-                if size == 2:
-                    dtrans[2, k, first, first], dtrans[2, k, first, first + 1] = (
-                        -envelope * sin * rate,
-                        -envelope * cos * rate,
-                    )
-                    dtrans[2, k, first + 1, first], dtrans[2, k, first + 1, first + 1] = (
-                        envelope * cos * rate,
-                        -envelope * sin * rate,
-                    )
+                dproc[0, k, first + c, first + c] = weights[j] * spread[k, 0, 0]
+                dproc[1, k, first + c, first + c] = 0.5 * variance * dweights[j] * spread[k, 0, 0]
                 if decays:
-                    for r in range(size):
-                        for c in range(size):
-                            dtrans[3, k, first + r, first + c] = trans[k, first + r, first + c] * dt / lengthscale**2
+                    dproc[3, k, first + c, first + c] = variance * weights[j] * dspread
+            if size == 2:
+                cos, sin = math.cos(j * omega * dt), math.sin(j * omega * dt)
+                scaled = envelope[k, 0, 0]
+                dtrans[2, k, first, first], dtrans[2, k, first, first + 1] = -scaled * sin * rate, -scaled * cos * rate
+                dtrans[2, k, first + 1, first] = scaled * cos * rate
+                dtrans[2, k, first + 1, first + 1] = -scaled * sin * rate
+            if decays:
+                for r in range(size):
+                    for c in range(size):
+                        dtrans[3, k, first + r, first + c] = trans[k, first + r, first + c] * dt / lengthscale**2
 
 
 #: Default error budget of an approximate form: max |k_approx(tau) - k(tau)| / k(0).
@@ -341,7 +341,7 @@ def approximate_rbf(kernel, tol: float) -> StateSpaceForm:
 def periodic_form(variance: float, gamma: float, period: float, harmonics: int) -> StateSpaceForm:
     """The periodic kernel variance exp(-gamma sin^2(pi tau / period)) by ``harmonics`` resonators:
     a constant c_0 and rotations (a_j, b_j) at j 2 pi / period, P_inf = variance diag(w_j), no
-    diffusion (:func:`gpnoise.statespace.approximations.periodic_model` is the fitting layer's copy)."""
+    diffusion; each resonator a rotating block, discretised as :func:`periodic_model` discretises it."""
     weights, dweights = np.zeros(harmonics + 1), np.zeros(harmonics + 1)
     periodic_weights(0.5 * gamma, harmonics, weights, dweights)
     omega = 2.0 * math.pi / period
@@ -350,7 +350,7 @@ def periodic_form(variance: float, gamma: float, period: float, harmonics: int) 
     for j in range(1, harmonics + 1):
         rotation = j * omega * np.array([[0.0, -1.0], [1.0, 0.0]])
         forms.append(StateSpaceForm(rotation, np.zeros((2, 2)), variance * weights[j] * np.eye(2), np.array([1.0, 0.0]),
-                                    0.0, (Block(0, 2, 0.0, 0),)))  # fmt: skip
+                                    0.0, (Block(0, 2, 0.0, 1, float(rotation[1, 0])),)))  # fmt: skip
     return block_diagonal(forms)
 
 

@@ -13,7 +13,7 @@ import scipy.stats
 
 from gpnoise._arrays import read_only
 from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
-from gpnoise.statespace.oscillators import discretise_sho
+from gpnoise.statespace.oscillators import discretise_sho, rotate_into
 from gpnoise.statespace.series import discretise_series
 
 __all__ = [
@@ -33,12 +33,17 @@ __all__ = [
 class Block:
     """A diagonal block [start, stop) of a form: drift -decay I + N with N^order = 0 (the closed
     form); ``order`` -1 for an SHO (drift [[0, 1], [-w0^2, -w0 / Q]], its closed form); ``order`` 0
-    for a block without known structure (the general series with doubling)."""
+    for a block without known structure (the general series with doubling).
+
+    A ``rotation`` omega != 0 makes a nilpotent block rotate: drift (-decay I + N) (x) I_2 + I (x) omega J and
+    diffusion W (x) I_2 (a Matern times a cosine, the periodic kernel's resonators), discretised as the
+    nilpotent factor's closed form (x) the rotation (:func:`gpnoise.statespace.oscillators.rotate_into`)."""
 
     start: int
     stop: int
     decay: float
     order: int
+    rotation: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -173,6 +178,18 @@ def discretise(
             w0 = math.sqrt(-drift[block.start + 1, block.start])
             quality = w0 / -drift[block.start + 1, block.start + 1]
             discretise_sho(float(variances[block.start]), w0, quality, gaps, a, q, empty, empty, False)
+        elif block.rotation:  # the nilpotent factor on the even coordinates, then the rotation
+            factor = slice(block.start, block.stop, 2)
+            half = size // 2
+            nil = np.ascontiguousarray(drift[factor, factor] + block.decay * np.eye(half))
+            w_n = np.ascontiguousarray(diffusion[factor, factor], dtype=float)
+            none = np.zeros((0, half, half))
+            powers, gs, _, _ = nilpotent_parts(nil, w_n, block.order, none, none)
+            a_n, q_n = np.empty((2, gaps.size, half, half))
+            empty_n = np.zeros((0, gaps.size, half, half))
+            discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty_n, gaps, a_n, q_n, empty_n,
+                                 empty_n, False)  # fmt: skip
+            rotate_into(a_n, q_n, block.rotation, gaps, a, q)
         elif block.order == 0:
             scale = np.sqrt(np.where(variances[part] > 0, variances[part], 1.0))
             local = np.array(drift[part, part], dtype=float)
@@ -215,7 +232,7 @@ def block_diagonal(forms: list[StateSpaceForm]) -> StateSpaceForm:
     """State-space form of a sum of kernels: independent states stacked block-diagonally."""
     blocks, offset = [], 0
     for form in forms:
-        blocks.extend(Block(b.start + offset, b.stop + offset, b.decay, b.order) for b in _blocks_of(form))
+        blocks.extend(Block(b.start + offset, b.stop + offset, b.decay, b.order, b.rotation) for b in _blocks_of(form))
         offset += form.dim
     return StateSpaceForm(
         drift=scipy.linalg.block_diag(*[f.drift for f in forms]),
@@ -246,7 +263,7 @@ def _block_form(form: StateSpaceForm, block: Block) -> StateSpaceForm:
         form.stationary_cov[part, part],
         form.observation[part],
         0.0,
-        (Block(0, block.stop - block.start, block.decay, block.order),),
+        (Block(0, block.stop - block.start, block.decay, block.order, block.rotation),),
     )
 
 
@@ -279,10 +296,15 @@ def kronecker(left: StateSpaceForm, right: StateSpaceForm) -> StateSpaceForm:
     pairs = []
     for a in _blocks_of(left):
         for b in _blocks_of(right):
+            if a.rotation and not b.rotation:  # a rotating factor goes last: its coordinate stays innermost
+                first, second, a, b = right, left, b, a
+            else:
+                first, second = left, right
             size = (a.stop - a.start) * (b.stop - b.start)
-            order = 0 if min(a.order, b.order) <= 0 else a.order + b.order - 1  # general unless both nilpotent
-            block = (Block(0, size, a.decay + b.decay, order),)
-            pairs.append(_kron_colored(_block_form(left, a), _block_form(right, b), block))
+            # general unless both nilpotent and at most one rotating
+            order = 0 if min(a.order, b.order) <= 0 or (a.rotation and b.rotation) else a.order + b.order - 1
+            block = (Block(0, size, a.decay + b.decay, order, b.rotation if order else 0.0),)
+            pairs.append(_kron_colored(_block_form(first, a), _block_form(second, b), block))
     product = pairs[0] if len(pairs) == 1 else block_diagonal(pairs)
     return StateSpaceForm(
         product.drift, product.diffusion, product.stationary_cov, product.observation, white, product.blocks,

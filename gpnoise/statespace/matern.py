@@ -177,6 +177,10 @@ def gamma_moments(lam, dt, top, out):
     gamma_p = p! / (2 lam)^{p+1} (1 - e^{-x} sum_{k<=p} x^k / k!), whose bracket is at least
     about 1/2, so nothing cancels. Returns exp(-lam dt), the block's decay over the gap.
     """
+    if dt == 0.0:  # no time passes: every moment is 0 (the recurrence below divides by dt)
+        for p in range(top + 1):
+            out[p] = 0.0
+        return 1.0
     x = 2.0 * lam * dt
     half = math.exp(-lam * dt)
     decay = half * half

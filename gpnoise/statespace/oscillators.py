@@ -9,7 +9,15 @@ from numba import njit
 
 from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
 
-__all__ = ["SHO_SERIES_TERMS", "discretise_sho", "expm1_neg", "matern_cosine", "sho_params", "sho_unit_step"]
+__all__ = [
+    "SHO_SERIES_TERMS",
+    "discretise_sho",
+    "expm1_neg",
+    "matern_cosine",
+    "rotate_into",
+    "sho_params",
+    "sho_unit_step",
+]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -97,6 +105,12 @@ def sho_unit_step(w0, quality, dt, trans, proc, moments):
     decay rate r has r dt >= 1, Q = P_inf - A P_inf A^T loses at most a factor 1.2.
     Fills trans, proc (2, 2) with A and Q (complex); moments (SHO_SERIES_TERMS + 1,) complex scratch.
     """
+    if dt == 0.0:  # no time passes: A = I, Q = 0 (the moments below divide by dt)
+        for i in range(2):
+            for j in range(2):
+                trans[i, j] = 1.0 if i == j else 0.0
+                proc[i, j] = 0.0
+        return
     a = w0 / (2.0 * quality)
     kappa = a * a - w0 * w0
     x = kappa * dt * dt
@@ -207,6 +221,28 @@ def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, wi
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def rotate_into(a_n, q_n, omega, gaps, trans, proc):
+    """A block that rotates: the drift (-lambda I + N) (x) I_2 + I_d (x) omega J (J the rotation generator) and
+    the diffusion W (x) I_2 commute, so A = A_n (x) R(omega dt) and Q = Q_n (x) I_2 exactly, with A_n, Q_n the
+    nilpotent factor's closed form (U, d, d). Writes trans, proc (U, 2d, 2d), state 2 i + c (c the rotation's
+    coordinate). The one discretisation of every rotating kernel: a Matern or exponential times a cosine, the
+    periodic kernel's resonators and the quasi-periodic's, on the filter and on the fitting path."""
+    d = a_n.shape[1]
+    for u in range(gaps.shape[0]):
+        angle = omega * gaps[u]
+        cos, sin = math.cos(angle), math.sin(angle)
+        for i in range(d):
+            for j in range(d):
+                am, qm = a_n[u, i, j], q_n[u, i, j]
+                r0, r1 = 2 * i, 2 * i + 1
+                c0, c1 = 2 * j, 2 * j + 1
+                trans[u, r0, c0], trans[u, r0, c1] = am * cos, -am * sin
+                trans[u, r1, c0], trans[u, r1, c1] = am * sin, am * cos
+                proc[u, r0, c0] = proc[u, r1, c1] = qm
+                proc[u, r0, c1] = proc[u, r1, c0] = 0.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, dtrans, dproc, dp0, with_grad):
     """A Matern-(order + 1/2) block times cos(2 pi tau / period), exactly: the product's drift is the
     Kronecker sum F_m (+) omega J (J the rotation generator) with diffusion W_m (x) I_2, and the two
@@ -230,6 +266,11 @@ def matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, d
                 p0[2 * i + c, 2 * j + c] = p[i, j]
                 dp0[0, 2 * i + c, 2 * j + c] = dp[0, i, j]
                 dp0[1, 2 * i + c, 2 * j + c] = dp[1, i, j]
+    rotate_into(a_m, q_m, omega, gaps, trans, proc)
+    if not with_grad:
+        return
+    for g in range(2):  # the Matern's parameters move its factor only
+        rotate_into(da_m[g], dq_m[g], omega, gaps, dtrans[g], dproc[g])
     for u in range(unique):
         dt = gaps[u]
         cos, sin = math.cos(omega * dt), math.sin(omega * dt)
@@ -239,14 +280,5 @@ def matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, d
                 am = a_m[u, i, j]
                 r0, r1 = 2 * i, 2 * i + 1
                 c0, c1 = 2 * j, 2 * j + 1
-                trans[u, r0, c0], trans[u, r0, c1] = am * cos, -am * sin
-                trans[u, r1, c0], trans[u, r1, c1] = am * sin, am * cos
-                proc[u, r0, c0] = proc[u, r1, c1] = q_m[u, i, j]
-                if with_grad:
-                    for g in range(2):
-                        dam = da_m[g, u, i, j]
-                        dtrans[g, u, r0, c0], dtrans[g, u, r0, c1] = dam * cos, -dam * sin
-                        dtrans[g, u, r1, c0], dtrans[g, u, r1, c1] = dam * sin, dam * cos
-                        dproc[g, u, r0, c0] = dproc[g, u, r1, c1] = dq_m[g, u, i, j]
-                    dtrans[2, u, r0, c0], dtrans[2, u, r0, c1] = -am * sin * rate, -am * cos * rate
-                    dtrans[2, u, r1, c0], dtrans[2, u, r1, c1] = am * cos * rate, -am * sin * rate
+                dtrans[2, u, r0, c0], dtrans[2, u, r0, c1] = -am * sin * rate, -am * cos * rate
+                dtrans[2, u, r1, c0], dtrans[2, u, r1, c1] = am * cos * rate, -am * sin * rate
