@@ -31,12 +31,11 @@ from gpnoise.filters.api import check_finite, check_window
 from gpnoise.filters.kalman import Moments, kalman
 from gpnoise.filters.model import (
     NoiseBlock,
-    ar_noise,
     assemble,
     coregional_block,
     family_noise,
+    method_block,
     step_classes,
-    white_noise,
 )
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
@@ -376,23 +375,19 @@ def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, 
         return moments
     unscaled = dataclasses.replace(fam, axes=0)  # each axis' noise under the unscaled family's names
     blocks = []
+    lags = regular_spacing(times) * np.arange(min(window - 1, times.size - 1) + 1) if method == "ar" else np.zeros(1)
     for axis in range(m if fam.scaled else 1):
         params = fam.axis_params(chunk, axis)
-        if method == "augmented":
-            block = family_noise(unscaled, params, classes)
-        elif method == "kalman":
-            block = white_noise(unscaled.covariance(params, np.zeros(1))[:, 0], classes)
-        else:
-            order = min(window - 1, times.size - 1)
-            white = unscaled.covariance(params, np.zeros(1))[:, 0]
-            if fam.base is None or order == 0:
-                block = white_noise(white, classes)
-            else:
-                lags = regular_spacing(times) * np.arange(order + 1)
-                colored = unscaled.covariance(params, lags)
-                colored[:, 0] -= params["white_variance"] if fam.nugget else 0.0
-                block = ar_noise(colored, white - colored[:, 0], classes)
-        blocks.append(block)
+        variance = unscaled.covariance(params, np.zeros(1))[:, 0]
+        white = params["white_variance"] if fam.nugget else np.zeros(size)
+
+        def colored(lags, params=params):  # the autocovariance without the white part at lag 0
+            autocov = unscaled.covariance(params, lags)
+            autocov[:, 0] -= params["white_variance"] if fam.nugget else 0.0
+            return autocov
+
+        blocks.append(method_block(method, classes, lags, variance, white, colored if fam.base is not None else None,
+                                   lambda params=params: family_noise(unscaled, params, classes)))  # fmt: skip
     blocks = blocks if fam.scaled else blocks * m
     moments = kalman(assemble(system, classes, blocks, scale), z[None], keep=system.state_dim, parallel=True)
     if np.any(moments.failed):

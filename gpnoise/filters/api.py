@@ -18,11 +18,10 @@ from gpnoise.filters.kalman import Model, Moments, kalman
 from gpnoise.filters.model import (
     NoiseBlock,
     StepClasses,
-    ar_noise,
     assemble,
     kernel_noise,
+    method_block,
     step_classes,
-    white_noise,
 )
 from gpnoise.filters.paper import paper_filter
 from gpnoise.filters.result import FIELDS, FilterResult, SmootherResult
@@ -87,15 +86,15 @@ def raise_if_failed(failed: np.ndarray, times: np.ndarray, kernels: Sequence[Ker
 def noise_blocks(
     method: str, kernels: list[Kernel], classes: StepClasses, times: np.ndarray, window
 ) -> list[NoiseBlock]:
-    """One noise block per axis for the core's methods: 'augmented', 'kalman' or 'ar'."""
-    if method == "kalman":
-        return [white_noise(np.array([kernel.variance_at_zero]), classes) for kernel in kernels]
-    if method == "augmented":
-        return [kernel_noise(kernel, classes) for kernel in kernels]
-    lags = regular_spacing(times) * np.arange(min(window - 1, times.size - 1) + 1)  # no more lags than steps
-    splits = [kernel.split_white() for kernel in kernels]  # the white part stays white, the colored one AR
-    ar = [(colored(lags) if colored else np.zeros(1))[None] for _, colored in splits]  # white alone: order 0
-    return [ar_noise(autocov, np.array([white]), classes) for autocov, (white, _) in zip(ar, splits, strict=True)]
+    """One noise block per axis for the core's methods: 'augmented', 'kalman' or 'ar' (:func:`method_block`)."""
+    lags = regular_spacing(times) * np.arange(min(window - 1, times.size - 1) + 1) if method == "ar" else np.zeros(1)
+    blocks = []
+    for kernel in kernels:
+        white, colored = kernel.split_white()  # the white part stays white, the colored one AR
+        blocks.append(method_block(method, classes, lags, np.array([kernel.variance_at_zero]), np.array([white]),
+                                   (lambda lags, c=colored: c(lags)[None]) if colored else None,
+                                   lambda kernel=kernel: kernel_noise(kernel, classes)))  # fmt: skip
+    return blocks
 
 
 def _checked(system, z, t, noise):

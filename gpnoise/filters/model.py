@@ -14,6 +14,7 @@ grid, one per gap otherwise).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -36,6 +37,7 @@ __all__ = [
     "coregional_block",
     "family_noise",
     "kernel_noise",
+    "method_block",
     "noise_model",
     "one_step_model",
     "series_classes",
@@ -230,6 +232,29 @@ def ar_noise(autocov: np.ndarray, white_variance: np.ndarray, classes: StepClass
     observation = np.zeros(order)
     observation[0] = 1.0
     return NoiseBlock(companion, noise, toeplitz, observation, np.asarray(white_variance, dtype=float))
+
+
+def method_block(
+    method: str,
+    classes: StepClasses,
+    lags: np.ndarray,
+    variance: np.ndarray,
+    white: np.ndarray,
+    colored: Callable[[np.ndarray], np.ndarray] | None,
+    exact: Callable[[], NoiseBlock],
+) -> NoiseBlock:
+    """One axis's noise block for S draws as a core method runs it: the one mapping from a method to its block,
+    for kernel objects (:func:`gpnoise.filters.api.filter`) and for posterior draws (``filter_draws``) alike.
+
+    'augmented': the exact state-space block, ``exact()``; 'kalman': white noise of the variance at lag 0,
+    ``variance`` (S,); 'ar': the white part ``white`` (S,) plus the AR(p) model (:func:`ar_noise`) of the colored
+    autocovariance ``colored(lags)`` (S, p + 1) on ``lags`` (p + 1,) from 0 (p = 0, or ``colored`` None for no
+    colored part: white noise of the variance at lag 0)."""
+    if method == "augmented":
+        return exact()
+    if method == "kalman" or colored is None or lags.size == 1:
+        return white_noise(variance, classes)
+    return ar_noise(colored(lags), white, classes)
 
 
 def one_step_model(system: LinearGaussian | ContinuousLinear, kernels: list[Kernel], gap: float) -> Model:

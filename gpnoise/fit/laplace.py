@@ -31,12 +31,11 @@ from gpnoise.budget import check_draws
 from gpnoise.errors import InputError
 from gpnoise.families.registry import CPC_ROOT, Family, family, root_name
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, fitted_kernels
-from gpnoise.fit.optimise import lbfgs
+from gpnoise.fit.optimise import gradient_hessian, lbfgs
 from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, posterior_tree
 from gpnoise.validation import check_integer, check_rng
 
 __all__ = [
-    "HESSIAN_STEP",
     "MAPResult",
     "fit_laplace",
     "fit_map",
@@ -44,9 +43,6 @@ __all__ = [
     "laplace_covariance",
     "negative_hessian",
 ]
-
-#: Relative step of the central differences of the exact gradient (on the unconstrained scale).
-HESSIAN_STEP = 1e-4
 
 
 @dataclass(frozen=True)
@@ -208,16 +204,8 @@ def fit_map(
 
 
 def negative_hessian(gradient, eta: np.ndarray) -> np.ndarray:
-    """-d^2 log p / d eta^2 by central differences of the exact gradient, symmetrised: (P, P)."""
-    size = eta.size
-    hessian = np.empty((size, size))
-    for j in range(size):
-        step = HESSIAN_STEP * max(1.0, abs(float(eta[j])))
-        up, down = eta.copy(), eta.copy()
-        up[j] += step
-        down[j] -= step
-        hessian[:, j] = -(gradient(up) - gradient(down)) / (2.0 * step)
-    return 0.5 * (hessian + hessian.T)
+    """-d^2 log p / d eta^2 (P, P) from the exact gradient of log p (:func:`gpnoise.fit.optimise.gradient_hessian`)."""
+    return -gradient_hessian(gradient, eta)
 
 
 def laplace_covariance(hessian: np.ndarray, names: tuple[str, ...]) -> np.ndarray:

@@ -30,7 +30,7 @@ from gpnoise.fit.likelihood import (
     series_inputs,
     standardised_log_likelihood,
 )
-from gpnoise.fit.optimise import lbfgs, one_blas_thread
+from gpnoise.fit.optimise import gradient_hessian, lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
 from gpnoise.series import acf
 
@@ -446,16 +446,10 @@ def fit_ml2(
     )
 
 
-def laplace_log_cov(objective: Callable, log_params: np.ndarray, step: float = 1e-4) -> np.ndarray | None:
-    """Inverse of the Hessian of ``objective`` (value, gradient in log parameters) at its minimum, by
-    central differences of the exact gradient; None when that Hessian is not positive definite."""
-    size = log_params.size
-    hessian = np.empty((size, size))
-    for i in range(size):
-        shift = np.zeros(size)
-        shift[i] = step
-        hessian[:, i] = (objective(log_params + shift)[1] - objective(log_params - shift)[1]) / (2 * step)
-    hessian = 0.5 * (hessian + hessian.T)
+def laplace_log_cov(objective: Callable, log_params: np.ndarray) -> np.ndarray | None:
+    """Inverse of the Hessian of ``objective`` (value, gradient in log parameters) at its minimum
+    (:func:`gpnoise.fit.optimise.gradient_hessian`); None when that Hessian is not positive definite."""
+    hessian = gradient_hessian(lambda x: objective(x)[1], log_params)
     try:
         np.linalg.cholesky(hessian)
     except np.linalg.LinAlgError:

@@ -23,7 +23,11 @@ from functools import cache
 import numpy as np
 import scipy.optimize
 
-__all__ = ["lbfgs", "one_blas_thread"]
+__all__ = ["HESSIAN_STEP", "gradient_hessian", "lbfgs", "one_blas_thread"]
+
+#: Relative step of the finite-difference Hessians: central differences of an exact gradient, whose error is
+#: O(step^2) of the curvature's own scale.
+HESSIAN_STEP = 1e-4
 
 _depth = [0]  # blocks open in the main thread
 
@@ -65,3 +69,27 @@ def lbfgs(
     """
     with nullcontext() if dense else one_blas_thread():
         return scipy.optimize.minimize(objective, x0, jac=True, method="L-BFGS-B", bounds=bounds)
+
+
+def gradient_hessian(gradient: Callable[[np.ndarray], np.ndarray], x: np.ndarray, step: float = HESSIAN_STEP):
+    """The Hessian (P, P) of a function at ``x`` (P,) from its exact ``gradient`` (P,) -> (P,): central
+    differences with the step ``step`` max(1, |x_j|) in coordinate j, symmetrised. The one Hessian of the
+    fitting layer (ML-II's and the Laplace approximation's covariances).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.fit.optimise import gradient_hessian
+    >>> gradient_hessian(lambda x: np.array([2.0 * x[0] + x[1], x[0]]), np.zeros(2)).round(6)
+    array([[2., 1.],
+           [1., 0.]])
+    """
+    size = x.size
+    hessian = np.empty((size, size))
+    for j in range(size):
+        delta = step * max(1.0, abs(float(x[j])))
+        up, down = x.copy(), x.copy()
+        up[j] += delta
+        down[j] -= delta
+        hessian[:, j] = (gradient(up) - gradient(down)) / (2.0 * delta)
+    return 0.5 * (hessian + hessian.T)
