@@ -44,10 +44,15 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def core_of(revision: str, folder: Path):
-    """REV's choice of compiled recursion (rhs, m, size) -> function, from its kalman.py loaded as a module
-    of its own."""
-    source = subprocess.run(["git", "show", f"{revision}:gpnoise/filters/kalman.py"], cwd=ROOT, check=True,
-                            capture_output=True, text=True).stdout  # fmt: skip
+    """REV's choice of compiled recursion (rhs, m, size) -> function, from its recursion.py (kalman.py before the
+    core's split) loaded as a module of its own."""
+    # since the core's split the recursion has a module of its own, which loads alone
+    shown = subprocess.run(["git", "show", f"{revision}:gpnoise/filters/recursion.py"], cwd=ROOT,
+                           capture_output=True, text=True)  # fmt: skip
+    if shown.returncode != 0:
+        shown = subprocess.run(["git", "show", f"{revision}:gpnoise/filters/kalman.py"], cwd=ROOT, check=True,
+                               capture_output=True, text=True)  # fmt: skip
+    source = shown.stdout
     path = folder / "kalman_at_revision.py"
     path.write_text(source)
     spec = importlib.util.spec_from_file_location("kalman_at_revision", path)

@@ -34,15 +34,15 @@ def timings(fam, params, times, values) -> tuple[float, float, float, str]:
     """(value, value + gradient forward, value + gradient reverse) in seconds, and the mode the core picks."""
     run = lambda grad: family_log_likelihood(fam, params, times, values, with_grad=grad)  # noqa: E731
     value = median_seconds(lambda: run(False))
-    rule, adjoint, sweeps = core.reverse_mode, core._adjoint, []
+    rule, adjoint, sweeps = core.reverse_mode, core.adjoint, []
     out = []
     for forced in (False, True):
         core.reverse_mode = lambda *args, forced=forced: forced
         out.append(median_seconds(lambda: run(True)))
     core.reverse_mode = rule
-    core._adjoint = lambda *args: sweeps.append(1) or adjoint(*args)
+    core.adjoint = lambda *args: sweeps.append(1) or adjoint(*args)
     run(True)
-    core._adjoint = adjoint
+    core.adjoint = adjoint
     return value, out[0], out[1], "reverse" if sweeps else "forward"
 
 

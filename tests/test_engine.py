@@ -661,8 +661,8 @@ def test_family_gradients_by_reverse_mode_equal_the_forward_sensitivities(name, 
     fam = gpnoise.fit.family(name, dims=axes)
     params = np.exp([prior_settings(fam, values, times)[p][0] for p in fam.param_names])
     sweeps = []
-    adjoint = core._adjoint
-    monkeypatch.setattr(core, "_adjoint", lambda *args: sweeps.append(1) or adjoint(*args))
+    adjoint = core.adjoint
+    monkeypatch.setattr(core, "adjoint", lambda *args: sweeps.append(1) or adjoint(*args))
     monkeypatch.setattr(core, "reverse_mode", lambda *args: False)
     value_f, grad_f, _ = gpnoise.fit.family_log_likelihood(fam, params, times, values, with_grad=True)
     assert not sweeps
@@ -697,6 +697,7 @@ def test_the_fixed_size_versions_equal_the_general_recursion(size, rhs, steps, n
     general version's numbers bit for bit on random scalar-measurement models: R series sharing one missing
     pattern, steps without a transition, sensitivities, the steady state of a regular grid, stored moments."""
     import gpnoise.filters.kalman as core
+    from gpnoise.filters.recursion import general_recursion
 
     rng = np.random.default_rng(seed)
     _, p0, trans, proc, gap, h, r, z, dmean0, dp0, dtrans, dproc, dr, varies = _random_sensitivity_problem(
@@ -706,9 +707,9 @@ def test_the_fixed_size_versions_equal_the_general_recursion(size, rhs, steps, n
     series[1:] += rng.normal(size=series[1:].shape)  # other values, the first series' missing pattern
     lo, hi = core.row_profile(trans, dtrans, varies)
     chosen = core.recursion_for(rhs, 1, size)
-    assert chosen is not core._member  # a version of its own for scalar measurements
+    assert chosen is not general_recursion  # a version of its own for scalar measurements
     results = []
-    for recursion in (chosen, core._member):
+    for recursion in (chosen, general_recursion):
         outputs = [np.zeros((rhs, steps)), np.zeros(num), np.zeros(rhs), np.zeros((steps, size)),
                    np.zeros((steps, size, size)), np.zeros((steps, size)), np.zeros((steps, size, size)),
                    np.zeros((steps, 1)), np.zeros((steps, 1, 1)), np.zeros((steps, 1))]  # fmt: skip

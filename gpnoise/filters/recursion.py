@@ -79,7 +79,7 @@ def compiled_recursion(series: int, axes: int, states: int):
     n_n, n_m, m_m = states * states, states * axes, axes * axes
     r_m, r_n = series * axes, series * states
 
-    def _member(
+    def member(
         mean_in,
         cov_in,
         trans,
@@ -493,11 +493,11 @@ def compiled_recursion(series: int, axes: int, states: int):
             _copy_state(mean, cov, mean_in, cov_in)
         return 0
 
-    return compiled_version(_member, f"r{series}_m{axes}_n{states}")
+    return compiled_version(member, f"r{series}_m{axes}_n{states}")
 
 
 #: The general version: any counts (the online filter's step calls it from compiled code).
-_member = compiled_recursion(0, 0, 0)
+general_recursion = compiled_recursion(0, 0, 0)
 
 
 #: State sizes with a version of their own, for scalar measurements (the Matern, SHO and oscillator
@@ -511,7 +511,7 @@ def recursion_for(rhs: int, m: int, size: int):
     the state loops too; one series (R = 1) unrolls the series loop. Elsewhere the general version.
     benchmarks/core_ab.py times the versions against the general one."""
     if m != 1:
-        return _member
+        return general_recursion
     return compiled_recursion(1 if rhs == 1 else 0, 1, size if size <= FIXED_STATES else 0)
 
 
@@ -596,7 +596,7 @@ def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, inn
     logp, grad = np.zeros((1, 1)), np.zeros(0)
     o_mean, o_cov = np.zeros((1, 1)), np.zeros((1, 1, 1))
     o_innov, o_icov, o_zhat = np.zeros((1, m)), np.zeros((1, m, m)), np.zeros((1, m))
-    code = _member(
+    code = general_recursion(
         out_mean.reshape((1, size)), out_cov, trans, proc, gap, h, r, z.reshape((1, 1, m)),
         np.zeros((1, 0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
         np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), np.zeros(size, dtype=np.int64),

@@ -229,9 +229,7 @@ def periodic_model(harmonics, variance, gamma, period, lengthscale, gaps, trans,
         trans[k, 0, 0] = envelope[k, 0, 0]
         proc[k, 0, 0] = variance * weights[0] * spread[k, 0, 0]
     for j in range(1, harmonics + 1):  # each resonator a rotating block, as the filter's forms discretise it
-        block = slice(2 * j - 1, 2 * j + 1)
-        rotate_into(envelope, variance * weights[j] * spread, j * omega, gaps, trans[:, block, block],
-                    proc[:, block, block])  # fmt: skip
+        rotate_into(envelope, variance * weights[j] * spread, j * omega, gaps, trans, proc, np.int64(2 * j - 1))
     if not with_grad:
         return
     for k in range(gaps.shape[0]):

@@ -189,7 +189,7 @@ def discretise(
             empty_n = np.zeros((0, gaps.size, half, half))
             discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty_n, gaps, a_n, q_n, empty_n,
                                  empty_n, False)  # fmt: skip
-            rotate_into(a_n, q_n, block.rotation, gaps, a, q)
+            rotate_into(a_n, q_n, block.rotation, gaps, a, q, 0)
         elif block.order == 0:
             scale = np.sqrt(np.where(variances[part] > 0, variances[part], 1.0))
             local = np.array(drift[part, part], dtype=float)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
+from gpnoise.statespace.linalg import ZERO
 from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
 
 __all__ = [
@@ -221,12 +222,12 @@ def discretise_sho(variance, w0, quality, gaps, a_out, q_out, da_out, dq_out, wi
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def rotate_into(a_n, q_n, omega, gaps, trans, proc):
+def rotate_into(a_n, q_n, omega, gaps, trans, proc, offset):
     """A block that rotates: the drift (-lambda I + N) (x) I_2 + I_d (x) omega J (J the rotation generator) and
     the diffusion W (x) I_2 commute, so A = A_n (x) R(omega dt) and Q = Q_n (x) I_2 exactly, with A_n, Q_n the
-    nilpotent factor's closed form (U, d, d). Writes trans, proc (U, 2d, 2d), state 2 i + c (c the rotation's
-    coordinate). The one discretisation of every rotating kernel: a Matern or exponential times a cosine, the
-    periodic kernel's resonators and the quasi-periodic's, on the filter and on the fitting path."""
+    nilpotent factor's closed form (U, d, d). Writes the block of trans, proc (U, N, N) from state ``offset`` on,
+    its state 2 i + c (c the rotation's coordinate). The one discretisation of every rotating kernel (a Matern or
+    exponential times a cosine, the periodic and quasi-periodic resonators), on the filter and the fitting path."""
     d = a_n.shape[1]
     for u in range(gaps.shape[0]):
         angle = omega * gaps[u]
@@ -234,8 +235,8 @@ def rotate_into(a_n, q_n, omega, gaps, trans, proc):
         for i in range(d):
             for j in range(d):
                 am, qm = a_n[u, i, j], q_n[u, i, j]
-                r0, r1 = 2 * i, 2 * i + 1
-                c0, c1 = 2 * j, 2 * j + 1
+                r0, r1 = offset + 2 * i, offset + 2 * i + 1
+                c0, c1 = offset + 2 * j, offset + 2 * j + 1
                 trans[u, r0, c0], trans[u, r0, c1] = am * cos, -am * sin
                 trans[u, r1, c0], trans[u, r1, c1] = am * sin, am * cos
                 proc[u, r0, c0] = proc[u, r1, c1] = qm
@@ -266,11 +267,11 @@ def matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, d
                 p0[2 * i + c, 2 * j + c] = p[i, j]
                 dp0[0, 2 * i + c, 2 * j + c] = dp[0, i, j]
                 dp0[1, 2 * i + c, 2 * j + c] = dp[1, i, j]
-    rotate_into(a_m, q_m, omega, gaps, trans, proc)
+    rotate_into(a_m, q_m, omega, gaps, trans, proc, ZERO)
     if not with_grad:
         return
     for g in range(2):  # the Matern's parameters move its factor only
-        rotate_into(da_m[g], dq_m[g], omega, gaps, dtrans[g], dproc[g])
+        rotate_into(da_m[g], dq_m[g], omega, gaps, dtrans[g], dproc[g], ZERO)
     for u in range(unique):
         dt = gaps[u]
         cos, sin = math.cos(omega * dt), math.sin(omega * dt)
