@@ -33,21 +33,8 @@ from gpnoise.errors import InputError
 from gpnoise.families.registry import family
 from gpnoise.fit.likelihood import check_series
 
-__all__ = [
-    "BATCH_METHODS",
-    "LEAD_COLUMNS",
-    "TAIL_COLUMNS",
-    "Item",
-    "columns_for",
-    "fit_many",
-    "fit_one",
-    "items_from_patterns",
-    "kernel_names",
-    "load_item",
-    "load_items",
-    "read_results",
-    "task_seed",
-]
+__all__ = ["BATCH_METHODS", "LEAD_COLUMNS", "TAIL_COLUMNS", "Item", "columns_for", "fit_many", "fit_one",
+           "items_from_patterns", "kernel_names", "load_item", "load_items", "read_results", "task_seed"]  # fmt: skip
 
 #: What fit_many can run per task.
 BATCH_METHODS = ("ml2", "nuts")

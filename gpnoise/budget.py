@@ -19,18 +19,8 @@ import warnings
 
 from gpnoise.errors import CostWarning, InputError
 
-__all__ = [
-    "FLOPS",
-    "MEMORY_FRACTION",
-    "WARN_SECONDS",
-    "available_memory",
-    "check_cost",
-    "check_dense",
-    "check_draws",
-    "check_simulation",
-    "check_state",
-    "require",
-]
+__all__ = ["FLOPS", "MEMORY_FRACTION", "WARN_SECONDS", "available_memory", "check_cost", "check_dense",
+           "check_draws", "check_simulation", "check_state", "require"]  # fmt: skip
 
 #: Estimated floating-point operations per second of one core (measured order on this
 #: project's 2-core machines; the estimates only decide when to warn).

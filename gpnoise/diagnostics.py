@@ -15,16 +15,7 @@ from gpnoise.filters.result import FilterResult, SmootherResult
 from gpnoise.series import acf
 from gpnoise.validation import check_integer, check_number
 
-__all__ = [
-    "chi2_band",
-    "coverage",
-    "evaluate",
-    "ljung_box",
-    "monte_carlo_mean",
-    "nees",
-    "nis",
-    "rmse",
-]
+__all__ = ["chi2_band", "coverage", "evaluate", "ljung_box", "monte_carlo_mean", "nees", "nis", "rmse"]
 
 
 def _result(result: object) -> FilterResult | SmootherResult:

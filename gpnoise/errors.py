@@ -1,17 +1,8 @@
 """The one error type gpnoise raises for bad input."""
 
-__all__ = [
-    "AliasingWarning",
-    "ConvergenceWarning",
-    "CostWarning",
-    "DenseLikelihoodWarning",
-    "IdentifiabilityWarning",
-    "InputError",
-    "LengthscaleWarning",
-    "LooReliabilityWarning",
-    "SamplerFallbackWarning",
-    "shown",
-]
+__all__ = ["AliasingWarning", "ConvergenceWarning", "CostWarning", "DenseLikelihoodWarning",
+           "IdentifiabilityWarning", "InputError", "LengthscaleWarning", "LooReliabilityWarning",
+           "SamplerFallbackWarning", "shown"]  # fmt: skip
 
 
 class InputError(ValueError):

@@ -50,15 +50,8 @@ from gpnoise.fit.posterior import pointwise_log_likelihood, prior_settings, samp
 from gpnoise.pymc import noise_loglike
 from gpnoise.validation import check_integer, check_rng
 
-__all__ = [
-    "POOLINGS",
-    "build_population_model",
-    "fit_population",
-    "log_odds",
-    "new_run",
-    "population_settings",
-    "simulate_runs",
-]
+__all__ = ["POOLINGS", "build_population_model", "fit_population", "log_odds", "new_run",
+           "population_settings", "simulate_runs"]  # fmt: skip
 
 POOLINGS = ("partial", "none", "complete")
 

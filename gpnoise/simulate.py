@@ -15,15 +15,8 @@ from gpnoise.kernels import LMC, Coregional, Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system, per_step
 from gpnoise.validation import check_integer, check_kernels, check_rng, check_times
 
-__all__ = [
-    "SimulatedRun",
-    "axes_noise_draws",
-    "coregional_noise",
-    "coregional_noise_draws",
-    "noise",
-    "noise_draws",
-    "trajectory",
-]
+__all__ = ["SimulatedRun", "axes_noise_draws", "coregional_noise", "coregional_noise_draws", "noise",
+           "noise_draws", "trajectory"]  # fmt: skip
 
 
 def _psd_sqrt(cov: np.ndarray) -> np.ndarray:

@@ -14,17 +14,8 @@ from gpnoise.families.motion import MOTIONS
 from gpnoise.statespace.form import Block, discretise
 from gpnoise.validation import check_integer, check_number
 
-__all__ = [
-    "ContinuousLinear",
-    "LinearGaussian",
-    "check_system",
-    "constant_acceleration",
-    "constant_velocity",
-    "is_regular",
-    "motion_model",
-    "per_step",
-    "random_walk",
-]
+__all__ = ["ContinuousLinear", "LinearGaussian", "check_system", "constant_acceleration",
+           "constant_velocity", "is_regular", "motion_model", "per_step", "random_walk"]  # fmt: skip
 
 
 def _as_matrix_stack(name: str, value: object, rows: int | None, cols: int | None) -> np.ndarray:

@@ -14,17 +14,8 @@ from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError, shown
 from gpnoise.kernels import Kernel
 
-__all__ = [
-    "check_choice",
-    "check_integer",
-    "check_kernels",
-    "check_keywords",
-    "check_measurements",
-    "check_number",
-    "check_rng",
-    "check_times",
-    "regular_spacing",
-]
+__all__ = ["check_choice", "check_integer", "check_kernels", "check_keywords", "check_measurements",
+           "check_number", "check_rng", "check_times", "regular_spacing"]  # fmt: skip
 
 
 def check_measurements(z: object, measurement_dim: int | None = None) -> np.ndarray:

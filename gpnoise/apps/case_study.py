@@ -32,33 +32,11 @@ from gpnoise.fit.ml2 import ML2Result
 from gpnoise.series import acf, white_noise_band
 from gpnoise.system import LinearGaussian, constant_velocity
 
-__all__ = [
-    "CASE_FAMILIES",
-    "PAPER_LENGTHSCALE_STEPS",
-    "PAPER_VARIANCE",
-    "CaseStudy",
-    "FieldFit",
-    "FieldRow",
-    "FilterRow",
-    "ModelCheck",
-    "UnitsRow",
-    "acf_dips",
-    "aliased_fits",
-    "correlation_trough",
-    "exact_filter_scores",
-    "field_fit",
-    "fit_accel_var",
-    "format_comparison",
-    "format_field",
-    "format_filtering",
-    "format_model_checks",
-    "format_units",
-    "model_checks",
-    "physical_units",
-    "position_scores",
-    "real_noise_filtering",
-    "run_case_study",
-]
+__all__ = ["CASE_FAMILIES", "PAPER_LENGTHSCALE_STEPS", "PAPER_VARIANCE", "CaseStudy", "FieldFit",
+           "FieldRow", "FilterRow", "ModelCheck", "UnitsRow", "acf_dips", "aliased_fits",
+           "correlation_trough", "exact_filter_scores", "field_fit", "fit_accel_var", "format_comparison",
+           "format_field", "format_filtering", "format_model_checks", "format_units", "model_checks",
+           "physical_units", "position_scores", "real_noise_filtering", "run_case_study"]  # fmt: skip
 
 #: The paper's ML-II fit on freiburg1_room (exponential kernel): sigma^2 and l in steps.
 PAPER_VARIANCE = 1.2e-3

@@ -32,17 +32,8 @@ from gpnoise.filters.api import filter as run_filter
 from gpnoise.kernels import Matern32, White
 from gpnoise.validation import check_integer
 
-__all__ = [
-    "CHECK_FAMILIES",
-    "DEMO_SAMPLER",
-    "NUTS_FAMILIES",
-    "NUTS_LEFT_OUT",
-    "REAL_FAMILIES",
-    "Stages",
-    "real_section",
-    "run_demo",
-    "simulated_section",
-]
+__all__ = ["CHECK_FAMILIES", "DEMO_SAMPLER", "NUTS_FAMILIES", "NUTS_LEFT_OUT", "REAL_FAMILIES", "Stages",
+           "real_section", "run_demo", "simulated_section"]  # fmt: skip
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
                  "matern32*cosine+white", "rbf+white", "scaled:exponential+white",

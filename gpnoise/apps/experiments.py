@@ -21,25 +21,10 @@ from gpnoise.filters.paper import paper_filters
 from gpnoise.kernels import Kernel, Matern32
 from gpnoise.system import LinearGaussian, constant_velocity
 
-__all__ = [
-    "PAPER_EXAMPLE_SEED",
-    "PAPER_FILTERS",
-    "PLUGIN_METHODS",
-    "ComparisonRow",
-    "FilterScores",
-    "PluginRow",
-    "compare_filters",
-    "format_plugin_table",
-    "format_table",
-    "moving_system",
-    "paper_example",
-    "paper_example_run",
-    "paper_example_scores",
-    "paper_system",
-    "plugin_vs_posterior",
-    "score_filters",
-    "write_paper_example_csv",
-]
+__all__ = ["PAPER_EXAMPLE_SEED", "PAPER_FILTERS", "PLUGIN_METHODS", "ComparisonRow", "FilterScores",
+           "PluginRow", "compare_filters", "format_plugin_table", "format_table", "moving_system",
+           "paper_example", "paper_example_run", "paper_example_scores", "paper_system",
+           "plugin_vs_posterior", "score_filters", "write_paper_example_csv"]  # fmt: skip
 
 #: (label, method, window) for the comparison tables.
 PAPER_FILTERS: tuple[tuple[str, str, int | None], ...] = (

@@ -14,18 +14,8 @@ from gpnoise.errors import InputError
 from gpnoise.series import acf as sample_acf
 from gpnoise.series import white_noise_band
 
-__all__ = [
-    "AXIS_NAMES",
-    "COLORS",
-    "method_style",
-    "plot_acf",
-    "plot_comparison",
-    "plot_filter",
-    "plot_nees",
-    "plot_noise_samples",
-    "plot_pair",
-    "plot_posterior",
-]
+__all__ = ["AXIS_NAMES", "COLORS", "method_style", "plot_acf", "plot_comparison", "plot_filter",
+           "plot_nees", "plot_noise_samples", "plot_pair", "plot_posterior"]  # fmt: skip
 
 #: One palette for the package's figures (colour-blind safe: Okabe & Ito).
 COLORS = {

@@ -14,19 +14,6 @@ from gpnoise.data.trajectory import (
     umeyama,
 )
 
-__all__ = [
-    "ALIGNMENTS",
-    "FORMATS",
-    "DuplicateTimestampWarning",
-    "ErrorSeries",
-    "NoiseSeries",
-    "Trajectory",
-    "associate",
-    "find_dataset",
-    "fr1_xyz_error",
-    "position_error",
-    "read_noise_csv",
-    "read_trajectory",
-    "umeyama",
-    "write_noise_csv",
-]
+__all__ = ["ALIGNMENTS", "FORMATS", "DuplicateTimestampWarning", "ErrorSeries", "NoiseSeries",
+           "Trajectory", "associate", "find_dataset", "fr1_xyz_error", "position_error", "read_noise_csv",
+           "read_trajectory", "umeyama", "write_noise_csv"]  # fmt: skip

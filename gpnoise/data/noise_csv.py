@@ -22,15 +22,8 @@ from gpnoise._arrays import as_float_array, decode_text, read_bytes
 from gpnoise._io import check_path, write_atomically
 from gpnoise.errors import InputError
 
-__all__ = [
-    "WRITE_CHUNK",
-    "NoiseSeries",
-    "check_header",
-    "format_rows",
-    "read_noise_csv",
-    "write_noise_csv",
-    "write_table",
-]
+__all__ = ["WRITE_CHUNK", "NoiseSeries", "check_header", "format_rows", "read_noise_csv",
+           "write_noise_csv", "write_table"]  # fmt: skip
 
 #: Rows per chunk when writing (bounds the memory of the text being formatted).
 WRITE_CHUNK = 100_000

@@ -29,22 +29,9 @@ from gpnoise._arrays import read_text
 from gpnoise._io import check_path
 from gpnoise.errors import InputError, shown
 
-__all__ = [
-    "ALIGNMENTS",
-    "FORMATS",
-    "KITTI_ROTATION_TOL",
-    "DuplicateTimestampWarning",
-    "ErrorSeries",
-    "Trajectory",
-    "associate",
-    "position_error",
-    "read_csv_trajectory",
-    "read_euroc",
-    "read_kitti",
-    "read_trajectory",
-    "read_tum",
-    "umeyama",
-]
+__all__ = ["ALIGNMENTS", "FORMATS", "KITTI_ROTATION_TOL", "DuplicateTimestampWarning", "ErrorSeries",
+           "Trajectory", "associate", "position_error", "read_csv_trajectory", "read_euroc", "read_kitti",
+           "read_trajectory", "read_tum", "umeyama"]  # fmt: skip
 
 FORMATS = ("tum", "kitti", "euroc", "csv")
 ALIGNMENTS = ("se3", "sim3", "none")

@@ -14,24 +14,9 @@ from gpnoise.statespace.linalg import TWO, ZERO, place2, place3
 from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
 from gpnoise.statespace.oscillators import discretise_sho, matern_cosine, sho_params
 
-__all__ = [
-    "EXP_COSINE_CODE",
-    "MATERN32_COSINE_CODE",
-    "PERIODIC_CODE",
-    "PERIODIC_HARMONICS",
-    "QUASIPERIODIC_CODE",
-    "RBF_CODE",
-    "RBF_F",
-    "RBF_FIT_ORDER",
-    "RBF_H",
-    "RBF_W",
-    "SHO_CODE",
-    "ZEROED",
-    "NoiseArrays",
-    "code_shape",
-    "family_model",
-    "gap_arrays",
-]
+__all__ = ["EXP_COSINE_CODE", "MATERN32_COSINE_CODE", "PERIODIC_CODE", "PERIODIC_HARMONICS",
+           "QUASIPERIODIC_CODE", "RBF_CODE", "RBF_F", "RBF_FIT_ORDER", "RBF_H", "RBF_W", "SHO_CODE",
+           "ZEROED", "NoiseArrays", "code_shape", "family_model", "gap_arrays"]  # fmt: skip
 
 
 class NoiseArrays(NamedTuple):

@@ -49,31 +49,10 @@ from gpnoise.kernels import (
 from gpnoise.kernels.stationary import sho_covariance
 from gpnoise.statespace.approximations import DEFAULT_TOL
 
-__all__ = [
-    "ALIASES",
-    "AXES",
-    "BASES",
-    "COREGIONAL_PREFIX",
-    "CPC_ROOT",
-    "DENSE_BASES",
-    "DENSE_PREFIX",
-    "LATENT_ROOT",
-    "LIMIT_SLACK",
-    "LMC_PREFIX",
-    "MAX_LATENTS",
-    "PER_AXIS",
-    "SCALED_PREFIX",
-    "Base",
-    "Family",
-    "approximation_of",
-    "axis_of",
-    "beyond_limits",
-    "family",
-    "latent_of",
-    "periodic_gamma_limit",
-    "root_name",
-    "upper_limits",
-]
+__all__ = ["ALIASES", "AXES", "BASES", "COREGIONAL_PREFIX", "CPC_ROOT", "DENSE_BASES", "DENSE_PREFIX",
+           "LATENT_ROOT", "LIMIT_SLACK", "LMC_PREFIX", "MAX_LATENTS", "PER_AXIS", "SCALED_PREFIX", "Base",
+           "Family", "approximation_of", "axis_of", "beyond_limits", "family", "latent_of",
+           "periodic_gamma_limit", "root_name", "upper_limits"]  # fmt: skip
 
 
 @dataclass(frozen=True)

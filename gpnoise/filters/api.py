@@ -30,19 +30,8 @@ from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_kernels, check_measurements, check_times, regular_spacing
 
-__all__ = [
-    "CHUNK_STEPS",
-    "METHODS",
-    "WINDOWED",
-    "check_finite",
-    "check_window",
-    "filter",
-    "filter_chunks",
-    "noise_blocks",
-    "raise_if_failed",
-    "run_core",
-    "smooth",
-]
+__all__ = ["CHUNK_STEPS", "METHODS", "WINDOWED", "check_finite", "check_window", "filter",
+           "filter_chunks", "noise_blocks", "raise_if_failed", "run_core", "smooth"]  # fmt: skip
 
 METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar")
 

@@ -26,24 +26,9 @@ from gpnoise.filters.kalman import Model
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, is_regular
 
-__all__ = [
-    "CLASS_SAMPLE",
-    "SHARED_CLASS_FRACTION",
-    "SHARED_CLASS_LIMIT",
-    "NoiseBlock",
-    "StepClasses",
-    "ar_noise",
-    "assemble",
-    "coregional_block",
-    "family_noise",
-    "kernel_noise",
-    "method_block",
-    "noise_model",
-    "one_step_model",
-    "series_classes",
-    "step_classes",
-    "white_noise",
-]
+__all__ = ["CLASS_SAMPLE", "SHARED_CLASS_FRACTION", "SHARED_CLASS_LIMIT", "NoiseBlock", "StepClasses",
+           "ar_noise", "assemble", "coregional_block", "family_noise", "kernel_noise", "method_block",
+           "noise_model", "one_step_model", "series_classes", "step_classes", "white_noise"]  # fmt: skip
 
 #: Gaps sampled to decide whether sharing step classes pays; share when the distinct gaps number
 #: at most this fraction of the gaps (or SHARED_CLASS_LIMIT).

@@ -15,15 +15,7 @@ from numba import njit
 from gpnoise._compiled import compiled_version, local_zeros
 from gpnoise._constants import LOG_2PI
 
-__all__ = [
-    "FIXED_STATES",
-    "RING",
-    "RING_BUDGET",
-    "chol_solve",
-    "compiled_recursion",
-    "kalman_step",
-    "recursion_for",
-]
+__all__ = ["FIXED_STATES", "RING", "RING_BUDGET", "chol_solve", "compiled_recursion", "kalman_step", "recursion_for"]
 
 
 #: Steps of covariance-side results the core keeps for its steady state (see :func:`compiled_recursion`): the

@@ -12,13 +12,7 @@ from numba import njit
 
 from gpnoise.filters.recursion import chol_solve
 
-__all__ = [
-    "ADJOINT_BUDGET",
-    "ADJOINT_MIN_PARAMS",
-    "adjoint",
-    "reverse_mode",
-    "row_profile",
-]
+__all__ = ["ADJOINT_BUDGET", "ADJOINT_MIN_PARAMS", "adjoint", "reverse_mode", "row_profile"]
 
 
 #: The likelihood's gradient by reverse mode (:func:`adjoint`) for one series with at least

@@ -21,14 +21,8 @@ from gpnoise.filters.model import noise_model
 from gpnoise.fit.likelihood import check_series, coregional_inputs, one_step_predictive, scaling_for
 from gpnoise.series import acf
 
-__all__ = [
-    "ACFCheck",
-    "acf_check",
-    "coregional_one_step",
-    "log_correlation",
-    "simulate_from_fit",
-    "with_one_step_predictive",
-]
+__all__ = ["ACFCheck", "acf_check", "coregional_one_step", "log_correlation", "simulate_from_fit",
+           "with_one_step_predictive"]  # fmt: skip
 
 
 @dataclass(frozen=True)

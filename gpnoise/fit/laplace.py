@@ -35,14 +35,7 @@ from gpnoise.fit.optimise import gradient_hessian, lbfgs
 from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, posterior_tree
 from gpnoise.validation import check_integer, check_rng
 
-__all__ = [
-    "MAPResult",
-    "fit_laplace",
-    "fit_map",
-    "free_variable",
-    "laplace_covariance",
-    "negative_hessian",
-]
+__all__ = ["MAPResult", "fit_laplace", "fit_map", "free_variable", "laplace_covariance", "negative_hessian"]
 
 
 @dataclass(frozen=True)

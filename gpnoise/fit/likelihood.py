@@ -37,32 +37,12 @@ from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, motion_model
 from gpnoise.validation import check_kernels, check_measurements, check_times
 
-__all__ = [
-    "DENSE_WARN_POINTS",
-    "MOTION_PRIOR_VAR",
-    "PARAMETER_UNITS",
-    "VALUE_SCALE_RANGE",
-    "Likelihood",
-    "Scaling",
-    "check_series",
-    "coregional_inputs",
-    "dense_log_likelihood",
-    "family_log_likelihood",
-    "family_loglik",
-    "family_loglik_axes",
-    "family_pointwise",
-    "fitted_kernels",
-    "icm_loglik",
-    "icm_pointwise",
-    "log_likelihood",
-    "measurement_system",
-    "one_step_predictive",
-    "scaling_for",
-    "sequential_substeps",
-    "series_inputs",
-    "standardise",
-    "standardised_log_likelihood",
-]
+__all__ = ["DENSE_WARN_POINTS", "MOTION_PRIOR_VAR", "PARAMETER_UNITS", "VALUE_SCALE_RANGE", "Likelihood",
+           "Scaling", "check_series", "coregional_inputs", "dense_log_likelihood",
+           "family_log_likelihood", "family_loglik", "family_loglik_axes", "family_pointwise",
+           "fitted_kernels", "icm_loglik", "icm_pointwise", "log_likelihood", "measurement_system",
+           "one_step_predictive", "scaling_for", "sequential_substeps", "series_inputs", "standardise",
+           "standardised_log_likelihood"]  # fmt: skip
 
 #: Above this many points per axis the dense likelihood warns (O(T^3) time, O(T^2) memory).
 DENSE_WARN_POINTS = 3000

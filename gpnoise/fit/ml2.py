@@ -34,22 +34,9 @@ from gpnoise.fit.optimise import gradient_hessian, lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
 from gpnoise.series import acf
 
-__all__ = [
-    "LATENT_SCANS",
-    "MAX_RESTARTS",
-    "PERIODOGRAM_SIZE",
-    "PERIOD_GRID",
-    "PERIOD_PEAKS",
-    "ML2Result",
-    "axis_ratios",
-    "fit_ml2",
-    "laplace_log_cov",
-    "motion_guesses",
-    "oscillation_frequencies",
-    "per_name",
-    "sample_cpc_odds",
-    "starting_points",
-]
+__all__ = ["LATENT_SCANS", "MAX_RESTARTS", "PERIODOGRAM_SIZE", "PERIOD_GRID", "PERIOD_PEAKS", "ML2Result",
+           "axis_ratios", "fit_ml2", "laplace_log_cov", "motion_guesses", "oscillation_frequencies",
+           "per_name", "sample_cpc_odds", "starting_points"]  # fmt: skip
 
 
 @dataclass(frozen=True)

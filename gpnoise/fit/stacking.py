@@ -32,15 +32,8 @@ from gpnoise._arrays import read_only
 from gpnoise.errors import InputError, LooReliabilityWarning
 from gpnoise.fit.trees import map_chain_groups
 
-__all__ = [
-    "STACKED_ATTR",
-    "ChainStacking",
-    "best_mixture",
-    "stack_chains",
-    "stacked_counts",
-    "stacking_weights",
-    "within_chain_r_hat",
-]
+__all__ = ["STACKED_ATTR", "ChainStacking", "best_mixture", "stack_chains", "stacked_counts",
+           "stacking_weights", "within_chain_r_hat"]  # fmt: skip
 
 #: The stacked tree's attribute naming what it is (a predictive mixture of chains, not a posterior).
 STACKED_ATTR = "gpnoise_stacked_chains"

@@ -34,22 +34,6 @@ KERNEL_FAMILIES: dict[str, type[Kernel]] = {
     "sho": SHO,
 }
 
-__all__ = [
-    "KERNEL_FAMILIES",
-    "LMC",
-    "RBF",
-    "SHO",
-    "Coregional",
-    "Cosine",
-    "Exponential",
-    "Kernel",
-    "Matern32",
-    "Matern52",
-    "Periodic",
-    "Product",
-    "RationalQuadratic",
-    "Scaled",
-    "StateSpaceForm",
-    "Sum",
-    "White",
-]
+__all__ = ["KERNEL_FAMILIES", "LMC", "RBF", "SHO", "Coregional", "Cosine", "Exponential", "Kernel",
+           "Matern32", "Matern52", "Periodic", "Product", "RationalQuadratic", "Scaled", "StateSpaceForm",
+           "Sum", "White"]  # fmt: skip

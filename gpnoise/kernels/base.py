@@ -14,16 +14,8 @@ import numpy as np
 from gpnoise.errors import InputError, shown
 from gpnoise.statespace.form import StateSpaceForm, block_diagonal, kronecker
 
-__all__ = [
-    "DEFAULT_RANGE",
-    "PARAMETER_RANGE",
-    "Kernel",
-    "Product",
-    "Scaled",
-    "Sum",
-    "check_kernel_parts",
-    "check_positive",
-]
+__all__ = ["DEFAULT_RANGE", "PARAMETER_RANGE", "Kernel", "Product", "Scaled", "Sum", "check_kernel_parts",
+           "check_positive"]  # fmt: skip
 
 #: Parameter magnitudes a kernel accepts: beyond them a discretisation's powers (lambda^5 for
 #: Matern-5/2) leave double precision. Variances as any double variance; lengthscales and

@@ -16,18 +16,8 @@ from gpnoise.kernels.base import Kernel, check_positive
 from gpnoise.statespace.form import Block, StateSpaceForm, matern_form
 from gpnoise.statespace.oscillators import sho_params
 
-__all__ = [
-    "RBF",
-    "SHO",
-    "Cosine",
-    "Exponential",
-    "Matern32",
-    "Matern52",
-    "Periodic",
-    "RationalQuadratic",
-    "White",
-    "sho_covariance",
-]
+__all__ = ["RBF", "SHO", "Cosine", "Exponential", "Matern32", "Matern52", "Periodic", "RationalQuadratic",
+           "White", "sho_covariance"]  # fmt: skip
 
 
 @dataclass(frozen=True)

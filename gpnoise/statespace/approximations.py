@@ -31,31 +31,11 @@ from gpnoise.statespace.linalg import ZERO, mm, mmt, place2, place3
 from gpnoise.statespace.oscillators import expm1_neg, rotate_into
 from gpnoise.statespace.series import discretise_series
 
-__all__ = [
-    "DEFAULT_TOL",
-    "ERROR_LAGS",
-    "MAX_HARMONICS",
-    "MAX_NODES",
-    "RBF_ORDERS",
-    "approximate_periodic",
-    "approximate_rational_quadratic",
-    "approximate_rbf",
-    "balanced_form",
-    "check_tol",
-    "form_error",
-    "measured",
-    "periodic_form",
-    "periodic_gamma_max",
-    "periodic_harmonics",
-    "periodic_model",
-    "periodic_weights",
-    "rbf_form",
-    "rbf_order",
-    "rbf_unit_error",
-    "rbf_unit_form",
-    "rq_mixture",
-    "unit_scaled_model",
-]
+__all__ = ["DEFAULT_TOL", "ERROR_LAGS", "MAX_HARMONICS", "MAX_NODES", "RBF_ORDERS",
+           "approximate_periodic", "approximate_rational_quadratic", "approximate_rbf", "balanced_form",
+           "check_tol", "form_error", "measured", "periodic_form", "periodic_gamma_max",
+           "periodic_harmonics", "periodic_model", "periodic_weights", "rbf_form", "rbf_order",
+           "rbf_unit_error", "rbf_unit_form", "rq_mixture", "unit_scaled_model"]  # fmt: skip
 
 
 def _pade_exp_neg(m: int, n: int) -> tuple[np.ndarray, np.ndarray]:

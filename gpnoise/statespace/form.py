@@ -16,17 +16,8 @@ from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpo
 from gpnoise.statespace.oscillators import discretise_sho, rotate_into
 from gpnoise.statespace.series import discretise_series
 
-__all__ = [
-    "Approximation",
-    "Block",
-    "StateSpaceForm",
-    "block_diagonal",
-    "combined_approximation",
-    "discretise",
-    "general_form",
-    "kronecker",
-    "matern_form",
-]
+__all__ = ["Approximation", "Block", "StateSpaceForm", "block_diagonal", "combined_approximation",
+           "discretise", "general_form", "kronecker", "matern_form"]  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -12,18 +12,8 @@ from numba import njit
 from gpnoise._compiled import compiled_version
 from gpnoise.statespace.linalg import mm, mm_add, mmt_add
 
-__all__ = [
-    "MATERN_SCALE",
-    "NILPOTENT",
-    "SATURATED_DECAY",
-    "SERIES_TERMS",
-    "discretise_nilpotent",
-    "gamma_moments",
-    "matern_params",
-    "matern_unit",
-    "nilpotent_any",
-    "nilpotent_parts",
-]
+__all__ = ["MATERN_SCALE", "NILPOTENT", "SATURATED_DECAY", "SERIES_TERMS", "discretise_nilpotent",
+           "gamma_moments", "matern_params", "matern_unit", "nilpotent_any", "nilpotent_parts"]  # fmt: skip
 
 
 #: Matern order index -> sqrt(2 nu): 0 = nu 1/2 (exponential), 1 = nu 3/2, 2 = nu 5/2.

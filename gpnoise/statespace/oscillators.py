@@ -10,15 +10,8 @@ from numba import njit
 from gpnoise.statespace.linalg import ZERO
 from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
 
-__all__ = [
-    "SHO_SERIES_TERMS",
-    "discretise_sho",
-    "expm1_neg",
-    "matern_cosine",
-    "rotate_into",
-    "sho_params",
-    "sho_unit_step",
-]
+__all__ = ["SHO_SERIES_TERMS", "discretise_sho", "expm1_neg", "matern_cosine", "rotate_into",
+           "sho_params", "sho_unit_step"]  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -23,15 +23,8 @@ from gpnoise.apps.cli.config import (
 )
 from gpnoise.errors import InputError
 
-__all__ = [
-    "compare_command",
-    "demo_command",
-    "filter_command",
-    "fit_command",
-    "fit_many_command",
-    "noise_command",
-    "notebooks_command",
-]
+__all__ = ["compare_command", "demo_command", "filter_command", "fit_command", "fit_many_command",
+           "noise_command", "notebooks_command"]  # fmt: skip
 
 
 def demo_command(args: argparse.Namespace) -> int:

@@ -8,18 +8,8 @@ from pathlib import Path
 
 from gpnoise.errors import InputError
 
-__all__ = [
-    "FILTER_KEYS",
-    "FILTER_METHODS",
-    "SECTIONS",
-    "SYSTEM_KEYS",
-    "check_keys",
-    "filter_system",
-    "load_config",
-    "noise_kernel",
-    "number_setting",
-    "parse_float",
-]
+__all__ = ["FILTER_KEYS", "FILTER_METHODS", "SECTIONS", "SYSTEM_KEYS", "check_keys", "filter_system",
+           "load_config", "noise_kernel", "number_setting", "parse_float"]  # fmt: skip
 
 
 #: What each section of a filter configuration accepts (model-specific keys in SYSTEM_KEYS).
