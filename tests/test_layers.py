@@ -7,6 +7,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "gpnoise"
@@ -138,3 +139,34 @@ def test_every_public_module_declares_all(module):
     ]
     defined |= set(ast.literal_eval(lazy[0])) if lazy else set()  # the names the package loads on first use
     assert sorted(set(names) - defined) == [], f"{module}.__all__ names what it does not define"
+
+
+ENTRIES = {
+    "fit_ml2": lambda gp, v, t, name: gp.fit_ml2(v, t, name),
+    "fit_map": lambda gp, v, t, name: gp.fit_map(v, t, name),
+    "fit_laplace": lambda gp, v, t, name: gp.fit_laplace(v, t, name, draws=20, chains=1, random_seed=0),
+    "fit_posterior": lambda gp, v, t, name: gp.fit_posterior(v, t, name, draws=20, tune=20, chains=1, random_seed=0),
+    "compare": lambda gp, v, t, name: gp.compare(v, t, [name, "white"]),
+}
+
+
+@pytest.mark.short_chains
+@pytest.mark.parametrize("entry", sorted(ENTRIES))
+@pytest.mark.parametrize("name", ["matern32+white", "scaled:sho+white", "icm:exponential+white"])
+def test_a_family_name_is_parsed_once_at_the_entry_point(monkeypatch, entry, name):
+    """A kernel name is parsed where it enters (once per name), and a Family object is passed down from there: the
+    string branch of :func:`gpnoise.families.registry.family` (which checks the prefixes first) runs once for the
+    name itself and once for the base a scaled: or icm: family is built from (compare: once per name it ranks)."""
+    import gpnoise
+    from gpnoise.families import registry
+
+    parsed = []
+    check = registry._check_prefixes
+    monkeypatch.setattr(
+        registry, "_check_prefixes", lambda original, text: parsed.append(text) or check(original, text)
+    )
+    t = np.arange(80) * 0.25
+    v = gpnoise.simulate.noise(gpnoise.kernels.Matern32(1.0, 1.0) + gpnoise.kernels.White(0.1), t, axes=2, rng=0)
+    ENTRIES[entry](gpnoise, v, t, name)
+    parts = {"scaled:sho+white": [name, "sho+white"], "icm:exponential+white": [name, "exponential+white"]}
+    assert parsed == parts.get(name, [name]) + (["white"] if entry == "compare" else [])
