@@ -25,18 +25,12 @@ import scipy.special
 
 from gpnoise._arrays import as_float_array, read_only
 from gpnoise.errors import InputError
+from gpnoise.families.coregional import icm_model
 from gpnoise.families.motion import MOTIONS
 from gpnoise.families.registry import Family, family
 from gpnoise.filters.api import check_finite, check_window
 from gpnoise.filters.kalman import Moments, kalman
-from gpnoise.filters.model import (
-    NoiseBlock,
-    assemble,
-    coregional_block,
-    family_noise,
-    method_block,
-    step_classes,
-)
+from gpnoise.filters.model import NoiseBlock, arrays_block, assemble, family_noise, method_block, step_classes
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.fit.likelihood import measurement_system
@@ -365,8 +359,9 @@ def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, 
         return paper_batch(system, z, times, lambda lags, axis: fam.covariance(chunk, lags, axis), window, size, sign)
     classes = step_classes(system, times)
     if fam.coregional:  # one joint block over the axes per draw
-        joint = [coregional_block(fam.kernels({name: float(values[s]) for name, values in chunk.items()}), classes)
-                 for s in range(size)]  # fmt: skip
+        gaps = np.ascontiguousarray(classes.gaps, dtype=float)
+        joint = [arrays_block(icm_model(fam.codes, fam.nugget, np.array([chunk[name][s] for name in fam.noise_names]),
+                                        m, gaps, False)) for s in range(size)]  # fmt: skip
         block = NoiseBlock(*(np.concatenate([getattr(b, name) for b in joint]) for name in NoiseBlock._fields[:3]),
                            joint[0].observation, np.concatenate([b.white_variance for b in joint]))  # fmt: skip
         moments = kalman(assemble(system, classes, [block], scale), z[None], keep=system.state_dim, parallel=True)
@@ -378,16 +373,21 @@ def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, 
     lags = regular_spacing(times) * np.arange(min(window - 1, times.size - 1) + 1) if method == "ar" else np.zeros(1)
     for axis in range(m if fam.scaled else 1):
         params = fam.axis_params(chunk, axis)
-        variance = unscaled.covariance(params, np.zeros(1))[:, 0]
-        white = params["white_variance"] if fam.nugget else np.zeros(size)
 
-        def colored(lags, params=params):  # the autocovariance without the white part at lag 0
-            autocov = unscaled.covariance(params, lags)
-            autocov[:, 0] -= params["white_variance"] if fam.nugget else 0.0
-            return autocov
+        def parts(params=params):
+            white = params["white_variance"] if fam.nugget else np.zeros(size)
+            if fam.base is None:
+                return unscaled.covariance(params, np.zeros(1))[:, 0], white, None
 
-        blocks.append(method_block(method, classes, lags, variance, white, colored if fam.base is not None else None,
-                                   lambda params=params: family_noise(unscaled, params, classes)))  # fmt: skip
+            def colored(lags):  # the autocovariance without the white part at lag 0
+                autocov = unscaled.covariance(params, lags)
+                autocov[:, 0] -= white
+                return autocov
+
+            return unscaled.covariance(params, np.zeros(1))[:, 0], white, colored
+
+        blocks.append(method_block(method, classes, lags, lambda params=params: family_noise(unscaled, params, classes),
+                                   parts))  # fmt: skip
     blocks = blocks if fam.scaled else blocks * m
     moments = kalman(assemble(system, classes, blocks, scale), z[None], keep=system.state_dim, parallel=True)
     if np.any(moments.failed):

@@ -174,6 +174,29 @@ def test_filter_draws_of_the_coregionalised_family_equal_filters_with_their_core
             gpnoise.filter_draws(system, z, times, "icm:matern32+white", draws, method=method, **extra)
 
 
+@pytest.mark.parametrize("name", ["icm:exponential+white", "icm:matern32+white", "icm:sho+white",
+                                  "lmc:exponential+sho+white", "lmc:matern32+exponential+white"])  # fmt: skip
+def test_a_coregional_kernel_and_its_family_share_one_assembly(name):
+    """gpnoise.filter's Coregional/LMC block and the fitting family's compiled model are the same arrays: the
+    one assembly, fed by the kernel's form on one side and the family's builder on the other (bitwise for the
+    Matern bases; the SHO's form and builder parameterise its variance differently, to rounding)."""
+    from gpnoise.families.coregional import icm_model
+    from gpnoise.filters.model import arrays_block, coregional_block, series_classes
+
+    rng = np.random.default_rng(7)
+    fam = family(name, dims=3)
+    params = {n: float(rng.uniform(0.5, 2.0)) for n in fam.noise_names}
+    classes = series_classes(np.cumsum(rng.uniform(0.05, 0.15, 40)))
+    from_kernel = coregional_block(fam.kernels(params), classes)
+    values = np.array([params[n] for n in fam.noise_names])
+    from_family = arrays_block(icm_model(fam.codes, fam.nugget, values, 3, classes.gaps, False))
+    for field, a, b in zip(from_kernel._fields, from_kernel, from_family, strict=True):
+        if "sho" in name:
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15 * np.abs(b).max(), err_msg=field)
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=field)
+
+
 def test_ml2_recovers_the_cross_axis_correlation_and_beats_the_scaled_model():
     times = np.cumsum(np.random.default_rng(8).uniform(0.02, 0.05, 800))
     noise = Coregional(Exponential(1.0, 0.4), B3, [1e-5, 1e-5, 1e-5])

@@ -1,6 +1,6 @@
 """The package's architecture, held by reading its imports: layers import downward only, no import cycle, the
 applications on top (the library never imports them), ``__all__`` in every public module, and no module
-importing another's private name. The layers are the README's layout section."""
+importing another's private name. The layers are docs/architecture.md's."""
 
 from __future__ import annotations
 

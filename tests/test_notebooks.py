@@ -60,6 +60,7 @@ def test_prose_states_no_measured_number(path):
 
 def test_nothing_cites_a_file_outside_the_repository():
     texts = [p.read_text() for p in NOTEBOOKS] + [(ROOT / "README.md").read_text()]
+    texts += [p.read_text() for p in (ROOT / "docs").rglob("*.md")]
     texts += [p.read_text() for p in (ROOT / "gpnoise").rglob("*.py")]
     for text in texts:
         assert "MATH.md" not in text and "../shared" not in text and "ENGINE.md" not in text

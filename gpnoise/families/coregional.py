@@ -8,7 +8,7 @@ from numba import njit
 from gpnoise.families.builders import ZEROED, NoiseArrays, code_shape, family_model, gap_arrays
 from gpnoise.statespace.linalg import place2, place3
 
-__all__ = ["coregionalisation", "cpc_cholesky", "icm_model"]
+__all__ = ["coregional_arrays", "coregionalisation", "cpc_cholesky", "icm_model"]
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -92,7 +92,8 @@ def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray,
         shape = np.ones(base)
         shape[1:] = params[start + m + pairs : start + count]
         unit = family_model(code, False, shape, gaps, with_grad)
-        _coregionalise_into(tuple(unit), params[start : start + count], m, gaps, bool(with_grad), out, state, start)
+        b, db = coregionalisation(params[start : start + count], m)
+        _coregionalise_into(tuple(unit), b, db, m, gaps, bool(with_grad), out, state, start)
         start, state = start + count, state + m * code_shape(code)[0]
     out = NoiseArrays(*out)
     if nugget:
@@ -100,6 +101,32 @@ def icm_model(codes, nugget: bool, params: np.ndarray, m: int, gaps: np.ndarray,
             out.measurement_cov[0, a, a] = params[start + a]
             out.d_measurement_cov[0, start + a, a, a] = 1.0
     return out
+
+
+def coregional_arrays(units, mixing, white: np.ndarray, gaps: np.ndarray) -> NoiseArrays:
+    """The joint model of m axes from discretised latent kernels, without sensitivities: the one assembly of
+    :func:`icm_model`, for kernel objects (:class:`gpnoise.kernels.Coregional`, :class:`~gpnoise.kernels.LMC`).
+
+    units[q] = (A_q (U, d, d), Q_q (U, d, d), P_q (d, d), h_q (d,)) latent q's discrete form on ``gaps`` (U,);
+    mixing[q] = B_q (m, m); white (m, m) the measurement covariance. States stacked per latent as
+    :func:`icm_model`'s: A = I (x) A_q, Q = B_q (x) Q_q, P_inf = B_q (x) P_q, H = I (x) h_q.
+    """
+    m = white.shape[0]
+    size = m * sum(unit[2].shape[0] for unit in units)
+    out = _coregional_arrays(0, size, m, gaps.shape[0], False)
+    no_grad = np.zeros((0, m, m))
+    state = 0
+    for (trans, proc, prior, obs), b in zip(units, mixing, strict=True):
+        d = prior.shape[0]
+        empty = np.zeros((1, 0, gaps.shape[0], d, d))
+        unit = (np.ascontiguousarray(trans, dtype=float)[None], np.ascontiguousarray(proc, dtype=float)[None],
+                np.ascontiguousarray(obs, dtype=float).reshape(1, 1, d), np.zeros((1, 1, 1)),
+                np.ascontiguousarray(prior, dtype=float)[None], empty, empty.copy(), np.zeros((1, 0, 1, 1)),
+                np.zeros((1, 0, d, d)), np.zeros(0, dtype=np.bool_))  # fmt: skip
+        _coregionalise_into(unit, np.ascontiguousarray(b, dtype=float), no_grad, m, gaps, False, out, state, 0)
+        state += m * d
+    out[3][0] = white
+    return NoiseArrays(*out)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -117,15 +144,15 @@ def _coregional_arrays(num, size, m, unique, with_grad):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _coregionalise_into(unit, params, m, gaps, with_grad, out, state, first):
-    """Write m coregionalised copies of a unit-variance base model (the tuple of :func:`family_model`) into
-    the model ``out`` (:func:`_coregional_arrays`): states [state, state + m d), parameters from ``first``
-    on, ``params`` their values (variance_0..m-1, cpc_odds, the base's shape parameters)."""
+def _coregionalise_into(unit, b, db, m, gaps, with_grad, out, state, first):
+    """Write m coregionalised copies of a base model (the tuple of :func:`family_model`) into the model ``out``
+    (:func:`_coregional_arrays`): states [state, state + m d), B = ``b`` (m, m) and its derivatives ``db``
+    (G, m, m) in the parameters from ``first`` on (G = 0: none), the base's shape parameters after them."""
     trans1, proc1, h1, _, p1, dtrans1, dproc1, _, dp1, varies1 = unit
     trans, proc, h, _, p0, dtrans, dproc, _, dp0, varies = out
-    pairs = m * (m - 1) // 2
     d = p1.shape[1]
     base = varies1.shape[0]
+    mixing = db.shape[0]
     for u in range(gaps.shape[0]):
         if gaps[u] == 0.0:  # a zero gap (the sub-steps of :func:`icm_pointwise`): nothing moves
             for i in range(d):
@@ -136,14 +163,13 @@ def _coregionalise_into(unit, params, m, gaps, with_grad, out, state, first):
                         for g in range(base):
                             dtrans1[0, g, u, i, j] = 0.0
                             dproc1[0, g, u, i, j] = 0.0
-    b, db = coregionalisation(params, m)
-    shape0 = first + m + pairs  # the first shape parameter's slot
+    shape0 = first + mixing  # the first shape parameter's slot
     for a in range(m):
         for c in range(m):
             row, col = state + a * d, state + c * d
             place3(proc[0], proc1[0], row, col, b[a, c])
             place2(p0[0], p1[0], row, col, b[a, c])
-            for g in range(m + pairs):
+            for g in range(mixing):
                 place2(dp0[0, first + g], p1[0], row, col, db[g, a, c])
                 if with_grad:
                     place3(dproc[0, first + g], proc1[0], row, col, db[g, a, c])

@@ -79,12 +79,13 @@ def noise_blocks(
     lags = regular_spacing(times) * np.arange(min(window - 1, times.size - 1) + 1) if method == "ar" else np.zeros(1)
     blocks = []
     for kernel in kernels:
-        exact = method == "augmented"  # a Coregional or LMC kernel (one joint block) has only its exact block
-        white, colored = kernel.split_white() if not exact else (0.0, None)  # the white part white, the rest AR
-        variance = np.array([kernel.variance_at_zero if not exact else 0.0])
-        blocks.append(method_block(method, classes, lags, variance, np.array([white]),
-                                   (lambda lags, c=colored: c(lags)[None]) if colored else None,
-                                   lambda kernel=kernel: kernel_noise(kernel, classes)))  # fmt: skip
+
+        def parts(kernel=kernel):  # the white part white, the rest AR (a Coregional or LMC has only its exact block)
+            white, colored = kernel.split_white()
+            return (np.array([kernel.variance_at_zero]), np.array([white]),
+                    (lambda lags: colored(lags)[None]) if colored else None)  # fmt: skip
+
+        blocks.append(method_block(method, classes, lags, lambda kernel=kernel: kernel_noise(kernel, classes), parts))
     return blocks
 
 

@@ -21,13 +21,14 @@ import numpy as np
 
 from gpnoise._constants import DENSE_JITTER, EXACT_GRID_RTOL, GRID_ROUNDING
 from gpnoise.families.builders import NoiseArrays, family_model
+from gpnoise.families.coregional import coregional_arrays
 from gpnoise.families.registry import Family
 from gpnoise.filters.kalman import Model
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, is_regular
 
 __all__ = ["CLASS_SAMPLE", "SHARED_CLASS_FRACTION", "SHARED_CLASS_LIMIT", "NoiseBlock", "StepClasses",
-           "ar_noise", "assemble", "coregional_block", "family_noise", "kernel_noise", "method_block",
+           "ar_noise", "arrays_block", "assemble", "coregional_block", "family_noise", "kernel_noise", "method_block",
            "noise_model", "one_step_model", "series_classes", "step_classes", "white_noise"]  # fmt: skip
 
 #: Gaps sampled to decide whether sharing step classes pays; share when the distinct gaps number
@@ -124,8 +125,7 @@ def noise_model(block: NoiseBlock | NoiseArrays, gap: np.ndarray) -> Model:
     :class:`~gpnoise.families.builders.NoiseArrays` (its sensitivities dropped). ``gap`` (T,) the class of each
     step's gap, -1 at the first step."""
     if isinstance(block, NoiseArrays):
-        return Model(block.transition, block.process_cov, gap, block.measurement, block.measurement_cov,
-                     np.zeros((1, block.prior_cov.shape[-1])), block.prior_cov)  # fmt: skip
+        block = arrays_block(block)
     size = block.transition.shape[-1]
     axes = 1 if block.observation.ndim == 1 else block.observation.shape[0]
     return Model(block.transition, block.process_cov, gap, block.observation.reshape(1, axes, size),
@@ -133,37 +133,25 @@ def noise_model(block: NoiseBlock | NoiseArrays, gap: np.ndarray) -> Model:
 
 
 def coregional_block(noise, classes: StepClasses) -> NoiseBlock:
-    """The joint noise block of m correlated axes (:class:`gpnoise.kernels.Coregional`, S = 1): in the
-    state (L (x) I) s, A = I (x) A_1, Q = B (x) Q_1, P_inf = B (x) P_1, observation I (x) h (m, m d),
-    white_variance the measurement covariance (1, m, m) = B w + diag(white), w the kernel's white part.
-    An :class:`gpnoise.kernels.LMC` stacks its terms' blocks: A, Q, P_inf block diagonal, the
-    observations side by side (m, sum_q m d_q), the white covariances summed."""
-    if len(noise.terms) > 1:
-        parts = [coregional_block(term, classes) for term in noise.terms]
-        size = sum(part.observation.shape[1] for part in parts)
-        unique = classes.gaps.size
-        transition, process_cov = np.zeros((2, 1, unique, size, size))
-        initial = np.zeros((1, size, size))
-        start = 0
-        for part in parts:
-            block = slice(start, start + part.observation.shape[1])
-            transition[0, :, block, block] = part.transition[0]
-            process_cov[0, :, block, block] = part.process_cov[0]
-            initial[0, block, block] = part.initial_cov[0]
-            start = block.stop
-        observation = np.hstack([part.observation for part in parts])
-        white = sum(part.white_variance for part in parts)
-        return NoiseBlock(transition, process_cov, initial, observation, white)
-    noise = noise.terms[0]
-    form = noise.kernel.state_space()
-    a1, q1 = form.transition(classes.gaps)
-    eye = np.eye(noise.axes)
-    transition = np.stack([np.kron(eye, a) for a in a1])
-    process_cov = np.stack([np.kron(noise.B, q) for q in q1])
-    initial = np.kron(noise.B, form.stationary_cov)
-    observation = np.kron(eye, np.asarray(form.observation)[None, :])
-    white = form.white_variance * noise.B + np.diag(noise.white)
-    return NoiseBlock(transition[None], process_cov[None], initial[None], observation, white[None])
+    """The joint noise block of m correlated axes (:class:`gpnoise.kernels.Coregional` or
+    :class:`~gpnoise.kernels.LMC`, S = 1), assembled as the coregionalised families' models are
+    (:func:`gpnoise.families.coregional.coregional_arrays`): per term, A = I (x) A_1, Q = B (x) Q_1,
+    P_inf = B (x) P_1, observation I (x) h; the terms' states stacked, the white covariances B w + diag(white)
+    summed (w a term kernel's own white part)."""
+    units, mixing, white = [], [], 0.0
+    for term in noise.terms:
+        form = term.kernel.state_space()
+        units.append((*form.transition(classes.gaps), form.stationary_cov, form.observation))
+        mixing.append(term.B)
+        white = white + form.white_variance * term.B + np.diag(term.white)
+    return arrays_block(coregional_arrays(units, mixing, np.asarray(white, dtype=float), classes.gaps))
+
+
+def arrays_block(arrays: NoiseArrays) -> NoiseBlock:
+    """A compiled builder's :class:`~gpnoise.families.builders.NoiseArrays` (M = 1) as a :class:`NoiseBlock`
+    (S = 1): observation (m, N), white_variance the measurement covariance (1, m, m)."""
+    return NoiseBlock(arrays.transition, arrays.process_cov, arrays.prior_cov, arrays.measurement[0],
+                      arrays.measurement_cov)  # fmt: skip
 
 
 def white_noise(variance: np.ndarray, classes: StepClasses) -> NoiseBlock:
@@ -223,20 +211,20 @@ def method_block(
     method: str,
     classes: StepClasses,
     lags: np.ndarray,
-    variance: np.ndarray,
-    white: np.ndarray,
-    colored: Callable[[np.ndarray], np.ndarray] | None,
     exact: Callable[[], NoiseBlock],
+    parts: Callable[[], tuple[np.ndarray, np.ndarray, Callable[[np.ndarray], np.ndarray] | None]],
 ) -> NoiseBlock:
     """One axis's noise block for S draws as a core method runs it: the one mapping from a method to its block,
     for kernel objects (:func:`gpnoise.filters.api.filter`) and for posterior draws (``filter_draws``) alike.
 
-    'augmented': the exact state-space block, ``exact()``; 'kalman': white noise of the variance at lag 0,
-    ``variance`` (S,); 'ar': the white part ``white`` (S,) plus the AR(p) model (:func:`ar_noise`) of the colored
-    autocovariance ``colored(lags)`` (S, p + 1) on ``lags`` (p + 1,) from 0 (p = 0, or ``colored`` None for no
-    colored part: white noise of the variance at lag 0)."""
+    'augmented': the exact state-space block, ``exact()``. The others read ``parts()`` = (the variance at lag
+    0 (S,), the white part (S,), the colored autocovariance as a function of ``lags`` (p + 1,) from 0, giving
+    (S, p + 1), or None for no colored part): 'kalman' is white noise of the variance at lag 0; 'ar' the white
+    part plus the AR(p) model (:func:`ar_noise`) of the colored autocovariance (white noise of the variance when
+    p = 0 or nothing is colored). Each is evaluated only when the method needs it."""
     if method == "augmented":
         return exact()
+    variance, white, colored = parts()
     if method == "kalman" or colored is None or lags.size == 1:
         return white_noise(variance, classes)
     return ar_noise(colored(lags), white, classes)

@@ -15,7 +15,7 @@ exact gradient, the same unconstrained parameters (log for the default LogNormal
 
 The Laplace approximation is exact only for a Gaussian posterior: good on long series, where
 the likelihood dominates; on short ones the lengthscale's posterior is skewed and NUTS is
-the reference (the README's plug-in table shows both).
+the reference (the plug-in table of docs/guide/propagation.md shows both).
 """
 
 from __future__ import annotations
@@ -167,7 +167,7 @@ def fit_map(
     jacobian : False (default) for the mode of p(theta | v), as ``pymc.find_MAP``; True for the
         mode of the unconstrained (log) parameters, the centre of :func:`fit_laplace`. With
         LogNormal priors the first sits where their densities in theta peak, well below their
-        medians: on short series it pulls variances small (see the README's plug-in table).
+        medians: on short series it pulls variances small (see the plug-in table in docs/guide/propagation.md).
 
     Returns
     -------

@@ -332,7 +332,7 @@ def fit_ml2(
         through the noise, and params hold the noise's hyperparameters and the motion's intensity
         (``position_var``, ``accel_var`` or ``jerk_var``), maximising the filter's log p(z | theta)
         (exact gradient, the same Kalman core). Slow correlated noise and motion trade off along a
-        ridge; see the issue of identifiability in the README before trusting such a fit alone.
+        ridge; see docs/guide/calibrate.md on identifiability before trusting such a fit alone.
 
     Returns
     -------
