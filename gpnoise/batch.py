@@ -146,7 +146,7 @@ def _nuts_row(item: Item, kernel: str, settings: Mapping, seed: int) -> dict:
     from gpnoise.fit.posterior import fit_posterior
 
     logging.getLogger("pymc").setLevel(logging.WARNING)
-    fam = family(kernel, settings.get("system"))
+    fam = family(kernel, settings.get("system"), dims=item.v.shape[1])
     # One core per task: the parallelism is across tasks (and Dask's worker processes are daemons,
     # which may not start PyMC's chain processes).
     sampler = {key: value for key, value in settings.items() if key != "system"}
@@ -168,11 +168,17 @@ def _nuts_row(item: Item, kernel: str, settings: Mapping, seed: int) -> dict:
     }
 
 
-def columns_for(kernels: Sequence[str], system: str | None = None) -> list[str]:
-    """The table's columns: lead, every family's parameters (first appearance order), tail."""
+def columns_for(kernels: Sequence[str], system: str | None = None, dims: Sequence[int] = (1,)) -> list[str]:
+    """The table's columns: lead, every family's parameters over the items' numbers of axes ``dims`` (first
+    appearance order), tail."""
     params: list[str] = []
     for kernel in kernels:
-        params += [name for name in family(kernel, system).param_names if name not in params]
+        for count in dims:
+            try:
+                names = family(kernel, system, dims=count).param_names
+            except InputError:  # a family an item cannot take (icm: on one axis): that item's row says why
+                continue
+            params += [name for name in names if name not in params]
     return [*LEAD_COLUMNS, *params, *TAIL_COLUMNS]
 
 
@@ -201,12 +207,13 @@ def _client_for(client: object):
                      f"got {client!r}")  # fmt: skip
 
 
-def kernel_names(kernels: Sequence[str] | str, system: str | None = None) -> list[str]:
-    """The canonical family names of a fit-many list (or one comma-separated string); InputError for a bad one."""
+def kernel_names(kernels: Sequence[str] | str, system: str | None = None, axes: str | None = None) -> list[str]:
+    """The canonical family names of a fit-many list (or one comma-separated string), with ``axes="scaled"`` each
+    family's scaled model; InputError for a bad one. (A per-axis family's axes are each item's, known later.)"""
     names = [name.strip() for name in kernels.split(",")] if isinstance(kernels, str) else list(kernels)
     if not names or not all(names):
         raise InputError(f"kernels: expected comma-separated family names, got {kernels!r}")
-    return [family(name, system).name for name in names]
+    return [family(name, system, axes, dims=2).name for name in names]
 
 
 def read_results(path: str | os.PathLike) -> list[dict]:
@@ -258,6 +265,8 @@ def fit_many(
     chains: int = 4,
     progress: Callable[[int, int, dict], None] | None = None,
     system: str | None = None,
+    axes: str | None = None,
+    sampler: str = "pymc",
 ):
     """Fit every kernel family to every item, in parallel on a Dask cluster.
 
@@ -278,6 +287,9 @@ def fit_many(
     system : "random_walk", "constant_velocity" or "constant_acceleration": the items are measurements
         of that motion model and each fit is over the noise's and the motion's parameters together
         (see :func:`gpnoise.fit_ml2`); the parameter columns then include its intensity
+    axes : "shared" (default) or "scaled": every family's scaled model, a variance and white variance per axis
+        (the columns variance_0, ... over the items' axes)
+    sampler : "pymc" or "nutpie", the NUTS implementation (:func:`gpnoise.fit_posterior`)
 
     Returns
     -------
@@ -293,15 +305,17 @@ def fit_many(
 
     if method not in BATCH_METHODS:
         raise InputError(f"method: expected one of {', '.join(BATCH_METHODS)}, got {method!r}")
-    names = kernel_names(kernels, system)
+    names = kernel_names(kernels, system, axes)
+    if sampler not in ("pymc", "nutpie"):
+        raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
     for label, value in (("draws", draws), ("tune", tune), ("chains", chains)):
         if isinstance(value, bool) or not isinstance(value, int) or value < (0 if label == "tune" else 1):
             raise InputError(f"{label}: expected a positive integer, got {value!r}")
     loaded = load_items(items)
-    settings = {"draws": draws, "tune": tune, "chains": chains} if method == "nuts" else {}
+    settings = {"draws": draws, "tune": tune, "chains": chains, "sampler": sampler} if method == "nuts" else {}
     if system is not None:
         settings["system"] = system
-    columns = columns_for(names, system)
+    columns = columns_for(names, system, sorted({item.v.shape[1] for item in loaded if not item.error}) or [1])
     previous = read_results(output) if output is not None else []
     finished = {(row["item"], row["kernel"], row.get("system", ""), row.get("method", method)): row
                 for row in previous if not row["error"]}  # fmt: skip

@@ -24,33 +24,71 @@ def _result(result: object) -> FilterResult | SmootherResult:
     return result
 
 
-def _errors(result: FilterResult, truth: np.ndarray) -> np.ndarray:
+def _moments(result: FilterResult, truth: np.ndarray, H: object = None) -> tuple[np.ndarray, np.ndarray]:
+    """The errors (T, k) and covariances (T, k, k) of the quantity the truth is of: the state (k = n), or H x."""
     result = _result(result)
     truth = as_float_array("truth", truth)
     if truth.ndim == 1:
         truth = truth[:, None]
-    if truth.shape != result.mean.shape:
-        raise InputError(f"truth: expected shape {result.mean.shape} (the filter's mean), got {truth.shape}")
-    return result.mean - truth
+    mean, cov = result.mean, result.cov
+    if H is not None:
+        H = as_float_array("H", H)
+        if H.ndim != 2 or H.shape[1] != mean.shape[1]:
+            raise InputError(f"H: expected shape (k, {mean.shape[1]}) (the state's size), got {H.shape}")
+        mean, cov = mean @ H.T, H @ cov @ H.T
+    if truth.shape != mean.shape:
+        what = "the filter's mean" if H is None else "H times the filter's mean"
+        raise InputError(f"truth: expected shape {mean.shape} ({what}), got {truth.shape}")
+    return mean - truth, cov
 
 
-def rmse(result: FilterResult, truth: np.ndarray) -> np.ndarray:
-    """Root-mean-square error per state coordinate over time, shape (n,)."""
-    return np.sqrt(np.mean(_errors(result, truth) ** 2, axis=0))
+def rmse(result: FilterResult, truth: np.ndarray, H: object = None) -> np.ndarray:
+    """Root mean squared error per component over time, shape (n,) (or (k,) with ``H``)."""
+    return np.sqrt(np.mean(_moments(result, truth, H)[0] ** 2, axis=0))
 
 
-def nees(result: FilterResult, truth: np.ndarray) -> np.ndarray:
-    """e_t^T P_t^{-1} e_t per step, shape (T,); chi^2(n) distributed when calibrated."""
-    errors = _errors(result, truth)
-    solved = np.linalg.solve(result.cov, errors[..., None])[..., 0]
+def nees(result: FilterResult, truth: np.ndarray, H: object = None) -> np.ndarray:
+    """The normalised estimation error squared e_t^T P_t^{-1} e_t per step, shape (T,).
+
+    Parameters
+    ----------
+    result : FilterResult or SmootherResult
+        The estimate: its ``mean`` (T, n) and ``cov`` (T, n, n).
+    truth : array_like
+        (T, n) the true states, or (T, k) the true values of H x_t when ``H`` is given.
+    H : array_like, optional
+        (k, n): the truth is of H x (positions only, say), whose error covariance is H P_t H^T.
+
+    Returns
+    -------
+    numpy.ndarray
+        (T,), chi^2(n) (chi^2(k) with ``H``) distributed at each step when the filter is calibrated.
+
+    Examples
+    --------
+    >>> import numpy as np, gpnoise
+    >>> t = np.arange(50.0)
+    >>> system = gpnoise.constant_velocity(accel_var=0.01)
+    >>> run = gpnoise.simulate.trajectory(system, t, gpnoise.kernels.White(0.1), rng=0)
+    >>> result = gpnoise.filter(system, run.z, t, noise=gpnoise.kernels.White(0.1))
+    >>> gpnoise.diagnostics.nees(result, run.states).shape
+    (50,)
+    >>> positions = gpnoise.diagnostics.nees(result, run.states[:, :1], H=[[1.0, 0.0]])  # the position alone
+    >>> bool(positions.mean() < 2.0)  # chi^2(1): mean 1
+    True
+    """
+    errors, cov = _moments(result, truth, H)
+    solved = np.linalg.solve(cov, errors[..., None])[..., 0]
     return np.sum(errors * solved, axis=-1)
 
 
-def coverage(result: FilterResult, truth: np.ndarray, level: float = 0.95) -> np.ndarray:
-    """Fraction of steps whose truth lies in the central ``level`` marginal interval, shape (n,)."""
+def coverage(result: FilterResult, truth: np.ndarray, level: float = 0.95, H: object = None) -> np.ndarray:
+    """Fraction of steps whose truth lies in the central ``level`` marginal interval, shape (n,) (or (k,) with
+    ``H``, the truth then of H x)."""
     level = check_number("level", level, 0.0, 1.0)
-    half_width = scipy.stats.norm.ppf(0.5 + level / 2.0) * _result(result).std
-    return np.mean(np.abs(_errors(result, truth)) <= half_width, axis=0)
+    errors, cov = _moments(result, truth, H)
+    half_width = scipy.stats.norm.ppf(0.5 + level / 2.0) * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
+    return np.mean(np.abs(errors) <= half_width, axis=0)
 
 
 def monte_carlo_mean(values: object, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:

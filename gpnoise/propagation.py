@@ -275,8 +275,9 @@ def filter_draws(
 
     Parameters
     ----------
-    system : LinearGaussian or ContinuousLinear; or, for draws of a measurement fit (``fit_posterior(z, t,
-        kernel, system="constant_velocity")``), the motion's name or None (read from the DataTree): each
+    system : LinearGaussian, ContinuousLinear, str or None
+        The system; or, for draws of a measurement fit (``fit_posterior(z, t, kernel, system="constant_velocity")``),
+        the motion's name or None (read from the DataTree): each
         draw's motion intensity (``accel_var`` ...) then scales that fit's own motion model
         (:func:`gpnoise.fit.likelihood.measurement_system`), so the noise and the process
         parameters are propagated together and each draw's ``log_likelihood`` is the fit's

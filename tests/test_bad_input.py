@@ -230,8 +230,8 @@ def test_cli_cases_are_one_line_exit_2(tmp_path, capsys, series):
 @pytest.mark.parametrize("draws", [1, 2])
 def test_nuts_runs_too_short_for_any_diagnostic_answer_with_warnings_not_tracebacks(series, capsys, draws):
     good, _, _ = series
-    code, out, err = _cli(["fit", good, "--method", "nuts", "--draws", draws, "--tune", draws, "--chains", draws,
-                           "--json", "--seed", "1"], capsys)  # fmt: skip
+    code, out, err = _cli(["fit", good, "--kernel", "matern32", "--method", "nuts", "--sampler", "pymc", "--draws",
+                           draws, "--tune", draws, "--chains", draws, "--json", "--seed", "1"], capsys)  # fmt: skip
     assert code == 0, err
     payload = json.loads(out)
     assert payload["diagnostics"]["r_hat"] == {"variance": None, "lengthscale": None}
@@ -246,7 +246,7 @@ def test_nuts_runs_too_short_for_any_diagnostic_answer_with_warnings_not_traceba
 
 def test_character_devices_and_fifos_are_written_in_place_never_replaced(series, tmp_path, capsys):
     good, t, _ = series
-    white = ["--kernel", "white", "--param", "variance=1"]
+    white = ["--kernel", "white", "--param", "variance=1", "--accel-var", "1"]
     code, _, err = _cli(["filter", good, *white, "-o", os.devnull], capsys)
     assert code == 0, err
     assert stat.S_ISCHR(os.stat(os.devnull).st_mode)
@@ -270,7 +270,8 @@ def test_a_symlinked_output_is_written_through_to_its_target(series, tmp_path, c
     dangling = tmp_path / "dangling.csv"
     dangling.symlink_to(tmp_path / "created.csv")
     for output in (link, dangling):
-        code, _, err = _cli(["filter", good, "--kernel", "white", "--param", "variance=1", "-o", output], capsys)
+        code, _, err = _cli(["filter", good, "--kernel", "white", "--param", "variance=1", "--accel-var", "1", "-o",
+                             output], capsys)  # fmt: skip
         assert code == 0, err
         assert output.is_symlink()
     assert read_noise_csv(target).t.size == t.size and read_noise_csv(tmp_path / "created.csv").t.size == t.size
@@ -420,7 +421,7 @@ NESTED = st.recursive(
 
 @settings(max_examples=examples(60), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(section=st.sampled_from(["system", "noise", "filter"]),
-       key=st.sampled_from(["model", "accel_var", "position_var", "process_var", "kernel", "variance", "method",
+       key=st.sampled_from(["model", "accel_var", "position_var", "prior_var", "kernel", "variance", "method",
                             "window", "F", "H", "Q", "x0", "P0"]),
        value=NESTED)  # fmt: skip
 def test_nested_config_values_give_an_answer_or_one_line(tmp_path_factory, capsys, section, key, value):
@@ -428,7 +429,7 @@ def test_nested_config_values_give_an_answer_or_one_line(tmp_path_factory, capsy
     t = 0.1 * np.arange(30)
     path = folder / "z.csv"
     write_noise_csv(path, t, np.sin(t)[:, None], ("x",))
-    config = {"noise": {"kernel": "white", "variance": 1.0}}
+    config = {"system": {"accel_var": 1.0}, "noise": {"kernel": "white", "variance": 1.0}}
     config.setdefault(section, {})[key] = value
     (folder / "m.json").write_text(json.dumps(config))
     out = folder / "out.csv"

@@ -167,3 +167,16 @@ def test_cli_fit_many_writes_the_table_and_exits_nonzero_on_error_rows(tmp_path,
     assert "strictly increasing" in rows[str(tmp_path / "b.csv")]["error"]
     assert main(["fit-many", str(tmp_path / "none-*.csv"), "-o", str(output)]) == 2
     assert "matches no file" in capsys.readouterr().err
+
+
+def test_cli_fit_many_axes_scaled_fits_each_family_s_scaled_model(tmp_path, capsys):
+    _, t, v = _series(1, 200, seed=3)[0]
+    write_noise_csv(tmp_path / "a.csv", t, v, axes=("x", "y"))
+    output = tmp_path / "out.csv"
+    assert main(["fit-many", str(tmp_path / "a.csv"), "--kernels", "matern32+white", "--axes", "scaled",
+                 "--scheduler", "serial", "-o", str(output)]) == 0  # fmt: skip
+    (row,) = read_results(output)
+    assert row["kernel"] == "scaled:matern32+white" and row["error"] == ""
+    fit = fit_ml2(v, t, "scaled:matern32+white")
+    assert float(row["log_likelihood"]) == fit.log_likelihood
+    assert {name: float(row[name]) for name in fit.params} == dict(fit.params)  # variance_0, variance_1, ...

@@ -258,7 +258,7 @@ def test_filter_command_matches_the_library(tmp_path):
     t, z, system, kernel = _measurement_csv(tmp_path)
     config = tmp_path / "model.toml"
     config.write_text(
-        '[system]\nmodel = "constant_velocity"\naccel_var = 0.5\nposition_var = 1.0\nvelocity_var = 1.0\n'
+        '[system]\nmodel = "constant_velocity"\naccel_var = 0.5\nprior_var = 1.0\n'
         '[noise]\nkernel = "matern32+white"\nvariance = 0.01\nlengthscale = 0.5\nwhite_variance = 1e-4\n'
         '[filter]\nmethod = "augmented"\n'
     )
@@ -312,7 +312,7 @@ def test_filter_command_matches_the_library(tmp_path):
 )
 def test_filter_command_errors_are_one_line(tmp_path, extra, config_text, message):
     _measurement_csv(tmp_path)
-    args = ["filter", str(tmp_path / "z.csv"), "-o", str(tmp_path / "o.csv"), *extra]
+    args = ["filter", str(tmp_path / "z.csv"), "-o", str(tmp_path / "o.csv"), "--accel-var", "0.5", *extra]
     if config_text is not None:
         (tmp_path / "c.toml").write_text(config_text)
         args += ["--config", str(tmp_path / "c.toml")]
@@ -327,7 +327,7 @@ def test_a_long_filter_run_shows_progress_and_writes_the_same_rows(tmp_path, mon
 
     _measurement_csv(tmp_path)
     args = ["filter", str(tmp_path / "z.csv"), "--kernel", "matern32+white", "--param", "variance=0.01"]
-    args += ["--param", "lengthscale=0.5", "--param", "white_variance=1e-4"]
+    args += ["--accel-var", "0.5", "--param", "lengthscale=0.5", "--param", "white_variance=1e-4"]
     assert main([*args, "-o", str(tmp_path / "whole.csv")]) == 0
     assert "steps (" not in capsys.readouterr().err  # one piece: nothing to report
     monkeypatch.setattr(api, "CHUNK_STEPS", 50)
@@ -358,7 +358,7 @@ def test_the_filter_command_takes_scaled_and_coregionalised_noise(tmp_path, monk
     from gpnoise.filters import api
 
     t, z, _, _ = _measurement_csv(tmp_path)
-    args = ["filter", str(tmp_path / "z.csv"), "--kernel", kernel, "--model", "random_walk"]
+    args = ["filter", str(tmp_path / "z.csv"), "--kernel", kernel, "--model", "random_walk", "--position-var", "0"]
     args += [item for name, value in params.items() for item in ("--param", f"{name}={value}")]
     assert main([*args, "-o", str(tmp_path / "whole.csv")]) == 0
     said = capsys.readouterr().err
@@ -379,3 +379,211 @@ def test_every_subcommand_help_has_an_example(command):
     done = run_cli(command, "--help")
     assert done.returncode == 0
     assert f"gpnoise {command} " in done.stdout.split("example")[-1]
+
+
+def test_version_is_the_package_version():
+    import gpnoise
+
+    done = run_cli("--version")
+    assert done.returncode == 0 and done.stdout.strip() == f"gpnoise {gpnoise.__version__}"
+
+
+def _fit_json(capsys, *args: str) -> dict:
+    import json
+
+    capsys.readouterr()
+    assert main(["fit", *args, "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def _table(path):
+    import numpy as np
+
+    return np.loadtxt(path, delimiter=",", skiprows=1)
+
+
+def _cv_start(z, accel_var: float):
+    """The filter command's constant-velocity system, built with the library: the state starts at the first
+    observed values with variance 1 (prior_var)."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    import gpnoise
+
+    x0 = np.array([z[0, 0], 0.0, z[0, 1], 0.0])
+    return replace(gpnoise.constant_velocity(None, accel_var, dims=2, prior_var=1.0), x0=x0)
+
+
+def test_fit_json_then_filter_noise_is_the_library_filter_with_the_fitted_kernel(tmp_path, capsys):
+    import numpy as np
+
+    import gpnoise
+    from gpnoise.data import write_noise_csv
+
+    t, z, _, kernel = _measurement_csv(tmp_path)
+    write_noise_csv(tmp_path / "noise.csv", t, gpnoise.simulate.noise(kernel, t, 2, rng=5), ("x", "y"))
+    payload = _fit_json(capsys, str(tmp_path / "noise.csv"))  # the default family, matern32+white
+    (tmp_path / "fit.json").write_text(__import__("json").dumps(payload))
+    fit = gpnoise.fit_ml2(gpnoise.data.read_noise_csv(tmp_path / "noise.csv").v, t, "matern32+white")
+    assert payload["kernel"] == "matern32+white" and payload["params"] == dict(fit.params)
+    out = tmp_path / "est.csv"
+    assert main(["filter", str(tmp_path / "z.csv"), "--noise", str(tmp_path / "fit.json"), "--accel-var", "0.5",
+                 "-o", str(out)]) == 0  # fmt: skip
+    expected = gpnoise.filter(_cv_start(z, 0.5), z, t, noise=fit.kernel)
+    assert f"log-likelihood {expected.log_likelihood:.3f}" in capsys.readouterr().err
+    table = _table(out)
+    np.testing.assert_allclose(table[:, 1:5], expected.mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(table[:, 5], expected.cov[:, 0, 0], rtol=1e-9)
+
+
+def test_a_posterior_netcdf_is_propagated_by_filter_noise_as_filter_draws_does(tmp_path, capsys):
+    import numpy as np
+    import xarray as xr
+
+    import gpnoise
+    from gpnoise.data import write_noise_csv
+    from gpnoise.families import family
+
+    t, z, _, kernel = _measurement_csv(tmp_path)
+    write_noise_csv(tmp_path / "noise.csv", t, gpnoise.simulate.noise(kernel, t, 2, rng=5), ("x", "y"))
+    post = tmp_path / "post.nc"
+    _fit_json(capsys, str(tmp_path / "noise.csv"), "--method", "laplace", "--chains", "2", "--draws", "60",
+              "--seed", "1", "--out", str(post))  # fmt: skip
+    tree = xr.open_datatree(post).load()
+    system = _cv_start(z, 0.5)
+    base = ["filter", str(tmp_path / "z.csv"), "--noise", str(post), "--accel-var", "0.5", "-o"]
+    # --draws N: that many of the posterior's draws (seed 0), written as their mixture
+    assert main([*base, str(tmp_path / "draws.csv"), "--draws", "20"]) == 0
+    draws = gpnoise.filter_draws(system, z, t, "matern32+white", tree, num_draws=20, random_seed=0)
+    assert draws.mean.shape[0] == 20 and "20 draw(s)" in capsys.readouterr().err
+    mixture, table = draws.mixture(), _table(tmp_path / "draws.csv")
+    np.testing.assert_allclose(table[:, 1:5], mixture.mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(table[:, 5], mixture.cov[:, 0, 0], rtol=1e-9)
+    # the default: 200 draws, or all of them when the posterior holds fewer (here 2 x 60)
+    assert main([*base, str(tmp_path / "all.csv")]) == 0
+    assert "120 draw(s)" in capsys.readouterr().err
+    # --plug-in: the filter at the posterior mean
+    assert main([*base, str(tmp_path / "mean.csv"), "--plug-in"]) == 0
+    means = {name: float(tree["posterior"][name].mean()) for name in ("variance", "lengthscale", "white_variance")}
+    expected = gpnoise.filter(system, z, t, noise=family("matern32+white", dims=2).kernels(means))
+    np.testing.assert_allclose(_table(tmp_path / "mean.csv")[:, 1:5], expected.mean, rtol=1e-9, atol=1e-12)
+
+
+def test_a_fit_from_measurements_brings_its_motion_model_to_filter_noise(tmp_path, capsys):
+    import json
+    import warnings
+
+    import numpy as np
+
+    import gpnoise
+    from gpnoise.errors import IdentifiabilityWarning
+
+    t, z, _, _ = _measurement_csv(tmp_path)
+    with warnings.catch_warnings():  # 120 steps: the CLI says the noise and motion are hard to tell apart
+        warnings.simplefilter("default", IdentifiabilityWarning)
+        assert main(["fit", str(tmp_path / "z.csv"), "--system", "constant_velocity", "--json"]) == 0
+    said = capsys.readouterr()
+    payload = json.loads(said.out)
+    assert said.err.startswith("gpnoise fit: warning: fit_ml2: the noise variance's Laplace 95% interval")
+    assert payload["system"] == "constant_velocity" and "accel_var" in payload["params"]
+    (tmp_path / "fit.json").write_text(json.dumps(payload))
+    assert main(["filter", str(tmp_path / "z.csv"), "--noise", str(tmp_path / "fit.json"), "-o",
+                 str(tmp_path / "est.csv")]) == 0  # fmt: skip
+    said = capsys.readouterr().err
+    # the filter of the fitted noise and motion: its log-likelihood is the fit's own
+    assert f"log-likelihood {payload['log_likelihood']:.3f}" in said
+    params = {name: np.array([value]) for name, value in payload["params"].items()}
+    expected = gpnoise.filter_draws("constant_velocity", z, t, "matern32+white", params).mixture()
+    np.testing.assert_allclose(_table(tmp_path / "est.csv")[:, 1:5], expected.mean, rtol=1e-9, atol=1e-12)
+    # its motion is the fit's: a second one on the command line is refused
+    done = run_cli("filter", str(tmp_path / "z.csv"), "--noise", str(tmp_path / "fit.json"), "--accel-var", "1",
+                   "-o", str(tmp_path / "x.csv"))  # fmt: skip
+    assert done.returncode == 2 and "the fit brings its own constant_velocity motion model" in done.stderr
+
+
+def test_constant_acceleration_in_the_filter_command_is_the_library_model(tmp_path, capsys):
+    from dataclasses import replace
+
+    import numpy as np
+
+    import gpnoise
+
+    t, z, _, kernel = _measurement_csv(tmp_path)
+    args = ["filter", str(tmp_path / "z.csv"), "--model", "constant_acceleration", "--jerk-var", "0.2",
+            "--prior-var", "2", "--kernel", "matern32+white", "--param", "variance=0.01", "--param",
+            "lengthscale=0.5", "--param", "white_variance=1e-4", "-o", str(tmp_path / "est.csv")]  # fmt: skip
+    assert main(args) == 0
+    header = (tmp_path / "est.csv").read_text().splitlines()[0].split(",")
+    assert header[:7] == ["t", "p0", "v0", "a0", "p1", "v1", "a1"]
+    x0 = np.array([z[0, 0], 0.0, 0.0, z[0, 1], 0.0, 0.0])
+    system = replace(gpnoise.constant_acceleration(None, 0.2, dims=2, prior_var=2.0), x0=x0)
+    expected = gpnoise.filter(system, z, t, noise=kernel)
+    np.testing.assert_allclose(_table(tmp_path / "est.csv")[:, 1:7], expected.mean, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--model", "random_walk"], "the random_walk model needs its intensity position_var (--position-var or"),
+        (["--model", "constant_acceleration"], "needs its intensity jerk_var (--jerk-var"),
+        (["--draws", "5"], "--draws, --plug-in: only with a NetCDF posterior"),
+        (["--noise", "{json}", "--kernel", "white"], "--noise: give the noise model once"),
+        (["--noise", "{json}", "--plug-in"], "only with a NetCDF posterior"),
+        (["--noise", "{csv}"], "is neither JSON (gpnoise fit --json) nor NetCDF"),
+        (["--noise", "{other}"], "is not the JSON of gpnoise fit --json (no kernel and params)"),
+        (["--noise", "{bad}"], "--noise {bad}: lengthscale must be positive, got -1"),
+    ],
+)
+def test_filter_noise_and_system_errors_are_one_line(tmp_path, extra, message):
+    _measurement_csv(tmp_path)
+    files = {"json": tmp_path / "fit.json", "csv": tmp_path / "z.csv", "other": tmp_path / "o.json",
+             "bad": tmp_path / "bad.json"}  # fmt: skip
+    files["json"].write_text('{"kernel": "white", "params": {"variance": 1.0}}')
+    files["other"].write_text('{"variance": 1.0}')
+    files["bad"].write_text('{"kernel": "matern32", "params": {"variance": 1.0, "lengthscale": -1}}')
+    filled = [item.format(**files) for item in extra]
+    done = run_cli("filter", str(files["csv"]), *filled, "-o", str(tmp_path / "out.csv"))
+    assert done.returncode == 2
+    assert message.format(**files) in done.stderr, done.stderr
+    assert done.stderr.strip().count("\n") == 0, done.stderr
+
+
+def test_the_starting_covariance_is_prior_var_and_the_old_keys_are_refused(tmp_path):
+    _measurement_csv(tmp_path)
+    config = tmp_path / "old.toml"
+    config.write_text('[system]\nmodel = "constant_velocity"\naccel_var = 0.5\nposition_var = 1.0\n')
+    done = run_cli("filter", str(tmp_path / "z.csv"), "--config", str(config), "-o", str(tmp_path / "o.csv"))
+    assert done.returncode == 2
+    assert "unknown setting(s) position_var (accepted: model, accel_var, prior_var)" in done.stderr, done.stderr
+
+
+def test_the_sampler_flag_reaches_fit_posterior(noise_csv, monkeypatch, capsys):
+    from gpnoise.fit import posterior
+
+    seen = []
+
+    def stop(*args, **kwargs):
+        seen.append(kwargs["sampler"])
+        raise SystemExit(7)  # the flag's arrival is what is tested, not a run of the sampler
+
+    monkeypatch.setattr(posterior, "fit_posterior", stop)
+    for extra in ([], ["--sampler", "pymc"]):
+        with pytest.raises(SystemExit):
+            main(["fit", str(noise_csv), "--method", "nuts", *extra])
+    assert seen == ["nutpie", "pymc"]
+    done = run_cli("fit", str(noise_csv), "--method", "nuts", "--sampler", "stan")
+    assert done.returncode == 2 and "invalid choice: 'stan'" in done.stderr
+
+
+def test_help_states_every_family_and_the_one_default(capsys):
+    from gpnoise.apps.cli.config import DEFAULT_FAMILY
+    from gpnoise.families.registry import ALIASES, BASES
+
+    for command in ("fit", "filter", "compare"):
+        done = run_cli(command, "--help")
+        text = " ".join(done.stdout.split())
+        assert all(name in text for name in BASES if name not in ALIASES), command
+        assert all(prefix in text for prefix in ("scaled:", "icm:", "lmc:", "dense:")), command
+        if command != "compare":
+            assert f"(default {DEFAULT_FAMILY})" in text or f"default {DEFAULT_FAMILY})" in text, command

@@ -89,6 +89,30 @@ def test_guide_python_blocks_run():
     assert set(namespace["fits"]["partial"]["population"].data_vars) == {
         "mu_variance", "sigma_variance", "mu_lengthscale", "sigma_lengthscale"}  # fmt: skip
     assert namespace["new_draws"].mean.shape == (100, 500, 2)
+    assert 10 < np.mean(namespace["nees_white"]) < 30  # correlated-noise.md: "about 20", 20 runs of chi^2(1) x 20
+    assert 0.4 < np.mean(namespace["nees_exact"]) < 2  # "about 1": the mean of 20 chi^2(1) has sd 0.32
+    assert namespace["ranking"].index[0] == "icm:exponential+white"  # your-data.md: the coregionalised model first
+    assert 7.5 < namespace["slam_nees"] < 8.5  # the white filter's, the loop's last: "near 8"
+
+
+def test_your_data_in_five_minutes_runs_as_written(tmp_path):
+    """The page's commands, verbatim in bash, from fr1_xyz to a ranking and a calibrated filter in six."""
+    (block,) = re.findall(r"```bash\n(.*?)```", (DOCS / "your-data.md").read_text(), flags=re.DOTALL)
+    commands = [line for line in block.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    assert len(commands) == 6 and all(line.startswith("gpnoise ") for line in commands)
+    (tmp_path / "data").symlink_to(ROOT / "data")
+    script = f'set -euo pipefail\ngpnoise() {{ "{sys.executable}" -m gpnoise.apps.cli "$@"; }}\n{block}'
+    done = subprocess.run(["bash", "-c", script], cwd=tmp_path, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[1].split()[0] == "icm:exponential+white"  # ranked first, as the page says
+    motion = __import__("json").loads((tmp_path / "motion.json").read_text())
+    assert f"{motion['params']['accel_var']:.4f}" == "0.0228"  # the value steps 5 and 6 take
+    fitted, white = re.findall(r"mean NEES ([0-9.]+) over 786 steps.*cover ([0-9.]+)%", done.stderr)
+    page = (DOCS / "your-data.md").read_text()
+    assert f"mean NEES {fitted[0]} over 786 steps (3 dof: 3 when calibrated), 95% intervals cover {fitted[1]}%" in page
+    assert 7.5 < float(white[0]) < 8.5 and 75 < float(white[1]) < 85  # "near 8 and 80% coverage"
+    header = (tmp_path / "estimates.csv").read_text().splitlines()[0].split(",")
+    assert header[:7] == ["t", "p0", "v0", "p1", "v1", "p2", "v2"]
 
 
 def test_docs_site_builds_offline_with_warnings_as_errors(tmp_path):
@@ -106,3 +130,58 @@ def test_docs_site_builds_offline_with_warnings_as_errors(tmp_path):
         assert not re.search(r"<link[^>]*href=\"(https?:)?//", text), path.name
         for image in re.findall(r"<img[^>]*src=\"([^\"]+)\"", text):
             assert (path.parent / image).exists(), f"{path.name}: {image}"
+    # Equations are typeset by the MathJax copied into the site, so they render offline too.
+    correlated = html[out / "guide" / "correlated-noise.html"]
+    assert 'class="math' in correlated and 'src="../_static/mathjax/tex-chtml.js"' in correlated
+    assert (out / "_static" / "mathjax" / "tex-chtml.js").exists()
+    # Every public name has an API page, and the command-line reference has every command.
+    for module, name in _public_names():
+        page = out / "reference" / "generated" / f"{_documented_as(module, name)}.html"
+        assert page.exists(), f"{module}.{name}: no API page"
+    cli = html[out / "reference" / "cli.html"]
+    from gpnoise.apps.cli.parser import build_parser
+
+    commands = next(a for a in build_parser()._actions if a.__class__.__name__ == "_SubParsersAction").choices
+    assert all(f"usage: gpnoise {command}" in cli for command in commands)
+
+
+PUBLIC_MODULES = ("gpnoise", "gpnoise.kernels", "gpnoise.diagnostics", "gpnoise.simulate", "gpnoise.data",
+                  "gpnoise.interop", "gpnoise.errors", "gpnoise.filters", "gpnoise.fit", "gpnoise.families",
+                  "gpnoise.statespace")  # fmt: skip
+
+
+def _public_names() -> list[tuple[str, str]]:
+    """(module, name) for every public name: the ``__all__`` of gpnoise and of each public module it exports, and
+    of each public subpackage; modules themselves excluded (their names are listed, not documented as objects)."""
+    import importlib
+    import types
+
+    names = []
+    for module in PUBLIC_MODULES:
+        loaded = importlib.import_module(module)
+        names += [(module, name) for name in loaded.__all__ if not isinstance(getattr(loaded, name), types.ModuleType)]
+    return names
+
+
+def _documented_as(module: str, name: str) -> str:
+    """The page name of ``module.name`` in docs/reference/api.md: its own, or the first section's that has the same
+    object (the page's "Also here" lines say which)."""
+    import importlib
+
+    api = (DOCS / "reference" / "api.md").read_text()
+    own = re.findall(r"\.\. currentmodule:: (\S+)\n\n\.\. autosummary::\n(?:   :.*\n)*\n((?:   \S+\n)+)", api)
+    listed = {(current, entry.strip()) for current, entries in own for entry in entries.splitlines()}
+    if (module, name) in listed:
+        return f"{module}.{name}"
+    obj = getattr(importlib.import_module(module), name)
+    for current, entry in sorted(listed):
+        if getattr(importlib.import_module(current), entry) is obj:
+            assert f"`{module}.{name}` (= {{py:obj}}`{current}.{entry}`)" in api, f"{module}.{name}: not said"
+            return f"{current}.{entry}"
+    raise AssertionError(f"{module}.{name} is in no section of docs/reference/api.md")
+
+
+def test_every_public_name_is_in_the_api_reference_once():
+    pages = [_documented_as(module, name) for module, name in _public_names()]
+    api = (DOCS / "reference" / "api.md").read_text()
+    assert sum(f"   {page.rsplit('.', 1)[1]}\n" in api for page in set(pages)) == len(set(pages))

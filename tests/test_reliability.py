@@ -121,7 +121,8 @@ def test_a_write_that_fails_half_way_leaves_the_previous_file(series_csv, tmp_pa
     def limit() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
 
-    args = ["filter", str(series_csv), "--kernel", "white", "--param", "variance=1e-2", "-o", str(out)]
+    args = ["filter", str(series_csv), "--kernel", "white", "--param", "variance=1e-2", "--accel-var", "1", "-o",
+            str(out)]  # fmt: skip
     done = subprocess.run(
         [sys.executable, "-m", "gpnoise.apps.cli", *args], capture_output=True, text=True, preexec_fn=limit, check=False
     )
@@ -524,7 +525,8 @@ def test_the_cli_never_tracebacks_never_writes_nonsense_never_touches_inputs(tmp
     out.unlink(missing_ok=True)
     args = [command, source, "--kernel", "exponential+white"]
     if command == "filter":
-        args += ["--param", "variance=1", "--param", "lengthscale=1", "--param", "white_variance=0.1", "-o", out]
+        args += ["--param", "variance=1", "--param", "lengthscale=1", "--param", "white_variance=0.1", "--accel-var",
+                 "1", "-o", out]  # fmt: skip
     else:
         args += ["--restarts", "1", "--json"]
     with warnings.catch_warnings():
@@ -551,9 +553,9 @@ def test_the_cli_never_tracebacks_never_writes_nonsense_never_touches_inputs(tmp
         st.sampled_from(["system", "noise", "filter", "sistem"]),
         st.dictionaries(
             st.sampled_from(["model", "accel_var", "position_var", "kernel", "variance", "lengthscale",
-                             "white_variance", "method", "window", "process_var", "velocity_var"]),
-            st.one_of(st.sampled_from(["constant_velocity", "random_walk", "matern32+white", "white", "augmented",
-                                       "kalman", "ar", "paper"]),
+                             "white_variance", "method", "window", "prior_var", "jerk_var"]),
+            st.one_of(st.sampled_from(["constant_velocity", "random_walk", "constant_acceleration", "matern32+white",
+                                       "white", "augmented", "kalman", "ar", "paper"]),
                       st.floats(-2, 2), st.integers(-2, 5), st.booleans(), st.none()),
             max_size=5,
         ),

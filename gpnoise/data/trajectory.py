@@ -33,7 +33,9 @@ __all__ = ["ALIGNMENTS", "FORMATS", "KITTI_ROTATION_TOL", "DuplicateTimestampWar
            "Trajectory", "associate", "position_error", "read_csv_trajectory", "read_euroc", "read_kitti",
            "read_trajectory", "read_tum", "umeyama"]  # fmt: skip
 
+#: The trajectory formats read_trajectory reads.
 FORMATS = ("tum", "kitti", "euroc", "csv")
+#: The alignments of position_error: rigid (se3), with a scale (sim3), or none.
 ALIGNMENTS = ("se3", "sim3", "none")
 
 

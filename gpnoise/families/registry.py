@@ -173,7 +173,7 @@ class Family:
     @property
     def noise_names(self) -> tuple[str, ...]:
         """The noise model's hyperparameter names: with ``axes`` = m > 0 (the scaled model) the
-        variances are per axis, ``variance_0 .. variance_{m-1}`` (and ``white_variance_a``)."""
+        variances are per axis, from ``variance_0`` to ``variance_{m-1}`` (and ``white_variance_a``)."""
         if self.latents:
             return self._lmc_names()
         names = []

@@ -33,6 +33,7 @@ from gpnoise.validation import check_choice, check_kernels, check_measurements, 
 __all__ = ["CHUNK_STEPS", "METHODS", "WINDOWED", "check_finite", "check_window", "filter",
            "filter_chunks", "noise_blocks", "raise_if_failed", "run_core", "smooth"]  # fmt: skip
 
+#: The filter methods gpnoise.filter takes (docs/guide/filters.md has the table of when to use which).
 METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar")
 
 #: The methods that take a window N.

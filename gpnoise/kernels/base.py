@@ -81,7 +81,7 @@ class Kernel:
 
     def state_space(self, tol: float | None = None) -> StateSpaceForm:
         """The state-space form: the exact one when the kernel has it (``tol`` is then unused), else an
-        approximation within ``tol`` (default 1e-4) of max |k_form(tau) - k(tau)| / k(0), labelled
+        approximation within ``tol`` (default 1e-4) of ``max |k_form(tau) - k(tau)| / k(0)``, labelled
         in ``form.approximation`` with its order and measured error (RBF, periodic, rational quadratic,
         and sums and products with them: :mod:`gpnoise.statespace.approximations`).
 

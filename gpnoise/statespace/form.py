@@ -48,7 +48,7 @@ class Approximation:
     order : int
         The form's state dimension.
     error : float
-        The achieved max |k_form(tau) - k(tau)| / k(0), over ``lags`` (NaN until measured).
+        The achieved ``max |k_form(tau) - k(tau)| / k(0)``, over ``lags`` (NaN until measured).
     tol : float
         The error budget the order was chosen for.
     lags : float

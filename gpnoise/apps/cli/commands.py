@@ -20,6 +20,8 @@ from gpnoise.apps.cli.config import (
     load_config,
     noise_kernel,
     parse_float,
+    read_fit,
+    state_names,
 )
 from gpnoise.errors import InputError
 
@@ -129,7 +131,8 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
     from gpnoise.fit.posterior import fit_posterior
 
     _quiet_sampler_logs(args.command)
-    say(f"gpnoise fit: sampling {fam.name}, {args.chains} chains x ({args.tune} tune + {args.draws} draws) ...")
+    say(f"gpnoise fit: sampling {fam.name} with {args.sampler}, {args.chains} chains x ({args.tune} tune + "
+        f"{args.draws} draws) ...")  # fmt: skip
     start = time.perf_counter()
     tree = fit_posterior(
         series.v,
@@ -141,6 +144,7 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
         random_seed=args.seed,
         progressbar=sys.stderr.isatty() and not args.json,
         priors=args.priors,
+        sampler=args.sampler,
     )
     say(f"gpnoise fit: sampled in {time.perf_counter() - start:.1f} s")
     summary = az.summary(tree, var_names=list(fam.param_names), round_to="none")
@@ -236,7 +240,8 @@ def compare_command(args: argparse.Namespace) -> int:
     kwargs = {}
     if args.method == "nuts":
         _quiet_sampler_logs(args.command)
-        kwargs = {"draws": args.draws, "tune": args.tune, "chains": args.chains, "random_seed": args.seed}
+        kwargs = {"draws": args.draws, "tune": args.tune, "chains": args.chains, "random_seed": args.seed,
+                  "sampler": args.sampler}  # fmt: skip
     elif args.method == "laplace":
         kwargs = {"draws": args.draws, "chains": args.chains, "random_seed": args.seed}
     table = compare(series.v, series.t, names, method=args.method, progress=not args.json, system=args.system,
@@ -271,7 +276,12 @@ def noise_command(args: argparse.Namespace) -> int:
 
     from gpnoise.data import DuplicateTimestampWarning, position_error, read_trajectory, write_noise_csv
 
-    output = refuse_clobbering(args.output, [args.estimate, args.reference, args.times, args.reference_times], "-o")
+    inputs = [args.estimate, args.reference, args.times, args.reference_times]
+    output = refuse_clobbering(args.output, inputs, "-o")
+    extra = {flag: refuse_clobbering(path, [*inputs, args.output], flag)
+             for flag, path in (("--measurements", args.measurements), ("--truth", args.truth)) if path}  # fmt: skip
+    if args.measurements and args.measurements == args.truth:
+        raise InputError("--measurements, --truth: give two different files")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DuplicateTimestampWarning)
         estimate = read_trajectory(args.estimate, args.format, args.times)
@@ -280,10 +290,15 @@ def noise_command(args: argparse.Namespace) -> int:
         print(f"gpnoise noise: warning: {warning.message}", file=sys.stderr)
     series = position_error(estimate, reference, max_dt=args.max_dt, align=args.align)
     write_noise_csv(output, series.t, series.error, ("x", "y", "z"))
+    # The aligned estimate is the filter's measurement of the reference: z = reference + error, on the same times.
+    for flag, values in (("--measurements", series.reference + series.error), ("--truth", series.reference)):
+        if flag in extra:
+            write_noise_csv(extra[flag], series.t, values, ("x", "y", "z"))
     rmse = float(np.sqrt(np.mean(np.sum(series.error**2, axis=1))))
     print(
         f"gpnoise noise: {series.t.size} associated poses of {estimate.t.size}, {args.align} alignment "
-        f"(scale {series.scale:.4f}), position RMSE {rmse:.4g}; wrote {args.output}",
+        f"(scale {series.scale:.4f}), position RMSE {rmse:.4g}; wrote "
+        f"{', '.join(path for path in (args.output, args.measurements, args.truth) if path)}",
         file=sys.stderr,
     )
     return 0
@@ -295,7 +310,7 @@ def filter_command(args: argparse.Namespace) -> int:
     from gpnoise.data.noise_csv import write_table
     from gpnoise.filters.api import filter_chunks
 
-    output = refuse_clobbering(args.output, [args.file, args.config], "-o")
+    output = refuse_clobbering(args.output, [args.file, args.config, args.noise, args.truth], "-o")
     config = load_config(args.config)
     system_settings = dict(config.get("system", {}))
     noise_settings = dict(config.get("noise", {}))
@@ -303,8 +318,9 @@ def filter_command(args: argparse.Namespace) -> int:
     check_keys("filter", filter_settings, FILTER_KEYS)
     if args.model:
         system_settings["model"] = args.model
-    if args.accel_var is not None:
-        system_settings["accel_var"] = args.accel_var
+    for key in ("position_var", "accel_var", "jerk_var", "prior_var"):
+        if getattr(args, key) is not None:
+            system_settings[key] = getattr(args, key)
     if args.kernel:
         noise_settings["kernel"] = args.kernel
     for item in args.param or []:
@@ -316,33 +332,112 @@ def filter_command(args: argparse.Namespace) -> int:
     if method not in FILTER_METHODS:
         raise InputError(f"filter: method must be one of {', '.join(FILTER_METHODS)}, got {method!r}")
     window = args.window if args.window is not None else filter_settings.get("window")
+    fit = read_fit(args.noise) if args.noise else None
+    if (args.draws or args.plug_in) and not (fit and fit.posterior is not None):
+        raise InputError("--draws, --plug-in: only with a NetCDF posterior (--noise post.nc from gpnoise fit --out)")
+    if args.draws and args.plug_in:
+        raise InputError("--draws, --plug-in: give one (propagate draws, or filter at the posterior mean)")
+    if fit and noise_settings:
+        raise InputError("--noise: give the noise model once: a fit, or --kernel / --param / [noise]")
+    if fit and fit.system and system_settings:
+        raise InputError(f"--noise: the fit brings its own {fit.system} motion model and intensity; drop --model, "
+                         "the intensity flags and [system]")  # fmt: skip
     series = _observed_series(args.file, every_column=False)
-    fam, kernel = noise_kernel(noise_settings, series.v.shape[1])
+    plug_in = fit is None or (fit.posterior is None and not fit.system)  # a kernel: the streaming filter
+    if plug_in:
+        fam, kernel = noise_kernel(noise_settings if fit is None else fit.settings(), series.v.shape[1])
     # The state starts at the first observed value of each axis (zero for an axis never observed).
     first = np.array([column[~np.isnan(column)][0] if np.any(~np.isnan(column)) else 0.0 for column in series.v.T])
-    system, names = filter_system(system_settings, series.t, series.v.shape[1], first)
+    if fit and fit.system:
+        from gpnoise.families.motion import MOTIONS
+
+        system, names = None, state_names(MOTIONS[fit.system][0], series.v.shape[1])
+    else:
+        system, names = filter_system(system_settings, series.v.shape[1], first)
     header = ["t", *names, *(f"cov_{names[i]}_{names[j]}" for i in range(len(names)) for j in range(i, len(names)))]
     upper = np.triu_indices(len(names))
     total, began = 0.0, time.perf_counter()
 
-    def pieces():
-        nonlocal total
-        for start, piece in filter_chunks(system, series.v, series.t, kernel, method, window):
-            total += piece.log_likelihood
-            times = series.t[start : start + len(piece)]
-            yield np.column_stack([times, piece.mean, piece.cov[:, upper[0], upper[1]]])
-            if len(piece) < series.t.size:  # a long run in pieces: say how far it is
-                done = start + len(piece)
-                print(f"gpnoise filter: {done} / {series.t.size} steps ({time.perf_counter() - began:.1f} s)",
-                      file=sys.stderr)  # fmt: skip
+    calibration = None
+    if args.truth:  # the measured quantity: H x, or a fit's motion model's positions
+        positions = [index for index, name in enumerate(names) if name[0] == "p"]
+        measured = system.H if system is not None else np.eye(len(names))[positions]
+        calibration = _Calibration(_read_truth(args.truth, series), measured)
 
-    write_table(output, header, pieces())
-    print(
-        f"gpnoise filter: {method} filter, {fam.name} noise, {series.t.size} steps, "
-        f"log-likelihood {total:.3f}; wrote {args.output}",
-        file=sys.stderr,
-    )
+    def rows(start, piece):
+        if calibration is not None:
+            calibration.add(start, piece)
+        return np.column_stack([series.t[start : start + len(piece)], piece.mean, piece.cov[:, upper[0], upper[1]]])
+
+    if plug_in:
+        label = f"{fam.name} noise"
+
+        def pieces():
+            nonlocal total
+            for start, piece in filter_chunks(system, series.v, series.t, kernel, method, window):
+                total += piece.log_likelihood
+                yield rows(start, piece)
+                if len(piece) < series.t.size:  # a long run in pieces: say how far it is
+                    done = start + len(piece)
+                    print(f"gpnoise filter: {done} / {series.t.size} steps ({time.perf_counter() - began:.1f} s)",
+                          file=sys.stderr)  # fmt: skip
+
+        write_table(output, header, pieces())
+    else:  # a posterior's draws, or a measurement fit's own model: propagated as gpnoise.filter_draws does
+        from gpnoise.propagation import filter_draws
+
+        params, count = fit.draws(args.draws, args.plug_in)
+        draws = filter_draws(system or fit.system, series.v, series.t, fit.kernel, params, method, window,
+                             num_draws=count, random_seed=0 if count else None)  # fmt: skip
+        result = draws.mixture()
+        total = result.log_likelihood
+        label = f"{fit.kernel} noise, {draws.mean.shape[0]} draw(s)" + (f", {fit.system}" if fit.system else "")
+        write_table(output, header, iter([rows(0, result)]))
+    print(f"gpnoise filter: {method} filter, {label}, {series.t.size} steps, log-likelihood {total:.3f}; wrote "
+          f"{args.output}", file=sys.stderr)  # fmt: skip
+    if calibration is not None:
+        print(f"gpnoise filter: against {args.truth}: {calibration.summary()}", file=sys.stderr)
     return 0
+
+
+def _read_truth(path: str, series):
+    """The truth CSV for --truth: the measured quantity (one column per axis) at the measurements' times."""
+    import numpy as np
+
+    from gpnoise.data import read_noise_csv
+
+    truth = read_noise_csv(path)
+    if truth.v.shape[1] != series.v.shape[1]:
+        raise InputError(f"--truth: {path} has {truth.v.shape[1]} axes, the measurements {series.v.shape[1]}")
+    if truth.t.shape != series.t.shape or not np.array_equal(truth.t, series.t):
+        raise InputError(f"--truth: {path} must have the measurements' times (gpnoise noise --truth writes them)")
+    missing = np.argwhere(np.isnan(truth.v))
+    if missing.size:
+        raise InputError(f"--truth: {path} has no value at t = {truth.t[missing[0, 0]]!r} ({truth.axes[missing[0, 1]]})"
+                         "; the truth must be complete")  # fmt: skip
+    return truth.v
+
+
+class _Calibration:
+    """Running mean NEES and 95% coverage of the measured quantity H x against a complete truth (T, k), piece by
+    piece as the filter writes them (gpnoise.diagnostics on each piece)."""
+
+    def __init__(self, truth, H) -> None:
+        self.truth, self.H = truth, H
+        self.nees, self.inside, self.steps = 0.0, 0.0, 0
+
+    def add(self, start: int, piece) -> None:
+        from gpnoise.diagnostics import coverage, nees
+
+        truth = self.truth[start : start + len(piece)]
+        self.nees += float(nees(piece, truth, self.H).sum())
+        self.inside += float(coverage(piece, truth, 0.95, self.H).sum()) * len(piece)
+        self.steps += len(piece)
+
+    def summary(self) -> str:
+        dof = self.H.shape[0]
+        return (f"mean NEES {self.nees / self.steps:.3f} over {self.steps} steps ({dof} dof: {dof} when calibrated), "
+                f"95% intervals cover {100 * self.inside / (self.steps * dof):.1f}% of the truth")  # fmt: skip
 
 
 def fit_many_command(args: argparse.Namespace) -> int:
@@ -363,11 +458,12 @@ def fit_many_command(args: argparse.Namespace) -> int:
         print(f"[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {row['item']} {row['kernel']}: {status}",
               file=sys.stderr)  # fmt: skip
 
-    families = kernel_names(args.kernels, args.system)  # a bad name is then the only line printed
+    families = kernel_names(args.kernels, args.system, args.axes)  # a bad name is then the only line printed
     print(f"gpnoise fit-many: {len(paths)} files x {len(families)} families on {args.scheduler}", file=sys.stderr)
     table = fit_many(paths, args.kernels, method=args.method, client=args.scheduler, output=output,
                      random_seed=0 if args.seed is None else args.seed, draws=args.draws, tune=args.tune,
-                     chains=args.chains, progress=progress, system=args.system)  # fmt: skip
+                     chains=args.chains, progress=progress, system=args.system, axes=args.axes,
+                     sampler=args.sampler)  # fmt: skip
     failed = int((table["error"] != "").sum())
     print(f"gpnoise fit-many: wrote {output} ({len(table)} rows, {failed} with an error) in "
           f"{time.perf_counter() - start:.0f} s", file=sys.stderr)  # fmt: skip

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 
+from gpnoise import __version__
 from gpnoise.apps.cli import commands
+from gpnoise.apps.cli.config import DEFAULT_FAMILY
+from gpnoise.families.registry import ALIASES, BASES, COREGIONAL_PREFIX, DENSE_PREFIX, LMC_PREFIX, SCALED_PREFIX
 
-__all__ = ["DESCRIPTION", "build_parser"]
+__all__ = ["DEFAULT_FAMILIES", "DESCRIPTION", "FAMILY_HELP", "build_parser"]
 
 
 DESCRIPTION = """Kalman filtering with Gaussian-process measurement noise.
@@ -20,6 +23,19 @@ examples:
   gpnoise noise est.txt ref.txt -o noise.csv           position error of an estimate against ground truth
   gpnoise notebooks notebooks/*.ipynb --out html       run the teaching notebooks, write HTML copies
 """
+
+
+#: Every family name and prefix the fitting layer parses, for the commands' help.
+FAMILY_HELP = (
+    f"white, {', '.join(name for name in BASES if name not in ALIASES)}, each optionally +white (a nugget); "
+    f"prefixes {SCALED_PREFIX} (a variance per axis), {COREGIONAL_PREFIX} (noise correlated across axes), "
+    f"{LMC_PREFIX}<base>+<base>[+white] (several latent kernels), {DENSE_PREFIX}rbf / {DENSE_PREFIX}rationalquadratic "
+    "(the exact dense likelihood)"
+)
+
+
+#: What ``gpnoise compare`` ranks unless told otherwise.
+DEFAULT_FAMILIES = "white,exponential+white,matern32+white,matern52+white"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -56,6 +72,14 @@ def _sampler_options(parser: argparse.ArgumentParser) -> None:
         "--chains", type=_positive_int, default=4, help="NUTS chains (default 4, as ArviZ's r_hat needs)"
     )
     parser.add_argument("--seed", type=int, default=None, help="random seed for the sampler")
+    parser.add_argument(
+        "--sampler",
+        choices=("nutpie", "pymc"),
+        default="nutpie",
+        help="NUTS implementation: nutpie (compiled, a low-rank mass matrix: 3x faster than pymc on the SHO's "
+        "fr1_xyz posterior, 1.2x slower on Matern-3/2's, docs/benchmarks.md) or pymc (PyMC's own, a diagonal "
+        "mass matrix; the library's default) (default nutpie)",
+    )
 
 
 def _system_option(parser: argparse.ArgumentParser) -> None:
@@ -79,20 +103,23 @@ def _axes_option(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="gpnoise", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"gpnoise {__version__}")
     subcommands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     demo = subcommands.add_parser(
         "demo",
         help="the whole story: the paper's example and the real SLAM case, as figures and a report",
         description="Run the paper's simulated example with every filter, then the real SLAM case study on "
         "TUM fr1_xyz (embedded in the package; --data or GPNOISE_DATA name another copy): ACF, noise-model and "
-        "kernel-comparison figures, NUTS posteriors, real-noise filtering. Writes PNG figures and report.md "
-        "into --out.\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n  gpnoise demo --out quick --quick --seeds 20",
+        "kernel-comparison figures, NUTS posteriors, real-noise filtering. Writes PNG figures, report.md "
+        "and report.html (self-contained, opens offline) into --out.\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n"
+        "  gpnoise demo --out quick --quick --seeds 20",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     demo.add_argument("--out", default="gpnoise-demo", help="output directory (default: gpnoise-demo)")
     demo.add_argument("--seeds", type=_positive_int, default=100, help="simulated runs per scenario (default: 100)")
     demo.add_argument("--data", help="directory of the TUM fr1_xyz files (groundtruth.txt, rgbdslam.txt)")
-    demo.add_argument("--quick", action="store_true", help="shorter NUTS runs (300 + 300 draws)")
+    demo.add_argument("--quick", action="store_true",
+                      help="shorter NUTS runs (100 + 100 draws, no second runs) and fewer checks")  # fmt: skip
     demo.add_argument("--no-real", action="store_true", help="skip the real-data case study")
     demo.set_defaults(run=commands.demo_command)
 
@@ -100,18 +127,14 @@ def build_parser() -> argparse.ArgumentParser:
         "fit",
         help="fit a kernel to a noise series (ML-II or NUTS posterior)",
         description="Fit a GP kernel family to a noise series CSV (header: a time column 't' and one "
-        "column per axis; empty cells are missing). Axes share the hyperparameters.\n\nexamples:\n"
+        "column per axis; empty cells are missing). Axes share the hyperparameters unless --axes scaled. "
+        "--json prints what `gpnoise filter --noise` reads; --out saves a posterior it reads too.\n\nexamples:\n"
         "  gpnoise fit noise.csv --kernel matern32+white\n"
         "  gpnoise fit noise.csv --kernel matern32+white --method nuts --json --out post.nc",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     fit.add_argument("file", help="noise series CSV")
-    fit.add_argument(
-        "--kernel",
-        default="matern32",
-        help="family: white, exponential, matern32, matern52, sho, exponential*cosine, matern32*cosine, rbf, "
-        "rationalquadratic, each optionally +white (default matern32)",
-    )
+    fit.add_argument("--kernel", default=DEFAULT_FAMILY, help=f"family: {FAMILY_HELP} (default {DEFAULT_FAMILY})")
     _axes_option(fit)
     fit.add_argument(
         "--method",
@@ -142,8 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     comp.add_argument("file", help="noise series CSV")
     comp.add_argument(
         "--kernels",
-        default="white,exponential+white,matern32+white,matern52+white",
-        help="comma-separated families (default white,exponential+white,matern32+white,matern52+white)",
+        default=DEFAULT_FAMILIES,
+        help=f"comma-separated families (default {DEFAULT_FAMILIES}): {FAMILY_HELP}",
     )
     comp.add_argument(
         "--method",
@@ -176,33 +199,54 @@ def build_parser() -> argparse.ArgumentParser:
     noise.add_argument("--max-dt", type=_max_dt, default=0.02, help="association tolerance in s (default 0.02)")
     noise.add_argument("--align", choices=("se3", "sim3", "none"), default="se3", help="alignment (default se3)")
     noise.add_argument("-o", "--output", required=True, help="output CSV (t,x,y,z)")
+    noise.add_argument("--measurements", help="also write the aligned estimate's positions (t,x,y,z): the "
+                       "measurements for gpnoise filter")  # fmt: skip
+    noise.add_argument("--truth", help="also write the reference's positions at the same times (t,x,y,z): "
+                       "gpnoise filter --truth")  # fmt: skip
     noise.set_defaults(run=commands.noise_command)
 
     filt = subcommands.add_parser(
         "filter",
         help="filter a measurement CSV with a GP noise model, writing estimates and covariances",
         description="Run a filter on measurements (CSV: a time column 't' and one column per axis; empty cells "
-        "are missing). The system and noise model come from flags or a TOML/JSON file with sections "
-        "[system] (model = constant_velocity | random_walk | matrices, accel_var, position_var, velocity_var, "
-        "process_var, or F/H/Q/x0/P0), [noise] (kernel and its parameters) and [filter] (method, window); "
-        "flags override the file. Writes t, the state means and the upper triangle of each covariance (columns "
-        "cov_<a>_<b>).\n\n"
+        "are missing). The noise model is a fit (--noise: the JSON of `gpnoise fit --json`, or the NetCDF "
+        "posterior of `gpnoise fit --out`, whose draws are propagated) or a family and its parameters (--kernel, "
+        "--param or [noise]). The system is a motion model (--model and its intensity: --position-var, --accel-var "
+        "or --jerk-var; the state starts at the first observed values, every component with variance --prior-var, "
+        "default 1) or matrices F, H, Q, x0, P0, from flags or the "
+        "[system] section of a TOML/JSON --config ([noise], [filter] likewise; flags override the file). A fit "
+        "from measurements (`gpnoise fit --system ...`) brings its own motion model. Writes t, the state means "
+        "and the upper triangle of each covariance (columns cov_<a>_<b>).\n\n"
         "examples:\n"
-        "  gpnoise filter z.csv --kernel exponential+white --param variance=6e-5 --param lengthscale=0.4 "
-        "--param white_variance=1e-6 --accel-var 0.06 -o estimates.csv\n"
+        "  gpnoise fit noise.csv --kernel exponential+white --json > fit.json\n"
+        "  gpnoise filter z.csv --noise fit.json --accel-var 0.06 -o estimates.csv\n"
+        "  gpnoise fit noise.csv --kernel exponential+white --method nuts --out post.nc\n"
+        "  gpnoise filter z.csv --noise post.nc --draws 200 --accel-var 0.06 -o estimates.csv\n"
         "  gpnoise filter z.csv --config model.toml --method paper --window 5 -o estimates.csv",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     filt.add_argument("file", help="measurement CSV (t, one column per axis)")
     filt.add_argument("--config", help="TOML or JSON file with [system], [noise], [filter]")
-    filt.add_argument("--model", choices=("constant_velocity", "random_walk", "matrices"), help="system model")
-    filt.add_argument("--accel-var", type=float, help="constant-velocity process noise density")
-    filt.add_argument("--kernel", help="noise family, e.g. matern32+white (default matern32+white)")
+    filt.add_argument("--noise", metavar="FIT", help="a fit: fit --json's JSON (its parameters) or fit --out's NetCDF")
+    filt.add_argument("--draws", type=_positive_int,
+                      help="with a NetCDF posterior: propagate this many of its draws, at random (seed 0), and write "
+                      "their mixture (default 200)")  # fmt: skip
+    filt.add_argument("--plug-in", action="store_true", help="with a NetCDF posterior: filter at its posterior mean")
+    filt.add_argument("--model", choices=("constant_velocity", "random_walk", "constant_acceleration", "matrices"),
+                      help="system model (default constant_velocity)")  # fmt: skip
+    filt.add_argument("--position-var", type=float, help="random-walk intensity (position diffusion per second)")
+    filt.add_argument("--accel-var", type=float, help="constant-velocity intensity (white acceleration's density)")
+    filt.add_argument("--jerk-var", type=float, help="constant-acceleration intensity (white jerk's density)")
+    filt.add_argument("--prior-var", type=float, help="every state component's starting variance (default 1)")
+    filt.add_argument("--kernel", help=f"noise family (default {DEFAULT_FAMILY}): {FAMILY_HELP}")
     filt.add_argument("--param", action="append", help="noise parameter name=value (repeatable)")
     filt.add_argument(
-        "--method", choices=("augmented", "exact", "kalman", "paper", "paper_conditioned", "ar"), help="filter method"
-    )
+        "--method", choices=("augmented", "exact", "kalman", "paper", "paper_conditioned", "ar"),
+        help="filter method (default augmented, the exact filter)",
+    )  # fmt: skip
     filt.add_argument("--window", type=_positive_int, help="window N for paper / ar")
+    filt.add_argument("--truth", help="CSV of the measured quantity's true values at the measurements' times "
+                      "(gpnoise noise --truth): print the filter's mean NEES and 95%% coverage against it")  # fmt: skip
     filt.add_argument("-o", "--output", required=True, help="output CSV")
     filt.set_defaults(run=commands.filter_command)
     many = subcommands.add_parser(
@@ -232,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _sampler_options(many)
     _system_option(many)
+    _axes_option(many)
     many.add_argument("-o", "--output", required=True, help="results CSV (resumed if it exists)")
     many.set_defaults(run=commands.fit_many_command)
 
