@@ -300,6 +300,17 @@ def fit_many(
         one-step predictive terms), converged (ML-II), r_hat_max, ess_bulk_min, divergences
         (NUTS), wall_time (s, inside the task), warnings (what the fit warned, "; "-separated)
         and error ("" when the fit worked).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(200.0)
+    >>> items = [(f"run{i}", t, gpnoise.simulate.noise(Exponential(1.0, 5.0), t, rng=i)) for i in range(2)]
+    >>> table = gpnoise.fit_many(items, ["white", "exponential"], client="serial")  # a Dask client in real use
+    >>> table[["item", "kernel", "error"]].values.tolist()
+    [['run0', 'white', ''], ['run0', 'exponential', ''], ['run1', 'white', ''], ['run1', 'exponential', '']]
     """
     import pandas as pd
 

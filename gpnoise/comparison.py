@@ -129,6 +129,17 @@ def compare(
     pandas.DataFrame
         Index: family name, best first. Columns as ``arviz.compare``: rank, elpd_diff, dse,
         p_worse, diag_diff, diag_elpd, p, elpd, se, weight.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32
+    >>> t = np.arange(400) * 0.1
+    >>> v = gpnoise.simulate.noise(Matern32(1.0, 1.0), t, rng=4)
+    >>> table = gpnoise.compare(v, t, ["white", "matern32"])  # ML-II plug-in scores, best first
+    >>> list(table.index), bool(table["weight"].iloc[0] > 0.99)
+    (['matern32', 'white'], True)
     """
     values, times = check_series(v, t, system)
     if not isinstance(method, str) or method not in COMPARE_METHODS:

@@ -43,7 +43,22 @@ def _moments(result: FilterResult, truth: np.ndarray, H: object = None) -> tuple
 
 
 def rmse(result: FilterResult, truth: np.ndarray, H: object = None) -> np.ndarray:
-    """Root mean squared error per component over time, shape (n,) (or (k,) with ``H``)."""
+    """Root mean squared error per component over time, shape (n,) (or (k,) with ``H``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> t = np.arange(100.0)
+    >>> system = gpnoise.constant_velocity(accel_var=0.01)
+    >>> run = gpnoise.simulate.trajectory(system, t, White(0.2), rng=0)
+    >>> result = gpnoise.filter(system, run.z, t, noise=White(0.2))
+    >>> gpnoise.diagnostics.rmse(result, run.states).shape  # position and velocity
+    (2,)
+    >>> gpnoise.diagnostics.rmse(result, run.states[:, :1], H=[[1.0, 0.0]]).shape  # the position's alone
+    (1,)
+    """
     return np.sqrt(np.mean(_moments(result, truth, H)[0] ** 2, axis=0))
 
 
@@ -84,7 +99,21 @@ def nees(result: FilterResult, truth: np.ndarray, H: object = None) -> np.ndarra
 
 def coverage(result: FilterResult, truth: np.ndarray, level: float = 0.95, H: object = None) -> np.ndarray:
     """Fraction of steps whose truth lies in the central ``level`` marginal interval, shape (n,) (or (k,) with
-    ``H``, the truth then of H x)."""
+    ``H``, the truth then of H x).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> t = np.arange(400.0)
+    >>> system = gpnoise.random_walk(0.01)
+    >>> run = gpnoise.simulate.trajectory(system, t, White(0.2), rng=0)
+    >>> result = gpnoise.filter(system, run.z, t, noise=White(0.2))
+    >>> share = gpnoise.diagnostics.coverage(result, run.states, 0.95)  # (n,)
+    >>> share.shape, bool(0.9 < share[0] <= 1.0)
+    ((1,), True)
+    """
     level = check_number("level", level, 0.0, 1.0)
     errors, cov = _moments(result, truth, H)
     half_width = scipy.stats.norm.ppf(0.5 + level / 2.0) * np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
@@ -94,7 +123,16 @@ def coverage(result: FilterResult, truth: np.ndarray, level: float = 0.95, H: ob
 def monte_carlo_mean(values: object, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """The mean of independent Monte Carlo replicates along ``axis`` and its standard error,
     std / sqrt(R) with R the number of replicates (R >= 2): what a number averaged over seeds
-    is known to, so that "NEES 1.04 +- 0.06" can be told apart from "NEES 1"."""
+    is known to, so that "NEES 1.04 +- 0.06" can be told apart from "NEES 1".
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> mean, error = gpnoise.diagnostics.monte_carlo_mean(np.array([1.0, 1.2, 0.9, 1.1]))
+    >>> round(float(mean), 3), round(float(error), 3)
+    (1.05, 0.065)
+    """
     values = as_float_array("values", values)
     count = values.shape[axis] if values.ndim else 0
     if count < 2:
@@ -107,6 +145,13 @@ def chi2_band(dof: int, count: int, level: float = 0.95) -> tuple[float, float]:
 
     For NEES averaged over N Monte Carlo runs at one step (Bar-Shalom et al. 2001, sec. 5.4.2),
     or NIS averaged over time (innovations of a correct filter are independent).
+
+    Examples
+    --------
+    >>> import gpnoise
+    >>> low, high = gpnoise.diagnostics.chi2_band(dof=3, count=50)  # the mean of 50 chi^2(3), 95%
+    >>> round(low, 3), round(high, 3)
+    (2.36, 3.716)
     """
     dof, count = check_integer("dof", dof), check_integer("count", count)
     level = check_number("level", level, 0.0, 1.0)
@@ -137,7 +182,21 @@ def _whitened_innovations(result: FilterResult) -> tuple[np.ndarray, np.ndarray]
 
 
 def nis(result: FilterResult) -> np.ndarray:
-    """Normalised innovation squared per step, shape (T,): chi^2(observed axes) when calibrated; NaN if none."""
+    """Normalised innovation squared per step, shape (T,): chi^2(observed axes) when calibrated; NaN if none.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> t = np.arange(400.0)
+    >>> system = gpnoise.random_walk(0.01)
+    >>> run = gpnoise.simulate.trajectory(system, t, White(0.2), rng=0)
+    >>> values = gpnoise.diagnostics.nis(gpnoise.filter(system, run.z, t, noise=White(0.2)))  # (T,), chi^2(m)
+    >>> low, high = gpnoise.diagnostics.chi2_band(1, values.size)
+    >>> bool(low < values.mean() < high)  # inside the 95% band of the mean of 400 chi^2(1)
+    True
+    """
     whitened, counts = _whitened_innovations(result)
     values = np.nansum(whitened**2, axis=1)
     return np.where(counts > 0, values, np.nan)
@@ -148,6 +207,19 @@ def ljung_box(series: np.ndarray, lags: int = 10) -> tuple[float, float]:
 
     Q = T (T + 2) sum_k r_k^2 / (T - k) ~ chi^2(lags) for white noise (Ljung & Box 1978).
     NaN entries are dropped first.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> rng = np.random.default_rng(0)
+    >>> white = rng.standard_normal(500)
+    >>> q, p = gpnoise.diagnostics.ljung_box(white, lags=10)
+    >>> bool(p > 0.01)
+    True
+    >>> q, p = gpnoise.diagnostics.ljung_box(np.convolve(white, np.ones(5), "same"), lags=10)  # correlated
+    >>> bool(p < 1e-6)
+    True
     """
     values = as_float_array("series", series).ravel()
     values = values[~np.isnan(values)]
@@ -172,6 +244,18 @@ def evaluate(result: FilterResult, truth: np.ndarray, levels: tuple[float, ...] 
     -------
     pandas.DataFrame
         Index: metric name. Columns: value, expected, low, high (the band, NaN where none).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> t = np.arange(200.0)
+    >>> system = gpnoise.random_walk(0.01)
+    >>> run = gpnoise.simulate.trajectory(system, t, White(0.2), rng=0)
+    >>> table = gpnoise.diagnostics.evaluate(gpnoise.filter(system, run.z, t, noise=White(0.2)), run.states)
+    >>> list(table.columns), "nees" in table.index and "nis" in table.index
+    (['value', 'expected', 'low', 'high'], True)
     """
     import pandas as pd
 

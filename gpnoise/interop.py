@@ -47,6 +47,15 @@ def to_filterpy(system: LinearGaussian | ContinuousLinear, noise: Kernel | Seque
     -------
     filterpy.kalman.KalmanFilter with dim_x = n + sum of the noise states, dim_z = m; x, P hold
     the prior at the first measurement (call ``update`` first, ``predict`` before each later one).
+
+    Examples
+    --------
+    >>> import gpnoise
+    >>> from gpnoise.interop import to_filterpy
+    >>> from gpnoise.kernels import Matern32, White
+    >>> kf = to_filterpy(gpnoise.constant_velocity(accel_var=0.1), Matern32(0.04, 1.0) + White(1e-4), dt=0.1)
+    >>> kf.x.shape, kf.F.shape  # the augmented state: position, velocity and the Matern-3/2's two states
+    ((4, 1), (4, 4))
     """
     kalman_filter = _filterpy()
     system = check_system(system)
@@ -67,7 +76,21 @@ def to_filterpy(system: LinearGaussian | ContinuousLinear, noise: Kernel | Seque
 
 
 def from_filterpy(kf) -> tuple[LinearGaussian, list[White]]:
-    """(LinearGaussian from kf's F, H, Q, x, P; one White kernel per axis from the diagonal of R)."""
+    """(LinearGaussian from kf's F, H, Q, x, P; one White kernel per axis from the diagonal of R).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from filterpy.kalman import KalmanFilter
+    >>> from gpnoise.interop import from_filterpy
+    >>> kf = KalmanFilter(dim_x=2, dim_z=1)
+    >>> kf.F = np.array([[1.0, 0.1], [0.0, 1.0]])
+    >>> kf.H = np.array([[1.0, 0.0]])
+    >>> kf.R *= 0.5
+    >>> system, noise = from_filterpy(kf)  # its white R becomes a White kernel per axis
+    >>> system.state_dim, noise
+    (2, [White(variance=0.5)])
+    """
     missing = [name for name in ("F", "H", "Q", "x", "P", "R") if not hasattr(kf, name)]
     if missing:
         raise InputError(f"kf: expected a filterpy KalmanFilter, missing {', '.join(missing)}")

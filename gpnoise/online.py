@@ -54,6 +54,21 @@ class OnlineFilter:
     Each step is one call of the compiled core's step (:func:`gpnoise.filters.recursion.kalman_step`)
     on the one-step model of its gap, discretised exactly once per distinct gap and cached
     (the last ``CACHED_GAPS``): a regular or clock-quantised stream pays the discretisation once.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> online_noise = Exponential(1.0, 5.0)
+    >>> online = gpnoise.OnlineFilter(gpnoise.random_walk(0.01), online_noise, t0=0.0)
+    >>> for time, z in [(0.0, [0.3]), (1.0, [0.1]), (2.5, [0.4])]:  # irregular times, one measurement each
+    ...     online = online.step(time, z)
+    >>> online.mean.shape, online.cov.shape
+    ((1,), (1, 1))
+    >>> batch = gpnoise.filter(gpnoise.random_walk(0.01), [0.3, 0.1, 0.4], [0.0, 1.0, 2.5], noise=online_noise)
+    >>> bool(np.allclose(online.mean, batch.mean[-1]))  # the same estimate as the batch filter's last step
+    True
     """
 
     def __init__(self, system: LinearGaussian | ContinuousLinear, noise: Kernel | Sequence[Kernel], t0=None):

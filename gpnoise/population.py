@@ -141,6 +141,22 @@ def fit_population(
         ``log_likelihood``: v (chain, draw, obs), the one-step predictive terms of every observed
         cell, with coordinates run, time and axis; ``observed_data``: v (obs,); ``sample_stats``.
         Attributes gpnoise_family, gpnoise_method = "population", gpnoise_pooling.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(100.0)
+    >>> items = [(f"run{i}", t, gpnoise.simulate.noise(Exponential(1.0, 5.0), t, rng=i)) for i in range(3)]
+    >>> import warnings
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     tree = gpnoise.fit_population(items, "exponential", draws=100, tune=100, chains=2, random_seed=0)
+    >>> sorted(tree["population"].data_vars)
+    ['mu_lengthscale', 'mu_variance', 'sigma_lengthscale', 'sigma_variance']
+    >>> any(w.category is gpnoise.errors.ConvergenceWarning for w in caught)  # 2 x 100 draws are too few
+    True
     """
     if pooling not in POOLINGS:
         raise InputError(f"pooling: expected one of {', '.join(POOLINGS)}, got {pooling!r}")

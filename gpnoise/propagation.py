@@ -63,6 +63,18 @@ class DrawsResult:
         (``draws.mean`` is ``draws.result.mean``).
     predicted_z : ndarray (S, T, m)
         E[z_t | z_<t] for every axis, missing ones included.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> t = np.arange(50.0)
+    >>> draws = gpnoise.filter_draws(gpnoise.random_walk(0.01), np.sin(t / 5), t, "white", {"variance": [0.5, 1.0]})
+    >>> type(draws).__name__, draws.num_draws, draws.log_likelihood.shape
+    ('DrawsResult', 2, (2,))
+    >>> mixed = draws.mixture()  # equal weights: the mean of the draws' means, the covariances with their spread
+    >>> bool(np.allclose(mixed.mean, draws.mean.mean(axis=0)))
+    True
     """
 
     method: str
@@ -301,6 +313,21 @@ def filter_draws(
     -----
     "augmented", "ar" and "kalman" run the one compiled Kalman core, draws in parallel
     threads; "paper" runs its batched NumPy recursion over all draws of a chunk at once.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32
+    >>> t = np.arange(100) * 0.1
+    >>> system = gpnoise.random_walk(position_var=0.01)
+    >>> run = gpnoise.simulate.trajectory(system, t, Matern32(0.1, 0.5), rng=5)
+    >>> params = {"variance": np.array([0.08, 0.1, 0.12]), "lengthscale": np.array([0.4, 0.5, 0.6])}  # 3 draws
+    >>> draws = gpnoise.filter_draws(system, run.z, t, "matern32", params)
+    >>> draws.mean.shape  # (S, T, n): one filter per draw
+    (3, 100, 1)
+    >>> draws.mixture().mean.shape  # the model average over the draws
+    (100, 1)
     """
     check_choice("method", method, DRAW_METHODS)
     chunk_size = None if chunk_size is None else check_integer("chunk_size", chunk_size)

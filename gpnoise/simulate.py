@@ -74,6 +74,14 @@ def noise_draws(
     The same numbers as ``np.stack([noise(kernel, t, axes, rng) for _ in range(num)])`` with the same
     generator (the same normals, in the same order), in about the time of one series: a predictive
     check's few hundred series under one fitted kernel (:func:`gpnoise.fit.checks.acf_check`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32
+    >>> gpnoise.simulate.noise_draws(Matern32(1.0, 1.0), np.arange(50.0), num=10, axes=2, rng=0).shape  # (num, T, axes)
+    (10, 50, 2)
     """
     rng = check_rng(rng)
     times = _simulation_times(t)
@@ -94,7 +102,17 @@ def axes_noise_draws(
 ) -> np.ndarray:
     """``num`` series of independent axes, axis a under ``kernels[a]`` (per-axis scales): shape
     (num, T, len(kernels)), the numbers of ``noise(kernels[a], t, 1, rng)`` for a = 0, 1, ... in turn,
-    one series after another, in about the time of one series per axis."""
+    one series after another, in about the time of one series per axis.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32
+    >>> per_axis = [Matern32(1.0, 1.0), Matern32(4.0, 1.0)]  # the scaled model: one kernel per axis
+    >>> gpnoise.simulate.axes_noise_draws(per_axis, np.arange(50.0), num=10, rng=0).shape
+    (10, 50, 2)
+    """
     rng = check_rng(rng)
     times = _simulation_times(t)
     num = check_integer("num", num)
@@ -126,6 +144,16 @@ def noise(kernel: Kernel, t: np.ndarray, axes: int = 1, rng: np.random.Generator
     Returns
     -------
     ndarray, shape (T, axes)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32
+    >>> t = np.arange(1000) * 0.1
+    >>> v = gpnoise.simulate.noise(Matern32(variance=2.0, lengthscale=1.0), t, axes=3, rng=0)  # independent axes
+    >>> v.shape, bool(abs(v.var() / 2.0 - 1) < 0.3)
+    ((1000, 3), True)
     """
     return noise_draws(kernel, t, 1, axes, rng)[0]
 
@@ -141,6 +169,16 @@ def coregional_noise(model: Coregional, t: np.ndarray, rng: np.random.Generator 
     Returns
     -------
     ndarray, shape (T, m)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Coregional, Matern32
+    >>> model = Coregional(Matern32(1.0, 3.0), np.array([[1.0, -0.9], [-0.9, 1.0]]))
+    >>> v = gpnoise.simulate.coregional_noise(model, np.arange(300.0), rng=1)
+    >>> v.shape, bool(np.corrcoef(v.T)[0, 1] < -0.5)  # the axes' errors move against each other
+    ((300, 2), True)
     """
     return coregional_noise_draws(model, t, 1, rng)[0]
 
@@ -167,7 +205,17 @@ def coregional_noise_draws(
     model: Coregional | LMC, t: np.ndarray, num: int, rng: np.random.Generator | int | None = None
 ) -> np.ndarray:
     """``num`` independent series of one coregionalised model: shape (num, T, m), the same numbers as
-    stacking ``num`` calls of :func:`coregional_noise` with the same generator, in about the time of one."""
+    stacking ``num`` calls of :func:`coregional_noise` with the same generator, in about the time of one.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Coregional, Matern32
+    >>> model = Coregional(Matern32(1.0, 3.0), np.eye(3))
+    >>> gpnoise.simulate.coregional_noise_draws(model, np.arange(40.0), num=5, rng=0).shape  # (num, T, axes)
+    (5, 40, 3)
+    """
     if not isinstance(model, (Coregional, LMC)):
         raise InputError(f"model: expected a gpnoise Coregional or LMC, got {model!r}")
     rng = check_rng(rng)
@@ -180,7 +228,19 @@ def coregional_noise_draws(
 
 
 class SimulatedRun(NamedTuple):
-    """A simulated run: times (T,), states (T, n), noise (T, m), measurements z = H x + v (T, m)."""
+    """A simulated run: times (T,), states (T, n), noise (T, m), measurements z = H x + v (T, m).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> run = gpnoise.simulate.trajectory(gpnoise.random_walk(0.1), np.arange(10.0), White(0.5), rng=0)
+    >>> type(run).__name__, run._fields
+    ('SimulatedRun', ('t', 'states', 'noise', 'z'))
+    >>> bool(np.allclose(run.z, run.states + run.noise))  # z = H x + v, H = I here
+    True
+    """
 
     t: np.ndarray
     states: np.ndarray
@@ -194,7 +254,19 @@ def trajectory(
     noise_kernel: Kernel | list[Kernel],
     rng: np.random.Generator | int | None = None,
 ) -> SimulatedRun:
-    """Simulate x_0 ~ N(x0, P0), x_{k+1} = F_k x_k + w_k, z_k = H x_k + v_k with GP noise v."""
+    """Simulate x_0 ~ N(x0, P0), x_{k+1} = F_k x_k + w_k, z_k = H x_k + v_k with GP noise v.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32
+    >>> t = np.arange(100) * 0.1
+    >>> motion = gpnoise.constant_velocity(accel_var=0.1, dims=2)
+    >>> run = gpnoise.simulate.trajectory(motion, t, Matern32(0.01, 0.5), rng=0)
+    >>> run.states.shape, run.noise.shape, run.z.shape  # z = H x + v
+    ((100, 4), (100, 2), (100, 2))
+    """
     rng = check_rng(rng)
     times = _simulation_times(t)
     num_steps = times.size

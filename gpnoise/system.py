@@ -73,6 +73,13 @@ class LinearGaussian:
         Prior mean of the first state, before its measurement.
     P0 : array_like, shape (n, n)
         Prior covariance of the first state.
+
+    Examples
+    --------
+    >>> import gpnoise
+    >>> system = gpnoise.LinearGaussian(F=[[1.0]], H=[[1.0]], Q=[[0.01]], x0=[0.0], P0=[[1.0]])
+    >>> system.state_dim, system.measurement_dim
+    (1, 1)
     """
 
     F: np.ndarray
@@ -162,6 +169,15 @@ class ContinuousLinear:
     H : array_like, shape (m, n)
     x0 : array_like, shape (n,)
     P0 : array_like, shape (n, n)
+
+    Examples
+    --------
+    >>> import gpnoise
+    >>> motion = gpnoise.constant_velocity(accel_var=0.5)  # continuous: discretised exactly on every gap
+    >>> type(motion).__name__, motion.state_dim
+    ('ContinuousLinear', 2)
+    >>> motion.at(0.1).F.round(3).tolist()  # the exact discretisation over a gap of 0.1 s
+    [[1.0, 0.1], [0.0, 1.0]]
     """
 
     A: np.ndarray
@@ -270,6 +286,12 @@ def random_walk(
     """Brownian position: dx = sqrt(position_var) d beta per axis, measured directly.
 
     Q = position_var dt. With ``dt`` the discrete system for that step (or per-step stacks).
+
+    Examples
+    --------
+    >>> import gpnoise
+    >>> gpnoise.random_walk(position_var=0.7).at(0.3).Q.round(12).tolist()  # position_var * dt
+    [[0.21]]
     """
     return motion_model("random_walk", position_var, dims, prior_var, dt)
 
@@ -285,6 +307,14 @@ def constant_velocity(
     Without ``dt`` a ContinuousLinear, discretised on the actual gaps of t; with a step
     ``dt`` (or an array of T - 1 gaps) the discrete LinearGaussian. Prior: zero mean,
     covariance ``prior_var`` I.
+
+    Examples
+    --------
+    >>> import gpnoise
+    >>> gpnoise.constant_velocity(0.1, accel_var=0.5, dims=2).F.shape  # with dt: the LinearGaussian of that step
+    (4, 4)
+    >>> gpnoise.constant_velocity(accel_var=0.5).at(0.1).Q.round(6).tolist()  # q [dt^3/3, dt^2/2; dt^2/2, dt]
+    [[0.000167, 0.0025], [0.0025, 0.05]]
     """
     return motion_model("constant_velocity", accel_var, dims, prior_var, dt)
 
@@ -292,5 +322,13 @@ def constant_velocity(
 def constant_acceleration(
     dt: float | np.ndarray | None = None, jerk_var: float = 1.0, dims: int = 1, prior_var: float = 1e2
 ) -> ContinuousLinear | LinearGaussian:
-    """Constant-acceleration model (position, velocity, acceleration) driven by white jerk."""
+    """Constant-acceleration model (position, velocity, acceleration) driven by white jerk.
+
+    Examples
+    --------
+    >>> import gpnoise
+    >>> motion = gpnoise.constant_acceleration(jerk_var=0.1, dims=3)  # position, velocity, acceleration per axis
+    >>> motion.state_dim, motion.measurement_dim
+    (9, 3)
+    """
     return motion_model("constant_acceleration", jerk_var, dims, prior_var, dt)

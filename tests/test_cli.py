@@ -522,11 +522,14 @@ def test_constant_acceleration_in_the_filter_command_is_the_library_model(tmp_pa
     np.testing.assert_allclose(_table(tmp_path / "est.csv")[:, 1:7], expected.mean, rtol=1e-9, atol=1e-12)
 
 
+WHITE = ["--kernel", "white", "--param", "variance=1"]
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--model", "random_walk"], "the random_walk model needs its intensity position_var (--position-var or"),
-        (["--model", "constant_acceleration"], "needs its intensity jerk_var (--jerk-var"),
+        (["--model", "random_walk", *WHITE], "random_walk model needs its intensity position_var (--position-var or"),
+        (["--model", "constant_acceleration", *WHITE], "needs its intensity jerk_var (--jerk-var"),
         (["--draws", "5"], "--draws, --plug-in: only with a NetCDF posterior"),
         (["--noise", "{json}", "--kernel", "white"], "--noise: give the noise model once"),
         (["--noise", "{json}", "--plug-in"], "only with a NetCDF posterior"),
@@ -552,7 +555,8 @@ def test_filter_noise_and_system_errors_are_one_line(tmp_path, extra, message):
 def test_the_starting_covariance_is_prior_var_and_the_old_keys_are_refused(tmp_path):
     _measurement_csv(tmp_path)
     config = tmp_path / "old.toml"
-    config.write_text('[system]\nmodel = "constant_velocity"\naccel_var = 0.5\nposition_var = 1.0\n')
+    config.write_text('[system]\nmodel = "constant_velocity"\naccel_var = 0.5\nposition_var = 1.0\n'
+                      '[noise]\nkernel = "white"\nvariance = 1.0\n')  # fmt: skip
     done = run_cli("filter", str(tmp_path / "z.csv"), "--config", str(config), "-o", str(tmp_path / "o.csv"))
     assert done.returncode == 2
     assert "unknown setting(s) position_var (accepted: model, accel_var, prior_var)" in done.stderr, done.stderr

@@ -185,3 +185,39 @@ def test_every_public_name_is_in_the_api_reference_once():
     pages = [_documented_as(module, name) for module, name in _public_names()]
     api = (DOCS / "reference" / "api.md").read_text()
     assert sum(f"   {page.rsplit('.', 1)[1]}\n" in api for page in set(pages)) == len(set(pages))
+
+
+#: Public functions and classes whose docstrings may lack an Example: none (a new public name needs one).
+WITHOUT_EXAMPLES: set[str] = set()
+
+
+def _public_objects() -> dict[str, object]:
+    """Each public object once, by the page name the API reference gives it."""
+    import importlib
+
+    objects = {}
+    for module, name in _public_names():
+        page = _documented_as(module, name)
+        current, entry = page.rsplit(".", 1)
+        objects[page] = getattr(importlib.import_module(current), entry)
+    return objects
+
+
+def _has_example(obj: object) -> bool:
+    return isinstance(obj, type | type(len) | type(_has_example)) and ">>> " in (obj.__doc__ or "")
+
+
+def test_every_public_function_and_class_has_an_example_and_it_runs():
+    import doctest
+    import inspect
+
+    objects = {page: obj for page, obj in _public_objects().items() if inspect.isclass(obj) or callable(obj)}
+    lacking = {page for page, obj in objects.items() if not _has_example(obj)}
+    assert lacking == WITHOUT_EXAMPLES, (sorted(lacking - WITHOUT_EXAMPLES), sorted(WITHOUT_EXAMPLES - lacking))
+    finder = doctest.DocTestFinder(recurse=False)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    for page, obj in sorted(objects.items()):
+        for test in finder.find(obj, page, globs={}):
+            runner.run(test)
+    results = runner.summarize(verbose=False)
+    assert results.failed == 0 and results.attempted > 0

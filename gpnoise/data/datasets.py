@@ -22,7 +22,15 @@ _FR1_FILES = ("groundtruth.txt", "rgbdslam.txt")
 
 
 def find_dataset(name: str = FR1_XYZ, path: str | Path | None = None) -> Path | None:
-    """The directory holding dataset ``name`` (the embedded copy unless told otherwise), or None."""
+    """The directory holding dataset ``name`` (the embedded copy unless told otherwise), or None.
+
+    Examples
+    --------
+    >>> from gpnoise.data import find_dataset
+    >>> folder = find_dataset()  # the fr1_xyz copy inside the package, unless $GPNOISE_DATA names another
+    >>> sorted(p.name for p in folder.glob("*.txt"))
+    ['groundtruth.txt', 'rgbdslam.txt']
+    """
     if path is not None:  # an explicit path is the only place to look
         for candidate in (Path(path), Path(path) / name):
             if all((candidate / file).is_file() for file in _FR1_FILES):
@@ -46,6 +54,13 @@ def fr1_xyz_error(
     (``align_fraction``: fit the alignment on that first fraction of the poses only).
 
     Raises InputError when the dataset cannot be found (see :func:`find_dataset`).
+
+    Examples
+    --------
+    >>> from gpnoise.data import fr1_xyz_error
+    >>> run = fr1_xyz_error()  # the embedded TUM fr1_xyz: RGBDSLAM against motion capture
+    >>> run.error.shape, round(float(run.scale), 4)
+    ((786, 3), 1.0)
     """
     directory = find_dataset(FR1_XYZ, path)
     if directory is None:

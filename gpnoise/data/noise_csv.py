@@ -30,7 +30,19 @@ WRITE_CHUNK = 100_000
 
 
 class NoiseSeries(NamedTuple):
-    """t (T,), v (T, m), axes: the m column names."""
+    """t (T,), v (T, m), axes: the m column names.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> import numpy as np
+    >>> from gpnoise.data import NoiseSeries, read_noise_csv, write_noise_csv
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "noise.csv"
+    >>> write_noise_csv(path, np.arange(3.0), np.zeros((3, 1)), axes=("x",))
+    >>> series = read_noise_csv(path)
+    >>> isinstance(series, NoiseSeries), series._fields
+    (True, ('t', 'v', 'axes'))
+    """
 
     t: np.ndarray
     v: np.ndarray
@@ -112,7 +124,19 @@ def _fast_table(data: bytes, width: int, time_index: int) -> np.ndarray | None:
 
 
 def read_noise_csv(path: str | Path) -> NoiseSeries:
-    """Read a noise series CSV (header ``t,<axis>,...``); InputError naming file and line."""
+    """Read a noise series CSV (header ``t,<axis>,...``); InputError naming file and line.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> import numpy as np
+    >>> from gpnoise.data import read_noise_csv, write_noise_csv
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "noise.csv"
+    >>> write_noise_csv(path, np.array([0.0, 0.1, 0.2]), np.array([[1.0, 2.0], [np.nan, 2.5], [1.5, 3.0]]))
+    >>> series = read_noise_csv(path)
+    >>> series.axes, series.t.tolist(), series.v[1].tolist()  # empty cells are missing (NaN)
+    (('x', 'y'), [0.0, 0.1, 0.2], [nan, 2.5])
+    """
     path = check_path("path", path)
     text = decode_text(path, read_bytes(path))
     lines = text.splitlines()
@@ -198,6 +222,16 @@ def write_noise_csv(path: str | Path, t: np.ndarray, v: np.ndarray, axes: Sequen
     ------
     InputError
         For anything :func:`read_noise_csv` would refuse to read back.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> import numpy as np
+    >>> from gpnoise.data import write_noise_csv
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "noise.csv"
+    >>> write_noise_csv(path, np.array([0.0, 0.1]), np.array([[1.0, 2.0], [np.nan, 2.5]]), axes=("x", "y"))
+    >>> path.read_text().splitlines()
+    ['t,x,y', '0,1,2', '0.1,,2.5']
     """
     path = check_path("path", path)
     t = as_float_array("t", t)

@@ -40,11 +40,33 @@ ALIGNMENTS = ("se3", "sim3", "none")
 
 
 class DuplicateTimestampWarning(UserWarning):
-    """A trajectory file repeated timestamps; the repeats were dropped."""
+    """A trajectory file repeated timestamps; the repeats were dropped.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib, warnings
+    >>> from gpnoise.data import DuplicateTimestampWarning, read_trajectory
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "track.txt"
+    >>> rows = ["0.0 0 0 0 0 0 0 1", "0.0 1 0 0 0 0 0 1", "0.1 2 0 0 0 0 0 1"]  # a repeated time
+    >>> _ = path.write_text("".join(row + chr(10) for row in rows))
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     track = read_trajectory(path, "tum")
+    >>> track.t.tolist(), [w.category is DuplicateTimestampWarning for w in caught]
+    ([0.0, 0.1], [True])
+    """
 
 
 class Trajectory(NamedTuple):
-    """Poses over time: t (T,) seconds, increasing; position (T, 3); orientation (T, 4) xyzw or None."""
+    """Poses over time: t (T,) seconds, increasing; position (T, 3); orientation (T, 4) xyzw or None.
+
+    Examples
+    --------
+    >>> from gpnoise.data import Trajectory, find_dataset, read_trajectory
+    >>> track = read_trajectory(find_dataset() / "groundtruth.txt")
+    >>> isinstance(track, Trajectory), track._fields
+    (True, ('t', 'position', 'orientation'))
+    """
 
     t: np.ndarray
     position: np.ndarray
@@ -185,7 +207,15 @@ def read_csv_trajectory(path: str | Path) -> Trajectory:
 
 
 def read_trajectory(path: str | Path, format: str = "tum", times: str | Path | None = None) -> Trajectory:  # noqa: A002
-    """Read a trajectory in one of :data:`FORMATS`; ``times`` is the KITTI times file."""
+    """Read a trajectory in one of :data:`FORMATS`; ``times`` is the KITTI times file.
+
+    Examples
+    --------
+    >>> from gpnoise.data import find_dataset, read_trajectory
+    >>> track = read_trajectory(find_dataset() / "rgbdslam.txt", "tum")
+    >>> track.t.shape, track.position.shape, track.orientation.shape  # times (s), positions (m), quaternions
+    ((788,), (788, 3), (788, 4))
+    """
     if not isinstance(format, str) or format not in FORMATS:
         raise InputError(f"format: expected one of {', '.join(FORMATS)}, got {format!r}")
     path = check_path("path", path)
@@ -206,6 +236,14 @@ def associate(estimate_t: np.ndarray, reference_t: np.ndarray, max_dt: float = 0
 
     A reference pose is used at most once (by the estimate closest to it). Returns two
     increasing integer arrays of equal length.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.data import associate
+    >>> estimate, reference = associate(np.array([0.0, 1.0, 2.0]), np.array([0.01, 0.99, 1.5, 2.05]))
+    >>> estimate.tolist(), reference.tolist()  # pairs within max_dt = 0.02 s; 2.0 has none
+    ([0, 1], [0, 1])
     """
     if isinstance(max_dt, bool) or not (isinstance(max_dt, (int, float)) and max_dt > 0 and math.isfinite(max_dt)):
         raise InputError(f"max_dt: expected a positive number of seconds, got {max_dt!r}")
@@ -253,6 +291,16 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) ->
 
     source, target : (N, 3). Umeyama (1991), eqs. 40-42; a reflection is excluded. A scale
     needs a source that moves: InputError for one whose positions are all equal.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.data import umeyama
+    >>> source = np.random.default_rng(0).standard_normal((20, 3))
+    >>> turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    >>> R, shift, scale = umeyama(source, source @ turn.T + [1.0, 2.0, 3.0])  # target = R source + shift
+    >>> bool(np.allclose(R, turn)), shift.round(6).tolist(), scale
+    (True, [1.0, 2.0, 3.0], 1.0)
     """
     source, target = _points("source", source), _points("target", target)
     if source.shape != target.shape:
@@ -281,6 +329,13 @@ class ErrorSeries(NamedTuple):
     reference (T, 3): the associated reference positions (the truth), so that
     reference + error is the aligned estimate; rotation (3, 3), translation (3,), scale:
     the alignment applied to the estimate.
+
+    Examples
+    --------
+    >>> from gpnoise.data import ErrorSeries, fr1_xyz_error
+    >>> run = fr1_xyz_error()
+    >>> isinstance(run, ErrorSeries), run.reference.shape, run.rotation.shape  # the alignment's rotation
+    (True, (786, 3), (3, 3))
     """
 
     t: np.ndarray
@@ -303,6 +358,14 @@ def position_error(
 
     ``align_fraction`` < 1 fits the alignment on the first fraction of the associated pairs
     only (then applies it to all), so that a later test part does not leak into it.
+
+    Examples
+    --------
+    >>> from gpnoise.data import find_dataset, position_error, read_trajectory
+    >>> folder = find_dataset()
+    >>> run = position_error(read_trajectory(folder / "rgbdslam.txt"), read_trajectory(folder / "groundtruth.txt"))
+    >>> run.t.shape, run.error.shape  # estimate minus reference after a rigid (se3) alignment, in m
+    ((786,), (786, 3))
     """
     for name, value in (("estimate", estimate), ("reference", reference)):
         if not isinstance(value, Trajectory):

@@ -140,6 +140,13 @@ class Family:
     latents : tuple of str
         The linear model of coregionalisation's latent base kernels ("lmc:<base>+<base>[+white]"), in
         order; empty for every other family.
+
+    Examples
+    --------
+    >>> from gpnoise.fit import Family, family
+    >>> fam = family("exponential+white", system="constant_velocity")  # noise and motion fitted together
+    >>> isinstance(fam, Family), fam.label, fam.param_names
+    (True, 'exponential+white | constant_velocity', ('variance', 'lengthscale', 'white_variance', 'accel_var'))
     """
 
     name: str
@@ -418,6 +425,15 @@ def family(name: str | Family, system: str | None = None, axes: str | None = Non
     is the linear model of coregionalisation, sum_q B_q rho_q(tau) + diag(white_variance_a) delta(tau):
     2 to :data:`MAX_LATENTS` state-space latent kernels, each with its own B_q; latent q's parameters carry
     the prefix "k<q>_" ("k0_variance_1", "k0_cpc_odds_1_0", "k1_w0").
+
+    Examples
+    --------
+    >>> from gpnoise.fit import family
+    >>> fam = family("matern32+white")
+    >>> fam.name, fam.param_names
+    ('matern32+white', ('variance', 'lengthscale', 'white_variance'))
+    >>> family("scaled:exponential+white", dims=2).param_names  # a variance and white variance per axis
+    ('variance_0', 'variance_1', 'lengthscale', 'white_variance_0', 'white_variance_1')
     """
     if system is not None and system not in MOTIONS:
         raise InputError(f"system: expected one of {', '.join(MOTIONS)}, got {system!r}")

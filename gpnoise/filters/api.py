@@ -240,6 +240,21 @@ def filter(  # noqa: A001 - the public name the design asks for
     Returns
     -------
     FilterResult
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32, White
+    >>> t = np.arange(200) * 0.1  # s
+    >>> system = gpnoise.constant_velocity(accel_var=0.1)
+    >>> noise = Matern32(variance=0.04, lengthscale=1.0) + White(1e-4)  # m^2, s
+    >>> run = gpnoise.simulate.trajectory(system, t, noise, rng=1)
+    >>> result = gpnoise.filter(system, run.z, t, noise=noise)  # exact: the noise's states augment x
+    >>> result.mean.shape, result.cov.shape  # (T, n), (T, n, n)
+    ((200, 2), (200, 2, 2))
+    >>> bool(gpnoise.diagnostics.nees(result, run.states).mean() < 4.0)  # chi^2(2): mean 2 when calibrated
+    True
     """
     check_choice("method", method, METHODS)
     system, z, times, kernels = _checked(system, z, t, noise)
@@ -269,6 +284,19 @@ def smooth(
 
     Parameters as in :func:`filter`; ``method`` is "augmented" (O(T), state-space kernels)
     or "exact" (dense, any kernel).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(100.0)
+    >>> system = gpnoise.random_walk(position_var=0.01)
+    >>> run = gpnoise.simulate.trajectory(system, t, Exponential(1.0, 5.0), rng=2)
+    >>> forward = gpnoise.filter(system, run.z, t, noise=Exponential(1.0, 5.0))
+    >>> smoothed = gpnoise.smooth(system, run.z, t, noise=Exponential(1.0, 5.0))  # RTS over the augmented state
+    >>> bool(np.all(smoothed.cov[:, 0, 0] <= forward.cov[:, 0, 0] + 1e-12))  # every step sees all the data
+    True
     """
     check_choice("method", method, ("augmented", "exact"))
     system, z, times, kernels = _checked(system, z, t, noise)

@@ -40,6 +40,18 @@ class FilterResult:
     log_pred : ndarray, shape (T,)
         log p(z_t | z_1..t-1) over the observed axes of z_t (0 where none is observed).
         Their sum is the exact log-likelihood when the filter is exact.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> t = np.arange(20.0)
+    >>> result = gpnoise.filter(gpnoise.random_walk(0.1), np.sin(t), t, noise=White(0.5))
+    >>> result.mean.shape, result.cov.shape, result.innovation.shape, result.log_pred.shape
+    ((20, 1), (20, 1, 1), (20, 1), (20,))
+    >>> bool(np.isclose(result.log_likelihood, result.log_pred.sum()))  # log p(z) = sum_t log p(z_t | z_<t)
+    True
     """
 
     method: str
@@ -86,6 +98,16 @@ class SmootherResult:
     method : str
     mean : ndarray, shape (T, n)
     cov : ndarray, shape (T, n, n)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> t = np.arange(20.0)
+    >>> smoothed = gpnoise.smooth(gpnoise.random_walk(0.1), np.sin(t), t, noise=White(0.5))
+    >>> type(smoothed).__name__, smoothed.mean.shape, smoothed.cov.shape
+    ('SmootherResult', (20, 1), (20, 1, 1))
     """
 
     method: str

@@ -172,6 +172,17 @@ def fit_map(
     Returns
     -------
     MAPResult
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(200.0)
+    >>> v = gpnoise.simulate.noise(Exponential(1.0, 5.0), t, rng=3)
+    >>> mode = gpnoise.fit_map(v, t, "exponential")  # the posterior mode under the default priors
+    >>> bool(mode.log_posterior < mode.log_likelihood + 50), sorted(mode.params)
+    (True, ['lengthscale', 'variance'])
     """
     values, times = check_series(v, t)
     fam = family(kernel, dims=values.shape[1])
@@ -237,6 +248,17 @@ def fit_laplace(
         As :func:`gpnoise.fit_posterior`: groups posterior, log_likelihood, observed_data; and a
         ``laplace`` group with the mode ``mean`` and ``covariance`` on the unconstrained scale
         (dims param, param2). ``attrs``: gpnoise_family, gpnoise_method = "laplace".
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(200.0)
+    >>> v = gpnoise.simulate.noise(Exponential(1.0, 5.0), t, rng=3)
+    >>> tree = gpnoise.fit_laplace(v, t, "exponential", draws=100, chains=2, random_seed=0)
+    >>> dict(tree["posterior"].sizes), sorted(tree["posterior"].data_vars)
+    ({'chain': 2, 'draw': 100}, ['lengthscale', 'variance'])
     """
     import xarray as xr
 

@@ -58,6 +58,15 @@ class Likelihood:
         log p(v) = sum of ``log_pred``.
     log_pred : ndarray, shape (T, m)
         log p(v_{t,a} | v_{<t,a}); 0 where v is missing.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import White
+    >>> likelihood = gpnoise.log_likelihood(np.zeros((4, 1)), np.arange(4.0), White(1.0))
+    >>> round(float(likelihood.total), 6), round(float(-4 * 0.5 * np.log(2 * np.pi)), 6)  # four N(0, 1) densities at 0
+    (-3.675754, -3.675754)
     """
 
     total: float
@@ -164,6 +173,18 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     Returns
     -------
     Likelihood
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32
+    >>> t = np.arange(300) * 0.1
+    >>> v = gpnoise.simulate.noise(Matern32(1.0, 0.5), t, axes=2, rng=0)  # a noise series (T, 2)
+    >>> fast = gpnoise.log_likelihood(v, t, Matern32(1.0, 0.5))  # O(T) by the state-space form
+    >>> dense = gpnoise.fit.dense_log_likelihood(v, t, Matern32(1.0, 0.5))  # O(T^3) Cholesky reference
+    >>> bool(np.isclose(fast.total, dense.total, rtol=1e-10)), fast.log_pred.shape
+    (True, (300, 2))
     """
     from gpnoise.kernels.coregional import LMC, Coregional
 
@@ -211,7 +232,20 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
 
 def dense_log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | None = None) -> Likelihood:
     """The dense Cholesky reference for :func:`log_likelihood`, for any kernel (a Coregional or LMC one over the
-    (T m) x (T m) covariance of its observed cells, time-major, so that log_pred holds the same conditionals)."""
+    (T m) x (T m) covariance of its observed cells, time-major, so that log_pred holds the same conditionals).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import RBF
+    >>> t = np.arange(100) * 0.1
+    >>> v = gpnoise.simulate.noise(RBF(1.0, 0.5), t, rng=0)
+    >>> exact = gpnoise.fit.dense_log_likelihood(v, t, RBF(1.0, 0.5))  # O(T^3): the reference for approximations
+    >>> approximate = gpnoise.log_likelihood(v, t, RBF(1.0, 0.5))  # the Pade state-space form
+    >>> bool(abs(exact.total - approximate.total) < 1.0)
+    True
+    """
     from gpnoise.kernels.coregional import LMC, Coregional
 
     values, times = check_series(v, t, fit=False)
@@ -604,6 +638,18 @@ def family_log_likelihood(
     total : float
     grad : (p,) d total / d params
     log_pred : (T, m)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.fit import family_log_likelihood
+    >>> from gpnoise.kernels import Matern32
+    >>> t = np.arange(200) * 0.1
+    >>> v = gpnoise.simulate.noise(Matern32(1.0, 0.5), t, rng=0)
+    >>> value, gradient, _ = family_log_likelihood("matern32", np.array([1.0, 0.5]), t, v)  # and d/d params
+    >>> bool(np.isclose(value, gpnoise.log_likelihood(v, t, Matern32(1.0, 0.5)).total)), gradient.shape
+    (True, (2,))
     """
     fam = family(fam, dims=values.shape[1])
     params = np.asarray(params, dtype=float)

@@ -63,6 +63,18 @@ class ML2Result:
         Likelihood evaluations over all restarts.
     log_pred : ndarray, shape (T, m)
         The one-step predictive log densities at the optimum.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(200.0)
+    >>> fit = gpnoise.fit_ml2(gpnoise.simulate.noise(Exponential(1.0, 5.0), t, rng=3), t, "exponential")
+    >>> type(fit).__name__, fit.family, sorted(fit.params)
+    ('ML2Result', 'exponential', ['lengthscale', 'variance'])
+    >>> fit.log_pred.shape  # (T, m): each observation's one-step predictive log density
+    (200, 1)
     """
 
     family: str
@@ -337,6 +349,21 @@ def fit_ml2(
     Returns
     -------
     ML2Result
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32, White
+    >>> t = np.arange(500) * 0.1
+    >>> v = gpnoise.simulate.noise(Matern32(1.0, 0.5) + White(0.01), t, axes=2, rng=1)
+    >>> fit = gpnoise.fit_ml2(v, t, "matern32+white")
+    >>> sorted(fit.params)
+    ['lengthscale', 'variance', 'white_variance']
+    >>> abs(fit.params["lengthscale"] / 0.5 - 1) < 0.3  # 1000 points recover the lengthscale
+    True
+    >>> type(fit.kernel).__name__  # the fitted kernel, for gpnoise.filter(..., noise=fit.kernel)
+    'Sum'
     """
     values, times = check_series(v, t, system)
     if times.size < 3 or np.count_nonzero(~np.isnan(values)) < 3:

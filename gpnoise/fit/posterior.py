@@ -314,6 +314,20 @@ def fit_posterior(
         (v with dims time, axis) and log_likelihood (v: chain, draw, time, axis). When v has
         missing entries both use one ``obs`` dimension over the observed cells instead, with
         ``time`` and ``axis`` as coordinates (a missing cell has no likelihood term).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(500.0)
+    >>> v = gpnoise.simulate.noise(Exponential(1.0, 3.0), t, rng=3)
+    >>> tree = gpnoise.fit_posterior(v, t, "exponential", draws=300, tune=300, chains=4, random_seed=0,
+    ...                              sampler="nutpie")  # converged: no ConvergenceWarning
+    >>> dict(tree["posterior"].sizes), sorted(tree["posterior"].data_vars)
+    ({'chain': 4, 'draw': 300}, ['lengthscale', 'variance'])
+    >>> tree["log_likelihood"]["v"].shape  # (chain, draw, T, m): pointwise, for ArviZ's PSIS-LOO
+    (4, 300, 500, 1)
     """
     if sampler not in ("pymc", "nutpie"):
         raise InputError(f"sampler: expected 'pymc' or 'nutpie', got {sampler!r}")
@@ -402,6 +416,17 @@ def pool_chains(trees) -> xr.DataTree:
         Every group with a ``chain`` dimension concatenated along it (chains renumbered 0..C-1, C the
         runs' chains together), the other groups and the attributes from the first run, and the attribute
         ``gpnoise_pooled_runs`` (how many runs).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(200.0)
+    >>> v = gpnoise.simulate.noise(Exponential(1.0, 5.0), t, rng=3)
+    >>> runs = [gpnoise.fit_laplace(v, t, "exponential", draws=50, chains=2, random_seed=seed) for seed in (0, 1)]
+    >>> dict(gpnoise.pool_chains(runs)["posterior"].sizes)  # the chains of both, renumbered
+    {'chain': 4, 'draw': 50}
     """
     trees = list(trees)
     if not trees:

@@ -127,6 +127,18 @@ def stack_chains(tree: xr.DataTree) -> ChainStacking:
     Returns
     -------
     ChainStacking
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Exponential
+    >>> t = np.arange(200.0)
+    >>> v = gpnoise.simulate.noise(Exponential(1.0, 5.0), t, rng=3)
+    >>> tree = gpnoise.fit_laplace(v, t, "exponential", draws=500, chains=3, random_seed=0)
+    >>> stacked = gpnoise.stack_chains(tree)  # chain weights that maximise the pooled PSIS-LOO elpd
+    >>> stacked.weights.shape, bool(np.isclose(stacked.weights.sum(), 1.0))
+    ((3,), True)
     """
     import arviz as az
 

@@ -52,6 +52,14 @@ class Kernel:
 
     Subclasses implement ``_evaluate(tau)`` for tau >= 0 and, when the process is
     Markovian, ``_state_space()``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Kernel, Matern32
+    >>> k = Matern32(1.0, 1.0)
+    >>> isinstance(k, Kernel), float(k(np.array([0.0]))[0])  # every kernel: k(tau) of lags, and its state-space form
+    (True, 1.0)
     """
 
     def __call__(self, tau: np.ndarray | float) -> np.ndarray:
@@ -147,7 +155,15 @@ def _cached_approximation(kernel: Kernel, tol: float) -> StateSpaceForm:
 
 @dataclass(frozen=True, repr=False)
 class Sum(Kernel):
-    """k(tau) = sum_i k_i(tau); state-space form: the terms' states stacked block-diagonally."""
+    """k(tau) = sum_i k_i(tau); state-space form: the terms' states stacked block-diagonally.
+
+    Examples
+    --------
+    >>> from gpnoise.kernels import Exponential, Matern32, White
+    >>> k = Matern32(1.0, 2.0) + Exponential(0.5, 10.0) + White(0.01)
+    >>> type(k).__name__, k.state_space().dim  # the states of the parts side by side
+    ('Sum', 3)
+    """
 
     terms: tuple[Kernel, ...]
 
@@ -186,7 +202,16 @@ class Sum(Kernel):
 
 @dataclass(frozen=True, repr=False)
 class Scaled(Kernel):
-    """k(tau) = scale * base(tau), scale > 0."""
+    """k(tau) = scale * base(tau), scale > 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Matern32, Scaled
+    >>> k = Scaled(4.0, Matern32(1.0, 1.0))  # 4 k(tau): one axis' kernel in the scaled model
+    >>> float(k(np.array([0.0]))[0])
+    4.0
+    """
 
     scale: float
     base: Kernel
@@ -226,7 +251,15 @@ class Scaled(Kernel):
 
 @dataclass(frozen=True, repr=False)
 class Product(Kernel):
-    """k(tau) = left(tau) * right(tau); state-space form through Kronecker products."""
+    """k(tau) = left(tau) * right(tau); state-space form through Kronecker products.
+
+    Examples
+    --------
+    >>> from gpnoise.kernels import Cosine, Matern32
+    >>> k = Matern32(1.0, 2.0) * Cosine(1.0)
+    >>> type(k).__name__, k.state_space().dim  # Matern-3/2's two states, each rotated: four
+    ('Product', 4)
+    """
 
     left: Kernel
     right: Kernel

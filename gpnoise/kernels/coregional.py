@@ -38,6 +38,18 @@ class Coregional:
         Symmetric positive semi-definite covariance across the axes.
     white : ndarray, shape (m,)
         Independent white variances per axis (zeros if None).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Coregional, Exponential
+    >>> B = np.array([[1.0, 0.8], [0.8, 1.0]])  # the axes' covariance at lag 0: correlated errors
+    >>> model = Coregional(Exponential(1.0, 5.0), B, white=np.array([0.01, 0.01]))
+    >>> t = np.arange(100.0)
+    >>> v = gpnoise.simulate.coregional_noise(model, t, rng=0)
+    >>> v.shape, bool(np.corrcoef(v.T)[0, 1] > 0.5)
+    ((100, 2), True)
     """
 
     kernel: Kernel
@@ -110,6 +122,16 @@ class LMC:
     terms : tuple of Coregional
         The latent components, each with its own kernel k_q and covariance B_q (m, m) across the axes;
         their white variances add.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import LMC, SHO, Coregional, Exponential
+    >>> slow = Coregional(Exponential(1.0, 20.0), np.array([[1.0, 0.5], [0.5, 1.0]]))
+    >>> ringing = Coregional(SHO(0.5, 8.0, 5.0), np.array([[1.0, -0.3], [-0.3, 1.0]]))
+    >>> model = LMC((slow, ringing))  # two latent processes, each with its own mixing across the axes
+    >>> model.axes, len(model.terms)
+    (2, 2)
     """
 
     terms: tuple[Coregional, ...]

@@ -40,7 +40,16 @@ class _Leaf(Kernel):
 
 @dataclass(frozen=True)
 class White(_Leaf):
-    """White noise: k(tau) = variance * delta(tau). No state; all of it is the white part."""
+    """White noise: k(tau) = variance * delta(tau). No state; all of it is the white part.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Matern32, White
+    >>> k = Matern32(1.0, 1.0) + White(0.01)  # a nugget: the variance at lag 0 only
+    >>> k(np.array([0.0, 1e-9])).round(4).tolist()
+    [1.01, 1.0]
+    """
 
     variance: float = 1.0
 
@@ -63,6 +72,14 @@ class Exponential(_Leaf):
 
     State-space form: ds = -lambda s dt + d beta, lambda = 1/lengthscale, diffusion
     2 variance lambda. Its sample paths are continuous but nowhere differentiable.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Exponential
+    >>> k = Exponential(variance=1.0, lengthscale=2.0)
+    >>> k(np.array([0.0, 2.0])).round(4).tolist()  # variance exp(-tau / l)
+    [1.0, 0.3679]
     """
 
     variance: float = 1.0
@@ -83,6 +100,17 @@ class Matern32(_Leaf):
 
     State (v, dv/dt), lambda = sqrt(3)/l: drift [[0, 1], [-lambda^2, -2 lambda]],
     diffusion 4 variance lambda^3 on the derivative, P_inf = diag(variance, lambda^2 variance).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Matern32
+    >>> k = Matern32(variance=2.0, lengthscale=0.5)  # units of the data squared, and of t
+    >>> k(np.array([0.0, 0.5])).round(4).tolist()  # k(tau) = variance (1 + r) exp(-r), r = sqrt(3) tau / l
+    [2.0, 0.9667]
+    >>> form = k.state_space()
+    >>> form.dim, form.is_exact  # two states, exact
+    (2, True)
     """
 
     variance: float = 1.0
@@ -104,6 +132,16 @@ class Matern52(_Leaf):
 
     State (v, v', v''), lambda = sqrt(5)/l: companion drift with characteristic polynomial
     (x + lambda)^3, diffusion 16/3 variance lambda^5 on v''.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Matern52
+    >>> k = Matern52(variance=1.0, lengthscale=2.0)
+    >>> k(np.array([0.0, 2.0])).round(4).tolist()
+    [1.0, 0.524]
+    >>> k.state_space().dim  # three states, exact
+    3
     """
 
     variance: float = 1.0
@@ -126,6 +164,14 @@ class RBF(_Leaf):
     The paper prints this without the minus sign. Infinitely smooth; no finite exact
     state-space form: ``state_space(tol)`` gives a spectral (Pade) approximation, labelled, and the
     exact, paper and AR-window filters take the kernel itself.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import RBF
+    >>> form = RBF(variance=1.0, lengthscale=1.0).state_space()  # a Pade approximation of its spectral density
+    >>> form.is_exact, form.approximation.error <= form.approximation.tol
+    (False, True)
     """
 
     variance: float = 1.0
@@ -148,6 +194,13 @@ class Periodic(_Leaf):
 
     No finite exact state-space form: ``state_space(tol)`` gives the truncated resonator series
     (Solin & Sarkka 2014), labelled; times a Matern it is the quasi-periodic kernel.
+
+    Examples
+    --------
+    >>> from gpnoise.kernels import Periodic
+    >>> form = Periodic(variance=1.0, lengthscale=1.0, period=2.0).state_space()  # resonators at the harmonics
+    >>> form.is_exact, form.approximation.error <= form.approximation.tol
+    (False, True)
     """
 
     variance: float = 1.0
@@ -167,7 +220,16 @@ class Periodic(_Leaf):
 
 @dataclass(frozen=True)
 class RationalQuadratic(_Leaf):
-    """Rational quadratic: k(tau) = variance (1 + tau^2 / (2 alpha l^2))^(-alpha)."""
+    """Rational quadratic: k(tau) = variance (1 + tau^2 / (2 alpha l^2))^(-alpha).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import RationalQuadratic
+    >>> k = RationalQuadratic(variance=1.0, lengthscale=1.0, alpha=2.0)  # a scale mixture of RBFs
+    >>> k(np.array([0.0, 1.0])).round(4).tolist()  # variance (1 + tau^2 / (2 alpha l^2))^-alpha
+    [1.0, 0.64]
+    """
 
     variance: float = 1.0
     lengthscale: float = 1.0
@@ -221,6 +283,14 @@ class SHO(_Leaf):
     Its autocorrelation dips below zero for Q > 1/2: the oscillating error of a vibrating or
     swaying platform. Exact state-space form: (x, x'), drift [[0, 1], [-w0^2, -w0 / Q]].
     Source: Foreman-Mackey et al. (2017), "Fast and scalable Gaussian process modeling".
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import SHO
+    >>> k = SHO(S0=1.0, w0=8.0, Q=5.0)  # a ringing error: damped oscillation at about 8 rad/s
+    >>> bool(k(np.array([np.pi / 8]))[0] < 0)  # negative correlation half a period away
+    True
     """
 
     S0: float = 1.0
@@ -248,6 +318,16 @@ class Cosine(_Leaf):
 
     State-space form: drift omega [[0, -1], [1, 0]] (omega = 2 pi / period), no diffusion,
     P_inf = I. Matern-1/2 x Cosine is celerite2's ``ComplexTerm`` with b = 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Cosine, Exponential
+    >>> k = Exponential(1.0, 5.0) * Cosine(period=2.0)  # a damped oscillation: exact, two states per Matern state
+    >>> k(np.array([0.0, 1.0])).round(4).tolist()
+    [1.0, -0.8187]
+    >>> k.state_space().is_exact
+    True
     """
 
     period: float = 1.0

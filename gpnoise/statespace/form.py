@@ -28,7 +28,15 @@ class Block:
 
     A ``rotation`` omega != 0 makes a nilpotent block rotate: drift (-decay I + N) (x) I_2 + I (x) omega J and
     diffusion W (x) I_2 (a Matern times a cosine, the periodic kernel's resonators), discretised as the
-    nilpotent factor's closed form (x) the rotation (:func:`gpnoise.statespace.oscillators.rotate_into`)."""
+    nilpotent factor's closed form (x) the rotation (:func:`gpnoise.statespace.oscillators.rotate_into`).
+
+    Examples
+    --------
+    >>> from gpnoise.kernels import Exponential, Matern32
+    >>> form = (Matern32(1.0, 1.0) + Exponential(1.0, 1.0)).state_space()
+    >>> [(block.start, block.stop, block.order) for block in form.blocks]  # [start, stop), nilpotent order
+    [(0, 2, 2), (2, 3, 1)]
+    """
 
     start: int
     stop: int
@@ -53,6 +61,15 @@ class Approximation:
         The error budget the order was chosen for.
     lags : float
         The error was measured on 2001 lags spanning [0, lags] (10 lengthscales, or three periods).
+
+    Examples
+    --------
+    >>> from gpnoise.kernels import RBF
+    >>> approximation = RBF(1.0, 1.0).state_space().approximation
+    >>> approximation.method
+    'RBF: [2/9] Pade spectral form'
+    >>> approximation.order, approximation.tol
+    (9, 0.0001)
     """
 
     method: str
@@ -83,6 +100,13 @@ class StateSpaceForm:
         known, the general series with doubling is used).
     approximation : Approximation or None
         None for an exact form; else the approximation and its measured error.
+
+    Examples
+    --------
+    >>> from gpnoise.kernels import Matern32
+    >>> form = Matern32(1.0, 1.0).state_space()  # dx = F x dt + L dw, v = H x: the kernel as a linear SDE
+    >>> form.drift.shape, form.diffusion.shape, form.observation.shape
+    ((2, 2), (2, 2), (2,))
     """
 
     drift: np.ndarray
@@ -149,7 +173,18 @@ def discretise(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(A, Q) per gap, shapes (k, d, d), block by block: the nilpotent closed form, or for general
     blocks (and for no blocks at all) the series with doubling (:func:`discretise_series`), balanced
-    by the stationary ``variances`` (d,) when known."""
+    by the stationary ``variances`` (d,) when known.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.kernels import Exponential
+    >>> from gpnoise.statespace import discretise
+    >>> form = Exponential(2.0, 5.0).state_space()
+    >>> A, Q = discretise(form.drift, form.diffusion, form.blocks, np.array([1.0]))  # exactly over a gap of 1
+    >>> A.round(6).tolist(), Q.round(6).tolist()  # exp(-1/5), 2 (1 - exp(-2/5))
+    ([[[0.818731]]], [[[0.65936]]])
+    """
     d = drift.shape[0]
     gaps = np.ascontiguousarray(gaps, dtype=float)
     if not d:

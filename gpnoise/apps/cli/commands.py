@@ -476,11 +476,14 @@ def fit_many_command(args: argparse.Namespace) -> int:
 
 
 def notebooks_command(args: argparse.Namespace) -> int:
+    from importlib.resources import files
+
     from gpnoise.apps.notebooks import render
 
-    paths = [Path(p) for p in args.paths] or sorted(Path("notebooks").glob("*.ipynb"))
+    # By default the teaching notebooks the package ships (notebooks/ in a clone is the same folder).
+    paths = [Path(p) for p in args.paths] or sorted(Path(str(files("gpnoise.apps") / "teaching")).glob("*.ipynb"))
     if not paths:
-        raise InputError("no notebooks given, and none in ./notebooks")
+        raise InputError("no notebooks given, and the package ships none (a broken install?)")
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise InputError(f"no such notebook: {missing[0]}")

@@ -284,11 +284,12 @@ def build_parser() -> argparse.ArgumentParser:
         "notebooks",
         help="run notebooks and write executed HTML copies, for reading without Jupyter",
         description="Execute each notebook in a fresh kernel and write <name>.html into --out (figures embedded). "
-        "With no paths, every notebooks/*.ipynb under the current directory. Needs the notebooks extra.\n\n"
+        "With no paths, the four teaching notebooks the package ships (notebooks/ in a clone). Needs the notebooks "
+        "extra.\n\n"
         "examples:\n  gpnoise notebooks --out html\n  gpnoise notebooks notebooks/01_*.ipynb --out html --quick",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    books.add_argument("paths", nargs="*", help="notebook files (default: notebooks/*.ipynb)")
+    books.add_argument("paths", nargs="*", help="notebook files (default: the package's teaching notebooks)")
     books.add_argument("--out", default="notebooks-html", help="output directory (default: notebooks-html)")
     books.add_argument("--quick", action="store_true", help="the small settings the test suite uses")
     books.set_defaults(run=commands.notebooks_command)
