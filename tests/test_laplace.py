@@ -72,7 +72,9 @@ def test_laplace_matches_nuts_on_a_long_series():
     t = 0.1 * np.arange(3000)
     v = gpnoise.simulate.noise(Matern32(1.0, 2.0), t, 1, rng=5)
     laplace = fit_laplace(v, t, "matern32", draws=1000, chains=4, random_seed=1)
-    nuts = fit_posterior(v, t, "matern32", draws=1000, tune=1000, chains=2, random_seed=2)
+    # 4 chains, sampled longer if they have not converged: at 2 x 1000 the bulk ESS of the variance was 275 and its
+    # r_hat 1.010 on one fresh clone, a ConvergenceWarning that depends on rounding.
+    nuts = fit_posterior(v, t, "matern32", draws=1000, tune=1000, chains=4, random_seed=2, retries=1)
     summary = az.summary(nuts, var_names=["variance", "lengthscale"], round_to="none")
     for name in ("variance", "lengthscale"):
         a, b = np.log(laplace["posterior"][name].values), np.log(nuts["posterior"][name].values)
@@ -126,7 +128,8 @@ def test_cli_map_and_laplace(series, tmp_path, capsys):
     payload = json.loads(capsys.readouterr().out)
     assert payload["method"] == "map" and payload["log_posterior"] < payload["log_likelihood"] + 50
     out = tmp_path / "post.nc"
-    args = ["fit", str(path), "--method", "laplace", "--json", "--draws", "100", "--chains", "2", "--out", str(out)]
+    args = ["fit", str(path), "--kernel", "matern32", "--method", "laplace", "--json", "--draws", "100", "--chains",
+            "2", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     payload = json.loads(capsys.readouterr().out)
     assert set(payload["diagnostics"]["sd"]) == {"variance", "lengthscale"}
