@@ -196,8 +196,10 @@ def read_fit(path: str) -> FitFile:
             payload.get("params"), dict):  # fmt: skip
         raise InputError(f"--noise: {path} is not the JSON of gpnoise fit --json (no kernel and params)")
     params = {name: number_setting(f"--noise {path}", name, value) for name, value in payload["params"].items()}
+    from gpnoise.families.motion import MOTIONS
+
     system = payload.get("system")
-    if system is not None and system not in SYSTEM_KEYS:
+    if system is not None and system not in MOTIONS:  # a fit's motion model, never "matrices"
         raise InputError(f"--noise: {path} names an unknown motion model {system!r}")
     return FitFile(path, payload["kernel"], system, params, None)
 
