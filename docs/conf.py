@@ -1,14 +1,17 @@
-"""Sphinx configuration: the guide's Markdown pages (MyST), built offline with warnings as errors."""
+"""Sphinx configuration: the guide's Markdown pages (MyST) and the teaching notebooks (myst-nb, executed at
+build), built offline with warnings as errors."""
 
+import os
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent / "_ext"))  # the site's own extensions
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE / "_ext"))  # the site's own extensions
 
 project = "gpnoise"
 author = "the gpnoise developers"
 copyright = "2026, the gpnoise developers"  # noqa: A001 (the name Sphinx reads)
-extensions = ["myst_parser", "sphinx.ext.autodoc", "sphinx.ext.autosummary", "sphinx.ext.napoleon",
+extensions = ["myst_nb", "sphinx.ext.autodoc", "sphinx.ext.autosummary", "sphinx.ext.napoleon",
               "sphinx.ext.mathjax", "sphinx-mathjax-offline", "cli_reference"]  # fmt: skip
 autosummary_generate = True  # a page per public name, from reference/api.md's lists, into reference/generated/
 autodoc_default_options = {"members": False}
@@ -17,7 +20,24 @@ napoleon_google_docstring = False  # numpydoc sections, rendered by Sphinx's own
 napoleon_use_rtype = False
 myst_enable_extensions = ["dollarmath", "amsmath"]  # $...$ and $$...$$, typeset by a local MathJax
 myst_heading_anchors = 3  # "page.md#a-heading" links resolve to the heading's anchor
-exclude_patterns = ["_build", "_ext"]
+exclude_patterns = ["_build", "_ext", "teaching/README.md"]
+
+# The teaching notebooks (docs/teaching links to gpnoise/apps/teaching, where the wheel ships them) are stored
+# without outputs and executed here, once: jupyter-cache keeps each executed copy under docs/_build/.jupyter_cache,
+# keyed by its code, so the test suite's own build of the site reuses the CI build's run instead of running them
+# again. They run on the quick settings (fewer seeds and draws; the notebooks page says so). A cell that raises
+# fails the build, and so does a cell that writes to stderr (a warning), since warnings are errors here.
+nb_execution_mode = "cache"
+nb_execution_cache_path = str(HERE / "_build" / ".jupyter_cache")
+nb_execution_timeout = 900
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
+nb_output_stderr = "warn"
+nb_merge_streams = True
+nb_ipywidgets_js: dict = {}  # no require.js or widget manager from a CDN: notebook 01's sliders show as static text
+os.environ["GPNOISE_NOTEBOOK_QUICK"] = "1"  # the kernels inherit the build's environment
+os.environ.pop("GPNOISE_DATA", None)  # notebook 04 on the embedded fr1_xyz, which its page describes
+os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
 html_theme = "alabaster"
 html_static_path: list[str] = []
 html_theme_options = {"show_powered_by": False}

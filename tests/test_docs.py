@@ -56,8 +56,31 @@ def test_every_page_is_in_the_toctree_and_every_link_resolves():
                 assert (source.parent / target).resolve().exists(), f"{source.name}: link to {target}"
 
 
+def test_getting_started_example_is_short_draws_the_figure_shown_and_says_what_it_shows(tmp_path, monkeypatch):
+    import matplotlib.image
+
+    page = DOCS / "getting-started.md"
+    (block,) = _python_blocks(page)
+    assert len(block.splitlines()) <= 21  # "a 20-line first example" (18 lines of code)
+    monkeypatch.chdir(tmp_path)
+    namespace = _run([page])
+    # The committed figure (the page's and the README's) is the one the example draws today: same pixels up
+    # to antialiasing, so a change to the library that moves a curve or a NEES in the legend fails here.
+    drawn = matplotlib.image.imread(tmp_path / "first-example.png")
+    shown = matplotlib.image.imread(DOCS / "_static" / "first-example.png")
+    assert drawn.shape == shown.shape and np.abs(drawn - shown).mean() < 2e-3
+    assert "first-example.png" in README.read_text()
+    gpnoise, system, run, t, noise = (namespace[k] for k in ("gpnoise", "system", "run", "t", "noise"))
+    results = {m: gpnoise.filter(system, run.z, t, noise=noise, method=m) for m in ("kalman", "augmented")}
+    nees = {m: gpnoise.diagnostics.nees(r, run.states).mean() for m, r in results.items()}
+    rmse = {m: gpnoise.diagnostics.rmse(r, run.states)[0] for m, r in results.items()}
+    assert nees["kalman"] > 3 * 2 and 1.5 < nees["augmented"] < 2.5  # "several times ... 2"; "near 2"
+    assert rmse["augmented"] < rmse["kalman"]  # "follows the truth more closely"
+
+
 @pytest.mark.short_chains
-def test_guide_python_blocks_run():
+def test_guide_python_blocks_run(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # getting-started's example saves its figure
     namespace = _run(_toctree_pages())
     assert namespace["exact"].mean.shape == (500, 2)
     assert namespace["replicas"].shape == (200, 600, 2)
@@ -115,12 +138,21 @@ def test_your_data_in_five_minutes_runs_as_written(tmp_path):
     assert header[:7] == ["t", "p0", "v0", "p1", "v1", "p2", "v2"]
 
 
-def test_docs_site_builds_offline_with_warnings_as_errors(tmp_path):
-    out = tmp_path / "html"
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    """The site built once for this module (its tests run in one process: --dist loadfile), as `bash .ci/docs`
+    builds it. The notebooks' executed copies come from jupyter-cache (docs/_build/.jupyter_cache): after CI's own
+    build this build re-executes nothing; on a fresh clone it runs each notebook once."""
+    out = tmp_path_factory.mktemp("site") / "html"
     # A process of its own: Sphinx's extensions may raise Python deprecation warnings, which this suite makes errors.
     build = subprocess.run([sys.executable, "-m", "sphinx", "-q", "-W", "--keep-going", "-b", "html", str(DOCS),
                             str(out)], capture_output=True, text=True)  # fmt: skip
     assert build.returncode == 0, build.stderr
+    return out
+
+
+def test_docs_site_builds_offline_with_warnings_as_errors(site):
+    out = site
     html = {path: path.read_text() for path in out.rglob("*.html")}
     assert {out / "index.html", out / "search.html", out / "guide" / "fitting.html"} <= set(html)
     assert (out / "searchindex.js").exists()
@@ -221,3 +253,32 @@ def test_every_public_function_and_class_has_an_example_and_it_runs():
             runner.run(test)
     results = runner.summarize(verbose=False)
     assert results.failed == 0 and results.attempted > 0
+
+
+NOTEBOOK_NAMES = ("01_correlated_noise_and_kernels", "02_the_papers_filter", "03_bayesian_noise_models",
+                  "04_slam_case_study")  # fmt: skip
+WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+
+
+@pytest.mark.parametrize("name", NOTEBOOK_NAMES)
+def test_notebook_executed_at_the_build_without_warnings_and_its_figures_are_on_its_page(site, name):
+    import nbformat
+    from jupyter_cache import get_cache
+
+    from gpnoise.apps.notebooks import warnings_in
+
+    # The executed copy the build used: jupyter-cache's record for the notebook's current code.
+    stored = nbformat.read(ROOT / "notebooks" / f"{name}.ipynb", as_version=4)
+    _, executed = get_cache(str(DOCS / "_build" / ".jupyter_cache")).merge_match_into_notebook(stored)
+    outputs = [o for c in executed.cells if c.cell_type == "code" for o in c.outputs]
+    assert outputs and not any(o.output_type == "error" for o in outputs)
+    assert warnings_in(executed) == []  # (a cell writing to stderr also fails the build: nb_output_stderr = "warn")
+    figures = sum("image/png" in o.get("data", {}) for o in outputs)
+    page = (site / "teaching" / f"{name}.html").read_text()
+    images = re.findall(r"<img[^>]*src=\"([^\"]+)\"", page)
+    assert figures >= 2 and len(images) >= figures  # every figure is on the page (and exists: the test above)
+    assert 'class="math' in page  # the notebook's equations are typeset like the guide's
+    if name.startswith("01"):  # the widget cell ran headless, and explore() drew without a browser
+        assert any(WIDGET_VIEW in o.get("data", {}) for o in outputs)
+    if name.startswith("04"):  # the real-data notebook ran on the embedded data
+        assert any("associated poses" in o.get("text", "") for o in outputs)

@@ -1,22 +1,19 @@
-"""The teaching notebooks: stored without outputs, they execute (small settings) without errors or
-warnings, render to HTML, carry exercises with collapsed solutions, and state no number in prose."""
+"""The teaching notebooks: stored without outputs, conclusions in Markdown checked by the cells, exercises with
+collapsed solutions and answers, no number typed into the prose; `gpnoise notebooks` runs and renders them."""
 
 from __future__ import annotations
 
 import re
-from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
 
 from gpnoise.apps.cli import main
-from gpnoise.apps.notebooks import render, warnings_in
 
 nbformat = pytest.importorskip("nbformat")
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
 
 
 def test_there_are_four_notebooks():
@@ -66,30 +63,48 @@ def test_nothing_cites_a_file_outside_the_repository():
         assert "MATH.md" not in text and "../shared" not in text and "ENGINE.md" not in text
 
 
-class _Page(HTMLParser):
-    def __init__(self):
-        super().__init__()
-        self.images = 0
-
-    def handle_starttag(self, tag, attrs):
-        source = dict(attrs).get("src") or ""
-        self.images += tag == "img" and source.startswith("data:image/png;base64,")
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_conclusions_are_markdown_each_checked_by_the_cell_before_it(path):
+    """A reader without a kernel sees every conclusion (no sentence built in an f-string at run time), and each
+    conclusion a cell's results support is asserted there (claim), so the notebook fails when it stops holding."""
+    cells = nbformat.read(path, as_version=4).cells
+    code = [c.source for c in cells if c.cell_type == "code"]
+    assert not any("say(" in source or re.search(r"Markdown\(\s*f[\"']", source) for source in code)
+    assert "def claim(holds, conclusion):" in code[0]
+    claims = [k for k, c in enumerate(cells) if c.cell_type == "code" and "\nclaim(" in "\n" + c.source]
+    assert len(claims) >= 4
+    for k in claims:  # the conclusion is stated right after its check (the cell's own output in between)
+        after = cells[k + 1]
+        assert after.cell_type == "markdown" and len(after.source.split()) >= 15, f"{path.name}, cell {k}"
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_executes_without_warnings_and_renders_to_html(path, tmp_path, monkeypatch):
-    monkeypatch.delenv("GPNOISE_DATA", raising=False)  # notebook 04 on the embedded copy, as on a fresh install
-    (done,) = render([path], tmp_path, quick=True)
-    assert warnings_in(done.notebook) == []
-    page = _Page()
-    page.feed(done.html.read_text())
-    figures = sum("image/png" in o.get("data", {}) for c in done.notebook.cells for o in c.get("outputs", []))
-    assert figures >= 2 and page.images == figures  # every figure is in the HTML, embedded
-    outputs = [o for c in done.notebook.cells if c.cell_type == "code" for o in c.outputs]
-    if path.stem.startswith("01"):  # the widget cell ran headless, and explore() drew without a browser
-        assert any(WIDGET_VIEW in o.get("data", {}) for o in outputs)
-    if path.stem.startswith("04"):  # the real-data notebook ran on the embedded data
-        assert any("associated poses" in o.get("text", "") for o in outputs)
+def test_exercise_answers_are_collapsed_like_their_solutions(path):
+    cells = nbformat.read(path, as_version=4).cells
+    for k, cell in enumerate(cells):
+        if cell.cell_type == "code" and "solution" in cell.metadata.get("tags", []) and "\nclaim(" in cell.source:
+            answer = cells[k + 1]
+            assert answer.cell_type == "markdown" and answer.source.startswith("*Answer.*")
+            assert answer.metadata["jupyter"]["source_hidden"] is True and "answer" in answer.metadata["tags"]
+
+
+def test_notebook_01_builds_a_filter_by_hand_and_checks_it_against_the_library():
+    source = "\n".join(c.source for c in nbformat.read(NOTEBOOKS[0], as_version=4).cells if c.cell_type == "code")
+    hand = source[source.index("for k, z in enumerate(run.z[:, 0]):") :]
+    assert "K = (P @ H.T)" in hand and 'method="augmented"' in hand and "mean_gap < 1e-10" in hand
+
+
+def test_r_hat_is_shown_only_for_four_chains():
+    for path in NOTEBOOKS:
+        for cell in nbformat.read(path, as_version=4).cells:
+            if cell.cell_type == "code" and re.search(r"\[[\"']r_hat[\"']\]", cell.source):  # r_hat shown
+                assert "4 chains" in cell.source or "{CHAINS} chains" in cell.source, path.name
+    setup = nbformat.read(NOTEBOOKS[2], as_version=4).cells[2].source
+    assert "CHAINS = 4" in setup
+
+
+# Executing the notebooks is the documentation build's job (myst-nb, once per CI run, cached): the checks on the
+# executed copies (no warnings, figures on the pages, the real data) are in tests/test_docs.py beside that build.
 
 
 def _tiny_notebook(path: Path, source: str) -> Path:

@@ -3,7 +3,7 @@
 ``gpnoise notebooks notebooks/*.ipynb --out html/ [--quick]`` runs each notebook in a fresh
 kernel (nbclient), with matplotlib's inline backend so every figure is kept, and writes
 ``<name>.html`` (nbconvert; figures embedded as data URIs). ``--quick`` sets
-``GPNOISE_NOTEBOOK_QUICK=1``, the small settings the test suite uses. Needs the ``notebooks``
+``GPNOISE_NOTEBOOK_QUICK=1``, the small settings the documentation build uses. Needs the ``notebooks``
 extra (jupyter, nbclient, nbformat, ipykernel).
 
 The rendered pages typeset their equations with MathJax, which the browser loads from the web;

@@ -291,6 +291,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     books.add_argument("paths", nargs="*", help="notebook files (default: the package's teaching notebooks)")
     books.add_argument("--out", default="notebooks-html", help="output directory (default: notebooks-html)")
-    books.add_argument("--quick", action="store_true", help="the small settings the test suite uses")
+    books.add_argument("--quick", action="store_true", help="fewer seeds and draws, as the docs build")
     books.set_defaults(run=commands.notebooks_command)
     return parser
