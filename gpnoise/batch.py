@@ -196,7 +196,10 @@ def _client_for(client: object):
             if not text.isdigit() or int(text) < 1:
                 raise InputError(f"scheduler: expected local:N with N a positive integer, got {client!r}")
             workers = int(text)
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None)
+        # No dashboard; the scheduler's HTTP server (metrics) on a free port rather than 8787, which a second
+        # cluster on the machine (another process's fit_many) would find taken, with a warning.
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, dashboard_address=None,
+                               scheduler_kwargs={"dashboard_address": ":0"})  # fmt: skip
         return Client(cluster), "cluster"
     if isinstance(client, str) and "://" in client:
         try:

@@ -30,6 +30,7 @@ def covariance_by_expm(form, lags):
 
 @pytest.mark.parametrize("tol", [1e-2, 1e-4])
 @pytest.mark.parametrize("name", list(KERNELS))
+@pytest.mark.slow
 def test_approximate_covariance_is_within_tol_and_reported(name, tol):
     kernel, span = KERNELS[name]
     form = kernel.state_space(tol=tol)
@@ -127,6 +128,7 @@ def test_filter_draws_of_the_rbf_family_equal_the_filter_with_its_kernel():
         np.testing.assert_allclose(out.result.mean[s], single.mean, rtol=1e-8, atol=1e-11)
 
 
+@pytest.mark.slow
 def test_ml2_of_the_approximate_rbf_family_agrees_with_the_dense_one():
     times = np.cumsum(np.random.default_rng(11).uniform(0.02, 0.06, 400))
     values = simulate(RBF(1.0, 0.4) + White(0.05), times, axes=2, seed=12, missing=0.0)

@@ -40,10 +40,12 @@ def _numbers(table: pd.DataFrame) -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def cluster():
-    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as local:
+    free_port = {"dashboard_address": ":0"}  # not 8787, which another test's cluster may hold at the same moment
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None, scheduler_kwargs=free_port) as local:
         yield local
 
 
+@pytest.mark.slow
 def test_ml2_on_cluster_equals_serial_loop(cluster):
     items = _series(6, 400)
     with Client(cluster) as client:
@@ -63,6 +65,7 @@ def test_ml2_on_cluster_equals_serial_loop(cluster):
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_nuts_on_cluster_equals_serial_loop(cluster):
     items = _series(2, 150, seed=4)
     settings = {"draws": 100, "tune": 100, "chains": 2}
@@ -82,6 +85,7 @@ def test_nuts_on_cluster_equals_serial_loop(cluster):
     assert row["divergences"] == int(tree["sample_stats"]["diverging"].sum())
 
 
+@pytest.mark.slow
 def test_a_killed_worker_loses_no_item(cluster):
     items = _series(8, 3000, seed=1)
     with Client(cluster) as client:
@@ -107,6 +111,7 @@ def test_a_killed_worker_loses_no_item(cluster):
     )
 
 
+@pytest.mark.slow
 def test_bad_files_give_error_rows_and_a_rerun_resumes(tmp_path, cluster):
     good = _series(3, 200, seed=2)
     paths = []

@@ -7,6 +7,7 @@ import logging
 
 import numpy as np
 import pymc as pm
+import pytest
 import scipy.stats
 
 import gpnoise
@@ -34,6 +35,7 @@ def _datasets(rng: np.random.Generator) -> tuple[dict[str, np.ndarray], list[tup
     return truths, series
 
 
+@pytest.mark.slow
 def test_measurement_posteriors_cover_the_truth_at_their_level_over_50_datasets():
     logging.getLogger("pymc").setLevel(logging.WARNING)
     truths, series = _datasets(np.random.default_rng(20261215))

@@ -23,6 +23,7 @@ def test_demo_without_real_data_writes_figures_and_a_report(tmp_path, capsys):
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_demo_with_real_data(tmp_path, monkeypatch):
     monkeypatch.delenv("GPNOISE_DATA", raising=False)  # the embedded copy, as on a fresh install
     assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "2", "--quick"]) == 0
@@ -48,6 +49,7 @@ def test_demo_with_real_data(tmp_path, monkeypatch):
     _check_report(tmp_path / "out")  # report.html embeds the real-data figures and tables too
 
 
+@pytest.mark.slow
 def test_demo_with_a_wrong_data_path_is_a_one_line_error(tmp_path):
     done = run_cli("demo", "--out", str(tmp_path / "o"), "--data", str(tmp_path), "--seeds", "1")
     assert done.returncode == 2
@@ -69,6 +71,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
         (("nonsense",), "invalid choice"),
     ],
 )
+@pytest.mark.slow
 def test_bad_arguments_exit_2_with_one_line(args, message):
     done = run_cli(*args)
     assert done.returncode == 2
@@ -76,6 +79,7 @@ def test_bad_arguments_exit_2_with_one_line(args, message):
     assert "Traceback" not in done.stderr
 
 
+@pytest.mark.slow
 def test_output_path_that_is_a_file_is_a_one_line_error(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
@@ -85,6 +89,7 @@ def test_output_path_that_is_a_file_is_a_one_line_error(tmp_path):
     assert "--out: cannot create directory" in done.stderr
 
 
+@pytest.mark.slow
 def test_help_gives_an_example():
     done = run_cli("demo", "--help")
     assert done.returncode == 0
@@ -106,6 +111,7 @@ def noise_csv(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_fit_ml2_json(noise_csv):
     import json
 
@@ -123,6 +129,7 @@ def test_fit_ml2_json(noise_csv):
     assert "restart" not in done.stderr  # --json: the one JSON object and nothing else
 
 
+@pytest.mark.slow
 def test_fit_nuts_json_with_diagnostics_and_saved_posterior(noise_csv, tmp_path):
     import json
 
@@ -148,6 +155,7 @@ def test_fit_nuts_json_with_diagnostics_and_saved_posterior(noise_csv, tmp_path)
         assert payload["diagnostics"]["ess_bulk"][name] == pytest.approx(float(ess[name]), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_compare_json_best_first(noise_csv):
     import json
 
@@ -170,6 +178,7 @@ def test_compare_json_best_first(noise_csv):
         (("compare", "{csv}", "--kernels", "white"), "at least two"),
     ],
 )
+@pytest.mark.slow
 def test_fit_and_compare_errors_are_one_line_exit_2(noise_csv, tmp_path, args, message):
     bad = tmp_path / "bad.csv"
     bad.write_text("time,x\n0,1\n1,2\n")
@@ -182,6 +191,7 @@ def test_fit_and_compare_errors_are_one_line_exit_2(noise_csv, tmp_path, args, m
     assert done.stderr.strip().count("\n") == 0, done.stderr
 
 
+@pytest.mark.slow
 def test_noise_command_writes_the_error_series(tmp_path):
     import numpy as np
     from scipy.spatial.transform import Rotation
@@ -220,6 +230,7 @@ def test_noise_command_writes_the_error_series(tmp_path):
         (("noise", "{ref}", "{far}", "-o", "x.csv"), "only 0 estimate poses lie within max_dt"),
     ],
 )
+@pytest.mark.slow
 def test_noise_command_errors(tmp_path, args, message):
     (tmp_path / "ref.txt").write_text("\n".join(f"{i} 0 0 {i} 0 0 0 1" for i in range(20)))
     (tmp_path / "far.txt").write_text("\n".join(f"{i + 1000} 0 0 {i} 0 0 0 1" for i in range(20)))
@@ -250,6 +261,7 @@ def _measurement_csv(tmp_path):
     return t, z, system, kernel
 
 
+@pytest.mark.slow
 def test_filter_command_matches_the_library(tmp_path):
     import numpy as np
 
@@ -310,6 +322,7 @@ def test_filter_command_matches_the_library(tmp_path):
         ),
     ],
 )
+@pytest.mark.slow
 def test_filter_command_errors_are_one_line(tmp_path, extra, config_text, message):
     _measurement_csv(tmp_path)
     args = ["filter", str(tmp_path / "z.csv"), "-o", str(tmp_path / "o.csv"), "--accel-var", "0.5", *extra]
@@ -375,12 +388,14 @@ def test_the_filter_command_takes_scaled_and_coregionalised_noise(tmp_path, monk
 
 
 @pytest.mark.parametrize("command", ["demo", "fit", "compare", "noise", "filter"])
+@pytest.mark.slow
 def test_every_subcommand_help_has_an_example(command):
     done = run_cli(command, "--help")
     assert done.returncode == 0
     assert f"gpnoise {command} " in done.stdout.split("example")[-1]
 
 
+@pytest.mark.slow
 def test_version_is_the_package_version():
     import gpnoise
 
@@ -470,6 +485,7 @@ def test_a_posterior_netcdf_is_propagated_by_filter_noise_as_filter_draws_does(t
     np.testing.assert_allclose(_table(tmp_path / "mean.csv")[:, 1:5], expected.mean, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_a_fit_from_measurements_brings_its_motion_model_to_filter_noise(tmp_path, capsys):
     import json
     import warnings
@@ -538,6 +554,7 @@ WHITE = ["--kernel", "white", "--param", "variance=1"]
         (["--noise", "{bad}"], "--noise {bad}: lengthscale must be positive, got -1"),
     ],
 )
+@pytest.mark.slow
 def test_filter_noise_and_system_errors_are_one_line(tmp_path, extra, message):
     _measurement_csv(tmp_path)
     files = {"json": tmp_path / "fit.json", "csv": tmp_path / "z.csv", "other": tmp_path / "o.json",
@@ -552,6 +569,7 @@ def test_filter_noise_and_system_errors_are_one_line(tmp_path, extra, message):
     assert done.stderr.strip().count("\n") == 0, done.stderr
 
 
+@pytest.mark.slow
 def test_the_starting_covariance_is_prior_var_and_the_old_keys_are_refused(tmp_path):
     _measurement_csv(tmp_path)
     config = tmp_path / "old.toml"
@@ -562,6 +580,7 @@ def test_the_starting_covariance_is_prior_var_and_the_old_keys_are_refused(tmp_p
     assert "unknown setting(s) position_var (accepted: model, accel_var, prior_var)" in done.stderr, done.stderr
 
 
+@pytest.mark.slow
 def test_the_sampler_flag_reaches_fit_posterior(noise_csv, monkeypatch, capsys):
     from gpnoise.fit import posterior
 
@@ -580,6 +599,7 @@ def test_the_sampler_flag_reaches_fit_posterior(noise_csv, monkeypatch, capsys):
     assert done.returncode == 2 and "invalid choice: 'stan'" in done.stderr
 
 
+@pytest.mark.slow
 def test_help_states_every_family_and_the_one_default(capsys):
     from gpnoise.apps.cli.config import DEFAULT_FAMILY
     from gpnoise.families.registry import ALIASES, BASES

@@ -38,6 +38,7 @@ def test_ml2_table_ranks_the_generating_family_over_white_and_exponential(series
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_nuts_table_comes_from_arviz_compare(series):
     times, values = series
     table = gpnoise.compare(
@@ -172,6 +173,7 @@ if len(set(bases)) != len(bases):
 """
 
 
+@pytest.mark.slow
 def test_every_family_builder_compiles_one_version_from_a_cold_cache(tmp_path):
     # A cached caller does not recompile its callees, so the literal-constant check above only sees
     # what this process compiled; here every builder compiles from an empty numba cache. No function

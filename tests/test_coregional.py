@@ -212,6 +212,7 @@ def test_ml2_recovers_the_cross_axis_correlation_and_beats_the_scaled_model():
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_nuts_with_the_lkj_prior_covers_the_correlation():
     times = np.cumsum(np.random.default_rng(10).uniform(0.05, 0.1, 300))
     b = np.array([[1.0, -0.6], [-0.6, 0.8]])

@@ -79,6 +79,7 @@ def test_getting_started_example_is_short_draws_the_figure_shown_and_says_what_i
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_guide_python_blocks_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # getting-started's example saves its figure
     namespace = _run(_toctree_pages())
@@ -118,6 +119,7 @@ def test_guide_python_blocks_run(tmp_path, monkeypatch):
     assert 7.5 < namespace["slam_nees"] < 8.5  # the white filter's, the loop's last: "near 8"
 
 
+@pytest.mark.slow
 def test_your_data_in_five_minutes_runs_as_written(tmp_path):
     """The page's commands, verbatim in bash, from fr1_xyz to a ranking and a calibrated filter in six."""
     (block,) = re.findall(r"```bash\n(.*?)```", (DOCS / "your-data.md").read_text(), flags=re.DOTALL)
@@ -151,6 +153,7 @@ def site(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_docs_site_builds_offline_with_warnings_as_errors(site):
     out = site
     html = {path: path.read_text() for path in out.rglob("*.html")}
@@ -239,6 +242,7 @@ def _has_example(obj: object) -> bool:
     return isinstance(obj, type | type(len) | type(_has_example)) and ">>> " in (obj.__doc__ or "")
 
 
+@pytest.mark.slow
 def test_every_public_function_and_class_has_an_example_and_it_runs():
     import doctest
     import inspect
@@ -260,6 +264,7 @@ NOTEBOOK_NAMES = ("01_correlated_noise_and_kernels", "02_the_papers_filter", "03
 WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
 
 
+@pytest.mark.slow  # the site's build (and, on a cold jupyter-cache, the notebooks' execution)
 @pytest.mark.parametrize("name", NOTEBOOK_NAMES)
 def test_notebook_executed_at_the_build_without_warnings_and_its_figures_are_on_its_page(site, name):
     import nbformat

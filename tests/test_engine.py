@@ -103,6 +103,7 @@ def dense_log_likelihood_mp(order: int, lengthscale: float, times, values, digit
 
 @pytest.mark.parametrize("order", [1, 2])
 @pytest.mark.parametrize("ratio", [1e-3, 1e-4])
+@pytest.mark.slow
 def test_log_likelihood_without_nugget_matches_high_precision(order, ratio):
     kernel = (Matern32, Matern52)[order - 1](1.0, 1.0)
     times = ratio * np.arange(120)

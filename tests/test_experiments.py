@@ -57,6 +57,7 @@ def test_ar_window_five_is_close_to_exact(table):
 
 
 @pytest.mark.parametrize("method", ["paper", "paper_conditioned"])
+@pytest.mark.slow
 def test_paper_filter_window_five_matches_its_full_history(method):
     """The paper's 'virtually indistinguishable' claim holds between its own variants, in both readings."""
     system = paper_system()
@@ -108,6 +109,7 @@ def test_stored_paper_example_regenerates_as_pinned(tmp_path):
     assert np.all(rows[:, 1] == rows[0, 1])  # a constant truth
 
 
+@pytest.mark.slow
 def test_the_paper_filter_ends_less_accurate_than_the_white_filter():
     """The demo's MSE-over-time caption: at t = 100 both readings have a larger MSE than white."""
     system, squared = paper_system(), {"kalman": 0.0, "paper": 0.0, "paper_conditioned": 0.0}

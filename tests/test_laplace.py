@@ -67,6 +67,7 @@ def test_a_singular_hessian_names_the_flat_parameter():
         laplace_covariance(np.array([[1.0, 0.0], [0.0, -1.0]]), ("variance", "lengthscale"))
 
 
+@pytest.mark.slow
 def test_laplace_matches_nuts_on_a_long_series():
     """Gaussian-shaped posterior (T = 3000): Laplace means and sds within Monte Carlo error of NUTS."""
     t = 0.1 * np.arange(3000)

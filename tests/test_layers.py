@@ -153,6 +153,7 @@ ENTRIES = {
 @pytest.mark.short_chains
 @pytest.mark.parametrize("entry", sorted(ENTRIES))
 @pytest.mark.parametrize("name", ["matern32+white", "scaled:sho+white", "icm:exponential+white"])
+@pytest.mark.slow
 def test_a_family_name_is_parsed_once_at_the_entry_point(monkeypatch, entry, name):
     """A kernel name is parsed where it enters (once per name), and a Family object is passed down from there: the
     string branch of :func:`gpnoise.families.registry.family` (which checks the prefixes first) runs once for the

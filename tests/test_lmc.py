@@ -102,12 +102,14 @@ def test_filter_draws_of_the_lmc_family_equal_filters_with_their_lmc_noise():
         assert out.result.log_likelihood[s] == pytest.approx(single.log_likelihood, rel=1e-10)
 
 
+@pytest.mark.slow
 def test_simulated_lmc_noise_has_the_model_covariance():
     """The sum of the terms' independent draws."""
     noise = Coregional(Exponential(1.0, 0.2), B3 / 1e-4, [0.2, 0.0, 0.05]) + Coregional(Matern32(1.0, 3.0), B2 / 1e-4)
     assert_simulation_has_the_gram(noise, 16)
 
 
+@pytest.mark.slow
 def test_ml2_separates_a_slow_and_a_fast_latent_and_beats_the_icm():
     """Axes sharing a fast component in one proportion and a slow one in another: the LMC recovers both
     timescales and both correlations, and the single-kernel ICM cannot express it."""
@@ -131,6 +133,7 @@ def test_ml2_separates_a_slow_and_a_fast_latent_and_beats_the_icm():
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_nuts_gives_each_latent_its_own_lkj_prior():
     times = np.cumsum(np.random.default_rng(10).uniform(0.05, 0.1, 600))
     noise = Coregional(Exponential(1.0, 0.1), np.array([[1.0, 0.7], [0.7, 1.0]]), [0.01, 0.01]) + Coregional(

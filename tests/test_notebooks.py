@@ -116,6 +116,7 @@ def _tiny_notebook(path: Path, source: str) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_the_notebooks_command_writes_html_and_fails_in_one_line(tmp_path, capsys):
     source = "import os\nprint('quick', os.environ.get('GPNOISE_NOTEBOOK_QUICK'))"
     good = _tiny_notebook(tmp_path / "good.ipynb", source)

@@ -241,6 +241,7 @@ def test_ml2_reaches_celerite2s_optimum():
 
 @pytest.mark.short_chains
 @pytest.mark.filterwarnings("ignore:This process .* is multi-threaded, use of fork:DeprecationWarning")
+@pytest.mark.slow
 def test_nuts_and_compare_prefer_the_oscillator_on_oscillating_noise():
     import arviz as az
 
@@ -270,6 +271,7 @@ def test_bad_oscillatory_input_is_refused():
 
 @pytest.mark.parametrize("w0, quality", [(1.0, 0.3), (2.0, 0.5), (2.0, 0.5000001), (0.7, 2.0), (5.0, 30.0),
                                          (1.0, 2**-0.5), (3.0, 0.05)])  # fmt: skip
+@pytest.mark.slow
 def test_sho_w0_derivative_by_time_rescaling_equals_a_complex_step(w0, quality):
     """dA/dw0 and dQ/dw0 come from A and Q themselves (the SHO in units of 1 / w0); a complex step
     through the closed form is the reference, from overdamped to ringing and at critical damping."""

@@ -65,6 +65,7 @@ def population():
     return runs, fits
 
 
+@pytest.mark.slow
 def test_population_mean_and_scale_are_recovered(population):
     _, fits = population
     tree = fits["partial"]
@@ -78,6 +79,7 @@ def test_population_mean_and_scale_are_recovered(population):
             assert low <= truth <= high, f"{prefix}_{key}: {truth} outside its 90% interval [{low}, {high}]"
 
 
+@pytest.mark.slow
 def test_pooling_is_compared_by_loo_on_the_same_observations(population):
     runs, fits = population
     assert {tree["log_likelihood"]["v"].shape[-1] for tree in fits.values()} == {sum(v.size for _, _, v in runs)}
@@ -87,6 +89,7 @@ def test_pooling_is_compared_by_loo_on_the_same_observations(population):
     assert table.index[-1] == "complete"
 
 
+@pytest.mark.slow
 def test_filter_draws_takes_the_population_predictive(population):
     runs, fits = population
     tree = fits["partial"]
@@ -103,6 +106,7 @@ def test_filter_draws_takes_the_population_predictive(population):
     assert spread > np.log(tree["posterior"]["variance"].values[..., 0]).std()
 
 
+@pytest.mark.slow
 def test_one_run_reduces_to_the_single_fit_with_the_same_marginal_prior():
     runs = _population_runs(1, length=300, seed=5)
     _, t, v = runs[0]
@@ -196,6 +200,7 @@ def test_log_odds_is_the_log_scale_shifted_by_the_limit_well_below_it():
     assert log_odds(math.log(50.0), 10.0) == 0.0  # a median beyond the limit: half of it
 
 
+@pytest.mark.slow
 def test_a_scaled_family_is_pooled_per_axis_and_a_coregionalised_one_is_refused():
     times = 0.5 * np.arange(80)
     rng = np.random.default_rng(3)

@@ -54,6 +54,7 @@ def test_compiled_op_matches_python_perform_and_gradient(series, name):
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_posterior_run_has_arviz_groups_and_recovers_truth(series):
     times, values = series
     tree = fit_posterior(values, times, "matern32+white", draws=300, tune=300, chains=2, random_seed=4)
@@ -110,6 +111,7 @@ def test_fit_posterior_rejects_bad_settings(series, kwargs, message):
         fit_posterior(values, times, "matern32", **kwargs)
 
 
+@pytest.mark.slow
 def test_nutpie_on_fr1_gives_pymcs_posterior_whichever_adaptation_ran():
     # On the real fr1_xyz error (matern32, 4 chains on 2 cores) nuts-rs's low-rank adaptation has aborted runs
     # with a Rust panic. Whether it does on this machine or not, the fit comes back (a warning, never a
@@ -268,6 +270,7 @@ def test_a_retry_lengthens_short_chains_and_pools_more_chains_of_a_long_enough_l
     assert next_run(short, 2, 10**6) == 100 * np.ceil(300 * 1.5 * MIN_ESS / 2 / (convergence(short)[1] / 2) / 100)
 
 
+@pytest.mark.slow
 def test_fit_posterior_retries_longer_until_converged_or_at_its_limits(series):
     from gpnoise.fit.convergence import converged, convergence
 
@@ -328,6 +331,7 @@ def test_unconverged_names_the_worst_parameters_and_separate_modes():
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_fit_posterior_pools_more_chains_when_only_r_hat_failed(series, monkeypatch):
     import gpnoise.fit.posterior as posterior_module
 
@@ -356,6 +360,7 @@ def test_fit_posterior_rejects_bad_retry_settings(series, kwargs, message):
         fit_posterior(values, times, "exponential", **kwargs)
 
 
+@pytest.mark.slow
 def test_a_compiled_nutpie_model_samples_the_chains_pymc_sample_does(series):
     """sample_nuts on a model compiled once gives the chains pymc.sample(nuts_sampler="nutpie") gives."""
     from gpnoise.fit.posterior import compile_nutpie
@@ -376,6 +381,7 @@ def test_a_compiled_nutpie_model_samples_the_chains_pymc_sample_does(series):
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_fit_posterior_compiles_once_and_scores_only_the_draws_it_keeps(series, monkeypatch):
     """A retry samples the one compiled model again, and the pointwise likelihood is computed once, for the
     posterior returned (not for the shorter run a longer one replaced): the same values as its reference."""

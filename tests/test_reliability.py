@@ -110,6 +110,7 @@ def test_fit_out_equal_to_the_series_is_refused_before_sampling(series_csv, caps
     assert series_csv.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_a_write_that_fails_half_way_leaves_the_previous_file(series_csv, tmp_path):
     """``ulimit -f``: the output exceeds the file-size limit part way; the old file survives."""
     import resource
@@ -262,6 +263,7 @@ def test_series_whose_variance_is_not_a_double_are_refused_with_the_reason(serie
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_fit_json_with_one_chain_is_valid_json(series_csv, capsys):
     code, out, err = _cli(
         ["fit", series_csv, "--kernel", "matern32+white", "--method", "nuts", "--json",

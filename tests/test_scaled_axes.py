@@ -84,6 +84,7 @@ def test_fr1_xyz_per_axis_scales_raise_the_likelihood():
 
 @pytest.mark.short_chains
 @pytest.mark.filterwarnings("ignore:This process .* is multi-threaded, use of fork:DeprecationWarning")
+@pytest.mark.slow
 def test_posterior_filter_draws_and_compare_run_the_scaled_model():
     import arviz as az
 
@@ -126,6 +127,7 @@ def test_scaled_measurement_fit_is_the_augmented_filter_with_per_axis_kernels():
     )
 
 
+@pytest.mark.slow
 def test_cli_fits_the_scaled_model(tmp_path):
     from gpnoise.data import write_noise_csv
 

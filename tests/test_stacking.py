@@ -141,6 +141,7 @@ def test_within_chain_r_hat_flags_a_chain_that_drifts():
     assert within_chain_r_hat(steady) < 1.01 < 1.1 < within_chain_r_hat(drifting)
 
 
+@pytest.mark.slow
 @pytest.mark.short_chains
 def test_a_real_run_stacks_and_its_draws_filter():
     times = np.cumsum(np.random.default_rng(5).uniform(0.3, 0.7, 120))

@@ -128,6 +128,7 @@ def test_noise_loglike_with_a_system_is_the_measurement_likelihood():
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_fit_posterior_from_measurements_and_a_calibration_prior():
     fam, _, _, _, t, z = _problem("random_walk", "exponential+white", seed=6, length=150)
     tree = fit_posterior(z, t, "exponential+white", system="random_walk", draws=150, tune=150, chains=2,
@@ -298,6 +299,7 @@ def test_constant_acceleration_gradient_to_1e6_under_a_prior_that_keeps_the_like
 
 
 @pytest.mark.short_chains
+@pytest.mark.slow
 def test_nutpie_samples_the_same_measurement_posterior_as_pymc():
     fam, _, _, _, t, z = _problem("constant_velocity", "exponential+white", seed=4, length=150)
     settings = {"system": "constant_velocity", "draws": 400, "tune": 400, "chains": 2, "random_seed": 9}
