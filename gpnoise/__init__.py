@@ -10,24 +10,28 @@ Data flows one way: data -> noise series -> fit -> kernel -> filter -> diagnosti
 (5, 1)
 """
 
-from gpnoise import data, diagnostics, errors, interop, kernels, simulate
-from gpnoise.errors import InputError
-from gpnoise.filters import METHODS, FilterResult, SmootherResult, filter, smooth
-from gpnoise.fit import log_likelihood
-from gpnoise.fit.ml2 import ML2Result, fit_ml2
-from gpnoise.online import OnlineFilter
-from gpnoise.propagation import DrawsResult, filter_draws
-from gpnoise.system import (
-    ContinuousLinear,
-    LinearGaussian,
-    constant_acceleration,
-    constant_velocity,
-    random_walk,
-)
-
 __version__ = "0.1.0"
 
-_LAZY = {
+#: Where each public name lives. Nothing is imported until it is first used: numba, SciPy, PyMC and pandas
+#: cost seconds to import, and ``gpnoise --help`` or a script that only filters should not pay for the rest.
+_PUBLIC = {
+    "InputError": "gpnoise.errors",
+    "METHODS": "gpnoise.filters",
+    "FilterResult": "gpnoise.filters",
+    "SmootherResult": "gpnoise.filters",
+    "filter": "gpnoise.filters",
+    "smooth": "gpnoise.filters",
+    "log_likelihood": "gpnoise.fit",
+    "ML2Result": "gpnoise.fit.ml2",
+    "fit_ml2": "gpnoise.fit.ml2",
+    "OnlineFilter": "gpnoise.online",
+    "DrawsResult": "gpnoise.propagation",
+    "filter_draws": "gpnoise.propagation",
+    "ContinuousLinear": "gpnoise.system",
+    "LinearGaussian": "gpnoise.system",
+    "constant_acceleration": "gpnoise.system",
+    "constant_velocity": "gpnoise.system",
+    "random_walk": "gpnoise.system",
     "fit_posterior": "gpnoise.fit.posterior",
     "pool_chains": "gpnoise.fit.posterior",
     "stack_chains": "gpnoise.fit.stacking",
@@ -40,12 +44,20 @@ _LAZY = {
 
 
 def __getattr__(name: str):
-    # PyMC, PyTensor and pandas load only when the posterior or comparison layer is used.
-    if name in _LAZY:
-        import importlib
+    import importlib.util
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'gpnoise' has no attribute {name!r}")
+    if name in _PUBLIC:
+        value = getattr(importlib.import_module(_PUBLIC[name]), name)
+    elif name.startswith("_") or importlib.util.find_spec(f"gpnoise.{name}") is None:
+        raise AttributeError(f"module 'gpnoise' has no attribute {name!r}")
+    else:  # a subpackage (gpnoise.fit, gpnoise.filters, ...), as an import of it would have bound it
+        value = importlib.import_module(f"gpnoise.{name}")
+    globals()[name] = value  # found once; later lookups are plain attribute reads
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
 
 
 __all__ = ["METHODS", "ContinuousLinear", "DrawsResult", "FilterResult", "InputError", "LinearGaussian",

@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import pandas as pd
-import scipy.stats
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise.errors import InputError
 from gpnoise.families.registry import family

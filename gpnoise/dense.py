@@ -4,7 +4,7 @@ Cholesky factor and one whitened log density, so every dense path computes them 
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise._constants import DENSE_JITTER, LOG_2PI
 

@@ -7,7 +7,7 @@ calibrated filter e_t^T P_t^{-1} e_t ~ chi^2(n), so its mean over runs is n.
 from __future__ import annotations
 
 import numpy as np
-import scipy.stats
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise._arrays import as_float_array
 from gpnoise.errors import InputError

@@ -36,8 +36,7 @@ from collections.abc import Mapping
 import numpy as np
 import pymc as pm
 import pytensor.tensor as pt
-import scipy.special
-import scipy.stats
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 import xarray as xr
 
 from gpnoise._arrays import as_float_array

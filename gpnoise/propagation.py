@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.special
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise._arrays import as_float_array, read_only
 from gpnoise.errors import InputError

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-import scipy.stats
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise._arrays import as_float_array
 from gpnoise.errors import InputError

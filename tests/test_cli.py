@@ -28,25 +28,58 @@ def test_demo_with_real_data(tmp_path, monkeypatch):
     monkeypatch.delenv("GPNOISE_DATA", raising=False)  # the embedded copy, as on a fresh install
     assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "2", "--quick"]) == 0
     report = (tmp_path / "out" / "report.md").read_text()
-    figures = ("acf_fr1_xyz.png", "noise_model_fr1_xyz.png", "comparison_fr1_xyz.png", "posterior_fr1_xyz.png",
-               "field_pair_fr1_xyz.png")  # fmt: skip
-    for figure in figures:
+    for figure in ("acf_fr1_xyz.png", "noise_model_fr1_xyz.png", "comparison_fr1_xyz.png", "posterior_fr1_xyz.png"):
         assert (tmp_path / "out" / figure).stat().st_size > 10_000
         assert f"]({figure})" in report
+    assert "This is the quick run" in report
     assert "| exponential+white |" in report
     assert "Real-noise filtering" in report
-    # The measurement-only fits, with and without the calibration prior, beside the ground-truth reference.
+    # NUTS for the three families ML-II ranks first, and the sentence that says what --full adds.
+    nuts = report[report.index("### Kernel comparison (NUTS") : report.index("![Posterior trace]")]
+    assert nuts.count("+white |") == 3, nuts
+    assert "`gpnoise demo --full` samples all of them" in nuts
+    assert "## 3. Without ground truth" not in report  # --full only
+    # Every posterior the report draws on states its convergence; at --quick's 100 + 100 some have not converged.
+    assert "The posterior mixture's draws: NUTS of " in report
+    assert "NOT converged (r_hat < 1.01, bulk ESS >= 400): not sampled again here" in report
+    _check_report(tmp_path / "out")  # report.html embeds the real-data figures and tables too
+
+
+@pytest.mark.short_chains
+@pytest.mark.slow
+def test_demo_full_samples_every_family_stacks_one_and_fits_from_measurements(tmp_path, monkeypatch):
+    from gpnoise.apps import demo
+
+    # --full's path on a small scale: two families sampled, one stacked, short chains, two families checked
+    monkeypatch.setattr(demo, "NUTS_FAMILIES", ("exponential+white",))
+    monkeypatch.setattr(demo, "FULL_ONLY", ("matern32+white",))
+    monkeypatch.setattr(demo, "STACKED", "exponential+white")
+    monkeypatch.setattr(demo, "CHECK_FAMILIES", ("exponential+white", "matern32+white"))
+    monkeypatch.setattr(demo, "DEMO_DRAWS", 60)
+    monkeypatch.setattr(demo, "FULL_RETRIES", 0)
+    assert main(["demo", "--out", str(tmp_path / "out"), "--seeds", "2", "--full"]) == 0
+    report = (tmp_path / "out" / "report.md").read_text()
+    assert "This is the full run" in report
+    nuts = report[report.index("### Kernel comparison (NUTS") : report.index("![Posterior trace]")]
+    assert "| exponential+white |" in nuts and "| matern32+white |" in nuts
+    assert "exponential+white, 4 chains stacked (weights " in nuts
     assert "## 3. Without ground truth" in report
     for label in ("| ML-II from z alone |", "| NUTS from z, calibration prior |", "| NUTS from z, default priors |",
                   "| reference: noise series (truth) + ML accel_var |"):  # fmt: skip
         assert label in report
-    # Every posterior the report draws on states its convergence; at --quick's 100 + 100 some have not converged.
-    for opening in ("The posterior mixture's draws: NUTS of ", "The calibration posterior (the noise series of the "
-                    "first half), 4 x 100 draws: worst r_hat ", "The field posterior with the calibration prior, 4 x "
-                    "100 draws", "With the default priors, 4 x 100 draws"):  # fmt: skip
+    for opening in ("The calibration posterior (the noise series of the first half), 4 x 60 draws: worst r_hat ",
+                    "The field posterior with the calibration prior, 4 x 60 draws", "With the default priors, 4 x 60 "
+                    "draws"):  # fmt: skip
         assert opening in report
-    assert "NOT converged (r_hat < 1.01, bulk ESS >= 400): not sampled again here" in report
-    _check_report(tmp_path / "out")  # report.html embeds the real-data figures and tables too
+    assert (tmp_path / "out" / "field_pair_fr1_xyz.png").stat().st_size > 10_000
+    assert "| real data: NUTS for exponential+white, its chains stacked |" in report
+
+
+def test_demo_quick_and_full_exclude_each_other(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["demo", "--quick", "--full"])
+    assert exit_.value.code == 2
+    assert "not allowed with argument" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -506,11 +506,11 @@ def test_chained_series_equals_the_series_of_each_gap(drift_kind, rng):
     the full series of that gap alone: A to 1e-13 of max(|A|, 1) and Q to 1e-13 of sqrt(Q_ii Q_jj)."""
     import scipy.linalg
 
-    from gpnoise.families.builders import RBF_F, RBF_W
+    from gpnoise.families.builders import rbf_fit_form
     from gpnoise.statespace.series import discretise_series
 
     if drift_kind == "rbf":
-        drift, diffusion = RBF_F, RBF_W
+        drift, diffusion, _ = rbf_fit_form()
     elif drift_kind == "companion":  # (d/dt + 1)^5 x = white noise: Q's entries span many decades
         coeffs = np.poly(-np.ones(5))[::-1]
         drift = np.zeros((5, 5))

@@ -5,6 +5,9 @@ importing another's private name. The layers are docs/architecture.md's."""
 from __future__ import annotations
 
 import ast
+import importlib
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -132,13 +135,19 @@ def test_every_public_module_declares_all(module):
                 for target in [node.target]}  # fmt: skip
     defined |= {(alias.asname or alias.name).split(".")[0] for node in tree.body
                 if isinstance(node, (ast.Import, ast.ImportFrom)) for alias in node.names}  # fmt: skip
-    lazy = [
-        node.value
-        for node in tree.body
-        if isinstance(node, ast.Assign) and getattr(node.targets[0], "id", "") == "_LAZY"
-    ]
-    defined |= set(ast.literal_eval(lazy[0])) if lazy else set()  # the names the package loads on first use
+    if "__getattr__" in defined:  # a package that loads its names on first use: each must load
+        loaded = importlib.import_module(module)
+        defined |= {name for name in names if getattr(loaded, name, None) is not None}
     assert sorted(set(names) - defined) == [], f"{module}.__all__ names what it does not define"
+
+
+@pytest.mark.parametrize("modules", [["gpnoise"], ["gpnoise.apps.cli"], ["gpnoise.families.names"]])
+def test_light_entry_points_import_neither_numba_nor_scipy(modules):
+    # `import gpnoise` and `gpnoise --help` load numba (about 0.8 s), SciPy and PyMC only when a name needs them
+    script = "import importlib, sys\n" + "".join(f"importlib.import_module({name!r})\n" for name in modules)
+    script += "print(sorted({m.split('.')[0] for m in sys.modules} & {'numba', 'scipy', 'pymc', 'pandas', 'arviz'}))"
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "[]", done.stdout
 
 
 ENTRIES = {

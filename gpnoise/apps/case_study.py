@@ -301,6 +301,7 @@ def run_case_study(
     sampler: str = "pymc",
     retries: int = 0,
     max_draws: int = 2000,
+    nuts_top: int | None = None,
 ) -> CaseStudy:
     """The whole case study on fr1_xyz (InputError when the data cannot be found).
 
@@ -309,7 +310,8 @@ def run_case_study(
     only then: rbf+white takes about 4.5 minutes at 4 chains x (1000 + 1000) here, ``benchmarks/nuts_rbf_fr1.py``),
     with ``sampler`` ("pymc" or "nutpie", see :func:`gpnoise.fit_posterior`). A posterior that has not
     converged is sampled up to ``retries`` more times, longer (at most ``max_draws`` a chain) or with more
-    chains (see :func:`gpnoise.fit_posterior`).
+    chains (see :func:`gpnoise.fit_posterior`). ``nuts_top`` keeps NUTS for the first ``nuts_top`` of those by
+    their ML-II log-likelihood (families without an ML-II fit here rank last).
     """
     import warnings
 
@@ -349,10 +351,16 @@ def run_case_study(
         from gpnoise.fit.posterior import fit_posterior
 
         start = time.perf_counter()
-        for name in nuts_families or names:
+
+        def exact(name: str) -> bool:  # an exact O(T) form (the approximate ones cost minutes each here)
             fam = family(name, dims=values.shape[1])
-            if not fam.is_state_space or (nuts_families is None and fam.approximation is not None):
-                continue  # by default NUTS only through exact forms (the approximate ones cost minutes each here)
+            return fam.is_state_space and fam.approximation is None
+
+        candidates = list(nuts_families) if nuts_families is not None else [name for name in names if exact(name)]
+        if nuts_top is not None:
+            ranked = sorted(candidates, key=lambda name: -fits[name].log_likelihood if name in fits else np.inf)
+            candidates = ranked[:nuts_top]
+        for name in candidates:
             say(f"case study: NUTS {name} ...")
             began = time.perf_counter()
             posteriors[name] = fit_posterior(values, times, name, draws=draws, tune=tune, chains=4, random_seed=seed,

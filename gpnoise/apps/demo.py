@@ -27,40 +27,32 @@ from gpnoise.apps import plot
 from gpnoise.apps.experiments import PAPER_FILTERS, FilterScores, format_table, paper_example_scores, paper_system
 from gpnoise.apps.report import markdown_to_html
 from gpnoise.budget import FLOPS, require
-from gpnoise.errors import AliasingWarning, InputError, LengthscaleWarning
+from gpnoise.errors import AliasingWarning, InputError, LengthscaleWarning, LooReliabilityWarning
 from gpnoise.filters.api import filter as run_filter
 from gpnoise.kernels import Matern32, White
 from gpnoise.validation import check_integer
 
-__all__ = ["CHECK_FAMILIES", "DEMO_SAMPLER", "NUTS_FAMILIES", "NUTS_LEFT_OUT", "REAL_FAMILIES", "Stages",
-           "real_section", "run_demo", "simulated_section"]  # fmt: skip
+__all__ = ["CHECK_FAMILIES", "DEMO_SAMPLER", "FULL_ONLY", "MODES", "NUTS_FAMILIES", "NUTS_TOP", "REAL_FAMILIES",
+           "STACKED", "Stages", "real_section", "run_demo", "simulated_section"]  # fmt: skip
 
 NUTS_FAMILIES = ("exponential+white", "matern32+white", "matern52+white", "sho+white", "exponential*cosine+white",
                  "matern32*cosine+white", "rbf+white", "scaled:exponential+white",
                  "scaled:exponential*cosine+white", "icm:exponential+white")  # fmt: skip
-#: Families the demo's NUTS leaves out, and why (benchmarks/nuts_left_out_fr1.py measures each on fr1_xyz;
-#: ``gpnoise.fit_posterior`` samples any of them).
-NUTS_LEFT_OUT = {
-    "periodic+white": "its period's posterior is a comb of separated modes: at 4 x (300 + 300) each chain settles on "
-    "a period of its own (3.92, 2.24, 1.50 and 3.92 s) and r_hat is 2.10; that run takes 122 s, at 30 times the "
-    "exponential's gradient cost. Stacked by gpnoise.stack_chains its chains score 8399 nats, 1760 below "
-    "exponential+white's NUTS score on the same data",
-    "quasiperiodic+white": "its period is unidentified here (the chains overlap, at 16.8 +- 23, 7.44 +- 10, 14.2 +- 16 "
-    "and 28.6 +- 99 s: the exponential again), and 4 x (300 + 300) takes 401 s without converging (gamma's r_hat "
-    "1.14, the white variance's bulk ESS 39)",
-    "rationalquadratic+white": "no O(T) fitting form: through its dense likelihood (206 times the exponential's "
-    "gradient cost) the posterior converges, in 865 s at 4 x (300 + 300)",
-    "lmc:exponential+exponential+white": "the linear model of coregionalisation (checked by ML-II below) takes 422 s "
-    "at 4 x (300 + 300) and falls short of converging (least bulk ESS 307); with an SHO latent it converges, in "
-    "585 s (benchmarks/fr1_coregional.py --nuts): a state of 6 or 9 and 17 or 18 parameters, against the ICM's 3 "
-    "and 10",
-}
-#: NUTS draws (and as many tuning steps) per chain, with the demo's 10-minute budget in mind. A posterior that
-#: has not converged (r_hat >= 1.01 or bulk ESS < 400) is sampled up to RETRIES more times (not in --quick):
-#: longer, sized from its ESS per chain (at most MAX_DRAWS), or with four more chains pooled with it when its
-#: chains were long enough (gpnoise.fit_posterior's retries). At 300 + 300 six of the ten had not converged
-#: (benchmarks/nuts_retry_fr1.py prints them); a flat second run of 1000 + 1000 cost about 3 times the first.
-DEMO_DRAWS, QUICK_DRAWS, RETRIES, MAX_DRAWS = 300, 100, 2, 2000
+#: Families only ``--full`` samples (minutes each here: benchmarks/nuts_left_out_fr1.py and fr1_coregional.py
+#: --nuts measure them), and the one whose chains it stacks (gpnoise.stack_chains) rather than pools: the
+#: periodic's period posterior is a comb of separated modes, each chain settling on one.
+FULL_ONLY = ("scaled:sho+white", "icm:exponential*cosine+white", "lmc:exponential+exponential+white",
+             "lmc:exponential+sho+white", "quasiperiodic+white", "rationalquadratic+white")  # fmt: skip
+STACKED = "periodic+white"
+#: The runs of the demo: "default" samples NUTS for the NUTS_TOP families that ML-II ranks first among
+#: NUTS_FAMILIES (the winner and its closest rivals), "quick" the same with shorter chains, "full" every family.
+MODES = ("default", "quick", "full")
+NUTS_TOP = 3
+#: NUTS draws (and as many tuning steps) per chain. A posterior that has not converged (r_hat >= 1.01 or bulk
+#: ESS < 400) is sampled again, up to RETRIES more times by default and FULL_RETRIES with --full (never with
+#: --quick): longer, sized from its ESS per chain (at most MAX_DRAWS, FULL_MAX_DRAWS), or with four more chains
+#: pooled with it when its chains were long enough (gpnoise.fit_posterior's retries).
+DEMO_DRAWS, QUICK_DRAWS, RETRIES, MAX_DRAWS, FULL_RETRIES, FULL_MAX_DRAWS = 300, 100, 1, 2000, 4, 4000
 #: The demo's NUTS: nutpie's low-rank mass matrix follows the SHO's w0-Q ridge, where PyMC's diagonal one
 #: took 42 leapfrog steps per draw against nutpie's 10 (fr1_xyz, 2 chains x 600, one run).
 DEMO_SAMPLER = "nutpie"
@@ -193,11 +185,13 @@ def _over_time(out: Path, scores: FilterScores) -> list[str]:
     ]
 
 
-def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages) -> str:
+def real_section(out: Path, data: str | Path | None, mode: str, stages: Stages) -> str:
     from gpnoise.apps.case_study import run_case_study
 
-    draws = QUICK_DRAWS if quick else DEMO_DRAWS
-    stage = f"real data: ML-II and NUTS fits of every family, real-noise filtering ({draws} + {draws} draws)"
+    draws = QUICK_DRAWS if mode == "quick" else DEMO_DRAWS
+    full = mode == "full"
+    sampled = "every family but " + STACKED if full else f"the {NUTS_TOP} families ML-II ranks first"
+    stage = f"real data: ML-II fits of every family, NUTS for {sampled}, real-noise filtering ({draws} + {draws} draws)"
     with stages(stage), warnings.catch_warnings():
         warnings.simplefilter("ignore", LengthscaleWarning)
         warnings.simplefilter("ignore", AliasingWarning)  # the checks section names the aliased fits
@@ -207,18 +201,38 @@ def real_section(out: Path, data: str | Path | None, quick: bool, stages: Stages
             nuts=True,
             draws=draws,
             tune=draws,
-            nuts_families=NUTS_FAMILIES,
+            nuts_families=NUTS_FAMILIES + FULL_ONLY if full else NUTS_FAMILIES,
+            nuts_top=None if full else NUTS_TOP,
             report=stages.say,
             sampler=DEMO_SAMPLER,
-            retries=0 if quick else RETRIES,
-            max_draws=MAX_DRAWS,
+            retries={"quick": 0, "default": RETRIES, "full": FULL_RETRIES}[mode],
+            max_draws=FULL_MAX_DRAWS if full else MAX_DRAWS,
         )
+    stacked = None
+    if full:
+        with stages(f"real data: NUTS for {STACKED}, its chains stacked"):
+            stacked = _stacked(study, draws)
     with stages("real data: figures and tables"):
-        text = _real_figures(out, study)
+        text = _real_figures(out, study, mode, stacked)
     with stages("real data: one-step density, ACF check and filter calibration per family"):
-        text += "\n" + _checks_section(data, 100 if quick else 200)
+        text += "\n" + _checks_section(data, 100 if mode == "quick" else 200)
+    if not full:
+        return text
     with stages(f"real data: calibrate on the first half, fit the second from measurements ({draws} + {draws} draws)"):
         return text + "\n" + _field_section(out, study.error, draws)
+
+
+def _stacked(study, draws: int):
+    """The STACKED family's NUTS on the whole fr1_xyz error series, its chains weighted by stacking."""
+    from gpnoise.fit.posterior import fit_posterior
+    from gpnoise.fit.stacking import stack_chains
+
+    series = study.error
+    tree = fit_posterior(series.error, series.t, STACKED, draws=draws, tune=draws, chains=4, random_seed=0,
+                         sampler=DEMO_SAMPLER)  # fmt: skip
+    with warnings.catch_warnings():  # the report gives each chain's count of unreliable Pareto k's instead
+        warnings.simplefilter("ignore", LooReliabilityWarning)
+        return stack_chains(tree)
 
 
 def _checks_section(data, num_draws: int) -> str:
@@ -313,7 +327,7 @@ def _field_section(out: Path, series, draws: int) -> str:
     return "\n".join(lines)
 
 
-def _real_figures(out: Path, study) -> str:
+def _real_figures(out: Path, study, mode: str, stacked) -> str:
     import arviz as az
 
     from gpnoise.apps.case_study import format_comparison, format_filtering, format_units
@@ -392,9 +406,13 @@ def _real_figures(out: Path, study) -> str:
             "",
             format_comparison(study.comparison_nuts),
             "",
-            _convergence(study.posteriors),
+            _convergence(study.posteriors, mode),
             "",
-            "Not sampled here: " + "; ".join(f"{name} ({why})" for name, why in NUTS_LEFT_OUT.items()) + ".",
+            _stacked_line(stacked, study.comparison_nuts)
+            if stacked is not None
+            else f"NUTS here for the {NUTS_TOP} families ML-II ranks first among {len(NUTS_FAMILIES)}; `gpnoise demo "
+            f"--full` samples all of them, the per-axis and coregionalised models, {', '.join(FULL_ONLY)} and "
+            f"{STACKED} (its chains stacked) too, until each converges (about an hour here).",
             "",
         ]
         top = str(study.comparison_nuts.index[0])
@@ -435,6 +453,17 @@ def _real_figures(out: Path, study) -> str:
     return "\n".join(lines)
 
 
+def _stacked_line(stacked, table) -> str:
+    """One sentence: the stacked family's score beside the NUTS table's first, and its chains."""
+    top = str(table.index[0])
+    weights = ", ".join(f"{weight:.2f}" for weight in stacked.weights)
+    within = ", ".join(f"{r_hat:.3f}" for r_hat in stacked.chain_r_hat)
+    bad_k = ", ".join(str(count) for count in stacked.chain_bad_k)
+    return (f"{STACKED}, 4 chains stacked (weights {weights}; each chain's own r_hat {within}; observations "
+            f"whose Pareto k is above ArviZ's threshold, per chain: {bad_k}): elpd {stacked.elpd:.1f} +- "
+            f"{stacked.se:.1f}, {float(table['elpd'].iloc[0]) - stacked.elpd:.1f} below {top}.")  # fmt: skip
+
+
 def _posterior_verdict(label: str, tree) -> str:
     """One sentence: a posterior's chains x draws, worst r_hat and least bulk ESS, and whether it converged."""
     from gpnoise.fit.convergence import MAX_R_HAT, MIN_ESS, convergence
@@ -443,11 +472,11 @@ def _posterior_verdict(label: str, tree) -> str:
     chains, draws = tree["posterior"].sizes["chain"], tree["posterior"].sizes["draw"]
     verdict = ("converged" if r_hat < MAX_R_HAT and ess >= MIN_ESS else
                f"NOT converged (r_hat < {MAX_R_HAT}, bulk ESS >= {MIN_ESS:.0f}): not sampled again here, to keep the "
-               "demo within its 10 minutes, so read its rows as indicative")  # fmt: skip
+               "demo within its two minutes, so read its rows as indicative")  # fmt: skip
     return f"{label}, {chains} x {draws} draws: worst r_hat {r_hat:.3f}, least bulk ESS {ess:.0f}; {verdict}."
 
 
-def _convergence(posteriors: dict) -> str:
+def _convergence(posteriors: dict, mode: str) -> str:
     """One sentence: the worst r_hat and the least bulk ESS over every posterior, whose they are, and
     which posteriors were sampled again for not converging at the first length."""
     from gpnoise.fit.convergence import MAX_R_HAT, MIN_ESS, convergence
@@ -463,9 +492,22 @@ def _convergence(posteriors: dict) -> str:
     return (f"Over all {len(posteriors)} posteriors: worst r_hat {worst[0]:.4f} ({worst[1]}), least bulk ESS "
             f"{least[0]:.0f} ({least[1]}); {verdict} (r_hat < {MAX_R_HAT} and bulk ESS >= {MIN_ESS:.0f})"
             + (f"; sampled again, longer or with more chains (chains x draws), for not converging at 4 x "
-               f"({DEMO_DRAWS} + {DEMO_DRAWS}): " + ", ".join(again) if again else "") + ".")  # fmt: skip
+               f"({DEMO_DRAWS} + {DEMO_DRAWS}): " + ", ".join(again) if again else "")
+            + (f" (at most {FULL_RETRIES if mode == 'full' else RETRIES} times)" if mode != "quick" else
+               " (--quick: never sampled again)") + ".")  # fmt: skip
 
 
+#: What the report says of its run.
+RUN_NOTE = {
+    "default": f"This is the default run (about two minutes): ML-II for every family, NUTS for the {NUTS_TOP} that "
+    "ML-II ranks first. `gpnoise demo --full` samples every family by NUTS until it converges and adds the "
+    "calibrate-then-deploy fit from measurements.",
+    "quick": "This is the quick run (`--quick`): as the default, with shorter NUTS chains that are never sampled "
+    "again, so read the posterior rows as indicative.",
+    "full": "This is the full run (`--full`): NUTS for every family, the per-axis and coregionalised models "
+    f"included ({STACKED} with its chains stacked), each sampled again until it converges (at most "
+    f"{FULL_RETRIES} times), and the calibrate-then-deploy fit from measurements.",
+}
 #: Memory (bytes) and time (s) of one simulated run per scenario in the demo's simulated section (measured order).
 SEED_BYTES, SEED_SECONDS = 256.0 * 2**10, 0.06
 
@@ -474,17 +516,20 @@ def run_demo(
     out: str | Path,
     data: str | Path | None = None,
     seeds: int = 100,
-    quick: bool = False,
+    mode: str = "default",
     real: bool = True,
     say: Callable[[str], None] = lambda text: None,
 ) -> Path:
     """Write the figures, ``report.md`` and its self-contained copy ``report.html`` into ``out``;
-    returns the Markdown report's path. ``say`` receives one line per stage start and end."""
+    returns the Markdown report's path. ``mode`` is one of MODES; ``say`` receives one line per stage start
+    and end."""
     import matplotlib
 
     matplotlib.use("Agg")  # files only; no display needed
     from gpnoise.data import find_dataset
 
+    if mode not in MODES:
+        raise InputError(f"demo: mode must be one of {', '.join(MODES)}, got {mode!r}")
     seeds = check_integer("seeds", seeds)
     # the simulated section holds every run's moments of every filter, both scenarios (about 256 KiB a run),
     # and takes about 0.06 s a run: a size that does not fit is refused before anything runs
@@ -504,11 +549,13 @@ def run_demo(
         "Kalman filtering with Gaussian-process measurement noise, after Kurtz & Lin. "
         "NEES is the state dimension for a calibrated filter; 95% coverage should be 0.95.",
         "",
+        RUN_NOTE[mode],
+        "",
     ]
     stages = Stages(say)
     sections.append(simulated_section(out, seeds, stages))
     if real:  # the embedded fr1_xyz data unless --data or GPNOISE_DATA names another copy
-        sections.append(real_section(out, data, quick, stages))
+        sections.append(real_section(out, data, mode, stages))
     sections += ["## Time per stage", "", stages.table(), "", f"Total: {time.perf_counter() - start:.0f} s.", ""]
     text = "\n".join(sections)
     report = out / "report.md"

@@ -4,6 +4,7 @@ likelihood that consumes them compiles once for every family.
 
 from __future__ import annotations
 
+from functools import cache
 from typing import NamedTuple
 
 import numpy as np
@@ -14,9 +15,22 @@ from gpnoise.statespace.linalg import TWO, ZERO, place2, place3
 from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
 from gpnoise.statespace.oscillators import discretise_sho, matern_cosine, sho_params
 
-__all__ = ["EXP_COSINE_CODE", "MATERN32_COSINE_CODE", "PERIODIC_CODE", "PERIODIC_HARMONICS",
-           "QUASIPERIODIC_CODE", "RBF_CODE", "RBF_F", "RBF_FIT_ORDER", "RBF_H", "RBF_W", "SHO_CODE",
-           "ZEROED", "NoiseArrays", "code_shape", "family_model", "gap_arrays"]  # fmt: skip
+__all__ = [
+    "EXP_COSINE_CODE",
+    "MATERN32_COSINE_CODE",
+    "PERIODIC_CODE",
+    "PERIODIC_HARMONICS",
+    "QUASIPERIODIC_CODE",
+    "RBF_CODE",
+    "RBF_FIT_ORDER",
+    "SHO_CODE",
+    "ZEROED",
+    "NoiseArrays",
+    "code_shape",
+    "family_model",
+    "gap_arrays",
+    "rbf_fit_form",
+]  # fmt: skip
 
 
 class NoiseArrays(NamedTuple):
@@ -74,7 +88,11 @@ RBF_FIT_ORDER = 9
 PERIODIC_HARMONICS = 7
 
 
-RBF_F, RBF_W, RBF_H = rbf_unit_form(RBF_FIT_ORDER)
+@cache
+def rbf_fit_form() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The RBF family's form, F, W (RBF_FIT_ORDER, RBF_FIT_ORDER) and h (RBF_FIT_ORDER,), made on first use: it
+    needs scipy.linalg, which a filter with any other kernel need not import (0.4 s)."""
+    return rbf_unit_form(RBF_FIT_ORDER)
 
 
 def code_shape(code: int) -> tuple[int, int]:
@@ -224,7 +242,7 @@ def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, 
     elif code <= MATERN32_COSINE_CODE:
         model = _matern_cosine_model(code - 4, params, gaps, with_grad)
     elif code == RBF_CODE:
-        model = _rbf_model(RBF_F, RBF_W, RBF_H, params, gaps, with_grad)
+        model = _rbf_model(*rbf_fit_form(), params, gaps, with_grad)
     else:
         model = _periodic_family_model(PERIODIC_HARMONICS, code == QUASIPERIODIC_CODE, params, gaps, with_grad)
     model = NoiseArrays(*model)

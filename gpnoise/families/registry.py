@@ -34,6 +34,15 @@ from gpnoise.families.builders import (
     code_shape,
 )
 from gpnoise.families.motion import MOTIONS
+from gpnoise.families.names import (
+    ALIASES,
+    BASE_NAMES,
+    COREGIONAL_PREFIX,
+    DENSE_BASES,
+    DENSE_PREFIX,
+    LMC_PREFIX,
+    SCALED_PREFIX,
+)
 from gpnoise.kernels import (
     RBF,
     SHO,
@@ -118,11 +127,8 @@ BASES: dict[str, Base] = {
     "periodic*exponential": _periodic(True),
     "rationalquadratic": _plain(RationalQuadratic, None, ("variance", "lengthscale", "alpha")),
 }
-#: Alternative spellings and their canonical names.
-ALIASES = {"matern12": "exponential", "matern12*cosine": "exponential*cosine", "periodic*exponential": "quasiperiodic"}
-#: Bases whose dense (exact, O(T^3)) likelihood "dense:<family>" selects instead of the approximation.
-DENSE_BASES = ("rbf", "rationalquadratic")
-DENSE_PREFIX = "dense:"
+if tuple(BASES) != BASE_NAMES:  # the vocabulary the help text reads must be the registry's
+    raise ImportError(f"gpnoise.families.names.BASE_NAMES {BASE_NAMES} differs from the registry's {tuple(BASES)}")
 
 
 @dataclass(frozen=True)
@@ -343,13 +349,9 @@ class Family:
 PER_AXIS = ("variance", "white_variance")
 #: How the axes of a noise series share the parameters.
 AXES = ("shared", "scaled")
-SCALED_PREFIX = "scaled:"
-#: The coregionalised model (intrinsic coregionalisation, ICM) and its correlation parameters.
-COREGIONAL_PREFIX = "icm:"
+#: The coregionalised model's correlation parameters.
 CPC_ROOT = "cpc_odds"
-#: The linear model of coregionalisation (LMC): latent kernels "lmc:<base>+<base>[+...][+white]", each with
-#: its own B_q; the latents' parameters carry the prefix "k<q>_" ("k0_variance_1", "k1_lengthscale").
-LMC_PREFIX = "lmc:"
+#: An LMC's latents' parameters carry the prefix "k<q>_" ("k0_variance_1", "k1_lengthscale").
 LATENT_ROOT = "k"
 #: Most latent kernels an LMC may have (each adds m(m+1)/2 + its shape parameters and m d_q states).
 MAX_LATENTS = 4

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import numpy as np
-import scipy.optimize
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise.budget import check_draws
 from gpnoise.errors import InputError

@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-import scipy.linalg
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise._arrays import median_gap, read_only
 from gpnoise.budget import check_dense

@@ -21,7 +21,7 @@ from contextlib import contextmanager, nullcontext
 from functools import cache
 
 import numpy as np
-import scipy.optimize
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 __all__ = ["HESSIAN_STEP", "gradient_hessian", "lbfgs", "one_blas_thread"]
 

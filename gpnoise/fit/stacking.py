@@ -24,8 +24,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.optimize
-import scipy.special
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 import xarray as xr
 
 from gpnoise._arrays import read_only

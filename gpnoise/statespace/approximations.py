@@ -21,8 +21,7 @@ import math
 from functools import cache
 
 import numpy as np
-import scipy.linalg
-import scipy.stats
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 from numba import njit
 
 from gpnoise.errors import InputError

@@ -8,11 +8,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
-import scipy.stats
+import scipy  # its submodules load on first use (SciPy imports them lazily)
 
 from gpnoise._arrays import read_only
-from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
+from gpnoise.statespace.matern import matern_params, nilpotent_for, nilpotent_parts
 from gpnoise.statespace.oscillators import discretise_sho, rotate_into
 from gpnoise.statespace.series import discretise_series
 
@@ -213,8 +212,8 @@ def discretise(
             powers, gs, _, _ = nilpotent_parts(nil, w_n, block.order, none, none)
             a_n, q_n = np.empty((2, gaps.size, half, half))
             empty_n = np.zeros((0, gaps.size, half, half))
-            discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty_n, gaps, a_n, q_n, empty_n,
-                                 empty_n, False)  # fmt: skip
+            nilpotent_for(powers)(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty_n, gaps, a_n, q_n, empty_n,
+                                  empty_n, False)  # fmt: skip
             rotate_into(a_n, q_n, block.rotation, gaps, a, q, 0)
         elif block.order == 0:
             scale = np.sqrt(np.where(variances[part] > 0, variances[part], 1.0))
@@ -225,8 +224,8 @@ def discretise(
             nil = np.ascontiguousarray(drift[part, part] + block.decay * np.eye(size))
             powers, gs, _, _ = nilpotent_parts(nil, w, block.order, np.zeros((0, size, size)),
                                                np.zeros((0, size, size)))  # fmt: skip
-            discretise_nilpotent(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty, gaps, a, q, empty, empty,
-                                 False)  # fmt: skip
+            nilpotent_for(powers)(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty, gaps, a, q, empty, empty,
+                                  False)  # fmt: skip
         if single:
             return a, q
         transition[:, part, part] = a

@@ -13,7 +13,8 @@ from gpnoise._compiled import compiled_version
 from gpnoise.statespace.linalg import mm, mm_add, mmt_add
 
 __all__ = ["MATERN_SCALE", "NILPOTENT", "SATURATED_DECAY", "SERIES_TERMS", "discretise_nilpotent",
-           "gamma_moments", "matern_params", "matern_unit", "nilpotent_any", "nilpotent_parts"]  # fmt: skip
+           "gamma_moments", "matern_params", "matern_unit", "nilpotent_any", "nilpotent_for",
+           "nilpotent_parts"]  # fmt: skip
 
 
 #: Matern order index -> sqrt(2 nu): 0 = nu 1/2 (exponential), 1 = nu 3/2, 2 = nu 5/2.
@@ -275,11 +276,19 @@ NILPOTENT = tuple(_nilpotent_source(order) for order in range(4))
 nilpotent_any, _nilpotent_1, _nilpotent_2, _nilpotent_3 = NILPOTENT
 
 
+def nilpotent_for(powers: np.ndarray):
+    """:func:`discretise_nilpotent`'s choice of version for ``powers`` (K, d, d), made in Python: a caller
+    outside compiled code compiles only the version it runs (each takes about 0.8 s to compile)."""
+    order = powers.shape[0]
+    return NILPOTENT[order] if order == powers.shape[1] and 1 <= order <= 3 else nilpotent_any
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad):
     """A(dt), Q(dt) (and dA, dQ per parameter) of one nilpotent block for every gap.
 
     Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad).
+    Its choice of version is :func:`nilpotent_for`'s, made here for compiled callers.
     """
     order = powers.shape[0]
     if order != powers.shape[1] or order > 3:

@@ -39,7 +39,7 @@ def demo_command(args: argparse.Namespace) -> int:
         args.out,
         data=args.data,
         seeds=args.seeds,
-        quick=args.quick,
+        mode="quick" if args.quick else "full" if args.full else "default",
         real=not args.no_real,
         say=lambda text: print(text, file=sys.stderr),
     )

@@ -7,7 +7,7 @@ import argparse
 from gpnoise import __version__
 from gpnoise.apps.cli import commands
 from gpnoise.apps.cli.config import DEFAULT_FAMILY
-from gpnoise.families.registry import ALIASES, BASES, COREGIONAL_PREFIX, DENSE_PREFIX, LMC_PREFIX, SCALED_PREFIX
+from gpnoise.families.names import ALIASES, BASE_NAMES, COREGIONAL_PREFIX, DENSE_PREFIX, LMC_PREFIX, SCALED_PREFIX
 
 __all__ = ["DEFAULT_FAMILIES", "DESCRIPTION", "FAMILY_HELP", "build_parser"]
 
@@ -27,7 +27,7 @@ examples:
 
 #: Every family name and prefix the fitting layer parses, for the commands' help.
 FAMILY_HELP = (
-    f"white, {', '.join(name for name in BASES if name not in ALIASES)}, each optionally +white (a nugget); "
+    f"white, {', '.join(name for name in BASE_NAMES if name not in ALIASES)}, each optionally +white (a nugget); "
     f"prefixes {SCALED_PREFIX} (a variance per axis), {COREGIONAL_PREFIX} (noise correlated across axes), "
     f"{LMC_PREFIX}<base>+<base>[+white] (several latent kernels), {DENSE_PREFIX}rbf / {DENSE_PREFIX}rationalquadratic "
     "(the exact dense likelihood)"
@@ -111,15 +111,21 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the paper's simulated example with every filter, then the real SLAM case study on "
         "TUM fr1_xyz (embedded in the package; --data or GPNOISE_DATA name another copy): ACF, noise-model and "
         "kernel-comparison figures, NUTS posteriors, real-noise filtering. Writes PNG figures, report.md "
-        "and report.html (self-contained, opens offline) into --out.\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n"
-        "  gpnoise demo --out quick --quick --seeds 20",
+        "and report.html (self-contained, opens offline) into --out. The default run takes about two minutes "
+        "(NUTS for the three families ML-II ranks first); --full samples every family until it converges "
+        "(about an hour).\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n"
+        "  gpnoise demo --out quick --quick --seeds 20\n  gpnoise demo --out full --full",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     demo.add_argument("--out", default="gpnoise-demo", help="output directory (default: gpnoise-demo)")
     demo.add_argument("--seeds", type=_positive_int, default=100, help="simulated runs per scenario (default: 100)")
     demo.add_argument("--data", help="directory of the TUM fr1_xyz files (groundtruth.txt, rgbdslam.txt)")
-    demo.add_argument("--quick", action="store_true",
-                      help="shorter NUTS runs (100 + 100 draws, no second runs) and fewer checks")  # fmt: skip
+    run = demo.add_mutually_exclusive_group()
+    run.add_argument("--quick", action="store_true",
+                     help="shorter NUTS runs (100 + 100 draws, no second runs) and fewer checks")  # fmt: skip
+    run.add_argument("--full", action="store_true",
+                     help="NUTS for every family (per-axis, coregionalised, periodic stacked), each sampled again "
+                     "until it converges, and the fit from measurements; no time limit")  # fmt: skip
     demo.add_argument("--no-real", action="store_true", help="skip the real-data case study")
     demo.set_defaults(run=commands.demo_command)
 
