@@ -334,3 +334,22 @@ def test_restarts_side_by_side_give_the_fit_of_restarts_one_after_another(monkey
     assert dict(parallel.params) == dict(serial.params)
     assert (parallel.log_likelihood, parallel.evaluations) == (serial.log_likelihood, serial.evaluations)
     assert sorted(text.split(":")[1].split()[1] for text in reports) == ["1/3", "2/3", "3/3"]
+
+
+@pytest.mark.parametrize("family_name", ["matern32", "matern52"])
+def test_a_matern_whose_lengthscale_is_far_below_the_gaps_is_white_noise_with_finite_derivatives(family_name):
+    # Every gap saturates (A = 0, Q = P_inf): the series is white noise of the kernel's variance, whatever the
+    # lengthscale, so the likelihood and its variance derivative are the white family's and the lengthscale's
+    # derivative is 0; at 1e-45 the closed form's powers of 1 / lengthscale overflowed and made dQ NaN.
+    from gpnoise.fit import family_log_likelihood
+
+    rng = np.random.default_rng(5)
+    times = np.cumsum(rng.uniform(0.5, 1.5, 300))
+    values = rng.normal(0.0, 2.0, (300, 2))
+    white, white_grad, _ = family_log_likelihood("white", np.array([3.0]), times, values)
+    for lengthscale in (1e-5, 1e-20, 1e-45, 1e-60):
+        total, grad, _ = family_log_likelihood(family_name, np.array([3.0, lengthscale]), times, values)
+        assert np.isfinite(total) and np.all(np.isfinite(grad)), (lengthscale, total, grad)
+        assert total == pytest.approx(white, rel=1e-12)
+        assert grad[0] == pytest.approx(white_grad[0], rel=1e-10)
+        assert abs(grad[1]) * lengthscale < 1e-9 * abs(white)

@@ -12,7 +12,7 @@ from numba import njit
 
 from gpnoise.statespace.approximations import periodic_model, rbf_unit_form, unit_scaled_model
 from gpnoise.statespace.linalg import TWO, ZERO, place2, place3
-from gpnoise.statespace.matern import discretise_nilpotent, matern_params, nilpotent_parts
+from gpnoise.statespace.matern import SATURATED_DECAY, discretise_nilpotent, matern_params, nilpotent_parts
 from gpnoise.statespace.oscillators import discretise_sho, matern_cosine, sho_params
 
 __all__ = [
@@ -166,6 +166,19 @@ def _matern_model(order, params, gaps, with_grad):
     powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
     discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
                          with_grad)  # fmt: skip
+    # Past SATURATED_DECAY, A = 0 and Q = P_inf exactly. Written so here because with a lengthscale some 40
+    # orders of magnitude below the gaps (where nutpie's tuning once took a chain, fitting fr1_xyz) the closed
+    # form's powers of lambda overflow: dQ was NaN beside a finite density, and nuts-rs aborted the run.
+    for u in range(gaps.shape[0]):
+        if lam * gaps[u] > SATURATED_DECAY:
+            for i in range(order + 1):
+                for j in range(order + 1):
+                    trans[0, u, i, j] = 0.0
+                    proc[0, u, i, j] = p[i, j]
+                    if with_grad:
+                        for g in range(2):
+                            dtrans[0, g, u, i, j] = 0.0
+                            dproc[0, g, u, i, j] = dp[g, i, j]
     place2(p0[0], p, ZERO, ZERO, 1.0)
     place3(dp0[0], dp, ZERO, ZERO, 1.0)
     varies[1] = True

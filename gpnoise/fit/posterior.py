@@ -485,9 +485,12 @@ def sample_nuts(model, draws: int, tune: int, chains: int, random_seed=None, pro
             nuts = options.get("nuts", {})
             if type(error).__name__ != "PanicException" or nuts.get("adaptation", "diag") == "diag":
                 raise
-            # Seen on fr1_xyz (matern32, 4 chains on 2 cores): the low-rank adaptation hands a chain a
-            # point at about exp(+-100) and nuts-rs aborts the run on its -inf density instead of
-            # retrying. The diagonal adaptation is nutpie's default and does not do this.
+            # Seen on fr1_xyz (matern32, no nugget, 4 chains on 2 cores): early in tuning the low-rank
+            # adaptation takes chains to log parameters of +-100 and more (the white-noise limit, lengthscale
+            # -> 0), and nuts-rs aborts the run when a restarted chain's point is not finite instead of
+            # retrying. The density and gradient there are finite (every one of 56,778 the Op returned on
+            # that run): the failing point is in nuts-rs's own transformed coordinates. The diagonal
+            # adaptation is nutpie's default and does not do this.
             warnings.warn(
                 f"nutpie's {nuts['adaptation']} mass-matrix adaptation aborted ({_first_line(error)}); "
                 "sampled again with its diagonal adaptation",
