@@ -412,7 +412,7 @@ def _real_figures(out: Path, study, mode: str, stacked) -> str:
             if stacked is not None
             else f"NUTS here for the {NUTS_TOP} families ML-II ranks first among {len(NUTS_FAMILIES)}; `gpnoise demo "
             f"--full` samples all of them, the per-axis and coregionalised models, {', '.join(FULL_ONLY)} and "
-            f"{STACKED} (its chains stacked) too, until each converges (about an hour here).",
+            f"{STACKED} (its chains stacked) too, until each converges (well over an hour here).",
             "",
         ]
         top = str(study.comparison_nuts.index[0])

@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         "kernel-comparison figures, NUTS posteriors, real-noise filtering. Writes PNG figures, report.md "
         "and report.html (self-contained, opens offline) into --out. The default run takes about two minutes "
         "(NUTS for the three families ML-II ranks first); --full samples every family until it converges "
-        "(about an hour).\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n"
+        "(well over an hour).\n\nexamples:\n  gpnoise demo --out gpnoise-demo\n"
         "  gpnoise demo --out quick --quick --seeds 20\n  gpnoise demo --out full --full",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -125,7 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="shorter NUTS runs (100 + 100 draws, no second runs) and fewer checks")  # fmt: skip
     run.add_argument("--full", action="store_true",
                      help="NUTS for every family (per-axis, coregionalised, periodic stacked), each sampled again "
-                     "until it converges, and the fit from measurements; no time limit")  # fmt: skip
+                     "until it converges (up to four times), and the fit from measurements; no time limit")  # fmt: skip
     demo.add_argument("--no-real", action="store_true", help="skip the real-data case study")
     demo.set_defaults(run=commands.demo_command)
 
