@@ -28,11 +28,12 @@ from gpnoise.errors import InputError
 from gpnoise.families.coregional import icm_model
 from gpnoise.families.motion import MOTIONS
 from gpnoise.families.registry import Family, family
-from gpnoise.filters.api import check_finite, check_window
+from gpnoise.filters.api import check_finite
 from gpnoise.filters.kalman import Moments, kalman
 from gpnoise.filters.model import NoiseBlock, arrays_block, assemble, family_noise, method_block, step_classes
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
+from gpnoise.filters.windows import check_window
 from gpnoise.fit.likelihood import measurement_system
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_integer, check_measurements, check_rng, check_times, regular_spacing
@@ -346,7 +347,7 @@ def filter_draws(
         z = check_measurements(z)
     num_steps, m = z.shape
     times = check_times(t, num_steps)
-    window = check_window(method, window)
+    window = check_window(method, window, where="filter_draws")
     flat, chain, draw = _draws_from_params(params, fam, num_draws, random_seed)
     scale = None
     if fam.system is not None:

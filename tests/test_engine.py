@@ -732,11 +732,40 @@ def test_the_fixed_order_discretisations_equal_the_general_loop(order, rng):
     powers, gs, dpowers, dgs = ss.nilpotent_parts(n, w, order, dn, dw)
     gaps = np.concatenate([[0.0, 1e-6], rng.uniform(0.0, 5.0, 30)])
     runs = []
-    for discretise in (ss.discretise_nilpotent, ss.nilpotent_any):
+    assert ss.nilpotent_for(powers) is ss.NILPOTENT[order]  # the choice made in Python: the compiled caller's
+    for discretise in (ss.discretise_nilpotent, ss.nilpotent_for(powers), ss.nilpotent_any):
         out = [np.zeros((gaps.size, order, order)) for _ in range(2)]
         out += [np.zeros((dlam.size, gaps.size, order, order)) for _ in range(2)]
-        discretise(lam, powers, gs, dlam, dpowers, dgs, gaps, *out, True)
+        discretise(lam, powers, gs, dlam, dpowers, dgs, gaps, *out, True, np.zeros((0, 0)), np.zeros((0, 0, 0)))
         runs.append(out)
-    for fixed, general in zip(*runs, strict=True):
-        np.testing.assert_array_equal(fixed, general)
+    for compiled_choice, python_choice, general in zip(*runs, strict=True):
+        np.testing.assert_array_equal(compiled_choice, general)
+        np.testing.assert_array_equal(python_choice, general)
     assert np.all(runs[0][0][2:] != 0.0)  # the arrays were written
+
+
+@pytest.mark.parametrize("order", [1, 2, 3])
+def test_saturated_gaps_give_the_stationary_covariance_exactly(order):
+    """Past lam dt = SATURATED_DECAY the nilpotent loop writes A = 0, Q = P_inf and their derivatives exactly
+    when P_inf is given (finite at a lengthscale 40 orders of magnitude below the gap, where the closed form's
+    powers of lambda overflow); without it the gap is capped, and Q is P_inf to rounding."""
+    from gpnoise.statespace import matern as ss
+
+    for lengthscale, gap in ((0.7, 1e4), (1e-40, 1.0)):
+        lam, n, w, p, dlam, dn, dw, dp = ss.matern_params(order - 1, 1.3, lengthscale)
+        powers, gs, dpowers, dgs = ss.nilpotent_parts(n, w, order, dn, dw)
+        gaps = np.array([gap])
+        assert lam * gap > ss.SATURATED_DECAY
+        out = [np.full((1, order, order), np.nan) for _ in range(2)]
+        out += [np.full((2, 1, order, order), np.nan) for _ in range(2)]
+        ss.discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, *out, True, p, dp)
+        np.testing.assert_array_equal(out[0][0], 0.0)
+        np.testing.assert_array_equal(out[1][0], p)
+        np.testing.assert_array_equal(out[2][:, 0], 0.0)
+        np.testing.assert_array_equal(out[3][:, 0], dp)
+        if lengthscale == 0.7:  # capped, not written: the closed form's own limit
+            capped = [np.zeros((1, order, order)) for _ in range(2)] + [np.zeros((2, 1, order, order))] * 2
+            ss.discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, *capped, False, np.zeros((0, 0)),
+                                    np.zeros((0, 0, 0)))  # fmt: skip
+            np.testing.assert_array_equal(capped[0][0], 0.0)
+            np.testing.assert_allclose(capped[1][0], p, rtol=1e-12, atol=1e-12 * p[0, 0])

@@ -24,7 +24,8 @@ from gpnoise.system import LinearGaussian, constant_velocity
 __all__ = ["PAPER_EXAMPLE_SEED", "PAPER_FILTERS", "PLUGIN_METHODS", "ComparisonRow", "FilterScores",
            "PluginRow", "compare_filters", "format_plugin_table", "format_table", "moving_system",
            "paper_example", "paper_example_run", "paper_example_scores", "paper_system",
-           "plugin_vs_posterior", "score_filters", "write_paper_example_csv"]  # fmt: skip
+           "plugin_vs_posterior", "score_filters", "window_rule_filters", "window_rules_example",
+           "write_paper_example_csv"]  # fmt: skip
 
 #: (label, method, window) for the comparison tables.
 PAPER_FILTERS: tuple[tuple[str, str, int | None], ...] = (
@@ -150,6 +151,43 @@ def paper_example_scores(seeds: Iterable[int] = range(200), num_steps: int = 100
 def paper_example(seeds: Iterable[int] = range(200), num_steps: int = 100, moving: bool = False) -> list[ComparisonRow]:
     """The paper's example (or its moving-target variant) scored over many seeds."""
     return paper_example_scores(seeds, num_steps, moving).rows()
+
+
+def window_rule_filters(
+    k_mins: Sequence[float] = (0.5, 0.1, 0.01),
+    p_maxes: Sequence[float] | None = None,
+    num_steps: int = 100,
+    moving: bool = False,
+) -> tuple[tuple[str, str, int | None], ...]:
+    """The paper's filter ('+') with the windows its two rules choose on the paper's example (or its moving
+    variant), beside fixed windows and the exact filter: (label, method, window) rows for :func:`score_filters`.
+
+    Both rules are data-independent here: k_min reads the kernel, and P_t's recursion does not depend on z.
+    p_max watches the position variance (default thresholds: 0.3, 0.2, 0.1 for the constant, whose filtered variance
+    falls from 0.5 at the first step to 0.02 at the last, and 0.7, 0.5, 0.35 for the moving target's, which
+    settles near 0.34); each rule's N is the one ``gpnoise.filter(window="auto")`` reports,
+    and its filter is the fixed window of that N, exactly (tests/test_windows.py)."""
+    system = moving_system() if moving else paper_system()
+    noise, times = Matern32(variance=1.0, lengthscale=5.0), np.arange(num_steps, dtype=float)
+    z = simulate.trajectory(system, times, noise, rng=0).z
+    rows = [("kalman (white)", "kalman", None), ("paper N=2", "paper", 2), ("paper N=5", "paper", 5),
+            ("paper N=20", "paper", 20), ("paper full", "paper", None)]  # fmt: skip
+    for k_min in k_mins:
+        window = run_filter(system, z, times, noise=noise, method="paper", window="auto", k_min=k_min).window
+        rows.append((f"paper k_min={k_min:g} (N={window})", "paper", window))
+    watched = np.full(system.state_dim, np.inf)
+    for p_max in p_maxes or ((0.7, 0.5, 0.35) if moving else (0.3, 0.2, 0.1)):
+        watched[0] = p_max
+        window = run_filter(system, z, times, noise=noise, method="paper", window="auto", p_max=watched).window
+        rows.append((f"paper p_max={p_max:g} (N={window or 'full'})", "paper", window))
+    return (*rows, ("exact (augmented)", "augmented", None))
+
+
+def window_rules_example(seeds: Iterable[int] = range(200), num_steps: int = 100, moving: bool = False) -> str:
+    """The paper's example scored with the windows of its rules (:func:`window_rule_filters`), as a table."""
+    system = moving_system() if moving else paper_system()
+    filters = window_rule_filters(num_steps=num_steps, moving=moving)
+    return format_table(compare_filters(system, Matern32(variance=1.0, lengthscale=5.0), seeds, num_steps, filters))
 
 
 def format_table(rows: Sequence[ComparisonRow]) -> str:
@@ -312,3 +350,9 @@ def write_paper_example_csv(path, seed: int = PAPER_EXAMPLE_SEED) -> None:
 
     t, truth, z = paper_example_run(seed)
     write_table(path, ("t", "truth", "z"), [np.column_stack([t, truth, z])], "path")
+
+
+if __name__ == "__main__":  # python -m gpnoise.apps.experiments: the window rules on the paper's example
+    for scenario in (False, True):
+        print("Constant-velocity target:" if scenario else "Constant scalar (the paper's example):")
+        print(window_rules_example(moving=scenario), end="\n\n")

@@ -10,9 +10,10 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from gpnoise._compiled import compiled_version
 from gpnoise.statespace.approximations import periodic_model, rbf_unit_form, unit_scaled_model
 from gpnoise.statespace.linalg import TWO, ZERO, place2, place3
-from gpnoise.statespace.matern import SATURATED_DECAY, discretise_nilpotent, matern_params, nilpotent_parts
+from gpnoise.statespace.matern import NILPOTENT, matern_params, nilpotent_parts
 from gpnoise.statespace.oscillators import discretise_sho, matern_cosine, sho_params
 
 __all__ = [
@@ -158,31 +159,28 @@ def _white_model(params, gaps, with_grad):
     return model
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _matern_model(order, params, gaps, with_grad):
-    trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], order + 1, gaps.shape[0],
-                                                                         with_grad, _WRITTEN)  # fmt: skip
-    lam, n, w, p, dlam, dn, dw, dp = matern_params(order, params[0], params[1])
-    powers, gs, dpowers, dgs = nilpotent_parts(n, w, order + 1, dn, dw)
-    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0],
-                         with_grad)  # fmt: skip
-    # Past SATURATED_DECAY, A = 0 and Q = P_inf exactly. Written so here because with a lengthscale some 40
-    # orders of magnitude below the gaps (where nutpie's tuning once took a chain, fitting fr1_xyz) the closed
-    # form's powers of lambda overflow: dQ was NaN beside a finite density, and nuts-rs aborted the run.
-    for u in range(gaps.shape[0]):
-        if lam * gaps[u] > SATURATED_DECAY:
-            for i in range(order + 1):
-                for j in range(order + 1):
-                    trans[0, u, i, j] = 0.0
-                    proc[0, u, i, j] = p[i, j]
-                    if with_grad:
-                        for g in range(2):
-                            dtrans[0, g, u, i, j] = 0.0
-                            dproc[0, g, u, i, j] = dp[g, i, j]
-    place2(p0[0], p, ZERO, ZERO, 1.0)
-    place3(dp0[0], dp, ZERO, ZERO, 1.0)
-    varies[1] = True
-    return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+def _matern_source(order: int):
+    """The Matern-(order + 1/2) builder, compiled once per order (a closure's value is a constant to numba):
+    a caller compiles only the closed form of the order it fits, not all four (about 3 s from a cold cache)."""
+    nilpotent = NILPOTENT[order + 1]
+    kind, size = np.int64(order), np.int64(order + 1)  # typed int64, not literals: one version of each callee
+
+    def matern_model(params, gaps, with_grad):
+        trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], size, gaps.shape[0],
+                                                                             with_grad, _WRITTEN)  # fmt: skip
+        lam, n, w, p, dlam, dn, dw, dp = matern_params(kind, params[0], params[1])
+        powers, gs, dpowers, dgs = nilpotent_parts(n, w, size, dn, dw)
+        nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad, p,
+                  dp)  # fmt: skip
+        place2(p0[0], p, ZERO, ZERO, 1.0)
+        place3(dp0[0], dp, ZERO, ZERO, 1.0)
+        varies[1] = True
+        return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
+
+    return compiled_version(matern_model, f"order{order}")
+
+
+_MATERN_MODELS = tuple(_matern_source(order) for order in range(3))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -249,7 +247,7 @@ def family_model(code: int, nugget: bool, params: np.ndarray, gaps: np.ndarray, 
     if code < 0:
         model = _white_model(params, gaps, with_grad)
     elif code <= 2:
-        model = _matern_model(code, params, gaps, with_grad)
+        model = _MATERN_MODELS[code](params, gaps, with_grad)
     elif code == SHO_CODE:
         model = _sho_model(params, gaps, with_grad)
     elif code <= MATERN32_COSINE_CODE:

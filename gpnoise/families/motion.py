@@ -57,7 +57,7 @@ def _with_motion(motion, noise, q, gaps, prior_var, with_grad):
     dtrans_m = np.zeros((1, unique, k, k))
     dproc_m = np.zeros((1, unique, k, k))
     discretise_nilpotent(0.0, powers, gs, np.zeros(1), dpowers, dgs, gaps, trans_m, proc_m, dtrans_m, dproc_m,
-                         with_grad)  # fmt: skip
+                         with_grad, np.zeros((0, 0)), np.zeros((0, 0, 0)))  # fmt: skip
     trans = np.zeros((1, unique, size, size))
     proc = np.zeros((1, unique, size, size))
     dtrans = np.zeros((1, num, unique if with_grad else 0, size, size))

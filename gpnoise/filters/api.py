@@ -26,31 +26,16 @@ from gpnoise.filters.model import (
 from gpnoise.filters.paper import paper_filter
 from gpnoise.filters.result import FIELDS, FilterResult, SmootherResult
 from gpnoise.filters.steps import rts
+from gpnoise.filters.windows import WindowRule, check_window, correlation_window
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_kernels, check_measurements, check_times, regular_spacing
 
-__all__ = ["CHUNK_STEPS", "METHODS", "WINDOWED", "check_finite", "check_window", "filter",
+__all__ = ["CHUNK_STEPS", "METHODS", "check_finite", "filter",
            "filter_chunks", "noise_blocks", "raise_if_failed", "run_core", "smooth"]  # fmt: skip
 
 #: The filter methods gpnoise.filter takes (docs/guide/filters.md has the table of when to use which).
 METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar")
-
-#: The methods that take a window N.
-WINDOWED = ("paper", "paper_conditioned", "ar")
-
-
-def check_window(method: str, window: object) -> int | None:
-    """The window N for the paper's filter (None: full history) and 'ar' (required); InputError otherwise."""
-    if window is None:
-        if method == "ar":
-            raise InputError("window: the 'ar' method needs window=N >= 1 (AR order N - 1)")
-        return None
-    if method not in WINDOWED:
-        raise InputError(f"window: only the {', '.join(map(repr, WINDOWED))} methods take a window, not {method!r}")
-    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
-        raise InputError(f"window: expected an integer N >= 1, got {window!r}")
-    return int(window)
 
 
 def raise_if_failed(failed: np.ndarray, times: np.ndarray, kernels: Sequence[Kernel] = ()) -> None:
@@ -179,7 +164,7 @@ def filter_chunks(
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 2:
         raise InputError(f"chunk: expected an integer >= 2, got {chunk!r}")
     system, z, times, kernels = _checked(system, z, t, noise)
-    window = check_window(method, window)
+    window = check_window(method, window, where="filter_chunks")
     if method not in ("augmented", "kalman", "ar") or times.size <= chunk:
         # the noise as given: a Coregional or LMC one is one kernel over every axis, not a list of them
         yield 0, filter(system, z, times, noise, method, window)
@@ -197,9 +182,9 @@ def filter_chunks(
                               keep=system.state_dim, prior=prior)  # fmt: skip
         piece = moments.result.member(0)
         if start:
-            piece = FilterResult(method, *(getattr(piece, name)[1:] for name in FIELDS))
+            piece = FilterResult(method, *(getattr(piece, name)[1:] for name in FIELDS), window)
         else:
-            piece = replace(piece, method=method)
+            piece = replace(piece, method=method, window=window)
         yield start, check_finite(piece, z[start : start + chunk], times[start : start + chunk], start)
         prior = (moments.final_mean[0], moments.final_cov[0])
 
@@ -210,7 +195,9 @@ def filter(  # noqa: A001 - the public name the design asks for
     t: object = None,
     noise: Kernel | Sequence[Kernel] | None = None,
     method: str = "augmented",
-    window: int | None = None,
+    window: int | str | None = None,
+    k_min: float | None = None,
+    p_max: float | np.ndarray | None = None,
 ) -> FilterResult:
     """Filter measurements z of a linear-Gaussian system whose noise is a Gaussian process.
 
@@ -234,12 +221,21 @@ def filter(  # noqa: A001 - the public name the design asks for
         "paper": Kurtz & Lin Theorem 1 as printed ('+' in L_t); an approximation (``window`` N or None).
         "paper_conditioned": the same with the sign that conditioning gives ('-'); an approximation.
         "ar": AR(N-1) approximation of any stationary kernel on a regular grid.
-    window : int, optional
-        N for the paper's filter (None: full history) and "ar" (required).
+    window : int or "auto", optional
+        N for the paper's filter (None: full history) and "ar" (required): the current step and the N - 1
+        before it. ``"auto"`` chooses N by one of the paper's rules (Section 4, :mod:`gpnoise.filters.windows`):
+    k_min : float, optional
+        With ``window="auto"``: the smallest N that leaves out only measurements whose noise correlates
+        with the newest by less than ``k_min`` (|k(tau) / k(0)| on every axis, k(0) with the white part).
+    p_max : float or array_like, shape (n,), optional
+        With ``window="auto"``, the paper's filter only: the full history until every filtered variance
+        P_t[i, i] is below p_max (one number, or one per state coordinate; np.inf leaves one out), then a
+        window of the length reached slides.
 
     Returns
     -------
     FilterResult
+        With ``window`` the N used (None: the full history, as when P_t never fell below p_max).
 
     Examples
     --------
@@ -260,16 +256,19 @@ def filter(  # noqa: A001 - the public name the design asks for
     system, z, times, kernels = _checked(system, z, t, noise)
     if method != "augmented" and not all(isinstance(kernel, Kernel) for kernel in kernels):
         raise InputError(f"method: Coregional noise runs through the 'augmented' filter, not {method!r}")
-    window = check_window(method, window)
+    window = check_window(method, window, k_min, p_max, system.state_dim)
+    p_max = window.p_max if isinstance(window, WindowRule) else None
+    if isinstance(window, WindowRule):
+        window = None if p_max is not None else correlation_window(kernels, times, window.k_min)
     check_cost(method, system, z, window)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause
         if method == "exact":
             result = exact_filter(system, z, times, kernels)
         elif method in ("paper", "paper_conditioned"):
-            result = paper_filter(system, z, times, kernels, window, 1 if method == "paper" else -1)
+            result = paper_filter(system, z, times, kernels, window, 1 if method == "paper" else -1, p_max)
         else:
             _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim)
-            result = replace(moments.result.member(0), method=method)
+            result = replace(moments.result.member(0), method=method, window=window)
     return check_finite(result, z, times)
 
 

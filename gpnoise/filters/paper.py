@@ -102,9 +102,10 @@ def paper_filter(
     kernels: list[Kernel],
     window: int | None,
     sign: int = 1,
+    p_max: np.ndarray | None = None,
 ) -> FilterResult:
     """The Theorem-1 filter for one kernel per axis; see :func:`paper_batch`."""
-    return paper_filters(system, np.asarray(z)[None], times, kernels, window, sign)[0]
+    return paper_filters(system, np.asarray(z)[None], times, kernels, window, sign, p_max)[0]
 
 
 def paper_filters(
@@ -114,11 +115,13 @@ def paper_filters(
     kernels: list[Kernel],
     window: int | None,
     sign: int = 1,
+    p_max: np.ndarray | None = None,
 ) -> list[FilterResult]:
     """The Theorem-1 filter on S measurement series zs (S, T, m) with one missing pattern, under one
     kernel per axis: one result per series, from one recursion over all of them (:func:`paper_batch`)."""
     zs = np.asarray(zs, dtype=float)
-    moments = paper_batch(system, zs, times, lambda lags, axis: kernels[axis](lags)[None], window, zs.shape[0], sign)
+    moments = paper_batch(system, zs, times, lambda lags, axis: kernels[axis](lags)[None], window, zs.shape[0], sign,
+                          p_max)  # fmt: skip
     method = "paper" if sign > 0 else "paper_conditioned"
     return [replace(moments.result.member(s), method=method) for s in range(zs.shape[0])]
 
@@ -131,12 +134,16 @@ def paper_batch(
     window: int | None,
     size: int,
     sign: int = 1,
+    p_max: np.ndarray | None = None,
 ) -> Moments:
     """The Theorem-1 filter over z (T, m) for S noise models, window N (None: all), L_t's sign;
     or over S series z (S, T, m), member s filtering z[s] under noise model s (one missing pattern).
 
     The window is counted in time steps: at step t it holds the observed entries of the
-    N - 1 previous steps (a missing entry leaves its slot empty).
+    N - 1 previous steps (a missing entry leaves its slot empty). With ``p_max`` (n,) and no window, the
+    paper's covariance rule: the full history until every member's filtered variances P_t[i, i] are below
+    p_max[i] at a step k, then a window of N = k + 1 (the history reached) slides. The result's ``window``
+    is the N used (None: the full history).
     """
     num_steps, m = z.shape[-2:]
     missing = np.isnan(z) if z.ndim == 2 else np.isnan(z[0])
@@ -181,6 +188,8 @@ def paper_batch(
             step.innovation_cov,
             step.log_pred,
         )
+        if p_max is not None and window is None and np.all(np.diagonal(cov, axis1=1, axis2=2) < p_max):
+            window = k + 1  # the history so far, steps 0..k: from here on the oldest step leaves as one enters
         if window == 1:
             continue
         observed = np.flatnonzero(~missing[k])
@@ -210,5 +219,5 @@ def paper_batch(
             if q:
                 chol = _update_batch(np.ascontiguousarray(chol[:, q:, q:]), np.ascontiguousarray(chol[:, q:, :q]))
                 entry_step, entry_axis, residuals = entry_step[q:], entry_axis[q:], residuals[:, q:]
-    return Moments(FilterResult("paper", **out), out_z, np.zeros((size, 0)), np.zeros(size, dtype=np.int64),
-                   np.zeros((size, 0)), np.zeros((size, 0, 0)))  # fmt: skip
+    return Moments(FilterResult("paper", **out, window=window), out_z, np.zeros((size, 0)),
+                   np.zeros(size, dtype=np.int64), np.zeros((size, 0)), np.zeros((size, 0, 0)))  # fmt: skip

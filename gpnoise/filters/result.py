@@ -40,6 +40,9 @@ class FilterResult:
     log_pred : ndarray, shape (T,)
         log p(z_t | z_1..t-1) over the observed axes of z_t (0 where none is observed).
         Their sum is the exact log-likelihood when the filter is exact.
+    window : int or None
+        The window N the paper's filter or the AR filter used (given, or chosen by ``window="auto"``);
+        None for the full history and for the other filters.
 
     Examples
     --------
@@ -62,6 +65,7 @@ class FilterResult:
     innovation: np.ndarray
     innovation_cov: np.ndarray
     log_pred: np.ndarray
+    window: int | None = None
 
     def __post_init__(self) -> None:
         for name in FIELDS:
@@ -69,9 +73,7 @@ class FilterResult:
 
     def member(self, index: int) -> FilterResult:
         """Run ``index`` of a batched result, as a plain FilterResult."""
-        return FilterResult(
-            self.method, *(getattr(self, name)[index] for name in FIELDS)
-        )  # fmt: skip
+        return FilterResult(self.method, *(getattr(self, name)[index] for name in FIELDS), self.window)
 
     @property
     def log_likelihood(self) -> float | np.ndarray:

@@ -146,7 +146,7 @@ class StateSpaceForm:
         process_cov : ndarray, shape (k, d, d), symmetric positive semi-definite
         """
         gaps = np.atleast_1d(np.asarray(dt, dtype=float))
-        return discretise(self.drift, self.diffusion, self.blocks, gaps, np.diag(self.stationary_cov))
+        return discretise(self.drift, self.diffusion, self.blocks, gaps, self.stationary_cov)
 
     def covariance(self, tau: np.ndarray) -> np.ndarray:
         """k(tau) computed from the state-space form (the colored part plus the white part)."""
@@ -160,7 +160,14 @@ class StateSpaceForm:
         return (colored + self.white_variance * (flat == 0.0)).reshape(tau.shape)
 
 
-_NO_GRAD = (np.zeros(0), np.zeros((0, 1, 1, 1)))
+_NO_GRAD = (np.zeros(0), np.zeros((0, 1, 1, 1)), np.zeros((0, 1, 1)))  # dlam, dpowers or dgs, dp_inf
+
+
+def _saturated(stationary_cov: np.ndarray | None, part: slice) -> np.ndarray:
+    """A block's P_inf for the nilpotent loop's saturated gaps, or (0, 0) when unknown (the gap capped)."""
+    if stationary_cov is None:
+        return np.zeros((0, 0))
+    return np.array(stationary_cov[part, part], dtype=float)  # a writable copy: one compiled version
 
 
 def discretise(
@@ -168,11 +175,12 @@ def discretise(
     diffusion: np.ndarray,
     blocks: tuple[Block, ...],
     gaps: np.ndarray,
-    variances: np.ndarray | None = None,
+    stationary_cov: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(A, Q) per gap, shapes (k, d, d), block by block: the nilpotent closed form, or for general
     blocks (and for no blocks at all) the series with doubling (:func:`discretise_series`), balanced
-    by the stationary ``variances`` (d,) when known.
+    by the stationary variances when the ``stationary_cov`` P_inf (d, d) is known; with it, a decaying
+    block's gaps past :data:`~gpnoise.statespace.matern.SATURATED_DECAY` give Q = P_inf exactly.
 
     Examples
     --------
@@ -189,7 +197,7 @@ def discretise(
     if not d:
         return (np.zeros((gaps.size, 0, 0)),) * 2
     blocks = blocks or (Block(0, d, 0.0, 0),)
-    variances = np.ones(d) if variances is None else np.asarray(variances, dtype=float)
+    variances = np.ones(d) if stationary_cov is None else np.diag(stationary_cov).astype(float)
     single = len(blocks) == 1 and blocks[0].stop - blocks[0].start == d
     transition = None if single else np.zeros((gaps.size, d, d))
     process_cov = None if single else np.zeros((gaps.size, d, d))
@@ -213,7 +221,7 @@ def discretise(
             a_n, q_n = np.empty((2, gaps.size, half, half))
             empty_n = np.zeros((0, gaps.size, half, half))
             nilpotent_for(powers)(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty_n, gaps, a_n, q_n, empty_n,
-                                  empty_n, False)  # fmt: skip
+                                  empty_n, False, _saturated(stationary_cov, factor), _NO_GRAD[2])  # fmt: skip
             rotate_into(a_n, q_n, block.rotation, gaps, a, q, 0)
         elif block.order == 0:
             scale = np.sqrt(np.where(variances[part] > 0, variances[part], 1.0))
@@ -225,7 +233,7 @@ def discretise(
             powers, gs, _, _ = nilpotent_parts(nil, w, block.order, np.zeros((0, size, size)),
                                                np.zeros((0, size, size)))  # fmt: skip
             nilpotent_for(powers)(block.decay, powers, gs, _NO_GRAD[0], _NO_GRAD[1], empty, gaps, a, q, empty, empty,
-                                  False)  # fmt: skip
+                                  False, _saturated(stationary_cov, part), _NO_GRAD[2])  # fmt: skip
         if single:
             return a, q
         transition[:, part, part] = a

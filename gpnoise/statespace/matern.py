@@ -221,7 +221,7 @@ def _nilpotent_source(fixed_order: int):
     ``powers``): the closure's value is a constant to numba, so the small loops of a Matern block of
     order 1-3 unroll (1.4x faster for Matern-3/2 at 10^5 gaps)."""
 
-    def nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad):
+    def nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad, p_inf, dp_inf):
         order, d = powers.shape[0], powers.shape[1]
         if fixed_order:
             order = d = fixed_order  # a Matern block's size is its nilpotency index
@@ -230,10 +230,22 @@ def _nilpotent_source(fixed_order: int):
         dt_powers = np.zeros(order)
         top = num_g if with_grad else num_g - 1  # the gradient's d gamma_p / d lambda reads gamma_{p+1}
         for u in range(gaps.shape[0]):
-            # past lam dt = 750, exp(-lam dt) is exactly 0 in double precision and so are A and every gamma's
-            # decaying part: the gap changes nothing more, and capping it keeps dt^k and the partial sums finite
+            # Past lam dt = 750, exp(-lam dt) is exactly 0 in double precision: A = 0 and Q = P_inf exactly, written
+            # so when P_inf is given (with a lengthscale some 40 orders of magnitude below the gaps, where nutpie's
+            # tuning once took a chain, the closed form's powers of lambda overflow: dQ was NaN beside a finite
+            # density). Without P_inf the gap is capped there, which keeps dt^k and the partial sums finite.
             dt = gaps[u]
             if lam * dt > SATURATED_DECAY:  # never for a kinematic block (lam 0, or -0.0)
+                if p_inf.shape[0]:
+                    for i in range(d):
+                        for j in range(d):
+                            a_out[u, i, j] = 0.0
+                            q_out[u, i, j] = p_inf[i, j]
+                            if with_grad:
+                                for g in range(dlam.shape[0]):
+                                    da_out[g, u, i, j] = 0.0
+                                    dq_out[g, u, i, j] = dp_inf[g, i, j]
+                    continue
                 dt = SATURATED_DECAY / lam
             decay = gamma_moments(lam, dt, top, gam)
             step = 1.0
@@ -284,18 +296,22 @@ def nilpotent_for(powers: np.ndarray):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad):
+def discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad, p_inf,
+                         dp_inf):  # fmt: skip
     """A(dt), Q(dt) (and dA, dQ per parameter) of one nilpotent block for every gap.
 
-    Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad).
+    Shapes: gaps (U,); a_out, q_out (U, d, d); da_out, dq_out (P, U, d, d) (unused unless with_grad); p_inf (d, d)
+    and dp_inf (P, d, d) the block's stationary covariance and its derivatives, written where lam dt is past
+    SATURATED_DECAY (or (0, 0) and (0, 0, 0): the gap capped there instead).
     Its choice of version is :func:`nilpotent_for`'s, made here for compiled callers.
     """
     order = powers.shape[0]
+    args = (lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad, p_inf, dp_inf)
     if order != powers.shape[1] or order > 3:
-        nilpotent_any(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
+        nilpotent_any(*args)
     elif order == 1:
-        _nilpotent_1(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
+        _nilpotent_1(*args)
     elif order == 2:
-        _nilpotent_2(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
+        _nilpotent_2(*args)
     else:
-        _nilpotent_3(lam, powers, gs, dlam, dpowers, dgs, gaps, a_out, q_out, da_out, dq_out, with_grad)
+        _nilpotent_3(*args)

@@ -251,7 +251,7 @@ def matern_cosine(order, variance, lengthscale, period, gaps, trans, proc, p0, d
     q_m = np.zeros((unique, d, d))
     da_m = np.zeros((2, unique, d, d))
     dq_m = np.zeros((2, unique, d, d))
-    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_m, q_m, da_m, dq_m, with_grad)
+    discretise_nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, a_m, q_m, da_m, dq_m, with_grad, p, dp)
     omega = 2.0 * math.pi / period
     domega = -omega / period
     for i in range(d):
