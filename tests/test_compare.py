@@ -163,7 +163,8 @@ for module in [value for key, value in list(sys.modules.items()) if key.startswi
                     print(f"{name}{signature}")
             if not isinstance(value._cache, NullCache):
                 cached[name] = value
-versions = [*matern.NILPOTENT, *(recursion.compiled_recursion(*shape) for shape in ((0, 0, 0), (1, 1, 2), (0, 1, 0)))]
+shapes = ((0, 0, 0), (1, 1, 2), (0, 1, 0), (1, 1, 2, False))
+versions = [*matern.NILPOTENT, *(recursion.compiled_recursion(*shape) for shape in shapes)]
 for name, value in [*cached.items(), *((f.py_func.__qualname__, f) for f in versions)]:
     if len(value.signatures) > 1:  # versions of one cached function share one index (see compiled_version)
         print(f"{name} cached with {len(value.signatures)} signatures")

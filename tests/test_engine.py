@@ -709,8 +709,12 @@ def test_the_fixed_size_versions_equal_the_general_recursion(size, rhs, steps, n
     lo, hi = core.row_profile(trans, dtrans, varies)
     chosen = core.recursion_for(rhs, 1, size)
     assert chosen is not general_recursion  # a version of its own for scalar measurements
+    versions = [general_recursion, chosen]
+    if not with_grad:  # and the version without sensitivities, which the filters take
+        versions.append(core.recursion_for(rhs, 1, size, sensitive=False))
+        assert versions[-1] is not chosen
     results = []
-    for recursion in (chosen, general_recursion):
+    for recursion in versions:
         outputs = [np.zeros((rhs, steps)), np.zeros(num), np.zeros(rhs), np.zeros((steps, size)),
                    np.zeros((steps, size, size)), np.zeros((steps, size)), np.zeros((steps, size, size)),
                    np.zeros((steps, 1)), np.zeros((steps, 1, 1)), np.zeros((steps, 1))]  # fmt: skip
@@ -718,8 +722,9 @@ def test_the_fixed_size_versions_equal_the_general_recursion(size, rhs, steps, n
         failed = recursion(state[0], state[1], trans, proc, gap, h, r, series, state[2], state[3], dtrans, dproc, dr,
                            varies, lo, hi, with_grad, size, *outputs)  # fmt: skip
         results.append([failed, *state, *outputs])
-    for fixed, general in zip(*results, strict=True):
-        np.testing.assert_array_equal(fixed, general)
+    for fixed in results[1:]:
+        for ours, general in zip(fixed, results[0], strict=True):
+            np.testing.assert_array_equal(ours, general)
 
 
 @pytest.mark.parametrize("order", [1, 2, 3])

@@ -100,7 +100,7 @@ def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) 
     out = _outputs(size, batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[2])
     with_grad = bool(with_grad)
     threads = min(numba.config.NUMBA_NUM_THREADS, size) if parallel else 1  # the recursion releases the GIL
-    recursion = recursion_for(batch[0].shape[1], batch[7].shape[2], batch[1].shape[1])  # one version for all members
+    recursion = recursion_for(batch[0].shape[1], batch[7].shape[2], batch[1].shape[1], with_grad)  # one for all members
     in_threads(lambda s: _run(s, out, batch, with_grad, keep, recursion), size, threads)
     return out
 

@@ -59,15 +59,21 @@ def _copy_state(mean, cov, out_mean, out_cov):
             out_mean[s, i] = mean[s, i]
 
 
-@functools.cache
-def compiled_recursion(series: int, axes: int, states: int):
+def compiled_recursion(series: int, axes: int, states: int, sensitive: bool = True):
     """The recursion's source, compiled for fixed counts of series, axes and states (0: read from the
     data): a closure's values are constants to numba, so with a small fixed count the compiler unrolls
     those loops and keeps the small matrices' entries in registers. :func:`recursion_for` picks the
     version; each is compiled on first use and cached on disk like the rest. With every count fixed, the
     state and the small working matrices are arrays on the stack (:func:`gpnoise._compiled.local_zeros`),
-    which the compiler knows alias nothing: the state is copied in and, on return, back out."""
+    which the compiler knows alias nothing: the state is copied in and, on return, back out. Not
+    ``sensitive``: without the sensitivities (``with_grad`` must then be False)."""
+    return _compiled_recursion(int(series), int(axes), int(states), bool(sensitive))
+
+
+@functools.cache
+def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
     local = bool(series and axes and states)
+    # without ``sensitive`` every ``if sensitive and with_grad`` block is pruned before typing (a constant branch)
     n_n, n_m, m_m = states * states, states * axes, axes * axes
     r_m, r_n = series * axes, series * states
 
@@ -203,7 +209,7 @@ def compiled_recursion(series: int, axes: int, states: int):
                     _load_moments(filt_cov, filt_dcov, np.int64(phase), cov, dcov)
                 frozen, record, next_look, wait = False, 0, 1, 1
             if u >= 0:
-                if with_grad:  # derivatives first: they need the moments before the prediction
+                if sensitive and with_grad:  # derivatives first: they need the moments before the prediction
                     for g in range(num):
                         # dx = A dx (+ dA x);  dP = A dP A^T + dQ (+ dA P A^T + A P dA^T)
                         for s in range(rhs):
@@ -335,7 +341,7 @@ def compiled_recursion(series: int, axes: int, states: int):
                     log_det = 0.0
                     for i in range(count):
                         log_det += 2.0 * math.log(chol[i, i])
-                    if with_grad:
+                    if sensitive and with_grad:
                         for col in range(count):  # S_oo^{-1} (symmetric) row by row
                             for i in range(count):
                                 s_inv[col, i] = 1.0 if i == col else 0.0
@@ -395,7 +401,7 @@ def compiled_recursion(series: int, axes: int, states: int):
                         quad += white[i] * white[i]
                     logp[s, k] = -0.5 * (quad + log_det + count * LOG_2PI)
                     quads[s] += quad
-                if with_grad:
+                if sensitive and with_grad:
                     for s in range(rhs):
                         for i in range(count):
                             total = 0.0
@@ -431,7 +437,7 @@ def compiled_recursion(series: int, axes: int, states: int):
                             total += gain[row, i] * resid[s, i]
                         mean[s, row] += total
                 if not frozen:
-                    if with_grad:
+                    if sensitive and with_grad:
                         for g in range(num):  # dP -= dK S K^T + K dS K^T + K S dK^T, with S K^T = H_o P
                             for i in range(size):  # K dS first: the K dS K^T term then costs O(N^2 c), not O(N^2 c^2)
                                 for q2 in range(count):
@@ -485,7 +491,7 @@ def compiled_recursion(series: int, axes: int, states: int):
             _copy_state(mean, cov, mean_in, cov_in)
         return 0
 
-    return compiled_version(member, f"r{series}_m{axes}_n{states}")
+    return compiled_version(member, f"r{series}_m{axes}_n{states}" + ("" if sensitive else "_values"))
 
 
 #: The general version: any counts (the online filter's step calls it from compiled code).
@@ -497,14 +503,17 @@ general_recursion = compiled_recursion(0, 0, 0)
 FIXED_STATES = 4
 
 
-def recursion_for(rhs: int, m: int, size: int):
+def recursion_for(rhs: int, m: int, size: int, sensitive: bool = True):
     """The compiled version of the recursion (:func:`compiled_recursion`) for R series of m axes and N states:
     scalar measurements (m = 1) get a version with the axis loop unrolled, and for N <= FIXED_STATES
     the state loops too; one series (R = 1) unrolls the series loop. Elsewhere the general version.
+    Not ``sensitive``: the scalar versions without the sensitivities' code, for callers that never take a
+    gradient (the filters, a kernel's likelihood): a quarter less to compile (6.2 s, not 8.3 s, from a cold
+    cache here); the fits take the sensitive version for values too, so that a fit compiles one.
     benchmarks/core_ab.py times the versions against the general one."""
     if m != 1:
         return general_recursion
-    return compiled_recursion(1 if rhs == 1 else 0, 1, size if size <= FIXED_STATES else 0)
+    return compiled_recursion(1 if rhs == 1 else 0, 1, size if size <= FIXED_STATES else 0, bool(sensitive))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
