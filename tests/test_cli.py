@@ -336,6 +336,17 @@ def test_filter_command_matches_the_library(tmp_path):
     )
     assert done.returncode == 0, done.stderr
     assert "paper filter" in done.stderr
+    # --window auto --k-min: the library's k_min rule for the config's kernel on the file's times
+    from gpnoise.filters.windows import correlation_window
+
+    chosen = correlation_window([kernel, kernel], t, 0.1)
+    done = run_cli("filter", str(tmp_path / "z.csv"), "--config", str(config), "--method", "paper", "--window", "auto",
+                   "--k-min", "0.1", "-o", str(paper))  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert f"window N = {chosen}," in done.stderr and chosen > 1
+    rows = np.array([[float(x) for x in line.split(",")] for line in paper.read_text().splitlines()[1:]])
+    expected = gpnoise.filter(reference_system, z, t, noise=kernel, method="paper", window=chosen)
+    np.testing.assert_allclose(rows[:, 1:5], expected.mean, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -353,6 +364,17 @@ def test_filter_command_matches_the_library(tmp_path):
             "[noise]\nkernel='white'\nvariance=1.0\n",
             "only the 'paper', 'paper_conditioned', 'ar' methods take a window",
         ),
+        (
+            ["--method", "paper", "--window", "auto"],
+            "[noise]\nkernel='white'\nvariance=1.0\n",
+            "window: 'auto' needs exactly one of k_min",
+        ),
+        (
+            ["--method", "paper", "--window", "auto", "--k-min", "3"],
+            "[noise]\nkernel='white'\nvariance=1.0\n",
+            "k_min: expected a correlation in (0, 1), got 3.0",
+        ),
+        (["--method", "paper", "--window", "wide"], None, "--window: expected a positive integer, got 'wide'"),
     ],
 )
 @pytest.mark.slow

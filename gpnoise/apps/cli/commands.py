@@ -346,6 +346,9 @@ def filter_command(args: argparse.Namespace) -> int:
     plug_in = fit is None or (fit.posterior is None and not fit.system)  # a kernel: the streaming filter
     if plug_in:
         fam, kernel = noise_kernel(noise_settings if fit is None else fit.settings(), series.v.shape[1])
+        k_min = args.k_min if args.k_min is not None else filter_settings.get("k_min")
+        if window == "auto" or k_min is not None:  # the k_min rule's N, once, for every piece
+            window = _auto_window(method, window, k_min, kernel, series)
     # The state starts at the first observed value of each axis (zero for an axis never observed).
     first = np.array([column[~np.isnan(column)][0] if np.any(~np.isnan(column)) else 0.0 for column in series.v.T])
     if fit and fit.system:
@@ -393,11 +396,24 @@ def filter_command(args: argparse.Namespace) -> int:
         total = result.log_likelihood
         label = f"{fit.kernel} noise, {draws.mean.shape[0]} draw(s)" + (f", {fit.system}" if fit.system else "")
         write_table(output, header, iter([rows(0, result)]))
+    if window is not None:
+        label += f", window N = {window}"
     print(f"gpnoise filter: {method} filter, {label}, {series.t.size} steps, log-likelihood {total:.3f}; wrote "
           f"{args.output}", file=sys.stderr)  # fmt: skip
     if calibration is not None:
         print(f"gpnoise filter: against {args.truth}: {calibration.summary()}", file=sys.stderr)
     return 0
+
+
+def _auto_window(method: str, window, k_min, kernel, series) -> int:
+    """--window auto --k-min: the paper's k_min rule for the filter's kernels (gpnoise.filter's window='auto')."""
+    from gpnoise.filters.windows import WindowRule, check_window, correlation_window
+    from gpnoise.validation import check_kernels
+
+    rule = check_window(method, window, k_min, None, 0)
+    if not isinstance(rule, WindowRule):
+        raise InputError("--k-min: goes with --window auto")
+    return correlation_window(check_kernels(kernel, series.v.shape[1]), series.t, rule.k_min)
 
 
 def _read_truth(path: str, series):

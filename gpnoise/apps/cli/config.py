@@ -29,7 +29,7 @@ SYSTEM_KEYS = {
 }
 
 
-FILTER_KEYS = ("method", "window")
+FILTER_KEYS = ("method", "window", "k_min")
 
 
 #: The one default family of every command that fits or filters.

@@ -45,6 +45,10 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _window(text: str) -> int | str:
+    return "auto" if text == "auto" else _positive_int(text)
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -250,7 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--method", choices=("augmented", "exact", "kalman", "paper", "paper_conditioned", "ar"),
         help="filter method (default augmented, the exact filter)",
     )  # fmt: skip
-    filt.add_argument("--window", type=_positive_int, help="window N for paper / ar")
+    filt.add_argument("--window", type=_window, help="window N for paper / ar, or 'auto' with --k-min")
+    filt.add_argument("--k-min", type=float, help="with --window auto: the smallest N that leaves out only "
+                      "measurements whose noise correlates with the newest by less than this")  # fmt: skip
     filt.add_argument("--truth", help="CSV of the measured quantity's true values at the measurements' times "
                       "(gpnoise noise --truth): print the filter's mean NEES and 95%% coverage against it")  # fmt: skip
     filt.add_argument("-o", "--output", required=True, help="output CSV")
