@@ -5,6 +5,8 @@ import os
 import sys
 from pathlib import Path
 
+from gpnoise.apps.notebooks import INLINE_BACKEND
+
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE / "_ext"))  # the site's own extensions
 
@@ -37,7 +39,7 @@ nb_merge_streams = True
 nb_ipywidgets_js: dict = {}  # no require.js or widget manager from a CDN: notebook 01's sliders show as static text
 os.environ["GPNOISE_NOTEBOOK_QUICK"] = "1"  # the kernels inherit the build's environment
 os.environ.pop("GPNOISE_DATA", None)  # notebook 04 on the embedded fr1_xyz, which its page describes
-os.environ["MPLBACKEND"] = "module://matplotlib_inline.backend_inline"
+os.environ["MPLBACKEND"] = INLINE_BACKEND  # as `gpnoise notebooks` runs them
 html_theme = "alabaster"
 html_static_path: list[str] = []
 html_theme_options = {"show_powered_by": False}

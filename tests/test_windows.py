@@ -42,7 +42,7 @@ def test_k_min_gives_the_window_by_hand_for_exponential_and_matern32(k_min):
 
 def test_k_min_bounds_every_neglected_lag_on_irregular_grids_and_for_oscillating_kernels(rng):
     """On irregular times the rule's N is the smallest for which every pair of steps the window leaves out
-    correlates less than k_min, for kernels that decay monotonically; with a damped cosine (whose |rho| dips
+    correlates less than k_min, for kernels that decay monotonically; with a damped cosine (whose correlation dips
     below k_min and rises again) it bounds every lag from the shortest one left out, so it leaves out no
     strong pair (and on a regular grid, where those lags are the pairs', it is again the smallest)."""
     times = np.cumsum(rng.uniform(0.02, 0.3, 300))

@@ -226,7 +226,7 @@ def filter(  # noqa: A001 - the public name the design asks for
         before it. ``"auto"`` chooses N by one of the paper's rules (Section 4, :mod:`gpnoise.filters.windows`):
     k_min : float, optional
         With ``window="auto"``: the smallest N that leaves out only measurements whose noise correlates
-        with the newest by less than ``k_min`` (|k(tau) / k(0)| on every axis, k(0) with the white part).
+        with the newest by less than ``k_min`` (abs(k(tau) / k(0)) on every axis, k(0) with the white part).
     p_max : float or array_like, shape (n,), optional
         With ``window="auto"``, the paper's filter only: the full history until every filtered variance
         P_t[i, i] is below p_max (one number, or one per state coordinate; np.inf leaves one out), then a

@@ -1,7 +1,7 @@
 """The paper's two rules for its window N (Kurtz & Lin, Section 4), parsed once at the edge.
 
 - ``k_min``: the smallest N whose neglected measurements all correlate with the newest one by less than
-  k_min: |rho(tau)| < k_min for every lag tau the window leaves out, rho = k(tau) / k(0) the noise's
+  k_min: abs(rho(tau)) < k_min for every lag tau the window leaves out, rho = k(tau) / k(0) the noise's
   correlation on each axis (k(0) with its white part). The paper writes k(t, t + l) < k_min; the correlation
   makes the threshold independent of the noise's units.
 - ``p_max``: the full history until every filtered variance P_t[i, i] falls below p_max[i], then a sliding
@@ -101,7 +101,7 @@ def _rule(method: str, k_min: object, p_max: object, state_dim: int) -> WindowRu
 
 
 def correlation_window(kernels: Sequence[Kernel], times: np.ndarray, k_min: float) -> int:
-    """The k_min rule: the smallest N such that |k(tau) / k(0)| < k_min on every axis for every lag tau that a
+    """The k_min rule: the smallest N such that abs(k(tau) / k(0)) < k_min on every axis for every lag tau that a
     window of N steps leaves out; T (the whole series) when even the longest lag correlates more.
 
     Parameters
