@@ -29,6 +29,7 @@ _PUBLIC = {
     "filter_draws": "gpnoise.propagation",
     "ContinuousLinear": "gpnoise.system",
     "LinearGaussian": "gpnoise.system",
+    "NonlinearSystem": "gpnoise.filters.nonlinear",
     "constant_acceleration": "gpnoise.system",
     "constant_velocity": "gpnoise.system",
     "random_walk": "gpnoise.system",
@@ -61,7 +62,7 @@ def __dir__() -> list[str]:
 
 
 __all__ = ["METHODS", "ContinuousLinear", "DrawsResult", "FilterResult", "InputError", "LinearGaussian",
-           "ML2Result", "OnlineFilter", "SmootherResult", "compare", "constant_acceleration",
+           "ML2Result", "NonlinearSystem", "OnlineFilter", "SmootherResult", "compare", "constant_acceleration",
            "constant_velocity", "data", "diagnostics", "errors", "filter", "filter_draws", "fit_laplace",
            "fit_many", "fit_map", "fit_ml2", "fit_population", "fit_posterior", "interop", "kernels",
            "log_likelihood", "pool_chains", "random_walk", "simulate", "smooth", "stack_chains"]  # fmt: skip

@@ -14,7 +14,7 @@ from gpnoise.families.motion import MOTIONS
 from gpnoise.statespace.form import Block, discretise
 from gpnoise.validation import check_integer, check_number
 
-__all__ = ["ContinuousLinear", "LinearGaussian", "check_system", "constant_acceleration",
+__all__ = ["ContinuousLinear", "LinearGaussian", "check_covariance", "check_system", "constant_acceleration",
            "constant_velocity", "is_regular", "motion_model", "per_step", "random_walk"]  # fmt: skip
 
 
@@ -32,7 +32,8 @@ def _as_matrix_stack(name: str, value: object, rows: int | None, cols: int | Non
     return array
 
 
-def _check_covariance(name: str, cov: np.ndarray) -> None:
+def check_covariance(name: str, cov: np.ndarray) -> None:
+    """InputError naming ``name`` unless ``cov`` is symmetric and positive semi-definite (to rounding)."""
     scale = max(float(np.max(np.abs(cov))), 1e-300)
     if not np.allclose(cov, np.swapaxes(cov, -1, -2), rtol=0.0, atol=1e-10 * scale):
         raise InputError(f"{name}: covariance must be symmetric")
@@ -52,7 +53,7 @@ def _observation_and_prior(n: int, H: object, x0: object, P0: object) -> tuple[n
     cov = _as_matrix_stack("P0", P0, n, n)
     if cov.ndim != 2:
         raise InputError(f"P0: expected shape ({n}, {n}), got shape {cov.shape}")
-    _check_covariance("P0", cov)
+    check_covariance("P0", cov)
     return matrix, mean, cov
 
 
@@ -94,7 +95,7 @@ class LinearGaussian:
         if F.shape[-2] != n:
             raise InputError(f"F: must be square, got shape {F.shape}")
         Q = _as_matrix_stack("Q", self.Q, n, n)
-        _check_covariance("Q", Q)
+        check_covariance("Q", Q)
         if F.ndim == 3 and Q.ndim == 3 and F.shape[0] != Q.shape[0]:
             raise InputError(f"Q: per-step stack has {Q.shape[0]} entries but F has {F.shape[0]}")
         H, x0, P0 = _observation_and_prior(n, self.H, self.x0, self.P0)
@@ -194,7 +195,7 @@ class ContinuousLinear:
             raise InputError(f"A: expected a square matrix, got shape {A.shape}")
         L = _as_matrix_stack("L", self.L, n, None)
         Qc = _as_matrix_stack("Qc", self.Qc, L.shape[1], L.shape[1])
-        _check_covariance("Qc", Qc)
+        check_covariance("Qc", Qc)
         H, x0, P0 = _observation_and_prior(n, self.H, self.x0, self.P0)
         for name, value in (("A", A), ("L", L), ("Qc", Qc), ("H", H), ("x0", x0), ("P0", P0)):
             object.__setattr__(self, name, read_only(value))

@@ -84,6 +84,8 @@ def test_guide_python_blocks_run(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # getting-started's example saves its figure
     namespace = _run(_toctree_pages())
     assert namespace["exact"].mean.shape == (500, 2)
+    assert namespace["rule"].window > 1 and namespace["growing"].window > 1  # the window rules of the filters page
+    assert namespace["result"].method == "ukf" and namespace["result"].mean.shape == (500, 4)  # its nonlinear robot
     assert namespace["replicas"].shape == (200, 600, 2)
     assert namespace["smoothed"].mean.shape == (500, 2)
     assert namespace["ringing"].log_likelihood > namespace["damped"].log_likelihood + 100  # "hundreds of nats"

@@ -23,6 +23,7 @@ from gpnoise.filters.model import (
     method_block,
     step_classes,
 )
+from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem, nonlinear_filter
 from gpnoise.filters.paper import paper_filter
 from gpnoise.filters.result import FIELDS, FilterResult, SmootherResult
 from gpnoise.filters.steps import rts
@@ -34,8 +35,9 @@ from gpnoise.validation import check_choice, check_kernels, check_measurements, 
 __all__ = ["CHUNK_STEPS", "METHODS", "check_finite", "filter",
            "filter_chunks", "noise_blocks", "raise_if_failed", "run_core", "smooth"]  # fmt: skip
 
-#: The filter methods gpnoise.filter takes (docs/guide/filters.md has the table of when to use which).
-METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar")
+#: The filter methods gpnoise.filter takes (docs/guide/filters.md has the table of when to use which); "ekf" and
+#: "ukf" are a NonlinearSystem's.
+METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar", *NONLINEAR_METHODS)
 
 
 def raise_if_failed(failed: np.ndarray, times: np.ndarray, kernels: Sequence[Kernel] = ()) -> None:
@@ -203,9 +205,9 @@ def filter(  # noqa: A001 - the public name the design asks for
 
     Parameters
     ----------
-    system : LinearGaussian or ContinuousLinear
+    system : LinearGaussian, ContinuousLinear or NonlinearSystem
         x_{k+1} = F x_k + w_k (or the SDE dx = A x dt + L d beta, discretised on the gaps of t),
-        z_k = H x_k + v_k.
+        z_k = H x_k + v_k; or x_k = f(x_{k-1}, dt) + w_k, z_k = h(x_k) + v_k (``method="ekf"`` or ``"ukf"``).
     z : array_like, shape (T, m) or (T,)
         Measurements; NaN entries are missing (predict without update; the noise process
         still advances).
@@ -221,6 +223,8 @@ def filter(  # noqa: A001 - the public name the design asks for
         "paper": Kurtz & Lin Theorem 1 as printed ('+' in L_t); an approximation (``window`` N or None).
         "paper_conditioned": the same with the sign that conditioning gives ('-'); an approximation.
         "ar": AR(N-1) approximation of any stationary kernel on a regular grid.
+        "ekf", "ukf": the extended and the unscented Kalman filter of a :class:`gpnoise.NonlinearSystem`, the
+        noise's states augmented (Gaussian approximations, exact on a linear system).
     window : int or "auto", optional
         N for the paper's filter (None: full history) and "ar" (required): the current step and the N - 1
         before it. ``"auto"`` chooses N by one of the paper's rules (Section 4, :mod:`gpnoise.filters.windows`):
@@ -253,6 +257,8 @@ def filter(  # noqa: A001 - the public name the design asks for
     True
     """
     check_choice("method", method, METHODS)
+    if isinstance(system, NonlinearSystem) or method in NONLINEAR_METHODS:
+        return _nonlinear(system, z, t, noise, method, window)
     system, z, times, kernels = _checked(system, z, t, noise)
     if method != "augmented" and not all(isinstance(kernel, Kernel) for kernel in kernels):
         raise InputError(f"method: Coregional noise runs through the 'augmented' filter, not {method!r}")
@@ -270,6 +276,25 @@ def filter(  # noqa: A001 - the public name the design asks for
             _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim)
             result = replace(moments.result.member(0), method=method, window=window)
     return check_finite(result, z, times)
+
+
+def _nonlinear(system, z, t, noise, method, window) -> FilterResult:
+    """gpnoise.filter for a NonlinearSystem: the EKF or the UKF with the noise's states augmented."""
+    if not isinstance(system, NonlinearSystem):
+        raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
+    if method not in NONLINEAR_METHODS:
+        raise InputError(f"method: a NonlinearSystem runs through 'ekf' or 'ukf', not {method!r}")
+    if window is not None:
+        raise InputError(f"window: the {method!r} filter is exact in its noise model and takes no window")
+    if noise is None:
+        raise InputError("noise: a noise kernel is required (for example gpnoise.kernels.Matern32(...))")
+    z = check_measurements(z)
+    times = check_times(t, z.shape[0])
+    kernels = check_kernels(noise, z.shape[1])
+    if not all(isinstance(kernel, Kernel) and kernel.has_state_space for kernel in kernels):
+        raise InputError(f"noise: the {method!r} filter augments the noise's states: one state-space Kernel per axis")
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause
+        return check_finite(nonlinear_filter(system, z, times, kernels, method), z, times)
 
 
 def smooth(

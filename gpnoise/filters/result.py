@@ -24,7 +24,8 @@ class FilterResult:
     Attributes
     ----------
     method : str
-        The filter that produced it ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar").
+        The filter that produced it ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar", "ekf",
+        "ukf"; the last two Gaussian approximations, whose ``log_pred`` is the approximation's).
     mean : ndarray, shape (T, n)
         Filtered mean E[x_t | z_1..t].
     cov : ndarray, shape (T, n, n)

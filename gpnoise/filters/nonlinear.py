@@ -1,0 +1,296 @@
+"""Nonlinear systems measured through GP noise: the extended and the unscented Kalman filter.
+
+The noise process stays linear and Gaussian, so its state augments the nonlinear state exactly as it augments
+a linear one (:mod:`gpnoise.filters.model`): y = [x; s_1; ...; s_m], with
+
+    x_k = f(x_{k-1}, dt_k) + w_k,  w_k ~ N(0, Q(dt_k)),    s_k = A_s(dt_k) s_{k-1} + u_k,
+    z_k = h(x_k) + H_s s_k + e_k,   e_k ~ N(0, diag(white variances)).
+
+"ekf" linearises f and h at the current mean (Jacobians given, or by complex step, or central differences
+where f or h cannot take complex input) and updates in the Joseph form of :func:`gpnoise.filters.steps.update`;
+"ukf" propagates the scaled sigma points of van der Merwe (alpha, beta, kappa; filterpy's
+``MerweScaledSigmaPoints`` and ``UnscentedKalmanFilter``, the same points and the same update). Both are
+Gaussian approximations: ``log_pred`` is the approximation's one-step density, and on a linear system both
+are the exact (augmented) filter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy
+
+from gpnoise.errors import InputError
+from gpnoise.filters.model import kernel_noise, series_classes
+from gpnoise.filters.result import FilterResult
+from gpnoise.filters.steps import gaussian_logpdf_chol, predict, symmetrize, update
+from gpnoise.kernels import Kernel
+from gpnoise.system import check_covariance
+from gpnoise.validation import check_number, shown
+
+__all__ = ["NONLINEAR_METHODS", "NonlinearSystem", "nonlinear_filter"]
+
+#: The filters of a NonlinearSystem.
+NONLINEAR_METHODS = ("ekf", "ukf")
+
+#: The complex step's size: the Jacobian's error is of order step^2 (Squire & Trapp 1998), below rounding here.
+COMPLEX_STEP = 1e-30
+
+
+@dataclass(frozen=True)
+class NonlinearSystem:
+    """x_k = f(x_{k-1}, dt) + w_k, w_k ~ N(0, Q(dt)); z_k = h(x_k) + v_k, v_k the GP noise.
+
+    Parameters
+    ----------
+    f : callable (x (n,), dt float) -> (n,)
+        The motion over a gap of dt (s).
+    h : callable x (n,) -> (m,)
+        The measurement function.
+    Q : array_like (n, n), or callable dt -> (n, n)
+        The process noise covariance of a gap.
+    x0, P0 : array_like (n,), (n, n)
+        The prior at the first time.
+    f_jacobian, h_jacobian : callable, optional
+        d f / d x (x, dt) -> (n, n) and d h / d x (x) -> (m, n); by complex step when not given (central
+        differences where f or h cannot take complex input).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import gpnoise
+    >>> from gpnoise.kernels import Matern32, White
+    >>> beacon = np.array([10.0, 0.0])
+    >>> system = gpnoise.NonlinearSystem(  # constant velocity in the plane, measured in range to a beacon
+    ...     f=lambda x, dt: np.array([x[0] + dt * x[2], x[1] + dt * x[3], x[2], x[3]]),
+    ...     h=lambda x: np.array([np.hypot(*(x[:2] - beacon))]),
+    ...     Q=lambda dt: 0.01 * dt * np.eye(4), x0=[0.0, 5.0, 1.0, 0.0], P0=np.eye(4))
+    >>> t = np.arange(50.0)
+    >>> z = np.hypot(t - 10.0, 5.0)[:, None] + 0.1  # ranges with a constant error
+    >>> result = gpnoise.filter(system, z, t, noise=Matern32(0.01, 20.0) + White(1e-4), method="ekf")
+    >>> result.mean.shape, result.method
+    ((50, 4), 'ekf')
+    """
+
+    f: Callable
+    h: Callable
+    Q: object
+    x0: object
+    P0: object
+    f_jacobian: Callable | None = None
+    h_jacobian: Callable | None = None
+    _prior: tuple = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        for name in ("f", "h"):
+            if not callable(getattr(self, name)):
+                raise InputError(f"{name}: expected a function, got {shown(getattr(self, name))}")
+        mean = np.asarray(self.x0, dtype=float).reshape(-1)
+        cov = np.asarray(self.P0, dtype=float)
+        if not mean.size or not np.all(np.isfinite(mean)):
+            raise InputError(f"x0: expected finite values, got {shown(self.x0)}")
+        if cov.shape != (mean.size, mean.size) or not np.all(np.isfinite(cov)):
+            raise InputError(f"P0: expected a finite ({mean.size}, {mean.size}) covariance, got shape {cov.shape}")
+        check_covariance("P0", cov)
+        if not callable(self.Q):
+            self._checked_q(self.Q, "Q")
+        object.__setattr__(self, "_prior", (mean, cov))
+
+    @property
+    def state_dim(self) -> int:
+        """n, the state's size."""
+        return self._prior[0].size
+
+    @property
+    def prior_mean(self) -> np.ndarray:
+        """x0 as checked, (n,)."""
+        return self._prior[0].copy()
+
+    @property
+    def prior_cov(self) -> np.ndarray:
+        """P0 as checked, (n, n)."""
+        return self._prior[1].copy()
+
+    def _checked_q(self, value: object, where: str) -> np.ndarray:
+        n = self.state_dim if hasattr(self, "_prior") else np.asarray(self.x0).size
+        q = np.asarray(value, dtype=float)
+        if q.shape != (n, n) or not np.all(np.isfinite(q)):
+            raise InputError(f"{where}: expected a finite ({n}, {n}) covariance, got {shown(value)}")
+        check_covariance(where, q)
+        return q
+
+    def process_cov(self, dt: float) -> np.ndarray:
+        """Q over a gap of dt, (n, n)."""
+        return self._checked_q(self.Q(dt), f"Q(dt = {dt:g})") if callable(self.Q) else np.asarray(self.Q, float)
+
+    def motion(self, x: np.ndarray, dt: float) -> np.ndarray:
+        """f(x, dt), checked: (n,) finite."""
+        return _checked_output("f", self.f(x, dt), (self.state_dim,), f"x = {x}, dt = {dt:g}")
+
+    def measure(self, x: np.ndarray, m: int) -> np.ndarray:
+        """h(x), checked: (m,) finite."""
+        return _checked_output("h", self.h(x), (m,), f"x = {x}")
+
+    def motion_jacobian(self, x: np.ndarray, dt: float) -> np.ndarray:
+        if self.f_jacobian is not None:
+            return _checked_output("f_jacobian", self.f_jacobian(x, dt), (x.size, x.size), f"x = {x}, dt = {dt:g}")
+        return _jacobian(lambda y: self.f(y, dt), x, x.size, "f")
+
+    def measurement_jacobian(self, x: np.ndarray, m: int) -> np.ndarray:
+        if self.h_jacobian is not None:
+            return _checked_output("h_jacobian", self.h_jacobian(x), (m, x.size), f"x = {x}")
+        return _jacobian(self.h, x, m, "h")
+
+
+def _checked_output(name: str, value: object, shape: tuple, where: str) -> np.ndarray:
+    out = np.asarray(value, dtype=float)
+    if out.shape != shape:
+        out = out.reshape(-1) if out.size == int(np.prod(shape)) and len(shape) == 1 else out
+    if out.shape != shape:
+        raise InputError(f"{name}: expected shape {shape}, got shape {np.shape(value)} at {where}")
+    if not np.all(np.isfinite(out)):
+        raise InputError(f"{name}: returned NaN or infinite values at {where}")
+    return out
+
+
+def _jacobian(function: Callable, x: np.ndarray, rows: int, name: str) -> np.ndarray:
+    """d function / d x at x, (rows, n): by complex step (exact to rounding for analytic functions), else by
+    central differences (a relative step of about eps^(1/3))."""
+    n = x.size
+    try:
+        columns = [np.asarray(function(x + 1j * COMPLEX_STEP * np.eye(n)[i]), dtype=complex) for i in range(n)]
+        jac = np.stack([column.reshape(-1) for column in columns], axis=1).imag / COMPLEX_STEP
+    except (TypeError, ValueError):  # a function of real input only (np.arctan2, np.hypot, int casts)
+        step = np.cbrt(np.finfo(float).eps) * np.maximum(np.abs(x), 1.0)
+        jac = np.stack([(np.asarray(function(x + step[i] * np.eye(n)[i]), dtype=float).reshape(-1)
+                         - np.asarray(function(x - step[i] * np.eye(n)[i]), dtype=float).reshape(-1)) / (2 * step[i])
+                        for i in range(n)], axis=1)  # fmt: skip
+    if jac.shape != (rows, n) or not np.all(np.isfinite(jac)):
+        raise InputError(f"{name}: its Jacobian at x = {x} is not a finite ({rows}, {n}) matrix")
+    return jac
+
+
+def _merwe_points(alpha: float, beta: float, kappa: float, size: int) -> tuple[float, np.ndarray, np.ndarray]:
+    """van der Merwe's scaled sigma points for a state of ``size``: (scale, mean weights, covariance weights)."""
+    lam = alpha**2 * (size + kappa) - size
+    weights = np.full(2 * size + 1, 0.5 / (size + lam))
+    mean_weights, cov_weights = weights.copy(), weights.copy()
+    mean_weights[0] = lam / (size + lam)
+    cov_weights[0] = lam / (size + lam) + (1.0 - alpha**2 + beta)
+    return size + lam, mean_weights, cov_weights
+
+
+def nonlinear_filter(
+    system: NonlinearSystem, z: np.ndarray, times: np.ndarray, kernels: list[Kernel], method: str,
+    sigma_points: tuple[float, float, float] = (1.0, 2.0, 0.0),
+) -> FilterResult:  # fmt: skip
+    """The EKF or UKF of ``system`` with the GP noise of ``kernels`` (one per axis) as augmented states.
+
+    z (T, m) with NaN for missing entries, times (T,) increasing; ``sigma_points`` (alpha, beta, kappa) for the
+    UKF. Returns the state's moments (the first n coordinates of the augmented state) as a FilterResult.
+    """
+    alpha, beta, kappa = (check_number(name, value, None, None) for name, value in
+                          zip(("alpha", "beta", "kappa"), sigma_points, strict=True))  # fmt: skip
+    steps, m = z.shape
+    classes = series_classes(times)
+    blocks = [kernel_noise(kernel, classes) for kernel in kernels]
+    n = system.state_dim
+    sizes = [block.transition.shape[-1] for block in blocks]
+    total = n + sum(sizes)
+    noise_h = np.zeros((m, total - n))
+    offsets = np.cumsum([0, *sizes])
+    for axis, block in enumerate(blocks):
+        noise_h[axis, offsets[axis] : offsets[axis + 1]] = block.observation
+    white = np.diag([float(block.white_variance[0]) for block in blocks])
+    noise_trans = [scipy.linalg.block_diag(*(b.transition[0, u] for b in blocks)) for u in range(classes.gaps.size)]
+    noise_proc = [scipy.linalg.block_diag(*(b.process_cov[0, u] for b in blocks)) for u in range(classes.gaps.size)]
+    mean = np.concatenate([system.prior_mean, np.zeros(total - n)])
+    cov = scipy.linalg.block_diag(system.prior_cov, *(block.initial_cov[0] for block in blocks))
+    out = {name: [] for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov",
+                                 "log_pred")}  # fmt: skip
+    scale, mean_weights, cov_weights = _merwe_points(alpha, beta, kappa, total)
+    for k in range(steps):
+        if k > 0:
+            dt, u = float(times[k] - times[k - 1]), classes.index[k - 1]
+            noise_part = (noise_trans[u], noise_proc[u])
+            if method == "ekf":
+                mean, cov = _ekf_predict(system, mean, cov, dt, n, noise_part)
+            else:
+                mean, cov = _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights)
+        out["predicted_mean"].append(mean[:n])
+        out["predicted_cov"].append(cov[:n, :n])
+        if method == "ekf":
+            zhat = system.measure(mean[:n], m) + noise_h @ mean[n:]
+            measurement = np.hstack([system.measurement_jacobian(mean[:n], m), noise_h])
+            step = update(mean, cov, z[k], measurement, white, zhat)
+        else:
+            sigmas = _sigma_points(mean, cov, scale)  # drawn again from the prediction, as filterpy's predict does
+            step = _ukf_update(system, mean, cov, z[k], sigmas, n, m, noise_h, white, mean_weights, cov_weights)
+        mean, cov = step.mean, step.cov
+        for name in ("mean", "cov"):
+            out[name].append(getattr(step, name)[:n] if name == "mean" else step.cov[:n, :n])
+        for name in ("innovation", "innovation_cov", "log_pred"):
+            out[name].append(getattr(step, name))
+    return FilterResult(method, **{name: np.array(values) for name, values in out.items()})
+
+
+def _ekf_predict(system, mean, cov, dt, n, noise_part):
+    moved = system.motion(mean[:n], dt)  # checked first: a wrong shape is named as f's, not its Jacobian's
+    transition = scipy.linalg.block_diag(system.motion_jacobian(mean[:n], dt), noise_part[0])
+    process = scipy.linalg.block_diag(system.process_cov(dt), noise_part[1])
+    _, cov = predict(mean, cov, transition, process)
+    return np.concatenate([moved, noise_part[0] @ mean[n:]]), cov
+
+
+def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray:
+    """(2N + 1, N): the mean, then mean +/- the columns of the lower Cholesky factor of scale * cov (filterpy's
+    points). A covariance that is only semi-definite (a noise state the data determine, with no white part on
+    its axis) has no Cholesky factor: then the symmetric root V sqrt(max(L, 0)) of its eigendecomposition, which
+    gives the same moments for a linear f and h."""
+    try:
+        root = np.linalg.cholesky(scale * cov)
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(scale * cov)
+        if values.min() < -1e-9 * max(values.max(), 1e-300):
+            raise InputError("ukf: the state covariance is not positive semi-definite; check Q, P0 and the "
+                             "sigma-point parameters") from None  # fmt: skip
+        root = vectors * np.sqrt(np.maximum(values, 0.0))
+    return np.vstack([mean, mean + root.T, mean - root.T])
+
+
+def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights):
+    sigmas = _sigma_points(mean, cov, scale)
+    moved = np.hstack([np.array([system.motion(point[:n], dt) for point in sigmas]), sigmas[:, n:] @ noise_part[0].T])
+    mean = mean_weights @ moved
+    spread = moved - mean
+    cov = symmetrize((cov_weights[:, None] * spread).T @ spread + scipy.linalg.block_diag(system.process_cov(dt),
+                                                                                          noise_part[1]))  # fmt: skip
+    return mean, cov
+
+
+def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights, cov_weights):
+    """filterpy's UnscentedKalmanFilter.update on the sigma points of the prediction, observed axes only:
+    S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T."""
+    from gpnoise.filters.steps import Update
+
+    points = np.array([system.measure(point[:n], m) for point in sigmas]) + sigmas[:, n:] @ noise_h.T
+    zhat = mean_weights @ points
+    spread = points - zhat
+    innovation_cov = symmetrize((cov_weights[:, None] * spread).T @ spread + white)
+    innovation = z - zhat
+    observed = np.flatnonzero(~np.isnan(z))
+    if not observed.size:
+        return Update(mean, cov, innovation, innovation_cov, 0.0)
+    s_oo = innovation_cov[np.ix_(observed, observed)]
+    cross = (cov_weights[:, None] * (sigmas - mean)).T @ spread[:, observed]  # P_xz, (N, k)
+    try:
+        chol = np.linalg.cholesky(s_oo)
+    except np.linalg.LinAlgError:
+        raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
+                         "measurement-noise variance left)") from None  # fmt: skip
+    gain = scipy.linalg.cho_solve((chol, True), cross.T).T
+    new_cov = symmetrize(cov - gain @ s_oo @ gain.T)
+    return Update(mean + gain @ innovation[observed], new_cov, innovation, innovation_cov,
+                  float(gaussian_logpdf_chol(innovation[observed], chol)))  # fmt: skip

@@ -1,0 +1,155 @@
+"""The EKF and UKF of a NonlinearSystem with GP noise: the exact filter on linear systems, filterpy on nonlinear
+ones with white noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+import gpnoise
+from gpnoise import InputError
+from gpnoise.filters.nonlinear import _jacobian
+from gpnoise.kernels import Exponential, Matern32, White
+
+FIELDS = ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred")
+
+
+def _as_nonlinear(system: gpnoise.ContinuousLinear) -> gpnoise.NonlinearSystem:
+    return gpnoise.NonlinearSystem(f=lambda x, dt: system.at(dt).F @ x, h=lambda x: system.H @ x,
+                                   Q=lambda dt: system.at(dt).Q, x0=system.x0, P0=system.P0)  # fmt: skip
+
+
+@pytest.mark.parametrize("method", ["ekf", "ukf"])
+def test_on_a_linear_system_the_ekf_and_ukf_are_the_exact_filter(method, rng):
+    """Constant velocity in two axes on irregular times, Matern-3/2 + white on one axis and exponential (no white
+    part) on the other, entries missing: every moment and log density equals the augmented filter's."""
+    system = gpnoise.constant_velocity(accel_var=0.3, dims=2, prior_var=4.0)
+    t = np.cumsum(rng.uniform(0.05, 0.3, 120))
+    noise = [Matern32(0.2, 0.8) + White(0.01), Exponential(0.3, 1.5)]
+    z = gpnoise.simulate.trajectory(system, t, noise, rng=1).z
+    z[10:14, 0] = np.nan
+    z[30, :] = np.nan
+    exact = gpnoise.filter(system, z, t, noise=noise, method="augmented")
+    ours = gpnoise.filter(_as_nonlinear(system), z, t, noise=noise, method=method)
+    assert ours.method == method
+    for name in FIELDS:
+        np.testing.assert_allclose(getattr(ours, name), getattr(exact, name), rtol=1e-10, atol=1e-10, err_msg=name)
+
+
+def _range_bearing(beacon):
+    def h(x):
+        dx, dy = x[0] - beacon[0], x[1] - beacon[1]
+        return np.array([np.hypot(dx, dy), np.arctan2(dy, dx)])
+
+    def h_jacobian(x):
+        dx, dy = x[0] - beacon[0], x[1] - beacon[1]
+        r2 = dx * dx + dy * dy
+        r = np.sqrt(r2)
+        return np.array([[dx / r, dy / r, 0.0, 0.0], [-dy / r2, dx / r2, 0.0, 0.0]])
+
+    return h, h_jacobian
+
+
+def _turning(x, dt):
+    """A unicycle-like motion: velocity rotating by 0.2 rad/s, a nonlinear f of the state."""
+    speed, heading = np.hypot(x[2], x[3]), np.arctan2(x[3], x[2]) + 0.2 * dt
+    return np.array([x[0] + dt * x[2], x[1] + dt * x[3], speed * np.cos(heading), speed * np.sin(heading)])
+
+
+def _filterpy_problem(rng):
+    beacon = np.array([20.0, -15.0])
+    h, h_jacobian = _range_bearing(beacon)
+    t = np.cumsum(rng.uniform(0.5, 1.5, 60))
+    truth = np.array([0.0, 0.0, 1.0, 0.5])
+    z = np.empty((t.size, 2))
+    for k in range(t.size):
+        if k:
+            truth = _turning(truth, t[k] - t[k - 1])
+        z[k] = h(truth) + rng.normal(0.0, [0.3, 0.02])
+    z[[7, 31], :] = np.nan  # whole steps missing (filterpy: update(None))
+    return t, z, h, h_jacobian, (0.3**2, 0.02**2)
+
+
+def _q(dt):
+    return 0.01 * np.array([[dt**3 / 3, 0, dt**2 / 2, 0], [0, dt**3 / 3, 0, dt**2 / 2],
+                            [dt**2 / 2, 0, dt, 0], [0, dt**2 / 2, 0, dt]])  # fmt: skip
+
+
+def test_the_ekf_with_white_noise_is_filterpys(rng):
+    t, z, h, h_jacobian, white = _filterpy_problem(rng)
+    x0, p0 = np.array([0.5, -0.5, 0.8, 0.6]), np.diag([1.0, 1.0, 0.25, 0.25])
+    f_jacobian = lambda x, dt: _jacobian(lambda y: _turning(y, dt), x, 4, "f")  # noqa: E731 (the same for both)
+    system = gpnoise.NonlinearSystem(f=_turning, h=h, Q=_q, x0=x0, P0=p0, f_jacobian=f_jacobian, h_jacobian=h_jacobian)
+    ours = gpnoise.filter(system, z, t, noise=[White(white[0]), White(white[1])], method="ekf")
+
+    class Turning(ExtendedKalmanFilter):
+        def predict_x(self, u=0):
+            self.x = _turning(self.x[:, 0], self.dt)[:, None]
+
+    ekf = Turning(dim_x=4, dim_z=2)
+    ekf.x, ekf.P, ekf.R = x0[:, None].copy(), p0.copy(), np.diag(white)
+    for k in range(t.size):
+        if k:
+            ekf.dt = t[k] - t[k - 1]
+            ekf.F, ekf.Q = f_jacobian(ekf.x[:, 0], ekf.dt), _q(ekf.dt)
+            ekf.predict()
+        observed = None if np.isnan(z[k]).any() else z[k][:, None]
+        ekf.update(observed, lambda x: h_jacobian(x[:, 0]), lambda x: h(x[:, 0])[:, None])
+        np.testing.assert_allclose(ours.mean[k], ekf.x[:, 0], rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(ours.cov[k], ekf.P, rtol=1e-10, atol=1e-10 * np.abs(ekf.P).max())
+
+
+def test_the_ukf_with_white_noise_is_filterpys(rng):
+    t, z, h, _, white = _filterpy_problem(rng)
+    x0, p0 = np.array([0.5, -0.5, 0.8, 0.6]), np.diag([1.0, 1.0, 0.25, 0.25])
+    system = gpnoise.NonlinearSystem(f=_turning, h=h, Q=_q, x0=x0, P0=p0)
+    ours = gpnoise.filter(system, z, t, noise=[White(white[0]), White(white[1])], method="ukf")
+    points = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=0.0)
+    ukf = UnscentedKalmanFilter(dim_x=4, dim_z=2, dt=1.0, hx=h, fx=_turning, points=points)
+    ukf.x, ukf.P, ukf.R = x0.copy(), p0.copy(), np.diag(white)
+    ukf.sigmas_f = points.sigma_points(x0, p0)  # the first step updates the prior's points, as ours does
+    for k in range(t.size):
+        if k:
+            ukf.Q = _q(t[k] - t[k - 1])
+            ukf.predict(dt=t[k] - t[k - 1])
+        ukf.update(None if np.isnan(z[k]).any() else z[k])
+        np.testing.assert_allclose(ours.mean[k], ukf.x, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(ours.cov[k], ukf.P, rtol=1e-10, atol=1e-10 * np.abs(ukf.P).max())
+
+
+def test_derived_jacobians_complex_step_where_possible_central_differences_elsewhere():
+    x = np.array([0.3, -1.2, 0.7])
+    analytic = lambda y: np.array([y[0] * y[1], np.exp(y[2]) + y[0] ** 2])  # noqa: E731 (takes complex input)
+    expected = np.array([[x[1], x[0], 0.0], [2 * x[0], 0.0, np.exp(x[2])]])
+    np.testing.assert_allclose(_jacobian(analytic, x, 2, "h"), expected, rtol=1e-14, atol=1e-15)  # complex step
+    real_only = lambda y: np.array([np.arctan2(y[1], y[0])])  # noqa: E731 (refuses complex input)
+    r2 = x[0] ** 2 + x[1] ** 2
+    np.testing.assert_allclose(_jacobian(real_only, x, 1, "h"), [[-x[1] / r2, x[0] / r2, 0.0]], rtol=1e-8, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("build", "kwargs", "message"),
+    [
+        ({"f": lambda x, dt: x[:3]}, {}, "f: expected shape (4,), got shape (3,) at x = "),
+        ({"h": lambda x: np.array([np.nan])}, {}, "h: returned NaN or infinite values at x = "),
+        ({"Q": lambda dt: -np.eye(4)}, {}, "Q(dt = 1): covariance must be positive semi-definite"),
+        ({"P0": np.eye(3)}, {}, "P0: expected a finite (4, 4) covariance, got shape (3, 3)"),
+        ({"f": 3.0}, {}, "f: expected a function, got 3.0"),
+        ({}, {"method": "augmented"}, "method: a NonlinearSystem runs through 'ekf' or 'ukf', not 'augmented'"),
+        ({}, {"method": "ekf", "window": 3}, "window: the 'ekf' filter is exact in its noise model"),
+        ({}, {"method": "ukf", "noise": None}, "noise: a noise kernel is required"),
+    ],
+)
+def test_bad_nonlinear_input_gets_one_line_errors(build, kwargs, message):
+    settings = {"f": lambda x, dt: x + dt, "h": lambda x: x[:1], "Q": np.eye(4) * 0.1, "x0": np.zeros(4),
+                "P0": np.eye(4), **build}  # fmt: skip
+    options = {"method": "ekf", "noise": White(1.0), **kwargs}
+    with pytest.raises(InputError) as error:
+        gpnoise.filter(gpnoise.NonlinearSystem(**settings), np.ones((5, 1)), **options)
+    assert str(error.value).startswith(message) and "\n" not in str(error.value), str(error.value)
+
+
+def test_a_linear_system_is_refused_by_the_nonlinear_methods():
+    with pytest.raises(InputError, match=r"method: .ukf. filters a gpnoise\.NonlinearSystem, not a ContinuousLinear"):
+        gpnoise.filter(gpnoise.constant_velocity(accel_var=1.0), np.ones(5), noise=White(1.0), method="ukf")
