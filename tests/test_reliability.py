@@ -289,7 +289,8 @@ WHITE = "[noise]\nkernel = 'white'\nvariance = 1.0\n"
     ("config", "flags", "message"),
     [
         ("[system]\nacel_var = 100\n" + WHITE, [], "unknown setting(s) acel_var (accepted: model, accel_var"),
-        ("[filter]\nmethod = 'kalman'\nwndow = 3\n", [], "filter: unknown setting(s) wndow (accepted: method, window, k_min)"),
+        ("[filter]\nmethod = 'kalman'\nwndow = 3\n", [],
+         "filter: unknown setting(s) wndow (accepted: method, window, k_min)"),
         ("[noise]\nkernel = 'matern32'\nvariance = 1.0\nlengthscale = 1.0\nwhite_variance = 1.0\n", [],
          "noise (kernel matern32): unknown setting(s) white_variance"),
         ("[noise]\nkernel = 'white'\nvariance = true\n", [], "variance must be a finite number, got True"),

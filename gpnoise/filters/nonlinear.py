@@ -7,7 +7,7 @@ a linear one (:mod:`gpnoise.filters.model`): y = [x; s_1; ...; s_m], with
     z_k = h(x_k) + H_s s_k + e_k,   e_k ~ N(0, diag(white variances)).
 
 "ekf" linearises f and h at the current mean (Jacobians given, or by complex step, or central differences
-where f or h cannot take complex input) and updates in the Joseph form of :func:`gpnoise.filters.steps.update`;
+where f or h cannot take complex input) and updates by the one core's step on the linearised measurement;
 "ukf" propagates the scaled sigma points of van der Merwe (alpha, beta, kappa; filterpy's
 ``MerweScaledSigmaPoints`` and ``UnscentedKalmanFilter``, the same points and the same update). Both are
 Gaussian approximations: ``log_pred`` is the approximation's one-step density, and on a linear system both
@@ -24,8 +24,9 @@ import scipy
 
 from gpnoise.errors import InputError
 from gpnoise.filters.model import kernel_noise, series_classes
+from gpnoise.filters.recursion import kalman_step
 from gpnoise.filters.result import FilterResult
-from gpnoise.filters.steps import gaussian_logpdf_chol, predict, symmetrize, update
+from gpnoise.filters.steps import Update, gaussian_logpdf_chol, predict, symmetrize
 from gpnoise.kernels import Kernel
 from gpnoise.system import check_covariance
 from gpnoise.validation import check_number, shown
@@ -122,37 +123,43 @@ class NonlinearSystem:
         return q
 
     def process_cov(self, dt: float) -> np.ndarray:
-        """Q over a gap of dt, (n, n)."""
-        return self._checked_q(self.Q(dt), f"Q(dt = {dt:g})") if callable(self.Q) else np.asarray(self.Q, float)
+        """Q over a gap of dt, (n, n), checked once per distinct dt (Q is a function of dt alone)."""
+        if not callable(self.Q):
+            return np.asarray(self.Q, dtype=float)
+        cache = self.__dict__.setdefault("_q_cache", {})
+        if dt not in cache:
+            cache[dt] = self._checked_q(self.Q(dt), f"Q(dt = {dt:g})")
+        return cache[dt]
 
     def motion(self, x: np.ndarray, dt: float) -> np.ndarray:
         """f(x, dt), checked: (n,) finite."""
-        return _checked_output("f", self.f(x, dt), (self.state_dim,), f"x = {x}, dt = {dt:g}")
+        return _checked_output("f", self.f(x, dt), (self.state_dim,), x, dt)
 
     def measure(self, x: np.ndarray, m: int) -> np.ndarray:
         """h(x), checked: (m,) finite."""
-        return _checked_output("h", self.h(x), (m,), f"x = {x}")
+        return _checked_output("h", self.h(x), (m,), x)
 
     def motion_jacobian(self, x: np.ndarray, dt: float) -> np.ndarray:
         if self.f_jacobian is not None:
-            return _checked_output("f_jacobian", self.f_jacobian(x, dt), (x.size, x.size), f"x = {x}, dt = {dt:g}")
+            return _checked_output("f_jacobian", self.f_jacobian(x, dt), (x.size, x.size), x, dt)
         return _jacobian(lambda y: self.f(y, dt), x, x.size, "f")
 
     def measurement_jacobian(self, x: np.ndarray, m: int) -> np.ndarray:
         if self.h_jacobian is not None:
-            return _checked_output("h_jacobian", self.h_jacobian(x), (m, x.size), f"x = {x}")
+            return _checked_output("h_jacobian", self.h_jacobian(x), (m, x.size), x)
         return _jacobian(self.h, x, m, "h")
 
 
-def _checked_output(name: str, value: object, shape: tuple, where: str) -> np.ndarray:
+def _checked_output(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | None = None) -> np.ndarray:
     out = np.asarray(value, dtype=float)
-    if out.shape != shape:
-        out = out.reshape(-1) if out.size == int(np.prod(shape)) and len(shape) == 1 else out
+    if out.shape != shape and len(shape) == 1 and out.size == shape[0]:
+        out = out.reshape(-1)
+    if out.shape == shape and np.isfinite(out).all():
+        return out
+    where = f"x = {x}" + ("" if dt is None else f", dt = {dt:g}")  # formatted only for the error
     if out.shape != shape:
         raise InputError(f"{name}: expected shape {shape}, got shape {np.shape(value)} at {where}")
-    if not np.all(np.isfinite(out)):
-        raise InputError(f"{name}: returned NaN or infinite values at {where}")
-    return out
+    raise InputError(f"{name}: returned NaN or infinite values at {where}")
 
 
 def _jacobian(function: Callable, x: np.ndarray, rows: int, name: str) -> np.ndarray:
@@ -204,8 +211,11 @@ def nonlinear_filter(
     for axis, block in enumerate(blocks):
         noise_h[axis, offsets[axis] : offsets[axis + 1]] = block.observation
     white = np.diag([float(block.white_variance[0]) for block in blocks])
-    noise_trans = [scipy.linalg.block_diag(*(b.transition[0, u] for b in blocks)) for u in range(classes.gaps.size)]
-    noise_proc = [scipy.linalg.block_diag(*(b.process_cov[0, u] for b in blocks)) for u in range(classes.gaps.size)]
+    # per step class: the augmented transition and process covariance with the state's block left zero
+    noise_trans = [scipy.linalg.block_diag(np.zeros((n, n)), *(b.transition[0, u] for b in blocks))
+                   for u in range(classes.gaps.size)]  # fmt: skip
+    noise_proc = [scipy.linalg.block_diag(np.zeros((n, n)), *(b.process_cov[0, u] for b in blocks))
+                  for u in range(classes.gaps.size)]  # fmt: skip
     mean = np.concatenate([system.prior_mean, np.zeros(total - n)])
     cov = scipy.linalg.block_diag(system.prior_cov, *(block.initial_cov[0] for block in blocks))
     out = {name: [] for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov",
@@ -222,9 +232,7 @@ def nonlinear_filter(
         out["predicted_mean"].append(mean[:n])
         out["predicted_cov"].append(cov[:n, :n])
         if method == "ekf":
-            zhat = system.measure(mean[:n], m) + noise_h @ mean[n:]
-            measurement = np.hstack([system.measurement_jacobian(mean[:n], m), noise_h])
-            step = update(mean, cov, z[k], measurement, white, zhat)
+            step = _ekf_update(system, mean, cov, z[k], n, m, noise_h, white)
         else:
             sigmas = _sigma_points(mean, cov, scale)  # drawn again from the prediction, as filterpy's predict does
             step = _ukf_update(system, mean, cov, z[k], sigmas, n, m, noise_h, white, mean_weights, cov_weights)
@@ -236,12 +244,41 @@ def nonlinear_filter(
     return FilterResult(method, **{name: np.array(values) for name, values in out.items()})
 
 
+def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.ndarray:
+    """The augmented (N, N) matrix: the state's (n, n) block beside the noise's."""
+    out = noise_part.copy()
+    out[:n, :n] = state_part
+    return out
+
+
 def _ekf_predict(system, mean, cov, dt, n, noise_part):
     moved = system.motion(mean[:n], dt)  # checked first: a wrong shape is named as f's, not its Jacobian's
-    transition = scipy.linalg.block_diag(system.motion_jacobian(mean[:n], dt), noise_part[0])
-    process = scipy.linalg.block_diag(system.process_cov(dt), noise_part[1])
-    _, cov = predict(mean, cov, transition, process)
-    return np.concatenate([moved, noise_part[0] @ mean[n:]]), cov
+    transition = _augmented(noise_part[0], system.motion_jacobian(mean[:n], dt), n)
+    _, cov = predict(mean, cov, transition, _augmented(noise_part[1], system.process_cov(dt), n))
+    return np.concatenate([moved, noise_part[0][n:, n:] @ mean[n:]]), cov
+
+
+def _ekf_update(system, mean, cov, z, n, m, noise_h, white) -> Update:
+    """The EKF's update: the one core's step (:func:`gpnoise.filters.recursion.kalman_step`, Joseph form) on the
+    linearised measurement H = [dh/dx, H_s], given the pseudo-measurement z - zhat + H x^-, whose innovation
+    z - zhat is the EKF's (zhat = h(x^-) + H_s s^-)."""
+    zhat = system.measure(mean[:n], m) + noise_h @ mean[n:]
+    measurement = np.hstack([system.measurement_jacobian(mean[:n], m), noise_h])
+    innovation = z - zhat
+    innovation_cov = symmetrize(measurement @ cov @ measurement.T + white)
+    if np.isnan(z).all():
+        return Update(mean, cov, innovation, innovation_cov, 0.0)
+    new_mean, new_cov = np.empty_like(mean), np.empty_like(cov)
+    logp, code = kalman_step(mean, cov, new_mean, new_cov, _NO_STEP[0], _NO_STEP[1], measurement, white,
+                             innovation + measurement @ mean, False, np.empty(m), np.empty((m, m)))  # fmt: skip
+    if code:
+        raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
+                         "measurement-noise variance left)")  # fmt: skip
+    return Update(new_mean, new_cov, innovation, innovation_cov, logp)
+
+
+#: The transition and process covariance of an update-only step of the core (unused: it does not predict).
+_NO_STEP = (np.zeros((1, 1, 1)), np.zeros((1, 1, 1)))
 
 
 def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray:
@@ -262,19 +299,17 @@ def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray
 
 def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights):
     sigmas = _sigma_points(mean, cov, scale)
-    moved = np.hstack([np.array([system.motion(point[:n], dt) for point in sigmas]), sigmas[:, n:] @ noise_part[0].T])
+    moved = np.hstack([np.array([system.motion(point[:n], dt) for point in sigmas]),
+                       sigmas[:, n:] @ noise_part[0][n:, n:].T])  # fmt: skip
     mean = mean_weights @ moved
     spread = moved - mean
-    cov = symmetrize((cov_weights[:, None] * spread).T @ spread + scipy.linalg.block_diag(system.process_cov(dt),
-                                                                                          noise_part[1]))  # fmt: skip
+    cov = symmetrize((cov_weights[:, None] * spread).T @ spread + _augmented(noise_part[1], system.process_cov(dt), n))
     return mean, cov
 
 
 def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights, cov_weights):
     """filterpy's UnscentedKalmanFilter.update on the sigma points of the prediction, observed axes only:
     S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T."""
-    from gpnoise.filters.steps import Update
-
     points = np.array([system.measure(point[:n], m) for point in sigmas]) + sigmas[:, n:] @ noise_h.T
     zhat = mean_weights @ points
     spread = points - zhat
