@@ -153,3 +153,45 @@ def test_bad_nonlinear_input_gets_one_line_errors(build, kwargs, message):
 def test_a_linear_system_is_refused_by_the_nonlinear_methods():
     with pytest.raises(InputError, match=r"method: .ukf. filters a gpnoise\.NonlinearSystem, not a ContinuousLinear"):
         gpnoise.filter(gpnoise.constant_velocity(accel_var=1.0), np.ones(5), noise=White(1.0), method="ukf")
+
+
+@pytest.mark.slow
+def test_the_gp_noise_ukf_is_calibrated_where_the_white_one_is_overconfident():
+    """Range and bearing to two beacons from a constant-velocity robot (the bearings kept away from +/- pi), with
+    Matern-3/2 + white noise on the ranges and exponential + white on the bearings; 200 seeds, T = 80. The
+    UKF with the noise model's states has its mean final-step NEES inside the 99.9% chi-square(4) band; the
+    white UKF (R = k(0)) is far above it."""
+    beacons = np.array([[-10.0, -10.0], [50.0, -20.0]])
+
+    def h(x):
+        d = x[:2] - beacons
+        return np.array([np.hypot(*d[0]), np.arctan2(d[0, 1], d[0, 0]), np.hypot(*d[1]), np.arctan2(d[1, 1], d[1, 0])])
+
+    def q(dt):
+        return 0.05 * np.array([[dt**3 / 3, 0, dt**2 / 2, 0], [0, dt**3 / 3, 0, dt**2 / 2],
+                                [dt**2 / 2, 0, dt, 0], [0, dt**2 / 2, 0, dt]])  # fmt: skip
+
+    def f(x, dt):
+        return np.array([x[0] + dt * x[2], x[1] + dt * x[3], x[2], x[3]])
+
+    x0, p0 = np.array([0.0, 0.0, 1.0, 0.5]), np.diag([1.0, 1.0, 0.1, 0.1])
+    ranges, bearings = Matern32(0.25, 3.0) + White(0.01), Exponential(1e-3, 3.0) + White(1e-5)
+    noise = [ranges, bearings, ranges, bearings]
+    white = [White(noise_k.variance_at_zero) for noise_k in noise]
+    system = gpnoise.NonlinearSystem(f=f, h=h, Q=q, x0=x0, P0=p0)
+    t = 0.5 * np.arange(80)
+    final = {"gp": [], "white": []}
+    for seed in range(200):
+        draw = np.random.default_rng(seed)
+        states = [draw.multivariate_normal(x0, p0)]
+        for _ in range(1, t.size):
+            states.append(f(states[-1], 0.5) + draw.multivariate_normal(np.zeros(4), q(0.5)))
+        states = np.array(states)
+        errors = np.column_stack([gpnoise.simulate.noise(k, t, rng=7 * seed + a)[:, 0] for a, k in enumerate(noise)])
+        z = np.array([h(state) for state in states]) + errors
+        for label, kernels in (("gp", noise), ("white", white)):
+            result = gpnoise.filter(system, z, t, noise=kernels, method="ukf")
+            final[label].append(gpnoise.diagnostics.nees(result, states)[-1])
+    low, high = gpnoise.diagnostics.chi2_band(4, 200, 0.999)
+    assert low < np.mean(final["gp"]) < high
+    assert np.mean(final["white"]) > 2 * high
