@@ -3,6 +3,8 @@ ones with white noise."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -116,6 +118,78 @@ def test_the_ukf_with_white_noise_is_filterpys(rng):
         ukf.update(None if np.isnan(z[k]).any() else z[k])
         np.testing.assert_allclose(ours.mean[k], ukf.x, rtol=1e-10, atol=1e-10)
         np.testing.assert_allclose(ours.cov[k], ukf.P, rtol=1e-10, atol=1e-10 * np.abs(ukf.P).max())
+
+
+def _wrapped(a, b):
+    """a - b with the bearing (entry 1) wrapped into [-pi, pi)."""
+    out = np.asarray(a - b, dtype=float).copy()
+    out[1] = (out[1] + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
+def _circular_mean(points, weights):
+    return np.array(
+        [weights @ points[:, 0], np.arctan2(weights @ np.sin(points[:, 1]), weights @ np.cos(points[:, 1]))]
+    )
+
+
+@pytest.mark.parametrize("method", ["ekf", "ukf"])
+def test_a_bearing_across_pi_with_a_wrapping_residual_is_filterpys(method, rng):
+    """Range and bearing to a beacon the robot passes with the bearing crossing +/- pi: with a wrapping residual
+    (and, for the UKF, the circular mean of the sigma points) both filters are filterpy's with residual_z and
+    z_mean_fn; without them the innovation jumps by 2 pi."""
+    beacon = np.array([25.0, 2.0])
+    h, h_jacobian = _range_bearing(beacon)
+    t = np.cumsum(rng.uniform(0.5, 1.5, 40))
+    truth, z = np.array([0.0, 0.0, 1.0, 0.2]), np.empty((t.size, 2))
+    for k in range(t.size):
+        if k:
+            truth = _turning(truth, t[k] - t[k - 1])
+        z[k] = h(truth) + rng.normal(0.0, [0.3, 0.02])
+    z[:, 1] = (z[:, 1] + np.pi) % (2 * np.pi) - np.pi
+    assert np.any(z[:, 1] > 3.0) and np.any(z[:, 1] < -3.0)  # the bearing crosses +/- pi
+    white = (0.3**2, 0.02**2)
+    x0, p0 = np.array([0.5, -0.5, 0.8, 0.3]), np.diag([1.0, 1.0, 0.25, 0.25])
+    system = gpnoise.NonlinearSystem(f=_turning, h=h, Q=_q, x0=x0, P0=p0, h_jacobian=h_jacobian, residual=_wrapped,
+                                     measurement_mean=_circular_mean)  # fmt: skip
+    ours = gpnoise.filter(system, z, t, noise=[White(white[0]), White(white[1])], method=method)
+    if method == "ekf":
+        f_jacobian = lambda x, dt: _jacobian(lambda y: _turning(y, dt), x, 4, "f")  # noqa: E731
+
+        class Turning(ExtendedKalmanFilter):
+            def predict_x(self, u=0):
+                self.x = _turning(self.x[:, 0], self.dt)[:, None]
+
+        peer = Turning(dim_x=4, dim_z=2)
+        peer.x, peer.P, peer.R = x0[:, None].copy(), p0.copy(), np.diag(white)
+    else:
+        points = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=0.0)
+        peer = UnscentedKalmanFilter(dim_x=4, dim_z=2, dt=1.0, hx=h, fx=_turning, points=points,
+                                     residual_z=_wrapped, z_mean_fn=_circular_mean)  # fmt: skip
+        peer.x, peer.P, peer.R = x0.copy(), p0.copy(), np.diag(white)
+        peer.sigmas_f = points.sigma_points(x0, p0)
+    for k in range(t.size):
+        dt = t[k] - t[k - 1] if k else 0.0
+        if method == "ekf":
+            if k:
+                peer.dt = dt
+                peer.F, peer.Q = f_jacobian(peer.x[:, 0], dt), _q(dt)
+                peer.predict()
+            peer.update(z[k][:, None], lambda x: h_jacobian(x[:, 0]), lambda x: h(x[:, 0])[:, None],
+                        residual=lambda a, b: _wrapped(a[:, 0], b[:, 0])[:, None])  # fmt: skip
+            mean = peer.x[:, 0]
+        else:
+            if k:
+                peer.Q = _q(dt)
+                peer.predict(dt=dt)
+            peer.update(z[k])
+            mean = peer.x
+        np.testing.assert_allclose(ours.mean[k], mean, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(ours.cov[k], peer.P, rtol=1e-9, atol=1e-9 * np.abs(peer.P).max())
+    assert np.all(np.abs(ours.innovation[:, 1]) < 1.0)  # wrapped: no innovation of about 2 pi
+    plain = gpnoise.filter(dataclasses.replace(system, residual=None, measurement_mean=None), z, t,
+                           noise=[White(white[0]), White(white[1])], method=method)  # fmt: skip
+    assert np.any(np.abs(plain.innovation[:, 1]) > 3.0)
 
 
 def test_derived_jacobians_complex_step_where_possible_central_differences_elsewhere():

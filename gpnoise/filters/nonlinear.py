@@ -57,6 +57,12 @@ class NonlinearSystem:
     f_jacobian, h_jacobian : callable, optional
         d f / d x (x, dt) -> (n, n) and d h / d x (x) -> (m, n); by complex step when not given (central
         differences where f or h cannot take complex input).
+    residual : callable (a (m,), b (m,)) -> (m,), optional
+        The measurement difference a - b, for measurements on a circle (a bearing: wrap it into [-pi, pi));
+        filterpy's ``residual_z``. Default a - b.
+    measurement_mean : callable (points (k, m), weights (k,)) -> (m,), optional
+        The UKF's weighted mean of measurement sigma points (a bearing: the circular mean); filterpy's
+        ``z_mean_fn``. Default weights @ points.
 
     Examples
     --------
@@ -82,12 +88,15 @@ class NonlinearSystem:
     P0: object
     f_jacobian: Callable | None = None
     h_jacobian: Callable | None = None
+    residual: Callable | None = None
+    measurement_mean: Callable | None = None
     _prior: tuple = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("f", "h"):
-            if not callable(getattr(self, name)):
-                raise InputError(f"{name}: expected a function, got {shown(getattr(self, name))}")
+        for name in ("f", "h", "f_jacobian", "h_jacobian", "residual", "measurement_mean"):
+            value = getattr(self, name)
+            if not callable(value) and (value is not None or name in ("f", "h")):
+                raise InputError(f"{name}: expected a function, got {shown(value)}")
         mean = np.asarray(self.x0, dtype=float).reshape(-1)
         cov = np.asarray(self.P0, dtype=float)
         if not mean.size or not np.all(np.isfinite(mean)):
@@ -143,6 +152,21 @@ class NonlinearSystem:
         if self.f_jacobian is not None:
             return _checked_output("f_jacobian", self.f_jacobian(x, dt), (x.size, x.size), x, dt)
         return _jacobian(lambda y: self.f(y, dt), x, x.size, "f")
+
+    def difference(self, z: np.ndarray, zhat: np.ndarray) -> np.ndarray:
+        """z - zhat, or the given residual; NaN where z is missing."""
+        if self.residual is None:
+            return z - zhat
+        missing = np.isnan(z)
+        out = _checked_output("residual", self.residual(np.where(missing, zhat, z), zhat), zhat.shape, zhat)
+        return np.where(missing, np.nan, out)
+
+    def average(self, points: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        """The weighted mean of measurement points (k, m), or the given measurement_mean."""
+        if self.measurement_mean is None:
+            return weights @ points
+        return _checked_output("measurement_mean", self.measurement_mean(points, weights), points.shape[1:],
+                               points[0])  # fmt: skip
 
     def measurement_jacobian(self, x: np.ndarray, m: int) -> np.ndarray:
         if self.h_jacobian is not None:
@@ -264,7 +288,7 @@ def _ekf_update(system, mean, cov, z, n, m, noise_h, white) -> Update:
     z - zhat is the EKF's (zhat = h(x^-) + H_s s^-)."""
     zhat = system.measure(mean[:n], m) + noise_h @ mean[n:]
     measurement = np.hstack([system.measurement_jacobian(mean[:n], m), noise_h])
-    innovation = z - zhat
+    innovation = system.difference(z, zhat)
     innovation_cov = symmetrize(measurement @ cov @ measurement.T + white)
     if np.isnan(z).all():
         return Update(mean, cov, innovation, innovation_cov, 0.0)
@@ -311,10 +335,10 @@ def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights
     """filterpy's UnscentedKalmanFilter.update on the sigma points of the prediction, observed axes only:
     S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T."""
     points = np.array([system.measure(point[:n], m) for point in sigmas]) + sigmas[:, n:] @ noise_h.T
-    zhat = mean_weights @ points
-    spread = points - zhat
+    zhat = system.average(points, mean_weights)
+    spread = points - zhat if system.residual is None else np.array([system.difference(p, zhat) for p in points])
     innovation_cov = symmetrize((cov_weights[:, None] * spread).T @ spread + white)
-    innovation = z - zhat
+    innovation = system.difference(z, zhat)
     observed = np.flatnonzero(~np.isnan(z))
     if not observed.size:
         return Update(mean, cov, innovation, innovation_cov, 0.0)
