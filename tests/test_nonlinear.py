@@ -39,6 +39,48 @@ def test_on_a_linear_system_the_ekf_and_ukf_are_the_exact_filter(method, rng):
         np.testing.assert_allclose(getattr(ours, name), getattr(exact, name), rtol=1e-10, atol=1e-10, err_msg=name)
 
 
+@pytest.mark.parametrize("method", ["ekf", "ukf"])
+def test_on_a_linear_system_the_nonlinear_smoothers_are_the_exact_smoother(method, rng):
+    system = gpnoise.constant_velocity(accel_var=0.3, dims=2, prior_var=4.0)
+    t = np.cumsum(rng.uniform(0.05, 0.3, 80))
+    noise = [Matern32(0.2, 0.8) + White(0.01), Exponential(0.3, 1.5)]
+    z = gpnoise.simulate.trajectory(system, t, noise, rng=2).z
+    z[20:25, 1] = np.nan
+    exact = gpnoise.smooth(system, z, t, noise=noise)
+    ours = gpnoise.smooth(_as_nonlinear(system), z, t, noise=noise, method=method)
+    assert ours.method == method
+    np.testing.assert_allclose(ours.mean, exact.mean, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(ours.cov, exact.cov, rtol=1e-10, atol=1e-10 * np.abs(exact.cov).max())
+
+
+def test_the_unscented_smoother_with_white_noise_is_filterpys(rng):
+    beacon = np.array([20.0, -15.0])
+    h, _ = _range_bearing(beacon)
+    t = np.arange(40.0)  # a regular grid: filterpy's rts_smoother takes one Q
+    truth, z = np.array([0.0, 0.0, 1.0, 0.5]), np.empty((t.size, 2))
+    for k in range(t.size):
+        truth = _turning(truth, 1.0) if k else truth
+        z[k] = h(truth) + rng.normal(0.0, [0.3, 0.02])
+    white = (0.3**2, 0.02**2)
+    x0, p0 = np.array([0.5, -0.5, 0.8, 0.6]), np.diag([1.0, 1.0, 0.25, 0.25])
+    system = gpnoise.NonlinearSystem(f=_turning, h=h, Q=_q(1.0), x0=x0, P0=p0)
+    ours = gpnoise.smooth(system, z, t, noise=[White(white[0]), White(white[1])], method="ukf")
+    points = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=0.0)
+    ukf = UnscentedKalmanFilter(dim_x=4, dim_z=2, dt=1.0, hx=h, fx=_turning, points=points)
+    ukf.x, ukf.P, ukf.R, ukf.Q = x0.copy(), p0.copy(), np.diag(white), _q(1.0)
+    ukf.sigmas_f = points.sigma_points(x0, p0)
+    means, covs = [], []
+    for k in range(t.size):
+        if k:
+            ukf.predict()
+        ukf.update(z[k])
+        means.append(ukf.x.copy())
+        covs.append(ukf.P.copy())
+    smoothed_mean, smoothed_cov, _ = ukf.rts_smoother(np.array(means), np.array(covs))
+    np.testing.assert_allclose(ours.mean, smoothed_mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ours.cov, smoothed_cov, rtol=1e-9, atol=1e-9 * np.abs(smoothed_cov).max())
+
+
 def _range_bearing(beacon):
     def h(x):
         dx, dy = x[0] - beacon[0], x[1] - beacon[1]

@@ -23,7 +23,7 @@ from gpnoise.filters.model import (
     method_block,
     step_classes,
 )
-from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem, nonlinear_filter
+from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem, nonlinear_filter, nonlinear_smoother
 from gpnoise.filters.paper import paper_filter
 from gpnoise.filters.result import FIELDS, FilterResult, SmootherResult
 from gpnoise.filters.steps import rts
@@ -280,6 +280,13 @@ def filter(  # noqa: A001 - the public name the design asks for
 
 def _nonlinear(system, z, t, noise, method, window) -> FilterResult:
     """gpnoise.filter for a NonlinearSystem: the EKF or the UKF with the noise's states augmented."""
+    z, times, kernels = _nonlinear_inputs(system, z, t, noise, method, window)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause
+        return check_finite(nonlinear_filter(system, z, times, kernels, method), z, times)
+
+
+def _nonlinear_inputs(system, z, t, noise, method, window):
+    """z (T, m), times (T,) and one state-space kernel per axis for a NonlinearSystem's filter or smoother."""
     if not isinstance(system, NonlinearSystem):
         raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
     if method not in NONLINEAR_METHODS:
@@ -293,8 +300,7 @@ def _nonlinear(system, z, t, noise, method, window) -> FilterResult:
     kernels = check_kernels(noise, z.shape[1])
     if not all(isinstance(kernel, Kernel) and kernel.has_state_space for kernel in kernels):
         raise InputError(f"noise: the {method!r} filter augments the noise's states: one state-space Kernel per axis")
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause
-        return check_finite(nonlinear_filter(system, z, times, kernels, method), z, times)
+    return z, times, kernels
 
 
 def smooth(
@@ -307,7 +313,8 @@ def smooth(
     """Exact smoothing E[x_t | z_1..T]: RTS on the augmented model, or the dense reference.
 
     Parameters as in :func:`filter`; ``method`` is "augmented" (O(T), state-space kernels)
-    or "exact" (dense, any kernel).
+    or "exact" (dense, any kernel); for a :class:`gpnoise.NonlinearSystem`, "ekf" or "ukf" (the extended or
+    unscented RTS smoother, a Gaussian approximation).
 
     Examples
     --------
@@ -322,6 +329,13 @@ def smooth(
     >>> bool(np.all(smoothed.cov[:, 0, 0] <= forward.cov[:, 0, 0] + 1e-12))  # every step sees all the data
     True
     """
+    if isinstance(system, NonlinearSystem):
+        z, times, kernels = _nonlinear_inputs(system, z, t, noise, method, None)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            mean, cov = nonlinear_smoother(system, z, times, kernels, method)
+        if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
+            raise InputError("system: the smoother's moments overflowed; check f, Q, P0 and the scale of z")
+        return SmootherResult(method, mean, cov)
     check_choice("method", method, ("augmented", "exact"))
     system, z, times, kernels = _checked(system, z, t, noise)
     check_cost(method, system, z, None)

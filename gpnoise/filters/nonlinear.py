@@ -31,7 +31,7 @@ from gpnoise.kernels import Kernel
 from gpnoise.system import check_covariance
 from gpnoise.validation import check_number, shown
 
-__all__ = ["NONLINEAR_METHODS", "NonlinearSystem", "nonlinear_filter"]
+__all__ = ["NONLINEAR_METHODS", "NonlinearSystem", "nonlinear_filter", "nonlinear_smoother"]
 
 #: The filters of a NonlinearSystem.
 NONLINEAR_METHODS = ("ekf", "ukf")
@@ -222,6 +222,50 @@ def nonlinear_filter(
     z (T, m) with NaN for missing entries, times (T,) increasing; ``sigma_points`` (alpha, beta, kappa) for the
     UKF. Returns the state's moments (the first n coordinates of the augmented state) as a FilterResult.
     """
+    full, _ = _augmented_run(system, z, times, kernels, method, sigma_points)
+    n = system.state_dim
+    return FilterResult(method, full.mean[:, :n], full.cov[:, :n, :n], full.predicted_mean[:, :n],
+                        full.predicted_cov[:, :n, :n], full.innovation, full.innovation_cov, full.log_pred)  # fmt: skip
+
+
+def nonlinear_smoother(
+    system: NonlinearSystem, z: np.ndarray, times: np.ndarray, kernels: list[Kernel], method: str,
+    sigma_points: tuple[float, float, float] = (1.0, 2.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The extended or unscented RTS smoother over :func:`nonlinear_filter`'s augmented moments: smoothed means
+    (T, n) and covariances (T, n, n) of the state. G_k = C_k (P^-_{k+1})^{-1} with C_k = P_k F_k^T (F_k the
+    augmented Jacobian at the filtered mean) for "ekf", and the sigma points' cross-covariance of x_k and
+    x_{k+1} for "ukf" (Sarkka 2013, "Bayesian Filtering and Smoothing", Theorems 9.1 and 9.3; filterpy's
+    ``UnscentedKalmanFilter.rts_smoother``)."""
+    full, run = _augmented_run(system, z, times, kernels, method, sigma_points)
+    n = system.state_dim
+    mean, cov = full.mean.copy(), full.cov.copy()
+    for k in range(times.size - 2, -1, -1):
+        dt, u = float(times[k + 1] - times[k]), run.classes.index[k]
+        if method == "ekf":
+            cross = full.cov[k] @ _augmented(run.noise_trans[u], system.motion_jacobian(full.mean[k, :n], dt), n).T
+        else:
+            sigmas = _sigma_points(full.mean[k], full.cov[k], run.scale)
+            moved = _moved(system, sigmas, dt, n, run.noise_trans[u])
+            cross = (run.cov_weights[:, None] * (sigmas - full.mean[k])).T @ (moved - full.predicted_mean[k + 1])
+        gain = scipy.linalg.solve(full.predicted_cov[k + 1], cross.T, assume_a="sym").T
+        mean[k] = full.mean[k] + gain @ (mean[k + 1] - full.predicted_mean[k + 1])
+        cov[k] = symmetrize(full.cov[k] + gain @ (cov[k + 1] - full.predicted_cov[k + 1]) @ gain.T)
+    return mean[:, :n], cov[:, :n, :n]
+
+
+@dataclass(frozen=True)
+class _Run:
+    """What a smoother needs of the filter's run besides its moments."""
+
+    classes: object
+    noise_trans: list
+    scale: float
+    cov_weights: np.ndarray
+
+
+def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
+    """The filter over the augmented state y = [x; s]: a FilterResult of all N coordinates, and its _Run."""
     alpha, beta, kappa = (check_number(name, value, None, None) for name, value in
                           zip(("alpha", "beta", "kappa"), sigma_points, strict=True))  # fmt: skip
     steps, m = z.shape
@@ -253,19 +297,18 @@ def nonlinear_filter(
                 mean, cov = _ekf_predict(system, mean, cov, dt, n, noise_part)
             else:
                 mean, cov = _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights)
-        out["predicted_mean"].append(mean[:n])
-        out["predicted_cov"].append(cov[:n, :n])
+        out["predicted_mean"].append(mean)
+        out["predicted_cov"].append(cov)
         if method == "ekf":
             step = _ekf_update(system, mean, cov, z[k], n, m, noise_h, white)
         else:
             sigmas = _sigma_points(mean, cov, scale)  # drawn again from the prediction, as filterpy's predict does
             step = _ukf_update(system, mean, cov, z[k], sigmas, n, m, noise_h, white, mean_weights, cov_weights)
         mean, cov = step.mean, step.cov
-        for name in ("mean", "cov"):
-            out[name].append(getattr(step, name)[:n] if name == "mean" else step.cov[:n, :n])
-        for name in ("innovation", "innovation_cov", "log_pred"):
+        for name in ("mean", "cov", "innovation", "innovation_cov", "log_pred"):
             out[name].append(getattr(step, name))
-    return FilterResult(method, **{name: np.array(values) for name, values in out.items()})
+    full = FilterResult(method, **{name: np.array(values) for name, values in out.items()})
+    return full, _Run(classes, noise_trans, scale, cov_weights)
 
 
 def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.ndarray:
@@ -321,10 +364,15 @@ def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray
     return np.vstack([mean, mean + root.T, mean - root.T])
 
 
+def _moved(system, sigmas, dt, n, noise_trans) -> np.ndarray:
+    """The sigma points (2N + 1, N) through the augmented motion: f on the state, the noise's transition on s."""
+    return np.hstack([np.array([system.motion(point[:n], dt) for point in sigmas]),
+                      sigmas[:, n:] @ noise_trans[n:, n:].T])  # fmt: skip
+
+
 def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights):
     sigmas = _sigma_points(mean, cov, scale)
-    moved = np.hstack([np.array([system.motion(point[:n], dt) for point in sigmas]),
-                       sigmas[:, n:] @ noise_part[0][n:, n:].T])  # fmt: skip
+    moved = _moved(system, sigmas, dt, n, noise_part[0])
     mean = mean_weights @ moved
     spread = moved - mean
     cov = symmetrize((cov_weights[:, None] * spread).T @ spread + _augmented(noise_part[1], system.process_cov(dt), n))
