@@ -30,10 +30,15 @@ _PUBLIC = {
     "ContinuousLinear": "gpnoise.system",
     "LinearGaussian": "gpnoise.system",
     "NonlinearSystem": "gpnoise.filters.nonlinear",
+    "Sensor": "gpnoise.filters.fusion",
+    "FusedResult": "gpnoise.filters.fusion",
+    "fuse": "gpnoise.filters.fusion",
     "constant_acceleration": "gpnoise.system",
     "constant_velocity": "gpnoise.system",
     "random_walk": "gpnoise.system",
     "fit_posterior": "gpnoise.fit.posterior",
+    "fit_fused": "gpnoise.fit.fused",
+    "FusedFit": "gpnoise.fit.fused",
     "pool_chains": "gpnoise.fit.posterior",
     "stack_chains": "gpnoise.fit.stacking",
     "fit_map": "gpnoise.fit.laplace",
@@ -61,8 +66,9 @@ def __dir__() -> list[str]:
     return sorted(__all__)
 
 
-__all__ = ["METHODS", "ContinuousLinear", "DrawsResult", "FilterResult", "InputError", "LinearGaussian",
-           "ML2Result", "NonlinearSystem", "OnlineFilter", "SmootherResult", "compare", "constant_acceleration",
-           "constant_velocity", "data", "diagnostics", "errors", "filter", "filter_draws", "fit_laplace",
-           "fit_many", "fit_map", "fit_ml2", "fit_population", "fit_posterior", "interop", "kernels",
-           "log_likelihood", "pool_chains", "random_walk", "simulate", "smooth", "stack_chains"]  # fmt: skip
+__all__ = ["METHODS", "ContinuousLinear", "DrawsResult", "FilterResult", "FusedFit", "FusedResult", "InputError",
+           "LinearGaussian", "ML2Result", "NonlinearSystem", "OnlineFilter", "Sensor", "SmootherResult", "compare",
+           "constant_acceleration", "constant_velocity", "data", "diagnostics", "errors", "filter", "filter_draws",
+           "fit_fused", "fit_laplace", "fit_many", "fit_map", "fit_ml2", "fit_population", "fit_posterior", "fuse",
+           "interop", "kernels", "log_likelihood", "pool_chains", "random_walk", "simulate", "smooth",
+           "stack_chains"]  # fmt: skip

@@ -275,7 +275,8 @@ def fit_many(
 
     Parameters
     ----------
-    items : list of noise-CSV paths and/or (name, t, v) triples, or a mapping name -> (t, v)
+    items : list or mapping
+        Noise-CSV paths and/or (name, t, v) triples, or a mapping name -> (t, v).
     kernels : family names (or one comma-separated string), e.g. ["exponential+white", "matern32+white"]
     method : "ml2" (ML-II point fits) or "nuts" (posteriors; ``draws``, ``tune``, ``chains`` per fit,
         chains run one after another inside a task)

@@ -121,7 +121,8 @@ def fit_population(
 
     Parameters
     ----------
-    items : noise-CSV paths and/or (name, t, v) triples, or a mapping name -> (t, v): the R runs
+    items : list or mapping
+        The R runs: noise-CSV paths and/or (name, t, v) triples, or a mapping name -> (t, v).
     kernel : family name, shared by every run (each run has its own hyperparameters)
     pooling : "partial" (the hierarchical model), "none" (independent runs) or "complete" (one theta)
     population_scale : scale of the HalfNormal prior on each sigma_k (log units: 1 lets runs differ by

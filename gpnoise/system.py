@@ -35,7 +35,7 @@ def _as_matrix_stack(name: str, value: object, rows: int | None, cols: int | Non
 def check_covariance(name: str, cov: np.ndarray) -> None:
     """InputError naming ``name`` unless ``cov`` is symmetric and positive semi-definite (to rounding)."""
     scale = max(float(np.max(np.abs(cov))), 1e-300)
-    if not np.allclose(cov, np.swapaxes(cov, -1, -2), rtol=0.0, atol=1e-10 * scale):
+    if np.max(np.abs(cov - np.swapaxes(cov, -1, -2)), initial=0.0) > 1e-10 * scale:
         raise InputError(f"{name}: covariance must be symmetric")
     if cov.shape[-1] and np.min(np.linalg.eigvalsh(cov)) < -1e-9 * scale:
         raise InputError(f"{name}: covariance must be positive semi-definite")

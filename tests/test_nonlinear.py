@@ -11,7 +11,7 @@ from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, Unscen
 
 import gpnoise
 from gpnoise import InputError
-from gpnoise.filters.nonlinear import _jacobian
+from gpnoise.filters.nonlinear import numeric_jacobian as _jacobian
 from gpnoise.kernels import Exponential, Matern32, White
 
 FIELDS = ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred")

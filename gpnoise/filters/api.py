@@ -14,7 +14,7 @@ import numpy as np
 from gpnoise.budget import check_cost
 from gpnoise.errors import InputError
 from gpnoise.filters.exact import exact_filter, exact_smoother
-from gpnoise.filters.kalman import Model, Moments, kalman
+from gpnoise.filters.kalman import kalman
 from gpnoise.filters.model import (
     NoiseBlock,
     StepClasses,
@@ -32,12 +32,19 @@ from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_kernels, check_measurements, check_times, regular_spacing
 
-__all__ = ["CHUNK_STEPS", "METHODS", "check_finite", "filter",
+__all__ = ["CHUNK_STEPS", "CORE_METHODS", "FORMS", "METHODS", "check_finite", "check_form", "filter",
            "filter_chunks", "noise_blocks", "raise_if_failed", "run_core", "smooth"]  # fmt: skip
 
 #: The filter methods gpnoise.filter takes (docs/guide/filters.md has the table of when to use which); "ekf" and
 #: "ukf" are a NonlinearSystem's.
 METHODS = ("kalman", "exact", "augmented", "paper", "paper_conditioned", "ar", *NONLINEAR_METHODS)
+
+#: How the Kalman core represents the covariance: "auto" runs the covariance form and, where it loses positive
+#: definiteness, the square-root form ("sqrt") again; "covariance" never falls back.
+FORMS = ("auto", "covariance", "sqrt")
+
+#: The methods that run through the Kalman core (and take ``form``).
+CORE_METHODS = ("augmented", "kalman", "ar")
 
 
 def raise_if_failed(failed: np.ndarray, times: np.ndarray, kernels: Sequence[Kernel] = ()) -> None:
@@ -86,19 +93,32 @@ def _checked(system, z, t, noise):
     return system, z, times, check_kernels(noise, system.measurement_dim)
 
 
-def run_core(system, z, times, kernels, method, window, keep: int, prior=None) -> tuple[Model, Moments]:
-    """Assemble the augmented model and run the core, keeping ``keep`` state coordinates.
+def run_core(system, z, times, kernels, method, window, keep: int, prior=None, form: str = "auto"):
+    """Assemble the augmented model and run the core, keeping ``keep`` state coordinates: (Model, Moments).
 
     ``prior`` (mean (N,), cov (N, N)) replaces the model's prior on the whole augmented state:
-    a continuation of an earlier run.
+    a continuation of an earlier run. ``form`` (:data:`FORMS`): "auto" reruns the square-root form when the
+    covariance form's innovation covariance loses positive definiteness (a near-singular covariance: little or
+    no white noise where the data pin the state down), and raises only if that fails too.
     """
     classes = step_classes(system, times)
     model = assemble(system, classes, noise_blocks(method, kernels, classes, times, window))
     if prior is not None:
         model = model._replace(prior_mean=prior[0][None], prior_cov=prior[1][None])
-    moments = kalman(model, z[None], keep=keep)
+    moments = kalman(model, z[None], keep=keep, sqrt=form == "sqrt")
+    if form == "auto" and moments.failed.any():
+        moments = kalman(model, z[None], keep=keep, sqrt=True)
     raise_if_failed(moments.failed, times, kernels)
     return model, moments
+
+
+def check_form(form: object, method: str) -> str:
+    """``form`` checked: one of :data:`FORMS`, and "sqrt" only for the core's methods."""
+    check_choice("form", form, FORMS)
+    if form == "sqrt" and method not in CORE_METHODS:
+        raise InputError(f"form: the square-root form runs in the Kalman core ({', '.join(CORE_METHODS)}), not in "
+                         f"{method!r}")  # fmt: skip
+    return form
 
 
 def check_finite(result: FilterResult, z: np.ndarray, times: np.ndarray, offset: int = 0) -> FilterResult:
@@ -153,6 +173,7 @@ def filter_chunks(
     method: str = "augmented",
     window: int | None = None,
     chunk: int | None = None,
+    form: str = "auto",
 ):
     """:func:`filter` in pieces of ``chunk`` steps (default ``CHUNK_STEPS``, read when called): yields
     (first step index, FilterResult of that piece).
@@ -162,6 +183,7 @@ def filter_chunks(
     bounded by the piece; the other methods need the whole history and yield one piece.
     """
     check_choice("method", method, METHODS)
+    form = check_form(form, method)
     chunk = CHUNK_STEPS if chunk is None else chunk
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 2:
         raise InputError(f"chunk: expected an integer >= 2, got {chunk!r}")
@@ -169,7 +191,7 @@ def filter_chunks(
     window = check_window(method, window, where="filter_chunks")
     if method not in ("augmented", "kalman", "ar") or times.size <= chunk:
         # the noise as given: a Coregional or LMC one is one kernel over every axis, not a list of them
-        yield 0, filter(system, z, times, noise, method, window)
+        yield 0, filter(system, z, times, noise, method, window, form=form)
         return
     prior = None
     for start in range(0, times.size, chunk):
@@ -181,12 +203,12 @@ def filter_chunks(
             pz[0] = np.nan
         piece_system = _piece_system(system, first, start + chunk)
         _, moments = run_core(piece_system, pz, times[first : start + chunk], kernels, method, window,
-                              keep=system.state_dim, prior=prior)  # fmt: skip
+                              keep=system.state_dim, prior=prior, form=form)  # fmt: skip
         piece = moments.result.member(0)
         if start:
-            piece = FilterResult(method, *(getattr(piece, name)[1:] for name in FIELDS), window)
+            piece = FilterResult(method, *(getattr(piece, name)[1:] for name in FIELDS), window, moments.form)
         else:
-            piece = replace(piece, method=method, window=window)
+            piece = replace(piece, method=method, window=window, form=moments.form)
         yield start, check_finite(piece, z[start : start + chunk], times[start : start + chunk], start)
         prior = (moments.final_mean[0], moments.final_cov[0])
 
@@ -200,6 +222,7 @@ def filter(  # noqa: A001 - the public name the design asks for
     window: int | str | None = None,
     k_min: float | None = None,
     p_max: float | np.ndarray | None = None,
+    form: str = "auto",
 ) -> FilterResult:
     """Filter measurements z of a linear-Gaussian system whose noise is a Gaussian process.
 
@@ -235,11 +258,16 @@ def filter(  # noqa: A001 - the public name the design asks for
         With ``window="auto"``, the paper's filter only: the full history until every filtered variance
         P_t[i, i] is below p_max (one number, or one per state coordinate; np.inf leaves one out), then a
         window of the length reached slides.
+    form : {"auto", "covariance", "sqrt"}
+        The Kalman core's representation (methods "augmented", "kalman", "ar"): "covariance" propagates P,
+        "sqrt" a Cholesky factor of it (positive semi-definite whatever the conditioning, about 2-3 times the
+        cost); "auto" runs the covariance form and, where it loses positive definiteness, the square-root form.
 
     Returns
     -------
     FilterResult
-        With ``window`` the N used (None: the full history, as when P_t never fell below p_max).
+        With ``window`` the N used (None: the full history, as when P_t never fell below p_max) and ``form``
+        the representation that ran.
 
     Examples
     --------
@@ -257,6 +285,7 @@ def filter(  # noqa: A001 - the public name the design asks for
     True
     """
     check_choice("method", method, METHODS)
+    form = check_form(form, method)
     if isinstance(system, NonlinearSystem) or method in NONLINEAR_METHODS:
         return _nonlinear(system, z, t, noise, method, window)
     system, z, times, kernels = _checked(system, z, t, noise)
@@ -273,8 +302,8 @@ def filter(  # noqa: A001 - the public name the design asks for
         elif method in ("paper", "paper_conditioned"):
             result = paper_filter(system, z, times, kernels, window, 1 if method == "paper" else -1, p_max)
         else:
-            _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim)
-            result = replace(moments.result.member(0), method=method, window=window)
+            _, moments = run_core(system, z, times, kernels, method, window, keep=system.state_dim, form=form)
+            result = replace(moments.result.member(0), method=method, window=window, form=moments.form)
     return check_finite(result, z, times)
 
 

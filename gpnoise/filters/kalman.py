@@ -80,7 +80,7 @@ def _run(s: int, out: tuple, batch: tuple, with_grad: bool, keep: int, recursion
     )  # fmt: skip
 
 
-def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) -> tuple:
+def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False, sqrt: bool = False) -> tuple:
     """The batch through the one compiled recursion (:mod:`~gpnoise.filters.recursion`), member by member.
 
     batch = (mean (S, R, N), cov (S, N, N), transition, process_cov (M, U, N, N), gap (T,),
@@ -95,12 +95,15 @@ def run_batch(batch: tuple, with_grad: bool, keep: int, parallel: bool = False) 
     Python over compiled calls (about 20 microseconds each): one compiled copy of the recursion
     serves every caller (a compiled batch loop would make numba link and generate its machine code
     again, about 7 s a caller); ``parallel`` runs members in threads, the recursion without the GIL.
+    ``sqrt``: the square-root form (no gradient).
     """
     size = batch[8].shape[0]
     out = _outputs(size, batch[0].shape[1], batch[7].shape[1], batch[7].shape[2], keep, batch[10].shape[2])
     with_grad = bool(with_grad)
     threads = min(numba.config.NUMBA_NUM_THREADS, size) if parallel else 1  # the recursion releases the GIL
-    recursion = recursion_for(batch[0].shape[1], batch[7].shape[2], batch[1].shape[1], with_grad)  # one for all members
+    if sqrt and with_grad:
+        raise ValueError("kalman: the square-root form carries no sensitivities")  # an internal invariant
+    recursion = recursion_for(batch[0].shape[1], batch[7].shape[2], batch[1].shape[1], with_grad, sqrt)
     in_threads(lambda s: _run(s, out, batch, with_grad, keep, recursion), size, threads)
     return out
 
@@ -192,7 +195,8 @@ class Moments(NamedTuple):
     state coordinates (arrays (S, T, ...); empty when keep = 0 but for log_pred (S, T)),
     predicted_z (S, T, m), grad (S, P) d log p(z) / d params, failed (S,) 0 or k + 1 where
     step k lost positive definiteness; final_mean (S, N), final_cov (S, N, N) the whole state
-    filtered at the last step (the prior of a continuation)."""
+    filtered at the last step (the prior of a continuation); form "covariance" or "sqrt", the representation
+    that ran."""
 
     result: FilterResult
     predicted_z: np.ndarray
@@ -200,6 +204,7 @@ class Moments(NamedTuple):
     failed: np.ndarray
     final_mean: np.ndarray
     final_cov: np.ndarray
+    form: str = "covariance"
 
 
 def _c(array: np.ndarray, ndim: int) -> np.ndarray:
@@ -218,13 +223,15 @@ def kalman(
     keep: int = 0,
     with_grad: bool = False,
     parallel: bool = False,
+    sqrt: bool = False,
 ) -> Moments:
     """Run the core over a batch; z is (Z, T, m) with NaN for missing entries.
 
     ``model_of`` / ``z_of`` (S,) pick each member's model and series (default: member s uses
     model s and series 0, or series s when there is one model). ``keep`` leading state
     coordinates are stored per step (0: likelihood only; -1: the whole state). ``with_grad`` needs the model's
-    sensitivities.
+    sensitivities; ``sqrt`` runs the square-root form (:func:`~gpnoise.filters.recursion.compiled_recursion`),
+    without them.
     """
     num_models = model.transition.shape[0]
     if model_of is None:
@@ -256,7 +263,7 @@ def kalman(
         varies,
         *row_profile(model.transition, sens[0] if with_grad else None, varies if with_grad else None),
     )
-    out = run_batch(batch, with_grad, keep, parallel)
+    out = run_batch(batch, with_grad, keep, parallel, sqrt)
     log_pred, grad, failed, *stored, predicted_z = out
     return Moments(FilterResult("kalman core", *stored, log_pred[:, 0]), predicted_z, grad, failed, batch[0][:, 0],
-                   batch[1])  # fmt: skip
+                   batch[1], "sqrt" if sqrt else "covariance")  # fmt: skip

@@ -31,7 +31,14 @@ from gpnoise.kernels import Kernel
 from gpnoise.system import check_covariance
 from gpnoise.validation import check_number, shown
 
-__all__ = ["NONLINEAR_METHODS", "NonlinearSystem", "nonlinear_filter", "nonlinear_smoother"]
+__all__ = [
+    "NONLINEAR_METHODS",
+    "NonlinearSystem",
+    "checked_output",
+    "nonlinear_filter",
+    "nonlinear_smoother",
+    "numeric_jacobian",
+]
 
 #: The filters of a NonlinearSystem.
 NONLINEAR_METHODS = ("ekf", "ukf")
@@ -142,39 +149,41 @@ class NonlinearSystem:
 
     def motion(self, x: np.ndarray, dt: float) -> np.ndarray:
         """f(x, dt), checked: (n,) finite."""
-        return _checked_output("f", self.f(x, dt), (self.state_dim,), x, dt)
+        return checked_output("f", self.f(x, dt), (self.state_dim,), x, dt)
 
     def measure(self, x: np.ndarray, m: int) -> np.ndarray:
         """h(x), checked: (m,) finite."""
-        return _checked_output("h", self.h(x), (m,), x)
+        return checked_output("h", self.h(x), (m,), x)
 
     def motion_jacobian(self, x: np.ndarray, dt: float) -> np.ndarray:
         if self.f_jacobian is not None:
-            return _checked_output("f_jacobian", self.f_jacobian(x, dt), (x.size, x.size), x, dt)
-        return _jacobian(lambda y: self.f(y, dt), x, x.size, "f")
+            return checked_output("f_jacobian", self.f_jacobian(x, dt), (x.size, x.size), x, dt)
+        return numeric_jacobian(lambda y: self.f(y, dt), x, x.size, "f")
 
     def difference(self, z: np.ndarray, zhat: np.ndarray) -> np.ndarray:
         """z - zhat, or the given residual; NaN where z is missing."""
         if self.residual is None:
             return z - zhat
         missing = np.isnan(z)
-        out = _checked_output("residual", self.residual(np.where(missing, zhat, z), zhat), zhat.shape, zhat)
+        out = checked_output("residual", self.residual(np.where(missing, zhat, z), zhat), zhat.shape, zhat)
         return np.where(missing, np.nan, out)
 
     def average(self, points: np.ndarray, weights: np.ndarray) -> np.ndarray:
         """The weighted mean of measurement points (k, m), or the given measurement_mean."""
         if self.measurement_mean is None:
             return weights @ points
-        return _checked_output("measurement_mean", self.measurement_mean(points, weights), points.shape[1:],
+        return checked_output("measurement_mean", self.measurement_mean(points, weights), points.shape[1:],
                                points[0])  # fmt: skip
 
     def measurement_jacobian(self, x: np.ndarray, m: int) -> np.ndarray:
         if self.h_jacobian is not None:
-            return _checked_output("h_jacobian", self.h_jacobian(x), (m, x.size), x)
-        return _jacobian(self.h, x, m, "h")
+            return checked_output("h_jacobian", self.h_jacobian(x), (m, x.size), x)
+        return numeric_jacobian(self.h, x, m, "h")
 
 
-def _checked_output(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | None = None) -> np.ndarray:
+def checked_output(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """A user function's ``value`` as a finite float array of ``shape``; else an InputError naming ``name`` and
+    the x (and dt) it was called at."""
     out = np.asarray(value, dtype=float)
     if out.shape != shape and len(shape) == 1 and out.size == shape[0]:
         out = out.reshape(-1)
@@ -186,7 +195,7 @@ def _checked_output(name: str, value: object, shape: tuple, x: np.ndarray, dt: f
     raise InputError(f"{name}: returned NaN or infinite values at {where}")
 
 
-def _jacobian(function: Callable, x: np.ndarray, rows: int, name: str) -> np.ndarray:
+def numeric_jacobian(function: Callable, x: np.ndarray, rows: int, name: str) -> np.ndarray:
     """d function / d x at x, (rows, n): by complex step (exact to rounding for analytic functions), else by
     central differences (a relative step of about eps^(1/3))."""
     n = x.size
@@ -243,7 +252,7 @@ def nonlinear_smoother(
     for k in range(times.size - 2, -1, -1):
         dt, u = float(times[k + 1] - times[k]), run.classes.index[k]
         if method == "ekf":
-            cross = full.cov[k] @ _augmented(run.noise_trans[u], system.motion_jacobian(full.mean[k, :n], dt), n).T
+            cross = full.cov[k] @ _augmented(run.noise_trans[u], run.jacobians[k], n).T  # the filter's own F_k
         else:
             sigmas = _sigma_points(full.mean[k], full.cov[k], run.scale)
             moved = _moved(system, sigmas, dt, n, run.noise_trans[u])
@@ -262,6 +271,7 @@ class _Run:
     noise_trans: list
     scale: float
     cov_weights: np.ndarray
+    jacobians: list  # the EKF's motion Jacobian of each gap, at the filtered mean it predicted from
 
 
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
@@ -280,12 +290,13 @@ def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[Fil
         noise_h[axis, offsets[axis] : offsets[axis + 1]] = block.observation
     white = np.diag([float(block.white_variance[0]) for block in blocks])
     # per step class: the augmented transition and process covariance with the state's block left zero
-    noise_trans = [scipy.linalg.block_diag(np.zeros((n, n)), *(b.transition[0, u] for b in blocks))
-                   for u in range(classes.gaps.size)]  # fmt: skip
-    noise_proc = [scipy.linalg.block_diag(np.zeros((n, n)), *(b.process_cov[0, u] for b in blocks))
-                  for u in range(classes.gaps.size)]  # fmt: skip
+    noise_trans, noise_proc = np.zeros((2, classes.gaps.size, total, total))
+    for axis, block in enumerate(blocks):
+        part = slice(n + offsets[axis], n + offsets[axis + 1])
+        noise_trans[:, part, part], noise_proc[:, part, part] = block.transition[0], block.process_cov[0]
     mean = np.concatenate([system.prior_mean, np.zeros(total - n)])
     cov = scipy.linalg.block_diag(system.prior_cov, *(block.initial_cov[0] for block in blocks))
+    jacobians = []
     out = {name: [] for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov",
                                  "log_pred")}  # fmt: skip
     scale, mean_weights, cov_weights = _merwe_points(alpha, beta, kappa, total)
@@ -294,7 +305,8 @@ def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[Fil
             dt, u = float(times[k] - times[k - 1]), classes.index[k - 1]
             noise_part = (noise_trans[u], noise_proc[u])
             if method == "ekf":
-                mean, cov = _ekf_predict(system, mean, cov, dt, n, noise_part)
+                mean, cov, jacobian = _ekf_predict(system, mean, cov, dt, n, noise_part)
+                jacobians.append(jacobian)
             else:
                 mean, cov = _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights)
         out["predicted_mean"].append(mean)
@@ -308,7 +320,7 @@ def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[Fil
         for name in ("mean", "cov", "innovation", "innovation_cov", "log_pred"):
             out[name].append(getattr(step, name))
     full = FilterResult(method, **{name: np.array(values) for name, values in out.items()})
-    return full, _Run(classes, noise_trans, scale, cov_weights)
+    return full, _Run(classes, noise_trans, scale, cov_weights, jacobians)
 
 
 def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.ndarray:
@@ -320,9 +332,10 @@ def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.nda
 
 def _ekf_predict(system, mean, cov, dt, n, noise_part):
     moved = system.motion(mean[:n], dt)  # checked first: a wrong shape is named as f's, not its Jacobian's
-    transition = _augmented(noise_part[0], system.motion_jacobian(mean[:n], dt), n)
+    jacobian = system.motion_jacobian(mean[:n], dt)
+    transition = _augmented(noise_part[0], jacobian, n)
     _, cov = predict(mean, cov, transition, _augmented(noise_part[1], system.process_cov(dt), n))
-    return np.concatenate([moved, noise_part[0][n:, n:] @ mean[n:]]), cov
+    return np.concatenate([moved, noise_part[0][n:, n:] @ mean[n:]]), cov, jacobian
 
 
 def _ekf_update(system, mean, cov, z, n, m, noise_h, white) -> Update:
@@ -364,10 +377,23 @@ def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray
     return np.vstack([mean, mean + root.T, mean - root.T])
 
 
+def _each_state(function, sigmas: np.ndarray, n: int) -> np.ndarray:
+    """function(point[:n]) for every sigma point (k, N), called once for all the points whose state part is the
+    mean's: the Cholesky root's noise columns leave the state part exactly as it is, so about half the calls of
+    f and h repeat the mean's, with the same values."""
+    states = sigmas[:, :n]
+    repeats = np.all(states == states[0], axis=1)
+    first = function(states[0])
+    out = np.empty((sigmas.shape[0], first.size))
+    out[repeats] = first
+    for i in np.flatnonzero(~repeats):
+        out[i] = function(states[i])
+    return out
+
+
 def _moved(system, sigmas, dt, n, noise_trans) -> np.ndarray:
     """The sigma points (2N + 1, N) through the augmented motion: f on the state, the noise's transition on s."""
-    return np.hstack([np.array([system.motion(point[:n], dt) for point in sigmas]),
-                      sigmas[:, n:] @ noise_trans[n:, n:].T])  # fmt: skip
+    return np.hstack([_each_state(lambda x: system.motion(x, dt), sigmas, n), sigmas[:, n:] @ noise_trans[n:, n:].T])
 
 
 def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights):
@@ -382,7 +408,7 @@ def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_
 def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights, cov_weights):
     """filterpy's UnscentedKalmanFilter.update on the sigma points of the prediction, observed axes only:
     S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T."""
-    points = np.array([system.measure(point[:n], m) for point in sigmas]) + sigmas[:, n:] @ noise_h.T
+    points = _each_state(lambda x: system.measure(x, m), sigmas, n) + sigmas[:, n:] @ noise_h.T
     zhat = system.average(points, mean_weights)
     spread = points - zhat if system.residual is None else np.array([system.difference(p, zhat) for p in points])
     innovation_cov = symmetrize((cov_weights[:, None] * spread).T @ spread + white)

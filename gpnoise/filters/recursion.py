@@ -15,7 +15,17 @@ from numba import njit
 from gpnoise._compiled import compiled_version, local_zeros
 from gpnoise._constants import LOG_2PI
 
-__all__ = ["FIXED_STATES", "RING", "RING_BUDGET", "chol_solve", "compiled_recursion", "kalman_step", "recursion_for"]
+__all__ = [
+    "FIXED_STATES",
+    "RING",
+    "RING_BUDGET",
+    "chol_solve",
+    "compiled_recursion",
+    "kalman_step",
+    "lower_triangularise",
+    "psd_factor",
+    "recursion_for",
+]
 
 
 #: Steps of covariance-side results the core keeps for its steady state (see :func:`compiled_recursion`): the
@@ -50,6 +60,64 @@ def _store(mean, cov, ring, slot, from_ring, keep, out_mean, out_cov, k):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _unfactor(factor, out):
+    """out <- factor factor^T for a lower-triangular factor (N, N): the covariance of the square-root form."""
+    size = factor.shape[0]
+    for i in range(size):
+        for j in range(i + 1):
+            acc = 0.0
+            for q in range(j + 1):
+                acc += factor[i, q] * factor[j, q]
+            out[i, j] = acc
+            out[j, i] = acc
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _copy_back(source, target):
+    for i in range(source.shape[0]):
+        for j in range(source.shape[1]):
+            target[i, j] = source[i, j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _square_root_update(pre, factor, g_arr, r, idx, count, r_oo, r_fac, chol, gain):
+    """The square-root update on the ``count`` observed axes idx: the array [[R_oo^(1/2), G_o], [0, S]] (G = H S,
+    S = ``factor``) lower-triangularised into [[X, 0], [Y, S^+]], so that X X^T = S_oo (X into chol), the gain
+    K = Y X^-1 (into gain) and S^+ (left in pre's lower-right block). False when R_oo is not PSD or X singular."""
+    size = factor.shape[0]
+    rows = count + size
+    for i in range(count):
+        for j in range(count):
+            r_oo[i, j] = r[idx[i], idx[j]]
+    if not psd_factor(r_oo, count, r_fac):
+        return False
+    for i in range(rows):
+        for j in range(rows):
+            pre[i, j] = 0.0
+    for i in range(count):
+        for j in range(i + 1):
+            pre[i, j] = r_fac[i, j]
+        for j in range(size):
+            pre[i, count + j] = g_arr[idx[i], j]
+    for i in range(size):
+        for j in range(i + 1):
+            pre[count + i, count + j] = factor[i, j]
+    lower_triangularise(pre, np.int64(rows), np.int64(rows))
+    for i in range(count):
+        if not pre[i, i] > 0.0:
+            return False
+        for j in range(count):
+            chol[i, j] = pre[i, j] if j <= i else 0.0
+    for row in range(size):  # K X = Y, X lower-triangular: back substitution along each row
+        for i in range(count - 1, -1, -1):
+            acc = pre[count + row, i]
+            for q in range(i + 1, count):
+                acc -= gain[row, q] * chol[q, i]
+            gain[row, i] = acc / chol[i, i]
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _copy_state(mean, cov, out_mean, out_cov):
     """out_mean (R, N), out_cov (N, N) <- mean, cov: a stack-held state back to the caller's arrays."""
     for i in range(cov.shape[0]):
@@ -59,20 +127,97 @@ def _copy_state(mean, cov, out_mean, out_cov):
             out_mean[s, i] = mean[s, i]
 
 
-def compiled_recursion(series: int, axes: int, states: int, sensitive: bool = True):
+@njit(cache=True, nogil=True, error_model="numpy")
+def psd_factor(a, size, out):
+    """out[:size, :size] <- a lower-triangular L with L L^T = a[:size, :size] for a symmetric positive
+    semi-definite a: Cholesky, a pivot at or below rounding (a direction a does not vary in) leaving its column
+    zero. Returns False when a pivot is clearly negative or a dropped column is not (a is then not PSD)."""
+    scale = 0.0
+    for i in range(size):
+        scale = max(scale, abs(a[i, i]))
+    tol = 1e-13 * scale
+    for j in range(size):
+        for i in range(size):
+            out[i, j] = 0.0
+    for j in range(size):
+        total = a[j, j]
+        for q in range(j):
+            total -= out[j, q] * out[j, q]
+        if total > tol:
+            root = math.sqrt(total)
+            out[j, j] = root
+            for i in range(j + 1, size):
+                acc = a[i, j]
+                for q in range(j):
+                    acc -= out[i, q] * out[j, q]
+                out[i, j] = acc / root
+        else:
+            if total < -1e-9 * scale:
+                return False
+            for i in range(j + 1, size):  # the column of a direction with no variance: what is left must be ~0
+                acc = a[i, j]
+                for q in range(j):
+                    acc -= out[i, q] * out[j, q]
+                if abs(acc) > 1e-7 * scale:
+                    return False
+    return True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def lower_triangularise(w, rows, cols):
+    """w[:rows, :cols] <- w Theta, lower-triangular, for an orthogonal Theta (Householder reflections from the
+    right, row by row): the square-root filter's array step, W W^T unchanged. Diagonal entries end >= 0."""
+    for i in range(min(rows, cols)):
+        norm = 0.0
+        for j in range(i, cols):
+            norm += w[i, j] * w[i, j]
+        norm = math.sqrt(norm)
+        if norm == 0.0:
+            continue
+        alpha = -norm if w[i, i] > 0.0 else norm
+        w[i, i] -= alpha  # the reflector u = w[i, i:] - alpha e_1, applied to every row from i on
+        beta = 0.0
+        for j in range(i, cols):
+            beta += w[i, j] * w[i, j]
+        for r in range(rows - 1, i - 1, -1):  # row i last: it holds u until then
+            dot = 0.0
+            for j in range(i, cols):
+                dot += w[r, j] * w[i, j]
+            if r == i:
+                break
+            factor = 2.0 * dot / beta
+            for j in range(i, cols):
+                w[r, j] -= factor * w[i, j]
+        w[i, i] = alpha
+        for j in range(i + 1, cols):
+            w[i, j] = 0.0
+        if alpha < 0.0:  # a column's sign is free (Theta stays orthogonal): keep the diagonal positive
+            for r in range(i, rows):
+                w[r, i] = -w[r, i]
+
+
+def compiled_recursion(series: int, axes: int, states: int, sensitive: bool = True, sqrt: bool = False):
     """The recursion's source, compiled for fixed counts of series, axes and states (0: read from the
     data): a closure's values are constants to numba, so with a small fixed count the compiler unrolls
     those loops and keeps the small matrices' entries in registers. :func:`recursion_for` picks the
     version; each is compiled on first use and cached on disk like the rest. With every count fixed, the
     state and the small working matrices are arrays on the stack (:func:`gpnoise._compiled.local_zeros`),
     which the compiler knows alias nothing: the state is copied in and, on return, back out. Not
-    ``sensitive``: without the sensitivities (``with_grad`` must then be False)."""
-    return _compiled_recursion(int(series), int(axes), int(states), bool(sensitive))
+    ``sensitive``: without the sensitivities (``with_grad`` must then be False).
+
+    ``sqrt``: the square-root form (not ``sensitive``). The same recursion carries a lower-triangular factor S
+    of the covariance (P = S S^T) instead of P: the prediction lower-triangularises [A S, Q^(1/2)] and the
+    update the array [[R_oo^(1/2), H_o S], [0, S]] (orthogonal transformations, Morf & Kailath 1975), whose
+    blocks give the innovation covariance's factor, the gain and the filtered factor. P = S S^T is positive
+    semi-definite by construction, whatever the conditioning: no white part at all on a constant state. The
+    steady-state ring is off; the inputs and outputs are covariances, as in the covariance form."""
+    return _compiled_recursion(int(series), int(axes), int(states), bool(sensitive) and not sqrt, bool(sqrt))
 
 
 @functools.cache
-def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
+def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sqrt: bool = False):
     local = bool(series and axes and states)
+    root = sqrt  # a closure constant: the covariance form's version compiles none of the square-root code
     # without ``sensitive`` every ``if sensitive and with_grad`` block is pruned before typing (a constant branch)
     n_n, n_m, m_m = states * states, states * axes, axes * axes
     r_m, r_n = series * axes, series * states
@@ -167,6 +312,27 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
         dresid = np.zeros((rhs, m))
         gain_ds = np.zeros((size, m))
         solved = np.zeros((rhs, m))
+        # the square-root form's arrays: the factors of Q per step class, the prediction's and the update's arrays
+        qfac = np.zeros((trans.shape[0] if root else 0, size, size))
+        wide = np.zeros((size if root else 0, 2 * size))
+        pre = np.zeros((m + size if root else 0, m + size))
+        full = np.zeros((size if root else 0, size))
+        g_arr = np.zeros((m if root else 0, size))
+        r_oo, r_fac = np.zeros((m, m)), np.zeros((m, m))
+        if root:
+            for i in range(size):
+                for j in range(size):
+                    scratch[i, j] = cov[i, j]
+            if not psd_factor(scratch, np.int64(size), cov):
+                if local:
+                    _copy_state(mean, scratch, mean_in, cov_in)
+                return 1
+            for c in range(trans.shape[0]):
+                if not psd_factor(proc[c], np.int64(size), qfac[c]):  # rounding made it indefinite: its eigen-root
+                    values, vectors = np.linalg.eigh(proc[c])
+                    for i in range(size):
+                        for j in range(size):
+                            qfac[c, i, j] = vectors[i, j] * math.sqrt(max(values[j], 0.0))
         # The steady state: on a run of equal gaps and one missing pattern the covariance recursion
         # settles, within a few time constants, into a floating-point cycle (rounding makes the last bits
         # repeat with a short period, 1 to about 20 steps). Once the predicted P and dP equal those of p
@@ -198,7 +364,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
                 if not math.isnan(z[0, k, c]):
                     idx[count] = c
                     count += 1
-            same = u >= 0 and u == prev_u
+            same = not root and u >= 0 and u == prev_u  # the square-root form runs every step in full
             if same:  # and the same missing pattern
                 for c in range(m):
                     same = same and math.isnan(z[0, k, c]) == math.isnan(z[0, k - 1, c])
@@ -257,7 +423,19 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
                         new_mean[i] = total
                     for i in range(size):
                         mean[s, i] = new_mean[i]
-                if not frozen:
+                if root:  # [A S, Q^(1/2)] lower-triangularised: S^- S^-T = A S S^T A^T + Q
+                    for i in range(size):
+                        for j in range(size):
+                            acc = 0.0
+                            for q in range(max(j, lo[i]) if not states else j, states if states else hi[i]):
+                                acc += trans[u, i, q] * cov[q, j]
+                            wide[i, j] = acc
+                            wide[i, size + j] = qfac[u, i, j]
+                    lower_triangularise(wide, np.int64(size), np.int64(2 * size))
+                    for i in range(size):
+                        for j in range(size):
+                            cov[i, j] = wide[i, j] if j <= i else 0.0
+                elif not frozen:
                     for i in range(size):
                         for j in range(size):
                             acc = 0.0
@@ -281,12 +459,15 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
                     next_look = streak + wait
             if frozen or record > 0:  # only a cycle's steps read the phase (an integer division a step otherwise)
                 phase = (k - base) % period
-            if not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
+            if not root and not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
                 _save_moments(cov, dcov, hist_cov, hist_dcov, np.int64(k % ring))
             if record > 0 and keep > 0:
                 _save_moments(cov, no_sens, pred_cov, no_ring_sens, np.int64(phase))
             if keep > 0:
-                _store(mean, cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
+                if root:
+                    _unfactor(cov, full)
+                _store(mean, full if root else cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov,
+                       k)  # fmt: skip
             for s in range(rhs):
                 logp[s, k] = 0.0
                 pos = 0
@@ -300,7 +481,37 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
                     if pos < count and idx[pos] == c:
                         resid[s, pos] = z[s, k, c] - zhat
                         pos += 1
-            if not frozen:
+            if root:  # G = H S, cross = S G^T = P H^T, S_full = G G^T + R
+                for c in range(m):
+                    for j in range(size):
+                        acc = 0.0
+                        for q in range(j, size):
+                            acc += h[c, q] * cov[q, j]
+                        g_arr[c, j] = acc
+                for i in range(size):
+                    for c in range(m):
+                        total = 0.0
+                        for j in range(i + 1):
+                            total += cov[i, j] * g_arr[c, j]
+                        cross[i, c] = total
+                for c in range(m):
+                    for b in range(m):
+                        total = r[c, b]
+                        for j in range(size):
+                            total += g_arr[c, j] * g_arr[b, j]
+                        s_full[c, b] = total
+                if count > 0:
+                    if not _square_root_update(pre, cov, g_arr, r, idx, np.int64(count), r_oo, r_fac, chol, gain):
+                        _unfactor(cov, full)
+                        if local:
+                            _copy_state(mean, full, mean_in, cov_in)
+                        else:
+                            _copy_back(full, cov)
+                        return k + 1
+                    log_det = 0.0
+                    for i in range(count):
+                        log_det += 2.0 * math.log(chol[i, i])
+            elif not frozen:
                 for i in range(size):  # cross = P H^T
                     for c in range(m):
                         total = 0.0
@@ -436,7 +647,11 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
                         for i in range(count):
                             total += gain[row, i] * resid[s, i]
                         mean[s, row] += total
-                if not frozen:
+                if root:  # the filtered factor: the update array's lower-right block
+                    for i in range(size):
+                        for j in range(size):
+                            cov[i, j] = pre[count + i, count + j] if j <= i else 0.0
+                elif not frozen:
                     if sensitive and with_grad:
                         for g in range(num):  # dP -= dK S K^T + K dS K^T + K S dK^T, with S K^T = H_o P
                             for i in range(size):  # K dS first: the K dS K^T term then costs O(N^2 c), not O(N^2 c^2)
@@ -486,12 +701,21 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool):
                 record -= 1
                 frozen = record == 0  # every phase recorded: from the next step on, the covariances stand still
             if keep > 0:
-                _store(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
-        if local:
+                if root:
+                    _unfactor(cov, full)
+                _store(mean, full if root else cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+        if root:  # the caller's covariance, not its factor
+            _unfactor(cov, full)
+            if local:
+                _copy_state(mean, full, mean_in, cov_in)
+            else:
+                _copy_back(full, cov)
+        elif local:
             _copy_state(mean, cov, mean_in, cov_in)
         return 0
 
-    return compiled_version(member, f"r{series}_m{axes}_n{states}" + ("" if sensitive else "_values"))
+    return compiled_version(member, f"r{series}_m{axes}_n{states}" + ("" if sensitive else "_values")
+                            + ("_sqrt" if root else ""))  # fmt: skip
 
 
 #: The general version: any counts (the online filter's step calls it from compiled code).
@@ -503,14 +727,17 @@ general_recursion = compiled_recursion(0, 0, 0)
 FIXED_STATES = 4
 
 
-def recursion_for(rhs: int, m: int, size: int, sensitive: bool = True):
+def recursion_for(rhs: int, m: int, size: int, sensitive: bool = True, sqrt: bool = False):
     """The compiled version of the recursion (:func:`compiled_recursion`) for R series of m axes and N states:
     scalar measurements (m = 1) get a version with the axis loop unrolled, and for N <= FIXED_STATES
     the state loops too; one series (R = 1) unrolls the series loop. Elsewhere the general version.
     Not ``sensitive``: the scalar versions without the sensitivities' code, for callers that never take a
     gradient (the filters, a kernel's likelihood): a quarter less to compile (6.2 s, not 8.3 s, from a cold
     cache here); the fits take the sensitive version for values too, so that a fit compiles one.
-    benchmarks/core_ab.py times the versions against the general one."""
+    benchmarks/core_ab.py times the versions against the general one. ``sqrt``: the square-root form's one
+    version (general counts, no sensitivities), compiled only when first asked for."""
+    if sqrt:
+        return compiled_recursion(0, 0, 0, False, True)
     if m != 1:
         return general_recursion
     return compiled_recursion(1 if rhs == 1 else 0, 1, size if size <= FIXED_STATES else 0, bool(sensitive))

@@ -44,6 +44,9 @@ class FilterResult:
     window : int or None
         The window N the paper's filter or the AR filter used (given, or chosen by ``window="auto"``);
         None for the full history and for the other filters.
+    form : str or None
+        How the Kalman core represented the covariance ("covariance", or "sqrt": the square-root form); None for
+        the filters outside the core.
 
     Examples
     --------
@@ -67,6 +70,7 @@ class FilterResult:
     innovation_cov: np.ndarray
     log_pred: np.ndarray
     window: int | None = None
+    form: str | None = None
 
     def __post_init__(self) -> None:
         for name in FIELDS:
@@ -74,7 +78,7 @@ class FilterResult:
 
     def member(self, index: int) -> FilterResult:
         """Run ``index`` of a batched result, as a plain FilterResult."""
-        return FilterResult(self.method, *(getattr(self, name)[index] for name in FIELDS), self.window)
+        return FilterResult(self.method, *(getattr(self, name)[index] for name in FIELDS), self.window, self.form)
 
     @property
     def log_likelihood(self) -> float | np.ndarray:

@@ -36,7 +36,7 @@ from gpnoise.series import acf
 
 __all__ = ["LATENT_SCANS", "MAX_RESTARTS", "PERIODOGRAM_SIZE", "PERIOD_GRID", "PERIOD_PEAKS", "ML2Result",
            "axis_ratios", "fit_ml2", "laplace_log_cov", "motion_guesses", "oscillation_frequencies",
-           "per_name", "sample_cpc_odds", "starting_points"]  # fmt: skip
+           "per_name", "resolve_family", "sample_cpc_odds", "starting_points"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -368,7 +368,7 @@ def fit_ml2(
     values, times = check_series(v, t, system)
     if times.size < 3 or np.count_nonzero(~np.isnan(values)) < 3:
         raise InputError(f"v: a fit needs at least 3 times with observed values, got T = {times.size}")
-    fam, first_start = _resolve(kernel, values.shape[1])
+    fam, first_start = resolve_family(kernel, values.shape[1])
     if system is not None or axes is not None:
         fam = family(fam, system, axes, dims=values.shape[1])
         first_start = None if system is not None or fam.scaled else first_start
@@ -527,7 +527,7 @@ def _warn_if_ridge(objective: Callable, log_params: np.ndarray, fam: Family) -> 
                       IdentifiabilityWarning, stacklevel=3)  # fmt: skip
 
 
-def _resolve(kernel: str | Family | Kernel, dims: int) -> tuple[Family, np.ndarray | None]:
+def resolve_family(kernel: str | Family | Kernel, dims: int) -> tuple[Family, np.ndarray | None]:
     """The family of ``kernel`` and, for a Kernel instance, its parameters as a starting point."""
     if not isinstance(kernel, Kernel):
         return family(kernel, dims=dims), None

@@ -51,7 +51,7 @@ from gpnoise.fit.trees import map_chain_groups
 from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
-           "pool_chains", "prior_settings", "sample_nuts"]  # fmt: skip
+           "log_normal_moments", "pool_chains", "prior_settings", "sample_nuts"]  # fmt: skip
 
 PriorFactory = Callable[[str], object]
 
@@ -152,17 +152,29 @@ def calibration_priors(tree, names: tuple[str, ...] | None = None, widen: float 
     """Priors fitted to an earlier posterior: "calibrate once (with ground truth), deploy anywhere".
 
     Each parameter of ``tree``'s posterior (or those in ``names``) gets LogNormal(mu, widen x sigma)
-    with mu and sigma the mean and standard deviation of its log draws (log-normal by moments); a periodic
-    gamma's is truncated as its default prior is.
+    with mu and sigma the mean and standard deviation of its log draws (log-normal by moments,
+    :func:`log_normal_moments`); a periodic gamma's is truncated as its default prior is.
     ``widen`` > 1 allows for the field differing from the calibration run.
     """
+    out: dict[str, PriorFactory] = {}
+    for name, (mu, sigma) in log_normal_moments(tree, names, widen).items():
+        if root_name(name) == "gamma":  # a periodic gamma, truncated where the family's form holds
+            out[name] = _truncated_log_normal(mu, sigma, periodic_gamma_limit())
+        else:
+            out[name] = lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma)
+    return out
+
+
+def log_normal_moments(tree, names: tuple[str, ...] | None = None, widen: float = 1.0) -> dict[str, tuple]:
+    """(mu, widen x sigma) of the log draws of each parameter of ``tree``'s posterior (or of those in ``names``
+    that it has): the calibration priors' moments, for :func:`calibration_priors` and ``gpnoise.fit_fused``."""
     if not (hasattr(tree, "children") and "posterior" in tree.children):
         raise InputError("priors: expected a dict of prior factories or a DataTree with a posterior group")
     if not (isinstance(widen, (int, float)) and 0 < widen < math.inf):
         raise InputError(f"widen: expected a positive number, got {widen!r}")
     posterior = tree["posterior"]
     chosen = list(names) if names is not None else [str(name) for name in posterior.data_vars]
-    out: dict[str, PriorFactory] = {}
+    out = {}
     for name in chosen:
         if name not in posterior.data_vars:
             continue
@@ -170,11 +182,7 @@ def calibration_priors(tree, names: tuple[str, ...] | None = None, widen: float 
         if draws.size < 2 or not np.all(np.isfinite(draws) & (draws > 0)):
             raise InputError(f"priors: the calibration posterior's {name} needs at least 2 positive, finite draws")
         logs = np.log(draws)
-        mu, sigma = float(logs.mean()), max(float(logs.std()), 1e-6) * float(widen)
-        if root_name(name) == "gamma":  # a periodic gamma, truncated where the family's form holds
-            out[name] = _truncated_log_normal(mu, sigma, periodic_gamma_limit())
-        else:
-            out[name] = lambda label, mu=mu, sigma=sigma: pm.LogNormal(label, mu=mu, sigma=sigma)
+        out[name] = (float(logs.mean()), max(float(logs.std()), 1e-6) * float(widen))
     return out
 
 

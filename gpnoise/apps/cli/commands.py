@@ -26,7 +26,7 @@ from gpnoise.apps.cli.config import (
 from gpnoise.errors import InputError
 
 __all__ = ["compare_command", "demo_command", "filter_command", "fit_command", "fit_many_command",
-           "noise_command", "notebooks_command"]  # fmt: skip
+           "noise_command", "notebooks_command", "observed_series"]  # fmt: skip
 
 
 def demo_command(args: argparse.Namespace) -> int:
@@ -61,7 +61,7 @@ def fit_command(args: argparse.Namespace) -> int:
         raise InputError("--out: saving a posterior needs --method nuts or laplace")
     if args.out:
         refuse_clobbering(args.out, [args.file], "--out")
-    series = _observed_series(args.file, every_column=True)
+    series = observed_series(args.file, every_column=True)
     fam = family(args.kernel, args.system, args.axes, dims=series.v.shape[1])
     if args.prior and args.method == "ml2":
         raise InputError("--prior: ML-II has no prior; use --method map, laplace or nuts")
@@ -155,7 +155,7 @@ def _sample(args: argparse.Namespace, fam, series, say) -> tuple[object, dict]:
     }
 
 
-def _observed_series(path: str, every_column: bool):
+def observed_series(path: str, every_column: bool):
     """The noise CSV at ``path``; InputError when no cell is observed, or (``every_column``, for a fit) when a
     column is empty, naming it."""
     import numpy as np
@@ -235,7 +235,7 @@ def compare_command(args: argparse.Namespace) -> int:
 
     from gpnoise.comparison import compare
 
-    series = _observed_series(args.file, every_column=True)
+    series = observed_series(args.file, every_column=True)
     names = [name.strip() for name in args.kernels.split(",") if name.strip()]
     kwargs = {}
     if args.method == "nuts":
@@ -342,7 +342,7 @@ def filter_command(args: argparse.Namespace) -> int:
     if fit and fit.system and system_settings:
         raise InputError(f"--noise: the fit brings its own {fit.system} motion model and intensity; drop --model, "
                          "the intensity flags and [system]")  # fmt: skip
-    series = _observed_series(args.file, every_column=False)
+    series = observed_series(args.file, every_column=False)
     plug_in = fit is None or (fit.posterior is None and not fit.system)  # a kernel: the streaming filter
     if plug_in:
         fam, kernel = noise_kernel(noise_settings if fit is None else fit.settings(), series.v.shape[1])

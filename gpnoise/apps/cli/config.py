@@ -11,7 +11,7 @@ from gpnoise.errors import InputError
 
 __all__ = ["DEFAULT_DRAWS", "DEFAULT_FAMILY", "FILTER_KEYS", "FILTER_METHODS", "SECTIONS",
            "SYSTEM_KEYS", "FitFile", "check_keys", "filter_system", "load_config", "noise_kernel", "number_setting",
-           "parse_float", "read_fit", "state_names"]  # fmt: skip
+           "parse_float", "read_config", "read_fit", "state_names"]  # fmt: skip
 
 
 #: What each section of a filter configuration accepts (model-specific keys in SYSTEM_KEYS).
@@ -41,8 +41,11 @@ FILTER_METHODS = ("augmented", "exact", "kalman", "paper", "paper_conditioned", 
 
 def load_config(path: str | None) -> dict:
     """A TOML or JSON filter configuration (sections system, noise, filter), every key checked."""
-    if path is None:
-        return {}
+    return {} if path is None else read_config(path, SECTIONS)
+
+
+def read_config(path: str, sections: Sequence[str]) -> dict:
+    """A TOML or JSON configuration with only the given sections, each a table."""
     import json
     import tomllib
 
@@ -55,12 +58,13 @@ def load_config(path: str | None) -> dict:
         config = json.loads(text) if kind == "JSON" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as error:
         raise InputError(f"{path}: not valid {kind}: {error}") from None
+    listed = ", ".join(sections)
     if not isinstance(config, dict):
-        raise InputError(f"{path}: expected a {kind} table with sections system, noise, filter")
-    unknown = set(config) - set(SECTIONS)
+        raise InputError(f"{path}: expected a {kind} table with sections {listed}")
+    unknown = set(config) - set(sections)
     if unknown:
-        raise InputError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected system, noise, filter)")
-    for section in SECTIONS:
+        raise InputError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (expected {listed})")
+    for section in sections:
         if not isinstance(config.get(section, {}), dict):
             raise InputError(f"{path}: [{section}] must be a table of settings")
     return config

@@ -7,6 +7,7 @@ import argparse
 from gpnoise import __version__
 from gpnoise.apps.cli import commands
 from gpnoise.apps.cli.config import DEFAULT_FAMILY
+from gpnoise.apps.cli.fusion import FUSE_METHODS, fuse_command
 from gpnoise.families.names import ALIASES, BASE_NAMES, COREGIONAL_PREFIX, DENSE_PREFIX, LMC_PREFIX, SCALED_PREFIX
 
 __all__ = ["DEFAULT_FAMILIES", "DESCRIPTION", "FAMILY_HELP", "build_parser"]
@@ -21,6 +22,7 @@ examples:
   gpnoise compare noise.csv --kernels white,matern32   which kernel family predicts the noise best
   gpnoise fit-many 'runs/*.csv' --kernels a,b -o results.csv   every run x family, on Dask
   gpnoise noise est.txt ref.txt -o noise.csv           position error of an estimate against ground truth
+  gpnoise fuse --config fusion.toml -o est.csv         several sensors on their own clocks, one CSV each
   gpnoise notebooks notebooks/*.ipynb --out html       run the teaching notebooks, write HTML copies
 """
 
@@ -261,6 +263,27 @@ def build_parser() -> argparse.ArgumentParser:
                       "(gpnoise noise --truth): print the filter's mean NEES and 95%% coverage against it")  # fmt: skip
     filt.add_argument("-o", "--output", required=True, help="output CSV")
     filt.set_defaults(run=commands.filter_command)
+    fused = subcommands.add_parser(
+        "fuse",
+        help="fuse several sensors on their own clocks, each with its own GP noise, writing estimates",
+        description="Filter several sensors together: a TOML or JSON --config with [system] (a motion model and "
+        "its intensity, axes = the position axes; or matrices F, H, Q, x0, P0), [filter] method, and one "
+        "[sensor.NAME] per sensor: file (a CSV with t and one column per axis, relative to the configuration's "
+        "folder; empty cells are missing), axes (the position axis each column measures, default 0, 1, ...; H for "
+        "the matrices model), kernel and its parameters. --fit first fits every sensor's family jointly from the "
+        "fused measurements (the parameters are the start). Writes t (the union of the sensors' times), the state "
+        "means and the upper triangle of each covariance; prints each sensor's mean NIS.\n\nexamples:\n"
+        "  gpnoise fuse --config fusion.toml -o estimates.csv\n"
+        "  gpnoise fuse --config fusion.toml --fit --method kalman -o white.csv",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    fused.add_argument("--config", required=True, help="TOML or JSON file with [system], [filter], [sensor.NAME]")
+    fused.add_argument("--method", choices=FUSE_METHODS,
+                       help="augmented (exact, the default) or kalman (white noise, R = k(0))")  # fmt: skip
+    fused.add_argument("--fit", action="store_true", help="fit every sensor's noise family first (ML-II, jointly)")
+    fused.add_argument("--restarts", type=_positive_int, default=3, help="--fit's starting points (default 3)")
+    fused.add_argument("-o", "--output", required=True, help="output CSV")
+    fused.set_defaults(run=fuse_command)
     many = subcommands.add_parser(
         "fit-many",
         help="fit kernel families to many noise series in parallel on Dask, one table row per file x family",
