@@ -312,14 +312,10 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
         dresid = np.zeros((rhs, m))
         gain_ds = np.zeros((size, m))
         solved = np.zeros((rhs, m))
-        # the square-root form's arrays: the factors of Q per step class, the prediction's and the update's arrays
-        qfac = np.zeros((trans.shape[0] if root else 0, size, size))
-        wide = np.zeros((size if root else 0, 2 * size))
-        pre = np.zeros((m + size if root else 0, m + size))
-        full = np.zeros((size if root else 0, size))
-        g_arr = np.zeros((m if root else 0, size))
-        r_oo, r_fac = np.zeros((m, m)), np.zeros((m, m))
-        if root:
+        if root:  # the factors of Q per step class, the prediction's and the update's arrays (none otherwise)
+            qfac = np.zeros((trans.shape[0], size, size))
+            wide, pre, full = np.zeros((size, 2 * size)), np.zeros((m + size, m + size)), np.zeros((size, size))
+            g_arr, r_oo, r_fac = np.zeros((m, size)), np.zeros((m, m)), np.zeros((m, m))
             for i in range(size):
                 for j in range(size):
                     scratch[i, j] = cov[i, j]
@@ -466,8 +462,9 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
             if keep > 0:
                 if root:
                     _unfactor(cov, full)
-                _store(mean, full if root else cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov,
-                       k)  # fmt: skip
+                    _store(mean, full, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
+                else:
+                    _store(mean, cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
             for s in range(rhs):
                 logp[s, k] = 0.0
                 pos = 0
@@ -703,7 +700,9 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
             if keep > 0:
                 if root:
                     _unfactor(cov, full)
-                _store(mean, full if root else cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+                    _store(mean, full, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+                else:
+                    _store(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
         if root:  # the caller's covariance, not its factor
             _unfactor(cov, full)
             if local:
