@@ -260,7 +260,7 @@ def filter(  # noqa: A001 - the public name the design asks for
         window of the length reached slides.
     form : {"auto", "covariance", "sqrt"}
         The Kalman core's representation (methods "augmented", "kalman", "ar"): "covariance" propagates P,
-        "sqrt" a Cholesky factor of it (positive semi-definite whatever the conditioning, about 2-3 times the
+        "sqrt" a Cholesky factor of it (positive semi-definite whatever the conditioning, 1.3-2.6 times the
         cost); "auto" runs the covariance form and, where it loses positive definiteness, the square-root form.
 
     Returns

@@ -166,31 +166,46 @@ def psd_factor(a, size, out):
 @njit(cache=True, nogil=True, error_model="numpy")
 def lower_triangularise(w, rows, cols):
     """w[:rows, :cols] <- w Theta, lower-triangular, for an orthogonal Theta (Householder reflections from the
-    right, row by row): the square-root filter's array step, W W^T unchanged. Diagonal entries end >= 0."""
+    right, row by row): the square-root filter's array step, W W^T unchanged. Diagonal entries end >= 0. Each
+    reflection touches only the columns where its row is non-zero (the arrays' blocks are mostly zeros: a
+    block-diagonal transition, triangular factors)."""
+    support = np.empty(cols, dtype=np.int64)
     for i in range(min(rows, cols)):
+        width = 0
         norm = 0.0
         for j in range(i, cols):
-            norm += w[i, j] * w[i, j]
-        norm = math.sqrt(norm)
-        if norm == 0.0:
+            if w[i, j] != 0.0:
+                support[width] = j
+                width += 1
+                norm += w[i, j] * w[i, j]
+        if width == 0:
             continue
-        alpha = -norm if w[i, i] > 0.0 else norm
-        w[i, i] -= alpha  # the reflector u = w[i, i:] - alpha e_1, applied to every row from i on
-        beta = 0.0
-        for j in range(i, cols):
-            beta += w[i, j] * w[i, j]
-        for r in range(rows - 1, i - 1, -1):  # row i last: it holds u until then
-            dot = 0.0
-            for j in range(i, cols):
-                dot += w[r, j] * w[i, j]
-            if r == i:
-                break
-            factor = 2.0 * dot / beta
-            for j in range(i, cols):
-                w[r, j] -= factor * w[i, j]
-        w[i, i] = alpha
-        for j in range(i + 1, cols):
-            w[i, j] = 0.0
+        norm = math.sqrt(norm)
+        if width == 1 and support[0] == i:  # already triangular in this row
+            alpha = w[i, i]
+        else:
+            if w[i, i] == 0.0:  # the reflector needs column i in its support
+                for q in range(width, 0, -1):
+                    support[q] = support[q - 1]
+                support[0] = i
+                width += 1
+            alpha = -norm if w[i, i] > 0.0 else norm
+            w[i, i] -= alpha  # the reflector u = w[i, i:] - alpha e_1, applied to every later row
+            beta = 0.0
+            for q in range(width):
+                beta += w[i, support[q]] * w[i, support[q]]
+            for r in range(i + 1, rows):
+                dot = 0.0
+                for q in range(width):
+                    dot += w[r, support[q]] * w[i, support[q]]
+                if dot != 0.0:
+                    factor = 2.0 * dot / beta
+                    for q in range(width):
+                        w[r, support[q]] -= factor * w[i, support[q]]
+            w[i, i] = alpha
+            for q in range(width):
+                if support[q] != i:
+                    w[i, support[q]] = 0.0
         if alpha < 0.0:  # a column's sign is free (Theta stays orthogonal): keep the diagonal positive
             for r in range(i, rows):
                 w[r, i] = -w[r, i]
