@@ -23,8 +23,8 @@ __all__ = ["FUSE_METHODS", "SENSOR_KEYS", "fuse_command", "fusion_problem"]
 #: The [filter] methods of ``gpnoise fuse`` (the nonlinear ones need a Python h: not in a configuration file).
 FUSE_METHODS = ("augmented", "kalman")
 
-#: What a [sensor.NAME] section takes besides its kernel's parameters.
-SENSOR_KEYS = ("file", "axes", "H", "kernel")
+#: What a [sensor.NAME] section takes besides ``kernel`` and exactly that family's parameters.
+SENSOR_KEYS = ("file", "axes", "H")
 
 
 def fusion_problem(path: str) -> tuple[object, list, list[str], str, list[Path]]:
@@ -63,7 +63,7 @@ def fusion_problem(path: str) -> tuple[object, list, list[str], str, list[Path]]
     for name, (settings, file, series) in read.items():
         where = f"sensor.{name}"
         try:  # the kernel and exactly its family's parameters
-            noise_settings = {key: value for key, value in settings.items() if key not in ("file", "axes", "H")}
+            noise_settings = {key: value for key, value in settings.items() if key not in SENSOR_KEYS}
             _, kernel = noise_kernel(noise_settings, series.v.shape[1])
         except InputError as error:
             raise InputError(f"{where}: {str(error).removeprefix('noise: ')}") from None
