@@ -5,7 +5,9 @@ each axis's noise state) and advances it through the one Kalman core's compiled 
 (:func:`gpnoise.filters.recursion.kalman_step`) on a one-step model: ``predict(t)`` discretises the
 system and the noise exactly on the gap since the last time, ``update(z)`` conditions on a
 measurement (NaN entries are missing). Run over a series it gives exactly the rows of
-:func:`gpnoise.filter` with ``method="augmented"``.
+:func:`gpnoise.filter` with ``method="augmented"``. A :class:`gpnoise.NonlinearSystem` steps through the
+extended or unscented filter's own step (:class:`gpnoise.filters.nonlinear.Augmentation`) instead, and gives
+the rows of ``gpnoise.filter(..., method="ekf" | "ukf")``.
 """
 
 from __future__ import annotations
@@ -19,11 +21,12 @@ from gpnoise._arrays import as_float_array
 from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.filters.api import raise_if_failed
-from gpnoise.filters.model import one_step_model
+from gpnoise.filters.model import StepClasses, one_step_model
+from gpnoise.filters.nonlinear import NONLINEAR_METHODS, Augmentation, NonlinearSystem
 from gpnoise.filters.recursion import kalman_step
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
-from gpnoise.validation import check_kernels, check_measurements, check_number
+from gpnoise.validation import check_choice, check_kernels, check_measurements, check_number
 
 __all__ = ["CACHED_GAPS", "OnlineFilter"]
 
@@ -36,11 +39,14 @@ class OnlineFilter:
 
     Parameters
     ----------
-    system : ContinuousLinear (any gaps) or LinearGaussian (one constant step, learnt from the
-        first gap; F = I, Q = 0 for any gap)
+    system : ContinuousLinear (any gaps), LinearGaussian (one constant step, learnt from the
+        first gap; F = I, Q = 0 for any gap) or NonlinearSystem (any gaps; with ``method``)
     noise : Kernel or list of m Kernels with exact state-space forms
     t0 : float, optional
         The time of the prior (x0, P0); default the time of the first ``step``.
+    method : {"augmented", "ekf", "ukf"}
+        "augmented" (the exact filter) for a linear system; "ekf" or "ukf" for a NonlinearSystem, whose
+        ``log_likelihood`` is then that filter's Gaussian approximation.
 
     Attributes
     ----------
@@ -71,7 +77,15 @@ class OnlineFilter:
     True
     """
 
-    def __init__(self, system: LinearGaussian | ContinuousLinear, noise: Kernel | Sequence[Kernel], t0=None):
+    def __init__(self, system: LinearGaussian | ContinuousLinear | NonlinearSystem, noise: Kernel | Sequence[Kernel],
+                 t0=None, method: str = "augmented"):  # fmt: skip
+        check_choice("method", method, ("augmented", *NONLINEAR_METHODS))
+        self._augmentation = None
+        self.t = None if t0 is None else check_number("t0", t0)
+        self.log_likelihood = 0.0
+        if isinstance(system, NonlinearSystem) or method != "augmented":
+            self._nonlinear(system, noise, method)
+            return
         self._system = check_system(system)
         if isinstance(system, LinearGaussian) and (system.F.ndim == 3 or system.Q.ndim == 3):
             raise InputError("system: an online filter needs one constant F and Q, or a gpnoise.ContinuousLinear")
@@ -87,12 +101,27 @@ class OnlineFilter:
         self._update_only = (np.ascontiguousarray(prior.transition[0]), np.ascontiguousarray(prior.process_cov[0]))
         self._state = (prior.prior_mean[0].copy(), prior.prior_cov[0].copy())
         self._spare = (np.empty_like(self._state[0]), np.empty_like(self._state[1]))
-        self.t = None if t0 is None else check_number("t0", t0)
         m = self._system.measurement_dim
         self._innovation = np.full(m, np.nan)
         self._innovation_cov = np.full((m, m), np.nan)
-        self.log_likelihood = 0.0
         self._n, self._m = self._system.state_dim, m
+
+    def _nonlinear(self, system: object, noise: object, method: str) -> None:
+        """The EKF's or UKF's state: m from h(x0), the augmentation's prior."""
+        if not isinstance(system, NonlinearSystem):
+            raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
+        if method not in NONLINEAR_METHODS:
+            raise InputError(f"method: a NonlinearSystem runs through 'ekf' or 'ukf', not {method!r}")
+        m = system.measurement_dim
+        kernels = check_kernels(noise, m)
+        if not all(isinstance(kernel, Kernel) and kernel.has_state_space for kernel in kernels):
+            raise InputError(f"noise: the {method!r} filter augments the noise's states: one state-space Kernel "
+                             "per axis")  # fmt: skip
+        self._system, self._kernels, self._steps = system, kernels, {}
+        self._augmentation = Augmentation(system, kernels, method)
+        self._state = self._augmentation.prior
+        self._innovation, self._innovation_cov = np.full(m, np.nan), np.full((m, m), np.nan)
+        self._n, self._m = system.state_dim, m
 
     @property
     def mean(self) -> np.ndarray:
@@ -133,7 +162,33 @@ class OnlineFilter:
                 )
         return gap
 
+    def _noise_part(self, gap: float) -> tuple[np.ndarray, np.ndarray]:
+        """The augmentation's noise transition and process covariance over one gap, (N, N) each, cached."""
+        part = self._steps.get(gap)
+        if part is None:
+            trans, proc = self._augmentation.noise_parts(StepClasses(np.array([gap]), np.zeros(1, dtype=np.int64)))
+            part = (trans[0], proc[0])
+            if len(self._steps) >= CACHED_GAPS:
+                self._steps.pop(next(iter(self._steps)))
+            self._steps[gap] = part
+        return part
+
+    def _run_nonlinear(self, t: float, z: np.ndarray, predict: bool) -> None:
+        mean, cov = self._state
+        if predict:
+            gap = t - self.t
+            mean, cov, _ = self._augmentation.predict(mean, cov, gap, self._noise_part(gap))
+        step, _ = self._augmentation.update(mean, cov, z)
+        if not (np.isfinite(step.mean).all() and np.isfinite(step.cov).all()):
+            raise InputError(f"step at t = {t!r}: the state is not finite; check z's scale and the system's f and h")
+        self._state = (step.mean, step.cov)
+        self._innovation, self._innovation_cov = step.innovation, step.innovation_cov
+        self.log_likelihood += float(step.log_pred)
+        self.t = t
+
     def _run(self, t: float, z: np.ndarray, predict: bool) -> None:
+        if self._augmentation is not None:
+            return self._run_nonlinear(t, z, predict)
         trans, proc = self._transition(self._gap(t)) if predict else self._update_only
         mean, cov = self._state
         new_mean, new_cov = self._spare
@@ -194,4 +249,6 @@ class OnlineFilter:
 
     def __repr__(self) -> str:
         axes = len(self._kernels)
-        return f"OnlineFilter(t={self.t!r}, state {self._n}, {axes} axes, log-likelihood {self.log_likelihood:.4g})"
+        kind = "" if self._augmentation is None else f"{self._augmentation.method}, "
+        loglik = f"log-likelihood {self.log_likelihood:.4g}"
+        return f"OnlineFilter({kind}t={self.t!r}, state {self._n}, {axes} axes, {loglik})"

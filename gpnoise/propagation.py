@@ -31,6 +31,7 @@ from gpnoise.families.registry import Family, family
 from gpnoise.filters.api import check_finite
 from gpnoise.filters.kalman import Moments, kalman
 from gpnoise.filters.model import NoiseBlock, arrays_block, assemble, family_noise, method_block, step_classes
+from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem, nonlinear_run
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.filters.windows import check_window
@@ -273,7 +274,7 @@ def _chunk_size(num_steps: int, size: int, m: int) -> int:
 
 
 def filter_draws(
-    system: LinearGaussian | ContinuousLinear | str | None,
+    system: LinearGaussian | ContinuousLinear | NonlinearSystem | str | None,
     z: object,
     t: object = None,
     kernel: str | Family = "matern32",
@@ -288,9 +289,10 @@ def filter_draws(
 
     Parameters
     ----------
-    system : LinearGaussian, ContinuousLinear, str or None
-        The system; or, for draws of a measurement fit (``fit_posterior(z, t, kernel, system="constant_velocity")``),
-        the motion's name or None (read from the DataTree): each
+    system : LinearGaussian, ContinuousLinear, NonlinearSystem, str or None
+        The system (a NonlinearSystem with ``method="ekf"`` or ``"ukf"``); or, for draws of a measurement fit
+        (``fit_posterior(z, t, kernel, system="constant_velocity")``), the motion's name or None (read from the
+        DataTree): each
         draw's motion intensity (``accel_var`` ...) then scales that fit's own motion model
         (:func:`gpnoise.fit.likelihood.measurement_system`), so the noise and the process
         parameters are propagated together and each draw's ``log_likelihood`` is the fit's
@@ -300,7 +302,8 @@ def filter_draws(
         or the DataTree from :func:`gpnoise.fit_posterior` (all chains and draws), or from
         :func:`gpnoise.fit_population` (its predictive for a new run)
     method : "augmented" (exact; the state-space families), "ar" (needs window), "paper" / "paper_conditioned"
-        (window or None for full history), "kalman" (white noise, R = k(0))
+        (window or None for full history), "kalman" (white noise, R = k(0)); "ekf", "ukf" for a NonlinearSystem
+        (each draw's log-likelihood is then that filter's Gaussian approximation)
     num_draws : thin to this many draws, chosen at random (``random_seed``) without replacement
     chunk_size : draws per batch; by default chosen so a batch's working memory stays below
         CHUNK_BYTES (256 MiB); the returned arrays hold all S x T results regardless
@@ -313,7 +316,8 @@ def filter_draws(
     Notes
     -----
     "augmented", "ar" and "kalman" run the one compiled Kalman core, draws in parallel
-    threads; "paper" runs its batched NumPy recursion over all draws of a chunk at once.
+    threads; "paper" runs its batched NumPy recursion over all draws of a chunk at once; "ekf" and "ukf" run
+    the nonlinear filter once per draw (its f and h are Python functions).
 
     Examples
     --------
@@ -330,7 +334,9 @@ def filter_draws(
     >>> draws.mixture().mean.shape  # the model average over the draws
     (100, 1)
     """
-    check_choice("method", method, DRAW_METHODS)
+    check_choice("method", method, DRAW_METHODS + NONLINEAR_METHODS)
+    if isinstance(system, NonlinearSystem) or method in NONLINEAR_METHODS:
+        return _nonlinear_draws(system, z, t, kernel, params, method, window, num_draws, random_seed)
     chunk_size = None if chunk_size is None else check_integer("chunk_size", chunk_size)
     check_rng(random_seed, "random_seed")
     if params is None:
@@ -378,6 +384,38 @@ def filter_draws(
             raise InputError(f"draw {int(bad[0])}: {error}") from None
     predicted_z = join([piece.predicted_z for piece in pieces])
     return DrawsResult(method, fam.name, flat, chain, draw, result, predicted_z)
+
+
+def _nonlinear_draws(system, z, t, kernel, params, method, window, num_draws, random_seed) -> DrawsResult:
+    """filter_draws for a NonlinearSystem: the EKF or UKF once per draw, each with that draw's noise kernels."""
+    if not isinstance(system, NonlinearSystem):
+        raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
+    if method not in NONLINEAR_METHODS:
+        raise InputError(f"method: a NonlinearSystem propagates draws through 'ekf' or 'ukf', not {method!r}")
+    if window is not None:
+        raise InputError(f"window: the {method!r} filter is exact in its noise model and takes no window")
+    check_rng(random_seed, "random_seed")
+    if params is None:
+        raise InputError("params: give a dict of draws or a fit_posterior DataTree")
+    z = check_measurements(z)
+    times = check_times(t, z.shape[0])
+    fam = family(kernel, dims=z.shape[1])
+    if fam.system is not None or fam.coregional or not fam.is_state_space:
+        raise InputError(f"kernel: the {method!r} filter augments one state-space kernel per axis; {fam.name} "
+                         "is not one")  # fmt: skip
+    flat, chain, draw = _draws_from_params(params, fam, num_draws, random_seed)
+    runs = []
+    for s in range(chain.size):
+        kernels = fam.kernels({name: float(values[s]) for name, values in flat.items()})
+        kernels = list(kernels) if isinstance(kernels, list) else [kernels] * z.shape[1]
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause
+                result, zhat = nonlinear_run(system, z, times, kernels, method)
+            runs.append((check_finite(result, z, times), zhat))
+        except InputError as error:
+            raise InputError(f"draw {s}: {error}") from None
+    result = FilterResult(method, *(np.stack([getattr(run, name) for run, _ in runs]) for name in FIELDS))
+    return DrawsResult(method, fam.name, flat, chain, draw, result, np.stack([zhat for _, zhat in runs]))
 
 
 def _run_chunk(system, z, times, fam: Family, chunk: dict, method: str, window, scale=None) -> Moments:

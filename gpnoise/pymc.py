@@ -50,7 +50,7 @@ from gpnoise.fit.likelihood import (
     series_inputs,
 )
 
-__all__ = ["FamilyLogLikelihood", "noise_loglike"]
+__all__ = ["FamilyLogLikelihood", "NonlinearLogLikelihood", "noise_loglike"]
 
 
 def noise_loglike(
@@ -172,3 +172,46 @@ def _numba_family_loglik(op, node=None, **kwargs):
         return np.asarray(total), grad
 
     return family_loglik_op
+
+
+class NonlinearLogLikelihood(Op):
+    """params (p,) -> (log p(z | params), d/dparams (p,)) of a NonlinearSystem's measurements: the extended or
+    unscented filter's approximation and its central-difference gradient
+    (:class:`gpnoise.fit.nonlinear.NonlinearNoise`). Evaluated in Python (f and h are Python functions), also
+    under PyTensor's numba backend."""
+
+    __props__ = ()
+
+    def __init__(self, problem):
+        self.problem = problem
+
+    def __eq__(self, other: object) -> bool:
+        return self is other
+
+    def __hash__(self) -> int:
+        return id(self)
+
+    def make_node(self, params):
+        params = pt.as_tensor_variable(params)
+        return Apply(self, [params], [pt.dscalar(), pt.dvector()])
+
+    def perform(self, node, inputs, outputs):
+        params = np.asarray(inputs[0], dtype=float)
+        if not np.all(np.isfinite(params) & (params > 0)):
+            outputs[0][0], outputs[1][0] = np.asarray(-np.inf), np.zeros(params.size)
+            return
+        total, grad, _ = self.problem.log_likelihood(params)
+        finite = bool(np.isfinite(total) and np.all(np.isfinite(grad)))
+        outputs[0][0] = np.asarray(total if finite else -np.inf)
+        outputs[1][0] = np.asarray(grad if finite else np.zeros_like(grad), dtype=float)
+
+    def pullback(self, inputs, outputs, cotangents):
+        return [cotangents[0] * outputs[1]]
+
+
+@numba_funcify.register(NonlinearLogLikelihood)
+def _numba_nonlinear_loglik(op, node=None, **kwargs):
+    """Object mode by design: the filter calls the user's Python f and h at every step."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Numba will use object mode", category=UserWarning)
+        return generate_fallback_impl(op, node, **kwargs)

@@ -86,6 +86,8 @@ def test_guide_python_blocks_run(tmp_path, monkeypatch):
     assert namespace["exact"].mean.shape == (500, 2)
     assert namespace["rule"].window > 1 and namespace["growing"].window > 1  # the window rules of the filters page
     assert namespace["result"].method == "ukf" and namespace["result"].mean.shape == (500, 4)  # its nonlinear robot
+    range_fit = namespace["range_fit"]  # its nonlinear sensor's noise, fitted (simulated lengthscale 5)
+    assert range_fit.likelihood == "ekf approximation" and 1.0 < range_fit.params["lengthscale"] < 20.0
     assert namespace["replicas"].shape == (200, 600, 2)
     assert namespace["smoothed"].mean.shape == (500, 2)
     assert namespace["ringing"].log_likelihood > namespace["damped"].log_likelihood + 100  # "hundreds of nats"

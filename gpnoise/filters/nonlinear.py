@@ -16,6 +16,7 @@ are the exact (augmented) filter.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -33,9 +34,11 @@ from gpnoise.validation import check_number, shown
 
 __all__ = [
     "NONLINEAR_METHODS",
+    "Augmentation",
     "NonlinearSystem",
     "checked_output",
     "nonlinear_filter",
+    "nonlinear_run",
     "nonlinear_smoother",
     "numeric_jacobian",
 ]
@@ -121,6 +124,12 @@ class NonlinearSystem:
         return self._prior[0].size
 
     @property
+    def measurement_dim(self) -> int:
+        """m, the size of h(x0)."""
+        out = np.asarray(self.h(self._prior[0]), dtype=float).reshape(-1)
+        return checked_output("h", out, (out.size,), self._prior[0]).size
+
+    @property
     def prior_mean(self) -> np.ndarray:
         """x0 as checked, (n,)."""
         return self._prior[0].copy()
@@ -158,7 +167,7 @@ class NonlinearSystem:
     def motion_jacobian(self, x: np.ndarray, dt: float) -> np.ndarray:
         if self.f_jacobian is not None:
             return checked_output("f_jacobian", self.f_jacobian(x, dt), (x.size, x.size), x, dt)
-        return numeric_jacobian(lambda y: self.f(y, dt), x, x.size, "f")
+        return numeric_jacobian(lambda y: self.f(y, dt), x, x.size, "f", key=self.f)
 
     def difference(self, z: np.ndarray, zhat: np.ndarray) -> np.ndarray:
         """z - zhat, or the given residual; NaN where z is missing."""
@@ -195,21 +204,45 @@ def checked_output(name: str, value: object, shape: tuple, x: np.ndarray, dt: fl
     raise InputError(f"{name}: returned NaN or infinite values at {where}")
 
 
-def numeric_jacobian(function: Callable, x: np.ndarray, rows: int, name: str) -> np.ndarray:
+def numeric_jacobian(
+    function: Callable, x: np.ndarray, rows: int, name: str, key: Callable | None = None
+) -> np.ndarray:
     """d function / d x at x, (rows, n): by complex step (exact to rounding for analytic functions), else by
-    central differences (a relative step of about eps^(1/3))."""
+    central differences (a relative step of about eps^(1/3)). ``key`` (default ``function``) is the user's
+    function behind it: once it has refused complex input it is differenced directly on later calls."""
     n = x.size
+    key = function if key is None else key
+    jac = np.empty((rows, n))
     try:
-        columns = [np.asarray(function(x + 1j * COMPLEX_STEP * np.eye(n)[i]), dtype=complex) for i in range(n)]
-        jac = np.stack([column.reshape(-1) for column in columns], axis=1).imag / COMPLEX_STEP
-    except (TypeError, ValueError):  # a function of real input only (np.arctan2, np.hypot, int casts)
+        if key in _REAL_ONLY:
+            raise TypeError
+        point = x.astype(complex)
+        for i in range(n):  # one coordinate perturbed at a time, in place: no (n, n) identity per call
+            point[i] = complex(x[i], COMPLEX_STEP)
+            jac[:, i] = np.asarray(function(point), dtype=complex).reshape(rows).imag
+            point[i] = x[i]
+        jac /= COMPLEX_STEP
+    except (TypeError, ValueError) as error:  # a function of real input only (np.arctan2, np.hypot, int casts)
+        if isinstance(error, TypeError):
+            _REAL_ONLY[key] = True
         step = np.cbrt(np.finfo(float).eps) * np.maximum(np.abs(x), 1.0)
-        jac = np.stack([(np.asarray(function(x + step[i] * np.eye(n)[i]), dtype=float).reshape(-1)
-                         - np.asarray(function(x - step[i] * np.eye(n)[i]), dtype=float).reshape(-1)) / (2 * step[i])
-                        for i in range(n)], axis=1)  # fmt: skip
-    if jac.shape != (rows, n) or not np.all(np.isfinite(jac)):
+        point = x.copy()
+        for i in range(n):
+            point[i] = x[i] + step[i]
+            up = np.asarray(function(point), dtype=float).reshape(-1)
+            point[i] = x[i] - step[i]
+            down = np.asarray(function(point), dtype=float).reshape(-1)
+            point[i] = x[i]
+            if up.size != rows or down.size != rows:
+                raise InputError(f"{name}: its Jacobian at x = {x} is not a finite ({rows}, {n}) matrix") from None
+            jac[:, i] = (up - down) / (2 * step[i])
+    if not np.all(np.isfinite(jac)):
         raise InputError(f"{name}: its Jacobian at x = {x} is not a finite ({rows}, {n}) matrix")
     return jac
+
+
+#: The user functions that refused complex input (complex step impossible): differenced from then on.
+_REAL_ONLY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _merwe_points(alpha: float, beta: float, kappa: float, size: int) -> tuple[float, np.ndarray, np.ndarray]:
@@ -231,10 +264,21 @@ def nonlinear_filter(
     z (T, m) with NaN for missing entries, times (T,) increasing; ``sigma_points`` (alpha, beta, kappa) for the
     UKF. Returns the state's moments (the first n coordinates of the augmented state) as a FilterResult.
     """
-    full, _ = _augmented_run(system, z, times, kernels, method, sigma_points)
+    return nonlinear_run(system, z, times, kernels, method, sigma_points)[0]
+
+
+def nonlinear_run(
+    system: NonlinearSystem, z: np.ndarray, times: np.ndarray, kernels: list[Kernel], method: str,
+    sigma_points: tuple[float, float, float] = (1.0, 2.0, 0.0),
+) -> tuple[FilterResult, np.ndarray]:  # fmt: skip
+    """:func:`nonlinear_filter`'s result and the predicted measurements zhat (T, m) of its updates (the missing
+    axes' included)."""
+    full, run = _augmented_run(system, z, times, kernels, method, sigma_points)
     n = system.state_dim
-    return FilterResult(method, full.mean[:, :n], full.cov[:, :n, :n], full.predicted_mean[:, :n],
-                        full.predicted_cov[:, :n, :n], full.innovation, full.innovation_cov, full.log_pred)  # fmt: skip
+    result = FilterResult(method, full.mean[:, :n], full.cov[:, :n, :n], full.predicted_mean[:, :n],
+                          full.predicted_cov[:, :n, :n], full.innovation, full.innovation_cov,
+                          full.log_pred)  # fmt: skip
+    return result, run.predicted_z
 
 
 def nonlinear_smoother(
@@ -254,9 +298,10 @@ def nonlinear_smoother(
         if method == "ekf":
             cross = full.cov[k] @ _augmented(run.noise_trans[u], run.jacobians[k], n).T  # the filter's own F_k
         else:
-            sigmas = _sigma_points(full.mean[k], full.cov[k], run.scale)
+            sigmas = _sigma_points(full.mean[k], full.cov[k], run.augmentation.scale)
             moved = _moved(system, sigmas, dt, n, run.noise_trans[u])
-            cross = (run.cov_weights[:, None] * (sigmas - full.mean[k])).T @ (moved - full.predicted_mean[k + 1])
+            weighted = run.augmentation.cov_weights[:, None] * (sigmas - full.mean[k])
+            cross = weighted.T @ (moved - full.predicted_mean[k + 1])
         gain = scipy.linalg.solve(full.predicted_cov[k + 1], cross.T, assume_a="sym").T
         mean[k] = full.mean[k] + gain @ (mean[k + 1] - full.predicted_mean[k + 1])
         cov[k] = symmetrize(full.cov[k] + gain @ (cov[k + 1] - full.predicted_cov[k + 1]) @ gain.T)
@@ -268,59 +313,92 @@ class _Run:
     """What a smoother needs of the filter's run besides its moments."""
 
     classes: object
-    noise_trans: list
-    scale: float
-    cov_weights: np.ndarray
+    noise_trans: np.ndarray
+    augmentation: Augmentation
     jacobians: list  # the EKF's motion Jacobian of each gap, at the filtered mean it predicted from
+    predicted_z: np.ndarray  # (T, m) each step's zhat, E[z_t | z_<t] under the filter's approximation
+
+
+class Augmentation:
+    """One EKF or UKF step over the augmented state y = [x; s] of ``system`` and the noise of ``kernels`` (one
+    state-space kernel per axis): the batch filter, its smoothers and :class:`gpnoise.OnlineFilter` all step
+    through it.
+
+    ``noise_parts(classes)`` discretises the noise exactly on a set of gaps; ``predict`` and ``update`` are the
+    filter's two halves on (N,) means and (N, N) covariances, N = n + the noise's states.
+    """
+
+    def __init__(self, system: NonlinearSystem, kernels: list[Kernel], method: str,
+                 sigma_points: tuple[float, float, float] = (1.0, 2.0, 0.0)):  # fmt: skip
+        alpha, beta, kappa = (check_number(name, value, None, None) for name, value in
+                              zip(("alpha", "beta", "kappa"), sigma_points, strict=True))  # fmt: skip
+        self.system, self.kernels, self.method = system, kernels, method
+        self.n, self.m = system.state_dim, len(kernels)
+        forms = [kernel.state_space() for kernel in kernels]
+        sizes = [np.asarray(form.stationary_cov).shape[-1] for form in forms]
+        self.size = self.n + sum(sizes)
+        self.offsets = self.n + np.cumsum([0, *sizes])
+        self.noise_h = np.zeros((self.m, self.size - self.n))
+        for axis, form in enumerate(forms):
+            self.noise_h[axis, self.offsets[axis] - self.n : self.offsets[axis + 1] - self.n] = form.observation
+        self.white = np.diag([float(form.white_variance) for form in forms])
+        self.prior = (
+            np.concatenate([system.prior_mean, np.zeros(self.size - self.n)]),
+            scipy.linalg.block_diag(system.prior_cov, *(np.asarray(form.stationary_cov) for form in forms)),
+        )
+        self.scale, self.mean_weights, self.cov_weights = _merwe_points(alpha, beta, kappa, self.size)  # fmt: skip
+
+    def noise_parts(self, classes) -> tuple[np.ndarray, np.ndarray]:
+        """The augmented transition and process covariance of each gap class, (U, N, N) each, with the state's
+        block left zero (the exact discretisation of every axis's noise)."""
+        trans, proc = np.zeros((2, classes.gaps.size, self.size, self.size))
+        for axis, kernel in enumerate(self.kernels):
+            block = kernel_noise(kernel, classes)
+            part = slice(self.offsets[axis], self.offsets[axis + 1])
+            trans[:, part, part], proc[:, part, part] = block.transition[0], block.process_cov[0]
+        return trans, proc
+
+    def predict(self, mean, cov, dt: float, noise_part) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The prediction over a gap of dt: (mean, cov, the EKF's motion Jacobian or None for the UKF)."""
+        if self.method == "ekf":
+            return _ekf_predict(self.system, mean, cov, dt, self.n, noise_part)
+        mean, cov = _ukf_predict(self.system, mean, cov, dt, self.n, noise_part, self.scale, self.mean_weights,
+                                 self.cov_weights)  # fmt: skip
+        return mean, cov, None
+
+    def update(self, mean, cov, z: np.ndarray) -> tuple[Update, np.ndarray]:
+        """The update on z (m,), NaN where missing, and the predicted measurement zhat (m,) it compared z with."""
+        if self.method == "ekf":
+            return _ekf_update(self.system, mean, cov, z, self.n, self.m, self.noise_h, self.white)
+        sigmas = _sigma_points(mean, cov, self.scale)  # drawn again from the prediction, as filterpy's predict does
+        return _ukf_update(self.system, mean, cov, z, sigmas, self.n, self.m, self.noise_h, self.white,
+                           self.mean_weights, self.cov_weights)  # fmt: skip
 
 
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
     """The filter over the augmented state y = [x; s]: a FilterResult of all N coordinates, and its _Run."""
-    alpha, beta, kappa = (check_number(name, value, None, None) for name, value in
-                          zip(("alpha", "beta", "kappa"), sigma_points, strict=True))  # fmt: skip
-    steps, m = z.shape
+    augmentation = Augmentation(system, kernels, method, sigma_points)
     classes = series_classes(times)
-    blocks = [kernel_noise(kernel, classes) for kernel in kernels]
-    n = system.state_dim
-    sizes = [block.transition.shape[-1] for block in blocks]
-    total = n + sum(sizes)
-    noise_h = np.zeros((m, total - n))
-    offsets = np.cumsum([0, *sizes])
-    for axis, block in enumerate(blocks):
-        noise_h[axis, offsets[axis] : offsets[axis + 1]] = block.observation
-    white = np.diag([float(block.white_variance[0]) for block in blocks])
-    # per step class: the augmented transition and process covariance with the state's block left zero
-    noise_trans, noise_proc = np.zeros((2, classes.gaps.size, total, total))
-    for axis, block in enumerate(blocks):
-        part = slice(n + offsets[axis], n + offsets[axis + 1])
-        noise_trans[:, part, part], noise_proc[:, part, part] = block.transition[0], block.process_cov[0]
-    mean = np.concatenate([system.prior_mean, np.zeros(total - n)])
-    cov = scipy.linalg.block_diag(system.prior_cov, *(block.initial_cov[0] for block in blocks))
-    jacobians = []
+    noise_trans, noise_proc = augmentation.noise_parts(classes)
+    mean, cov = augmentation.prior
+    jacobians, predicted_z = [], []
     out = {name: [] for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov",
                                  "log_pred")}  # fmt: skip
-    scale, mean_weights, cov_weights = _merwe_points(alpha, beta, kappa, total)
-    for k in range(steps):
+    for k in range(z.shape[0]):
         if k > 0:
-            dt, u = float(times[k] - times[k - 1]), classes.index[k - 1]
-            noise_part = (noise_trans[u], noise_proc[u])
-            if method == "ekf":
-                mean, cov, jacobian = _ekf_predict(system, mean, cov, dt, n, noise_part)
-                jacobians.append(jacobian)
-            else:
-                mean, cov = _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights)
+            u = classes.index[k - 1]
+            mean, cov, jacobian = augmentation.predict(mean, cov, float(times[k] - times[k - 1]),
+                                                       (noise_trans[u], noise_proc[u]))  # fmt: skip
+            jacobians.append(jacobian)
         out["predicted_mean"].append(mean)
         out["predicted_cov"].append(cov)
-        if method == "ekf":
-            step = _ekf_update(system, mean, cov, z[k], n, m, noise_h, white)
-        else:
-            sigmas = _sigma_points(mean, cov, scale)  # drawn again from the prediction, as filterpy's predict does
-            step = _ukf_update(system, mean, cov, z[k], sigmas, n, m, noise_h, white, mean_weights, cov_weights)
+        step, zhat = augmentation.update(mean, cov, z[k])
+        predicted_z.append(zhat)
         mean, cov = step.mean, step.cov
         for name in ("mean", "cov", "innovation", "innovation_cov", "log_pred"):
             out[name].append(getattr(step, name))
     full = FilterResult(method, **{name: np.array(values) for name, values in out.items()})
-    return full, _Run(classes, noise_trans, scale, cov_weights, jacobians)
+    return full, _Run(classes, noise_trans, augmentation, jacobians, np.array(predicted_z))
 
 
 def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.ndarray:
@@ -338,7 +416,7 @@ def _ekf_predict(system, mean, cov, dt, n, noise_part):
     return np.concatenate([moved, noise_part[0][n:, n:] @ mean[n:]]), cov, jacobian
 
 
-def _ekf_update(system, mean, cov, z, n, m, noise_h, white) -> Update:
+def _ekf_update(system, mean, cov, z, n, m, noise_h, white) -> tuple[Update, np.ndarray]:
     """The EKF's update: the one core's step (:func:`gpnoise.filters.recursion.kalman_step`, Joseph form) on the
     linearised measurement H = [dh/dx, H_s], given the pseudo-measurement z - zhat + H x^-, whose innovation
     z - zhat is the EKF's (zhat = h(x^-) + H_s s^-)."""
@@ -347,14 +425,14 @@ def _ekf_update(system, mean, cov, z, n, m, noise_h, white) -> Update:
     innovation = system.difference(z, zhat)
     innovation_cov = symmetrize(measurement @ cov @ measurement.T + white)
     if np.isnan(z).all():
-        return Update(mean, cov, innovation, innovation_cov, 0.0)
+        return Update(mean, cov, innovation, innovation_cov, 0.0), zhat
     new_mean, new_cov = np.empty_like(mean), np.empty_like(cov)
     logp, code = kalman_step(mean, cov, new_mean, new_cov, _NO_STEP[0], _NO_STEP[1], measurement, white,
                              innovation + measurement @ mean, False, np.empty(m), np.empty((m, m)))  # fmt: skip
     if code:
         raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
                          "measurement-noise variance left)")  # fmt: skip
-    return Update(new_mean, new_cov, innovation, innovation_cov, logp)
+    return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
 
 
 #: The transition and process covariance of an update-only step of the core (unused: it does not predict).
@@ -415,7 +493,7 @@ def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights
     innovation = system.difference(z, zhat)
     observed = np.flatnonzero(~np.isnan(z))
     if not observed.size:
-        return Update(mean, cov, innovation, innovation_cov, 0.0)
+        return Update(mean, cov, innovation, innovation_cov, 0.0), zhat
     s_oo = innovation_cov[np.ix_(observed, observed)]
     cross = (cov_weights[:, None] * (sigmas - mean)).T @ spread[:, observed]  # P_xz, (N, k)
     try:
@@ -426,4 +504,4 @@ def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights
     gain = scipy.linalg.cho_solve((chol, True), cross.T).T
     new_cov = symmetrize(cov - gain @ s_oo @ gain.T)
     return Update(mean + gain @ innovation[observed], new_cov, innovation, innovation_cov,
-                  float(gaussian_logpdf_chol(innovation[observed], chol)))  # fmt: skip
+                  float(gaussian_logpdf_chol(innovation[observed], chol))), zhat  # fmt: skip

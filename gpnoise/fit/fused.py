@@ -31,21 +31,13 @@ from gpnoise.filters.kalman import kalman_loglik
 from gpnoise.filters.model import step_classes
 from gpnoise.fit.likelihood import fitted_kernels
 from gpnoise.fit.ml2 import MAX_RESTARTS, resolve_family
-from gpnoise.fit.optimise import lbfgs
+from gpnoise.fit.nonlinear import RESTART_FACTORS, SEARCH_FACTOR, generic_start, rescaled_start
+from gpnoise.fit.optimise import central_gradient, lbfgs
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian
 from gpnoise.validation import check_choice, shown
 
 __all__ = ["FusedFit", "fit_fused", "fused_log_likelihood"]
-
-#: How far (a factor either way) the log parameters may move from the first start.
-SEARCH_FACTOR = 1e8
-
-#: The relative step of the central differences that give the EKF's and UKF's likelihood gradients.
-DIFFERENCE_STEP = 1e-5
-
-#: Lengthscale-like starts of the restarts, as multiples of the first (the same spread as fit_ml2's).
-RESTART_FACTORS = (1.0, 0.2, 5.0, 0.05, 20.0)
 
 
 @dataclass(frozen=True)
@@ -124,7 +116,7 @@ class _Layout:
 
 def _layout(sensors: list[Sensor], families: Mapping | None) -> tuple[_Layout, np.ndarray | None]:
     """Each sensor's family (given by name or as a Kernel, or its own noise kernel's) and the starting point the
-    kernels give (None where a family came by name: then :func:`_generic_start`)."""
+    kernels give (None where a family came by name: then :func:`gpnoise.fit.nonlinear.generic_start`)."""
     families = {} if families is None else families
     if not isinstance(families, Mapping):
         raise InputError(f"families: expected a mapping of sensor name to family, got {shown(families)}")
@@ -154,26 +146,10 @@ def _layout(sensors: list[Sensor], families: Mapping | None) -> tuple[_Layout, n
     return layout, starts
 
 
-def _generic_start(fam: Family, sensor: Sensor) -> np.ndarray:
-    """A start from the sensor's own data: its variance from the spread of its measurements' differences, its
-    timescales from ten of its median gaps."""
-    gap = float(np.median(np.diff(sensor.t))) if sensor.t.size > 1 else 1.0
-    spread = np.diff(sensor.z, axis=0)
-    variance = float(np.nanmean(spread**2)) / 2.0 if np.isfinite(spread).any() else 1.0
-    variance = variance if variance > 0 else 1.0
-    guess = {"variance": variance, "white_variance": 0.1 * variance, "lengthscale": 10.0 * gap,
-             "period": 20.0 * gap, "w0": 2.0 * np.pi / (20.0 * gap), "Q": 1.0, "gamma": 1.0}  # fmt: skip
-    return np.array([guess[name] for name in fam.param_names])
-
-
 def _restart(start: np.ndarray, layout: _Layout, factor: float) -> np.ndarray:
     out = start.copy()
     for fam, span in zip(layout.fams, layout.spans, strict=True):
-        for j, name in enumerate(fam.param_names):
-            if name in ("lengthscale", "period"):
-                out[span][j] *= factor
-            elif name == "w0":
-                out[span][j] /= factor
+        out[span] = rescaled_start(fam, start[span], factor)
     return out
 
 
@@ -355,7 +331,7 @@ def fit_fused(
     if isinstance(restarts, bool) or not isinstance(restarts, int) or not 1 <= restarts <= MAX_RESTARTS:
         raise InputError(f"restarts: expected an integer from 1 to {MAX_RESTARTS}, got {restarts!r}")
     layout, starts = _layout(sensors, families)
-    first = np.concatenate([start if start is not None else _generic_start(fam, sensor)
+    first = np.concatenate([start if start is not None else generic_start(fam, sensor.t, sensor.z)
                             for start, fam, sensor in zip(starts, layout.fams, sensors, strict=True)])  # fmt: skip
     mu, precision = _prior_moments(priors, layout)
     times, z, _, _ = union_grid(sensors, span)
@@ -419,15 +395,8 @@ def _differenced(system, sensors, layout, method, span, calls):
             return -np.inf
 
     def log_likelihood(theta):
-        total = value(theta)
         eta = np.log(theta)
-        grad = np.zeros(theta.size)
-        for j in range(theta.size):
-            up, down = eta.copy(), eta.copy()
-            up[j] += DIFFERENCE_STEP
-            down[j] -= DIFFERENCE_STEP
-            calls[0] += 2
-            grad[j] = (value(np.exp(up)) - value(np.exp(down))) / (2 * DIFFERENCE_STEP)
-        return total, grad
+        calls[0] += 2 * theta.size
+        return value(theta), central_gradient(lambda e: value(np.exp(e)), eta)
 
     return log_likelihood

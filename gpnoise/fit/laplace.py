@@ -30,9 +30,10 @@ import scipy  # its submodules load on first use (SciPy imports them lazily)
 from gpnoise.budget import check_draws
 from gpnoise.errors import InputError
 from gpnoise.families.registry import CPC_ROOT, Family, family, root_name
+from gpnoise.filters.nonlinear import NonlinearSystem
 from gpnoise.fit.likelihood import check_series, family_log_likelihood, fitted_kernels
 from gpnoise.fit.optimise import gradient_hessian, lbfgs
-from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, posterior_tree
+from gpnoise.fit.posterior import LKJ_BETA_SUFFIX, PriorFactory, build_model, nonlinear_problem, posterior_tree
 from gpnoise.validation import check_integer, check_rng
 
 __all__ = ["MAPResult", "fit_laplace", "fit_map", "free_variable", "laplace_covariance", "negative_hessian"]
@@ -53,7 +54,8 @@ class MAPResult:
              or Coregional / LMC       Coregional or LMC over every axis for the coregionalised ones
     converged : bool                   whether L-BFGS-B reported success
     message : str
-    log_pred : ndarray, shape (T, m)   one-step predictive log densities at the mode
+    log_pred : ndarray, shape (T, m)   one-step predictive log densities at the mode ((T,) for a NonlinearSystem)
+    likelihood : str                   "exact", or "ekf approximation" / "ukf approximation"
     """
 
     family: str
@@ -64,6 +66,7 @@ class MAPResult:
     converged: bool
     message: str
     log_pred: np.ndarray
+    likelihood: str = "exact"
 
 
 class _Posterior:
@@ -124,7 +127,8 @@ def _mode(posterior: _Posterior, starts: list[np.ndarray], dense: bool) -> scipy
     return best
 
 
-def _starts(posterior: _Posterior, model, fam: Family, values: np.ndarray, times: np.ndarray) -> list[np.ndarray]:
+def _starts(posterior: _Posterior, model, fam: Family, values: np.ndarray, times: np.ndarray,
+            problem=None) -> list[np.ndarray]:  # fmt: skip
     """The priors' initial point, and the ML-II optimum mapped through each prior's transform (log, or the
     interval of a truncated periodic gamma), when it lies within the priors' support."""
     import warnings
@@ -136,7 +140,8 @@ def _starts(posterior: _Posterior, model, fam: Family, values: np.ndarray, times
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LengthscaleWarning)  # a degenerate ML-II start is still a start
-        ml2 = fit_ml2(values, times, fam, restarts=1)
+        ml2 = fit_ml2(values, times, fam, restarts=1) if problem is None else \
+            fit_ml2(values, times, fam, restarts=1, system=problem.system, method=problem.method)  # fmt: skip
     start = []
     for name in fam.param_names:
         rv, to_free = free_variable(model, name)
@@ -155,6 +160,8 @@ def fit_map(
     kernel: str | Family = "matern32",
     priors: Mapping[str, PriorFactory] | None = None,
     jacobian: bool = False,
+    system: NonlinearSystem | None = None,
+    method: str | None = None,
 ) -> MAPResult:
     """The posterior mode of a kernel family's hyperparameters under :func:`gpnoise.fit_posterior`'s priors.
 
@@ -168,6 +175,9 @@ def fit_map(
         mode of the unconstrained (log) parameters, the centre of :func:`fit_laplace`. With
         LogNormal priors the first sits where their densities in theta peak, well below their
         medians: on short series it pulls variances small (see the plug-in table in docs/guide/propagation.md).
+    system, method : a :class:`gpnoise.NonlinearSystem` and "ekf" or "ukf", optional
+        v are then its measurements z, and the likelihood that filter's approximation (as
+        :func:`gpnoise.fit_posterior`).
 
     Returns
     -------
@@ -184,15 +194,19 @@ def fit_map(
     >>> bool(mode.log_posterior < mode.log_likelihood + 50), sorted(mode.params)
     (True, ['lengthscale', 'variance'])
     """
-    values, times = check_series(v, t)
-    fam = family(kernel, dims=values.shape[1])
+    values, times = check_series(v, t, system)
+    problem = nonlinear_problem(values, times, kernel, system, None, method)
+    fam = family(kernel, dims=values.shape[1]) if problem is None else problem.fam
     if not isinstance(jacobian, bool):
         raise InputError(f"jacobian: expected True or False, got {jacobian!r}")
-    model = build_model(values, times, fam, priors)
+    model = build_model(values, times, fam, priors, system, method=method)
     posterior = _Posterior(model, fam, jacobian=jacobian)
-    best = _mode(posterior, _starts(posterior, model, fam, values, times), not fam.is_state_space)
+    best = _mode(posterior, _starts(posterior, model, fam, values, times, problem), not fam.is_state_space)
     theta = posterior.natural(best.x)
-    total, _, log_pred = family_log_likelihood(fam, theta, times, values, with_grad=False)
+    if problem is None:
+        total, _, log_pred = family_log_likelihood(fam, theta, times, values, with_grad=False)
+    else:
+        total, _, log_pred = problem.log_likelihood(theta, with_grad=False)
     params = dict(zip(fam.param_names, map(float, theta), strict=True))
     log_pred.flags.writeable = False
     return MAPResult(
@@ -204,6 +218,7 @@ def fit_map(
         converged=bool(best.success),
         message=str(best.message),
         log_pred=log_pred,
+        likelihood="exact" if problem is None else problem.label,
     )
 
 
@@ -233,12 +248,14 @@ def fit_laplace(
     draws: int = 1000,
     chains: int = 4,
     random_seed: int | None = None,
+    system: NonlinearSystem | None = None,
+    method: str | None = None,
 ):
     """A Laplace approximation of the hyperparameter posterior, as draws in a DataTree.
 
     Parameters
     ----------
-    v, t, kernel, priors : as :func:`fit_map`
+    v, t, kernel, priors, system, method : as :func:`fit_map`
     draws, chains : draws per "chain" (independent Gaussian draws, grouped as ArviZ expects)
     random_seed : int, optional
 
@@ -264,17 +281,18 @@ def fit_laplace(
 
     draws, chains = check_integer("draws", draws), check_integer("chains", chains)
     rng = check_rng(random_seed)
-    values, times = check_series(v, t)
-    fam = family(kernel, dims=values.shape[1])
+    values, times = check_series(v, t, system)
+    problem = nonlinear_problem(values, times, kernel, system, None, method)
+    fam = family(kernel, dims=values.shape[1]) if problem is None else problem.fam
     check_draws("the Laplace posterior", chains, draws, len(fam.param_names), values.size)
-    model = build_model(values, times, fam, priors)
+    model = build_model(values, times, fam, priors, system, method=method)
     posterior = _Posterior(model, fam, jacobian=True)
-    best = _mode(posterior, _starts(posterior, model, fam, values, times), not fam.is_state_space)
+    best = _mode(posterior, _starts(posterior, model, fam, values, times, problem), not fam.is_state_space)
     covariance = laplace_covariance(negative_hessian(lambda eta: posterior(eta)[1], best.x), fam.param_names)
     eta = rng.multivariate_normal(best.x, covariance, size=(chains, draws), method="eigh")
     theta = np.array([posterior.natural(row) for row in eta.reshape(-1, eta.shape[-1])]).reshape(eta.shape)
     samples = {name: theta[..., i] for i, name in enumerate(fam.param_names)}
-    tree = posterior_tree(fam, samples, times, values)
+    tree = posterior_tree(fam, samples, times, values, problem)
     unconstrained = [var.name for var in posterior.value_vars]
     tree["laplace"] = xr.Dataset(
         {"mean": (("param",), best.x), "covariance": (("param", "param2"), covariance)},

@@ -31,8 +31,10 @@ from gpnoise.families.builders import family_model
 from gpnoise.families.coregional import icm_model
 from gpnoise.families.motion import motion_family_model
 from gpnoise.families.registry import Family, beyond_limits, family, root_name
+from gpnoise.filters.api import filter as run_filter
 from gpnoise.filters.kalman import in_threads, kalman, kalman_loglik
 from gpnoise.filters.model import StepClasses, kernel_noise, noise_model, series_classes
+from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, motion_model
 from gpnoise.validation import check_kernels, check_measurements, check_times
@@ -56,8 +58,11 @@ class Likelihood:
     ----------
     total : float
         log p(v) = sum of ``log_pred``.
-    log_pred : ndarray, shape (T, m)
-        log p(v_{t,a} | v_{<t,a}); 0 where v is missing.
+    log_pred : ndarray, shape (T, m), or (T,) for a NonlinearSystem's measurements
+        log p(v_{t,a} | v_{<t,a}); 0 where v is missing (a nonlinear filter's, log p(z_t | z_<t), joint over the
+        axes).
+    likelihood : str
+        "exact", or the approximation: "ekf approximation", "ukf approximation".
 
     Examples
     --------
@@ -71,6 +76,7 @@ class Likelihood:
 
     total: float
     log_pred: np.ndarray
+    likelihood: str = "exact"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "log_pred", read_only(self.log_pred))
@@ -159,7 +165,8 @@ def _dense_axis(kernel: Kernel, times: np.ndarray, y: np.ndarray) -> np.ndarray:
     return log_pred
 
 
-def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | None = None) -> Likelihood:
+def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | None = None, system: object = None,
+                   method: str | None = None) -> Likelihood:  # fmt: skip
     """Exact log p(v) of a noise series, O(T) for state-space kernels, dense otherwise.
 
     Parameters
@@ -169,6 +176,11 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     kernel : Kernel, list of m Kernels, or a :class:`gpnoise.kernels.Coregional` or
         :class:`gpnoise.kernels.LMC` over the m axes (its log_pred then the sequential conditionals
         log p(v_t,a | v_t,<a, v_<t), as :func:`icm_pointwise` gives a coregionalised family's)
+    system : NonlinearSystem, optional
+        v are then its measurements z (T, m) through the noise ``kernel`` (state-space, one per axis or shared),
+        and the result is the ``method`` filter's approximation of log p(z), the sum of its one-step densities
+        (gpnoise.filter's log_likelihood; what :func:`gpnoise.fit_ml2` maximises for such a system).
+    method : "ekf" or "ukf", with ``system``
 
     Returns
     -------
@@ -188,9 +200,11 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
     """
     from gpnoise.kernels.coregional import LMC, Coregional
 
-    values, times = check_series(v, t, fit=False)
+    values, times = check_series(v, t, system, fit=False)
     if kernel is None:
         raise InputError("kernel: a Kernel is required")
+    if system is not None or method is not None:
+        return _filter_likelihood(values, times, kernel, system, method)
     kernels = check_kernels(kernel, values.shape[1])
     log_pred = np.zeros(values.shape)
     classes = series_classes(times)
@@ -228,6 +242,18 @@ def log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | 
             "the time units are beyond floating-point range"
         )
     return Likelihood(float(np.sum(log_pred)), log_pred)
+
+
+def _filter_likelihood(values: np.ndarray, times: np.ndarray, kernel, system, method) -> Likelihood:
+    """log_likelihood of a NonlinearSystem's measurements: the EKF's or UKF's one-step densities."""
+    if not isinstance(system, NonlinearSystem):
+        raise InputError(f"system: log_likelihood takes a gpnoise.NonlinearSystem's measurements (with method "
+                         f"'ekf' or 'ukf'), got {type(system).__name__}; a linear system's is "
+                         "gpnoise.filter(...).log_pred")  # fmt: skip
+    if method not in NONLINEAR_METHODS:
+        raise InputError(f"method: a NonlinearSystem's likelihood is the 'ekf' or 'ukf' filter's, got {method!r}")
+    result = run_filter(system, values, times, noise=kernel, method=method)
+    return Likelihood(float(result.log_pred.sum()), result.log_pred, f"{method} approximation")
 
 
 def dense_log_likelihood(v: object, t: object = None, kernel: Kernel | list[Kernel] | None = None) -> Likelihood:

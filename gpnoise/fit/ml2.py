@@ -22,6 +22,7 @@ import numpy as np
 from gpnoise._arrays import median_gap
 from gpnoise.errors import AliasingWarning, IdentifiabilityWarning, InputError, LengthscaleWarning
 from gpnoise.families.registry import CPC_ROOT, Family, axis_of, family, latent_of, periodic_gamma_limit, root_name
+from gpnoise.filters.nonlinear import NonlinearSystem
 from gpnoise.fit.likelihood import (
     check_series,
     family_log_likelihood,
@@ -29,6 +30,14 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
     standardised_log_likelihood,
+)
+from gpnoise.fit.nonlinear import (
+    RESTART_FACTORS,
+    SEARCH_FACTOR,
+    NonlinearNoise,
+    generic_start,
+    nonlinear_noise,
+    rescaled_start,
 )
 from gpnoise.fit.optimise import gradient_hessian, lbfgs, one_blas_thread
 from gpnoise.kernels import Kernel
@@ -61,8 +70,10 @@ class ML2Result:
         How many starting points were tried.
     evaluations : int
         Likelihood evaluations over all restarts.
-    log_pred : ndarray, shape (T, m)
-        The one-step predictive log densities at the optimum.
+    log_pred : ndarray, shape (T, m), or (T,) for a NonlinearSystem's fit
+        The one-step predictive log densities at the optimum (a nonlinear filter's are joint over the axes).
+    likelihood : str
+        "exact", or what approximated it: "ekf approximation", "ukf approximation" (a NonlinearSystem's fit).
 
     Examples
     --------
@@ -86,6 +97,7 @@ class ML2Result:
     restarts: int
     evaluations: int
     log_pred: np.ndarray
+    likelihood: str = "exact"
 
 
 def _pooled_acf(values: np.ndarray, min_steps: int) -> np.ndarray | None:
@@ -316,8 +328,9 @@ def fit_ml2(
     kernel: str | Family | Kernel = "matern32",
     restarts: int = 3,
     progress: Callable[[str], None] | bool = False,
-    system: str | None = None,
+    system: str | NonlinearSystem | None = None,
     axes: str | None = None,
+    method: str | None = None,
 ) -> ML2Result:
     """Maximise the marginal likelihood of a noise series over a kernel family's hyperparameters.
 
@@ -345,6 +358,13 @@ def fit_ml2(
         (``position_var``, ``accel_var`` or ``jerk_var``), maximising the filter's log p(z | theta)
         (exact gradient, the same Kalman core). Slow correlated noise and motion trade off along a
         ridge; see docs/guide/calibrate.md on identifiability before trusting such a fit alone.
+        Or a :class:`gpnoise.NonlinearSystem` (with ``method``): v is then its measurements z (T, m), and
+        the fit maximises the extended or unscented filter's approximation of log p(z | theta), its gradient by
+        central differences (:mod:`gpnoise.fit.nonlinear`); the system's f, Q and h are not fitted.
+    axes : "shared" or "scaled", optional
+        One variance and white variance per axis with "scaled" (see above).
+    method : "ekf" or "ukf", optional
+        The filter of a NonlinearSystem's fit (and only of one).
 
     Returns
     -------
@@ -369,15 +389,23 @@ def fit_ml2(
     if times.size < 3 or np.count_nonzero(~np.isnan(values)) < 3:
         raise InputError(f"v: a fit needs at least 3 times with observed values, got T = {times.size}")
     fam, first_start = resolve_family(kernel, values.shape[1])
-    if system is not None or axes is not None:
-        fam = family(fam, system, axes, dims=values.shape[1])
-        first_start = None if system is not None or fam.scaled else first_start
     if isinstance(restarts, bool) or not isinstance(restarts, int) or not 1 <= restarts <= MAX_RESTARTS:
         raise InputError(
             f"restarts: expected an integer from 1 to {MAX_RESTARTS} (the starts spread the lengthscale "
             f"over 5^-12 .. 5^12 of its first guess; more only repeat the bounds), got {restarts!r}"
         )
     report = (lambda text: print(text, file=sys.stderr)) if progress is True else (progress or None)
+    if isinstance(system, NonlinearSystem):
+        if axes is not None:
+            raise InputError("axes: a NonlinearSystem's fit shares the parameters over the axes")
+        problem = nonlinear_noise(system, method, fam, values, times)
+        return _nonlinear_ml2(problem, first_start, min(restarts, len(RESTART_FACTORS)), report)
+    if method is not None:
+        raise InputError(f"method: only a gpnoise.NonlinearSystem's fit takes a filter ('ekf' or 'ukf'), got "
+                         f"{method!r}")  # fmt: skip
+    if system is not None or axes is not None:
+        fam = family(fam, system, axes, dims=values.shape[1])
+        first_start = None if system is not None or fam.scaled else first_start
     original_values, original_times = values, times
     # Optimise in the series' own units (RMS 1, median gap 1): the objective is then O(T), not
     # offset by T log(scale), so the optimiser's relative tolerances mean the same at any scale.
@@ -458,6 +486,41 @@ def fit_ml2(
         evaluations=len(calls),
         log_pred=log_pred,
     )
+
+
+def _nonlinear_ml2(problem: NonlinearNoise, first_start: np.ndarray | None, restarts: int, report) -> ML2Result:
+    """ML-II of a NonlinearSystem's noise: L-BFGS-B on log theta from the given kernel's parameters (or
+    :func:`gpnoise.fit.nonlinear.generic_start`) and its timescales rescaled, in the measurements' own units."""
+    fam = problem.fam
+    first = first_start if first_start is not None else generic_start(fam, problem.times, problem.values)
+    centre = np.log(first)
+    bounds = [(c - np.log(SEARCH_FACTOR), c + np.log(SEARCH_FACTOR)) for c in centre]
+    calls = [0]
+
+    def objective(eta: np.ndarray) -> tuple[float, np.ndarray]:
+        calls[0] += 1 + 2 * eta.size
+        total, grad, _ = problem.log_likelihood(np.exp(eta))
+        if not np.isfinite(total):
+            return 1e300, np.zeros_like(eta)
+        return -total, -grad * np.exp(eta)
+
+    best = None
+    for i, factor in enumerate(RESTART_FACTORS[:restarts]):
+        x0 = np.clip(np.log(rescaled_start(fam, first, factor)), [b[0] for b in bounds], [b[1] for b in bounds])
+        result = lbfgs(objective, x0, bounds)
+        if report:
+            report(f"ml2 {fam.name} ({problem.label}): restart {i + 1}/{restarts} log-likelihood {-result.fun:.3f}")
+        if best is None or result.fun < best.fun:
+            best = result
+    if not best.fun < 1e300:
+        raise InputError(f"z: the {problem.method} filter fails under {fam.label} at every starting point; give a "
+                         "Kernel as the starting point (its parameters on the measurements' scale)")  # fmt: skip
+    params = dict(zip(fam.param_names, map(float, np.exp(best.x)), strict=True))
+    log_pred = problem.log_pred(np.exp(best.x))
+    log_pred.flags.writeable = False
+    return ML2Result(family=fam.label, params=MappingProxyType(params), log_likelihood=float(log_pred.sum()),
+                     kernel=fitted_kernels(fam, params), converged=bool(best.success), message=str(best.message),
+                     restarts=restarts, evaluations=calls[0], log_pred=log_pred, likelihood=problem.label)  # fmt: skip
 
 
 def laplace_log_cov(objective: Callable, log_params: np.ndarray) -> np.ndarray | None:

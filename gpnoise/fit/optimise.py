@@ -93,3 +93,28 @@ def gradient_hessian(gradient: Callable[[np.ndarray], np.ndarray], x: np.ndarray
         down[j] -= delta
         hessian[:, j] = (gradient(up) - gradient(down)) / (2.0 * delta)
     return 0.5 * (hessian + hessian.T)
+
+
+#: The step of :func:`central_gradient` (in the log parameters: a relative step of 1e-5).
+DIFFERENCE_STEP = 1e-5
+
+
+def central_gradient(value: Callable[[np.ndarray], float], x: np.ndarray, step: float = DIFFERENCE_STEP) -> np.ndarray:
+    """The gradient (P,) of ``value`` at ``x`` (P,) by central differences (2 P evaluations): the gradient of
+    the likelihoods the package does not differentiate (the extended and unscented filters'), an error of order
+    step^2 in the log parameters.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gpnoise.fit.optimise import central_gradient
+    >>> central_gradient(lambda x: float(x[0] ** 2 + 3.0 * x[1]), np.array([1.0, 0.0])).round(6)
+    array([2., 3.])
+    """
+    grad = np.zeros(x.size)
+    for j in range(x.size):
+        up, down = x.copy(), x.copy()
+        up[j] += step
+        down[j] -= step
+        grad[j] = (value(up) - value(down)) / (2.0 * step)
+    return grad

@@ -20,6 +20,7 @@ from contextlib import nullcontext
 
 import numpy as np
 import pymc as pm
+import pytensor.tensor as pt
 import xarray as xr
 
 from gpnoise._arrays import median_gap
@@ -35,6 +36,7 @@ from gpnoise.families.registry import (
     root_name,
     upper_limits,
 )
+from gpnoise.filters.nonlinear import NonlinearSystem
 from gpnoise.fit.convergence import converged, convergence, next_run, unconverged
 from gpnoise.fit.likelihood import (
     MOTION_PRIOR_VAR,
@@ -46,9 +48,10 @@ from gpnoise.fit.likelihood import (
     scaling_for,
     series_inputs,
 )
+from gpnoise.fit.nonlinear import NonlinearNoise, nonlinear_noise
 from gpnoise.fit.optimise import one_blas_thread
 from gpnoise.fit.trees import map_chain_groups
-from gpnoise.pymc import FamilyLogLikelihood, noise_loglike
+from gpnoise.pymc import FamilyLogLikelihood, NonlinearLogLikelihood, noise_loglike
 
 __all__ = ["FamilyLogLikelihood", "build_model", "calibration_priors", "default_priors", "fit_posterior",
            "log_normal_moments", "pool_chains", "prior_settings", "sample_nuts"]  # fmt: skip
@@ -196,14 +199,17 @@ def build_model(
     t: object = None,
     kernel: str | Family = "matern32",
     priors: Mapping[str, PriorFactory] | None = None,
-    system: str | None = None,
+    system: str | NonlinearSystem | None = None,
     axes: str | None = None,
+    method: str | None = None,
 ):
     """The PyMC model of a noise series under a kernel family (shared across axes).
 
     Parameters
     ----------
     v : (T, m) noise series; t : (T,) times; kernel : family name
+    system, axes, method : as :func:`fit_posterior` (a NonlinearSystem's model uses the filter's approximate
+        likelihood, :class:`gpnoise.pymc.NonlinearLogLikelihood`)
     priors : mapping from parameter name to a function ``name -> PyMC random variable``,
         overriding :func:`default_priors` for those parameters; or the DataTree of an earlier fit,
         whose posterior gives the shared parameters their priors (:func:`calibration_priors`)
@@ -213,8 +219,11 @@ def build_model(
     pymc.Model with one free variable per hyperparameter and a Potential "loglik".
     """
     values, times = check_series(v, t, system)
-    fam = family(kernel, system, axes, dims=values.shape[1])
-    chosen = default_priors(fam, values, times)
+    problem = nonlinear_problem(values, times, kernel, system, axes, method)
+    fam = family(kernel, system, axes, dims=values.shape[1]) if problem is None else problem.fam
+    # a nonlinear sensor's z holds h(x) as well as the noise: its priors are centred on the first differences
+    chosen = default_priors(fam, values if problem is None else np.diff(values, axis=0) / math.sqrt(2.0),
+                            times if problem is None else times[1:])  # fmt: skip
     if priors is not None and hasattr(priors, "children"):  # a DataTree (itself a Mapping of groups)
         priors = calibration_priors(priors, fam.param_names)
         if not priors:  # a tree of another model: it would calibrate nothing
@@ -233,8 +242,26 @@ def build_model(
     coords = {"time": times, "axis": np.arange(values.shape[1])}
     with pm.Model(coords=coords) as model:
         params = {name: chosen[name](name) for name in fam.param_names}
-        noise_loglike("loglik", values, times, fam, **params)
+        if problem is None:
+            noise_loglike("loglik", values, times, fam, **params)
+        else:
+            stacked = pt.stack([pt.cast(pt.as_tensor_variable(params[key]), "float64").reshape(())
+                                for key in fam.param_names])  # fmt: skip
+            pm.Potential("loglik", NonlinearLogLikelihood(problem)(stacked)[0])
     return model
+
+
+def nonlinear_problem(values: np.ndarray, times: np.ndarray, kernel, system, axes, method) -> NonlinearNoise | None:
+    """The checked NonlinearNoise of a NonlinearSystem's fit, or None for every other fit (which takes no
+    ``method``)."""
+    if not isinstance(system, NonlinearSystem):
+        if method is not None:
+            raise InputError(f"method: only a gpnoise.NonlinearSystem's fit takes a filter ('ekf' or 'ukf'), got "
+                             f"{method!r}")  # fmt: skip
+        return None
+    if axes is not None:
+        raise InputError("axes: a NonlinearSystem's fit shares the parameters over the axes")
+    return nonlinear_noise(system, method, family(kernel, dims=values.shape[1]), values, times)
 
 
 def pointwise_log_likelihood(fam: Family | str, draws: Mapping[str, np.ndarray], times, values) -> np.ndarray:
@@ -272,12 +299,13 @@ def fit_posterior(
     sampler: str = "pymc",
     progressbar: bool = False,
     cores: int | None = None,
-    system: str | None = None,
+    system: str | NonlinearSystem | None = None,
     axes: str | None = None,
     adaptation: str = "low_rank",
     retries: int = 0,
     max_draws: int = 2000,
     report: Callable[[str], None] | None = None,
+    method: str | None = None,
 ):
     """Sample the posterior over a kernel family's hyperparameters with NUTS.
 
@@ -302,7 +330,11 @@ def fit_posterior(
     cores : parallel chains (default min(chains, CPU count))
     system : "random_walk", "constant_velocity" or "constant_acceleration": v are measurements of
         that motion model, and the posterior is over the noise's and the motion's parameters
-        together (see :func:`gpnoise.fit_ml2`)
+        together (see :func:`gpnoise.fit_ml2`); or a :class:`gpnoise.NonlinearSystem` with ``method`` "ekf" or
+        "ukf": v are its measurements z, and the likelihood is that filter's approximation with a
+        central-difference gradient (2 P + 1 filter runs per NUTS gradient: slow; the tree's attribute
+        ``gpnoise_likelihood`` names the approximation, and its log_likelihood group holds one joint term per
+        time, dims chain, draw, time)
     axes : "shared" (default) or "scaled": one variance and white variance per axis, shape
         parameters shared (see :func:`gpnoise.fit_ml2`); their priors centre on each axis' scale
     retries : while the posterior has not converged (every r_hat < 1.01 and bulk ESS >= 400,
@@ -314,6 +346,7 @@ def fit_posterior(
         (:func:`gpnoise.fit.convergence.unconverged`: the worst r_hat and least bulk ESS, and whether the
         chains sit in separate modes, for :func:`gpnoise.stack_chains`).
     report : called with one line for each retry (why, and how it samples again)
+    method : "ekf" or "ukf", only with a NonlinearSystem
 
     Returns
     -------
@@ -345,15 +378,17 @@ def fit_posterior(
         if isinstance(value, bool) or not isinstance(value, int) or value < least:
             raise InputError(f"{name}: expected an integer >= {least}, got {shown(value)}")
     values, times = check_series(v, t, system)
-    fam = family(kernel, system, axes, dims=values.shape[1])
+    problem = nonlinear_problem(values, times, kernel, system, axes, method)
+    fam = family(kernel, system, axes, dims=values.shape[1]) if problem is None else problem.fam
     # the most a run and its retries may keep: every retry pooled, or one retry at max_draws
     longest = max(draws * (retries + 1), max_draws if retries else draws)
     check_draws("the NUTS posterior", chains, longest, len(fam.param_names), values.size)
-    model = build_model(values, times, fam, priors)
+    model = build_model(values, times, fam, priors) if problem is None else \
+        build_model(values, times, fam, priors, system, method=method)  # fmt: skip
     # one compilation for every run (nutpie's takes about 3-5 s a model here, a retry's sampling often less)
     compiled = compile_nutpie(model) if sampler == "nutpie" else None
     runs = [_sample_once(model, compiled, fam, values, times, draws, tune, chains, random_seed, sampler, adaptation,
-                         progressbar, cores)]  # fmt: skip
+                         progressbar, cores, problem)]  # fmt: skip
     for attempt in range(1, retries + 1):
         tree = pool_chains(runs)
         if converged(tree) or (length := next_run(tree, chains, max_draws)) is None:
@@ -365,7 +400,7 @@ def fit_posterior(
                    + (f"{chains} more chains" if same else f"again at {tune} + {length} draws"))  # fmt: skip
         seed = None if random_seed is None else random_seed + attempt
         run = _sample_once(model, compiled, fam, values, times, length, tune, chains, seed, sampler, adaptation,
-                           progressbar, cores)  # fmt: skip
+                           progressbar, cores, problem)  # fmt: skip
         runs = [*runs, run] if same else [run]
     tree = runs[0] if len(runs) == 1 else pool_chains(runs)
     if (why := unconverged(tree, fam.label)) is not None:
@@ -374,7 +409,8 @@ def fit_posterior(
     posterior = tree["posterior"].to_dataset()
     samples = {name: posterior[name].values for name in fam.param_names}
     chain_coords = {"chain": posterior["chain"].values, "draw": posterior["draw"].values}
-    tree["log_likelihood"], tree["observed_data"] = _likelihood_groups(fam, samples, chain_coords, times, values)
+    tree["log_likelihood"], tree["observed_data"] = _likelihood_groups(fam, samples, chain_coords, times, values,
+                                                                       problem)  # fmt: skip
     return tree
 
 
@@ -387,7 +423,7 @@ def compile_nutpie(model):
 
 
 def _sample_once(model, compiled, fam: Family, values, times, draws, tune, chains, random_seed, sampler, adaptation,
-                 progressbar, cores):  # fmt: skip
+                 progressbar, cores, problem=None):  # fmt: skip
     """One NUTS run of ``model`` (``compiled`` for nutpie, or None), with the family's attributes and the
     observed values (the likelihood groups are added once, to the posterior :func:`fit_posterior` keeps)."""
     # nutpie's low-rank mass matrix follows the strong correlations of these posteriors (log variance
@@ -402,6 +438,8 @@ def _sample_once(model, compiled, fam: Family, values, times, draws, tune, chain
     tree.attrs["gpnoise_method"] = "nuts"
     if fam.system:
         tree.attrs["gpnoise_system"] = fam.system
+    if problem is not None:
+        tree.attrs["gpnoise_likelihood"] = problem.label
     return tree
 
 
@@ -533,8 +571,17 @@ def _first_line(error: BaseException) -> str:
     return (str(error).splitlines() or [type(error).__name__])[0]
 
 
-def _likelihood_groups(fam: Family, samples: Mapping[str, np.ndarray], chain_coords: dict, times, values):
-    """The log_likelihood (one-step predictive densities per draw) and observed_data groups."""
+def _likelihood_groups(fam: Family, samples: Mapping[str, np.ndarray], chain_coords: dict, times, values,
+                       problem: NonlinearNoise | None = None):  # fmt: skip
+    """The log_likelihood (one-step predictive densities per draw) and observed_data groups; a nonlinear
+    filter's densities are joint over the axes, one per time with an observed value (dims chain, draw, time)."""
+    if problem is not None:
+        shape = np.shape(samples[fam.param_names[0]])
+        flat = np.stack([np.asarray(samples[name]).reshape(-1) for name in fam.param_names], axis=1)
+        pointwise = np.stack([problem.log_pred(theta) for theta in flat]).reshape(*shape, times.size)
+        seen = np.flatnonzero(~np.isnan(values).all(axis=1))
+        return xr.Dataset({"v": (("chain", "draw", "time"), pointwise[..., seen])},
+                          coords={**chain_coords, "time": times[seen]}), _observed_group(times, values)  # fmt: skip
     pointwise = pointwise_log_likelihood(fam, samples, times, values)
     observed = _observed_group(times, values)
     if np.isnan(values).any():  # missing cells carry no likelihood term; PSIS needs them absent, not zero
@@ -555,13 +602,16 @@ def _observed_group(times, values) -> xr.Dataset:
     return xr.Dataset({"v": (("obs",), values[rows, cols])}, coords=coords)
 
 
-def posterior_tree(fam: Family, samples: Mapping[str, np.ndarray], times, values):
+def posterior_tree(fam: Family, samples: Mapping[str, np.ndarray], times, values,
+                   problem: NonlinearNoise | None = None):  # fmt: skip
     """A DataTree shaped like :func:`fit_posterior`'s from draws (chain, draw) of each parameter."""
     first = np.asarray(samples[fam.param_names[0]])
     chain_coords = {"chain": np.arange(first.shape[0]), "draw": np.arange(first.shape[1])}
     posterior = xr.Dataset({name: (("chain", "draw"), np.asarray(samples[name])) for name in fam.param_names},
                            coords=chain_coords)  # fmt: skip
-    log_likelihood, observed = _likelihood_groups(fam, samples, chain_coords, times, values)
+    log_likelihood, observed = _likelihood_groups(fam, samples, chain_coords, times, values, problem)
     tree = xr.DataTree.from_dict({"posterior": posterior, "log_likelihood": log_likelihood, "observed_data": observed})
     tree.attrs["gpnoise_family"] = fam.name
+    if problem is not None:
+        tree.attrs["gpnoise_likelihood"] = problem.label
     return tree
