@@ -16,6 +16,7 @@ are the exact (augmented) filter.
 
 from __future__ import annotations
 
+import math
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,7 +28,7 @@ from gpnoise.errors import InputError
 from gpnoise.filters.model import kernel_noise, series_classes
 from gpnoise.filters.recursion import kalman_step
 from gpnoise.filters.result import FilterResult
-from gpnoise.filters.steps import Update, gaussian_logpdf_chol, predict, symmetrize
+from gpnoise.filters.steps import Update, gaussian_logpdf_chol, symmetrize
 from gpnoise.kernels import Kernel
 from gpnoise.system import check_covariance
 from gpnoise.validation import check_number, shown
@@ -193,10 +194,11 @@ class NonlinearSystem:
 def checked_output(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | None = None) -> np.ndarray:
     """A user function's ``value`` as a finite float array of ``shape``; else an InputError naming ``name`` and
     the x (and dt) it was called at."""
-    out = np.asarray(value, dtype=float)
+    out = value if type(value) is np.ndarray and value.dtype == np.float64 else np.asarray(value, dtype=float)
     if out.shape != shape and len(shape) == 1 and out.size == shape[0]:
         out = out.reshape(-1)
-    if out.shape == shape and np.isfinite(out).all():
+    # a finite sum has finite terms (an inf or a NaN would carry into it): one reduction where values are right
+    if out.shape == shape and (math.isfinite(out.sum()) or np.isfinite(out).all()):
         return out
     where = f"x = {x}" + ("" if dt is None else f", dt = {dt:g}")  # formatted only for the error
     if out.shape != shape:
@@ -347,6 +349,11 @@ class Augmentation:
             scipy.linalg.block_diag(system.prior_cov, *(np.asarray(form.stationary_cov) for form in forms)),
         )
         self.scale, self.mean_weights, self.cov_weights = _merwe_points(alpha, beta, kappa, self.size)  # fmt: skip
+        # the EKF's working matrices: the noise's blocks written once per gap class, the state's every step
+        self._noise_part = None
+        self._transition, self._process = np.zeros((2, self.size, self.size))
+        self._measurement = np.zeros((self.m, self.size))
+        self._measurement[:, self.n :] = self.noise_h
 
     def noise_parts(self, classes) -> tuple[np.ndarray, np.ndarray]:
         """The augmented transition and process covariance of each gap class, (U, N, N) each, with the state's
@@ -361,7 +368,7 @@ class Augmentation:
     def predict(self, mean, cov, dt: float, noise_part) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """The prediction over a gap of dt: (mean, cov, the EKF's motion Jacobian or None for the UKF)."""
         if self.method == "ekf":
-            return _ekf_predict(self.system, mean, cov, dt, self.n, noise_part)
+            return self._ekf_predict(mean, cov, dt, noise_part)
         mean, cov = _ukf_predict(self.system, mean, cov, dt, self.n, noise_part, self.scale, self.mean_weights,
                                  self.cov_weights)  # fmt: skip
         return mean, cov, None
@@ -369,10 +376,47 @@ class Augmentation:
     def update(self, mean, cov, z: np.ndarray) -> tuple[Update, np.ndarray]:
         """The update on z (m,), NaN where missing, and the predicted measurement zhat (m,) it compared z with."""
         if self.method == "ekf":
-            return _ekf_update(self.system, mean, cov, z, self.n, self.m, self.noise_h, self.white)
+            return self._ekf_update(mean, cov, z)
         sigmas = _sigma_points(mean, cov, self.scale)  # drawn again from the prediction, as filterpy's predict does
         return _ukf_update(self.system, mean, cov, z, sigmas, self.n, self.m, self.noise_h, self.white,
                            self.mean_weights, self.cov_weights)  # fmt: skip
+
+    def _ekf_predict(self, mean, cov, dt, noise_part):
+        """x^- = [f(x, dt); A_s s], P^- = F P F^T + Q with F, Q the augmented Jacobian and process covariance."""
+        n, system = self.n, self.system
+        moved = system.motion(mean[:n], dt)  # checked first: a wrong shape is named as f's, not its Jacobian's
+        jacobian = system.motion_jacobian(mean[:n], dt)
+        if noise_part is not self._noise_part:  # a new gap class: its noise blocks (the state's are rewritten)
+            self._transition[:], self._process[:] = noise_part
+            self._noise_part = noise_part
+        self._transition[:n, :n] = jacobian
+        self._process[:n, :n] = system.process_cov(dt)
+        predicted = self._transition @ cov @ self._transition.T + self._process
+        out = np.empty(self.size)
+        out[:n] = moved
+        out[n:] = noise_part[0][n:, n:] @ mean[n:]
+        return out, 0.5 * (predicted + predicted.T), jacobian
+
+    def _ekf_update(self, mean, cov, z) -> tuple[Update, np.ndarray]:
+        """The EKF's update: the one core's step (:func:`gpnoise.filters.recursion.kalman_step`, Joseph form) on
+        the linearised measurement H = [dh/dx, H_s], given the pseudo-measurement z - zhat + H x^-, whose
+        innovation z - zhat is the EKF's (zhat = h(x^-) + H_s s^-)."""
+        n, m, system = self.n, self.m, self.system
+        zhat = system.measure(mean[:n], m) + self.noise_h @ mean[n:]
+        measurement = self._measurement
+        measurement[:, :n] = system.measurement_jacobian(mean[:n], m)
+        innovation = system.difference(z, zhat)
+        innovation_cov = np.empty((m, m))
+        if np.isnan(z).all():
+            innovation_cov = measurement @ cov @ measurement.T + self.white
+            return Update(mean, cov, innovation, 0.5 * (innovation_cov + innovation_cov.T), 0.0), zhat
+        new_mean, new_cov = np.empty_like(mean), np.empty_like(cov)
+        logp, code = kalman_step(mean, cov, new_mean, new_cov, _NO_STEP[0], _NO_STEP[1], measurement, self.white,
+                                 innovation + measurement @ mean, False, np.empty(m), innovation_cov)  # fmt: skip
+        if code:
+            raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
+                             "measurement-noise variance left)")  # fmt: skip
+        return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
 
 
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
@@ -380,15 +424,15 @@ def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[Fil
     augmentation = Augmentation(system, kernels, method, sigma_points)
     classes = series_classes(times)
     noise_trans, noise_proc = augmentation.noise_parts(classes)
+    parts = list(zip(noise_trans, noise_proc, strict=True))  # one object per class: the EKF rewrites only on a change
     mean, cov = augmentation.prior
     jacobians, predicted_z = [], []
     out = {name: [] for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov",
                                  "log_pred")}  # fmt: skip
     for k in range(z.shape[0]):
         if k > 0:
-            u = classes.index[k - 1]
             mean, cov, jacobian = augmentation.predict(mean, cov, float(times[k] - times[k - 1]),
-                                                       (noise_trans[u], noise_proc[u]))  # fmt: skip
+                                                       parts[classes.index[k - 1]])  # fmt: skip
             jacobians.append(jacobian)
         out["predicted_mean"].append(mean)
         out["predicted_cov"].append(cov)
@@ -406,33 +450,6 @@ def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.nda
     out = noise_part.copy()
     out[:n, :n] = state_part
     return out
-
-
-def _ekf_predict(system, mean, cov, dt, n, noise_part):
-    moved = system.motion(mean[:n], dt)  # checked first: a wrong shape is named as f's, not its Jacobian's
-    jacobian = system.motion_jacobian(mean[:n], dt)
-    transition = _augmented(noise_part[0], jacobian, n)
-    _, cov = predict(mean, cov, transition, _augmented(noise_part[1], system.process_cov(dt), n))
-    return np.concatenate([moved, noise_part[0][n:, n:] @ mean[n:]]), cov, jacobian
-
-
-def _ekf_update(system, mean, cov, z, n, m, noise_h, white) -> tuple[Update, np.ndarray]:
-    """The EKF's update: the one core's step (:func:`gpnoise.filters.recursion.kalman_step`, Joseph form) on the
-    linearised measurement H = [dh/dx, H_s], given the pseudo-measurement z - zhat + H x^-, whose innovation
-    z - zhat is the EKF's (zhat = h(x^-) + H_s s^-)."""
-    zhat = system.measure(mean[:n], m) + noise_h @ mean[n:]
-    measurement = np.hstack([system.measurement_jacobian(mean[:n], m), noise_h])
-    innovation = system.difference(z, zhat)
-    innovation_cov = symmetrize(measurement @ cov @ measurement.T + white)
-    if np.isnan(z).all():
-        return Update(mean, cov, innovation, innovation_cov, 0.0), zhat
-    new_mean, new_cov = np.empty_like(mean), np.empty_like(cov)
-    logp, code = kalman_step(mean, cov, new_mean, new_cov, _NO_STEP[0], _NO_STEP[1], measurement, white,
-                             innovation + measurement @ mean, False, np.empty(m), np.empty((m, m)))  # fmt: skip
-    if code:
-        raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
-                         "measurement-noise variance left)")  # fmt: skip
-    return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
 
 
 #: The transition and process covariance of an update-only step of the core (unused: it does not predict).
