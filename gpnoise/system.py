@@ -47,6 +47,11 @@ def _observation_and_prior(n: int, H: object, x0: object, P0: object) -> tuple[n
     matrix = _as_matrix_stack("H", matrix.reshape(1, n) if matrix.ndim == 1 and matrix.size == n else matrix, None, n)
     if matrix.ndim != 2:
         raise InputError(f"H: expected shape (m, {n}), got shape {matrix.shape}")
+    return (matrix, *check_prior(n, x0, P0))
+
+
+def check_prior(n: int, x0: object, P0: object) -> tuple[np.ndarray, np.ndarray]:
+    """x0 (n,) finite and P0 (n, n) a covariance, checked for a state of size n (any system's prior)."""
     mean = as_float_array("x0", x0).reshape(-1)
     if mean.shape != (n,) or not np.all(np.isfinite(mean)):
         raise InputError(f"x0: expected {n} finite values, got shape {np.shape(x0)}")
@@ -54,7 +59,7 @@ def _observation_and_prior(n: int, H: object, x0: object, P0: object) -> tuple[n
     if cov.ndim != 2:
         raise InputError(f"P0: expected shape ({n}, {n}), got shape {cov.shape}")
     check_covariance("P0", cov)
-    return matrix, mean, cov
+    return mean, cov
 
 
 @dataclass(frozen=True)

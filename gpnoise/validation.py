@@ -18,12 +18,13 @@ __all__ = ["check_choice", "check_integer", "check_kernels", "check_keywords", "
            "check_number", "check_rng", "check_times", "regular_spacing"]  # fmt: skip
 
 
-def check_measurements(z: object, measurement_dim: int | None = None) -> np.ndarray:
-    """z as a float array of shape (T, m); NaN marks a missing entry, inf is an error."""
+def check_measurements(z: object, measurement_dim: int | None = None, empty: bool = False) -> np.ndarray:
+    """z as a float array of shape (T, m); NaN marks a missing entry, inf is an error. ``empty``: T = 0 is
+    allowed (a sensor that never reported)."""
     array = as_float_array("z", z)
     if array.ndim == 1:
-        array = array[:, None]
-    if array.ndim != 2 or array.shape[0] == 0:
+        array = array[:, None] if array.size or measurement_dim is None else array.reshape(0, measurement_dim)
+    if array.ndim != 2 or (array.shape[0] == 0 and not empty) or array.shape[1] == 0:
         raise InputError(f"z: expected shape (T, m) or (T,) with T >= 1, got shape {np.shape(z)}")
     if measurement_dim is not None and array.shape[1] != measurement_dim:
         raise InputError(f"z: expected {measurement_dim} columns (the rows of H), got shape {array.shape}")

@@ -187,7 +187,10 @@ def test_bad_input_gives_one_line_errors(rng):
         (lambda: gpnoise.Sensor("gnss", gnss.t, gnss.z, H=gnss.H), "noise kernel is required"),
         (lambda: gpnoise.Sensor("gnss", gnss.t[:-1], gnss.z, H=gnss.H, noise=White(1.0)), "expected"),
         (lambda: gpnoise.Sensor("", gnss.t, gnss.z, H=gnss.H, noise=White(1.0)), "name"),
-        (lambda: gpnoise.Sensor("gnss", gnss.t, gnss.z, H=[[1.0, 0.0]] * 2, noise=White(1.0)), "2 rows"),
+        (
+            lambda: gpnoise.Sensor("gnss", gnss.t, gnss.z, H=[[1.0, 0.0]] * 2, noise=White(1.0)),
+            "2 columns (the rows of H)",
+        ),
         (lambda: gpnoise.fuse(system, [odometry, odometry]), "given twice"),
         (lambda: gpnoise.fuse(system, []), "non-empty list"),
         (lambda: gpnoise.fuse(system, [dataclasses.replace(gnss, H=[[1.0, 0.0]])]), "the state has 4"),

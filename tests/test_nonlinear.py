@@ -250,7 +250,7 @@ def test_derived_jacobians_complex_step_where_possible_central_differences_elsew
         ({"f": lambda x, dt: x[:3]}, {}, "f: expected shape (4,), got shape (3,) at x = "),
         ({"h": lambda x: np.array([np.nan])}, {}, "h: returned NaN or infinite values at x = "),
         ({"Q": lambda dt: -np.eye(4)}, {}, "Q(dt = 1): covariance must be positive semi-definite"),
-        ({"P0": np.eye(3)}, {}, "P0: expected a finite (4, 4) covariance, got shape (3, 3)"),
+        ({"P0": np.eye(3)}, {}, "P0: expected matrices of shape (4, 4), got shape (3, 3)"),
         ({"f": 3.0}, {}, "f: expected a function, got 3.0"),
         ({}, {"method": "augmented"}, "method: a NonlinearSystem runs through 'ekf' or 'ukf', not 'augmented'"),
         ({}, {"method": "ekf", "window": 3}, "window: the 'ekf' filter is exact in its noise model"),

@@ -28,7 +28,7 @@ from gpnoise.filters.nonlinear import NonlinearSystem, checked_output, numeric_j
 from gpnoise.filters.result import FilterResult
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, per_step
-from gpnoise.validation import check_choice, check_kernels, shown
+from gpnoise.validation import check_choice, check_kernels, check_measurements, check_times, shown
 
 __all__ = [
     "FUSION_METHODS",
@@ -105,31 +105,19 @@ class Sensor:
             value = getattr(self, name)
             if value is not None and not callable(value):
                 raise InputError(f"{where}: {name} must be a function, got {shown(value)}")
-        z = as_float_array(f"{where}: z", self.z)
-        z = z.reshape(-1, 1) if z.ndim == 1 else z
         matrix = None
         if self.H is not None:
             matrix = as_float_array(f"{where}: H", self.H)
             matrix = matrix[None] if matrix.ndim == 1 else matrix
             if matrix.ndim != 2 or not matrix.size or not np.isfinite(matrix).all():
                 raise InputError(f"{where}: H must be a finite (m, n) matrix, got shape {np.shape(self.H)}")
-            if z.size == 0:
-                z = z.reshape(0, matrix.shape[0])
-        if z.ndim != 2 or (z.shape[1] == 0):
-            raise InputError(f"{where}: z must have shape (T, m) or (T,), got shape {np.shape(self.z)}")
-        if matrix is not None and matrix.shape[0] != z.shape[1]:
-            raise InputError(f"{where}: H has {matrix.shape[0]} rows but z has {z.shape[1]} columns")
-        if np.isinf(z).any():
-            raise InputError(f"{where}: z contains infinite entries (use NaN for a missing measurement)")
-        times = as_float_array(f"{where}: t", self.t).reshape(-1)
-        if times.size != z.shape[0]:
-            raise InputError(f"{where}: expected {z.shape[0]} times (one per row of z), got {times.size}")
-        if not np.isfinite(times).all():
-            raise InputError(f"{where}: t contains NaN or infinite times")
-        if times.size > 1 and np.any(np.diff(times) <= 0):
-            i = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
-            raise InputError(f"{where}: t must be strictly increasing; t[{i}] = {times[i]:.9g} follows "
-                             f"t[{i - 1}] = {times[i - 1]:.9g}")  # fmt: skip
+        if self.t is None:
+            raise InputError(f"{where}: t is required (the times of its measurements)")
+        try:  # the package's own checks of a series, each error prefixed with the sensor
+            z = check_measurements(self.z, None if matrix is None else matrix.shape[0], empty=True)
+            times = check_times(self.t, z.shape[0])
+        except InputError as error:
+            raise InputError(f"{where}: {error}") from None
         if self.noise is None:
             raise InputError(f"{where}: a noise kernel is required (for example gpnoise.kernels.Matern32(...))")
         try:

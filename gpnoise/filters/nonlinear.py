@@ -24,13 +24,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy
 
+from gpnoise._constants import LOG_2PI
 from gpnoise.errors import InputError
 from gpnoise.filters.model import kernel_noise, series_classes
 from gpnoise.filters.recursion import kalman_step
 from gpnoise.filters.result import FilterResult
-from gpnoise.filters.steps import Update, gaussian_logpdf_chol, symmetrize
+from gpnoise.filters.steps import Update, symmetrize
 from gpnoise.kernels import Kernel
-from gpnoise.system import check_covariance
+from gpnoise.system import check_covariance, check_prior
 from gpnoise.validation import check_number, shown
 
 __all__ = [
@@ -102,19 +103,18 @@ class NonlinearSystem:
     residual: Callable | None = None
     measurement_mean: Callable | None = None
     _prior: tuple = field(init=False, repr=False, compare=False)
+    # Q(dt) checked once per distinct dt: a cache, not state (Q is a function of dt alone)
+    _q_cache: dict = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("f", "h", "f_jacobian", "h_jacobian", "residual", "measurement_mean"):
             value = getattr(self, name)
             if not callable(value) and (value is not None or name in ("f", "h")):
                 raise InputError(f"{name}: expected a function, got {shown(value)}")
-        mean = np.asarray(self.x0, dtype=float).reshape(-1)
-        cov = np.asarray(self.P0, dtype=float)
-        if not mean.size or not np.all(np.isfinite(mean)):
+        size = np.size(self.x0)
+        if not size:
             raise InputError(f"x0: expected finite values, got {shown(self.x0)}")
-        if cov.shape != (mean.size, mean.size) or not np.all(np.isfinite(cov)):
-            raise InputError(f"P0: expected a finite ({mean.size}, {mean.size}) covariance, got shape {cov.shape}")
-        check_covariance("P0", cov)
+        mean, cov = check_prior(size, self.x0, self.P0)
         if not callable(self.Q):
             self._checked_q(self.Q, "Q")
         object.__setattr__(self, "_prior", (mean, cov))
@@ -152,7 +152,7 @@ class NonlinearSystem:
         """Q over a gap of dt, (n, n), checked once per distinct dt (Q is a function of dt alone)."""
         if not callable(self.Q):
             return np.asarray(self.Q, dtype=float)
-        cache = self.__dict__.setdefault("_q_cache", {})
+        cache = self._q_cache
         if dt not in cache:
             cache[dt] = self._checked_q(self.Q(dt), f"Q(dt = {dt:g})")
         return cache[dt]
@@ -472,23 +472,34 @@ def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray
     return np.vstack([mean, mean + root.T, mean - root.T])
 
 
-def _each_state(function, sigmas: np.ndarray, n: int) -> np.ndarray:
-    """function(point[:n]) for every sigma point (k, N), called once for all the points whose state part is the
-    mean's: the Cholesky root's noise columns leave the state part exactly as it is, so about half the calls of
-    f and h repeat the mean's, with the same values."""
+def _each_state(raw: Callable, checked: Callable, sigmas: np.ndarray, n: int) -> np.ndarray:
+    """The user's function of point[:n] for every sigma point (k, N), called once for all the points whose state
+    part is the mean's: the Cholesky root's noise columns leave the state part exactly as it is, so about half
+    the calls of f and h repeat the mean's, with the same values. ``checked`` (the function with its output
+    checked, naming it) takes the first point, and every point again only where the rest's outputs are not all
+    finite (k, size) rows, so that the error names the point; ``raw`` takes the others."""
     states = sigmas[:, :n]
     repeats = np.all(states == states[0], axis=1)
-    first = function(states[0])
+    first = checked(states[0])
     out = np.empty((sigmas.shape[0], first.size))
     out[repeats] = first
-    for i in np.flatnonzero(~repeats):
-        out[i] = function(states[i])
+    rows = np.flatnonzero(~repeats)
+    if rows.size:
+        try:
+            out[rows] = [raw(states[i]) for i in rows]
+            right = math.isfinite(out[rows].sum())
+        except (TypeError, ValueError):  # a wrong shape or type: checked names it
+            right = False
+        if not right:
+            for i in rows:
+                out[i] = checked(states[i])
     return out
 
 
 def _moved(system, sigmas, dt, n, noise_trans) -> np.ndarray:
     """The sigma points (2N + 1, N) through the augmented motion: f on the state, the noise's transition on s."""
-    return np.hstack([_each_state(lambda x: system.motion(x, dt), sigmas, n), sigmas[:, n:] @ noise_trans[n:, n:].T])
+    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n)
+    return np.hstack([moved, sigmas[:, n:] @ noise_trans[n:, n:].T])
 
 
 def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights):
@@ -503,7 +514,7 @@ def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_
 def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights, cov_weights):
     """filterpy's UnscentedKalmanFilter.update on the sigma points of the prediction, observed axes only:
     S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T."""
-    points = _each_state(lambda x: system.measure(x, m), sigmas, n) + sigmas[:, n:] @ noise_h.T
+    points = _each_state(system.h, lambda x: system.measure(x, m), sigmas, n) + sigmas[:, n:] @ noise_h.T
     zhat = system.average(points, mean_weights)
     spread = points - zhat if system.residual is None else np.array([system.difference(p, zhat) for p in points])
     innovation_cov = symmetrize((cov_weights[:, None] * spread).T @ spread + white)
@@ -518,7 +529,8 @@ def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights
     except np.linalg.LinAlgError:
         raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
                          "measurement-noise variance left)") from None  # fmt: skip
-    gain = scipy.linalg.cho_solve((chol, True), cross.T).T
+    gain = np.linalg.solve(s_oo, cross.T).T
     new_cov = symmetrize(cov - gain @ s_oo @ gain.T)
-    return Update(mean + gain @ innovation[observed], new_cov, innovation, innovation_cov,
-                  float(gaussian_logpdf_chol(innovation[observed], chol))), zhat  # fmt: skip
+    whitened = np.linalg.solve(chol, innovation[observed])
+    log_pred = -0.5 * float(whitened @ whitened + observed.size * LOG_2PI) - float(np.log(np.diag(chol)).sum())
+    return Update(mean + gain @ innovation[observed], new_cov, innovation, innovation_cov, log_pred), zhat
