@@ -22,7 +22,7 @@ from gpnoise._constants import REGULAR_GRID_RTOL
 from gpnoise.errors import InputError
 from gpnoise.filters.api import raise_if_failed
 from gpnoise.filters.model import StepClasses, one_step_model
-from gpnoise.filters.nonlinear import NONLINEAR_METHODS, Augmentation, NonlinearSystem
+from gpnoise.filters.nonlinear import NONLINEAR_METHODS, Augmentation, NonlinearSystem, check_nonlinear_call
 from gpnoise.filters.recursion import kalman_step
 from gpnoise.kernels import Kernel
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
@@ -108,10 +108,7 @@ class OnlineFilter:
 
     def _nonlinear(self, system: object, noise: object, method: str) -> None:
         """The EKF's or UKF's state: m from h(x0), the augmentation's prior."""
-        if not isinstance(system, NonlinearSystem):
-            raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
-        if method not in NONLINEAR_METHODS:
-            raise InputError(f"method: a NonlinearSystem runs through 'ekf' or 'ukf', not {method!r}")
+        check_nonlinear_call(system, method)
         m = system.measurement_dim
         kernels = check_kernels(noise, m)
         if not all(isinstance(kernel, Kernel) and kernel.has_state_space for kernel in kernels):

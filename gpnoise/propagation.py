@@ -31,7 +31,7 @@ from gpnoise.families.registry import Family, family
 from gpnoise.filters.api import check_finite
 from gpnoise.filters.kalman import Moments, kalman
 from gpnoise.filters.model import NoiseBlock, arrays_block, assemble, family_noise, method_block, step_classes
-from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem, nonlinear_run
+from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem, check_nonlinear_call, nonlinear_run
 from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.filters.windows import check_window
@@ -388,12 +388,7 @@ def filter_draws(
 
 def _nonlinear_draws(system, z, t, kernel, params, method, window, num_draws, random_seed) -> DrawsResult:
     """filter_draws for a NonlinearSystem: the EKF or UKF once per draw, each with that draw's noise kernels."""
-    if not isinstance(system, NonlinearSystem):
-        raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
-    if method not in NONLINEAR_METHODS:
-        raise InputError(f"method: a NonlinearSystem propagates draws through 'ekf' or 'ukf', not {method!r}")
-    if window is not None:
-        raise InputError(f"window: the {method!r} filter is exact in its noise model and takes no window")
+    check_nonlinear_call(system, method, window, "propagates draws")
     check_rng(random_seed, "random_seed")
     if params is None:
         raise InputError("params: give a dict of draws or a fit_posterior DataTree")

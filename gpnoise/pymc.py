@@ -91,17 +91,13 @@ def noise_loglike(
     return pm.Potential(name, total)
 
 
-class FamilyLogLikelihood(Op):
-    """params (p,) -> (log p(v | params), d/dparams (p,)) for one kernel family and noise series."""
+class _LogLikelihoodOp(Op):
+    """params (p,) -> (log p(data | params), d/dparams (p,)): -inf and a zero gradient wherever either is not
+    finite. A subclass gives ``evaluate(params) -> (total, grad)``."""
 
     __props__ = ()
 
-    def __init__(self, fam: Family, times: np.ndarray, values: np.ndarray):
-        self.family = fam
-        self.times = np.ascontiguousarray(times, dtype=float)
-        self.values = np.ascontiguousarray(values, dtype=float)
-
-    # One series per Op instance: compare by identity, never merge two different series.
+    # One data set per Op instance: compare by identity, never merge two different series.
     def __eq__(self, other: object) -> bool:
         return self is other
 
@@ -113,16 +109,29 @@ class FamilyLogLikelihood(Op):
         return Apply(self, [params], [pt.dscalar(), pt.dvector()])
 
     def perform(self, node, inputs, outputs):
-        if beyond_limits(self.family, inputs[0]) is not None:  # outside the O(T) form: no density there
-            outputs[0][0], outputs[1][0] = np.asarray(-np.inf), np.zeros(len(inputs[0]))
-            return
-        total, grad, _ = family_log_likelihood(self.family, inputs[0], self.times, self.values, with_grad=True)
+        params = np.asarray(inputs[0], dtype=float)
+        total, grad = self.evaluate(params)
         finite = bool(np.isfinite(total) and np.all(np.isfinite(grad)))
         outputs[0][0] = np.asarray(total if finite else -np.inf)
-        outputs[1][0] = np.asarray(grad if finite else np.zeros_like(grad), dtype=float)
+        outputs[1][0] = np.asarray(grad if finite else np.zeros(params.size), dtype=float)
 
     def pullback(self, inputs, outputs, cotangents):
         return [cotangents[0] * outputs[1]]
+
+
+class FamilyLogLikelihood(_LogLikelihoodOp):
+    """params (p,) -> (log p(v | params), d/dparams (p,)) for one kernel family and noise series."""
+
+    def __init__(self, fam: Family, times: np.ndarray, values: np.ndarray):
+        self.family = fam
+        self.times = np.ascontiguousarray(times, dtype=float)
+        self.values = np.ascontiguousarray(values, dtype=float)
+
+    def evaluate(self, params: np.ndarray) -> tuple[float, np.ndarray]:
+        if beyond_limits(self.family, params) is not None:  # outside the O(T) form: no density there
+            return -np.inf, np.zeros(params.size)
+        total, grad, _ = family_log_likelihood(self.family, params, self.times, self.values, with_grad=True)
+        return total, grad
 
 
 @numba_funcify.register(FamilyLogLikelihood)
@@ -174,39 +183,20 @@ def _numba_family_loglik(op, node=None, **kwargs):
     return family_loglik_op
 
 
-class NonlinearLogLikelihood(Op):
+class NonlinearLogLikelihood(_LogLikelihoodOp):
     """params (p,) -> (log p(z | params), d/dparams (p,)) of a NonlinearSystem's measurements: the extended or
     unscented filter's approximation and its central-difference gradient
     (:class:`gpnoise.fit.nonlinear.NonlinearNoise`). Evaluated in Python (f and h are Python functions), also
     under PyTensor's numba backend."""
 
-    __props__ = ()
-
     def __init__(self, problem):
         self.problem = problem
 
-    def __eq__(self, other: object) -> bool:
-        return self is other
-
-    def __hash__(self) -> int:
-        return id(self)
-
-    def make_node(self, params):
-        params = pt.as_tensor_variable(params)
-        return Apply(self, [params], [pt.dscalar(), pt.dvector()])
-
-    def perform(self, node, inputs, outputs):
-        params = np.asarray(inputs[0], dtype=float)
+    def evaluate(self, params: np.ndarray) -> tuple[float, np.ndarray]:
         if not np.all(np.isfinite(params) & (params > 0)):
-            outputs[0][0], outputs[1][0] = np.asarray(-np.inf), np.zeros(params.size)
-            return
+            return -np.inf, np.zeros(params.size)
         total, grad, _ = self.problem.log_likelihood(params)
-        finite = bool(np.isfinite(total) and np.all(np.isfinite(grad)))
-        outputs[0][0] = np.asarray(total if finite else -np.inf)
-        outputs[1][0] = np.asarray(grad if finite else np.zeros_like(grad), dtype=float)
-
-    def pullback(self, inputs, outputs, cotangents):
-        return [cotangents[0] * outputs[1]]
+        return total, grad
 
 
 @numba_funcify.register(NonlinearLogLikelihood)

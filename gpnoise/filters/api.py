@@ -23,7 +23,13 @@ from gpnoise.filters.model import (
     method_block,
     step_classes,
 )
-from gpnoise.filters.nonlinear import NONLINEAR_METHODS, NonlinearSystem, nonlinear_filter, nonlinear_smoother
+from gpnoise.filters.nonlinear import (
+    NONLINEAR_METHODS,
+    NonlinearSystem,
+    check_nonlinear_call,
+    nonlinear_filter,
+    nonlinear_smoother,
+)
 from gpnoise.filters.paper import paper_filter
 from gpnoise.filters.result import FIELDS, FilterResult, SmootherResult
 from gpnoise.filters.steps import rts
@@ -316,12 +322,7 @@ def _nonlinear(system, z, t, noise, method, window) -> FilterResult:
 
 def _nonlinear_inputs(system, z, t, noise, method, window):
     """z (T, m), times (T,) and one state-space kernel per axis for a NonlinearSystem's filter or smoother."""
-    if not isinstance(system, NonlinearSystem):
-        raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
-    if method not in NONLINEAR_METHODS:
-        raise InputError(f"method: a NonlinearSystem runs through 'ekf' or 'ukf', not {method!r}")
-    if window is not None:
-        raise InputError(f"window: the {method!r} filter is exact in its noise model and takes no window")
+    check_nonlinear_call(system, method, window)
     if noise is None:
         raise InputError("noise: a noise kernel is required (for example gpnoise.kernels.Matern32(...))")
     z = check_measurements(z)

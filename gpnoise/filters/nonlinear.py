@@ -38,6 +38,7 @@ __all__ = [
     "NONLINEAR_METHODS",
     "Augmentation",
     "NonlinearSystem",
+    "check_nonlinear_call",
     "checked_output",
     "nonlinear_filter",
     "nonlinear_run",
@@ -189,6 +190,16 @@ class NonlinearSystem:
         if self.h_jacobian is not None:
             return checked_output("h_jacobian", self.h_jacobian(x), (m, x.size), x)
         return numeric_jacobian(self.h, x, m, "h")
+
+
+def check_nonlinear_call(system: object, method: str, window: object = None, doing: str = "runs") -> None:
+    """InputError unless ``system`` is a NonlinearSystem with an "ekf" or "ukf" ``method`` and no window."""
+    if not isinstance(system, NonlinearSystem):
+        raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
+    if method not in NONLINEAR_METHODS:
+        raise InputError(f"method: a NonlinearSystem {doing} through 'ekf' or 'ukf', not {method!r}")
+    if window is not None:
+        raise InputError(f"window: the {method!r} filter is exact in its noise model and takes no window")
 
 
 def checked_output(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | None = None) -> np.ndarray:
