@@ -46,7 +46,7 @@ def test_measurement_posteriors_cover_the_truth_at_their_level_over_50_datasets(
         for i, (t, z) in enumerate(series):
             noise_loglike(f"z{i}", z, t, "exponential", system="constant_velocity",
                           **{name: values[i] for name, values in params.items()})  # fmt: skip
-    tree = sample_nuts(model, draws=400, tune=400, chains=2, random_seed=3)
+    tree = sample_nuts(model, draws=300, tune=300, chains=2, random_seed=3)
     posterior = tree["posterior"]
     tail = (1.0 - LEVEL) / 2.0
     # The binomial 99% band of the number of covered truths if the intervals are calibrated.

@@ -311,3 +311,90 @@ def test_the_gp_noise_ukf_is_calibrated_where_the_white_one_is_overconfident():
     low, high = gpnoise.diagnostics.chi2_band(4, 200, 0.999)
     assert low < np.mean(final["gp"]) < high
     assert np.mean(final["white"]) > 2 * high
+
+
+def _particle_moments(augmentation, h_many, z, steps_apart: float, particles: int, seed: int):
+    """A bootstrap particle filter over the augmented state [x; s] of a linear motion (f = F x, exact) and GP
+    noise: the filtered mean (N,) and covariance (N, N) after the last measurement, weighted by the white part's
+    density of z given h(x) + H_s s (``h_many``: h of every particle's x, (P, n) -> (P, m)). Systematic resampling
+    when the effective sample size halves."""
+    rng = np.random.default_rng(seed)
+    classes = gpnoise.filters.model.series_classes(np.arange(z.shape[0]) * steps_apart)
+    trans, proc = augmentation.noise_parts(classes)
+    system, n = augmentation.system, augmentation.n
+    trans[0][:n, :n] = numeric_jacobian(lambda x: system.f(x, steps_apart), system.prior_mean, n, "f")
+    proc[0][:n, :n] = system.process_cov(steps_apart)
+    step_root = np.linalg.cholesky(proc[0] + 1e-300 * np.eye(trans.shape[-1]))
+    mean, cov = augmentation.prior
+    y = mean + rng.standard_normal((particles, mean.size)) @ np.linalg.cholesky(cov).T
+    log_w = np.zeros(particles)
+    white = np.diag(augmentation.white)
+    for k in range(z.shape[0]):
+        if k:
+            y = y @ trans[0].T + rng.standard_normal(y.shape) @ step_root.T
+        predicted = h_many(y[:, :n]) + y[:, n:] @ augmentation.noise_h.T
+        log_w += -0.5 * np.sum((z[k] - predicted) ** 2 / white, axis=1)
+        w = np.exp(log_w - log_w.max())
+        w /= w.sum()
+        if 1.0 / np.sum(w**2) < particles / 2 and k + 1 < z.shape[0]:
+            picks = np.searchsorted(np.cumsum(w), (rng.random() + np.arange(particles)) / particles)
+            y, log_w = y[np.minimum(picks, particles - 1)], np.zeros(particles)
+    w = np.exp(log_w - log_w.max())
+    w /= w.sum()
+    centre = w @ y
+    return centre, ((y - centre) * w[:, None]).T @ (y - centre)
+
+
+def numeric_jacobian(function, x, rows, name):
+    return _jacobian(function, x, rows, name)
+
+
+@pytest.mark.slow
+def test_the_gp_noise_ukf_agrees_with_a_particle_filter_within_its_monte_carlo_error():
+    """Range and bearing to two beacons from a constant-velocity robot, Matern-3/2 + white noise on the ranges and
+    exponential + white on the bearings, 12 steps: the UKF's filtered mean and covariance of the robot's state
+    against 8 independent bootstrap particle filters of 100,000 particles each on the same augmented state. The
+    tolerance is 6 standard errors of the replicates' mean (Student's t with 7 degrees of freedom puts 99.9% within
+    5.4); the approximation error of the UKF, of order sd^2 / range, is below it at these ranges."""
+    beacons = np.array([[-30.0, -25.0], [40.0, -30.0]])
+
+    def h(x):
+        d = x[:2] - beacons
+        return np.array([np.hypot(*d[0]), np.arctan2(d[0, 1], d[0, 0]), np.hypot(*d[1]), np.arctan2(d[1, 1], d[1, 0])])
+
+    def h_many(x):  # h of every particle at once, (P, 4)
+        d = x[:, None, :2] - beacons  # (P, 2 beacons, 2)
+        r, b = np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0])
+        return np.column_stack([r[:, 0], b[:, 0], r[:, 1], b[:, 1]])
+
+    def f(x, dt):
+        return np.array([x[0] + dt * x[2], x[1] + dt * x[3], x[2], x[3]])
+
+    def q(dt):
+        return 0.05 * np.array([[dt**3 / 3, 0, dt**2 / 2, 0], [0, dt**3 / 3, 0, dt**2 / 2],
+                                [dt**2 / 2, 0, dt, 0], [0, dt**2 / 2, 0, dt]])  # fmt: skip
+
+    ranges, bearings = Matern32(0.04, 3.0) + White(0.01), Exponential(1e-4, 3.0) + White(2e-5)
+    noise = [ranges, bearings, ranges, bearings]
+    system = gpnoise.NonlinearSystem(f=f, h=h, Q=q, x0=[0.0, 0.0, 1.0, 0.5], P0=np.diag([0.05, 0.05, 0.01, 0.01]))
+    t = 0.5 * np.arange(12)
+    draw = np.random.default_rng(3)
+    states = [draw.multivariate_normal(system.prior_mean, system.prior_cov)]
+    for _ in range(1, t.size):
+        states.append(f(states[-1], 0.5) + draw.multivariate_normal(np.zeros(4), q(0.5)))
+    errors = np.column_stack([gpnoise.simulate.noise(k, t, rng=11 + a)[:, 0] for a, k in enumerate(noise)])
+    z = np.array([h(state) for state in states]) + errors
+    ukf = gpnoise.filter(system, z, t, noise=noise, method="ukf")
+    augmentation = gpnoise.filters.nonlinear.Augmentation(system, noise, "ukf")
+    replicas = [_particle_moments(augmentation, h_many, z, 0.5, 100_000, seed) for seed in range(8)]
+    means = np.array([mean[:4] for mean, _ in replicas])
+    covs = np.array([cov[:4, :4] for _, cov in replicas])
+    se_mean, se_cov = means.std(axis=0, ddof=1) / np.sqrt(8), covs.std(axis=0, ddof=1) / np.sqrt(8)
+    assert np.all(np.abs(ukf.mean[-1] - means.mean(axis=0)) < 6 * se_mean), (ukf.mean[-1], means.mean(axis=0), se_mean)
+    diagonal = np.diag_indices(4)
+    assert np.all(np.abs(ukf.cov[-1][diagonal] - covs.mean(axis=0)[diagonal]) < 6 * se_cov[diagonal]), (
+        ukf.cov[-1][diagonal], covs.mean(axis=0)[diagonal], se_cov[diagonal])  # fmt: skip
+    # the reference resolves the GP noise: the white-noise UKF's mean is many standard errors away
+    white = gpnoise.filter(system, z, t, noise=[White(k.variance_at_zero) for k in noise], method="ukf")
+    print("white UKF z-scores", (white.mean[-1] - means.mean(axis=0)) / se_mean)
+    assert np.max(np.abs(white.mean[-1] - means.mean(axis=0)) / se_mean) > 6
