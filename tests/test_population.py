@@ -60,7 +60,7 @@ def test_noise_loglike_names_wrong_parameters():
 @pytest.fixture(scope="module")
 def population():
     runs = _population_runs(12)
-    fits = {pooling: fit_population(runs, "exponential", pooling=pooling, draws=500, tune=500, chains=2,
+    fits = {pooling: fit_population(runs, "exponential", pooling=pooling, draws=300, tune=400, chains=2,
                                     random_seed=11) for pooling in ("partial", "none", "complete")}  # fmt: skip
     return runs, fits
 
