@@ -182,6 +182,23 @@ def columns_for(kernels: Sequence[str], system: str | None = None, dims: Sequenc
     return [*LEAD_COLUMNS, *params, *TAIL_COLUMNS]
 
 
+def _check_address(address: str) -> None:
+    """InputError unless ``address`` parses as Dask parses a scheduler's (a TCP or TLS one with its port), checked
+    before a Client is made: a Client made on an address Dask cannot parse is left half-started, with dask's
+    default scheduler set to it and a 20 s close when it is collected."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+
+    try:
+        scheme, location = parse_address(address)
+        get_backend(scheme)  # a scheme Dask knows
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(location)
+    except ValueError as error:
+        raise InputError(f"scheduler: {address!r} is not a scheduler address like tcp://host:8786 "
+                         f"({_one_line(error)})") from None  # fmt: skip
+
+
 def _client_for(client: object):
     """(client, what to close: "cluster", "client" or None); from "local" / "local:N" / None (a LocalCluster
     with one worker per core), an address (a Client of ours on that scheduler) or a Client (the caller's)."""
@@ -202,6 +219,7 @@ def _client_for(client: object):
                                scheduler_kwargs={"dashboard_address": ":0"})  # fmt: skip
         return Client(cluster), "cluster"
     if isinstance(client, str) and "://" in client:
+        _check_address(client)
         try:
             return Client(client, timeout="10s"), "client"
         except (OSError, TimeoutError) as error:

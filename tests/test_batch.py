@@ -6,6 +6,7 @@ import os
 import signal
 
 import arviz as az
+import dask
 import numpy as np
 import pandas as pd
 import pytest
@@ -153,6 +154,10 @@ def test_fit_many_rejects_bad_arguments():
         fit_many(items, KERNELS, client="local:zero")
     with pytest.raises(InputError, match="scheduler: expected None, 'serial'"):
         fit_many(items, KERNELS, client=42)
+    for address, why in (("tcp://", "missing port number"), ("abc://host:1", "unknown address scheme")):
+        with pytest.raises(InputError, match=rf"^scheduler: '{address}' is not a scheduler address .*{why}"):
+            fit_many(items, KERNELS, client=address)  # refused before a Client is made
+    assert dask.config.get("scheduler", None) is None  # no half-made Client left as the session's default
 
 
 def test_cli_fit_many_writes_the_table_and_exits_nonzero_on_error_rows(tmp_path, capsys):
