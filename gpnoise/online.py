@@ -136,16 +136,25 @@ class OnlineFilter:
     def innovation_cov(self) -> np.ndarray:
         return self._innovation_cov.copy()
 
-    def _transition(self, gap: float) -> tuple[np.ndarray, np.ndarray]:
-        """The augmented (A, Q) over one gap, each (1, N, N), as the core reads them."""
+    def _cached(self, gap: float, discretise) -> tuple[np.ndarray, np.ndarray]:
+        """``discretise(gap)``'s (transition, process covariance), made once per distinct gap; the oldest of
+        CACHED_GAPS gaps makes way for a new one."""
         step = self._steps.get(gap)
         if step is None:
-            model = one_step_model(self._system, self._kernels, gap)
-            step = (np.ascontiguousarray(model.transition[0]), np.ascontiguousarray(model.process_cov[0]))
+            step = discretise(gap)
             if len(self._steps) >= CACHED_GAPS:
                 self._steps.pop(next(iter(self._steps)))
             self._steps[gap] = step
         return step
+
+    def _transition(self, gap: float) -> tuple[np.ndarray, np.ndarray]:
+        """The augmented (A, Q) over one gap, each (1, N, N), as the core reads them."""
+
+        def discretise(gap):
+            model = one_step_model(self._system, self._kernels, gap)
+            return np.ascontiguousarray(model.transition[0]), np.ascontiguousarray(model.process_cov[0])
+
+        return self._cached(gap, discretise)
 
     def _gap(self, t: float) -> float:
         gap = t - self.t
@@ -161,14 +170,12 @@ class OnlineFilter:
 
     def _noise_part(self, gap: float) -> tuple[np.ndarray, np.ndarray]:
         """The augmentation's noise transition and process covariance over one gap, (N, N) each, cached."""
-        part = self._steps.get(gap)
-        if part is None:
+
+        def discretise(gap):
             trans, proc = self._augmentation.noise_parts(StepClasses(np.array([gap]), np.zeros(1, dtype=np.int64)))
-            part = (trans[0], proc[0])
-            if len(self._steps) >= CACHED_GAPS:
-                self._steps.pop(next(iter(self._steps)))
-            self._steps[gap] = part
-        return part
+            return trans[0], proc[0]
+
+        return self._cached(gap, discretise)
 
     def _run_nonlinear(self, t: float, z: np.ndarray, predict: bool) -> None:
         mean, cov = self._state

@@ -36,6 +36,7 @@ from gpnoise.filters.paper import paper_batch
 from gpnoise.filters.result import FIELDS, FilterResult
 from gpnoise.filters.windows import check_window
 from gpnoise.fit.likelihood import measurement_system
+from gpnoise.fit.nonlinear import nonlinear_noise
 from gpnoise.system import ContinuousLinear, LinearGaussian, check_system
 from gpnoise.validation import check_choice, check_integer, check_measurements, check_rng, check_times, regular_spacing
 
@@ -395,14 +396,11 @@ def _nonlinear_draws(system, z, t, kernel, params, method, window, num_draws, ra
     z = check_measurements(z)
     times = check_times(t, z.shape[0])
     fam = family(kernel, dims=z.shape[1])
-    if fam.system is not None or fam.coregional or not fam.is_state_space:
-        raise InputError(f"kernel: the {method!r} filter augments one state-space kernel per axis; {fam.name} "
-                         "is not one")  # fmt: skip
+    problem = nonlinear_noise(system, method, fam, z, times)  # the fits' checks of the family and of h
     flat, chain, draw = _draws_from_params(params, fam, num_draws, random_seed)
     runs = []
     for s in range(chain.size):
-        kernels = fam.kernels({name: float(values[s]) for name, values in flat.items()})
-        kernels = list(kernels) if isinstance(kernels, list) else [kernels] * z.shape[1]
+        kernels = problem.kernels(np.array([flat[name][s] for name in fam.param_names]))
         try:
             with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # check_finite names the cause
                 result, zhat = nonlinear_run(system, z, times, kernels, method)

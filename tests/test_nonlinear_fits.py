@@ -97,7 +97,7 @@ def test_filter_draws_refuses_what_a_nonlinear_filter_cannot_propagate(rng):
     params = {"variance": [0.01], "lengthscale": [2.0]}
     with pytest.raises(InputError, match=r"^method: a NonlinearSystem propagates draws through 'ekf' or 'ukf'"):
         gpnoise.filter_draws(_range_bearing(), z, t, "matern32", params)
-    with pytest.raises(InputError, match=r"^kernel: the 'ekf' filter augments one state-space kernel per axis"):
+    with pytest.raises(InputError, match=r"^kernel: the 'ekf' filter augments one shared state-space kernel per axis"):
         gpnoise.filter_draws(_range_bearing(), z, t, "rationalquadratic", {**params, "alpha": [1.0]}, method="ekf")
 
 

@@ -9,9 +9,9 @@ import pytest
 import gpnoise
 from gpnoise import InputError
 from gpnoise.filters.api import noise_blocks
+from gpnoise.filters.factors import lower_triangularise, psd_factor, scalar_root_update
 from gpnoise.filters.kalman import kalman
 from gpnoise.filters.model import assemble, step_classes
-from gpnoise.filters.recursion import lower_triangularise, psd_factor
 from gpnoise.kernels import LMC, Coregional, Exponential, Matern32, Matern52, White
 
 FIELDS = ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred")
@@ -118,7 +118,7 @@ def test_the_array_steps_on_random_matrices(rng):
     for rows, cols in ((4, 8), (6, 6), (3, 5)):
         w = rng.normal(size=(rows, cols))
         gram = w @ w.T
-        lower_triangularise(w, rows, cols)
+        lower_triangularise(w, rows, cols, np.empty(cols, dtype=np.int64))
         np.testing.assert_allclose(w @ w.T, gram, rtol=1e-12, atol=1e-12)
         assert np.all(np.triu(w, 1) == 0.0) and np.all(np.diag(w) >= 0)
     root = rng.normal(size=(5, 3))
@@ -127,3 +127,31 @@ def test_the_array_steps_on_random_matrices(rng):
     assert psd_factor(singular, 5, out)
     np.testing.assert_allclose(out @ out.T, singular, rtol=1e-10, atol=1e-10)
     assert not psd_factor(np.array([[1.0, 2.0], [2.0, 1.0]]), 2, np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("variance", [0.3, 1e-30, 0.0])
+def test_the_scalar_update_is_the_covariance_update_on_random_factors(variance, rng):
+    """scalar_root_update on one observed axis: S+ S+^T = P - P h h^T P / s, the gain P h / s and chol^2 = s
+    (s = r + h P h^T), S+ lower-triangular; with no white variance too, where the observed direction is then
+    known exactly (h P+ h^T = 0). A negative variance or s = 0 is refused and the factor left as it was."""
+    for n in (1, 2, 4, 7):
+        factor = np.tril(rng.normal(size=(n, n)))
+        cov, h = factor @ factor.T, rng.normal(size=n)
+        g_arr, r = np.zeros((2, n)), np.zeros((2, 2))
+        g_arr[1], r[1, 1] = factor.T @ h, variance
+        s = variance + h @ cov @ h
+        chol, gain, updated = np.zeros((1, 1)), np.zeros((n, 1)), factor.copy()
+        assert scalar_root_update(updated, g_arr, 1, r, np.zeros(n), chol, gain)
+        expected = cov - np.outer(cov @ h, cov @ h) / s
+        np.testing.assert_allclose(updated @ updated.T, expected, rtol=1e-10, atol=1e-12 * np.abs(cov).max())
+        np.testing.assert_allclose(gain[:, 0], cov @ h / s, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(chol[0, 0] ** 2, s, rtol=1e-12)
+        assert np.all(np.triu(updated, 1) == 0.0)
+        if variance == 0.0:
+            assert abs(h @ updated @ updated.T @ h) <= 1e-12 * s
+    factor = np.tril(rng.normal(size=(3, 3)))
+    for g_row, variance in ((factor.T @ np.ones(3), -1e-3), (np.zeros(3), 0.0)):
+        g_arr, r, kept = np.zeros((1, 3)), np.full((1, 1), variance), factor.copy()
+        g_arr[0] = g_row
+        assert not scalar_root_update(kept, g_arr, 0, r, np.zeros(3), np.zeros((1, 1)), np.zeros((3, 1)))
+        assert np.array_equal(kept, factor)

@@ -1,6 +1,8 @@
 """The forward recursion of the one Kalman core, compiled: predict, the Joseph-form update on the observed axes,
 the log predictive density and (optionally) forward sensitivities, with the steady-state ring that runs only the
-means once the covariances cycle. :mod:`gpnoise.filters.kalman` gives the algorithm and drives it.
+means once the covariances cycle. :mod:`gpnoise.filters.kalman` gives the algorithm and drives it; the small
+compiled pieces it calls are :mod:`gpnoise.filters.factors` (factorisations, solves, the square-root update) and
+:mod:`gpnoise.filters.ring` (the ring's copies).
 """
 
 from __future__ import annotations
@@ -14,201 +16,27 @@ from numba import njit
 
 from gpnoise._compiled import compiled_version, local_zeros
 from gpnoise._constants import LOG_2PI
+from gpnoise.filters.factors import (
+    chol_solve,
+    lower_triangularise,
+    psd_factor,
+    scalar_root_update,
+    square_root_update,
+    unfactor,
+)
+from gpnoise.filters.ring import (
+    RING,
+    RING_BUDGET,
+    copy_back,
+    copy_state,
+    load_moments,
+    ring_gains,
+    same_moments,
+    save_moments,
+    store_moments,
+)
 
-__all__ = [
-    "FIXED_STATES",
-    "RING",
-    "RING_BUDGET",
-    "chol_solve",
-    "compiled_recursion",
-    "kalman_step",
-    "lower_triangularise",
-    "psd_factor",
-    "recursion_for",
-]
-
-
-#: Steps of covariance-side results the core keeps for its steady state (see :func:`compiled_recursion`): the
-#: longest floating-point cycle it can recognise is RING - 1 steps. Large states keep fewer, so that
-#: the stored covariances and sensitivities stay within RING_BUDGET numbers.
-RING, RING_BUDGET = 32, 1 << 18
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def chol_solve(chol, count, x, row):
-    """x[row, :count] <- S^{-1} x[row, :count] for S = chol chol^T (forward, then backward)."""
-    for i in range(count):
-        acc = x[row, i]
-        for q in range(i):
-            acc -= chol[i, q] * x[row, q]
-        x[row, i] = acc / chol[i, i]
-    for i in range(count - 1, -1, -1):
-        acc = x[row, i]
-        for q in range(i + 1, count):
-            acc -= chol[q, i] * x[row, q]
-        x[row, i] = acc / chol[i, i]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _store(mean, cov, ring, slot, from_ring, keep, out_mean, out_cov, k):
-    """out_mean[k] <- the first series' mean[0, :keep], out_cov[k] <- the leading block of cov, or of
-    ring slot ``slot`` when ``from_ring``. Indexed, not sliced: views made per step cost reference counting."""
-    for i in range(keep):
-        out_mean[k, i] = mean[0, i]
-        for j in range(keep):
-            out_cov[k, i, j] = ring[slot, i, j] if from_ring else cov[i, j]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _unfactor(factor, out):
-    """out <- factor factor^T for a lower-triangular factor (N, N): the covariance of the square-root form."""
-    size = factor.shape[0]
-    for i in range(size):
-        for j in range(i + 1):
-            acc = 0.0
-            for q in range(j + 1):
-                acc += factor[i, q] * factor[j, q]
-            out[i, j] = acc
-            out[j, i] = acc
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _copy_back(source, target):
-    for i in range(source.shape[0]):
-        for j in range(source.shape[1]):
-            target[i, j] = source[i, j]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _square_root_update(pre, factor, g_arr, r, idx, count, r_oo, r_fac, chol, gain):
-    """The square-root update on the ``count`` observed axes idx: the array [[R_oo^(1/2), G_o], [0, S]] (G = H S,
-    S = ``factor``) lower-triangularised into [[X, 0], [Y, S^+]], so that X X^T = S_oo (X into chol), the gain
-    K = Y X^-1 (into gain) and S^+ (left in pre's lower-right block). False when R_oo is not PSD or X singular."""
-    size = factor.shape[0]
-    rows = count + size
-    for i in range(count):
-        for j in range(count):
-            r_oo[i, j] = r[idx[i], idx[j]]
-    if not psd_factor(r_oo, count, r_fac):
-        return False
-    for i in range(rows):
-        for j in range(rows):
-            pre[i, j] = 0.0
-    for i in range(count):
-        for j in range(i + 1):
-            pre[i, j] = r_fac[i, j]
-        for j in range(size):
-            pre[i, count + j] = g_arr[idx[i], j]
-    for i in range(size):
-        for j in range(i + 1):
-            pre[count + i, count + j] = factor[i, j]
-    lower_triangularise(pre, np.int64(rows), np.int64(rows))
-    for i in range(count):
-        if not pre[i, i] > 0.0:
-            return False
-        for j in range(count):
-            chol[i, j] = pre[i, j] if j <= i else 0.0
-    for row in range(size):  # K X = Y, X lower-triangular: back substitution along each row
-        for i in range(count - 1, -1, -1):
-            acc = pre[count + row, i]
-            for q in range(i + 1, count):
-                acc -= gain[row, q] * chol[q, i]
-            gain[row, i] = acc / chol[i, i]
-    return True
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _copy_state(mean, cov, out_mean, out_cov):
-    """out_mean (R, N), out_cov (N, N) <- mean, cov: a stack-held state back to the caller's arrays."""
-    for i in range(cov.shape[0]):
-        for j in range(cov.shape[1]):
-            out_cov[i, j] = cov[i, j]
-        for s in range(mean.shape[0]):
-            out_mean[s, i] = mean[s, i]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def psd_factor(a, size, out):
-    """out[:size, :size] <- a lower-triangular L with L L^T = a[:size, :size] for a symmetric positive
-    semi-definite a: Cholesky, a pivot at or below rounding (a direction a does not vary in) leaving its column
-    zero. Returns False when a pivot is clearly negative or a dropped column is not (a is then not PSD)."""
-    scale = 0.0
-    for i in range(size):
-        scale = max(scale, abs(a[i, i]))
-    tol = 1e-13 * scale
-    for j in range(size):
-        for i in range(size):
-            out[i, j] = 0.0
-    for j in range(size):
-        total = a[j, j]
-        for q in range(j):
-            total -= out[j, q] * out[j, q]
-        if total > tol:
-            root = math.sqrt(total)
-            out[j, j] = root
-            for i in range(j + 1, size):
-                acc = a[i, j]
-                for q in range(j):
-                    acc -= out[i, q] * out[j, q]
-                out[i, j] = acc / root
-        else:
-            if total < -1e-9 * scale:
-                return False
-            for i in range(j + 1, size):  # the column of a direction with no variance: what is left must be ~0
-                acc = a[i, j]
-                for q in range(j):
-                    acc -= out[i, q] * out[j, q]
-                if abs(acc) > 1e-7 * scale:
-                    return False
-    return True
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def lower_triangularise(w, rows, cols):
-    """w[:rows, :cols] <- w Theta, lower-triangular, for an orthogonal Theta (Householder reflections from the
-    right, row by row): the square-root filter's array step, W W^T unchanged. Diagonal entries end >= 0. Each
-    reflection touches only the columns where its row is non-zero (the arrays' blocks are mostly zeros: a
-    block-diagonal transition, triangular factors)."""
-    support = np.empty(cols, dtype=np.int64)
-    for i in range(min(rows, cols)):
-        width = 0
-        norm = 0.0
-        for j in range(i, cols):
-            if w[i, j] != 0.0:
-                support[width] = j
-                width += 1
-                norm += w[i, j] * w[i, j]
-        if width == 0:
-            continue
-        norm = math.sqrt(norm)
-        if width == 1 and support[0] == i:  # already triangular in this row
-            alpha = w[i, i]
-        else:
-            if w[i, i] == 0.0:  # the reflector needs column i in its support
-                for q in range(width, 0, -1):
-                    support[q] = support[q - 1]
-                support[0] = i
-                width += 1
-            alpha = -norm if w[i, i] > 0.0 else norm
-            w[i, i] -= alpha  # the reflector u = w[i, i:] - alpha e_1, applied to every later row
-            beta = 0.0
-            for q in range(width):
-                beta += w[i, support[q]] * w[i, support[q]]
-            for r in range(i + 1, rows):
-                dot = 0.0
-                for q in range(width):
-                    dot += w[r, support[q]] * w[i, support[q]]
-                if dot != 0.0:
-                    factor = 2.0 * dot / beta
-                    for q in range(width):
-                        w[r, support[q]] -= factor * w[i, support[q]]
-            w[i, i] = alpha
-            for q in range(width):
-                if support[q] != i:
-                    w[i, support[q]] = 0.0
-        if alpha < 0.0:  # a column's sign is free (Theta stays orthogonal): keep the diagonal positive
-            for r in range(i, rows):
-                w[r, i] = -w[r, i]
+__all__ = ["FIXED_STATES", "compiled_recursion", "kalman_step", "recursion_for"]
 
 
 def compiled_recursion(series: int, axes: int, states: int, sensitive: bool = True, sqrt: bool = False):
@@ -331,12 +159,13 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
             qfac = np.zeros((trans.shape[0], size, size))
             wide, pre, full = np.zeros((size, 2 * size)), np.zeros((m + size, m + size)), np.zeros((size, size))
             g_arr, r_oo, r_fac = np.zeros((m, size)), np.zeros((m, m)), np.zeros((m, m))
+            support = np.zeros(m + 2 * size, dtype=np.int64)  # the reflections' column lists
             for i in range(size):
                 for j in range(size):
                     scratch[i, j] = cov[i, j]
             if not psd_factor(scratch, np.int64(size), cov):
                 if local:
-                    _copy_state(mean, scratch, mean_in, cov_in)
+                    copy_state(mean, scratch, mean_in, cov_in)
                 return 1
             for c in range(trans.shape[0]):
                 if not psd_factor(proc[c], np.int64(size), qfac[c]):  # rounding made it indefinite: its eigen-root
@@ -383,7 +212,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
             streak = streak + 1 if same else 0
             if not same:
                 if frozen:  # leave the cycle from the last step's filtered moments
-                    _load_moments(filt_cov, filt_dcov, np.int64(phase), cov, dcov)
+                    load_moments(filt_cov, filt_dcov, np.int64(phase), cov, dcov)
                 frozen, record, next_look, wait = False, 0, 1, 1
             if u >= 0:
                 if sensitive and with_grad:  # derivatives first: they need the moments before the prediction
@@ -442,7 +271,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                                 acc += trans[u, i, q] * cov[q, j]
                             wide[i, j] = acc
                             wide[i, size + j] = qfac[u, i, j]
-                    lower_triangularise(wide, np.int64(size), np.int64(2 * size))
+                    lower_triangularise(wide, np.int64(size), np.int64(2 * size), support)
                     for i in range(size):
                         for j in range(size):
                             cov[i, j] = wide[i, j] if j <= i else 0.0
@@ -462,7 +291,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                             cov[j, i] = acc
             if not frozen and record == 0 and streak >= next_look:
                 for lag in range(1, min(streak, ring - 1) + 1):  # this step's predicted moments are lag steps back's
-                    if _same_moments(cov, dcov, hist_cov, hist_dcov, np.int64((k - lag) % ring)):
+                    if same_moments(cov, dcov, hist_cov, hist_dcov, np.int64((k - lag) % ring)):
                         base, period, record = k, lag, lag
                         break
                 if record == 0:  # look less often while no cycle shows (a slow or long one)
@@ -471,15 +300,15 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
             if frozen or record > 0:  # only a cycle's steps read the phase (an integer division a step otherwise)
                 phase = (k - base) % period
             if not root and not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
-                _save_moments(cov, dcov, hist_cov, hist_dcov, np.int64(k % ring))
+                save_moments(cov, dcov, hist_cov, hist_dcov, np.int64(k % ring))
             if record > 0 and keep > 0:
-                _save_moments(cov, no_sens, pred_cov, no_ring_sens, np.int64(phase))
+                save_moments(cov, no_sens, pred_cov, no_ring_sens, np.int64(phase))
             if keep > 0:
                 if root:
-                    _unfactor(cov, full)
-                    _store(mean, full, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
+                    unfactor(cov, full)
+                    store_moments(mean, full, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
                 else:
-                    _store(mean, cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
+                    store_moments(mean, cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
             for s in range(rhs):
                 logp[s, k] = 0.0
                 pos = 0
@@ -513,12 +342,17 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                             total += g_arr[c, j] * g_arr[b, j]
                         s_full[c, b] = total
                 if count > 0:
-                    if not _square_root_update(pre, cov, g_arr, r, idx, np.int64(count), r_oo, r_fac, chol, gain):
-                        _unfactor(cov, full)
+                    if count == 1:  # one axis: the factor updated in place, O(N^2)
+                        updated = scalar_root_update(cov, g_arr, idx[0], r, new_mean, chol, gain)
+                    else:
+                        updated = square_root_update(pre, cov, g_arr, r, idx, np.int64(count), r_oo, r_fac, chol,
+                                                     gain, support)  # fmt: skip
+                    if not updated:
+                        unfactor(cov, full)
                         if local:
-                            _copy_state(mean, full, mean_in, cov_in)
+                            copy_state(mean, full, mean_in, cov_in)
                         else:
-                            _copy_back(full, cov)
+                            copy_back(full, cov)
                         return k + 1
                     log_det = 0.0
                     for i in range(count):
@@ -548,7 +382,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                             total -= chol[j, q] * chol[j, q]
                         if not total > 0.0:
                             if local:
-                                _copy_state(mean, cov, mean_in, cov_in)
+                                copy_state(mean, cov, mean_in, cov_in)
                             return k + 1
                         chol[j, j] = math.sqrt(total)
                         for i in range(j + 1, count):
@@ -600,7 +434,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                                     dgain[g, row, i] = total
             if record > 0 or (frozen and loaded != phase):  # record this phase's gains, or take them back
                 to_ring = record > 0  # a runtime flag (a literal would compile another version)
-                _ring_gains(to_ring, np.int64(phase), cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross,
+                ring_gains(to_ring, np.int64(phase), cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross,
                             r_gain, r_dgain, r_s_full, r_chol, r_s_inv, r_ds, r_traces)  # fmt: skip
                 if to_ring:
                     r_log_det[phase] = log_det
@@ -659,10 +493,11 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                         for i in range(count):
                             total += gain[row, i] * resid[s, i]
                         mean[s, row] += total
-                if root:  # the filtered factor: the update array's lower-right block
-                    for i in range(size):
-                        for j in range(size):
-                            cov[i, j] = pre[count + i, count + j] if j <= i else 0.0
+                if root:  # the filtered factor (one axis: already in place): the update array's lower-right block
+                    if count > 1:
+                        for i in range(size):
+                            for j in range(size):
+                                cov[i, j] = pre[count + i, count + j] if j <= i else 0.0
                 elif not frozen:
                     if sensitive and with_grad:
                         for g in range(num):  # dP -= dK S K^T + K dS K^T + K S dK^T, with S K^T = H_o P
@@ -709,23 +544,23 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                             cov[i, j] = mid
                             cov[j, i] = mid
             if record > 0:
-                _save_moments(cov, dcov, filt_cov, filt_dcov, np.int64(phase))
+                save_moments(cov, dcov, filt_cov, filt_dcov, np.int64(phase))
                 record -= 1
                 frozen = record == 0  # every phase recorded: from the next step on, the covariances stand still
             if keep > 0:
                 if root:
-                    _unfactor(cov, full)
-                    _store(mean, full, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+                    unfactor(cov, full)
+                    store_moments(mean, full, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
                 else:
-                    _store(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+                    store_moments(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
         if root:  # the caller's covariance, not its factor
-            _unfactor(cov, full)
+            unfactor(cov, full)
             if local:
-                _copy_state(mean, full, mean_in, cov_in)
+                copy_state(mean, full, mean_in, cov_in)
             else:
-                _copy_back(full, cov)
+                copy_back(full, cov)
         elif local:
-            _copy_state(mean, cov, mean_in, cov_in)
+            copy_state(mean, cov, mean_in, cov_in)
         return 0
 
     return compiled_version(member, f"r{series}_m{axes}_n{states}" + ("" if sensitive else "_values")
@@ -748,72 +583,12 @@ def recursion_for(rhs: int, m: int, size: int, sensitive: bool = True, sqrt: boo
     Not ``sensitive``: the scalar versions without the sensitivities' code, for callers that never take a
     gradient (the filters, a kernel's likelihood): a quarter less to compile (6.2 s, not 8.3 s, from a cold
     cache here); the fits take the sensitive version for values too, so that a fit compiles one.
-    benchmarks/core_ab.py times the versions against the general one. ``sqrt``: the square-root form's one
-    version (general counts, no sensitivities), compiled only when first asked for."""
-    if sqrt:
-        return compiled_recursion(0, 0, 0, False, True)
+    benchmarks/core_ab.py times the versions against the general one. ``sqrt``: the square-root form's versions
+    (the same choice of counts, no sensitivities), compiled only when first asked for."""
     if m != 1:
-        return general_recursion
-    return compiled_recursion(1 if rhs == 1 else 0, 1, size if size <= FIXED_STATES else 0, bool(sensitive))
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _ring_gains(to_ring, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
-                r_s_full, r_chol, r_s_inv, r_ds, r_traces):  # fmt: skip
-    """Copy the core's working gains into ring slot ``slot`` (``to_ring``) or back from it; the ring
-    arrays (ring, ...) are indexed, not sliced (a view per call costs reference counting)."""
-    for a, r in ((cross, r_cross), (gain, r_gain), (s_full, r_s_full), (chol, r_chol), (s_inv, r_s_inv)):
-        for i in range(a.shape[0]):
-            for j in range(a.shape[1]):
-                if to_ring:
-                    r[slot, i, j] = a[i, j]
-                else:
-                    a[i, j] = r[slot, i, j]
-    for a, r in ((dgain, r_dgain), (ds, r_ds)):
-        for g in range(a.shape[0]):
-            for i in range(a.shape[1]):
-                for j in range(a.shape[2]):
-                    if to_ring:
-                        r[slot, g, i, j] = a[g, i, j]
-                    else:
-                        a[g, i, j] = r[slot, g, i, j]
-    for g in range(traces.shape[0]):
-        if to_ring:
-            r_traces[slot, g] = traces[g]
-        else:
-            traces[g] = r_traces[slot, g]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _same_moments(cov, dcov, ring_cov, ring_dcov, slot):
-    """Whether cov (N, N) and dcov (P, N, N) equal ring slot ``slot`` bit for bit (NaN never does).
-    The ring (ring, ...) is indexed, not sliced: a view per call costs reference counting."""
-    for i in range(cov.shape[0]):
-        for j in range(cov.shape[1]):
-            if cov[i, j] != ring_cov[slot, i, j]:
-                return False
-            for g in range(dcov.shape[0]):
-                if dcov[g, i, j] != ring_dcov[slot, g, i, j]:
-                    return False
-    return True
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _save_moments(cov, dcov, ring_cov, ring_dcov, slot):
-    for i in range(cov.shape[0]):
-        for j in range(cov.shape[1]):
-            ring_cov[slot, i, j] = cov[i, j]
-            for g in range(dcov.shape[0]):
-                ring_dcov[slot, g, i, j] = dcov[g, i, j]
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _load_moments(ring_cov, ring_dcov, slot, cov, dcov):
-    for i in range(cov.shape[0]):
-        for j in range(cov.shape[1]):
-            cov[i, j] = ring_cov[slot, i, j]
-            for g in range(dcov.shape[0]):
-                dcov[g, i, j] = ring_dcov[slot, g, i, j]
+        return compiled_recursion(0, 0, 0, False, True) if sqrt else general_recursion
+    fixed = size if size <= FIXED_STATES else 0
+    return compiled_recursion(1 if rhs == 1 else 0, 1, fixed, bool(sensitive) and not sqrt, sqrt)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numba import njit
 
-from gpnoise.filters.recursion import chol_solve
+from gpnoise.filters.factors import chol_solve
 
 __all__ = ["ADJOINT_BUDGET", "ADJOINT_MIN_PARAMS", "adjoint", "reverse_mode", "row_profile"]
 
