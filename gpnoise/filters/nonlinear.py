@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy
+from numba import njit
 
 from gpnoise._constants import LOG_2PI
 from gpnoise.errors import InputError
@@ -360,9 +361,7 @@ class Augmentation:
             scipy.linalg.block_diag(system.prior_cov, *(np.asarray(form.stationary_cov) for form in forms)),
         )
         self.scale, self.mean_weights, self.cov_weights = _merwe_points(alpha, beta, kappa, self.size)  # fmt: skip
-        # the EKF's working matrices: the noise's blocks written once per gap class, the state's every step
-        self._noise_part = None
-        self._transition, self._process = np.zeros((2, self.size, self.size))
+        # the EKF's linearised measurement: the noise's columns written once, the state's at every update
         self._measurement = np.zeros((self.m, self.size))
         self._measurement[:, self.n :] = self.noise_h
 
@@ -393,41 +392,153 @@ class Augmentation:
                            self.mean_weights, self.cov_weights)  # fmt: skip
 
     def _ekf_predict(self, mean, cov, dt, noise_part):
-        """x^- = [f(x, dt); A_s s], P^- = F P F^T + Q with F, Q the augmented Jacobian and process covariance."""
-        n, system = self.n, self.system
-        moved = system.motion(mean[:n], dt)  # checked first: a wrong shape is named as f's, not its Jacobian's
-        jacobian = system.motion_jacobian(mean[:n], dt)
-        if noise_part is not self._noise_part:  # a new gap class: its noise blocks (the state's are rewritten)
-            self._transition[:], self._process[:] = noise_part
-            self._noise_part = noise_part
-        self._transition[:n, :n] = jacobian
-        self._process[:n, :n] = system.process_cov(dt)
-        predicted = self._transition @ cov @ self._transition.T + self._process
-        out = np.empty(self.size)
-        out[:n] = moved
-        out[n:] = noise_part[0][n:, n:] @ mean[n:]
-        return out, 0.5 * (predicted + predicted.T), jacobian
+        """x^- = [f(x, dt); A_s s], P^- = F P F^T + Q with F, Q the augmented Jacobian and process covariance:
+        f and its Jacobian called once each, then one compiled call (:func:`linearised_predict`)."""
+        n, system, x = self.n, self.system, mean[: self.n]
+        moved = _shaped("f", system.f(x, dt), (n,), x, dt)
+        if system.f_jacobian is not None:
+            jacobian = _shaped("f_jacobian", system.f_jacobian(x, dt), (n, n), x, dt)
+        else:
+            jacobian = system.motion_jacobian(x, dt)
+        out_mean, out_cov = np.empty(self.size), np.empty((self.size, self.size))
+        code = linearised_predict(cov, mean, moved, jacobian, system.process_cov(dt), noise_part[0], noise_part[1],
+                                  out_mean, out_cov)  # fmt: skip
+        if code:  # a non-finite output: checked again in Python to name it
+            system.motion(x, dt)
+            checked_output("f_jacobian", jacobian, (n, n), x, dt)
+        return out_mean, out_cov, jacobian
 
     def _ekf_update(self, mean, cov, z) -> tuple[Update, np.ndarray]:
         """The EKF's update: the one core's step (:func:`gpnoise.filters.recursion.kalman_step`, Joseph form) on
         the linearised measurement H = [dh/dx, H_s], given the pseudo-measurement z - zhat + H x^-, whose
-        innovation z - zhat is the EKF's (zhat = h(x^-) + H_s s^-)."""
-        n, m, system = self.n, self.m, self.system
-        zhat = system.measure(mean[:n], m) + self.noise_h @ mean[n:]
-        measurement = self._measurement
-        measurement[:, :n] = system.measurement_jacobian(mean[:n], m)
-        innovation = system.difference(z, zhat)
-        innovation_cov = np.empty((m, m))
-        if np.isnan(z).all():
-            innovation_cov = measurement @ cov @ measurement.T + self.white
-            return Update(mean, cov, innovation, 0.5 * (innovation_cov + innovation_cov.T), 0.0), zhat
-        new_mean, new_cov = np.empty_like(mean), np.empty_like(cov)
-        logp, code = kalman_step(mean, cov, new_mean, new_cov, _NO_STEP[0], _NO_STEP[1], measurement, self.white,
-                                 innovation + measurement @ mean, False, np.empty(m), innovation_cov)  # fmt: skip
+        innovation z - zhat is the EKF's (zhat = h(x^-) + H_s s^-); one compiled call
+        (:func:`linearised_update`) after h and its Jacobian."""
+        n, m, system, x = self.n, self.m, self.system, mean[: self.n]
+        measured = _shaped("h", system.h(x), (m,), x)
+        if system.h_jacobian is not None:
+            jacobian = _shaped("h_jacobian", system.h_jacobian(x), (m, n), x)
+        else:
+            jacobian = system.measurement_jacobian(x, m)
+        zhat, innovation = np.empty(m), np.empty(m)
+        given = system.residual is not None
+        if given:  # the user's residual, in Python: z - zhat on a circle or a manifold
+            np.add(checked_output("h", measured, (m,), x), self.noise_h @ mean[n:], out=zhat)
+            innovation[:] = system.difference(z, zhat)
+        new_mean, new_cov, innovation_cov = np.empty(self.size), np.empty((self.size, self.size)), np.empty((m, m))
+        logp, code = linearised_update(mean, cov, measured, jacobian, self._measurement, self.white, z, given, zhat,
+                                       innovation, new_mean, new_cov, innovation_cov)  # fmt: skip
+        if code == 3:  # a non-finite output: checked again in Python to name it
+            system.measure(x, m)
+            checked_output("h_jacobian", jacobian, (m, n), x)
         if code:
             raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
                              "measurement-noise variance left)")  # fmt: skip
         return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
+
+
+def _shaped(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | None = None) -> np.ndarray:
+    """A user function's output as a C-contiguous float array of ``shape`` (its finiteness is checked by the
+    compiled step that reads it); else :func:`checked_output`'s conversion or one-line error."""
+    if type(value) is np.ndarray and value.shape == shape and value.dtype == np.float64 and value.flags.c_contiguous:
+        return value
+    return np.ascontiguousarray(checked_output(name, value, shape, x, dt))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def linearised_predict(cov, mean, moved, jacobian, q, noise_trans, noise_proc, out_mean, out_cov):
+    """The EKF's prediction over one gap into out_mean (N,), out_cov (N, N): the state's block of the augmented
+    transition is the motion Jacobian (n, n) and of its process covariance q (n, n); the noise's blocks are
+    noise_trans, noise_proc (N, N, their state block unused). Returns 1 when moved (n,) or the Jacobian is
+    not finite, else 0."""
+    size, n = cov.shape[0], moved.shape[0]
+    total = 0.0
+    for i in range(n):
+        total += moved[i]
+        for j in range(n):
+            total += jacobian[i, j]
+    if not math.isfinite(total):
+        return 1
+    trans = noise_trans.copy()
+    proc = noise_proc.copy()
+    for i in range(n):
+        for j in range(n):
+            trans[i, j] = jacobian[i, j]
+            proc[i, j] = q[i, j]
+    for i in range(n):
+        out_mean[i] = moved[i]
+    for i in range(n, size):
+        acc = 0.0
+        for j in range(n, size):
+            acc += noise_trans[i, j] * mean[j]
+        out_mean[i] = acc
+    product = trans @ cov
+    for i in range(size):
+        for j in range(i + 1):
+            acc = 0.0
+            other = 0.0
+            for k in range(size):
+                acc += product[i, k] * trans[j, k]
+                other += product[j, k] * trans[i, k]
+            value = 0.5 * (acc + other) + 0.5 * (proc[i, j] + proc[j, i])
+            out_cov[i, j] = value
+            out_cov[j, i] = value
+    return 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def linearised_update(mean, cov, measured, jacobian, measurement, white, z, given, zhat, innovation, out_mean,
+                      out_cov, innovation_cov):  # fmt: skip
+    """The EKF's update on z (m,), NaN where missing, through the core's step: measurement (m, N) is the
+    linearised H, its state columns overwritten by the Jacobian (m, n); zhat = measured + H_s s^- and the
+    innovation z - zhat are written unless ``given`` (the user's residual, already in zhat and innovation).
+    out_mean, out_cov receive the filtered state (the predicted one when no entry of z is observed) and
+    innovation_cov (m, m) the innovation's covariance. Returns (log p(z | past), code): 3 when measured or the
+    Jacobian is not finite, a non-zero code of :func:`gpnoise.filters.recursion.kalman_step`, else 0."""
+    size, m, n = mean.shape[0], z.shape[0], jacobian.shape[1]
+    total = 0.0
+    for c in range(m):
+        total += measured[c]
+        for i in range(n):
+            total += jacobian[c, i]
+    if not math.isfinite(total):
+        return 0.0, 3
+    for c in range(m):
+        for i in range(n):
+            measurement[c, i] = jacobian[c, i]
+    if not given:
+        for c in range(m):
+            acc = measured[c]
+            for i in range(n, size):
+                acc += measurement[c, i] * mean[i]
+            zhat[c] = acc
+            innovation[c] = z[c] - acc
+    observed = False
+    for c in range(m):
+        observed = observed or not math.isnan(z[c])
+    if not observed:  # the state unchanged; the prediction's measurement covariance H P H^T + R
+        out_mean[:] = mean
+        out_cov[:] = cov
+        product = measurement @ cov
+        for c in range(m):
+            for b in range(c + 1):
+                acc = 0.0
+                other = 0.0
+                for i in range(size):
+                    acc += product[c, i] * measurement[b, i]
+                    other += product[b, i] * measurement[c, i]
+                value = 0.5 * (acc + other) + 0.5 * (white[c, b] + white[b, c])
+                innovation_cov[c, b] = value
+                innovation_cov[b, c] = value
+        return 0.0, 0
+    pseudo = np.empty(m)
+    for c in range(m):
+        acc = innovation[c]
+        for i in range(size):
+            acc += measurement[c, i] * mean[i]
+        pseudo[c] = acc
+    none = np.zeros((1, 1, 1))
+    return kalman_step(mean, cov, out_mean, out_cov, none, none, measurement, white, pseudo, False, np.empty(m),
+                       innovation_cov)  # fmt: skip
 
 
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
@@ -461,10 +572,6 @@ def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.nda
     out = noise_part.copy()
     out[:n, :n] = state_part
     return out
-
-
-#: The transition and process covariance of an update-only step of the core (unused: it does not predict).
-_NO_STEP = (np.zeros((1, 1, 1)), np.zeros((1, 1, 1)))
 
 
 def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray:
