@@ -16,6 +16,7 @@ are the exact (augmented) filter.
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 from collections.abc import Callable
@@ -312,8 +313,8 @@ def nonlinear_smoother(
         if method == "ekf":
             cross = full.cov[k] @ _augmented(run.noise_trans[u], run.jacobians[k], n).T  # the filter's own F_k
         else:
-            sigmas = _sigma_points(full.mean[k], full.cov[k], run.augmentation.scale)
-            moved = _moved(system, sigmas, dt, n, run.noise_trans[u])
+            sigmas, rows = _sigma_points(full.mean[k], full.cov[k], run.augmentation.scale, n)
+            moved = _moved(system, sigmas, rows, dt, n, run.noise_trans[u])
             weighted = run.augmentation.cov_weights[:, None] * (sigmas - full.mean[k])
             cross = weighted.T @ (moved - full.predicted_mean[k + 1])
         gain = scipy.linalg.solve(full.predicted_cov[k + 1], cross.T, assume_a="sym").T
@@ -387,8 +388,8 @@ class Augmentation:
         """The update on z (m,), NaN where missing, and the predicted measurement zhat (m,) it compared z with."""
         if self.method == "ekf":
             return self._ekf_update(mean, cov, z)
-        sigmas = _sigma_points(mean, cov, self.scale)  # drawn again from the prediction, as filterpy's predict does
-        return _ukf_update(self.system, mean, cov, z, sigmas, self.n, self.m, self.noise_h, self.white,
+        sigmas, rows = _sigma_points(mean, cov, self.scale, self.n)  # drawn again from the prediction, as filterpy's
+        return _ukf_update(self.system, mean, cov, z, sigmas, rows, self.n, self.m, self.noise_h, self.white,
                            self.mean_weights, self.cov_weights)  # fmt: skip
 
     def _ekf_predict(self, mean, cov, dt, noise_part):
@@ -574,67 +575,151 @@ def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.nda
     return out
 
 
-def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float) -> np.ndarray:
+def _sigma_points(mean: np.ndarray, cov: np.ndarray, scale: float, n: int) -> tuple[np.ndarray, tuple[int, ...]]:
     """(2N + 1, N): the mean, then mean +/- the columns of the lower Cholesky factor of scale * cov (filterpy's
-    points). A covariance that is only semi-definite (a noise state the data determine, with no white part on
-    its axis) has no Cholesky factor: then the symmetric root V sqrt(max(L, 0)) of its eigendecomposition, which
-    gives the same moments for a linear f and h."""
-    try:
-        root = np.linalg.cholesky(scale * cov)
-    except np.linalg.LinAlgError:
-        values, vectors = np.linalg.eigh(scale * cov)
-        if values.min() < -1e-9 * max(values.max(), 1e-300):
-            raise InputError("ukf: the state covariance is not positive semi-definite; check Q, P0 and the "
-                             "sigma-point parameters") from None  # fmt: skip
-        root = vectors * np.sqrt(np.maximum(values, 0.0))
-    return np.vstack([mean, mean + root.T, mean - root.T])
+    points), and the rows whose state part (the first n coordinates) differs from the mean's: the factor's
+    columns past n are zero there, so those points repeat the mean's f(x) and h(x). A covariance that is only
+    semi-definite (a noise state the data determine, with no white part on its axis) has no Cholesky factor:
+    then the symmetric root V sqrt(max(L, 0)) of its eigendecomposition, which gives the same moments for a
+    linear f and h."""
+    size = mean.size
+    sigmas = np.empty((2 * size + 1, size))
+    if sigma_points(mean, cov, scale, sigmas):
+        return sigmas, _state_rows(size, n)
+    values, vectors = np.linalg.eigh(scale * cov)
+    if values.min() < -1e-9 * max(values.max(), 1e-300):
+        raise InputError("ukf: the state covariance is not positive semi-definite; check Q, P0 and the "
+                         "sigma-point parameters") from None  # fmt: skip
+    root = vectors * np.sqrt(np.maximum(values, 0.0))
+    sigmas = np.vstack([mean, mean + root.T, mean - root.T])
+    return sigmas, tuple(np.flatnonzero(np.any(sigmas[:, :n] != mean[:n], axis=1)).tolist())
 
 
-def _each_state(raw: Callable, checked: Callable, sigmas: np.ndarray, n: int) -> np.ndarray:
-    """The user's function of point[:n] for every sigma point (k, N), called once for all the points whose state
-    part is the mean's: the Cholesky root's noise columns leave the state part exactly as it is, so about half
-    the calls of f and h repeat the mean's, with the same values. ``checked`` (the function with its output
-    checked, naming it) takes the first point, and every point again only where the rest's outputs are not all
-    finite (k, size) rows, so that the error names the point; ``raw`` takes the others."""
+@functools.cache
+def _state_rows(size: int, n: int) -> tuple[int, ...]:
+    """The sigma points (of 2 size + 1) that a Cholesky factor's first n columns move in the state part."""
+    return (*range(1, n + 1), *range(size + 1, size + n + 1))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def sigma_points(mean, cov, scale, out):
+    """The sigma points (2N + 1, N) of mean (N,) and cov (N, N) into out, from the lower Cholesky factor of
+    scale * cov (its lower triangle read); False, out unfinished, when that is not positive definite."""
+    size = mean.shape[0]
+    root = np.zeros((size, size))
+    for j in range(size):
+        acc = scale * cov[j, j]
+        for k in range(j):
+            acc -= root[j, k] * root[j, k]
+        if not acc > 0.0:
+            return False
+        pivot = math.sqrt(acc)
+        root[j, j] = pivot
+        for i in range(j + 1, size):
+            acc = scale * cov[i, j]
+            for k in range(j):
+                acc -= root[i, k] * root[j, k]
+            root[i, j] = acc / pivot
+    for i in range(size):
+        out[0, i] = mean[i]
+    for j in range(size):
+        for i in range(size):
+            out[1 + j, i] = mean[i] + root[i, j]
+            out[1 + size + j, i] = mean[i] - root[i, j]
+    return True
+
+
+def _each_state(raw: Callable, checked: Callable, sigmas: np.ndarray, n: int, rows: tuple[int, ...]) -> np.ndarray:
+    """The user's function of point[:n] for every sigma point (k, N), called once for all the points outside
+    ``rows`` (those whose state part is the mean's, with the same values). ``checked`` (the function with its
+    output checked, naming it) takes the first point, and every point of ``rows`` again only where the rest's
+    outputs are not all finite, so that the error names the point; ``raw`` takes the others. (k, size)."""
     states = sigmas[:, :n]
-    repeats = np.all(states == states[0], axis=1)
     first = checked(states[0])
     out = np.empty((sigmas.shape[0], first.size))
-    out[repeats] = first
-    rows = np.flatnonzero(~repeats)
-    if rows.size:
-        try:
-            out[rows] = [raw(states[i]) for i in rows]
-            right = math.isfinite(out[rows].sum())
-        except (TypeError, ValueError):  # a wrong shape or type: checked names it
-            right = False
-        if not right:
-            for i in rows:
-                out[i] = checked(states[i])
+    out[:] = first
+    try:
+        for i in rows:
+            out[i] = raw(states[i])
+        right = math.isfinite(out.sum())
+    except (TypeError, ValueError):  # a wrong shape or type: checked names it
+        right = False
+    if not right:
+        for i in rows:
+            out[i] = checked(states[i])
     return out
 
 
-def _moved(system, sigmas, dt, n, noise_trans) -> np.ndarray:
+def _moved(system, sigmas, rows, dt, n, noise_trans) -> np.ndarray:
     """The sigma points (2N + 1, N) through the augmented motion: f on the state, the noise's transition on s."""
-    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n)
+    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n, rows)
     return np.hstack([moved, sigmas[:, n:] @ noise_trans[n:, n:].T])
 
 
 def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights):
-    sigmas = _sigma_points(mean, cov, scale)
-    moved = _moved(system, sigmas, dt, n, noise_part[0])
-    mean = mean_weights @ moved
-    spread = moved - mean
-    cov = symmetrize((cov_weights[:, None] * spread).T @ spread + _augmented(noise_part[1], system.process_cov(dt), n))
-    return mean, cov
+    """filterpy's UnscentedKalmanFilter.predict on the augmented state: f on the sigma points' state parts, the
+    noise's transition on theirs, then the weighted moments plus the augmented process covariance (compiled)."""
+    sigmas, rows = _sigma_points(mean, cov, scale, n)
+    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n, rows)
+    out_mean, out_cov = np.empty(mean.size), np.empty(cov.shape)
+    unscented_predict(sigmas, moved, noise_part[0], noise_part[1], system.process_cov(dt), mean_weights,
+                      cov_weights, out_mean, out_cov)  # fmt: skip
+    return out_mean, out_cov
 
 
-def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights, cov_weights):
+@njit(cache=True, nogil=True, error_model="numpy")
+def unscented_predict(sigmas, moved, noise_trans, noise_proc, q, mean_weights, cov_weights, out_mean, out_cov):
+    """The unscented prediction into out_mean (N,), out_cov (N, N): the points (k, N) moved, their state parts
+    to moved (k, n) and their noise parts by noise_trans's noise block; the weighted mean and covariance plus
+    the process covariance, q (n, n) on the state's block and noise_proc's noise block (N, N) beside it."""
+    points, size, n = sigmas.shape[0], sigmas.shape[1], moved.shape[1]
+    through = np.empty((points, size))
+    for p in range(points):
+        for i in range(n):
+            through[p, i] = moved[p, i]
+        for i in range(n, size):
+            acc = 0.0
+            for j in range(n, size):
+                acc += noise_trans[i, j] * sigmas[p, j]
+            through[p, i] = acc
+    for i in range(size):
+        acc = 0.0
+        for p in range(points):
+            acc += mean_weights[p] * through[p, i]
+        out_mean[i] = acc
+    for p in range(points):
+        for i in range(size):
+            through[p, i] -= out_mean[i]
+    for i in range(size):
+        for j in range(i + 1):
+            acc = 0.0
+            for p in range(points):
+                acc += cov_weights[p] * through[p, i] * through[p, j]
+            if i < n:
+                acc += 0.5 * (q[i, j] + q[j, i])
+            elif j >= n:
+                acc += 0.5 * (noise_proc[i, j] + noise_proc[j, i])
+            out_cov[i, j] = acc
+            out_cov[j, i] = acc
+
+
+def _ukf_update(system, mean, cov, z, sigmas, rows, n, m, noise_h, white, mean_weights, cov_weights):
     """filterpy's UnscentedKalmanFilter.update on the sigma points of the prediction, observed axes only:
-    S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T."""
-    points = _each_state(system.h, lambda x: system.measure(x, m), sigmas, n) + sigmas[:, n:] @ noise_h.T
+    S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T; compiled
+    (:func:`unscented_update`) unless the measurements have the user's residual."""
+    measured = _each_state(system.h, lambda x: system.measure(x, m), sigmas, n, rows)
+    if system.residual is None:
+        zhat, innovation = np.empty(m), np.empty(m)
+        new_mean, new_cov, innovation_cov = np.empty(mean.size), np.empty(cov.shape), np.empty((m, m))
+        logp, code = unscented_update(mean, cov, sigmas, measured, noise_h, white, z, mean_weights, cov_weights,
+                                      zhat, innovation, new_mean, new_cov, innovation_cov)  # fmt: skip
+        if code:
+            raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
+                             "measurement-noise variance left)")  # fmt: skip
+        return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
+    points = measured + sigmas[:, n:] @ noise_h.T
     zhat = system.average(points, mean_weights)
-    spread = points - zhat if system.residual is None else np.array([system.difference(p, zhat) for p in points])
+    spread = np.array([system.difference(p, zhat) for p in points])
     innovation_cov = symmetrize((cov_weights[:, None] * spread).T @ spread + white)
     innovation = system.difference(z, zhat)
     observed = np.flatnonzero(~np.isnan(z))
@@ -652,3 +737,94 @@ def _ukf_update(system, mean, cov, z, sigmas, n, m, noise_h, white, mean_weights
     whitened = np.linalg.solve(chol, innovation[observed])
     log_pred = -0.5 * float(whitened @ whitened + observed.size * LOG_2PI) - float(np.log(np.diag(chol)).sum())
     return Update(mean + gain @ innovation[observed], new_cov, innovation, innovation_cov, log_pred), zhat
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def unscented_update(mean, cov, sigmas, measured, noise_h, white, z, mean_weights, cov_weights, zhat, innovation,
+                     out_mean, out_cov, innovation_cov):  # fmt: skip
+    """The unscented update on z (m,), NaN where missing: the points (k, N) measured as measured (k, m) plus
+    noise_h (m, N - n) times their noise parts; zhat, the innovation z - zhat, innovation_cov (m, m) and the
+    updated out_mean (N,), out_cov (N, N) written (the prediction's where nothing is observed). Over the
+    observed axes o: S_oo = L L^T, W = P_xo L^-T, x = x^- + W L^-1 (z - zhat)_o, P = P^- - W W^T. Returns
+    (log p(z | past), code): 1 when S_oo is not positive definite, else 0."""
+    points, size, m = sigmas.shape[0], sigmas.shape[1], z.shape[0]
+    n = size - noise_h.shape[1]
+    spread = np.empty((points, m))
+    for p in range(points):
+        for c in range(m):
+            acc = measured[p, c]
+            for i in range(n, size):
+                acc += noise_h[c, i - n] * sigmas[p, i]
+            spread[p, c] = acc
+    for c in range(m):
+        acc = 0.0
+        for p in range(points):
+            acc += mean_weights[p] * spread[p, c]
+        zhat[c] = acc
+        innovation[c] = z[c] - acc
+    for p in range(points):
+        for c in range(m):
+            spread[p, c] -= zhat[c]
+    for c in range(m):
+        for b in range(c + 1):
+            acc = 0.5 * (white[c, b] + white[b, c])
+            for p in range(points):
+                acc += cov_weights[p] * spread[p, c] * spread[p, b]
+            innovation_cov[c, b] = acc
+            innovation_cov[b, c] = acc
+    observed = np.empty(m, dtype=np.int64)
+    k = 0
+    for c in range(m):
+        if not math.isnan(z[c]):
+            observed[k] = c
+            k += 1
+    out_mean[:] = mean
+    out_cov[:] = cov
+    if k == 0:
+        return 0.0, 0
+    chol = np.zeros((k, k))
+    logdet = 0.0
+    for a in range(k):
+        for b in range(a + 1):
+            acc = innovation_cov[observed[a], observed[b]]
+            for e in range(b):
+                acc -= chol[a, e] * chol[b, e]
+            if a == b:
+                if not acc > 0.0:
+                    return 0.0, 1
+                chol[a, a] = math.sqrt(acc)
+                logdet += math.log(chol[a, a])
+            else:
+                chol[a, b] = acc / chol[b, b]
+    whitened = np.empty(k)
+    quad = 0.0
+    for a in range(k):
+        acc = innovation[observed[a]]
+        for e in range(a):
+            acc -= chol[a, e] * whitened[e]
+        whitened[a] = acc / chol[a, a]
+        quad += whitened[a] * whitened[a]
+    # W = P_xo L^-T, row by row: L W_i^T = P_xo,i^T
+    gain = np.empty((size, k))
+    for i in range(size):
+        for a in range(k):
+            acc = 0.0
+            for p in range(points):
+                acc += cov_weights[p] * (sigmas[p, i] - mean[i]) * spread[p, observed[a]]
+            for e in range(a):
+                acc -= chol[a, e] * gain[i, e]
+            gain[i, a] = acc / chol[a, a]
+    for i in range(size):
+        acc = 0.0
+        for a in range(k):
+            acc += gain[i, a] * whitened[a]
+        out_mean[i] += acc
+    for i in range(size):
+        for j in range(i + 1):
+            acc = 0.0
+            for a in range(k):
+                acc += gain[i, a] * gain[j, a]
+            value = 0.5 * (cov[i, j] + cov[j, i]) - acc
+            out_cov[i, j] = value
+            out_cov[j, i] = value
+    return -0.5 * (quad + k * LOG_2PI) - logdet, 0
