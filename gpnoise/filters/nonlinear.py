@@ -445,6 +445,12 @@ def _shaped(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | N
     return np.ascontiguousarray(checked_output(name, value, shape, x, dt))
 
 
+@njit(cache=True, nogil=True)
+def _finite(value, jacobian):
+    """Whether a user function's output (k,) and its Jacobian (k, n) are all finite."""
+    return math.isfinite(value.sum() + jacobian.sum())
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def linearised_predict(cov, mean, moved, jacobian, q, noise_trans, noise_proc, out_mean, out_cov):
     """The EKF's prediction over one gap into out_mean (N,), out_cov (N, N): the state's block of the augmented
@@ -452,12 +458,7 @@ def linearised_predict(cov, mean, moved, jacobian, q, noise_trans, noise_proc, o
     noise_trans, noise_proc (N, N, their state block unused). Returns 1 when moved (n,) or the Jacobian is
     not finite, else 0."""
     size, n = cov.shape[0], moved.shape[0]
-    total = 0.0
-    for i in range(n):
-        total += moved[i]
-        for j in range(n):
-            total += jacobian[i, j]
-    if not math.isfinite(total):
+    if not _finite(moved, jacobian):
         return 1
     trans = noise_trans.copy()
     proc = noise_proc.copy()
@@ -472,18 +473,26 @@ def linearised_predict(cov, mean, moved, jacobian, q, noise_trans, noise_proc, o
         for j in range(n, size):
             acc += noise_trans[i, j] * mean[j]
         out_mean[i] = acc
-    product = trans @ cov
-    for i in range(size):
+    _sandwich(trans, cov, proc, out_cov)
+    return 0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _sandwich(outer, cov, extra, out):
+    """out (k, k) = A P A^T + Q for A = outer (k, N), P = cov (N, N), Q = extra (k, k), each term symmetrised
+    (the mean of the two triangles, so that round-off leaves out exactly symmetric)."""
+    product = outer @ cov
+    rows, size = outer.shape
+    for i in range(rows):
         for j in range(i + 1):
             acc = 0.0
             other = 0.0
             for k in range(size):
-                acc += product[i, k] * trans[j, k]
-                other += product[j, k] * trans[i, k]
-            value = 0.5 * (acc + other) + 0.5 * (proc[i, j] + proc[j, i])
-            out_cov[i, j] = value
-            out_cov[j, i] = value
-    return 0
+                acc += product[i, k] * outer[j, k]
+                other += product[j, k] * outer[i, k]
+            value = 0.5 * (acc + other) + 0.5 * (extra[i, j] + extra[j, i])
+            out[i, j] = value
+            out[j, i] = value
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -496,12 +505,7 @@ def linearised_update(mean, cov, measured, jacobian, measurement, white, z, give
     innovation_cov (m, m) the innovation's covariance. Returns (log p(z | past), code): 3 when measured or the
     Jacobian is not finite, a non-zero code of :func:`gpnoise.filters.recursion.kalman_step`, else 0."""
     size, m, n = mean.shape[0], z.shape[0], jacobian.shape[1]
-    total = 0.0
-    for c in range(m):
-        total += measured[c]
-        for i in range(n):
-            total += jacobian[c, i]
-    if not math.isfinite(total):
+    if not _finite(measured, jacobian):
         return 0.0, 3
     for c in range(m):
         for i in range(n):
@@ -519,17 +523,7 @@ def linearised_update(mean, cov, measured, jacobian, measurement, white, z, give
     if not observed:  # the state unchanged; the prediction's measurement covariance H P H^T + R
         out_mean[:] = mean
         out_cov[:] = cov
-        product = measurement @ cov
-        for c in range(m):
-            for b in range(c + 1):
-                acc = 0.0
-                other = 0.0
-                for i in range(size):
-                    acc += product[c, i] * measurement[b, i]
-                    other += product[b, i] * measurement[c, i]
-                value = 0.5 * (acc + other) + 0.5 * (white[c, b] + white[b, c])
-                innovation_cov[c, b] = value
-                innovation_cov[b, c] = value
+        _sandwich(measurement, cov, white, innovation_cov)
         return 0.0, 0
     pseudo = np.empty(m)
     for c in range(m):
@@ -667,6 +661,19 @@ def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_
     return out_mean, out_cov
 
 
+@njit(cache=True, nogil=True)
+def _centre(points, weights, out):
+    """The weighted mean of points (k, d) into out (d,), then subtracted from every point (in place)."""
+    for i in range(points.shape[1]):
+        acc = 0.0
+        for p in range(points.shape[0]):
+            acc += weights[p] * points[p, i]
+        out[i] = acc
+    for p in range(points.shape[0]):
+        for i in range(points.shape[1]):
+            points[p, i] -= out[i]
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def unscented_predict(sigmas, moved, noise_trans, noise_proc, q, mean_weights, cov_weights, out_mean, out_cov):
     """The unscented prediction into out_mean (N,), out_cov (N, N): the points (k, N) moved, their state parts
@@ -682,14 +689,7 @@ def unscented_predict(sigmas, moved, noise_trans, noise_proc, q, mean_weights, c
             for j in range(n, size):
                 acc += noise_trans[i, j] * sigmas[p, j]
             through[p, i] = acc
-    for i in range(size):
-        acc = 0.0
-        for p in range(points):
-            acc += mean_weights[p] * through[p, i]
-        out_mean[i] = acc
-    for p in range(points):
-        for i in range(size):
-            through[p, i] -= out_mean[i]
+    _centre(through, mean_weights, out_mean)
     for i in range(size):
         for j in range(i + 1):
             acc = 0.0
@@ -756,15 +756,9 @@ def unscented_update(mean, cov, sigmas, measured, noise_h, white, z, mean_weight
             for i in range(n, size):
                 acc += noise_h[c, i - n] * sigmas[p, i]
             spread[p, c] = acc
+    _centre(spread, mean_weights, zhat)
     for c in range(m):
-        acc = 0.0
-        for p in range(points):
-            acc += mean_weights[p] * spread[p, c]
-        zhat[c] = acc
-        innovation[c] = z[c] - acc
-    for p in range(points):
-        for c in range(m):
-            spread[p, c] -= zhat[c]
+        innovation[c] = z[c] - zhat[c]
     for c in range(m):
         for b in range(c + 1):
             acc = 0.5 * (white[c, b] + white[b, c])
