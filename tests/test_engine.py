@@ -249,12 +249,14 @@ def test_core_sensitivities_equal_finite_differences_on_a_random_model(rng):
 
 
 @pytest.mark.parametrize("with_grad", [False, True])
-def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(with_grad):
+@pytest.mark.parametrize("axes", [2, 1])
+def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(with_grad, axes):
     """On one gap class the core stops recomputing covariances once they cycle in floating point; the
     same model given as two identical classes taken in turn never forms a run, so it recomputes every
     step. Both must agree exactly: moments, log_pred, gradient, final state, through missing runs on
     one axis and on both (each leaves and re-enters the steady state) and lone missing entries. The
-    seed gives a cycle of period 2, so the cycle's phases are exercised, not only a fixed point."""
+    seed gives a cycle of period 2 on two axes, so the cycle's phases are exercised, not only a fixed
+    point; one axis runs the compiled version with fixed sizes (4 states, scalar measurements)."""
     from gpnoise.filters.kalman import Model, kalman
 
     rng = np.random.default_rng(3)
@@ -270,6 +272,7 @@ def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(wi
     z[0, 200:260, 1] = np.nan
     z[0, 400:430] = np.nan
     z[0, 600 + rng.choice(300, 15, replace=False), 0] = np.nan
+    h, r0, r1, z, m = h[:axes], r0[:axes, :axes], r1[:axes, :axes], z[..., :axes], axes
 
     def model(classes):
         gap = np.concatenate([[-1], np.arange(steps - 1) % classes])
@@ -289,7 +292,7 @@ def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(wi
     cov = steady.result.cov[0]
     for last in (199, 399, 599):
         periods = [lag for lag in range(1, 20) if np.array_equal(cov[last], cov[last - lag])]
-        assert periods and periods[0] == 2, (last, periods)
+        assert periods and (periods[0] == 2 or axes == 1), (last, periods)
 
 
 def test_repeated_gaps_share_step_classes_and_stay_exact(monkeypatch):

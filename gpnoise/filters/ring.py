@@ -1,6 +1,9 @@
 """The steady-state ring of the one Kalman core (:mod:`gpnoise.filters.recursion`), compiled: once the covariances
 cycle, the core keeps the last RING steps' covariance-side results and copies them back instead of recomputing
-them. The ring arrays are indexed, not sliced: a view made per step costs reference counting.
+them. The ring arrays are indexed, not sliced: a view made per step costs reference counting. The copies made on
+every steady step are inlined into the recursion (``inline="always"``): a call passing heap arrays costs numba
+an atomic reference increment and decrement per array, and for ring_gains' 18 arrays that was 0.2 us a step,
+ten times the mean-only step it serves. Inlining the rarer copies too made the whole recursion slower.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ __all__ = [
 RING, RING_BUDGET = 32, 1 << 18
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def store_moments(mean, cov, ring, slot, from_ring, keep, out_mean, out_cov, k):
     """out_mean[k] <- the first series' mean[0, :keep], out_cov[k] <- the leading block of cov, or of
     ring slot ``slot`` when ``from_ring``. Indexed, not sliced: views made per step cost reference counting."""
@@ -54,26 +57,42 @@ def copy_state(mean, cov, out_mean, out_cov):
             out_mean[s, i] = mean[s, i]
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _swap_matrix(to_ring, slot, a, r):
+    """a (I, J) into ring slot ``slot`` of r (ring, I, J) (``to_ring``) or back from it."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            if to_ring:
+                r[slot, i, j] = a[i, j]
+            else:
+                a[i, j] = r[slot, i, j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _swap_stack(to_ring, slot, a, r):
+    """a (G, I, J) into ring slot ``slot`` of r (ring, G, I, J) (``to_ring``) or back from it."""
+    for g in range(a.shape[0]):
+        for i in range(a.shape[1]):
+            for j in range(a.shape[2]):
+                if to_ring:
+                    r[slot, g, i, j] = a[g, i, j]
+                else:
+                    a[g, i, j] = r[slot, g, i, j]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def ring_gains(to_ring, slot, cross, gain, dgain, s_full, chol, s_inv, ds, traces, r_cross, r_gain, r_dgain,
                r_s_full, r_chol, r_s_inv, r_ds, r_traces):  # fmt: skip
     """Copy the core's working gains into ring slot ``slot`` (``to_ring``) or back from it; the ring
-    arrays (ring, ...) are indexed, not sliced (a view per call costs reference counting)."""
-    for a, r in ((cross, r_cross), (gain, r_gain), (s_full, r_s_full), (chol, r_chol), (s_inv, r_s_inv)):
-        for i in range(a.shape[0]):
-            for j in range(a.shape[1]):
-                if to_ring:
-                    r[slot, i, j] = a[i, j]
-                else:
-                    a[i, j] = r[slot, i, j]
-    for a, r in ((dgain, r_dgain), (ds, r_ds)):
-        for g in range(a.shape[0]):
-            for i in range(a.shape[1]):
-                for j in range(a.shape[2]):
-                    if to_ring:
-                        r[slot, g, i, j] = a[g, i, j]
-                    else:
-                        a[g, i, j] = r[slot, g, i, j]
+    arrays (ring, ...) are indexed, not sliced (a view per call costs reference counting). Inlined: with a period
+    above 1 a steady step calls it every step."""
+    _swap_matrix(to_ring, slot, cross, r_cross)
+    _swap_matrix(to_ring, slot, gain, r_gain)
+    _swap_matrix(to_ring, slot, s_full, r_s_full)
+    _swap_matrix(to_ring, slot, chol, r_chol)
+    _swap_matrix(to_ring, slot, s_inv, r_s_inv)
+    _swap_stack(to_ring, slot, dgain, r_dgain)
+    _swap_stack(to_ring, slot, ds, r_ds)
     for g in range(traces.shape[0]):
         if to_ring:
             r_traces[slot, g] = traces[g]
