@@ -295,6 +295,33 @@ def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(wi
         assert periods and (periods[0] == 2 or axes == 1), (last, periods)
 
 
+@pytest.mark.parametrize("axes", [2, 1])
+def test_a_series_ending_in_the_steady_state_returns_its_last_steps_covariance(axes):
+    """The state a continuation starts from (final_mean, final_cov) is the last step's, bit for bit the full
+    recursion's, whichever phase of the covariances' cycle the series ends on."""
+    from gpnoise.filters.kalman import Model, kalman
+
+    rng = np.random.default_rng(3)
+    size = 4
+    h, b = rng.normal(size=(axes, size)), rng.normal(size=(size, size))
+    a0 = 0.7 * np.eye(size) + 0.04 * rng.normal(size=(size, size))
+    q0, r0 = 0.1 * b @ b.T / size + 0.01 * np.eye(size), np.diag([0.2, 0.3])[:axes, :axes]
+    z = rng.normal(size=(1, 1400, axes))
+    for steps in (1400, 1399):  # the cycle's two phases (period 2 on two axes)
+
+        def model(classes, steps=steps):
+            gap = np.concatenate([[-1], np.arange(steps - 1) % classes])
+            stack = lambda x: np.repeat(x[None], classes, axis=0)  # noqa: E731
+            return Model(
+                stack(a0)[None], stack(q0)[None], gap, h[None], r0[None], np.zeros((1, size)), np.eye(size)[None]
+            )
+
+        steady, full = (kalman(model(c), z[:, :steps], keep=-1) for c in (1, 2))
+        np.testing.assert_array_equal(steady.final_cov, full.final_cov)
+        np.testing.assert_array_equal(steady.final_mean, full.final_mean)
+        np.testing.assert_array_equal(steady.final_cov[0], steady.result.cov[0, -1])
+
+
 def test_repeated_gaps_share_step_classes_and_stay_exact(monkeypatch):
     """Clock-quantised times repeat a few gaps: one class each, bit for bit the per-gap answer."""
     import gpnoise.filters.model as model

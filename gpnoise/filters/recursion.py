@@ -553,6 +553,8 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                     store_moments(mean, full, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
                 else:
                     store_moments(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+        if frozen:  # the working moments are the last recorded phase's: the last step's phase is returned
+            load_moments(filt_cov, filt_dcov, np.int64(phase), cov, dcov)
         if root:  # the caller's covariance, not its factor
             unfactor(cov, full)
             if local:
