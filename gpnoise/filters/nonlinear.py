@@ -532,8 +532,9 @@ def linearised_update(mean, cov, measured, jacobian, measurement, white, z, give
             acc += measurement[c, i] * mean[i]
         pseudo[c] = acc
     none = np.zeros((1, 1, 1))
-    return kalman_step(mean, cov, out_mean, out_cov, none, none, measurement, white, pseudo, False, np.empty(m),
-                       innovation_cov)  # fmt: skip
+    # np.bool_: a literal False would compile kalman_step and the recursion under it again for that constant
+    return kalman_step(mean, cov, out_mean, out_cov, none, none, measurement, white, pseudo, np.bool_(False),
+                       np.empty(m), innovation_cov)  # fmt: skip
 
 
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
