@@ -376,56 +376,67 @@ class Augmentation:
             trans[:, part, part], proc[:, part, part] = block.transition[0], block.process_cov[0]
         return trans, proc
 
-    def predict(self, mean, cov, dt: float, noise_part) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """The prediction over a gap of dt: (mean, cov, the EKF's motion Jacobian or None for the UKF)."""
+    def predict(self, mean, cov, dt: float, noise_part, out=None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The prediction over a gap of dt: (mean (N,), cov (N, N), the EKF's motion Jacobian (n, n) or None for
+        the UKF), written into ``out`` (mean, cov) when given (a batch run's rows), else into new arrays.
+        ``noise_part`` (trans, proc), each (N, N): the noise's blocks of the gap (the EKF writes the state's
+        blocks, the Jacobian and Q, into them in place: they are read nowhere else)."""
+        out_mean, out_cov = (np.empty(self.size), np.empty((self.size, self.size))) if out is None else out
         if self.method == "ekf":
-            return self._ekf_predict(mean, cov, dt, noise_part)
-        mean, cov = _ukf_predict(self.system, mean, cov, dt, self.n, noise_part, self.scale, self.mean_weights,
-                                 self.cov_weights)  # fmt: skip
-        return mean, cov, None
+            return out_mean, out_cov, self._ekf_predict(mean, cov, dt, noise_part, out_mean, out_cov)
+        _ukf_predict(self.system, mean, cov, dt, self.n, noise_part, self.scale, self.mean_weights,
+                     self.cov_weights, out_mean, out_cov)  # fmt: skip
+        return out_mean, out_cov, None
 
-    def update(self, mean, cov, z: np.ndarray) -> tuple[Update, np.ndarray]:
-        """The update on z (m,), NaN where missing, and the predicted measurement zhat (m,) it compared z with."""
+    def update(self, mean, cov, z: np.ndarray, out=None) -> tuple[Update, np.ndarray]:
+        """The update on z (m,), NaN where missing, and the predicted measurement zhat (m,) it compared z with;
+        written into ``out`` (mean (N,), cov (N, N), innovation (m,), innovation_cov (m, m), zhat (m,)) when
+        given, else into new arrays."""
+        size, m = self.size, self.m
+        if out is None:
+            out = (np.empty(size), np.empty((size, size)), np.empty(m), np.empty((m, m)), np.empty(m))
         if self.method == "ekf":
-            return self._ekf_update(mean, cov, z)
-        sigmas, rows = _sigma_points(mean, cov, self.scale, self.n)  # drawn again from the prediction, as filterpy's
-        return _ukf_update(self.system, mean, cov, z, sigmas, rows, self.n, self.m, self.noise_h, self.white,
-                           self.mean_weights, self.cov_weights)  # fmt: skip
+            logp = self._ekf_update(mean, cov, z, *out)
+        else:
+            # drawn again from the prediction, as filterpy does
+            sigmas, rows = _sigma_points(mean, cov, self.scale, self.n)
+            logp = _ukf_update(self.system, mean, cov, z, sigmas, rows, self.n, self.m, self.noise_h, self.white,
+                               self.mean_weights, self.cov_weights, *out)  # fmt: skip
+        new_mean, new_cov, innovation, innovation_cov, zhat = out
+        return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
 
-    def _ekf_predict(self, mean, cov, dt, noise_part):
+    def _ekf_predict(self, mean, cov, dt, noise_part, out_mean, out_cov):
         """x^- = [f(x, dt); A_s s], P^- = F P F^T + Q with F, Q the augmented Jacobian and process covariance:
-        f and its Jacobian called once each, then one compiled call (:func:`linearised_predict`)."""
+        f and its Jacobian called once each, then one compiled call (:func:`linearised_predict`). Returns the
+        motion Jacobian (n, n)."""
         n, system, x = self.n, self.system, mean[: self.n]
         moved = _shaped("f", system.f(x, dt), (n,), x, dt)
         if system.f_jacobian is not None:
             jacobian = _shaped("f_jacobian", system.f_jacobian(x, dt), (n, n), x, dt)
         else:
             jacobian = system.motion_jacobian(x, dt)
-        out_mean, out_cov = np.empty(self.size), np.empty((self.size, self.size))
         code = linearised_predict(cov, mean, moved, jacobian, system.process_cov(dt), noise_part[0], noise_part[1],
                                   out_mean, out_cov)  # fmt: skip
         if code:  # a non-finite output: checked again in Python to name it
             system.motion(x, dt)
             checked_output("f_jacobian", jacobian, (n, n), x, dt)
-        return out_mean, out_cov, jacobian
+        return jacobian
 
-    def _ekf_update(self, mean, cov, z) -> tuple[Update, np.ndarray]:
+    def _ekf_update(self, mean, cov, z, new_mean, new_cov, innovation, innovation_cov, zhat) -> float:
         """The EKF's update: the one core's step (:func:`gpnoise.filters.recursion.kalman_step`, Joseph form) on
         the linearised measurement H = [dh/dx, H_s], given the pseudo-measurement z - zhat + H x^-, whose
         innovation z - zhat is the EKF's (zhat = h(x^-) + H_s s^-); one compiled call
-        (:func:`linearised_update`) after h and its Jacobian."""
+        (:func:`linearised_update`) after h and its Jacobian. Returns log p(z | past)."""
         n, m, system, x = self.n, self.m, self.system, mean[: self.n]
         measured = _shaped("h", system.h(x), (m,), x)
         if system.h_jacobian is not None:
             jacobian = _shaped("h_jacobian", system.h_jacobian(x), (m, n), x)
         else:
             jacobian = system.measurement_jacobian(x, m)
-        zhat, innovation = np.empty(m), np.empty(m)
         given = system.residual is not None
         if given:  # the user's residual, in Python: z - zhat on a circle or a manifold
             np.add(checked_output("h", measured, (m,), x), self.noise_h @ mean[n:], out=zhat)
             innovation[:] = system.difference(z, zhat)
-        new_mean, new_cov, innovation_cov = np.empty(self.size), np.empty((self.size, self.size)), np.empty((m, m))
         logp, code = linearised_update(mean, cov, measured, jacobian, self._measurement, self.white, z, given, zhat,
                                        innovation, new_mean, new_cov, innovation_cov)  # fmt: skip
         if code == 3:  # a non-finite output: checked again in Python to name it
@@ -434,7 +445,7 @@ class Augmentation:
         if code:
             raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
                              "measurement-noise variance left)")  # fmt: skip
-        return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
+        return logp
 
 
 def _shaped(name: str, value: object, shape: tuple, x: np.ndarray, dt: float | None = None) -> np.ndarray:
@@ -453,19 +464,16 @@ def _finite(value, jacobian):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def linearised_predict(cov, mean, moved, jacobian, q, noise_trans, noise_proc, out_mean, out_cov):
-    """The EKF's prediction over one gap into out_mean (N,), out_cov (N, N): the state's block of the augmented
-    transition is the motion Jacobian (n, n) and of its process covariance q (n, n); the noise's blocks are
-    noise_trans, noise_proc (N, N, their state block unused). Returns 1 when moved (n,) or the Jacobian is
-    not finite, else 0."""
+    """The EKF's prediction over one gap into out_mean (N,), out_cov (N, N): the augmented transition and
+    process covariance are noise_trans, noise_proc (N, N) with their state blocks overwritten (in place) by the
+    motion Jacobian (n, n) and q (n, n). Returns 1 when moved (n,) or the Jacobian is not finite, else 0."""
     size, n = cov.shape[0], moved.shape[0]
     if not _finite(moved, jacobian):
         return 1
-    trans = noise_trans.copy()
-    proc = noise_proc.copy()
     for i in range(n):
         for j in range(n):
-            trans[i, j] = jacobian[i, j]
-            proc[i, j] = q[i, j]
+            noise_trans[i, j] = jacobian[i, j]
+            noise_proc[i, j] = q[i, j]
     for i in range(n):
         out_mean[i] = moved[i]
     for i in range(n, size):
@@ -473,7 +481,7 @@ def linearised_predict(cov, mean, moved, jacobian, q, noise_trans, noise_proc, o
         for j in range(n, size):
             acc += noise_trans[i, j] * mean[j]
         out_mean[i] = acc
-    _sandwich(trans, cov, proc, out_cov)
+    _sandwich(noise_trans, cov, noise_proc, out_cov)
     return 0
 
 
@@ -481,8 +489,17 @@ def linearised_predict(cov, mean, moved, jacobian, q, noise_trans, noise_proc, o
 def _sandwich(outer, cov, extra, out):
     """out (k, k) = A P A^T + Q for A = outer (k, N), P = cov (N, N), Q = extra (k, k), each term symmetrised
     (the mean of the two triangles, so that round-off leaves out exactly symmetric)."""
-    product = outer @ cov
     rows, size = outer.shape
+    if size > 16:  # BLAS pays beyond a few states
+        product = outer @ cov
+    else:
+        product = np.empty((rows, size))
+        for i in range(rows):
+            for j in range(size):
+                acc = 0.0
+                for k in range(size):
+                    acc += outer[i, k] * cov[k, j]
+                product[i, j] = acc
     for i in range(rows):
         for j in range(i + 1):
             acc = 0.0
@@ -538,29 +555,28 @@ def linearised_update(mean, cov, measured, jacobian, measurement, white, z, give
 
 
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
-    """The filter over the augmented state y = [x; s]: a FilterResult of all N coordinates, and its _Run."""
+    """The filter over the augmented state y = [x; s]: a FilterResult of all N coordinates, and its _Run. Each
+    step writes into its rows of the result's arrays."""
     augmentation = Augmentation(system, kernels, method, sigma_points)
     classes = series_classes(times)
     noise_trans, noise_proc = augmentation.noise_parts(classes)
-    parts = list(zip(noise_trans, noise_proc, strict=True))  # one object per class: the EKF rewrites only on a change
-    mean, cov = augmentation.prior
-    jacobians, predicted_z = [], []
-    out = {name: [] for name in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov",
-                                 "log_pred")}  # fmt: skip
-    for k in range(z.shape[0]):
+    parts = list(zip(noise_trans, noise_proc, strict=True))  # one (trans, proc) per class
+    steps, size, m = z.shape[0], augmentation.size, augmentation.m
+    mean, predicted_mean = np.empty((2, steps, size))
+    cov, predicted_cov = np.empty((2, steps, size, size))
+    innovation, innovation_cov, zhat = np.empty((steps, m)), np.empty((steps, m, m)), np.empty((steps, m))
+    log_pred = np.empty(steps)
+    predicted_mean[0], predicted_cov[0] = augmentation.prior
+    gaps, index, jacobians = np.diff(times).tolist(), classes.index.tolist(), []
+    for k in range(steps):
         if k > 0:
-            mean, cov, jacobian = augmentation.predict(mean, cov, float(times[k] - times[k - 1]),
-                                                       parts[classes.index[k - 1]])  # fmt: skip
-            jacobians.append(jacobian)
-        out["predicted_mean"].append(mean)
-        out["predicted_cov"].append(cov)
-        step, zhat = augmentation.update(mean, cov, z[k])
-        predicted_z.append(zhat)
-        mean, cov = step.mean, step.cov
-        for name in ("mean", "cov", "innovation", "innovation_cov", "log_pred"):
-            out[name].append(getattr(step, name))
-    full = FilterResult(method, **{name: np.array(values) for name, values in out.items()})
-    return full, _Run(classes, noise_trans, augmentation, jacobians, np.array(predicted_z))
+            moved = (predicted_mean[k], predicted_cov[k])
+            jacobians.append(augmentation.predict(mean[k - 1], cov[k - 1], gaps[k - 1], parts[index[k - 1]], moved)[2])
+        step, _ = augmentation.update(predicted_mean[k], predicted_cov[k], z[k],
+                                      (mean[k], cov[k], innovation[k], innovation_cov[k], zhat[k]))  # fmt: skip
+        log_pred[k] = step.log_pred
+    full = FilterResult(method, mean, cov, predicted_mean, predicted_cov, innovation, innovation_cov, log_pred)
+    return full, _Run(classes, noise_trans, augmentation, jacobians, zhat)
 
 
 def _augmented(noise_part: np.ndarray, state_part: np.ndarray, n: int) -> np.ndarray:
@@ -651,15 +667,14 @@ def _moved(system, sigmas, rows, dt, n, noise_trans) -> np.ndarray:
     return np.hstack([moved, sigmas[:, n:] @ noise_trans[n:, n:].T])
 
 
-def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights):
-    """filterpy's UnscentedKalmanFilter.predict on the augmented state: f on the sigma points' state parts, the
-    noise's transition on theirs, then the weighted moments plus the augmented process covariance (compiled)."""
+def _ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_weights, out_mean, out_cov):
+    """filterpy's UnscentedKalmanFilter.predict on the augmented state into out_mean (N,), out_cov (N, N): f on
+    the sigma points' state parts, the noise's transition on theirs, then the weighted moments plus the
+    augmented process covariance (compiled)."""
     sigmas, rows = _sigma_points(mean, cov, scale, n)
     moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n, rows)
-    out_mean, out_cov = np.empty(mean.size), np.empty(cov.shape)
     unscented_predict(sigmas, moved, noise_part[0], noise_part[1], system.process_cov(dt), mean_weights,
                       cov_weights, out_mean, out_cov)  # fmt: skip
-    return out_mean, out_cov
 
 
 @njit(cache=True, nogil=True)
@@ -704,28 +719,29 @@ def unscented_predict(sigmas, moved, noise_trans, noise_proc, q, mean_weights, c
             out_cov[j, i] = acc
 
 
-def _ukf_update(system, mean, cov, z, sigmas, rows, n, m, noise_h, white, mean_weights, cov_weights):
+def _ukf_update(system, mean, cov, z, sigmas, rows, n, m, noise_h, white, mean_weights, cov_weights, new_mean,
+                new_cov, innovation, innovation_cov, zhat) -> float:  # fmt: skip
     """filterpy's UnscentedKalmanFilter.update on the sigma points of the prediction, observed axes only:
-    S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T; compiled
-    (:func:`unscented_update`) unless the measurements have the user's residual."""
+    S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T, written
+    into new_mean, new_cov, innovation, innovation_cov and zhat; compiled (:func:`unscented_update`) unless
+    the measurements have the user's residual. Returns log p(z | past)."""
     measured = _each_state(system.h, lambda x: system.measure(x, m), sigmas, n, rows)
     if system.residual is None:
-        zhat, innovation = np.empty(m), np.empty(m)
-        new_mean, new_cov, innovation_cov = np.empty(mean.size), np.empty(cov.shape), np.empty((m, m))
         logp, code = unscented_update(mean, cov, sigmas, measured, noise_h, white, z, mean_weights, cov_weights,
                                       zhat, innovation, new_mean, new_cov, innovation_cov)  # fmt: skip
         if code:
             raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
                              "measurement-noise variance left)")  # fmt: skip
-        return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
+        return logp
     points = measured + sigmas[:, n:] @ noise_h.T
-    zhat = system.average(points, mean_weights)
+    zhat[:] = system.average(points, mean_weights)
     spread = np.array([system.difference(p, zhat) for p in points])
-    innovation_cov = symmetrize((cov_weights[:, None] * spread).T @ spread + white)
-    innovation = system.difference(z, zhat)
+    innovation_cov[:] = symmetrize((cov_weights[:, None] * spread).T @ spread + white)
+    innovation[:] = system.difference(z, zhat)
     observed = np.flatnonzero(~np.isnan(z))
+    new_mean[:], new_cov[:] = mean, cov
     if not observed.size:
-        return Update(mean, cov, innovation, innovation_cov, 0.0), zhat
+        return 0.0
     s_oo = innovation_cov[np.ix_(observed, observed)]
     cross = (cov_weights[:, None] * (sigmas - mean)).T @ spread[:, observed]  # P_xz, (N, k)
     try:
@@ -734,10 +750,10 @@ def _ukf_update(system, mean, cov, z, sigmas, rows, n, m, noise_h, white, mean_w
         raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
                          "measurement-noise variance left)") from None  # fmt: skip
     gain = np.linalg.solve(s_oo, cross.T).T
-    new_cov = symmetrize(cov - gain @ s_oo @ gain.T)
+    new_cov[:] = symmetrize(cov - gain @ s_oo @ gain.T)
+    new_mean += gain @ innovation[observed]
     whitened = np.linalg.solve(chol, innovation[observed])
-    log_pred = -0.5 * float(whitened @ whitened + observed.size * LOG_2PI) - float(np.log(np.diag(chol)).sum())
-    return Update(mean + gain @ innovation[observed], new_cov, innovation, innovation_cov, log_pred), zhat
+    return -0.5 * float(whitened @ whitened + observed.size * LOG_2PI) - float(np.log(np.diag(chol)).sum())
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
