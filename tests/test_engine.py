@@ -248,15 +248,16 @@ def test_core_sensitivities_equal_finite_differences_on_a_random_model(rng):
         assert grad[g] == pytest.approx((up[0] - down[0]) / 2e-6, rel=1e-6)
 
 
-@pytest.mark.parametrize("with_grad", [False, True])
+@pytest.mark.parametrize(("with_grad", "sqrt"), [(False, False), (True, False), (False, True)])
 @pytest.mark.parametrize("axes", [2, 1])
-def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(with_grad, axes):
+def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(with_grad, sqrt, axes):
     """On one gap class the core stops recomputing covariances once they cycle in floating point; the
     same model given as two identical classes taken in turn never forms a run, so it recomputes every
     step. Both must agree exactly: moments, log_pred, gradient, final state, through missing runs on
     one axis and on both (each leaves and re-enters the steady state) and lone missing entries. The
     seed gives a cycle of period 2 on two axes, so the cycle's phases are exercised, not only a fixed
-    point; one axis runs the compiled version with fixed sizes (4 states, scalar measurements)."""
+    point; one axis runs the compiled version with fixed sizes (4 states, scalar measurements). The square-root
+    form's ring watches its factor: the same agreement."""
     from gpnoise.filters.kalman import Model, kalman
 
     rng = np.random.default_rng(3)
@@ -283,7 +284,7 @@ def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(wi
             np.stack([0 * r1, r1])[None], np.stack([0.1 * p0, 0 * p0])[None], np.array([True, False]),
         )  # fmt: skip
 
-    steady, full = (kalman(model(c), z, keep=-1, with_grad=with_grad) for c in (1, 2))
+    steady, full = (kalman(model(c), z, keep=-1, with_grad=with_grad, sqrt=sqrt) for c in (1, 2))
     for field in ("mean", "cov", "predicted_mean", "predicted_cov", "innovation", "innovation_cov", "log_pred"):
         np.testing.assert_array_equal(getattr(steady.result, field), getattr(full.result, field), err_msg=field)
     for field in ("grad", "final_mean", "final_cov", "predicted_z"):
@@ -292,13 +293,14 @@ def test_the_steady_state_on_a_regular_grid_is_bit_for_bit_the_full_recursion(wi
     cov = steady.result.cov[0]
     for last in (199, 399, 599):
         periods = [lag for lag in range(1, 20) if np.array_equal(cov[last], cov[last - lag])]
-        assert periods and (periods[0] == 2 or axes == 1), (last, periods)
+        assert periods and (periods[0] == 2 or axes == 1 or sqrt), (last, periods)
 
 
+@pytest.mark.parametrize("sqrt", [False, True])
 @pytest.mark.parametrize("axes", [2, 1])
-def test_a_series_ending_in_the_steady_state_returns_its_last_steps_covariance(axes):
+def test_a_series_ending_in_the_steady_state_returns_its_last_steps_covariance(axes, sqrt):
     """The state a continuation starts from (final_mean, final_cov) is the last step's, bit for bit the full
-    recursion's, whichever phase of the covariances' cycle the series ends on."""
+    recursion's, whichever phase of the covariances' cycle the series ends on; in both forms."""
     from gpnoise.filters.kalman import Model, kalman
 
     rng = np.random.default_rng(3)
@@ -316,7 +318,7 @@ def test_a_series_ending_in_the_steady_state_returns_its_last_steps_covariance(a
                 stack(a0)[None], stack(q0)[None], gap, h[None], r0[None], np.zeros((1, size)), np.eye(size)[None]
             )
 
-        steady, full = (kalman(model(c), z[:, :steps], keep=-1) for c in (1, 2))
+        steady, full = (kalman(model(c), z[:, :steps], keep=-1, sqrt=sqrt) for c in (1, 2))
         np.testing.assert_array_equal(steady.final_cov, full.final_cov)
         np.testing.assert_array_equal(steady.final_mean, full.final_mean)
         np.testing.assert_array_equal(steady.final_cov[0], steady.result.cov[0, -1])

@@ -53,7 +53,8 @@ def compiled_recursion(series: int, axes: int, states: int, sensitive: bool = Tr
     update the array [[R_oo^(1/2), H_o S], [0, S]] (orthogonal transformations, Morf & Kailath 1975), whose
     blocks give the innovation covariance's factor, the gain and the filtered factor. P = S S^T is positive
     semi-definite by construction, whatever the conditioning: no white part at all on a constant state. The
-    steady-state ring is off; the inputs and outputs are covariances, as in the covariance form."""
+    steady-state ring watches the factor: once the predicted S cycles bit for bit, only the means run, as in the
+    covariance form. The inputs and outputs are covariances, as in the covariance form."""
     return _compiled_recursion(int(series), int(axes), int(states), bool(sensitive) and not sqrt, bool(sqrt))
 
 
@@ -191,6 +192,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
         # each phase's filtered moments (to leave the cycle) and predicted covariance (only for output)
         filt_cov, filt_dcov = np.empty((ring, size, size)), np.empty((ring, num, size, size))
         pred_cov, no_sens = np.empty((ring, size, size)), np.empty((0, size, size))
+        filt_full = np.empty((ring if root else 0, size, size))  # the square-root form's filtered covariances
         no_ring_sens = np.empty((ring, 0, 1, 1))
         prev_u = -2
         streak = 0  # earlier steps in a row with this step's gap and pattern
@@ -204,7 +206,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                 if not math.isnan(z[0, k, c]):
                     idx[count] = c
                     count += 1
-            same = not root and u >= 0 and u == prev_u  # the square-root form runs every step in full
+            same = u >= 0 and u == prev_u
             if same:  # and the same missing pattern
                 for c in range(m):
                     same = same and math.isnan(z[0, k, c]) == math.isnan(z[0, k - 1, c])
@@ -263,7 +265,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                         new_mean[i] = total
                     for i in range(size):
                         mean[s, i] = new_mean[i]
-                if root:  # [A S, Q^(1/2)] lower-triangularised: S^- S^-T = A S S^T A^T + Q
+                if root and not frozen:  # [A S, Q^(1/2)] lower-triangularised: S^- S^-T = A S S^T A^T + Q
                     for i in range(size):
                         for j in range(size):
                             acc = 0.0
@@ -299,15 +301,18 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                     next_look = streak + wait
             if frozen or record > 0:  # only a cycle's steps read the phase (an integer division a step otherwise)
                 phase = (k - base) % period
-            if not root and not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
+            if not frozen and record == 0 and k + 1 < num_steps and gap[k + 1] == u and u >= 0:
                 save_moments(cov, dcov, hist_cov, hist_dcov, np.int64(k % ring))
-            if record > 0 and keep > 0:
-                save_moments(cov, no_sens, pred_cov, no_ring_sens, np.int64(phase))
             if keep > 0:
-                if root:
-                    unfactor(cov, full)
+                if root:  # the covariance of the factor, kept per phase as the covariance form keeps its own
+                    if not frozen:
+                        unfactor(cov, full)
+                    if record > 0:
+                        save_moments(full, no_sens, pred_cov, no_ring_sens, np.int64(phase))
                     store_moments(mean, full, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
                 else:
+                    if record > 0:
+                        save_moments(cov, no_sens, pred_cov, no_ring_sens, np.int64(phase))
                     store_moments(mean, cov, pred_cov, np.int64(phase), np.bool_(frozen), keep, o_pmean, o_pcov, k)
             for s in range(rhs):
                 logp[s, k] = 0.0
@@ -322,7 +327,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                     if pos < count and idx[pos] == c:
                         resid[s, pos] = z[s, k, c] - zhat
                         pos += 1
-            if root:  # G = H S, cross = S G^T = P H^T, S_full = G G^T + R
+            if root and not frozen:  # G = H S, cross = S G^T = P H^T, S_full = G G^T + R
                 for c in range(m):
                     for j in range(size):
                         acc = 0.0
@@ -493,7 +498,7 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                         for i in range(count):
                             total += gain[row, i] * resid[s, i]
                         mean[s, row] += total
-                if root:  # the filtered factor (one axis: already in place): the update array's lower-right block
+                if root and not frozen:  # the filtered factor (one axis: already in place): the update array's block
                     if count > 1:
                         for i in range(size):
                             for j in range(size):
@@ -543,14 +548,18 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                             mid = 0.5 * (upper + lower)
                             cov[i, j] = mid
                             cov[j, i] = mid
-            if record > 0:
+            recorded = record > 0
+            if recorded:  # the working moments (the square-root form's factor), to leave the cycle from
                 save_moments(cov, dcov, filt_cov, filt_dcov, np.int64(phase))
                 record -= 1
                 frozen = record == 0  # every phase recorded: from the next step on, the covariances stand still
             if keep > 0:
                 if root:
-                    unfactor(cov, full)
-                    store_moments(mean, full, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
+                    if recorded or not frozen:
+                        unfactor(cov, full)
+                    if recorded:
+                        save_moments(full, no_sens, filt_full, no_ring_sens, np.int64(phase))
+                    store_moments(mean, full, filt_full, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
                 else:
                     store_moments(mean, cov, filt_cov, np.int64(phase), np.bool_(frozen), keep, o_mean, o_cov, k)
         if frozen:  # the working moments are the last recorded phase's: the last step's phase is returned
