@@ -176,7 +176,8 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                             qfac[c, i, j] = vectors[i, j] * math.sqrt(max(values[j], 0.0))
         # The steady state: on a run of equal gaps and one missing pattern the covariance recursion
         # settles, within a few time constants, into a floating-point cycle (rounding makes the last bits
-        # repeat with a short period, 1 to about 20 steps). Once the predicted P and dP equal those of p
+        # repeat with a short period: 1 to about 20 steps for a few states, 30-60 for 18; the square-root
+        # form's factor usually stands still). Once the predicted P and dP equal those of p
         # steps back bit for bit (hist_* keep the last ``ring`` steps', step k in slot k % ring), every
         # covariance, gain and sensitivity repeats exactly with period p: the next p steps run in full
         # and record their phase's gains and moments (slots 0..p-1), then only the means run until the

@@ -24,9 +24,10 @@ __all__ = [
 
 #: Steps of covariance-side results the core keeps for its steady state (see
 #: :func:`gpnoise.filters.recursion.compiled_recursion`): the longest floating-point cycle it can recognise is
-#: RING - 1 steps. Large states keep fewer, so that the stored covariances and sensitivities stay within
+#: RING - 1 steps (the covariance form's cycle on 18 states, three Matern-3/2 axes, is 32-63 steps long; 32
+#: slots missed it). Large states keep fewer, so that the stored covariances and sensitivities stay within
 #: RING_BUDGET numbers.
-RING, RING_BUDGET = 32, 1 << 18
+RING, RING_BUDGET = 64, 1 << 18
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
