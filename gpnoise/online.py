@@ -44,7 +44,7 @@ class OnlineFilter:
     noise : Kernel or list of m Kernels with exact state-space forms
     t0 : float, optional
         The time of the prior (x0, P0); default the time of the first ``step``.
-    method : {"augmented", "ekf", "ukf"}
+    method : {"augmented", "ekf", "iekf", "ukf"}
         "augmented" (the exact filter) for a linear system; "ekf" or "ukf" for a NonlinearSystem, whose
         ``log_likelihood`` is then that filter's Gaussian approximation.
 

@@ -134,7 +134,7 @@ def test_fit_fused_errors_are_one_line(rng):
         (lambda: gpnoise.fit_fused(system, sensors, priors={"gnss": {"period": (0.0, 1.0)}}), "no parameter"),
         (lambda: gpnoise.fit_fused(system, sensors, priors={"gnss": {"lengthscale": (0.0, -1.0)}}), "sigma > 0"),
         (lambda: gpnoise.fit_fused(system, sensors, priors={"radar": {}}), "no sensor is named"),
-        (lambda: gpnoise.fit_fused(system, nonlinear), "'ekf' or 'ukf'"),
+        (lambda: gpnoise.fit_fused(system, nonlinear), "'ekf', 'iekf' or 'ukf'"),
     ]
     for call, words in cases:
         with pytest.raises(InputError) as caught:

@@ -194,7 +194,10 @@ def test_bad_input_gives_one_line_errors(rng):
         (lambda: gpnoise.fuse(system, [odometry, odometry]), "given twice"),
         (lambda: gpnoise.fuse(system, []), "non-empty list"),
         (lambda: gpnoise.fuse(system, [dataclasses.replace(gnss, H=[[1.0, 0.0]])]), "the state has 4"),
-        (lambda: gpnoise.fuse(system, [dataclasses.replace(gnss, H=None, h=lambda x: x[:1])]), "'ekf' or 'ukf'"),
+        (
+            lambda: gpnoise.fuse(system, [dataclasses.replace(gnss, H=None, h=lambda x: x[:1])]),
+            "'ekf', 'iekf' or 'ukf'",
+        ),
         (
             lambda: gpnoise.fuse(system, [dataclasses.replace(gnss, H=None, h=lambda x: x[:2])], method="ekf"),
             "shape (1,)",

@@ -22,7 +22,7 @@ def _as_nonlinear(system: gpnoise.ContinuousLinear) -> gpnoise.NonlinearSystem:
                                    Q=lambda dt: system.at(dt).Q, x0=system.x0, P0=system.P0)  # fmt: skip
 
 
-@pytest.mark.parametrize("method", ["ekf", "ukf"])
+@pytest.mark.parametrize("method", ["ekf", "iekf", "ukf"])
 def test_on_a_linear_system_the_ekf_and_ukf_are_the_exact_filter(method, rng):
     """Constant velocity in two axes on irregular times, Matern-3/2 + white on one axis and exponential (no white
     part) on the other, entries missing: every moment and log density equals the augmented filter's."""
@@ -39,7 +39,7 @@ def test_on_a_linear_system_the_ekf_and_ukf_are_the_exact_filter(method, rng):
         np.testing.assert_allclose(getattr(ours, name), getattr(exact, name), rtol=1e-10, atol=1e-10, err_msg=name)
 
 
-@pytest.mark.parametrize("method", ["ekf", "ukf"])
+@pytest.mark.parametrize("method", ["ekf", "iekf", "ukf"])
 def test_on_a_linear_system_the_nonlinear_smoothers_are_the_exact_smoother(method, rng):
     system = gpnoise.constant_velocity(accel_var=0.3, dims=2, prior_var=4.0)
     t = np.cumsum(rng.uniform(0.05, 0.3, 80))
@@ -234,6 +234,47 @@ def test_a_bearing_across_pi_with_a_wrapping_residual_is_filterpys(method, rng):
     assert np.any(np.abs(plain.innovation[:, 1]) > 3.0)
 
 
+def test_the_iterated_ekf_update_is_the_map_of_its_update_problem():
+    """One update of a range and bearing to a near beacon from a wide prior, GP noise (Matern-3/2 + white) on
+    both axes: the iterated EKF's mean minimises J(y) = |y - y^-|^2_{P^-} + |z - h(x) - H_s s|^2_R over the
+    augmented state (scipy's BFGS as the oracle), where the EKF's single linearisation lands far from it; the
+    innovation the IEKF reports is z - h(y_i) - H_i (y^- - y_i) at its last linearisation y_i."""
+    import scipy.optimize
+
+    beacon = np.array([2.0, 1.0])
+    h, h_jacobian = _range_bearing(beacon)
+    x0, p0 = np.array([0.0, 0.0, 1.0, 0.0]), np.diag([4.0, 4.0, 0.25, 0.25])
+    system = gpnoise.NonlinearSystem(f=_turning, h=h, Q=_q, x0=x0, P0=p0, h_jacobian=h_jacobian)
+    noise = [Matern32(0.04, 2.0) + White(0.01), Matern32(1e-3, 2.0) + White(1e-4)]
+    z = (h(np.array([3.5, 2.5, 1.0, 0.0])) + np.array([0.05, -0.01]))[None]
+    ekf, iekf = (gpnoise.filter(system, z, np.zeros(1), noise=noise, method=m) for m in ("ekf", "iekf"))
+    forms = [kernel.state_space() for kernel in noise]
+    prior_cov = np.zeros((8, 8))
+    prior_cov[:4, :4] = p0
+    prior_cov[4:6, 4:6], prior_cov[6:, 6:] = (np.asarray(form.stationary_cov) for form in forms)
+    prior_mean = np.concatenate([x0, np.zeros(4)])
+    noise_h = np.zeros((2, 4))
+    noise_h[0, :2], noise_h[1, 2:] = (np.asarray(form.observation) for form in forms)
+    white = np.array([0.01, 1e-4])
+    inverse = np.linalg.inv(prior_cov)
+
+    def objective(y):
+        r = z[0] - h(y[:4]) - noise_h @ y[4:]
+        return (y - prior_mean) @ inverse @ (y - prior_mean) + np.sum(r**2 / white)
+
+    best = scipy.optimize.minimize(objective, prior_mean, method="BFGS", options={"gtol": 1e-10}).x
+    np.testing.assert_allclose(iekf.mean[0], best[:4], atol=2e-6)
+    assert np.abs(ekf.mean[0] - best[:4]).max() > 0.1  # the problem discriminates: one linearisation is far off
+    # at convergence the last linearisation point is the MAP: the innovation is linearised there
+    jacobian = np.hstack([h_jacobian(best[:4]), noise_h])
+    linearised = z[0] - h(best[:4]) - noise_h @ best[4:] - jacobian @ (prior_mean - best)
+    np.testing.assert_allclose(iekf.innovation[0], linearised, atol=1e-5)
+    np.testing.assert_allclose(
+        iekf.innovation_cov[0], jacobian @ prior_cov @ jacobian.T + np.diag(white), rtol=1e-5, atol=1e-12
+    )
+    assert iekf.method == "iekf"
+
+
 def test_derived_jacobians_complex_step_where_possible_central_differences_elsewhere():
     x = np.array([0.3, -1.2, 0.7])
     analytic = lambda y: np.array([y[0] * y[1], np.exp(y[2]) + y[0] ** 2])  # noqa: E731 (takes complex input)
@@ -252,7 +293,7 @@ def test_derived_jacobians_complex_step_where_possible_central_differences_elsew
         ({"Q": lambda dt: -np.eye(4)}, {}, "Q(dt = 1): covariance must be positive semi-definite"),
         ({"P0": np.eye(3)}, {}, "P0: expected matrices of shape (4, 4), got shape (3, 3)"),
         ({"f": 3.0}, {}, "f: expected a function, got 3.0"),
-        ({}, {"method": "augmented"}, "method: a NonlinearSystem runs through 'ekf' or 'ukf', not 'augmented'"),
+        ({}, {"method": "augmented"}, "method: a NonlinearSystem runs through 'ekf', 'iekf' or 'ukf', not 'augmented'"),
         ({}, {"method": "ekf", "window": 3}, "window: the 'ekf' filter is exact in its noise model"),
         ({}, {"method": "ukf", "noise": None}, "noise: a noise kernel is required"),
     ],

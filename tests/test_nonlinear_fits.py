@@ -47,7 +47,7 @@ def _known_state() -> gpnoise.NonlinearSystem:
 NOISE = [Matern32(0.01, 20.0) + White(1e-3), Exponential(0.01, 3.0) + White(1e-3)]
 
 
-@pytest.mark.parametrize("method", ["ekf", "ukf"])
+@pytest.mark.parametrize("method", ["ekf", "iekf", "ukf"])
 def test_the_online_filter_of_a_nonlinear_system_is_the_batch_filter_bit_for_bit(method, rng):
     system = _range_bearing()
     t, z = _stream(rng)
@@ -65,7 +65,7 @@ def test_the_online_filter_of_a_nonlinear_system_is_the_batch_filter_bit_for_bit
 
 
 def test_the_online_filter_refuses_a_method_that_does_not_fit_the_system():
-    with pytest.raises(InputError, match=r"^method: a NonlinearSystem runs through 'ekf' or 'ukf'"):
+    with pytest.raises(InputError, match=r"^method: a NonlinearSystem runs through 'ekf', 'iekf' or 'ukf'"):
         gpnoise.OnlineFilter(_range_bearing(), NOISE)
     with pytest.raises(InputError, match=r"^method: 'ekf' filters a gpnoise.NonlinearSystem, not a ContinuousLinear"):
         gpnoise.OnlineFilter(gpnoise.random_walk(0.1), Exponential(1.0, 1.0), method="ekf")
@@ -73,7 +73,7 @@ def test_the_online_filter_refuses_a_method_that_does_not_fit_the_system():
         gpnoise.OnlineFilter(_range_bearing(), NOISE * 2, method="ekf")
 
 
-@pytest.mark.parametrize("method", ["ekf", "ukf"])
+@pytest.mark.parametrize("method", ["ekf", "iekf", "ukf"])
 def test_filter_draws_of_a_nonlinear_system_are_its_filter_per_draw(method, rng):
     system = _range_bearing()
     t, z = _stream(rng, 40)
@@ -85,8 +85,11 @@ def test_filter_draws_of_a_nonlinear_system_are_its_filter_per_draw(method, rng)
         one = gpnoise.filter(system, z, t, noise=kernel, method=method)
         np.testing.assert_array_equal(draws.mean[s], one.mean)
         assert draws.log_likelihood[s] == one.log_likelihood
-        observed = ~np.isnan(z)  # without a residual function, zhat = z - innovation where z is observed
-        np.testing.assert_allclose(draws.predicted_z[s][observed], (z - one.innovation)[observed], rtol=1e-12)
+        if method == "iekf":  # its innovation is linearised at its last iterate; zhat is the prediction's
+            np.testing.assert_array_equal(draws.predicted_z[s, 0], system.h(system.prior_mean))  # s^- = 0 at first
+        else:
+            observed = ~np.isnan(z)  # without a residual function, zhat = z - innovation where z is observed
+            np.testing.assert_allclose(draws.predicted_z[s][observed], (z - one.innovation)[observed], rtol=1e-12)
     assert np.isfinite(draws.predicted_z).all()  # the missing axes' predictions too
     mixed = draws.mixture()
     assert np.isfinite(mixed.innovation_cov).all() and mixed.mean.shape == (40, 4)
@@ -95,13 +98,13 @@ def test_filter_draws_of_a_nonlinear_system_are_its_filter_per_draw(method, rng)
 def test_filter_draws_refuses_what_a_nonlinear_filter_cannot_propagate(rng):
     t, z = _stream(rng, 10)
     params = {"variance": [0.01], "lengthscale": [2.0]}
-    with pytest.raises(InputError, match=r"^method: a NonlinearSystem propagates draws through 'ekf' or 'ukf'"):
+    with pytest.raises(InputError, match=r"^method: a NonlinearSystem propagates draws through 'ekf', 'iekf' or 'ukf'"):
         gpnoise.filter_draws(_range_bearing(), z, t, "matern32", params)
     with pytest.raises(InputError, match=r"^kernel: the 'ekf' filter augments one shared state-space kernel per axis"):
         gpnoise.filter_draws(_range_bearing(), z, t, "rationalquadratic", {**params, "alpha": [1.0]}, method="ekf")
 
 
-@pytest.mark.parametrize("method", ["ekf", "ukf"])
+@pytest.mark.parametrize("method", ["ekf", "iekf", "ukf"])
 def test_log_likelihood_of_a_nonlinear_system_is_its_filters(method, rng):
     system = _range_bearing()
     t, z = _stream(rng, 30)
@@ -109,7 +112,9 @@ def test_log_likelihood_of_a_nonlinear_system_is_its_filters(method, rng):
     result = gpnoise.filter(system, z, t, noise=NOISE, method=method)
     assert likelihood.total == result.log_likelihood and likelihood.likelihood == f"{method} approximation"
     np.testing.assert_array_equal(likelihood.log_pred, result.log_pred)
-    with pytest.raises(InputError, match=r"^method: a NonlinearSystem's likelihood is the 'ekf' or 'ukf' filter's"):
+    with pytest.raises(
+        InputError, match=r"^method: a NonlinearSystem's likelihood is the 'ekf', 'iekf' or 'ukf' filter's"
+    ):
         gpnoise.log_likelihood(z, t, NOISE, system=system)
     with pytest.raises(InputError, match=r"^system: log_likelihood takes a gpnoise.NonlinearSystem's measurements"):
         gpnoise.log_likelihood(z, t, NOISE, system=gpnoise.random_walk(1.0), method="ekf")
@@ -143,7 +148,7 @@ def test_fit_ml2_of_a_known_state_is_the_noise_series_fit(rng):
     for name in ("variance", "lengthscale"):
         assert fit.params[name] == pytest.approx(exact.params[name], rel=1e-3)
     assert fit.log_pred.shape == (200,)
-    with pytest.raises(InputError, match=r"^method: a NonlinearSystem's noise fits through 'ekf' or 'ukf'"):
+    with pytest.raises(InputError, match=r"^method: a NonlinearSystem's noise fits through 'ekf', 'iekf' or 'ukf'"):
         gpnoise.fit_ml2(v, t, "exponential", system=_known_state())
     with pytest.raises(InputError, match=r"^method: only a gpnoise.NonlinearSystem's fit takes a filter"):
         gpnoise.fit_ml2(v, t, "exponential", method="ekf")

@@ -252,8 +252,9 @@ def filter(  # noqa: A001 - the public name the design asks for
         "paper": Kurtz & Lin Theorem 1 as printed ('+' in L_t); an approximation (``window`` N or None).
         "paper_conditioned": the same with the sign that conditioning gives ('-'); an approximation.
         "ar": AR(N-1) approximation of any stationary kernel on a regular grid.
-        "ekf", "ukf": the extended and the unscented Kalman filter of a :class:`gpnoise.NonlinearSystem`, the
-        noise's states augmented (Gaussian approximations, exact on a linear system).
+        "ekf", "iekf", "ukf": the extended, the iterated extended and the unscented Kalman filter of a
+        :class:`gpnoise.NonlinearSystem`, the noise's states augmented (Gaussian approximations, exact on a
+        linear system).
     window : int or "auto", optional
         N for the paper's filter (None: full history) and "ar" (required): the current step and the N - 1
         before it. ``"auto"`` chooses N by one of the paper's rules (Section 4, :mod:`gpnoise.filters.windows`):

@@ -43,7 +43,7 @@ __all__ = [
 
 #: How :func:`fuse` filters: the exact augmented filter (linear sensors and motion), its white-noise baseline
 #: ("kalman": R = k(0), correlation ignored), or the extended / unscented filter (any sensor's ``h``).
-FUSION_METHODS = ("augmented", "kalman", "ekf", "ukf")
+FUSION_METHODS = ("augmented", "kalman", "ekf", "iekf", "ukf")
 
 
 @dataclass(frozen=True)
@@ -350,7 +350,7 @@ def fuse(
         LinearGaussian needs F = I, Q = 0; a ContinuousLinear is discretised exactly on every gap.
     sensors : list of Sensor
         The streams, in any order of times; their names must differ.
-    method : {"augmented", "kalman", "ekf", "ukf"}
+    method : {"augmented", "kalman", "ekf", "iekf", "ukf"}
         "augmented": the exact filter, every sensor's noise states augmenting x (linear H and motion).
         "kalman": the white-noise filter, R = k(0) per axis: the usual filter's overconfidence, for comparison.
         "ekf", "ukf": the extended or unscented filter (a sensor's ``h``, or a NonlinearSystem's motion); on a
@@ -398,11 +398,11 @@ def fuse(
     kernels = [kernel for sensor in sensors for kernel in sensor.kernels]
     if method in ("augmented", "kalman"):
         if isinstance(system, NonlinearSystem):
-            raise InputError(f"method: a NonlinearSystem fuses through 'ekf' or 'ukf', not {method!r}")
+            raise InputError(f"method: a NonlinearSystem fuses through 'ekf', 'iekf' or 'ukf', not {method!r}")
         nonlinear = [sensor.name for sensor in sensors if sensor.H is None]
         if nonlinear:
-            raise InputError(f"sensor {nonlinear[0]!r}: a measurement function h fuses through method 'ekf' or "
-                             f"'ukf', not {method!r} (or give its linear H)")  # fmt: skip
+            raise InputError(f"sensor {nonlinear[0]!r}: a measurement function h fuses through method 'ekf', "
+                             f"'iekf' or 'ukf', not {method!r} (or give its linear H)")  # fmt: skip
         result = run_filter(stacked_system(system, sensors), z, times, noise=kernels, method=method, form=form)
     else:
         motion = system if isinstance(system, NonlinearSystem) else _linear_motion(system, times)

@@ -8,6 +8,8 @@ a linear one (:mod:`gpnoise.filters.model`): y = [x; s_1; ...; s_m], with
 
 "ekf" linearises f and h at the current mean (Jacobians given, or by complex step, or central differences
 where f or h cannot take complex input) and updates by the one core's step on the linearised measurement;
+"iekf" relinearises h at each new estimate of the update (Gauss-Newton, Bell & Cathey 1993) until it stops
+moving, each pass the same core step from the same prediction;
 "ukf" propagates the scaled sigma points of van der Merwe (alpha, beta, kappa; filterpy's
 ``MerweScaledSigmaPoints`` and ``UnscentedKalmanFilter``, the same points and the same update). Both are
 Gaussian approximations: ``log_pred`` is the approximation's one-step density, and on a linear system both
@@ -49,7 +51,15 @@ __all__ = [
 ]
 
 #: The filters of a NonlinearSystem.
-NONLINEAR_METHODS = ("ekf", "ukf")
+NONLINEAR_METHODS = ("ekf", "iekf", "ukf")
+
+#: The filters that linearise f and h at a point (their prediction and smoother are the EKF's).
+LINEARISED_METHODS = ("ekf", "iekf")
+
+#: The iterated EKF's update: at most this many relinearisations, stopping once no state coordinate moves by
+#: more than IEKF_TOL of its prior standard deviation (or of its size, where that is larger): Gauss-Newton on
+#: the update's MAP problem.
+IEKF_ITERATIONS, IEKF_TOL = 20, 1e-10
 
 #: The complex step's size: the Jacobian's error is of order step^2 (Squire & Trapp 1998), below rounding here.
 COMPLEX_STEP = 1e-30
@@ -195,11 +205,11 @@ class NonlinearSystem:
 
 
 def check_nonlinear_call(system: object, method: str, window: object = None, doing: str = "runs") -> None:
-    """InputError unless ``system`` is a NonlinearSystem with an "ekf" or "ukf" ``method`` and no window."""
+    """InputError unless ``system`` is a NonlinearSystem with an "ekf", "iekf" or "ukf" ``method`` and no window."""
     if not isinstance(system, NonlinearSystem):
         raise InputError(f"method: {method!r} filters a gpnoise.NonlinearSystem, not a {type(system).__name__}")
     if method not in NONLINEAR_METHODS:
-        raise InputError(f"method: a NonlinearSystem {doing} through 'ekf' or 'ukf', not {method!r}")
+        raise InputError(f"method: a NonlinearSystem {doing} through 'ekf', 'iekf' or 'ukf', not {method!r}")
     if window is not None:
         raise InputError(f"window: the {method!r} filter is exact in its noise model and takes no window")
 
@@ -310,7 +320,7 @@ def nonlinear_smoother(
     mean, cov = full.mean.copy(), full.cov.copy()
     for k in range(times.size - 2, -1, -1):
         dt, u = float(times[k + 1] - times[k]), run.classes.index[k]
-        if method == "ekf":
+        if method in LINEARISED_METHODS:
             cross = full.cov[k] @ _augmented(run.noise_trans[u], run.jacobians[k], n).T  # the filter's own F_k
         else:
             sigmas, rows = _sigma_points(full.mean[k], full.cov[k], run.augmentation.scale, n)
@@ -382,7 +392,7 @@ class Augmentation:
         ``noise_part`` (trans, proc), each (N, N): the noise's blocks of the gap (the EKF writes the state's
         blocks, the Jacobian and Q, into them in place: they are read nowhere else)."""
         out_mean, out_cov = (np.empty(self.size), np.empty((self.size, self.size))) if out is None else out
-        if self.method == "ekf":
+        if self.method in LINEARISED_METHODS:
             return out_mean, out_cov, self._ekf_predict(mean, cov, dt, noise_part, out_mean, out_cov)
         _ukf_predict(self.system, mean, cov, dt, self.n, noise_part, self.scale, self.mean_weights,
                      self.cov_weights, out_mean, out_cov)  # fmt: skip
@@ -395,7 +405,7 @@ class Augmentation:
         size, m = self.size, self.m
         if out is None:
             out = (np.empty(size), np.empty((size, size)), np.empty(m), np.empty((m, m)), np.empty(m))
-        if self.method == "ekf":
+        if self.method in LINEARISED_METHODS:
             logp = self._ekf_update(mean, cov, z, *out)
         else:
             # drawn again from the prediction, as filterpy does
@@ -426,8 +436,28 @@ class Augmentation:
         """The EKF's update: the one core's step (:func:`gpnoise.filters.recursion.kalman_step`, Joseph form) on
         the linearised measurement H = [dh/dx, H_s], given the pseudo-measurement z - zhat + H x^-, whose
         innovation z - zhat is the EKF's (zhat = h(x^-) + H_s s^-); one compiled call
-        (:func:`linearised_update`) after h and its Jacobian. Returns log p(z | past)."""
-        n, m, system, x = self.n, self.m, self.system, mean[: self.n]
+        (:func:`linearised_update`) after h and its Jacobian. The iterated EKF linearises again at the
+        updated mean y_i: the same step from the same prediction on z - h(y_i) + H_i y_i, until y stops moving;
+        its innovation is then z - h(y_i) - H_i (y^- - y_i), with the covariance H_i P^- H_i^T + R. zhat is the
+        prediction's, h(x^-) + H_s s^-, in both. Returns log p(z | past)."""
+        at, logp = mean, self._linearised_update(mean, cov, z, mean, new_mean, new_cov, innovation, innovation_cov,
+                                                  zhat)  # fmt: skip
+        if self.method == "iekf" and not np.isnan(z).all():
+            spread = np.sqrt(np.diagonal(cov)[: self.n])
+            step_mean, step_cov, scratch = np.empty_like(new_mean), np.empty_like(new_cov), np.empty_like(zhat)
+            for _ in range(IEKF_ITERATIONS):
+                moved = np.abs(new_mean[: self.n] - at[: self.n])
+                if np.all(moved <= IEKF_TOL * np.maximum(spread, np.abs(at[: self.n]))):
+                    break
+                at = new_mean.copy()
+                logp = self._linearised_update(mean, cov, z, at, step_mean, step_cov, innovation, innovation_cov,
+                                               scratch)  # fmt: skip
+                new_mean[:], new_cov[:] = step_mean, step_cov
+        return logp
+
+    def _linearised_update(self, mean, cov, z, at, new_mean, new_cov, innovation, innovation_cov, zhat) -> float:
+        """One update on h linearised at ``at`` (N,): the core's step from the prediction (mean, cov)."""
+        n, m, system, x = self.n, self.m, self.system, at[: self.n]
         measured = _shaped("h", system.h(x), (m,), x)
         if system.h_jacobian is not None:
             jacobian = _shaped("h_jacobian", system.h_jacobian(x), (m, n), x)
@@ -435,10 +465,10 @@ class Augmentation:
             jacobian = system.measurement_jacobian(x, m)
         given = system.residual is not None
         if given:  # the user's residual, in Python: z - zhat on a circle or a manifold
-            np.add(checked_output("h", measured, (m,), x), self.noise_h @ mean[n:], out=zhat)
+            np.add(checked_output("h", measured, (m,), x), self.noise_h @ at[n:], out=zhat)
             innovation[:] = system.difference(z, zhat)
-        logp, code = linearised_update(mean, cov, measured, jacobian, self._measurement, self.white, z, given, zhat,
-                                       innovation, new_mean, new_cov, innovation_cov)  # fmt: skip
+        logp, code = linearised_update(mean, cov, at, measured, jacobian, self._measurement, self.white, z, given,
+                                       zhat, innovation, new_mean, new_cov, innovation_cov)  # fmt: skip
         if code == 3:  # a non-finite output: checked again in Python to name it
             system.measure(x, m)
             checked_output("h_jacobian", jacobian, (m, n), x)
@@ -513,14 +543,17 @@ def _sandwich(outer, cov, extra, out):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def linearised_update(mean, cov, measured, jacobian, measurement, white, z, given, zhat, innovation, out_mean,
+def linearised_update(mean, cov, at, measured, jacobian, measurement, white, z, given, zhat, innovation, out_mean,
                       out_cov, innovation_cov):  # fmt: skip
-    """The EKF's update on z (m,), NaN where missing, through the core's step: measurement (m, N) is the
-    linearised H, its state columns overwritten by the Jacobian (m, n); zhat = measured + H_s s^- and the
-    innovation z - zhat are written unless ``given`` (the user's residual, already in zhat and innovation).
-    out_mean, out_cov receive the filtered state (the predicted one when no entry of z is observed) and
-    innovation_cov (m, m) the innovation's covariance. Returns (log p(z | past), code): 3 when measured or the
-    Jacobian is not finite, a non-zero code of :func:`gpnoise.filters.recursion.kalman_step`, else 0."""
+    """The EKF's update on z (m,), NaN where missing, through the core's step from the prediction mean (N,), cov
+    (N, N), with h linearised at ``at`` (N,; the prediction's mean for the EKF): measurement (m, N) is the
+    linearised H, its state columns overwritten by the Jacobian (m, n) at ``at``; zhat = measured + H_s s_at and
+    z - zhat are written unless ``given`` (the user's residual, already in zhat and innovation). The step's
+    pseudo-measurement is z - zhat + H at, so that its innovation is z - zhat - H (mean - at), written to
+    innovation (z - zhat when at is the mean). out_mean, out_cov receive the filtered state (the predicted one
+    when no entry of z is observed) and innovation_cov (m, m) the innovation's covariance. Returns
+    (log p(z | past), code): 3 when measured or the Jacobian is not finite, a non-zero code of
+    :func:`gpnoise.filters.recursion.kalman_step`, else 0."""
     size, m, n = mean.shape[0], z.shape[0], jacobian.shape[1]
     if not _finite(measured, jacobian):
         return 0.0, 3
@@ -531,7 +564,7 @@ def linearised_update(mean, cov, measured, jacobian, measurement, white, z, give
         for c in range(m):
             acc = measured[c]
             for i in range(n, size):
-                acc += measurement[c, i] * mean[i]
+                acc += measurement[c, i] * at[i]
             zhat[c] = acc
             innovation[c] = z[c] - acc
     observed = False
@@ -546,12 +579,12 @@ def linearised_update(mean, cov, measured, jacobian, measurement, white, z, give
     for c in range(m):
         acc = innovation[c]
         for i in range(size):
-            acc += measurement[c, i] * mean[i]
+            acc += measurement[c, i] * at[i]
         pseudo[c] = acc
     none = np.zeros((1, 1, 1))
     # np.bool_: a literal False would compile kalman_step and the recursion under it again for that constant
     return kalman_step(mean, cov, out_mean, out_cov, none, none, measurement, white, pseudo, np.bool_(False),
-                       np.empty(m), innovation_cov)  # fmt: skip
+                       innovation, innovation_cov)  # fmt: skip
 
 
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:

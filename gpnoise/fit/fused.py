@@ -231,11 +231,11 @@ def fused_log_likelihood(system, sensors: Sequence[Sensor], span: tuple[float, f
 def _linear(system, sensors: list[Sensor]):
     nonlinear = [sensor.name for sensor in sensors if sensor.H is None]
     if nonlinear:
-        raise InputError(f"sensor {nonlinear[0]!r}: a measurement function h fits through method 'ekf' or 'ukf' "
-                         "(or give its linear H)")  # fmt: skip
+        raise InputError(f"sensor {nonlinear[0]!r}: a measurement function h fits through method 'ekf', 'iekf' or "
+                         "'ukf' (or give its linear H)")  # fmt: skip
     if not isinstance(system, (LinearGaussian, ContinuousLinear)):
         raise InputError(f"system: the 'augmented' fit takes a LinearGaussian or ContinuousLinear, got "
-                         f"{type(system).__name__}; fit through method 'ekf' or 'ukf'")  # fmt: skip
+                         f"{type(system).__name__}; fit through method 'ekf', 'iekf' or 'ukf'")  # fmt: skip
     return system
 
 

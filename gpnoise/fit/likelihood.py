@@ -248,10 +248,12 @@ def _filter_likelihood(values: np.ndarray, times: np.ndarray, kernel, system, me
     """log_likelihood of a NonlinearSystem's measurements: the EKF's or UKF's one-step densities."""
     if not isinstance(system, NonlinearSystem):
         raise InputError(f"system: log_likelihood takes a gpnoise.NonlinearSystem's measurements (with method "
-                         f"'ekf' or 'ukf'), got {type(system).__name__}; a linear system's is "
+                         f"'ekf', 'iekf' or 'ukf'), got {type(system).__name__}; a linear system's is "
                          "gpnoise.filter(...).log_pred")  # fmt: skip
     if method not in NONLINEAR_METHODS:
-        raise InputError(f"method: a NonlinearSystem's likelihood is the 'ekf' or 'ukf' filter's, got {method!r}")
+        raise InputError(
+            f"method: a NonlinearSystem's likelihood is the 'ekf', 'iekf' or 'ukf' filter's, got {method!r}"
+        )
     result = run_filter(system, values, times, noise=kernel, method=method)
     return Likelihood(float(result.log_pred.sum()), result.log_pred, f"{method} approximation")
 

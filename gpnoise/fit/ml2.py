@@ -401,7 +401,7 @@ def fit_ml2(
         problem = nonlinear_noise(system, method, fam, values, times)
         return _nonlinear_ml2(problem, first_start, min(restarts, len(RESTART_FACTORS)), report)
     if method is not None:
-        raise InputError(f"method: only a gpnoise.NonlinearSystem's fit takes a filter ('ekf' or 'ukf'), got "
+        raise InputError(f"method: only a gpnoise.NonlinearSystem's fit takes a filter ('ekf', 'iekf' or 'ukf'), got "
                          f"{method!r}")  # fmt: skip
     if system is not None or axes is not None:
         fam = family(fam, system, axes, dims=values.shape[1])

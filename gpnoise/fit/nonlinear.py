@@ -77,7 +77,7 @@ def nonlinear_noise(system: NonlinearSystem, method: object, fam: Family, values
     """The checked problem: ``method`` one of the nonlinear filters, ``fam`` a state-space family without motion
     or coregionalisation, and h returning the m values of each row of z."""
     if method not in NONLINEAR_METHODS:
-        raise InputError(f"method: a NonlinearSystem's noise fits through 'ekf' or 'ukf', got {method!r}")
+        raise InputError(f"method: a NonlinearSystem's noise fits through 'ekf', 'iekf' or 'ukf', got {method!r}")
     if fam.system is not None or fam.coregional or fam.scaled or not fam.is_state_space:
         raise InputError(f"kernel: the {method!r} filter augments one shared state-space kernel per axis; "
                          f"{fam.label} is not one (use a Matern, exponential, SHO, exponential*cosine, rbf or "

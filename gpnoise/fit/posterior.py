@@ -256,8 +256,8 @@ def nonlinear_problem(values: np.ndarray, times: np.ndarray, kernel, system, axe
     ``method``)."""
     if not isinstance(system, NonlinearSystem):
         if method is not None:
-            raise InputError(f"method: only a gpnoise.NonlinearSystem's fit takes a filter ('ekf' or 'ukf'), got "
-                             f"{method!r}")  # fmt: skip
+            raise InputError(f"method: only a gpnoise.NonlinearSystem's fit takes a filter ('ekf', 'iekf' or "
+                             f"'ukf'), got {method!r}")  # fmt: skip
         return None
     if axes is not None:
         raise InputError("axes: a NonlinearSystem's fit shares the parameters over the axes")
