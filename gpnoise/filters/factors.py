@@ -10,7 +10,37 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["chol_solve", "lower_triangularise", "psd_factor", "scalar_root_update", "square_root_update", "unfactor"]
+__all__ = [
+    "chol_solve",
+    "cholesky_into",
+    "lower_triangularise",
+    "psd_factor",
+    "scalar_root_update",
+    "square_root_update",
+    "unfactor",
+]
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def cholesky_into(a, idx, count, scale, out):
+    """out[:count, :count] (its lower triangle) <- the lower Cholesky factor of scale * a[idx, idx] over the
+    first ``count`` indices of idx (a's lower triangle read). False, out unfinished, where that is not positive
+    definite. The core's innovation covariance, the UKF's sigma points and its update share it; inlined, so
+    that the core's fixed-size versions keep their factors in registers."""
+    for j in range(count):
+        total = scale * a[idx[j], idx[j]]
+        for q in range(j):
+            total -= out[j, q] * out[j, q]
+        if not total > 0.0:
+            return False
+        pivot = math.sqrt(total)
+        out[j, j] = pivot
+        for i in range(j + 1, count):
+            acc = scale * a[idx[i], idx[j]]
+            for q in range(j):
+                acc -= out[i, q] * out[j, q]
+            out[i, j] = acc / pivot
+    return True
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

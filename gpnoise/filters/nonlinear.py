@@ -30,6 +30,7 @@ from numba import njit
 
 from gpnoise._constants import LOG_2PI
 from gpnoise.errors import InputError
+from gpnoise.filters.factors import cholesky_into
 from gpnoise.filters.model import kernel_noise, series_classes
 from gpnoise.filters.recursion import kalman_step
 from gpnoise.filters.result import FilterResult
@@ -651,19 +652,8 @@ def sigma_points(mean, cov, scale, out):
     scale * cov (its lower triangle read); False, out unfinished, when that is not positive definite."""
     size = mean.shape[0]
     root = np.zeros((size, size))
-    for j in range(size):
-        acc = scale * cov[j, j]
-        for k in range(j):
-            acc -= root[j, k] * root[j, k]
-        if not acc > 0.0:
-            return False
-        pivot = math.sqrt(acc)
-        root[j, j] = pivot
-        for i in range(j + 1, size):
-            acc = scale * cov[i, j]
-            for k in range(j):
-                acc -= root[i, k] * root[j, k]
-            root[i, j] = acc / pivot
+    if not cholesky_into(cov, np.arange(size), size, scale, root):
+        return False
     for i in range(size):
         out[0, i] = mean[i]
     for j in range(size):
@@ -827,19 +817,11 @@ def unscented_update(mean, cov, sigmas, measured, noise_h, white, z, mean_weight
     if k == 0:
         return 0.0, 0
     chol = np.zeros((k, k))
+    if not cholesky_into(innovation_cov, observed, k, 1.0, chol):
+        return 0.0, 1
     logdet = 0.0
     for a in range(k):
-        for b in range(a + 1):
-            acc = innovation_cov[observed[a], observed[b]]
-            for e in range(b):
-                acc -= chol[a, e] * chol[b, e]
-            if a == b:
-                if not acc > 0.0:
-                    return 0.0, 1
-                chol[a, a] = math.sqrt(acc)
-                logdet += math.log(chol[a, a])
-            else:
-                chol[a, b] = acc / chol[b, b]
+        logdet += math.log(chol[a, a])
     whitened = np.empty(k)
     quad = 0.0
     for a in range(k):

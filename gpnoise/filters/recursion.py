@@ -18,6 +18,7 @@ from gpnoise._compiled import compiled_version, local_zeros
 from gpnoise._constants import LOG_2PI
 from gpnoise.filters.factors import (
     chol_solve,
+    cholesky_into,
     lower_triangularise,
     psd_factor,
     scalar_root_update,
@@ -382,20 +383,10 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
                         s_full[c, b] = mid
                         s_full[b, c] = mid
                 if count > 0:
-                    for j in range(count):  # Cholesky of the observed block S_oo
-                        total = s_full[idx[j], idx[j]]
-                        for q in range(j):
-                            total -= chol[j, q] * chol[j, q]
-                        if not total > 0.0:
-                            if local:
-                                copy_state(mean, cov, mean_in, cov_in)
-                            return k + 1
-                        chol[j, j] = math.sqrt(total)
-                        for i in range(j + 1, count):
-                            acc = s_full[idx[i], idx[j]]
-                            for q in range(j):
-                                acc -= chol[i, q] * chol[j, q]
-                            chol[i, j] = acc / chol[j, j]
+                    if not cholesky_into(s_full, idx, count, 1.0, chol):  # the observed block S_oo
+                        if local:
+                            copy_state(mean, cov, mean_in, cov_in)
+                        return k + 1
                     for row in range(size):  # gain = P H_o^T S_oo^{-1}, row by row
                         for i in range(count):
                             gain[row, i] = cross[row, idx[i]]
