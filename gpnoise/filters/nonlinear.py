@@ -445,15 +445,14 @@ class Augmentation:
                                                   zhat)  # fmt: skip
         if self.method == "iekf" and not np.isnan(z).all():
             spread = np.sqrt(np.diagonal(cov)[: self.n])
-            step_mean, step_cov, scratch = np.empty_like(new_mean), np.empty_like(new_cov), np.empty_like(zhat)
+            scratch = np.empty_like(zhat)  # zhat stays the prediction's
             for _ in range(IEKF_ITERATIONS):
                 moved = np.abs(new_mean[: self.n] - at[: self.n])
                 if np.all(moved <= IEKF_TOL * np.maximum(spread, np.abs(at[: self.n]))):
                     break
-                at = new_mean.copy()
-                logp = self._linearised_update(mean, cov, z, at, step_mean, step_cov, innovation, innovation_cov,
+                at = new_mean.copy()  # each pass reads only the prediction and this copy: it may overwrite new_mean
+                logp = self._linearised_update(mean, cov, z, at, new_mean, new_cov, innovation, innovation_cov,
                                                scratch)  # fmt: skip
-                new_mean[:], new_cov[:] = step_mean, step_cov
         return logp
 
     def _linearised_update(self, mean, cov, z, at, new_mean, new_cov, innovation, innovation_cov, zhat) -> float:
