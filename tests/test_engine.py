@@ -709,13 +709,24 @@ def test_family_gradients_by_reverse_mode_equal_the_forward_sensitivities(name, 
 def test_the_reverse_mode_is_taken_where_it_is_the_faster():
     """One series, enough parameters, room for the stored moments, and gaps that change (on runs of
     equal gaps the forward sensitivities ride the steady state)."""
-    from gpnoise.filters.reverse import ADJOINT_BUDGET, ADJOINT_MIN_PARAMS, reverse_mode
+    from gpnoise.filters.reverse import (
+        ADJOINT_BUDGET,
+        ADJOINT_MIN_PARAMS,
+        ADJOINT_SMALL_STATE,
+        ADJOINT_SMALL_STATE_PARAMS,
+        reverse_mode,
+    )
 
     irregular, regular = np.arange(1000), np.zeros(1000, dtype=np.int64)
-    assert reverse_mode(1, ADJOINT_MIN_PARAMS, irregular, 3)
-    assert not reverse_mode(1, ADJOINT_MIN_PARAMS, regular, 3)
-    assert not reverse_mode(3, ADJOINT_MIN_PARAMS, irregular, 3)
-    assert not reverse_mode(1, ADJOINT_MIN_PARAMS - 1, irregular, 3)
+    large, small = ADJOINT_SMALL_STATE + 1, ADJOINT_SMALL_STATE
+    assert ADJOINT_SMALL_STATE_PARAMS > ADJOINT_MIN_PARAMS
+    assert reverse_mode(1, ADJOINT_MIN_PARAMS, irregular, large)
+    assert not reverse_mode(1, ADJOINT_MIN_PARAMS, regular, large)
+    assert not reverse_mode(3, ADJOINT_MIN_PARAMS, irregular, large)
+    assert not reverse_mode(1, ADJOINT_MIN_PARAMS - 1, irregular, large)
+    # a small state takes more parameters before the backward sweep pays
+    assert not reverse_mode(1, ADJOINT_SMALL_STATE_PARAMS - 1, irregular, small)
+    assert reverse_mode(1, ADJOINT_SMALL_STATE_PARAMS, irregular, small)
     assert not reverse_mode(1, ADJOINT_MIN_PARAMS, irregular, int(np.sqrt(ADJOINT_BUDGET / 1000)) + 1)
 
 

@@ -132,7 +132,7 @@ def kalman_loglik(mean, cov, trans, proc, gap, h, r, z, dmean, dcov, dtrans, dpr
 
     Returns (failed, log_pred (R, T), grad (P,), quads (R,)); failed is 0 or k + 1 where step k's
     innovation covariance was not positive definite; quads as the recursion. The gradient of one
-    series (R = 1) with at least ADJOINT_MIN_PARAMS parameters comes from the reverse mode
+    series (R = 1) with enough parameters for its state size comes from the reverse mode
     (:func:`adjoint`, when :func:`reverse_mode` says so); otherwise from forward sensitivities,
     which share the covariance side over R series. Python over the
     compiled recursion: a compiled wrapper was 7% faster per step here and cost one more compile of

@@ -12,13 +12,22 @@ from numba import njit
 
 from gpnoise.filters.factors import chol_solve
 
-__all__ = ["ADJOINT_BUDGET", "ADJOINT_MIN_PARAMS", "adjoint", "reverse_mode", "row_profile"]
+__all__ = [
+    "ADJOINT_BUDGET",
+    "ADJOINT_MIN_PARAMS",
+    "ADJOINT_SMALL_STATE",
+    "ADJOINT_SMALL_STATE_PARAMS",
+    "adjoint",
+    "reverse_mode",
+    "row_profile",
+]
 
 
 #: The likelihood's gradient by reverse mode (:func:`adjoint`) for one series with at least
-#: ADJOINT_MIN_PARAMS parameters, while its stored moments (2 T N^2 numbers) stay within ADJOINT_BUDGET
+#: ADJOINT_MIN_PARAMS parameters (ADJOINT_SMALL_STATE_PARAMS on a state of at most ADJOINT_SMALL_STATE, where
+#: a forward sensitivity is cheap), while its stored moments (2 T N^2 numbers) stay within ADJOINT_BUDGET
 #: numbers a copy; otherwise by forward sensitivities in the forward recursion, whose cost grows with P.
-ADJOINT_MIN_PARAMS, ADJOINT_BUDGET = 3, 1 << 23
+ADJOINT_MIN_PARAMS, ADJOINT_SMALL_STATE, ADJOINT_SMALL_STATE_PARAMS, ADJOINT_BUDGET = 3, 4, 6, 1 << 23
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -199,17 +208,29 @@ def row_profile(trans: np.ndarray, dtrans: np.ndarray | None = None, varies: np.
     lo, hi = np.full(n, n, dtype=np.int64), np.zeros(n, dtype=np.int64)
     if n == 0:  # white noise has no state (and reshape(-1, 0, 0) cannot infer -1)
         return lo, hi
-    _widen_profile(np.ascontiguousarray(trans, dtype=float).reshape(-1, n, n), lo, hi)
-    if dtrans is not None and dtrans.size:
-        slots = np.ascontiguousarray(dtrans, dtype=float)
-        if varies is None:
-            _widen_profile(slots.reshape(-1, n, n), lo, hi)
-        else:
-            for g in np.flatnonzero(varies):
-                _widen_profile(slots[..., g, :, :, :].reshape(-1, n, n), lo, hi)
-    unused = lo == n
-    lo[unused] = hi[unused] = 0
+    mats = np.ascontiguousarray(trans, dtype=float).reshape(-1, n, n)
+    if dtrans is None or not dtrans.size:
+        slots, reads = np.zeros((0, 0, 0, n, n)), np.zeros(0, dtype=np.bool_)
+    else:
+        # (models, P, classes, N, N); without ``varies`` every slot is read
+        slots = np.ascontiguousarray(dtrans, dtype=float).reshape(-1, *dtrans.shape[-4:])
+        reads = np.ones(slots.shape[1], np.bool_) if varies is None else np.ascontiguousarray(varies, np.bool_)
+    _profile(mats, slots, reads, lo, hi)  # one compiled call: the fitting path asks on every gradient
     return lo, hi
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _profile(mats, slots, reads, lo, hi):
+    """:func:`row_profile`'s ranges of mats (K, N, N) and of slots (M, P, U, N, N) where reads (P,)."""
+    _widen_profile(mats, lo, hi)
+    for k in range(slots.shape[0]):
+        for g in range(slots.shape[1]):
+            if reads[g]:
+                _widen_profile(slots[k, g], lo, hi)
+    n = lo.shape[0]
+    for i in range(n):
+        if lo[i] == n:  # an all-zero row
+            lo[i] = hi[i] = 0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -235,12 +256,15 @@ def _widen_profile(mats, lo, hi):
 
 def reverse_mode(rhs: int, num: int, gap: np.ndarray, size: int) -> bool:
     """Whether :func:`kalman_loglik` takes the gradient by reverse mode: one series (R series share the
-    forward sensitivities' covariance side, not the adjoints'), at least ADJOINT_MIN_PARAMS parameters,
-    stored moments within ADJOINT_BUDGET, and gaps that mostly change from step to step: on runs of equal
-    gaps the forward run's steady state leaves the forward sensitivities only the means to carry, which a
-    backward sweep (its adjoints depend on the data) cannot do (benchmarks/gradient_modes.py: 2-2.5 times
-    slower on a regular grid, 1.6-2.2 times faster on fr1_xyz's irregular times with 10 parameters)."""
+    forward sensitivities' covariance side, not the adjoints'), at least ADJOINT_MIN_PARAMS parameters
+    (ADJOINT_SMALL_STATE_PARAMS on a state of at most ADJOINT_SMALL_STATE), stored moments within
+    ADJOINT_BUDGET, and gaps that mostly change from step to step: on runs of equal gaps the forward run's
+    steady state leaves the forward sensitivities only the means to carry, which a backward sweep (its
+    adjoints depend on the data) cannot do (benchmarks/gradient_modes.py: 4-6 times slower on a regular grid,
+    1.5-2.3 times faster on fr1_xyz's irregular times with 10 parameters; with 3-5 parameters on 2-4 states,
+    a SHO or a motion model beside the noise, 2-14% slower, and 1.2-1.5 times faster from 5 states)."""
     steps = gap.shape[0]
-    if rhs != 1 or num < ADJOINT_MIN_PARAMS or steps * size * size > ADJOINT_BUDGET:
+    least = ADJOINT_SMALL_STATE_PARAMS if size <= ADJOINT_SMALL_STATE else ADJOINT_MIN_PARAMS
+    if rhs != 1 or num < least or steps * size * size > ADJOINT_BUDGET:
         return False
     return 2 * int(np.count_nonzero(gap[1:] == gap[:-1])) < steps
