@@ -184,3 +184,24 @@ def test_every_family_builder_compiles_one_version_from_a_cold_cache(tmp_path):
     run = subprocess.run([sys.executable, "-c", _EVERY_BUILDER], env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout.split("\n") == [""], run.stdout
+    # A new interpreter on that cache loads every one of them and compiles nothing (a closure whose cells held a
+    # compiled function was keyed by that function's per-process id, and compiled again in every process).
+    again = subprocess.run([sys.executable, "-c", _COUNT_COMPILES + _EVERY_BUILDER + _PRINT_COMPILES], env=env,
+                           capture_output=True, text=True, timeout=900)  # fmt: skip
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert again.stdout.split("\n") == ["compiled: []", ""], again.stdout
+
+
+#: Records each function numba compiles (not those it loads from its cache).
+_COUNT_COMPILES = """
+import numba.core.dispatcher
+compiled_names = []
+_compile_extra = numba.core.dispatcher.compiler.compile_extra
+def _counting(typingctx, targetctx, func, *args, **kwargs):
+    compiled_names.append(func.__qualname__)
+    return _compile_extra(typingctx, targetctx, func, *args, **kwargs)
+numba.core.dispatcher.compiler.compile_extra = _counting
+"""
+_PRINT_COMPILES = """
+print("compiled:", compiled_names)
+"""

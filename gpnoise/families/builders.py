@@ -10,7 +10,6 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from gpnoise._compiled import compiled_version
 from gpnoise.statespace.approximations import periodic_model, rbf_unit_form, unit_scaled_model
 from gpnoise.statespace.linalg import TWO, ZERO, place2, place3
 from gpnoise.statespace.matern import NILPOTENT, matern_params, nilpotent_parts
@@ -58,6 +57,12 @@ class NoiseArrays(NamedTuple):
 
 #: _empty_model's ``written`` flag, as numpy scalars: a Python bool literal would compile a version per value.
 _WRITTEN, ZEROED = np.bool_(True), np.bool_(False)
+
+#: Typed state counts and orders (a literal from compiled code would compile a version of the callee per value).
+ONE, THREE = np.int64(1), np.int64(3)
+
+#: The closed form's versions unrolled for a Matern block of 1, 2 and 3 states.
+_nilpotent_1, _nilpotent_2, _nilpotent_3 = NILPOTENT[1:]
 
 
 #: Compiled codes of the fitting families' noise models: -1 white, 0..2 Matern-1/2..5/2, then these.
@@ -159,28 +164,48 @@ def _white_model(params, gaps, with_grad):
     return model
 
 
-def _matern_source(order: int):
-    """The Matern-(order + 1/2) builder, compiled once per order (a closure's value is a constant to numba):
-    a caller compiles only the closed form of the order it fits, not all four (about 3 s from a cold cache)."""
-    nilpotent = NILPOTENT[order + 1]
-    kind, size = np.int64(order), np.int64(order + 1)  # typed int64, not literals: one version of each callee
-
-    def matern_model(params, gaps, with_grad):
-        trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies = _empty_model(params.shape[0], size, gaps.shape[0],
-                                                                             with_grad, _WRITTEN)  # fmt: skip
-        lam, n, w, p, dlam, dn, dw, dp = matern_params(kind, params[0], params[1])
-        powers, gs, dpowers, dgs = nilpotent_parts(n, w, size, dn, dw)
-        nilpotent(lam, powers, gs, dlam, dpowers, dgs, gaps, trans[0], proc[0], dtrans[0], dproc[0], with_grad, p,
-                  dp)  # fmt: skip
-        place2(p0[0], p, ZERO, ZERO, 1.0)
-        place3(dp0[0], dp, ZERO, ZERO, 1.0)
-        varies[1] = True
-        return trans, proc, h, r, p0, dtrans, dproc, dr, dp0, varies
-
-    return compiled_version(matern_model, f"order{order}")
+@njit(cache=True, nogil=True, error_model="numpy")
+def _matern_start(kind, size, params, gaps, with_grad):
+    """A Matern-(kind + 1/2) block of ``size`` states: its model arrays with the stationary covariance written,
+    and the closed form's parts for its discretisation (:func:`gpnoise.statespace.matern.nilpotent_parts`)."""
+    model = _empty_model(params.shape[0], size, gaps.shape[0], with_grad, _WRITTEN)
+    lam, n, w, p, dlam, dn, dw, dp = matern_params(kind, params[0], params[1])
+    powers, gs, dpowers, dgs = nilpotent_parts(n, w, size, dn, dw)
+    place2(model[4][0], p, ZERO, ZERO, 1.0)
+    place3(model[8][0], dp, ZERO, ZERO, 1.0)
+    model[9][1] = True
+    return model, (lam, powers, gs, dlam, dpowers, dgs, p, dp)
 
 
-_MATERN_MODELS = tuple(_matern_source(order) for order in range(3))
+# One builder per order, each calling its own unrolled closed form (a caller compiles only the order it fits).
+# Module functions, not closures over the closed form: numba keys a closure's disk cache by pickling its cells,
+# and a compiled function pickles with an id new in every process, so such a builder compiled again in each
+# new interpreter (1.4 s each time here).
+@njit(cache=True, nogil=True, error_model="numpy")
+def _matern12_model(params, gaps, with_grad):
+    model, (lam, powers, gs, dlam, dpowers, dgs, p, dp) = _matern_start(ZERO, ONE, params, gaps, with_grad)
+    _nilpotent_1(lam, powers, gs, dlam, dpowers, dgs, gaps, model[0][0], model[1][0], model[5][0], model[6][0],
+                 with_grad, p, dp)  # fmt: skip
+    return model
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _matern32_model(params, gaps, with_grad):
+    model, (lam, powers, gs, dlam, dpowers, dgs, p, dp) = _matern_start(ONE, TWO, params, gaps, with_grad)
+    _nilpotent_2(lam, powers, gs, dlam, dpowers, dgs, gaps, model[0][0], model[1][0], model[5][0], model[6][0],
+                 with_grad, p, dp)  # fmt: skip
+    return model
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _matern52_model(params, gaps, with_grad):
+    model, (lam, powers, gs, dlam, dpowers, dgs, p, dp) = _matern_start(TWO, THREE, params, gaps, with_grad)
+    _nilpotent_3(lam, powers, gs, dlam, dpowers, dgs, gaps, model[0][0], model[1][0], model[5][0], model[6][0],
+                 with_grad, p, dp)  # fmt: skip
+    return model
+
+
+_MATERN_MODELS = (_matern12_model, _matern32_model, _matern52_model)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

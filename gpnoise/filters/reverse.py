@@ -260,9 +260,10 @@ def reverse_mode(rhs: int, num: int, gap: np.ndarray, size: int) -> bool:
     (ADJOINT_SMALL_STATE_PARAMS on a state of at most ADJOINT_SMALL_STATE), stored moments within
     ADJOINT_BUDGET, and gaps that mostly change from step to step: on runs of equal gaps the forward run's
     steady state leaves the forward sensitivities only the means to carry, which a backward sweep (its
-    adjoints depend on the data) cannot do (benchmarks/gradient_modes.py: 4-6 times slower on a regular grid,
-    1.5-2.3 times faster on fr1_xyz's irregular times with 10 parameters; with 3-5 parameters on 2-4 states,
-    a SHO or a motion model beside the noise, 2-14% slower, and 1.2-1.5 times faster from 5 states)."""
+    adjoints depend on the data) cannot do (benchmarks/gradient_modes.py: 4-5 times slower on a regular grid,
+    1.8-2.2 times faster on fr1_xyz's irregular times with 10-11 parameters; with 3-5 parameters on 2-4 states,
+    a SHO or a motion model beside the noise, from 9% faster to 30% slower, and 1.2-1.3 times faster from 5
+    states)."""
     steps = gap.shape[0]
     least = ADJOINT_SMALL_STATE_PARAMS if size <= ADJOINT_SMALL_STATE else ADJOINT_MIN_PARAMS
     if rhs != 1 or num < least or steps * size * size > ADJOINT_BUDGET:
