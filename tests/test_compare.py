@@ -6,11 +6,13 @@ import os
 import subprocess
 import sys
 
+import numba
 import numpy as np
 import pytest
 
 import gpnoise
 from gpnoise import InputError
+from gpnoise._compiled import compiled_version
 from gpnoise.comparison import COLUMNS, lfo_ml2
 from gpnoise.families import family
 from gpnoise.fit.likelihood import family_log_likelihood
@@ -189,7 +191,17 @@ def test_every_family_builder_compiles_one_version_from_a_cold_cache(tmp_path):
     again = subprocess.run([sys.executable, "-c", _COUNT_COMPILES + _EVERY_BUILDER + _PRINT_COMPILES], env=env,
                            capture_output=True, text=True, timeout=900)  # fmt: skip
     assert again.returncode == 0, again.stderr[-2000:]
-    assert again.stdout.split("\n") == ["compiled: []", ""], again.stdout
+    assert again.stdout.split("\n") == ["compiled: ['counter_probe']", ""], again.stdout
+
+
+def test_a_version_whose_closure_holds_a_compiled_function_is_refused():
+    inner = numba.njit(lambda x: x)
+
+    def outer(x):
+        return inner(x)
+
+    with pytest.raises(TypeError, match=r"outer holds the compiled function\(s\) \['inner'\] in its closure"):
+        compiled_version(outer, "probe")
 
 
 #: Records each function numba compiles (not those it loads from its cache).
@@ -203,5 +215,9 @@ def _counting(typingctx, targetctx, func, *args, **kwargs):
 numba.core.dispatcher.compiler.compile_extra = _counting
 """
 _PRINT_COMPILES = """
+@numba.njit(cache=False)
+def counter_probe():  # compiled here, so that an empty list below means nothing else was, not a dead counter
+    return 1
+counter_probe()
 print("compiled:", compiled_names)
 """

@@ -307,6 +307,62 @@ def test_bad_nonlinear_input_gets_one_line_errors(build, kwargs, message):
     assert str(error.value).startswith(message) and "\n" not in str(error.value), str(error.value)
 
 
+def _from_call(limit: int, good, bad):
+    """A function that is ``good`` for its first ``limit`` calls and ``bad`` from then on."""
+    calls = []
+
+    def function(*args):
+        calls.append(1)
+        return (good if len(calls) <= limit else bad)(*args)
+
+    return function
+
+
+def _nan_like(x, *_):
+    return np.full(np.shape(x), np.nan)
+
+
+def _inf_jacobian(x, dt):
+    return np.full((x.size, x.size), np.inf)
+
+
+def _refuses_nan(x):
+    if not np.all(np.isfinite(x)):
+        raise ValueError("h cannot take NaN")
+    return x[:1]
+
+
+#: Each case's functions, made afresh for every test (their call counters start at zero), and its error.
+_FAILING_LATER = {
+    "f NaN": (lambda: {"f": _from_call(2, lambda x, dt: x + dt, _nan_like)}, "f: returned NaN or infinite values"),
+    "f NaN, h refusing it": (lambda: {"f": _from_call(2, lambda x, dt: x + dt, _nan_like), "h": _refuses_nan},
+                             "f: returned NaN or infinite values"),
+    "f_jacobian inf": (lambda: {"f_jacobian": _from_call(2, lambda x, dt: np.eye(4), _inf_jacobian)},
+                       "f_jacobian: returned NaN or infinite values"),
+    "h NaN": (lambda: {"h": _from_call(2, lambda x: x[:1], lambda x: np.array([np.nan]))},
+              "h: returned NaN or infinite values"),
+    "h_jacobian NaN": (lambda: {"h_jacobian": _from_call(2, lambda x: np.eye(1, 4), lambda x: np.eye(1, 4) * np.nan)},
+                       "h_jacobian: returned NaN or infinite values"),
+    "h shape": (lambda: {"h": _from_call(2, lambda x: x[:1], lambda x: x[:2])},
+                "h: expected shape (1,), got shape (2,)"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(_FAILING_LATER))
+@pytest.mark.parametrize("method", ["ekf", "iekf"])
+def test_a_user_function_failing_after_the_first_steps_is_named_by_either_ekf(case, method):
+    """The plain EKF's steps after the first run in one compiled call (the iterated EKF's in Python): a user
+    function that goes wrong there is still named, as at the first step."""
+    settings = {"f": lambda x, dt: x + dt, "h": lambda x: x[:1], "Q": np.eye(4) * 0.1, "x0": np.zeros(4),
+                "P0": np.eye(4), "f_jacobian": lambda x, dt: np.eye(4),
+                "h_jacobian": lambda x: np.eye(1, 4)}  # fmt: skip
+    build, message = _FAILING_LATER[case]
+    with pytest.raises(InputError) as error:
+        gpnoise.filter(gpnoise.NonlinearSystem(**{**settings, **build()}), np.ones((6, 1)), noise=White(1.0),
+                       method=method)  # fmt: skip
+    assert str(error.value).startswith(message + " at x = ") and "\n" not in str(error.value), str(error.value)
+
+
 def test_a_linear_system_is_refused_by_the_nonlinear_methods():
     with pytest.raises(InputError, match=r"method: .ukf. filters a gpnoise\.NonlinearSystem, not a ContinuousLinear"):
         gpnoise.filter(gpnoise.constant_velocity(accel_var=1.0), np.ones(5), noise=White(1.0), method="ukf")

@@ -394,7 +394,7 @@ class Augmentation:
         if self.method in LINEARISED_METHODS:
             return out_mean, out_cov, self._ekf_predict(mean, cov, dt, noise_part, out_mean, out_cov)
         ukf_predict(self.system, mean, cov, dt, self.n, noise_part, self.scale, self.mean_weights,
-                     self.cov_weights, out_mean, out_cov)  # fmt: skip
+                    self.cov_weights, out_mean, out_cov)  # fmt: skip
         return out_mean, out_cov, None
 
     def update(self, mean, cov, z: np.ndarray, out=None) -> tuple[Update, np.ndarray]:
@@ -410,9 +410,43 @@ class Augmentation:
             # drawn again from the prediction, as filterpy does
             sigmas, rows = sigma_point_set(mean, cov, self.scale, self.n)
             logp = ukf_update(self.system, mean, cov, z, sigmas, rows, self.n, self.m, self.noise_h, self.white,
-                               self.mean_weights, self.cov_weights, *out)  # fmt: skip
+                              self.mean_weights, self.cov_weights, *out)  # fmt: skip
         new_mean, new_cov, innovation, innovation_cov, zhat = out
         return Update(new_mean, new_cov, innovation, innovation_cov, logp), zhat
+
+    def ekf_step_into(self, k: int, dt: float, u: int, parts: tuple, rows: tuple) -> np.ndarray:
+        """Step k >= 1 of a batch EKF (no user residual) in one compiled call (:func:`ekf_step`): the prediction
+        from row k - 1 of the run's arrays over a gap dt of class u (parts: the (U, N, N) noise transitions and
+        process covariances), then the update on row k of z with h linearised at the predicted
+        state f(x, dt), which h and its Jacobian are called at before the compiled call. rows: the run's
+        (z, mean, cov, predicted_mean, predicted_cov, innovation, innovation_cov, zhat, log_pred), written in
+        row k. Returns the motion Jacobian (n, n). The same numbers as :meth:`predict` then :meth:`update`."""
+        n, m, system = self.n, self.m, self.system
+        x = rows[1][k - 1, :n]
+        moved = _shaped("f", system.f(x, dt), (n,), x, dt)
+        jacobian = system.motion_jacobian(x, dt) if system.f_jacobian is None else _shaped(
+            "f_jacobian", system.f_jacobian(x, dt), (n, n), x, dt)  # fmt: skip
+        try:
+            measured = _shaped("h", system.h(moved), (m,), moved)
+            h_jacobian = system.measurement_jacobian(moved, m) if system.h_jacobian is None else _shaped(
+                "h_jacobian", system.h_jacobian(moved), (m, n), moved)  # fmt: skip
+        except Exception:
+            if not _finite(moved, jacobian):  # h failed on f's non-finite output: name f
+                self._failed_step(k, dt, u, parts, rows, PREDICT_NOT_FINITE)
+            raise
+        code = ekf_step(k, u, moved, jacobian, measured, h_jacobian, system.process_cov(dt), parts[0], parts[1],
+                        self._measurement, self.white, *rows)  # fmt: skip
+        if code:
+            self._failed_step(k, dt, u, parts, rows, code)
+        return jacobian
+
+    def _failed_step(self, k, dt, u, parts, rows, code) -> None:
+        """Step k of :meth:`ekf_step_into` again through :meth:`predict`'s or :meth:`update`'s checks, which raise
+        the one-line error naming the user function (or the innovation covariance) that failed."""
+        if code == PREDICT_NOT_FINITE:
+            self._ekf_predict(rows[1][k - 1], rows[2][k - 1], dt, (parts[0][u], parts[1][u]), rows[3][k], rows[4][k])
+        self._linearised_update(rows[3][k], rows[4][k], rows[0][k], rows[3][k], *(row[k] for row in rows[1:3]),
+                                *(row[k] for row in rows[5:8]))  # fmt: skip
 
     def _ekf_predict(self, mean, cov, dt, noise_part, out_mean, out_cov):
         """x^- = [f(x, dt); A_s s], P^- = F P F^T + Q with F, Q the augmented Jacobian and process covariance:
@@ -585,6 +619,29 @@ def linearised_update(mean, cov, at, measured, jacobian, measurement, white, z, 
                        innovation, innovation_cov)  # fmt: skip
 
 
+#: :func:`ekf_step`'s code when f's output or its Jacobian is not finite (the update's codes are 1, 3, -1, -2).
+PREDICT_NOT_FINITE = 4
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def ekf_step(k, u, moved, jacobian, measured, h_jacobian, q, noise_trans, noise_proc, measurement, white, z, mean,
+             cov, predicted_mean, predicted_cov, innovation, innovation_cov, zhat, log_pred):  # fmt: skip
+    """Step k >= 1 of the batch EKF: :func:`linearised_predict` from row k - 1 of mean (T, N), cov (T, N, N)
+    into row k of predicted_mean, predicted_cov over gap class u (noise_trans, noise_proc (U, N, N), q (n, n)),
+    then :func:`linearised_update` on z[k] (z (T, m)) with h linearised at the prediction (measured (m,) and
+    h_jacobian (m, n) there) into row k of the rest (log_pred (T,)). One compiled call for the two halves: a
+    step's Python work is then only f, h and their Jacobians. Returns 0, PREDICT_NOT_FINITE, or the update's
+    non-zero code."""
+    if linearised_predict(cov[k - 1], mean[k - 1], moved, jacobian, q, noise_trans[u], noise_proc[u],
+                          predicted_mean[k], predicted_cov[k]):  # fmt: skip
+        return PREDICT_NOT_FINITE
+    logp, code = linearised_update(predicted_mean[k], predicted_cov[k], predicted_mean[k], measured, h_jacobian,
+                                   measurement, white, z[k], False, zhat[k], innovation[k], mean[k], cov[k],
+                                   innovation_cov[k])  # fmt: skip
+    log_pred[k] = logp
+    return code
+
+
 def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[FilterResult, _Run]:
     """The filter over the augmented state y = [x; s]: a FilterResult of all N coordinates, and its _Run. Each
     step writes into its rows of the result's arrays."""
@@ -599,7 +656,13 @@ def _augmented_run(system, z, times, kernels, method, sigma_points) -> tuple[Fil
     log_pred = np.empty(steps)
     predicted_mean[0], predicted_cov[0] = augmentation.prior
     gaps, index, jacobians = np.diff(times).tolist(), classes.index.tolist(), []
+    # the plain EKF's steps in one compiled call each (the iterated EKF's and a user residual's in Python)
+    fused = method == "ekf" and system.residual is None
+    rows = (z, mean, cov, predicted_mean, predicted_cov, innovation, innovation_cov, zhat, log_pred)
     for k in range(steps):
+        if fused and k > 0:
+            jacobians.append(augmentation.ekf_step_into(k, gaps[k - 1], index[k - 1], (noise_trans, noise_proc), rows))
+            continue
         if k > 0:
             moved = (predicted_mean[k], predicted_cov[k])
             jacobians.append(augmentation.predict(mean[k - 1], cov[k - 1], gaps[k - 1], parts[index[k - 1]], moved)[2])

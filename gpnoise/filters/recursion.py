@@ -183,7 +183,9 @@ def _compiled_recursion(series: int, axes: int, states: int, sensitive: bool, sq
         # covariance, gain and sensitivity repeats exactly with period p: the next p steps run in full
         # and record their phase's gains and moments (slots 0..p-1), then only the means run until the
         # gap or the pattern changes.
-        ring = max(2, min(RING, RING_BUDGET // (size * size * (num + 1) + 1)))
+        # a run of T steps shows no cycle longer than T - 1 steps: a one-step call (the online and nonlinear
+        # filters' step, every step) keeps two slots, not 64 (1.4 us less a call for 4 states)
+        ring = max(2, min(RING, num_steps, RING_BUDGET // (size * size * (num + 1) + 1)))
         hist_cov, hist_dcov = np.empty((ring, size, size)), np.empty((ring, num, size, size))
         dgain = np.zeros((num, size, m))
         ds, traces, log_det = np.zeros((num, m, m)), np.zeros(num), 0.0
@@ -612,16 +614,22 @@ def kalman_step(mean, cov, out_mean, out_cov, trans, proc, h, r, z, predict, inn
         out_mean[i] = mean[i]
         for j in range(size):
             out_cov[i, j] = cov[i, j]
-    gap = np.full(1, 0 if predict else -1, dtype=np.int64)
-    logp, grad = np.zeros((1, 1)), np.zeros(0)
-    o_mean, o_cov = np.zeros((1, 1)), np.zeros((1, 1, 1))
-    o_innov, o_icov, o_zhat = np.zeros((1, m)), np.zeros((1, m, m)), np.zeros((1, m))
+    # the recursion's arguments, one allocation per shape where they share one (each costs a malloc and a free;
+    # views are no slower here, for one step, though they are in the recursion's loops over long runs)
+    gap_profile = np.empty((3, size), dtype=np.int64)  # the gap class, then every row's columns 0..size
+    gap, lo, hi = gap_profile[0, :1], gap_profile[1], gap_profile[2]
+    gap[0] = 0 if predict else -1
+    lo[:] = 0
+    hi[:] = size
+    scalars = np.zeros((3, 1, 1))  # logp (1, 1), o_mean (1, 1), o_cov (1, 1, 1)
+    logp, o_mean, o_cov = scalars[0], scalars[1], scalars[2:]
+    by_axis, o_icov, no_dtrans = np.zeros((2, 1, m)), np.zeros((1, m, m)), np.zeros((0, 1, size, size))
+    o_innov, o_zhat = by_axis[0], by_axis[1]
     code = general_recursion(
         out_mean.reshape((1, size)), out_cov, trans, proc, gap, h, r, z.reshape((1, 1, m)),
-        np.zeros((1, 0, size)), np.zeros((0, size, size)), np.zeros((0, 1, size, size)), np.zeros((0, 1, size, size)),
-        np.zeros((0, m, m)), np.zeros(0, dtype=np.bool_), np.zeros(size, dtype=np.int64),
-        np.full(size, size, dtype=np.int64), np.bool_(False), np.int64(1),
-        logp, grad, np.zeros(1), o_mean, o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
+        np.zeros((1, 0, size)), np.zeros((0, size, size)), no_dtrans, no_dtrans, np.zeros((0, m, m)),
+        np.zeros(0, dtype=np.bool_), lo, hi, np.bool_(False), np.int64(1), logp, np.zeros(0), np.zeros(1), o_mean,
+        o_cov, o_mean, o_cov, o_innov, o_icov, o_zhat,
     )  # fmt: skip
     if code:
         return 0.0, 1
