@@ -348,11 +348,15 @@ _FAILING_LATER = {
 }  # fmt: skip
 
 
-@pytest.mark.parametrize("case", list(_FAILING_LATER))
-@pytest.mark.parametrize("method", ["ekf", "iekf"])
-def test_a_user_function_failing_after_the_first_steps_is_named_by_either_ekf(case, method):
-    """The plain EKF's steps after the first run in one compiled call (the iterated EKF's in Python): a user
-    function that goes wrong there is still named, as at the first step."""
+@pytest.mark.parametrize(
+    ("case", "method"),
+    [(case, method) for case in _FAILING_LATER for method in ("ekf", "iekf", "ukf")
+     if method != "ukf" or "jacobian" not in case],  # the UKF calls no Jacobian
+)  # fmt: skip
+def test_a_user_function_failing_after_the_first_steps_is_named_by_every_nonlinear_filter(case, method):
+    """The plain EKF's steps after the first run in one compiled call (the iterated EKF's in Python), and the
+    UKF's sigma points are checked in its compiled halves: a user function that goes wrong there is still
+    named, as at the first step."""
     settings = {"f": lambda x, dt: x + dt, "h": lambda x: x[:1], "Q": np.eye(4) * 0.1, "x0": np.zeros(4),
                 "P0": np.eye(4), "f_jacobian": lambda x, dt: np.eye(4),
                 "h_jacobian": lambda x: np.eye(1, 4)}  # fmt: skip

@@ -44,6 +44,10 @@ def sigma_point_set(mean: np.ndarray, cov: np.ndarray, scale: float, n: int) -> 
     return sigmas, tuple(np.flatnonzero(np.any(sigmas[:, :n] != mean[:n], axis=1)).tolist())
 
 
+#: :func:`unscented_update`'s code when the measured points are not all finite.
+NOT_FINITE = 2
+
+
 @functools.cache
 def _state_rows(size: int, n: int) -> tuple[int, ...]:
     """The sigma points (of 2 size + 1) that a Cholesky factor's first n columns move in the state part."""
@@ -67,30 +71,42 @@ def sigma_points(mean, cov, scale, out):
     return True
 
 
-def _each_state(raw: Callable, checked: Callable, sigmas: np.ndarray, n: int, rows: tuple[int, ...]) -> np.ndarray:
-    """The user's function of point[:n] for every sigma point (k, N), called once for all the points outside
-    ``rows`` (those whose state part is the mean's, with the same values). ``checked`` (the function with its
-    output checked, naming it) takes the first point, and every point of ``rows`` again only where the rest's
-    outputs are not all finite, so that the error names the point; ``raw`` takes the others. (k, size)."""
+def _each_state(raw: Callable, checked: Callable, sigmas: np.ndarray, n: int, rows: tuple[int, ...],
+                size: int) -> np.ndarray:  # fmt: skip
+    """The user's function of point[:n] for every sigma point (k, N), (k, size): ``raw`` called once for all the
+    points outside ``rows`` (those whose state part is the mean's, with the same values) and once for each of
+    ``rows``. Its finiteness is left to the compiled step that reads it (which returns a code, and then
+    :func:`_each_state_checked` names the point); a wrong shape or type goes to it at once."""
+    states = sigmas[:, :n]
+    try:
+        values = [raw(states[0])] * sigmas.shape[0]
+        for i in rows:
+            values[i] = raw(states[i])
+        out = np.array(values, dtype=float)
+        if out.shape == (sigmas.shape[0], size):
+            return out
+    except (TypeError, ValueError):  # a wrong shape or type: checked names it, or converts it
+        pass
+    return _each_state_checked(checked, sigmas, n, rows)
+
+
+def _each_state_checked(checked: Callable, sigmas: np.ndarray, n: int, rows: tuple[int, ...]) -> np.ndarray:
+    """:func:`_each_state` through ``checked`` (the function with its output checked and converted, an error
+    naming it and the point otherwise): the first point, then every point of ``rows``."""
     states = sigmas[:, :n]
     first = checked(states[0])
     out = np.empty((sigmas.shape[0], first.size))
     out[:] = first
-    try:
-        for i in rows:
-            out[i] = raw(states[i])
-        right = math.isfinite(out.sum())
-    except (TypeError, ValueError):  # a wrong shape or type: checked names it
-        right = False
-    if not right:
-        for i in rows:
-            out[i] = checked(states[i])
+    for i in rows:
+        out[i] = checked(states[i])
     return out
 
 
 def ukf_moved(system, sigmas, rows, dt, n, noise_trans) -> np.ndarray:
     """The sigma points (2N + 1, N) through the augmented motion: f on the state, the noise's transition on s."""
-    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n, rows)
+    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n, rows, n)
+    if not math.isfinite(moved.sum()):
+        moved = _each_state_checked(lambda x: system.motion(x, dt), sigmas, n, rows)
     return np.hstack([moved, sigmas[:, n:] @ noise_trans[n:, n:].T])
 
 
@@ -99,9 +115,10 @@ def ukf_predict(system, mean, cov, dt, n, noise_part, scale, mean_weights, cov_w
     the sigma points' state parts, the noise's transition on theirs, then the weighted moments plus the
     augmented process covariance (compiled)."""
     sigmas, rows = sigma_point_set(mean, cov, scale, n)
-    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n, rows)
-    unscented_predict(sigmas, moved, noise_part[0], noise_part[1], system.process_cov(dt), mean_weights,
-                      cov_weights, out_mean, out_cov)  # fmt: skip
+    moved = _each_state(lambda x: system.f(x, dt), lambda x: system.motion(x, dt), sigmas, n, rows, n)
+    if unscented_predict(sigmas, moved, noise_part[0], noise_part[1], system.process_cov(dt), mean_weights,
+                         cov_weights, out_mean, out_cov):  # fmt: skip
+        _each_state_checked(lambda x: system.motion(x, dt), sigmas, n, rows)  # names the point f failed at
 
 
 @njit(cache=True, nogil=True)
@@ -121,8 +138,11 @@ def _centre(points, weights, out):
 def unscented_predict(sigmas, moved, noise_trans, noise_proc, q, mean_weights, cov_weights, out_mean, out_cov):
     """The unscented prediction into out_mean (N,), out_cov (N, N): the points (k, N) moved, their state parts
     to moved (k, n) and their noise parts by noise_trans's noise block; the weighted mean and covariance plus
-    the process covariance, q (n, n) on the state's block and noise_proc's noise block (N, N) beside it."""
+    the process covariance, q (n, n) on the state's block and noise_proc's noise block (N, N) beside it. Returns
+    1 when moved is not all finite (nothing written), else 0."""
     points, size, n = sigmas.shape[0], sigmas.shape[1], moved.shape[1]
+    if not math.isfinite(moved.sum()):
+        return 1
     through = np.empty((points, size))
     for p in range(points):
         for i in range(n):
@@ -144,6 +164,7 @@ def unscented_predict(sigmas, moved, noise_trans, noise_proc, q, mean_weights, c
                 acc += 0.5 * (noise_proc[i, j] + noise_proc[j, i])
             out_cov[i, j] = acc
             out_cov[j, i] = acc
+    return 0
 
 
 def ukf_update(system, mean, cov, z, sigmas, rows, n, m, noise_h, white, mean_weights, cov_weights, new_mean,
@@ -152,14 +173,18 @@ def ukf_update(system, mean, cov, z, sigmas, rows, n, m, noise_h, white, mean_we
     S = sum W_c (Z - zhat)(Z - zhat)^T + R, K = P_xz S^-1, x = x^- + K (z - zhat), P = P^- - K S K^T, written
     into new_mean, new_cov, innovation, innovation_cov and zhat; compiled (:func:`unscented_update`) unless
     the measurements have the user's residual. Returns log p(z | past)."""
-    measured = _each_state(system.h, lambda x: system.measure(x, m), sigmas, n, rows)
+    measured = _each_state(system.h, lambda x: system.measure(x, m), sigmas, n, rows, m)
     if system.residual is None:
         logp, code = unscented_update(mean, cov, sigmas, measured, noise_h, white, z, mean_weights, cov_weights,
                                       zhat, innovation, new_mean, new_cov, innovation_cov)  # fmt: skip
+        if code == NOT_FINITE:
+            _each_state_checked(lambda x: system.measure(x, m), sigmas, n, rows)  # names the point h failed at
         if code:
             raise InputError("noise: the innovation covariance is not positive definite (an observed axis has no "
                              "measurement-noise variance left)")  # fmt: skip
         return logp
+    if not math.isfinite(measured.sum()):
+        measured = _each_state_checked(lambda x: system.measure(x, m), sigmas, n, rows)
     points = measured + sigmas[:, n:] @ noise_h.T
     zhat[:] = system.average(points, mean_weights)
     spread = np.array([system.difference(p, zhat) for p in points])
@@ -190,8 +215,11 @@ def unscented_update(mean, cov, sigmas, measured, noise_h, white, z, mean_weight
     noise_h (m, N - n) times their noise parts; zhat, the innovation z - zhat, innovation_cov (m, m) and the
     updated out_mean (N,), out_cov (N, N) written (the prediction's where nothing is observed). Over the
     observed axes o: S_oo = L L^T, W = P_xo L^-T, x = x^- + W L^-1 (z - zhat)_o, P = P^- - W W^T. Returns
-    (log p(z | past), code): 1 when S_oo is not positive definite, else 0."""
+    (log p(z | past), code): NOT_FINITE when measured is not all finite (nothing written), 1 when S_oo is not
+    positive definite, else 0."""
     points, size, m = sigmas.shape[0], sigmas.shape[1], z.shape[0]
+    if not math.isfinite(measured.sum()):
+        return 0.0, NOT_FINITE
     n = size - noise_h.shape[1]
     spread = np.empty((points, m))
     for p in range(points):
