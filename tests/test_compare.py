@@ -118,6 +118,9 @@ def test_compiled_functions_have_one_version_per_argument_type():
     # tree again for that constant; after the fits above no signature may carry one.
     from numba.core.registry import CPUDispatcher
 
+    system = gpnoise.NonlinearSystem(f=lambda x, dt: x, h=lambda x: x, Q=np.eye(1), x0=[0.0], P0=[[1.0]])
+    for method in ("ekf", "iekf", "ukf"):  # the nonlinear filters' compiled steps, whatever ran before here
+        gpnoise.filter(system, np.ones((4, 1)), noise=Matern32(1.0, 1.0) + White(0.1), method=method)
     literal = [
         f"{module}.{name}{signature}"
         for module, value in list(sys.modules.items())

@@ -635,9 +635,10 @@ def ekf_step(k, u, moved, jacobian, measured, h_jacobian, q, noise_trans, noise_
     if linearised_predict(cov[k - 1], mean[k - 1], moved, jacobian, q, noise_trans[u], noise_proc[u],
                           predicted_mean[k], predicted_cov[k]):  # fmt: skip
         return PREDICT_NOT_FINITE
+    # np.bool_: a literal False would compile linearised_update again for that constant
     logp, code = linearised_update(predicted_mean[k], predicted_cov[k], predicted_mean[k], measured, h_jacobian,
-                                   measurement, white, z[k], False, zhat[k], innovation[k], mean[k], cov[k],
-                                   innovation_cov[k])  # fmt: skip
+                                   measurement, white, z[k], np.bool_(False), zhat[k], innovation[k], mean[k],
+                                   cov[k], innovation_cov[k])  # fmt: skip
     log_pred[k] = logp
     return code
 
