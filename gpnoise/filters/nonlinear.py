@@ -421,15 +421,10 @@ class Augmentation:
         state f(x, dt), which h and its Jacobian are called at before the compiled call. rows: the run's
         (z, mean, cov, predicted_mean, predicted_cov, innovation, innovation_cov, zhat, log_pred), written in
         row k. Returns the motion Jacobian (n, n). The same numbers as :meth:`predict` then :meth:`update`."""
-        n, m, system = self.n, self.m, self.system
-        x = rows[1][k - 1, :n]
-        moved = _shaped("f", system.f(x, dt), (n,), x, dt)
-        jacobian = system.motion_jacobian(x, dt) if system.f_jacobian is None else _shaped(
-            "f_jacobian", system.f_jacobian(x, dt), (n, n), x, dt)  # fmt: skip
+        system = self.system
+        moved, jacobian = self._motion_at(rows[1][k - 1, : self.n], dt)
         try:
-            measured = _shaped("h", system.h(moved), (m,), moved)
-            h_jacobian = system.measurement_jacobian(moved, m) if system.h_jacobian is None else _shaped(
-                "h_jacobian", system.h_jacobian(moved), (m, n), moved)  # fmt: skip
+            measured, h_jacobian = self._measurement_at(moved)
         except Exception:
             if not _finite(moved, jacobian):  # h failed on f's non-finite output: name f
                 self._failed_step(k, dt, u, parts, rows, PREDICT_NOT_FINITE)
@@ -448,16 +443,28 @@ class Augmentation:
         self._linearised_update(rows[3][k], rows[4][k], rows[0][k], rows[3][k], *(row[k] for row in rows[1:3]),
                                 *(row[k] for row in rows[5:8]))  # fmt: skip
 
+    def _motion_at(self, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """f(x, dt) (n,) and its Jacobian (n, n), shaped (their finiteness is the compiled step's to check)."""
+        n, system = self.n, self.system
+        moved = _shaped("f", system.f(x, dt), (n,), x, dt)
+        if system.f_jacobian is None:
+            return moved, system.motion_jacobian(x, dt)
+        return moved, _shaped("f_jacobian", system.f_jacobian(x, dt), (n, n), x, dt)
+
+    def _measurement_at(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """h(x) (m,) and its Jacobian (m, n), shaped (their finiteness is the compiled step's to check)."""
+        n, m, system = self.n, self.m, self.system
+        measured = _shaped("h", system.h(x), (m,), x)
+        if system.h_jacobian is None:
+            return measured, system.measurement_jacobian(x, m)
+        return measured, _shaped("h_jacobian", system.h_jacobian(x), (m, n), x)
+
     def _ekf_predict(self, mean, cov, dt, noise_part, out_mean, out_cov):
         """x^- = [f(x, dt); A_s s], P^- = F P F^T + Q with F, Q the augmented Jacobian and process covariance:
         f and its Jacobian called once each, then one compiled call (:func:`linearised_predict`). Returns the
         motion Jacobian (n, n)."""
         n, system, x = self.n, self.system, mean[: self.n]
-        moved = _shaped("f", system.f(x, dt), (n,), x, dt)
-        if system.f_jacobian is not None:
-            jacobian = _shaped("f_jacobian", system.f_jacobian(x, dt), (n, n), x, dt)
-        else:
-            jacobian = system.motion_jacobian(x, dt)
+        moved, jacobian = self._motion_at(x, dt)
         code = linearised_predict(cov, mean, moved, jacobian, system.process_cov(dt), noise_part[0], noise_part[1],
                                   out_mean, out_cov)  # fmt: skip
         if code:  # a non-finite output: checked again in Python to name it
@@ -490,11 +497,7 @@ class Augmentation:
     def _linearised_update(self, mean, cov, z, at, new_mean, new_cov, innovation, innovation_cov, zhat) -> float:
         """One update on h linearised at ``at`` (N,): the core's step from the prediction (mean, cov)."""
         n, m, system, x = self.n, self.m, self.system, at[: self.n]
-        measured = _shaped("h", system.h(x), (m,), x)
-        if system.h_jacobian is not None:
-            jacobian = _shaped("h_jacobian", system.h_jacobian(x), (m, n), x)
-        else:
-            jacobian = system.measurement_jacobian(x, m)
+        measured, jacobian = self._measurement_at(x)
         given = system.residual is not None
         if given:  # the user's residual, in Python: z - zhat on a circle or a manifold
             np.add(checked_output("h", measured, (m,), x), self.noise_h @ at[n:], out=zhat)
